@@ -1,0 +1,66 @@
+"""Argument checks whose error messages name the offending value."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def require_finite(name: str, value) -> None:
+    """Raises ValueError naming `name` if `value` has a NaN or infinite entry."""
+    array = np.asarray(value, dtype=float)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {name}={_show(value)}")
+
+
+def as_vector(name: str, value, size: int | None = None) -> np.ndarray:
+    """Returns `value` as a finite 1-D float array, optionally of length `size`."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be numeric, got {name}={value!r}") from error
+    if array.ndim == 0:
+        array = array.reshape(1)
+    if array.ndim != 1:
+        raise ValueError(f"{name} must be a vector, got shape {array.shape}")
+    if size is not None and array.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got shape {array.shape}")
+    require_finite(name, array)
+    return array
+
+
+def as_matrix(name: str, value, shape: tuple[int, int]) -> np.ndarray:
+    """Returns `value` as a finite float matrix of the given shape."""
+    array = np.array(value, dtype=float)
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got shape {array.shape}")
+    require_finite(name, array)
+    return array
+
+
+def as_weight_matrix(name: str, value, size: int) -> np.ndarray:
+    """A symmetric positive semidefinite weight, given as a matrix or its diagonal."""
+    array = np.array(value, dtype=float)
+    if array.ndim <= 1:
+        array = np.diag(as_vector(name, array, size))
+    matrix = as_matrix(name, array, (size, size))
+    if not np.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-12):
+        raise ValueError(f"{name} must be symmetric, got {name}={_show(value)}")
+    smallest = np.linalg.eigvalsh(matrix).min() if size else 0.0
+    if smallest < -1e-10 * max(1.0, np.abs(matrix).max()):
+        raise ValueError(
+            f"{name} must be positive semidefinite (smallest eigenvalue {smallest:g}), "
+            f"got {name}={_show(value)}"
+        )
+    return matrix
+
+
+def require_positive(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {name}={value!r}")
+    return value
+
+
+def _show(value) -> str:
+    text = np.array2string(np.asarray(value), threshold=12, precision=6)
+    return text if len(text) < 300 else text[:300] + "..."

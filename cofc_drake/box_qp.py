@@ -1,0 +1,140 @@
+"""The small box-constrained QP of (13) and (18): min 1/2 du' H du + g' du, lo <= du <= hi."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import itertools
+import time
+
+import numpy as np
+import proxsuite
+
+
+class QPStatus(enum.IntEnum):
+    """Outcome of a box-QP solve, as reported on the controllers' ``status`` port."""
+
+    SOLVED = 0
+    MAX_ITERATIONS = 1
+    FAILED = 2
+    NOT_RUN = 3
+
+
+@dataclasses.dataclass
+class BoxQPResult:
+    x: np.ndarray
+    status: QPStatus
+    iterations: int
+    solve_time: float
+
+
+def raise_smallest_eigenvalue(hessians: np.ndarray, min_eigenvalue: float) -> np.ndarray:
+    """Returns H + tau I with tau >= 0 the least shift making lambda_min >= min_eigenvalue.
+
+    This is the convergence control of the paper's footnote 1: the smallest
+    eigenvalue of Luu is raised when Luu is not positive definite. Works on one
+    (m, m) matrix or a stack (N, m, m); the matrices are symmetrised first.
+    """
+    h = 0.5 * (hessians + np.swapaxes(hessians, -1, -2))
+    smallest = np.linalg.eigvalsh(h)[..., 0]
+    shift = np.maximum(0.0, min_eigenvalue - smallest)
+    return h + shift[..., None, None] * np.eye(h.shape[-1])
+
+
+class BoxQP:
+    """A reusable solver for one box QP of fixed size, built once and warm-started.
+
+    For one variable the exact closed form clip(-g / H, lo, hi) is used (tested
+    against proxsuite); otherwise a proxsuite dense QP with box constraints only.
+    proxsuite's SOLVED can leave x slightly inside an active bound unless the
+    duality gap is checked, so ``check_duality_gap`` is on, and the returned x
+    is clipped to the box (a clip of at most the solver tolerance).
+
+    Args:
+        num_variables: Size m of the QP.
+        eps_abs: proxsuite's absolute tolerance.
+        max_iterations: proxsuite's iteration cap.
+        closed_form: Use the closed form when m == 1.
+    """
+
+    def __init__(self, num_variables: int, *, eps_abs: float = 1e-10,
+                 max_iterations: int = 1000, closed_form: bool = True):
+        if int(num_variables) < 1:
+            raise ValueError(f"num_variables must be >= 1, got num_variables={num_variables!r}")
+        self.num_variables = int(num_variables)
+        self._closed_form = closed_form and self.num_variables == 1
+        self._qp = None
+        if not self._closed_form:
+            qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
+            qp.settings.eps_abs = eps_abs
+            qp.settings.eps_rel = 0.0
+            qp.settings.max_iter = max_iterations
+            qp.settings.check_duality_gap = True
+            qp.settings.eps_duality_gap_abs = eps_abs
+            qp.settings.eps_duality_gap_rel = 0.0
+            qp.settings.verbose = False
+            self._qp = qp
+            self._initialized = False
+
+    def solve(self, hessian: np.ndarray, gradient: np.ndarray, lower: np.ndarray,
+              upper: np.ndarray) -> BoxQPResult:
+        """Solves the QP; `hessian` must be symmetric positive definite."""
+        start = time.perf_counter()
+        if self._closed_form:
+            x = np.clip(-gradient / hessian.reshape(1), lower, upper)
+            ok = bool(np.all(np.isfinite(x)))
+            return BoxQPResult(x, QPStatus.SOLVED if ok else QPStatus.FAILED, 0,
+                               time.perf_counter() - start)
+        qp = self._qp
+        if not self._initialized:
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            self._initialized = True
+        else:
+            qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
+        qp.solve()
+        status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
+        x = np.clip(qp.results.x, lower, upper)
+        if not np.all(np.isfinite(x)):
+            status = QPStatus.FAILED
+        return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)
+
+
+_STATUS = {
+    proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED: QPStatus.SOLVED,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED: QPStatus.MAX_ITERATIONS,
+    proxsuite.proxqp.QPSolverOutput.PROXQP_NOT_RUN: QPStatus.NOT_RUN,
+}
+
+
+def solve_box_qp_by_enumeration(hessian, gradient, lower, upper) -> np.ndarray:
+    """Exact reference solution by enumerating every active set (3^m of them).
+
+    For tests only (m up to about 8). Returns the KKT point of the strictly
+    convex QP: free variables solve their reduced system, bounded variables
+    sit at a bound with a multiplier of the right sign.
+    """
+    h = np.asarray(hessian, dtype=float)
+    g = np.asarray(gradient, dtype=float)
+    m = len(g)
+    best, best_value = None, np.inf
+    for pattern in itertools.product((0, -1, 1), repeat=m):
+        pattern = np.array(pattern)
+        x = np.where(pattern == -1, lower, np.where(pattern == 1, upper, 0.0)).astype(float)
+        free = pattern == 0
+        if free.any():
+            rhs = -(g[free] + h[np.ix_(free, ~free)] @ x[~free])
+            x[free] = np.linalg.solve(h[np.ix_(free, free)], rhs)
+        tol = 1e-12 * (1 + np.abs(x).max())
+        if np.any(x < lower - tol) or np.any(x > upper + tol):
+            continue
+        grad = h @ x + g
+        scale = 1e-9 * (1 + np.abs(grad).max())
+        if np.any(grad[pattern == -1] < -scale) or np.any(grad[pattern == 1] > scale):
+            continue
+        value = 0.5 * x @ h @ x + g @ x
+        if value < best_value:
+            best, best_value = x, value
+    if best is None:
+        raise RuntimeError("no KKT point found; is the Hessian positive definite?")
+    return best

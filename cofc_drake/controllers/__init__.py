@@ -1,0 +1,20 @@
+"""Controllers as Drake systems: ports ``estimated_state`` -> ``actuation``, ``status``."""
+
+from cofc_drake.controllers.analytic import AnalyticStiffnessLaw
+from cofc_drake.controllers.base import STATUS_FIELDS, SampledController
+from cofc_drake.controllers.offline import (
+    ConstrainedFeedbackController,
+    FeedforwardController,
+    GatedLinearFeedbackController,
+)
+from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackController
+
+__all__ = [
+    "STATUS_FIELDS",
+    "AnalyticStiffnessLaw",
+    "ConstrainedFeedbackController",
+    "FeedforwardController",
+    "GatedLinearFeedbackController",
+    "SampledController",
+    "UpdatedConstrainedFeedbackController",
+]

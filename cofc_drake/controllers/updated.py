@@ -1,0 +1,127 @@
+"""CII, eqs. (19)-(21): plan and cQP coefficients re-optimised from the measured state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+
+from cofc_drake.box_qp import BoxQP, QPStatus
+from cofc_drake.controllers.base import SampledController
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prepared:
+    """The plan on knots [start_knot, N) to use at t_{start_knot}, and the solver's mu."""
+
+    plan: Plan
+    regularization: float
+
+
+class UpdatedConstrainedFeedbackController(SampledController):
+    """CII: at every t_k, feedback from the plan prepared during the previous step.
+
+    Update at t_k (knot k), with the plan P prepared at t_{k-1} for knots k..N-1::
+
+        (FF), (FB)  u_k = u_P(t_k) + argmin_{du in dU} 1/2 du' H du + du' (G dx + g),
+                    dx = x_measured(t_k) - x_P(t_k)                          (19)-(21)
+        (P)         from x_measured(t_k) and u_k, predict x(t_{k+1}) with the model and
+                    run `iterations` iterations of (14) on knots k+1..N-1, warm-started
+                    by P; the result is the plan used at t_{k+1}.
+
+    So the preparation made from the state measured at t_k is used one step later
+    (the paper's one-step latency). The horizon shrinks to T (no cap yet). The
+    preparation runs synchronously in the update, so results are deterministic.
+    Past T the last knot's plan is held.
+
+    This controller holds a solver and a QP and is float-only.
+
+    Args:
+        problem: The problem the plan is re-optimised for (its system is the
+            controller's model).
+        solution: The offline solution, the plan at t_0.
+        iterations: Solver iterations per step (default 1).
+        options: Solver options (default: those of a fresh solver, with mu
+            starting at the offline solution's final value).
+
+    .. pydrake_system::
+
+        name: UpdatedConstrainedFeedbackController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, problem: OptimalControlProblem, solution: Solution, *, iterations: int = 1,
+                 options: SolverOptions | None = None):
+        if int(iterations) < 1:
+            raise ValueError(f"iterations must be >= 1, got iterations={iterations!r}")
+        if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
+            raise ValueError("solution was computed for a different problem "
+                             f"({solution.problem_fingerprint} != {problem.fingerprint()})")
+        super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
+                         time_step=problem.time_step, initial_input=solution.u[0])
+        self._problem = problem
+        self._solver = SuccessiveApproximationSolver(problem, options)
+        self._iterations = int(iterations)
+        self._qp = BoxQP(problem.num_inputs)
+        self._num_knots = problem.num_knots
+        initial = _Prepared(
+            Plan(0, solution.u, solution.x, solution.hessian, solution.feedback_gain,
+                 solution.gradient, solution.R, solution.r, solution.cost),
+            solution.regularization)
+        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+
+    @property
+    def iterations(self) -> int:
+        return self._iterations
+
+    def _current(self, context) -> _Prepared:
+        return context.get_abstract_state(self._plan_index).get_value()
+
+    def _local(self, prepared: _Prepared, k: int) -> int:
+        return min(max(k - prepared.plan.start_knot, 0), len(prepared.plan.u) - 1)
+
+    def _fallback(self, context, state, t):
+        prepared = self._current(context)
+        return prepared.plan.u[self._local(prepared, self.knot_index(t, self._num_knots))].copy()
+
+    def _control(self, context, state, t, x):
+        prepared = self._current(context)
+        plan = prepared.plan
+        k = self.knot_index(t, self._num_knots)
+        i = self._local(prepared, k)
+        b = plan.feedback_gain[i] @ (x - plan.x[i]) + plan.gradient[i]
+        result = self._qp.solve(plan.hessian[i], b, self._problem.u_min - plan.u[i],
+                                self._problem.u_max - plan.u[i])
+        u = np.clip(plan.u[i] + result.x, self._problem.u_min, self._problem.u_max)
+        if result.status == QPStatus.SOLVED and k + 1 < self._num_knots and i == k - plan.start_knot:
+            next_prepared = self.prepare(prepared, k, x, u)
+            state.get_mutable_abstract_state(self._plan_index).set_value(next_prepared)
+        return u, result.status
+
+    def prepare(self, prepared: _Prepared, k: int, x_measured: np.ndarray, u_applied: np.ndarray):
+        """Step (P): the plan for knots k+1..N-1 from the state measured at t_k."""
+        p, solver = self._problem, self._solver
+        plan = prepared.plan
+        x_next = p.dynamics.step(x_measured, u_applied, k * p.time_step)
+        offset = k + 1 - plan.start_knot
+        u = plan.u[offset:]
+        x = p.dynamics.rollout(x_next, u, t0=(k + 1) * p.time_step)
+        mu = prepared.regularization
+        new_plan = None
+        for _ in range(self._iterations):
+            linear = solver.linearize(k + 1, x, u)
+            outcome = solver.improve(linear, mu)
+            if outcome is None:
+                new_plan = linear  # no descent: keep the re-linearised plan as it is
+                break
+            new_plan, mu, _ = outcome
+            x, u = new_plan.x, new_plan.u
+        return _Prepared(new_plan, mu)

@@ -1,0 +1,104 @@
+"""Costs of the optimal-control problem (1) with exact first and second derivatives.
+
+A running cost works on all knots at once: x (N, n), u (N, m), t (N,). The
+solver multiplies it by the step h (rectangle rule, consistent with the
+zero-order-hold input). A terminal cost works on one state x (n,).
+
+Any object with the same methods can be used: ``value`` and ``derivatives``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cofc_drake._validation import as_vector, as_weight_matrix
+
+
+@dataclasses.dataclass
+class RunningCostDerivatives:
+    """Per-knot derivatives of L: lx (N, n), lu (N, m), lxx (N, n, n), lux (N, m, n), luu (N, m, m)."""
+
+    lx: np.ndarray
+    lu: np.ndarray
+    lxx: np.ndarray
+    lux: np.ndarray
+    luu: np.ndarray
+
+
+class QuadraticRunningCost:
+    """L(x, u) = 1/2 (x - x_ref)' Wx (x - x_ref) + 1/2 (u - u_ref)' Wu (u - u_ref).
+
+    Args:
+        state_weight: Wx, (n, n) or its diagonal; zero when omitted.
+        input_weight: Wu, (m, m) or its diagonal; zero when omitted.
+        num_states: n.
+        num_inputs: m.
+        state_reference: x_ref (default zero).
+        input_reference: u_ref (default zero).
+    """
+
+    def __init__(self, *, num_states: int, num_inputs: int, state_weight=None, input_weight=None,
+                 state_reference=None, input_reference=None):
+        n, m = int(num_states), int(num_inputs)
+        self.state_weight = as_weight_matrix(
+            "state_weight", np.zeros((n, n)) if state_weight is None else state_weight, n)
+        self.input_weight = as_weight_matrix(
+            "input_weight", np.zeros((m, m)) if input_weight is None else input_weight, m)
+        self.state_reference = as_vector(
+            "state_reference", np.zeros(n) if state_reference is None else state_reference, n)
+        self.input_reference = as_vector(
+            "input_reference", np.zeros(m) if input_reference is None else input_reference, m)
+
+    def value(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
+        ex = x - self.state_reference
+        eu = u - self.input_reference
+        return 0.5 * (np.einsum("ki,ij,kj->k", ex, self.state_weight, ex)
+                      + np.einsum("ki,ij,kj->k", eu, self.input_weight, eu))
+
+    def derivatives(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> RunningCostDerivatives:
+        num_knots, n = x.shape
+        m = u.shape[1]
+        return RunningCostDerivatives(
+            lx=(x - self.state_reference) @ self.state_weight,
+            lu=(u - self.input_reference) @ self.input_weight,
+            lxx=np.broadcast_to(self.state_weight, (num_knots, n, n)),
+            lux=np.zeros((num_knots, m, n)),
+            luu=np.broadcast_to(self.input_weight, (num_knots, m, m)),
+        )
+
+    def describe(self) -> dict:
+        return {"type": "quadratic_running", "state_weight": self.state_weight.tolist(),
+                "input_weight": self.input_weight.tolist(),
+                "state_reference": self.state_reference.tolist(),
+                "input_reference": self.input_reference.tolist()}
+
+
+class QuadraticTerminalCost:
+    """phi(x) = 1/2 (x - x_target)' W (x - x_target).
+
+    The paper's (26) writes ||x(T) - xB||^2_Wx without the 1/2: pass W = 2 Wx.
+
+    Args:
+        weight: W, (n, n) or its diagonal.
+        target: x_target (default zero).
+    """
+
+    def __init__(self, *, weight, target=None):
+        weight = np.asarray(weight, dtype=float)
+        n = weight.shape[0] if weight.ndim else 1
+        self.weight = as_weight_matrix("weight", weight, n)
+        self.target = as_vector("target", np.zeros(n) if target is None else target, n)
+
+    def value(self, x: np.ndarray) -> float:
+        e = x - self.target
+        return float(0.5 * e @ self.weight @ e)
+
+    def derivatives(self, x: np.ndarray):
+        """Returns (phi_x, phi_xx)."""
+        return (x - self.target) @ self.weight, self.weight.copy()
+
+    def describe(self) -> dict:
+        return {"type": "quadratic_terminal", "weight": self.weight.tolist(),
+                "target": self.target.tolist()}

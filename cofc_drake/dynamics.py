@@ -1,0 +1,180 @@
+"""The discrete-time map x_{k+1} = F(x_k, u_k) of a Drake System, with exact Jacobians.
+
+The input is held constant over each step of length h (zero-order hold) and the
+state is advanced by one step of the classical fourth-order Runge-Kutta method.
+Closed-loop runs integrate the plant independently with Drake's error-controlled
+``runge_kutta5`` (``simulator_config_for``); the two agree to the RK4 truncation
+error, about 1e-9 per step for the case study at h = 10 ms.
+
+Jacobians come from the system itself: the AutoDiffXd copy of the system is
+evaluated at every Runge-Kutta stage and the stage Jacobians are chained, so
+A = dF/dx and B = dF/du are the exact derivatives of the discrete map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.systems.analysis import SimulatorConfig
+from pydrake.systems.framework import InputPort, PortDataType, System
+
+from cofc_drake._validation import require_positive
+
+
+def control_input_port(system: System, input_port: str | InputPort | None = None) -> InputPort:
+    """Resolves the control input port of `system` (by name, handle, or the only one).
+
+    Raises:
+        ValueError: if the system has no vector input, several and none is named,
+            or the named port does not exist or is abstract.
+    """
+    if isinstance(input_port, InputPort):
+        port = input_port
+    elif input_port is not None:
+        if not system.HasInputPort(input_port):
+            names = [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]
+            raise ValueError(f"input_port={input_port!r} is not an input of the system; it has {names}")
+        port = system.GetInputPort(input_port)
+    else:
+        vector_ports = [
+            system.get_input_port(i)
+            for i in range(system.num_input_ports())
+            if system.get_input_port(i).get_data_type() == PortDataType.kVectorValued
+        ]
+        if len(vector_ports) != 1:
+            names = [p.get_name() for p in vector_ports]
+            raise ValueError(
+                f"the system has {len(vector_ports)} vector input ports {names}; "
+                "name the control input with input_port="
+            )
+        port = vector_ports[0]
+    if port.get_data_type() != PortDataType.kVectorValued:
+        raise ValueError(f"input port {port.get_name()!r} is abstract; a vector input is required")
+    return port
+
+
+class DiscreteDynamics:
+    """Zero-order-hold RK4 discretisation of a continuous-state Drake System.
+
+    Args:
+        system: A System (float) with continuous state only and AutoDiffXd support.
+        time_step: The step h [s], equal to the control period.
+        input_port: The control input (name or handle); optional when the system
+            has exactly one vector input. Every other input must be optional
+            (read as zero when unconnected), like ``perturbation`` of our plants.
+        context: Optional float Context whose parameters (and nothing else) are
+            used; defaults to the system's default parameters.
+    """
+
+    def __init__(self, system: System, *, time_step: float, input_port=None, context=None):
+        self.time_step = require_positive("time_step", time_step)
+        self.system = system
+        port = control_input_port(system, input_port)
+        self.input_port_name = port.get_name()
+        self._context = context.Clone() if context is not None else system.CreateDefaultContext()
+        if self._context.num_discrete_state_groups() or self._context.num_abstract_states():
+            raise ValueError(
+                f"{system.get_name() or type(system).__name__} has discrete or abstract state; "
+                "the solver needs a system with continuous state only"
+            )
+        self.num_states = self._context.num_continuous_states()
+        if self.num_states == 0:
+            raise ValueError("the system has no continuous state")
+        self.num_inputs = port.size()
+        try:
+            self.system_ad = system.ToAutoDiffXd()
+        except RuntimeError as error:
+            raise ValueError(
+                f"{type(system).__name__} does not support AutoDiffXd scalar conversion, "
+                "which the solver needs for exact derivatives"
+            ) from error
+        self._context_ad = self.system_ad.CreateDefaultContext()
+        self._context_ad.SetTimeStateAndParametersFrom(self._context)
+        port_index = port.get_index()
+        self._input = port.FixValue(self._context, np.zeros(self.num_inputs))
+        self._input_ad = self.system_ad.get_input_port(port_index).FixValue(
+            self._context_ad, np.array([AutoDiffXd(0.0)] * self.num_inputs)
+        )
+        self._n_derivs = self.num_states + self.num_inputs
+
+    # -- continuous vector field --------------------------------------------------------
+    def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """Time derivative of the state, from the float system."""
+        self._context.SetTime(t)
+        self._context.SetContinuousState(x)
+        self._input.GetMutableData().get_mutable_value().SetFromVector(u)
+        return self.system.EvalTimeDerivatives(self._context).CopyToVector()
+
+    def f_and_jacobian(self, x: np.ndarray, u: np.ndarray, t: float = 0.0):
+        """Returns f(x, u) and its Jacobian [f_x, f_u] from the AutoDiffXd system."""
+        n = self.num_states
+        seeded = InitializeAutoDiff(np.concatenate([x, u]))[:, 0]
+        self._context_ad.SetTime(t)
+        self._context_ad.SetContinuousState(seeded[:n])
+        self._input_ad.GetMutableData().get_mutable_value().SetFromVector(seeded[n:])
+        xdot = self.system_ad.EvalTimeDerivatives(self._context_ad).CopyToVector()
+        jac = ExtractGradient(xdot)
+        if jac.shape[1] != self._n_derivs:  # all entries constant
+            jac = np.zeros((n, self._n_derivs))
+        return ExtractValue(xdot)[:, 0], jac
+
+    # -- discrete map -------------------------------------------------------------------
+    def step(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """One RK4 step of length h with u held constant."""
+        h = self.time_step
+        k1 = self.f(x, u, t)
+        k2 = self.f(x + 0.5 * h * k1, u, t + 0.5 * h)
+        k3 = self.f(x + 0.5 * h * k2, u, t + 0.5 * h)
+        k4 = self.f(x + h * k3, u, t + h)
+        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    def step_jacobian(self, x: np.ndarray, u: np.ndarray, t: float = 0.0):
+        """Returns (x_next, A, B): one RK4 step and its exact Jacobians."""
+        h, n = self.time_step, self.num_states
+        d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])  # d(stage point)/d(x,u)
+        d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
+        k_sum = np.zeros(n)
+        dk_sum = np.zeros((n, self._n_derivs))
+        point, d_stage = x, d_point
+        # (weight in the RK4 sum, stage time offset, scale of the next stage point)
+        stages = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
+        for weight, offset, next_scale in stages:
+            k, jac = self.f_and_jacobian(point, u, t + offset * h)
+            dk = jac[:, :n] @ d_stage + jac[:, n:] @ d_u
+            k_sum += weight * k
+            dk_sum += weight * dk
+            if next_scale is not None:
+                point = x + next_scale * h * k
+                d_stage = d_point + next_scale * h * dk
+        x_next = x + (h / 6.0) * k_sum
+        d_next = d_point + (h / 6.0) * dk_sum
+        return x_next, d_next[:, :n], d_next[:, n:]
+
+    def rollout(self, x0: np.ndarray, u: np.ndarray, t0: float = 0.0) -> np.ndarray:
+        """States x_0..x_N under the input sequence u (N, m), starting at x0."""
+        x = np.empty((len(u) + 1, self.num_states))
+        x[0] = x0
+        for k in range(len(u)):
+            x[k + 1] = self.step(x[k], u[k], t0 + k * self.time_step)
+        return x
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray, t0: float = 0.0):
+        """Per-knot A_k (N, n, n) and B_k (N, n, m) along a trajectory."""
+        num_knots = len(u)
+        a = np.empty((num_knots, self.num_states, self.num_states))
+        b = np.empty((num_knots, self.num_states, self.num_inputs))
+        for k in range(num_knots):
+            _, a[k], b[k] = self.step_jacobian(x[k], u[k], t0 + k * self.time_step)
+        return a, b
+
+
+def simulator_config_for(time_step: float, accuracy: float = 1e-9) -> SimulatorConfig:
+    """An accurate, error-controlled SimulatorConfig with steps no longer than the period."""
+    return SimulatorConfig(
+        integration_scheme="runge_kutta5",
+        max_step_size=float(time_step),
+        accuracy=float(accuracy),
+        use_error_control=True,
+        target_realtime_rate=0.0,
+        publish_every_time_step=False,
+    )

@@ -1,0 +1,136 @@
+"""The box-constrained optimal-control problem (1)-(2) over a Drake System."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+from pydrake.systems.framework import System
+
+from cofc_drake._validation import as_vector, require_positive
+from cofc_drake.dynamics import DiscreteDynamics
+
+
+class OptimalControlProblem:
+    """min phi(x_N) + sum_k h L(x_k, u_k, t_k)  s.t.  x_{k+1} = F(x_k, u_k), u_min <= u_k <= u_max.
+
+    F is the zero-order-hold RK4 map of `system` (see `DiscreteDynamics`), with
+    N = T / h knots; T must be a whole number of steps.
+
+    Args:
+        system: A float Drake System with continuous state and AutoDiffXd support.
+        x0: Initial state (n,).
+        horizon: T [s], > 0.
+        time_step: h [s], the control period, > 0.
+        u_min: Lower input bound (m,).
+        u_max: Upper input bound (m,), u_min <= u_max.
+        terminal_cost: phi, e.g. `QuadraticTerminalCost`; zero when omitted.
+        running_cost: L, e.g. `QuadraticRunningCost`; zero when omitted.
+        input_port: The control input port (name); optional with one vector input.
+        context: Optional float Context supplying the system's parameters.
+
+    Raises:
+        ValueError: naming the bad value for wrong shapes, non-finite entries,
+            u_min > u_max, T <= 0, h <= 0 or T not a multiple of h.
+    """
+
+    def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
+                 terminal_cost=None, running_cost=None, input_port=None, context=None):
+        self.horizon = require_positive("horizon", horizon)
+        self.time_step = require_positive("time_step", time_step)
+        steps = self.horizon / self.time_step
+        if abs(steps - round(steps)) > 1e-6 * max(1.0, steps) or round(steps) < 1:
+            raise ValueError(
+                f"horizon must be a whole number of time steps, got horizon={horizon!r} "
+                f"with time_step={time_step!r}"
+            )
+        self.num_knots = int(round(steps))
+        self.dynamics = DiscreteDynamics(system, time_step=self.time_step,
+                                         input_port=input_port, context=context)
+        n, m = self.dynamics.num_states, self.dynamics.num_inputs
+        self.x0 = as_vector("x0", x0, n)
+        self.u_min = as_vector("u_min", u_min, m)
+        self.u_max = as_vector("u_max", u_max, m)
+        bad = np.flatnonzero(self.u_min > self.u_max)
+        if bad.size:
+            raise ValueError(
+                f"u_min must not exceed u_max, got u_min={self.u_min.tolist()} > "
+                f"u_max={self.u_max.tolist()} at index {bad.tolist()}"
+            )
+        self.terminal_cost = terminal_cost
+        self.running_cost = running_cost
+        if terminal_cost is None and running_cost is None:
+            raise ValueError("the problem needs a terminal_cost, a running_cost or both")
+        if terminal_cost is not None and hasattr(terminal_cost, "weight"):
+            if terminal_cost.weight.shape != (n, n):
+                raise ValueError(
+                    f"terminal_cost weight must be ({n}, {n}), got {terminal_cost.weight.shape}")
+        self._context = context
+
+    @property
+    def system(self) -> System:
+        return self.dynamics.system
+
+    @property
+    def num_states(self) -> int:
+        return self.dynamics.num_states
+
+    @property
+    def num_inputs(self) -> int:
+        return self.dynamics.num_inputs
+
+    @property
+    def knot_times(self) -> np.ndarray:
+        """t_0 .. t_N."""
+        return self.time_step * np.arange(self.num_knots + 1)
+
+    def clip(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(u, self.u_min, self.u_max)
+
+    def trajectory_cost(self, x: np.ndarray, u: np.ndarray, start_knot: int = 0) -> float:
+        """Discrete cost of states x (K+1, n) and inputs u (K, m) from knot `start_knot`."""
+        total = 0.0
+        if self.running_cost is not None and len(u):
+            t = self.time_step * (start_knot + np.arange(len(u)))
+            total += self.time_step * float(np.sum(self.running_cost.value(x[:-1], u, t)))
+        if self.terminal_cost is not None:
+            total += self.terminal_cost.value(x[-1])
+        return total
+
+    def cost_of_inputs(self, u: np.ndarray) -> float:
+        """Cost of rolling the discrete map out from x0 under u (N, m)."""
+        x = self.dynamics.rollout(self.x0, u)
+        return self.trajectory_cost(x, u)
+
+    def describe(self) -> dict:
+        """A JSON-friendly description, also the basis of `fingerprint`."""
+        params = []
+        context = self._context or self.system.CreateDefaultContext()
+        for i in range(context.num_numeric_parameter_groups()):
+            params.append(context.get_numeric_parameter(i).CopyToVector().tolist())
+        return {
+            "system": type(self.system).__name__,
+            "parameters": params,
+            "input_port": self.dynamics.input_port_name,
+            "x0": self.x0.tolist(),
+            "horizon": self.horizon,
+            "time_step": self.time_step,
+            "u_min": self.u_min.tolist(),
+            "u_max": self.u_max.tolist(),
+            "terminal_cost": _describe(self.terminal_cost),
+            "running_cost": _describe(self.running_cost),
+        }
+
+    def fingerprint(self) -> str:
+        """A short hash identifying this problem definition."""
+        text = json.dumps(self.describe(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _describe(cost) -> dict | None:
+    if cost is None:
+        return None
+    if hasattr(cost, "describe"):
+        return cost.describe()
+    return {"type": type(cost).__name__}

@@ -1,0 +1,99 @@
+"""An independent solve of the same problem with Drake's DirectCollocation and SNOPT/IPOPT.
+
+Used as the correctness gate of our solver: the reference plan's inputs are sampled
+at our control period and simulated by the same discrete map, so both plans are
+costed in the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.planning import DirectCollocation
+from pydrake.solvers import IpoptSolver, SnoptSolver, SolverOptions
+
+from cofc_drake.problem import OptimalControlProblem
+
+
+@dataclasses.dataclass
+class ReferenceSolution:
+    u: np.ndarray  # (N, m) inputs at our knots, from the collocation input trajectory
+    x: np.ndarray  # (N+1, n) rollout of u by the problem's discrete map
+    cost: float  # the problem's cost of that rollout
+    collocation_cost: float  # the transcription's own optimal value
+    solver: str
+    success: bool
+    seconds: float
+
+
+def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: int = 201,
+                                solver: str = "snopt", initial_inputs=None,
+                                max_iterations: int = 3000) -> ReferenceSolution:
+    """Solves `problem` by direct collocation on `num_samples` equally spaced knots.
+
+    Only terminal and running costs with the methods of `cofc_drake.costs` are
+    supported (the costs are re-expressed symbolically).
+
+    Args:
+        problem: The problem; its system, x0, bounds and costs are used.
+        num_samples: Collocation knots over [0, T] (fixed, equal time steps).
+        solver: "snopt" or "ipopt".
+        initial_inputs: Optional (N, m) inputs at our knots, used only to seed the
+            transcription (its states come from their rollout).
+        max_iterations: Major-iteration cap of the NLP solver.
+    """
+    start = time.perf_counter()
+    p = problem
+    dt = p.horizon / (num_samples - 1)
+    system = p.system
+    context = system.CreateDefaultContext()
+    port = system.GetInputPort(p.dynamics.input_port_name)
+    dircol = DirectCollocation(system, context, num_samples, dt, dt, port.get_index())
+    prog = dircol.prog()
+    u_vars = dircol.input()
+    for i in range(p.num_inputs):
+        dircol.AddConstraintToAllKnotPoints(u_vars[i] >= p.u_min[i])
+        dircol.AddConstraintToAllKnotPoints(u_vars[i] <= p.u_max[i])
+    prog.AddBoundingBoxConstraint(p.x0, p.x0, dircol.initial_state())
+    if p.terminal_cost is not None:
+        xf = dircol.final_state()
+        e = xf - p.terminal_cost.target
+        dircol.AddFinalCost(0.5 * e.dot(p.terminal_cost.weight @ e))
+    if p.running_cost is not None:
+        rc = p.running_cost
+        ex = dircol.state() - rc.state_reference
+        eu = u_vars - rc.input_reference
+        dircol.AddRunningCost(0.5 * ex.dot(rc.state_weight @ ex) + 0.5 * eu.dot(rc.input_weight @ eu))
+    if initial_inputs is not None:
+        u0 = np.asarray(initial_inputs, dtype=float)
+        x0 = p.dynamics.rollout(p.x0, u0)
+        times = p.knot_times
+        from pydrake.trajectories import PiecewisePolynomial
+
+        u_traj = PiecewisePolynomial.ZeroOrderHold(times, np.vstack([u0, u0[-1:]]).T)
+        x_traj = PiecewisePolynomial.FirstOrderHold(times, x0.T)
+        dircol.SetInitialTrajectory(u_traj, x_traj)
+    options = SolverOptions()
+    if solver == "snopt":
+        nlp = SnoptSolver()
+        options.SetOption(nlp.solver_id(), "Major iterations limit", max_iterations)
+        options.SetOption(nlp.solver_id(), "Major optimality tolerance", 1e-8)
+    elif solver == "ipopt":
+        nlp = IpoptSolver()
+        options.SetOption(nlp.solver_id(), "max_iter", max_iterations)
+        options.SetOption(nlp.solver_id(), "tol", 1e-10)
+    else:
+        raise ValueError(f"solver must be 'snopt' or 'ipopt', got solver={solver!r}")
+    if not nlp.available():
+        raise RuntimeError(f"{solver} is not available in this Drake build")
+    result = nlp.Solve(prog, None, options)
+    u_traj = dircol.ReconstructInputTrajectory(result)
+    # Our plant sees u held over each step; sample the collocation input mid-step.
+    mid = p.knot_times[:-1] + 0.5 * p.time_step
+    u = p.clip(np.array([u_traj.value(t).ravel() for t in mid]))
+    x = p.dynamics.rollout(p.x0, u)
+    return ReferenceSolution(
+        u=u, x=x, cost=p.trajectory_cost(x, u), collocation_cost=float(result.get_optimal_cost()),
+        solver=solver, success=bool(result.is_success()), seconds=time.perf_counter() - start)

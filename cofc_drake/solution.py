@@ -1,0 +1,142 @@
+"""The solver's result: the optimal plan and the per-knot cQP coefficients of (18)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import zipfile
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+FORMAT_VERSION = 1
+
+_ARRAYS = ("t", "u", "x", "hessian", "feedback_gain", "gradient", "R", "r", "cost_history")
+
+
+@dataclasses.dataclass
+class Solution:
+    """An optimal plan u_opt, x_opt and the coefficients CI needs along it.
+
+    The cQP at knot k (eq. (18), discrete form) is::
+
+        du* = argmin_{u_min - u_k <= du <= u_max - u_k}  1/2 du' H_k du + du' (G_k dx + g_k)
+
+    with H_k = hessian[k], G_k = feedback_gain[k] = l_ux + B' R_{k+1} A and
+    g_k = gradient[k] = l_u + B' r_{k+1}.
+
+    Attributes:
+        t: Knot times t_0..t_N (N+1,).
+        u: Inputs u_0..u_{N-1} (N, m), held over [t_k, t_{k+1}).
+        x: States x_0..x_N (N+1, n).
+        hessian: H_k (N, m, m), positive definite.
+        feedback_gain: G_k (N, m, n).
+        gradient: g_k (N, m).
+        R: Lyapunov-type R_k (N+1, n, n), eq. (11).
+        r: Co-state r_k (N+1, n), eq. (12).
+        u_min, u_max: The input bounds (m,).
+        cost: Cost of the plan.
+        cost_history: Cost after each accepted iteration, starting with the initial guess.
+        iterations: Iterations performed.
+        status: "converged", "max_iterations" or "no_descent".
+        regularization: Final value of the shift added to the cQP Hessian.
+        seconds: Wall time of the solve.
+        problem_fingerprint: `OptimalControlProblem.fingerprint()` of the problem solved.
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    x: np.ndarray
+    hessian: np.ndarray
+    feedback_gain: np.ndarray
+    gradient: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    u_min: np.ndarray
+    u_max: np.ndarray
+    cost: float
+    cost_history: np.ndarray
+    iterations: int
+    status: str
+    regularization: float
+    seconds: float = 0.0
+    problem_fingerprint: str = ""
+
+    @property
+    def time_step(self) -> float:
+        return float(self.t[1] - self.t[0])
+
+    @property
+    def num_knots(self) -> int:
+        return len(self.u)
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+    def u_trajectory(self) -> PiecewisePolynomial:
+        """u_opt as a zero-order hold (the input the plant receives)."""
+        breaks = self.t
+        samples = np.vstack([self.u, self.u[-1:]]).T
+        return PiecewisePolynomial.ZeroOrderHold(breaks, samples)
+
+    def x_trajectory(self) -> PiecewisePolynomial:
+        """x_opt, interpolated linearly between knots (exact at the knots)."""
+        return PiecewisePolynomial.FirstOrderHold(self.t, self.x.T)
+
+    def save(self, path) -> pathlib.Path:
+        """Writes the solution to an ``.npz`` file with a format version."""
+        path = pathlib.Path(path)
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "cost": self.cost, "iterations": self.iterations, "status": self.status,
+            "regularization": self.regularization, "seconds": self.seconds,
+            "problem_fingerprint": self.problem_fingerprint,
+        }
+        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        with path.open("wb") as stream:
+            np.savez_compressed(stream, meta=np.array(json.dumps(meta)), u_min=self.u_min,
+                                u_max=self.u_max, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path, *, expected_fingerprint: str | None = None) -> Solution:
+        """Reads a file written by `save`.
+
+        Raises:
+            ValueError: if the file is corrupt, of another format version, or (with
+                `expected_fingerprint`) was made for a different problem.
+        """
+        path = pathlib.Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                arrays = {name: np.array(data[name]) for name in (*_ARRAYS, "u_min", "u_max")}
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            raise ValueError(f"{path} is not a readable cofc-drake solution file: {error}") from error
+        version = meta.get("format_version")
+        if version != FORMAT_VERSION:
+            raise ValueError(
+                f"{path} has format_version={version!r}; this cofc-drake reads {FORMAT_VERSION}")
+        if expected_fingerprint is not None and meta["problem_fingerprint"] != expected_fingerprint:
+            raise ValueError(
+                f"{path} was solved for problem {meta['problem_fingerprint']!r}, "
+                f"not the current problem {expected_fingerprint!r}")
+        solution = cls(**arrays, cost=meta["cost"], iterations=meta["iterations"],
+                       status=meta["status"], regularization=meta["regularization"],
+                       seconds=meta["seconds"], problem_fingerprint=meta["problem_fingerprint"])
+        solution._check_shapes(path)
+        return solution
+
+    def _check_shapes(self, origin) -> None:
+        num_knots, m = self.u.shape
+        n = self.x.shape[1]
+        expected = {"t": (num_knots + 1,), "x": (num_knots + 1, n), "hessian": (num_knots, m, m),
+                    "feedback_gain": (num_knots, m, n), "gradient": (num_knots, m),
+                    "R": (num_knots + 1, n, n), "r": (num_knots + 1, n), "u_min": (m,),
+                    "u_max": (m,)}
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(
+                    f"{origin}: {name} has shape {getattr(self, name).shape}, expected {shape}")

@@ -1,0 +1,290 @@
+"""The iterative constrained optimal-control method of Section II, eqs. (10)-(14).
+
+Discrete-time form (reading.md section 2). Around a nominal (u*, x*), backwards
+from R_N = phi_xx, r_N = phi_x::
+
+    R_k = l_xx + A_k' R_{k+1} A_k                      (11), a Lyapunov recursion
+    r_k = l_x  + A_k' r_{k+1}                          (12) with du = 0, see below
+    H_k = l_uu + B_k' R_{k+1} B_k,  G_k = l_ux + B_k' R_{k+1} A_k,  g_k = l_u + B_k' r_{k+1}
+
+and forwards, on the nonlinear map, from x_0::
+
+    du_k = argmin_{du in dU_k} 1/2 du' (H_k + mu I) du + du' (G_k dx_k + g_k)    (13)
+    u_k <- u*_k + du_k (always inside U)                                         (14)
+
+Treatment of the du term of (12): r is the exact discrete co-state of the
+nominal trajectory (du = 0 in (12)), and the dependence of the update on dx is
+closed through the forward pass, where dx_k = x_k - x*_k is measured on the
+nonlinear rollout. At a fixed point du = 0, so r equals the co-state of the
+Pontryagin conditions; the du term then vanishes, as reading.md requires.
+The first-order effect of the step on the co-state enters where a plan is handed
+to a controller mid-iteration (`Plan.shifted_gradient`, used by CII).
+
+Convergence control (footnote 1): H_k has its smallest eigenvalue raised to at
+least `min_eigenvalue` and mu >= 0 is raised by `regularization_factor` until
+the cost decreases, and lowered after every accepted step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverOptions:
+    """Stopping rules and convergence control of `SuccessiveApproximationSolver`.
+
+    Attributes:
+        max_iterations: Iteration cap.
+        relative_tolerance: Stop when an accepted step lowers the cost by less
+            than this fraction of the cost (plus `absolute_tolerance`).
+        absolute_tolerance: Absolute part of the cost-decrease test.
+        input_tolerance: Stop when an accepted step moves no input by more than this.
+        min_eigenvalue: Floor on the smallest eigenvalue of every cQP Hessian.
+        initial_regularization: Starting mu.
+        min_regularization: mu never drops below this.
+        max_regularization: Give up ("no_descent") when mu would exceed this.
+        regularization_factor: Multiplier applied to mu on a failed/accepted step.
+    """
+
+    max_iterations: int = 300
+    relative_tolerance: float = 1e-9
+    absolute_tolerance: float = 1e-14
+    input_tolerance: float = 1e-9
+    min_eigenvalue: float = 1e-9
+    initial_regularization: float = 1e-6
+    min_regularization: float = 1e-9
+    max_regularization: float = 1e12
+    regularization_factor: float = 4.0
+
+    def __post_init__(self):
+        if self.max_iterations < 0:
+            raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
+        for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
+                     "min_eigenvalue", "initial_regularization", "min_regularization",
+                     "max_regularization"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
+        if not self.regularization_factor > 1:
+            raise ValueError(
+                f"regularization_factor must be > 1, got {self.regularization_factor!r}")
+
+
+@dataclasses.dataclass
+class Plan:
+    """A nominal trajectory on knots [start_knot, N] with its cQP coefficients.
+
+    `shifted_gradient` is g_k moved to this plan after a forward pass,
+    g_k + G_k (x_k - x*_k) + (H_k + mu I)(u_k - u*_k), so that the cQP around
+    the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r).
+    """
+
+    start_knot: int
+    u: np.ndarray
+    x: np.ndarray
+    hessian: np.ndarray
+    feedback_gain: np.ndarray
+    gradient: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    cost: float
+
+
+class SuccessiveApproximationSolver:
+    """Solves an `OptimalControlProblem` by the successive approximation of Section II.
+
+    Args:
+        problem: The problem.
+        options: Stopping rules and convergence control.
+    """
+
+    def __init__(self, problem: OptimalControlProblem, options: SolverOptions | None = None):
+        self.problem = problem
+        self.options = options or SolverOptions()
+        self._qp = BoxQP(problem.num_inputs)
+
+    # -- initial guesses ------------------------------------------------------------------
+    def initial_inputs(self, initial_guess=None) -> np.ndarray:
+        """The (N, m) inputs an initial guess stands for, clipped into U.
+
+        Args:
+            initial_guess: None (the default: the best of the constant inputs at
+                the lower bound, the midpoint and the upper bound), a constant (m,),
+                a trajectory (N, m), or a policy ``policy(t, x) -> u`` rolled out
+                from x0.
+        """
+        p = self.problem
+        num_knots, m = p.num_knots, p.num_inputs
+        if initial_guess is None:
+            candidates = [np.tile(c, (num_knots, 1)) for c in
+                          (0.5 * (p.u_min + p.u_max), p.u_min, p.u_max)]
+            costs = [p.cost_of_inputs(c) for c in candidates]
+            return candidates[int(np.argmin(costs))]
+        if callable(initial_guess):
+            u = np.empty((num_knots, m))
+            x = p.x0.copy()
+            for k in range(num_knots):
+                u[k] = p.clip(np.asarray(initial_guess(k * p.time_step, x), dtype=float).reshape(m))
+                x = p.dynamics.step(x, u[k], k * p.time_step)
+            return u
+        guess = np.asarray(initial_guess, dtype=float)
+        if guess.shape in ((m,), ()) and guess.size == m:
+            guess = np.tile(guess.reshape(m), (num_knots, 1))
+        if guess.shape != (num_knots, m):
+            raise ValueError(f"initial_guess must have shape ({m},) or ({num_knots}, {m}), "
+                             f"got shape {guess.shape}")
+        if not np.all(np.isfinite(guess)):
+            raise ValueError("initial_guess must be finite")
+        return p.clip(guess)
+
+    # -- the method -----------------------------------------------------------------------
+    def solve(self, initial_guess=None, *, progress: bool = False,
+              callback: Callable[[int, float], None] | None = None) -> Solution:
+        """Iterates (11)-(14) from the initial guess to convergence.
+
+        Args:
+            initial_guess: See `initial_inputs`.
+            progress: Show a progress bar.
+            callback: Called as ``callback(iteration, cost)`` after each iteration.
+        """
+        start = time.perf_counter()
+        p, opts = self.problem, self.options
+        u = self.initial_inputs(initial_guess)
+        x = p.dynamics.rollout(p.x0, u)
+        cost = p.trajectory_cost(x, u)
+        history = [cost]
+        mu = opts.initial_regularization
+        status = "max_iterations"
+        iterations = 0
+        bar = tqdm(total=opts.max_iterations, desc="solve", disable=not progress, leave=False)
+        try:
+            for iterations in range(1, opts.max_iterations + 1):
+                plan = self.linearize(0, x, u)
+                outcome = self.improve(plan, mu)
+                if outcome is None:
+                    status = "no_descent"
+                    break
+                new_plan, mu, step = outcome
+                decrease = cost - new_plan.cost
+                x, u, cost = new_plan.x, new_plan.u, new_plan.cost
+                history.append(cost)
+                bar.update(1)
+                bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")
+                if callback is not None:
+                    callback(iterations, cost)
+                if (decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
+                        or step <= opts.input_tolerance):
+                    status = "converged"
+                    break
+        finally:
+            bar.close()
+        final = self.linearize(0, x, u)
+        return Solution(
+            t=p.knot_times, u=u, x=x, hessian=final.hessian + mu * np.eye(p.num_inputs),
+            feedback_gain=final.feedback_gain, gradient=final.gradient, R=final.R, r=final.r,
+            u_min=p.u_min.copy(), u_max=p.u_max.copy(), cost=cost,
+            cost_history=np.array(history), iterations=iterations, status=status,
+            regularization=mu, seconds=time.perf_counter() - start,
+            problem_fingerprint=p.fingerprint(),
+        )
+
+    def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray) -> Plan:
+        """Derivatives along (x, u) on knots [start_knot, N] and the backward pass (11)-(12)."""
+        p, opts = self.problem, self.options
+        h = p.time_step
+        num_knots, n, m = len(u), p.num_states, p.num_inputs
+        t = h * (start_knot + np.arange(num_knots))
+        a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
+        if p.running_cost is not None:
+            d = p.running_cost.derivatives(x[:-1], u, t)
+            lx, lu, lxx, lux, luu = h * d.lx, h * d.lu, h * d.lxx, h * d.lux, h * d.luu
+        else:
+            lx, lu = np.zeros((num_knots, n)), np.zeros((num_knots, m))
+            lxx = np.zeros((num_knots, n, n))
+            lux, luu = np.zeros((num_knots, m, n)), np.zeros((num_knots, m, m))
+        if p.terminal_cost is not None:
+            phi_x, phi_xx = p.terminal_cost.derivatives(x[-1])
+        else:
+            phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
+        R = np.empty((num_knots + 1, n, n))
+        r = np.empty((num_knots + 1, n))
+        hess = np.empty((num_knots, m, m))
+        gain = np.empty((num_knots, m, n))
+        grad = np.empty((num_knots, m))
+        R[-1], r[-1] = phi_xx, phi_x
+        for k in range(num_knots - 1, -1, -1):
+            ak, bk, r_next, R_next = a[k], b[k], r[k + 1], R[k + 1]
+            rb = R_next @ bk
+            hess[k] = luu[k] + bk.T @ rb
+            gain[k] = lux[k] + rb.T @ ak
+            grad[k] = lu[k] + bk.T @ r_next
+            Rk = lxx[k] + ak.T @ R_next @ ak
+            R[k] = 0.5 * (Rk + Rk.T)
+            r[k] = lx[k] + ak.T @ r_next
+        hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
+        cost = p.trajectory_cost(x, u, start_knot)
+        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost)
+
+    def forward(self, plan: Plan, mu: float):
+        """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|)."""
+        p = self.problem
+        m = p.num_inputs
+        num_knots = len(plan.u)
+        h0 = plan.start_knot * p.time_step
+        x_new = np.empty_like(plan.x)
+        u_new = np.empty_like(plan.u)
+        x_new[0] = plan.x[0]
+        lower = p.u_min - plan.u
+        upper = p.u_max - plan.u
+        shift = mu * np.eye(m)
+        step = 0.0
+        for k in range(num_knots):
+            dx = x_new[k] - plan.x[k]
+            b = plan.feedback_gain[k] @ dx + plan.gradient[k]
+            if m == 1:
+                du = np.clip(-b / (plan.hessian[k, 0, 0] + mu), lower[k], upper[k])
+            else:
+                du = self._qp.solve(plan.hessian[k] + shift, b, lower[k], upper[k]).x
+            u_new[k] = p.clip(plan.u[k] + du)
+            step = max(step, float(np.max(np.abs(du))))
+            x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
+        cost = p.trajectory_cost(x_new, u_new, plan.start_knot)
+        return x_new, u_new, cost, step
+
+    def improve(self, plan: Plan, mu: float):
+        """Raises mu until the forward pass lowers the cost.
+
+        Returns (new plan with shifted gradient, next mu, max |du|), or None when
+        no mu up to `max_regularization` gives a decrease.
+        """
+        opts = self.options
+        eye = np.eye(self.problem.num_inputs)
+        while mu <= opts.max_regularization:
+            x_new, u_new, cost, step = self.forward(plan, mu)
+            if np.isfinite(cost) and cost < plan.cost:
+                shifted = (plan.gradient
+                           + np.einsum("kij,kj->ki", plan.feedback_gain, x_new[:-1] - plan.x[:-1])
+                           + np.einsum("kij,kj->ki", plan.hessian + mu * eye, u_new - plan.u))
+                new_plan = dataclasses.replace(
+                    plan, u=u_new, x=x_new, gradient=shifted, cost=cost,
+                    hessian=plan.hessian + mu * eye)
+                next_mu = max(mu / opts.regularization_factor, opts.min_regularization)
+                return new_plan, next_mu, step
+            mu = max(mu * opts.regularization_factor, opts.min_regularization)
+        return None
+
+
+def solve(problem: OptimalControlProblem, initial_guess=None, *,
+          options: SolverOptions | None = None, progress: bool = False) -> Solution:
+    """Convenience wrapper: `SuccessiveApproximationSolver(problem, options).solve(...)`."""
+    return SuccessiveApproximationSolver(problem, options).solve(initial_guess, progress=progress)
