@@ -9,7 +9,12 @@ def require_finite(name: str, value) -> None:
     """Raises ValueError naming `name` if `value` has a NaN or infinite entry."""
     array = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {name}={_show(value)}")
+        if array.ndim == 0:
+            raise ValueError(f"{name} must be finite, got {name}={float(array)!r}")
+        index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
+        where = ", ".join(map(str, index))
+        raise ValueError(
+            f"{name} must be finite, got {name}[{where}]={array[index]!r} in {name}={_show(value)}")
 
 
 def as_vector(name: str, value, size: int | None = None) -> np.ndarray:
@@ -62,5 +67,5 @@ def require_positive(name: str, value: float) -> float:
 
 
 def _show(value) -> str:
-    text = np.array2string(np.asarray(value), threshold=12, precision=6)
+    text = np.array2string(np.asarray(value), threshold=12, precision=6).replace("\n", "")
     return text if len(text) < 300 else text[:300] + "..."

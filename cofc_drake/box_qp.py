@@ -48,7 +48,7 @@ class BoxQP:
     against proxsuite); otherwise a proxsuite dense QP with box constraints only.
     proxsuite's SOLVED can leave x slightly inside an active bound unless the
     duality gap is checked, so ``check_duality_gap`` is on, and the returned x
-    is clipped to the box (a clip of at most the solver tolerance).
+    is polished: the KKT system is solved exactly on the active set it suggests.
 
     Args:
         num_variables: Size m of the QP.
@@ -95,9 +95,40 @@ class BoxQP:
         qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
         x = np.clip(qp.results.x, lower, upper)
+        if status == QPStatus.SOLVED:
+            x = _polish(hessian, gradient, lower, upper, x)
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
         return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)
+
+
+def _polish(hessian, gradient, lower, upper, x, active_tolerance: float = 1e-5):
+    """Solves the KKT system exactly on the active set that `x` suggests.
+
+    proxsuite's tolerances bound residuals and the complementarity product, which
+    lets x sit up to about sqrt(tolerance) inside an active bound. Bounds within
+    `active_tolerance` of x whose gradient pushes outwards are taken as active,
+    the free variables are solved for, and the result is kept only if it is
+    feasible and the multipliers have the right signs; otherwise x is returned.
+    """
+    grad = hessian @ x + gradient
+    scale = active_tolerance * (1.0 + np.abs(x))
+    at_lower = (x - lower <= scale) & (grad >= 0.0)
+    at_upper = (upper - x <= scale) & (grad <= 0.0) & ~at_lower
+    free = ~(at_lower | at_upper)
+    polished = np.where(at_lower, lower, np.where(at_upper, upper, x))
+    if free.any():
+        rhs = -(gradient[free] + hessian[np.ix_(free, ~free)] @ polished[~free])
+        try:
+            polished[free] = np.linalg.solve(hessian[np.ix_(free, free)], rhs)
+        except np.linalg.LinAlgError:
+            return x
+    grad = hessian @ polished + gradient
+    tol = 1e-12 * (1.0 + np.abs(polished))
+    g_tol = 1e-9 * (1.0 + np.abs(grad).max())
+    feasible = np.all(polished >= lower - tol) and np.all(polished <= upper + tol)
+    signs = np.all(grad[at_lower] >= -g_tol) and np.all(grad[at_upper] <= g_tol)
+    return np.clip(polished, lower, upper) if feasible and signs else x
 
 
 _STATUS = {

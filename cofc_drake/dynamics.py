@@ -19,6 +19,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
+from cofc_drake.symbolic_field import SymbolicVectorField
 
 
 def control_input_port(system: System, input_port: str | InputPort | None = None) -> InputPort:
@@ -64,9 +65,16 @@ class DiscreteDynamics:
             (read as zero when unconnected), like ``perturbation`` of our plants.
         context: Optional float Context whose parameters (and nothing else) are
             used; defaults to the system's default parameters.
+        derivatives: "autodiff" (always possible), "symbolic" (the system's
+            Expression form compiled to numpy, see `SymbolicVectorField`; much
+            faster, same values to rounding) or "auto" (symbolic when possible).
     """
 
-    def __init__(self, system: System, *, time_step: float, input_port=None, context=None):
+    def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
+                 derivatives: str = "auto"):
+        if derivatives not in ("auto", "autodiff", "symbolic"):
+            raise ValueError(
+                f"derivatives must be 'auto', 'autodiff' or 'symbolic', got {derivatives!r}")
         self.time_step = require_positive("time_step", time_step)
         self.system = system
         port = control_input_port(system, input_port)
@@ -96,10 +104,20 @@ class DiscreteDynamics:
             self._context_ad, np.array([AutoDiffXd(0.0)] * self.num_inputs)
         )
         self._n_derivs = self.num_states + self.num_inputs
+        self._field = None
+        if derivatives != "autodiff":
+            try:
+                self._field = SymbolicVectorField(system, port_index, self._context)
+            except ValueError:
+                if derivatives == "symbolic":
+                    raise
+        self.derivatives = "symbolic" if self._field is not None else "autodiff"
 
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Time derivative of the state, from the float system."""
+        if self._field is not None:
+            return self._field.f(x, u, t)
         self._context.SetTime(t)
         self._context.SetContinuousState(x)
         self._input.GetMutableData().get_mutable_value().SetFromVector(u)
@@ -160,12 +178,35 @@ class DiscreteDynamics:
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, t0: float = 0.0):
         """Per-knot A_k (N, n, n) and B_k (N, n, m) along a trajectory."""
+        if self._field is not None:
+            return self._jacobians_vectorized(x[:-1], u, t0)
         num_knots = len(u)
         a = np.empty((num_knots, self.num_states, self.num_states))
         b = np.empty((num_knots, self.num_states, self.num_inputs))
         for k in range(num_knots):
             _, a[k], b[k] = self.step_jacobian(x[k], u[k], t0 + k * self.time_step)
         return a, b
+
+
+    def _jacobians_vectorized(self, x: np.ndarray, u: np.ndarray, t0: float):
+        """The chain of `step_jacobian`, for all knots at once with the compiled field."""
+        h, n = self.time_step, self.num_states
+        t = t0 + h * np.arange(len(u))
+        d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])
+        d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
+        dk_sum = 0.0
+        point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
+        stages = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
+        for weight, offset, next_scale in stages:
+            k = self._field.f_many(point, u, t + offset * h)
+            jac = self._field.jacobian_many(point, u, t + offset * h)
+            dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u
+            dk_sum = dk_sum + weight * dk
+            if next_scale is not None:
+                point = x + next_scale * h * k
+                d_stage = d_point + next_scale * h * dk
+        d_next = d_point + (h / 6.0) * dk_sum
+        return d_next[:, :, :n], d_next[:, :, n:]
 
 
 def simulator_config_for(time_step: float, accuracy: float = 1e-9) -> SimulatorConfig:

@@ -172,7 +172,8 @@ class SuccessiveApproximationSolver:
                 plan = self.linearize(0, x, u)
                 outcome = self.improve(plan, mu)
                 if outcome is None:
-                    status = "no_descent"
+                    stationary = self.stationarity(plan) <= opts.input_tolerance ** 0.5
+                    status = "converged" if stationary else "no_descent"
                     break
                 new_plan, mu, step = outcome
                 decrease = cost - new_plan.cost
@@ -260,6 +261,20 @@ class SuccessiveApproximationSolver:
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot)
         return x_new, u_new, cost, step
+
+    def stationarity(self, plan: Plan) -> float:
+        """max |du| of the cQP (13) at dx = 0 without regularisation: zero at a KKT point."""
+        p = self.problem
+        m = p.num_inputs
+        worst = 0.0
+        for k in range(len(plan.u)):
+            lower, upper = p.u_min - plan.u[k], p.u_max - plan.u[k]
+            if m == 1:
+                du = np.clip(-plan.gradient[k] / plan.hessian[k, 0, 0], lower, upper)
+            else:
+                du = self._qp.solve(plan.hessian[k], plan.gradient[k], lower, upper).x
+            worst = max(worst, float(np.max(np.abs(du))))
+        return worst
 
     def improve(self, plan: Plan, mu: float):
         """Raises mu until the forward pass lowers the cost.

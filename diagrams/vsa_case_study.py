@@ -56,8 +56,8 @@ class VsaCaseStudyConfig:
     u_min: float = 0.0
     u_max: float = 1.0
     perturbations: tuple[Pulse, ...] = (Pulse(1.0, 1.45, (-0.12,)), Pulse(7.0, 7.45, (-0.2,)))
-    max_iterations: int = 400
-    min_eigenvalue: float = 1e-4
+    max_iterations: int = 1200
+    min_eigenvalue: float = 3e-5
     cii_iterations: int = 1
     random_seed: int = 0
 
@@ -169,6 +169,7 @@ class CaseStudyResult:
     problem: OptimalControlProblem
     solution: Solution
     responses: dict[str, ResponseLog]
+    config_perturbations: tuple[Pulse, ...] = ()
 
     def normalized_costs(self) -> dict[str, float]:
         base = self.responses["baseline_unperturbed"].cost
@@ -197,4 +198,4 @@ def run_vsa_case_study(config: VsaCaseStudyConfig, *, solution: Solution | None 
         diagram = make_vsa_diagram(config, controller=controller, solution=solution,
                                    problem=problem, perturbed=name != "baseline_unperturbed")
         logs[name] = simulate_vsa(diagram, config)
-    return CaseStudyResult(problem, solution, logs)
+    return CaseStudyResult(problem, solution, logs, tuple(config.perturbations))

@@ -1,0 +1,65 @@
+"""A Meshcat view of the variable-stiffness joint: the link turns by q, a slider shows z."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatParams, Rgba, Sphere
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+LINK_LENGTH = 1.0  # [m], drawing only
+SPRING_LENGTH = 0.8  # [m], drawing only: the spring's full length at z = 0
+
+
+def start_meshcat(port: int | None = None) -> Meshcat:
+    """A Meshcat server listening on 127.0.0.1 only (Drake's default listens on all interfaces)."""
+    return Meshcat(MeshcatParams(host="127.0.0.1", port=port))
+
+
+class VariableStiffnessJointVisualizer(LeafSystem):
+    """Draws the joint of Fig. 1 in Meshcat at `publish_period`.
+
+    The link rotates about the vertical axis by q; the leaf spring lies along
+    the link, and the clamp (red) slides towards the tip as z grows, so the
+    spring's active length (blue) is (1 - 0.8 z) of its full length. Each
+    publish is also written to the Meshcat recording at the simulation time,
+    so `Meshcat.StartRecording` / `PublishRecording` replay the run.
+
+    .. pydrake_system::
+
+        name: VariableStiffnessJointVisualizer
+        input_ports:
+        - state
+    """
+
+    def __init__(self, *, meshcat: Meshcat, publish_period: float = 1 / 32, prefix: str = "vsa"):
+        super().__init__()
+        self._meshcat = meshcat
+        self._prefix = f"/{prefix}"
+        self._state = self.DeclareVectorInputPort("state", 4)
+        self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)
+        p = self._prefix
+        meshcat.SetObject(f"{p}/base", Cylinder(0.12, 0.3), Rgba(0.3, 0.3, 0.3, 1))
+        meshcat.SetTransform(f"{p}/base", RigidTransform([0, 0, -0.15]))
+        meshcat.SetObject(f"{p}/link/bar", Box(LINK_LENGTH, 0.08, 0.08), Rgba(0.75, 0.75, 0.78, 1))
+        meshcat.SetTransform(f"{p}/link/bar", RigidTransform([LINK_LENGTH / 2, 0, 0.1]))
+        meshcat.SetObject(f"{p}/link/tip", Sphere(0.07), Rgba(0.2, 0.2, 0.2, 1))
+        meshcat.SetTransform(f"{p}/link/tip", RigidTransform([LINK_LENGTH, 0, 0.1]))
+        meshcat.SetObject(f"{p}/link/spring", Box(1.0, 0.02, 0.05), Rgba(0.1, 0.35, 0.9, 1))
+        meshcat.SetObject(f"{p}/link/clamp", Box(0.06, 0.12, 0.12), Rgba(0.85, 0.15, 0.1, 1))
+
+    def get_state_input_port(self):
+        return self._state
+
+    def _publish(self, context):
+        q, _, z, _ = self._state.Eval(context)
+        t = context.get_time()
+        p = self._prefix
+        active = SPRING_LENGTH * (1.0 - 0.8 * float(np.clip(z, 0.0, 1.0)))
+        clamp_x = SPRING_LENGTH - active
+        self._meshcat.SetTransform(f"{p}/link", RigidTransform(RotationMatrix.MakeZRotation(q)), t)
+        self._meshcat.SetTransform(f"{p}/link/spring", RigidTransform([clamp_x + active / 2, 0, 0]), t)
+        self._meshcat.SetProperty(f"{p}/link/spring", "scale", [active, 1.0, 1.0], t)
+        self._meshcat.SetTransform(f"{p}/link/clamp", RigidTransform([clamp_x, 0, 0.0]), t)
+        return EventStatus.Succeeded()

@@ -1,0 +1,61 @@
+"""The box QP component against an exact active-set enumeration."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cofc_drake.box_qp import BoxQP, QPStatus, raise_smallest_eigenvalue, solve_box_qp_by_enumeration
+
+
+def random_qp(rng, m):
+    a = rng.normal(size=(m, m))
+    h = a @ a.T + 0.1 * np.eye(m)
+    g = rng.normal(scale=3.0, size=m)
+    lower = -rng.uniform(0.1, 1.0, m)
+    upper = rng.uniform(0.1, 1.0, m)
+    return h, g, lower, upper
+
+
+@pytest.mark.parametrize("m", [2, 3, 4, 6])
+def test_proxsuite_box_qp_matches_enumeration(rng, m):
+    dut = BoxQP(m)
+    active_seen = 0
+    for _ in range(30):  # warm-started re-solves of different QPs on one instance
+        h, g, lower, upper = random_qp(rng, m)
+        result = dut.solve(h, g, lower, upper)
+        exact = solve_box_qp_by_enumeration(h, g, lower, upper)
+        assert result.status == QPStatus.SOLVED
+        np.testing.assert_allclose(result.x, exact, atol=1e-8)
+        at_bound = np.isclose(exact, lower) | np.isclose(exact, upper)
+        active_seen += int(at_bound.sum())
+        # Active bounds are met exactly (polished), not approached from inside.
+        np.testing.assert_array_equal(result.x[np.isclose(exact, lower)], lower[np.isclose(exact, lower)])
+        np.testing.assert_array_equal(result.x[np.isclose(exact, upper)], upper[np.isclose(exact, upper)])
+    assert active_seen > 0
+
+
+@given(h=st.floats(1e-6, 1e3), g=st.floats(-1e3, 1e3), lo=st.floats(-5, 0), width=st.floats(0, 5))
+@settings(max_examples=100, deadline=None)
+def test_closed_form_agrees_with_proxsuite_for_one_variable(h, g, lo, width):
+    lower, upper = np.array([lo]), np.array([lo + width])
+    closed = BoxQP(1).solve(np.array([[h]]), np.array([g]), lower, upper)
+    exact = solve_box_qp_by_enumeration(np.array([[h]]), np.array([g]), lower, upper)
+    np.testing.assert_allclose(closed.x, exact, rtol=1e-12, atol=1e-12)
+    prox = BoxQP(1, closed_form=False).solve(np.array([[h]]), np.array([g]), lower, upper)
+    np.testing.assert_allclose(prox.x, exact, rtol=1e-9, atol=1e-9)
+
+
+def test_raise_smallest_eigenvalue():
+    h = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues -1, 3
+    raised = raise_smallest_eigenvalue(h, 0.5)
+    np.testing.assert_allclose(np.linalg.eigvalsh(raised), [0.5, 4.5])
+    pd = np.array([[2.0, 0.0], [0.0, 3.0]])
+    np.testing.assert_array_equal(raise_smallest_eigenvalue(pd, 0.5), pd)
+    stack = raise_smallest_eigenvalue(np.stack([h, pd]), 1.0)
+    assert np.linalg.eigvalsh(stack)[:, 0].min() == pytest.approx(1.0)
+
+
+def test_bad_size_is_named():
+    with pytest.raises(ValueError, match="num_variables=0"):
+        BoxQP(0)

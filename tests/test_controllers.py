@@ -1,0 +1,182 @@
+"""Controllers as Drake systems: structure, the unperturbed optimum, safety under bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram, simulate_vsa, solve_vsa
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydrake.systems.analysis import Simulator
+
+from cofc_drake.box_qp import BoxQPResult, QPStatus
+from cofc_drake.controllers import (
+    STATUS_FIELDS,
+    AnalyticStiffnessLaw,
+    ConstrainedFeedbackController,
+    FeedforwardController,
+    GatedLinearFeedbackController,
+    UpdatedConstrainedFeedbackController,
+)
+
+
+@pytest.fixture(scope="module")
+def short_config(vsa_config):
+    return dataclasses.replace(vsa_config, horizon=3.0, max_iterations=200)
+
+
+@pytest.fixture(scope="module")
+def short_solved(short_config):
+    return solve_vsa(short_config)
+
+
+def all_controllers(problem, solution):
+    return {
+        "feedforward": FeedforwardController(solution),
+        "gated": GatedLinearFeedbackController(solution),
+        "ci": ConstrainedFeedbackController(solution),
+        "cii": UpdatedConstrainedFeedbackController(problem, solution),
+        "analytic": AnalyticStiffnessLaw(time_step=solution.time_step),
+    }
+
+
+def test_ports_and_sizes(short_solved):
+    problem, solution = short_solved
+    for name, dut in all_controllers(problem, solution).items():
+        assert dut.num_input_ports() == 1, name
+        assert dut.get_input_port(0).get_name() == "estimated_state"
+        assert dut.get_estimated_state_input_port().size() == 4
+        assert [dut.get_output_port(i).get_name() for i in range(2)] == ["actuation", "status"]
+        assert dut.get_actuation_output_port().size() == 1
+        assert dut.get_status_output_port().size() == len(STATUS_FIELDS)
+        assert not dut.HasAnyDirectFeedthrough(), name  # ZOH output: no algebraic loop
+        assert dut.time_step == pytest.approx(0.01)
+
+
+def test_unperturbed_feedforward_reproduces_x_opt(vsa_case_study):
+    """Tolerance: the simulator integrates at accuracy 1e-9 with RK5 while x_opt is the RK4
+    map; RK4's local error on the actuator is about 3e-8 (test_dynamics) and the plant is
+    stable, so over 1000 steps the states differ by well under 1e-5."""
+    log = vsa_case_study.responses["baseline_unperturbed"]
+    solution = vsa_case_study.solution
+    assert len(log.t) == solution.num_knots + 1
+    np.testing.assert_allclose(log.t, solution.t, atol=1e-12)
+    np.testing.assert_allclose(log.x, solution.x, atol=1e-5)
+    np.testing.assert_allclose(log.u[1:], solution.u)  # sample k holds u_{k-1}
+    assert log.cost == pytest.approx(solution.cost, rel=1e-4)
+
+
+@pytest.mark.parametrize("controller", ["ci", "cii"])
+def test_unperturbed_feedback_stays_near_zero_and_cost_at_optimum(short_config, short_solved,
+                                                                  controller):
+    problem, solution = short_solved
+    diagram = make_vsa_diagram(short_config, controller=controller, solution=solution,
+                               problem=problem, perturbed=False)
+    log = simulate_vsa(diagram, short_config)
+    feedback = log.u[1:, 0] - solution.u[:, 0]
+    # The only dx is the RK5-vs-RK4 mismatch (< 1e-6); the feedback it causes is tiny
+    # except where the cQP Hessian is at its floor and u_opt is interior (switch knots).
+    assert np.median(np.abs(feedback)) < 1e-9
+    assert np.mean(np.abs(feedback) > 1e-3) < 0.01
+    assert log.cost == pytest.approx(solution.cost, rel=1e-3)
+    assert np.all(log.status[1:, 1] == 0)  # no fallback
+
+
+def _update_once(dut, x, t):
+    context = dut.CreateDefaultContext()
+    context.SetTime(t)
+    dut.get_estimated_state_input_port().FixValue(context, x)
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(t + 0.5 * dut.time_step)  # exactly one periodic update, the one at t
+    return (dut.get_actuation_output_port().Eval(context).copy(),
+            dut.get_status_output_port().Eval(context).copy())
+
+
+finite_or_not = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.inf, -np.inf, 1e300]))
+
+
+@pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic"])
+@given(x=st.lists(finite_or_not, min_size=4, max_size=4), knot=st.integers(0, 400))
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, knot):
+    problem, solution = short_solved
+    dut = all_controllers(problem, solution)[name]
+    u, status = _update_once(dut, np.array(x), knot * solution.time_step)
+    assert np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.0)
+    assert np.all(np.isfinite(status))
+    if not np.all(np.isfinite(x)):
+        assert status[1] == 1.0  # fallback reported
+        if name != "analytic":
+            k = min(knot, solution.num_knots - 1)
+            np.testing.assert_array_equal(u, np.clip(solution.u[k], 0, 1))
+
+
+def test_qp_failure_falls_back_to_clamped_feedforward(short_solved, monkeypatch):
+    _, solution = short_solved
+    dut = ConstrainedFeedbackController(solution)
+    monkeypatch.setattr(dut._qp, "solve", lambda *a: BoxQPResult(np.array([5.0]), QPStatus.FAILED, 0, 0.0))
+    u, status = _update_once(dut, solution.x[10], 10 * solution.time_step)
+    np.testing.assert_array_equal(u, solution.u[10])
+    assert status[0] == QPStatus.FAILED and status[1] == 1.0
+
+
+def test_past_the_horizon_the_last_knot_is_held(short_solved):
+    _, solution = short_solved
+    u, _ = _update_once(FeedforwardController(solution), solution.x[-1], solution.t[-1] + 1.0)
+    np.testing.assert_array_equal(u, solution.u[-1])
+    u_ci, status = _update_once(ConstrainedFeedbackController(solution), solution.x[-2],
+                                solution.t[-1] + 1.0)
+    np.testing.assert_allclose(u_ci, solution.u[-1], atol=1e-9)
+    assert status[1] == 0.0
+
+
+def test_ci_feedback_is_the_cqp_solution(short_solved, rng):
+    """Against the closed form of the one-input box QP, at random states and knots."""
+    _, solution = short_solved
+    dut = ConstrainedFeedbackController(solution)
+    for _ in range(20):
+        k = int(rng.integers(0, solution.num_knots))
+        x = solution.x[k] + rng.normal(scale=0.05, size=4)
+        u, _ = _update_once(dut, x, k * solution.time_step)
+        b = solution.feedback_gain[k] @ (x - solution.x[k]) + solution.gradient[k]
+        expected = np.clip(solution.u[k] - b / solution.hessian[k, 0, 0], 0.0, 1.0)
+        np.testing.assert_allclose(u, expected, atol=1e-12)
+
+
+def test_gated_feedback_acts_only_where_u_opt_is_interior(short_solved, rng):
+    _, solution = short_solved
+    dut = GatedLinearFeedbackController(solution)
+    interior = np.flatnonzero((solution.u[:, 0] > 1e-6) & (solution.u[:, 0] < 1 - 1e-6))
+    assert dut.interior_fraction == pytest.approx(len(interior) / solution.num_knots)
+    saturated = np.setdiff1d(np.arange(solution.num_knots), interior)
+    for k in rng.choice(saturated, 10):
+        u, _ = _update_once(dut, solution.x[k] + 0.1, k * solution.time_step)
+        np.testing.assert_array_equal(u, solution.u[k])
+
+
+def test_cii_prepares_at_tk_for_tk_plus_1(short_solved):
+    """The plan used at t_1 is predicted from the state measured at t_0 (one-step latency)."""
+    problem, solution = short_solved
+    dut = UpdatedConstrainedFeedbackController(problem, solution)
+    context = dut.CreateDefaultContext()
+    x_measured = solution.x[0] + np.array([0.02, -0.01, 0.0, 0.0])
+    dut.get_estimated_state_input_port().FixValue(context, x_measured)
+    Simulator(dut, context).AdvanceTo(0.5 * solution.time_step)
+    u0 = dut.get_actuation_output_port().Eval(context)
+    prepared = context.get_abstract_state(0).get_value()
+    assert prepared.plan.start_knot == 1
+    assert len(prepared.plan.u) == solution.num_knots - 1
+    np.testing.assert_allclose(prepared.plan.x[0], problem.dynamics.step(x_measured, u0), atol=1e-14)
+    # At dx = 0 against the new plan, the cQP returns the plan's own first input.
+    b = prepared.plan.gradient[0]
+    h = prepared.plan.hessian[0, 0, 0]
+    assert np.clip(prepared.plan.u[0] - b / h, 0, 1) == pytest.approx(prepared.plan.u[0][0], abs=1e-9)
+
+
+def test_cii_rejects_a_solution_of_another_problem(short_solved, vsa_solved):
+    problem, _ = short_solved
+    _, other = vsa_solved
+    with pytest.raises(ValueError, match="different problem"):
+        UpdatedConstrainedFeedbackController(problem, other)
+    with pytest.raises(ValueError, match="iterations=0"):
+        UpdatedConstrainedFeedbackController(problem, short_solved[1], iterations=0)
