@@ -54,7 +54,7 @@ def test_vectorized_and_pointwise_jacobians_agree(rng):
     u = rng.uniform(0, 1, (50, 1))
     x = autodiff.rollout(np.array([0.6, 0, 0, 0]), u)
     np.testing.assert_allclose(symbolic.rollout(x[0], u), x, atol=1e-13)
-    for left, right in zip(autodiff.jacobians(x, u), symbolic.jacobians(x, u)):
+    for left, right in zip(autodiff.jacobians(x, u), symbolic.jacobians(x, u), strict=True):
         np.testing.assert_allclose(left, right, atol=1e-12)
 
 

@@ -97,7 +97,8 @@ def test_initial_guesses(vsa_config):
     np.testing.assert_array_equal(solver.initial_inputs(ramp), ramp)
     policy = solver.initial_inputs(lambda t, x: [1.0 if x[0] * x[1] > 0 else 0.0])
     assert set(np.unique(policy)) <= {0.0, 1.0}
-    with pytest.raises(ValueError, match=r"initial_guess must have shape \(1,\) or \(50, 1\), got shape \(3,\)"):
+    expected = r"initial_guess must have shape \(1,\) or \(50, 1\), got shape \(3,\)"
+    with pytest.raises(ValueError, match=expected):
         solver.initial_inputs([0.1, 0.2, 0.3])
 
 

@@ -1,0 +1,86 @@
+"""The main job from the command line, and from a wheel installed into a fresh venv."""
+
+import base64
+import json
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import sysconfig
+
+import pytest
+
+from cofc_drake.cli import main
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+RESPONSE_KEYS = {"feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
+                 "baseline_unperturbed"}
+
+
+def check_results(path: pathlib.Path, *, with_reference: bool):
+    results = json.loads(path.read_text())
+    assert {"problem", "solver", "responses"} <= set(results)
+    solver = results["solver"]
+    assert isinstance(solver["iterations"], int) and solver["iterations"] > 0
+    assert isinstance(solver["cost"], float) and isinstance(solver["seconds"], float)
+    assert (solver["reference_cost"] is not None) == with_reference
+    assert set(results["responses"]) == RESPONSE_KEYS
+    for entry in results["responses"].values():
+        assert isinstance(entry["cost"], float) and isinstance(entry["normalized"], float)
+    assert results["responses"]["baseline_unperturbed"]["normalized"] == pytest.approx(1.0)
+    return results
+
+
+def test_vsa_job_writes_results_figure_and_replay(tmp_path, capsys):
+    out = tmp_path / "vsa"
+    assert main(["vsa", "--out", str(out), "--horizon", "2", "--max-iterations", "40", "--quiet"]) == 0
+    results = check_results(out / "results.json", with_reference=True)
+    assert results["problem"]["horizon"] == 2.0
+    printed = capsys.readouterr().out
+    assert "4 CI (17)-(18)" in printed and "normalised" in printed
+    png = (out / "fig2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    html = (out / "ci_replay.html").read_text()
+    assert "meshcat" in html.lower() and len(html) > 100_000
+    commands = [base64.b64decode(blob) for blob in
+                re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+    animations = [c for c in commands if b"set_animation" in c[:40]]
+    assert len(animations) == 1 and b"/vsa/link" in animations[0]  # the recorded joint motion
+    assert any(b"/vsa/link/spring" in c for c in commands)
+
+
+def test_bad_arguments_exit_with_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["vsa", "--horizon", "abc"])
+    assert info.value.code == 2
+    assert "--horizon" in capsys.readouterr().err
+
+
+def test_wheel_installs_into_a_fresh_venv_and_runs_the_main_job(tmp_path):
+    wheels = tmp_path / "wheels"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),
+                    str(REPO)], check=True, timeout=600)
+    wheel = next(wheels.glob("cofc_drake-*.whl"))
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+    python = venv / "bin" / "python"
+    site = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          check=True, capture_output=True, text=True).stdout.strip()
+    # The dependencies come from this environment; the project itself only from the wheel.
+    deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
+    # addsitedir (not a bare path) so that .pth files there, e.g. proxsuite's cmeel one, run.
+    lines = [f"import site; site.addsitedir({d!r})" for d in sorted(deps)]
+    pathlib.Path(site, "zz_cofc_test_deps.pth").write_text("\n".join(lines) + "\n")
+    subprocess.run([python, "-m", "pip", "install", "--no-deps", "-q", str(wheel)], check=True,
+                   timeout=300)
+    where = subprocess.run([python, "-c", "import cofc_drake.diagrams, cofc_drake.models as m;"
+                            "import cofc_drake; print(cofc_drake.__file__); print(m.__file__)"],
+                           check=True, capture_output=True, text=True, cwd=tmp_path).stdout
+    assert all(line.startswith(str(venv)) for line in where.split()), where
+    out = tmp_path / "job"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([venv / "bin" / "cofc-drake", "vsa", "--out", str(out), "--horizon", "1",
+                    "--max-iterations", "10", "--no-reference", "--no-replay", "--quiet"],
+                   check=True, timeout=600, cwd=tmp_path, env=env)
+    check_results(out / "results.json", with_reference=False)
