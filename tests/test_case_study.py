@@ -7,7 +7,6 @@ the closing note of issue #2 says which paper claims it does and does not match.
 
 import numpy as np
 import pytest
-
 from cofc_drake.diagrams.vsa_case_study import RESPONSES
 
 

@@ -1,0 +1,31 @@
+"""The tutorials run (shortened) so they cannot rot."""
+
+import pathlib
+import runpy
+
+import pytest
+
+TUTORIALS = pathlib.Path(__file__).resolve().parents[1] / "tutorials"
+
+
+def test_tutorial_01_runs_and_the_feedback_rejects_the_pulse(tmp_path, monkeypatch):
+    module = runpy.run_path(str(TUTORIALS / "01_variable_stiffness_joint.py"))
+    result = module["main"](tmp_path, 2.0)
+    assert result["solution"].num_knots == 200
+    energies = result["energies"]
+    assert energies["unperturbed"] == pytest.approx(result["solution"].cost, rel=1e-3)
+    assert energies["perturbed"] > energies["unperturbed"]
+    assert (tmp_path / "tutorial01.png").stat().st_size > 10_000
+    assert "meshcat" in (tmp_path / "tutorial01_replay.html").read_text().lower()
+
+
+def test_readme_example_runs():
+    readme = (TUTORIALS.parent / "README.md").read_text()
+    import re
+
+    code = re.findall(r"```python\n(.*?)```", readme, re.S)
+    assert code, "README has no Python example"
+    namespace = {}
+    exec(compile(code[0], "README.md", "exec"), namespace)  # noqa: S102
+    assert namespace["context"].get_time() == pytest.approx(3.0)
+    assert namespace["solution"].num_knots == 300
