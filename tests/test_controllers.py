@@ -163,7 +163,7 @@ def test_cii_prepares_at_tk_for_tk_plus_1(short_solved):
     dut.get_estimated_state_input_port().FixValue(context, x_measured)
     Simulator(dut, context).AdvanceTo(0.5 * solution.time_step)
     u0 = dut.get_actuation_output_port().Eval(context)
-    prepared = context.get_abstract_state(0).get_value()
+    prepared = context.get_abstract_state(0).get_value().prepared
     assert prepared.plan.start_knot == 1
     assert len(prepared.plan.u) == solution.num_knots - 1
     np.testing.assert_allclose(prepared.plan.x[0], problem.dynamics.step(x_measured, u0), atol=1e-14)
@@ -180,3 +180,31 @@ def test_cii_rejects_a_solution_of_another_problem(short_solved, vsa_solved):
         UpdatedConstrainedFeedbackController(problem, other)
     with pytest.raises(ValueError, match="iterations=0"):
         UpdatedConstrainedFeedbackController(problem, short_solved[1], iterations=0)
+
+
+def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
+    """With a deadline no preparation can meet, every update after the first misses it
+    and the controller keeps playing the previous plan; a generous deadline misses none."""
+    problem, solution = short_solved
+    strict = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=1e-9)
+    context = strict.CreateDefaultContext()
+    strict.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    Simulator(strict, context).AdvanceTo(5.5 * solution.time_step)
+    status = strict.get_status_output_port().Eval(context)
+    assert status[3] >= 4  # updates at t_1..t_5 found their preparation unfinished
+    assert status[1] == 0.0
+    patient = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=60.0)
+    context = patient.CreateDefaultContext()
+    patient.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    Simulator(patient, context).AdvanceTo(5.5 * solution.time_step)
+    assert patient.get_status_output_port().Eval(context)[3] == 0
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution)
+    context_d = deterministic.CreateDefaultContext()
+    deterministic.get_estimated_state_input_port().FixValue(context_d, solution.x[0])
+    Simulator(deterministic, context_d).AdvanceTo(5.5 * solution.time_step)
+    np.testing.assert_allclose(patient.get_actuation_output_port().Eval(context),
+                               deterministic.get_actuation_output_port().Eval(context_d), atol=1e-12)
+    with pytest.raises(ValueError, match="mode='fast'"):
+        UpdatedConstrainedFeedbackController(problem, solution, mode="fast")
+    with pytest.raises(ValueError, match="deadline=-1"):
+        UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=-1)

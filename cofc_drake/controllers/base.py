@@ -75,8 +75,8 @@ class SampledController(LeafSystem):
         k = int(np.floor(t / self._time_step + 1e-6))
         return min(max(k, 0), num_knots - 1)
 
-    def _control(self, context, state, k_time: float, x: np.ndarray):
-        """Returns (u, qp_status, feedforward); override in subclasses."""
+    def _control(self, context, state, t: float, x: np.ndarray):
+        """Returns (u, qp_status) or (u, qp_status, deadline_misses_to_add); override it."""
         raise NotImplementedError
 
     def _fallback(self, context, state, t: float) -> np.ndarray:
@@ -90,9 +90,11 @@ class SampledController(LeafSystem):
         fallback = 0.0
         status = QPStatus.SOLVED
         u = None
+        new_misses = 0
         if np.all(np.isfinite(x)):
             try:
-                u, status = self._control(context, state, t, x)
+                u, status, *extra = self._control(context, state, t, x)
+                new_misses = extra[0] if extra else 0
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
         if u is None or not np.all(np.isfinite(u)) or status not in (QPStatus.SOLVED,):
@@ -101,12 +103,8 @@ class SampledController(LeafSystem):
             if status == QPStatus.SOLVED:
                 status = QPStatus.FAILED
         u = np.clip(u, self._u_min, self._u_max)
-        misses = context.get_discrete_state(self._status_index).get_value()[3]
-        misses += self._extra_misses(state)
+        misses = context.get_discrete_state(self._status_index).get_value()[3] + new_misses
         state.get_mutable_discrete_state().get_mutable_vector(self._actuation_index).set_value(u)
         state.get_mutable_discrete_state().get_mutable_vector(self._status_index).set_value(
             np.array([float(status), fallback, time.perf_counter() - start, misses]))
         return EventStatus.Succeeded()
-
-    def _extra_misses(self, state) -> float:
-        return 0.0

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -22,6 +24,26 @@ class _Prepared:
     regularization: float
 
 
+class _Pending:
+    """A preparation running on the worker thread, with its wall-clock deadline.
+
+    Contexts are copied by deepcopy; a copy shares the running preparation.
+    """
+
+    def __init__(self, future: concurrent.futures.Future, deadline: float):
+        self.future = future
+        self.deadline = deadline
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class _CiiState:
+    prepared: _Prepared
+    pending: _Pending | None = None
+
+
 class UpdatedConstrainedFeedbackController(SampledController):
     """CII: at every t_k, feedback from the plan prepared during the previous step.
 
@@ -34,9 +56,15 @@ class UpdatedConstrainedFeedbackController(SampledController):
                     by P; the result is the plan used at t_{k+1}.
 
     So the preparation made from the state measured at t_k is used one step later
-    (the paper's one-step latency). The horizon shrinks to T (no cap yet). The
-    preparation runs synchronously in the update, so results are deterministic.
-    Past T the last knot's plan is held.
+    (the paper's one-step latency). The horizon shrinks to T (no cap yet). Past T
+    the last knot's plan is held.
+
+    Modes: "deterministic" (default) runs (P) inside the update, as if it always
+    finished within the step, so runs are repeatable. "realtime" runs (P) on a
+    worker thread; the next update waits for it until `deadline` seconds (wall
+    clock) after it started, and on a miss keeps using the previous plan (its
+    next knot) and adds one to ``deadline_misses`` on the status port. Pair it
+    with a Simulator paced at real time.
 
     This controller holds a solver and a QP and is float-only.
 
@@ -47,6 +75,9 @@ class UpdatedConstrainedFeedbackController(SampledController):
         iterations: Solver iterations per step (default 1).
         options: Solver options (default: those of a fresh solver, with mu
             starting at the offline solution's final value).
+        mode: "deterministic" or "realtime".
+        deadline: Wall-clock budget of one preparation in real-time mode [s]
+            (default: one control period).
 
     .. pydrake_system::
 
@@ -59,9 +90,14 @@ class UpdatedConstrainedFeedbackController(SampledController):
     """
 
     def __init__(self, problem: OptimalControlProblem, solution: Solution, *, iterations: int = 1,
-                 options: SolverOptions | None = None):
+                 options: SolverOptions | None = None, mode: str = "deterministic",
+                 deadline: float | None = None):
         if int(iterations) < 1:
             raise ValueError(f"iterations must be >= 1, got iterations={iterations!r}")
+        if mode not in ("deterministic", "realtime"):
+            raise ValueError(f"mode must be 'deterministic' or 'realtime', got mode={mode!r}")
+        if deadline is not None and not (np.isfinite(deadline) and deadline > 0):
+            raise ValueError(f"deadline must be a positive number of seconds, got deadline={deadline!r}")
         if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
             raise ValueError("solution was computed for a different problem "
                              f"({solution.problem_fingerprint} != {problem.fingerprint()})")
@@ -76,14 +112,22 @@ class UpdatedConstrainedFeedbackController(SampledController):
             Plan(0, solution.u, solution.x, solution.hessian, solution.feedback_gain,
                  solution.gradient, solution.R, solution.r, solution.cost),
             solution.regularization)
-        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(_CiiState(initial)))
+        self._mode = mode
+        self._deadline = float(deadline) if deadline is not None else problem.time_step
+        self._executor = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="cii")
+                          if mode == "realtime" else None)
+
+    @property
+    def mode(self) -> str:
+        return self._mode
 
     @property
     def iterations(self) -> int:
         return self._iterations
 
     def _current(self, context) -> _Prepared:
-        return context.get_abstract_state(self._plan_index).get_value()
+        return context.get_abstract_state(self._plan_index).get_value().prepared
 
     def _local(self, prepared: _Prepared, k: int) -> int:
         return min(max(k - prepared.plan.start_knot, 0), len(prepared.plan.u) - 1)
@@ -93,7 +137,14 @@ class UpdatedConstrainedFeedbackController(SampledController):
         return prepared.plan.u[self._local(prepared, self.knot_index(t, self._num_knots))].copy()
 
     def _control(self, context, state, t, x):
-        prepared = self._current(context)
+        current = context.get_abstract_state(self._plan_index).get_value()
+        prepared, misses = current.prepared, 0
+        if current.pending is not None:
+            try:
+                remaining = current.pending.deadline - time.perf_counter()
+                prepared = current.pending.future.result(timeout=max(remaining, 0.0))
+            except concurrent.futures.TimeoutError:
+                misses = 1  # keep the previous plan, one knot further on
         plan = prepared.plan
         k = self.knot_index(t, self._num_knots)
         i = self._local(prepared, k)
@@ -101,10 +152,15 @@ class UpdatedConstrainedFeedbackController(SampledController):
         result = self._qp.solve(plan.hessian[i], b, self._problem.u_min - plan.u[i],
                                 self._problem.u_max - plan.u[i])
         u = np.clip(plan.u[i] + result.x, self._problem.u_min, self._problem.u_max)
+        next_state = _CiiState(prepared)
         if result.status == QPStatus.SOLVED and k + 1 < self._num_knots and i == k - plan.start_knot:
-            next_prepared = self.prepare(prepared, k, x, u)
-            state.get_mutable_abstract_state(self._plan_index).set_value(next_prepared)
-        return u, result.status
+            if self._executor is None:
+                next_state = _CiiState(self.prepare(prepared, k, x, u))
+            else:
+                future = self._executor.submit(self.prepare, prepared, k, x.copy(), u.copy())
+                next_state = _CiiState(prepared, _Pending(future, time.perf_counter() + self._deadline))
+        state.get_mutable_abstract_state(self._plan_index).set_value(next_state)
+        return u, result.status, misses
 
     def prepare(self, prepared: _Prepared, k: int, x_measured: np.ndarray, u_applied: np.ndarray):
         """Step (P): the plan for knots k+1..N-1 from the state measured at t_k."""
