@@ -102,3 +102,25 @@ class QuadraticTerminalCost:
     def describe(self) -> dict:
         return {"type": "quadratic_terminal", "weight": self.weight.tolist(),
                 "target": self.target.tolist()}
+
+
+class QuadraticCostToGo:
+    """phi(x) = r' (x - x_bar) + 1/2 (x - x_bar)' R (x - x_bar): the cost-to-go that the
+    co-state ansatz (10), lambda = R dx + r, implies around a plan's state x_bar.
+
+    Used as the terminal cost of a capped horizon, with R, r, x_bar of the offline
+    solution at the cap's knot.
+    """
+
+    def __init__(self, *, R, r, x_bar):
+        n = len(x_bar)
+        self.R = as_weight_matrix("R", 0.5 * (np.asarray(R) + np.asarray(R).T), n)
+        self.r = as_vector("r", r, n)
+        self.x_bar = as_vector("x_bar", x_bar, n)
+
+    def value(self, x: np.ndarray) -> float:
+        e = x - self.x_bar
+        return float(self.r @ e + 0.5 * e @ self.R @ e)
+
+    def derivatives(self, x: np.ndarray):
+        return self.r + self.R @ (x - self.x_bar), self.R.copy()

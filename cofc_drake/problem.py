@@ -88,14 +88,19 @@ class OptimalControlProblem:
     def clip(self, u: np.ndarray) -> np.ndarray:
         return np.clip(u, self.u_min, self.u_max)
 
-    def trajectory_cost(self, x: np.ndarray, u: np.ndarray, start_knot: int = 0) -> float:
-        """Discrete cost of states x (K+1, n) and inputs u (K, m) from knot `start_knot`."""
+    def trajectory_cost(self, x: np.ndarray, u: np.ndarray, start_knot: int = 0,
+                        terminal_cost=None) -> float:
+        """Discrete cost of states x (K+1, n) and inputs u (K, m) from knot `start_knot`.
+
+        `terminal_cost` replaces the problem's phi at x[-1] (used for a capped horizon).
+        """
+        terminal = self.terminal_cost if terminal_cost is None else terminal_cost
         total = 0.0
         if self.running_cost is not None and len(u):
             t = self.time_step * (start_knot + np.arange(len(u)))
             total += self.time_step * float(np.sum(self.running_cost.value(x[:-1], u, t)))
-        if self.terminal_cost is not None:
-            total += self.terminal_cost.value(x[-1])
+        if terminal is not None:
+            total += terminal.value(x[-1])
         return total
 
     def cost_of_inputs(self, u: np.ndarray) -> float:

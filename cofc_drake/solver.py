@@ -98,6 +98,7 @@ class Plan:
     R: np.ndarray
     r: np.ndarray
     cost: float
+    terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
 
 
 class SuccessiveApproximationSolver:
@@ -199,8 +200,9 @@ class SuccessiveApproximationSolver:
             problem_fingerprint=p.fingerprint(),
         )
 
-    def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray) -> Plan:
-        """Derivatives along (x, u) on knots [start_knot, N] and the backward pass (11)-(12)."""
+    def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None) -> Plan:
+        """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
+        backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons)."""
         p, opts = self.problem, self.options
         h = p.time_step
         num_knots, n, m = len(u), p.num_states, p.num_inputs
@@ -213,8 +215,9 @@ class SuccessiveApproximationSolver:
             lx, lu = np.zeros((num_knots, n)), np.zeros((num_knots, m))
             lxx = np.zeros((num_knots, n, n))
             lux, luu = np.zeros((num_knots, m, n)), np.zeros((num_knots, m, m))
-        if p.terminal_cost is not None:
-            phi_x, phi_xx = p.terminal_cost.derivatives(x[-1])
+        terminal = p.terminal_cost if terminal_cost is None else terminal_cost
+        if terminal is not None:
+            phi_x, phi_xx = terminal.derivatives(x[-1])
         else:
             phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
         R = np.empty((num_knots + 1, n, n))
@@ -233,8 +236,8 @@ class SuccessiveApproximationSolver:
             R[k] = 0.5 * (Rk + Rk.T)
             r[k] = lx[k] + ak.T @ r_next
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
-        cost = p.trajectory_cost(x, u, start_knot)
-        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost)
+        cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
+        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost)
 
     def forward(self, plan: Plan, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|)."""
@@ -259,7 +262,7 @@ class SuccessiveApproximationSolver:
             u_new[k] = p.clip(plan.u[k] + du)
             step = max(step, float(np.max(np.abs(du))))
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
-        cost = p.trajectory_cost(x_new, u_new, plan.start_knot)
+        cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
         return x_new, u_new, cost, step
 
     def stationarity(self, plan: Plan) -> float:

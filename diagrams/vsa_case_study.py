@@ -59,6 +59,7 @@ class VsaCaseStudyConfig:
     max_iterations: int = 1200
     min_eigenvalue: float = 3e-5
     cii_iterations: int = 1
+    cii_max_horizon_knots: int | None = None
     random_seed: int = 0
 
     @property
@@ -88,9 +89,9 @@ def make_controller(name: str, *, problem: OptimalControlProblem, solution: Solu
     if name == "ci":
         return ConstrainedFeedbackController(solution)
     if name == "cii":
-        return UpdatedConstrainedFeedbackController(problem, solution,
-                                                    iterations=config.cii_iterations,
-                                                    options=config.solver_options())
+        return UpdatedConstrainedFeedbackController(
+            problem, solution, iterations=config.cii_iterations, options=config.solver_options(),
+            max_horizon_knots=config.cii_max_horizon_knots)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={name!r}")
 
 

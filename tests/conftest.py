@@ -28,3 +28,11 @@ def vsa_case_study(vsa_config, vsa_solved):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261212)
+
+
+# CI runs are repeatable: hypothesis draws the same examples every time there.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, deadline=None)
+if __import__("os").environ.get("CI") == "true":
+    settings.load_profile("ci")

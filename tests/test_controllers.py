@@ -208,3 +208,35 @@ def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
         UpdatedConstrainedFeedbackController(problem, solution, mode="fast")
     with pytest.raises(ValueError, match="deadline=-1"):
         UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=-1)
+
+
+def test_cii_capped_horizon(short_config, short_solved):
+    problem, solution = short_solved
+    capped = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=50)
+    context = capped.CreateDefaultContext()
+    x_measured = solution.x[0] + np.array([0.01, 0.0, 0.0, 0.0])
+    capped.get_estimated_state_input_port().FixValue(context, x_measured)
+    Simulator(capped, context).AdvanceTo(3.5 * solution.time_step)
+    plan = context.get_abstract_state(0).get_value().prepared.plan
+    assert (plan.start_knot, len(plan.u)) == (4, 50)
+    cost_to_go = plan.terminal_cost
+    np.testing.assert_array_equal(cost_to_go.x_bar, solution.x[54])
+    np.testing.assert_array_equal(cost_to_go.r, solution.r[54])
+    # A cap longer than the horizon changes nothing.
+    long_cap = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=10_000)
+    uncapped = UpdatedConstrainedFeedbackController(problem, solution)
+    outputs = []
+    for dut in (long_cap, uncapped):
+        ctx = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(ctx, x_measured)
+        Simulator(dut, ctx).AdvanceTo(3.5 * solution.time_step)
+        outputs.append(ctx.get_abstract_state(0).get_value().prepared.plan.u)
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+    # Closed loop, unperturbed: the capped controller still holds the optimum.
+    config = dataclasses.replace(short_config, cii_max_horizon_knots=50)
+    diagram = make_vsa_diagram(config, controller="cii", solution=solution, problem=problem,
+                               perturbed=False)
+    assert diagram.GetSubsystemByName("controller")._cap == 50
+    assert simulate_vsa(diagram, config).cost == pytest.approx(solution.cost, rel=1e-3)
+    with pytest.raises(ValueError, match="max_horizon_knots=0"):
+        UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=0)

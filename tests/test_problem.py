@@ -83,3 +83,18 @@ def test_quadratic_cost_derivatives_match_differences(rng):
     gx, gxx = terminal.derivatives(np.array([0.0, 1.0]))
     np.testing.assert_allclose(gx, [-2.0 + 0.5, -0.5 + 1.0])
     assert terminal.value(np.array([0.0, 1.0])) == pytest.approx(0.5 * (2 - 1 + 1))
+
+
+def test_cost_to_go_is_the_quadratic_of_the_co_state_ansatz():
+    from cofc_drake.costs import QuadraticCostToGo
+
+    R = np.array([[2.0, 0.3], [0.3, 1.0]])
+    r = np.array([0.5, -1.0])
+    x_bar = np.array([0.1, 0.2])
+    dut = QuadraticCostToGo(R=R, r=r, x_bar=x_bar)
+    x = np.array([0.3, -0.1])
+    e = x - x_bar
+    assert dut.value(x) == pytest.approx(r @ e + 0.5 * e @ R @ e)
+    grad, hess = dut.derivatives(x)
+    np.testing.assert_allclose(grad, r + R @ e)  # = lambda of (10)
+    np.testing.assert_allclose(hess, R)

@@ -11,6 +11,7 @@ from pydrake.common.value import AbstractValue
 
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import SampledController
+from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
@@ -56,8 +57,10 @@ class UpdatedConstrainedFeedbackController(SampledController):
                     by P; the result is the plan used at t_{k+1}.
 
     So the preparation made from the state measured at t_k is used one step later
-    (the paper's one-step latency). The horizon shrinks to T (no cap yet). Past T
-    the last knot's plan is held.
+    (the paper's one-step latency). The horizon shrinks to T; with
+    `max_horizon_knots` it is capped at that many knots and the cap's end is
+    costed by the quadratic cost-to-go that (10) implies around the offline plan,
+    r' dx + 1/2 dx' R dx (`QuadraticCostToGo`). Past T the last knot's plan is held.
 
     Modes: "deterministic" (default) runs (P) inside the update, as if it always
     finished within the step, so runs are repeatable. "realtime" runs (P) on a
@@ -75,6 +78,7 @@ class UpdatedConstrainedFeedbackController(SampledController):
         iterations: Solver iterations per step (default 1).
         options: Solver options (default: those of a fresh solver, with mu
             starting at the offline solution's final value).
+        max_horizon_knots: Cap on the re-optimised horizon (default: none, to T).
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s]
             (default: one control period).
@@ -90,10 +94,12 @@ class UpdatedConstrainedFeedbackController(SampledController):
     """
 
     def __init__(self, problem: OptimalControlProblem, solution: Solution, *, iterations: int = 1,
-                 options: SolverOptions | None = None, mode: str = "deterministic",
-                 deadline: float | None = None):
+                 options: SolverOptions | None = None, max_horizon_knots: int | None = None,
+                 mode: str = "deterministic", deadline: float | None = None):
         if int(iterations) < 1:
             raise ValueError(f"iterations must be >= 1, got iterations={iterations!r}")
+        if max_horizon_knots is not None and int(max_horizon_knots) < 1:
+            raise ValueError(f"max_horizon_knots must be >= 1, got max_horizon_knots={max_horizon_knots!r}")
         if mode not in ("deterministic", "realtime"):
             raise ValueError(f"mode must be 'deterministic' or 'realtime', got mode={mode!r}")
         if deadline is not None and not (np.isfinite(deadline) and deadline > 0):
@@ -106,6 +112,8 @@ class UpdatedConstrainedFeedbackController(SampledController):
         self._problem = problem
         self._solver = SuccessiveApproximationSolver(problem, options)
         self._iterations = int(iterations)
+        self._cap = None if max_horizon_knots is None else int(max_horizon_knots)
+        self._solution = solution
         self._qp = BoxQP(problem.num_inputs)
         self._num_knots = problem.num_knots
         initial = _Prepared(
@@ -167,13 +175,20 @@ class UpdatedConstrainedFeedbackController(SampledController):
         p, solver = self._problem, self._solver
         plan = prepared.plan
         x_next = p.dynamics.step(x_measured, u_applied, k * p.time_step)
-        offset = k + 1 - plan.start_knot
-        u = plan.u[offset:]
-        x = p.dynamics.rollout(x_next, u, t0=(k + 1) * p.time_step)
+        start = k + 1
+        end = p.num_knots if self._cap is None else min(p.num_knots, start + self._cap)
+        u = plan.u[start - plan.start_knot:][:end - start]
+        if len(u) < end - start:  # the capped window moved on: extend it by the offline plan
+            u = np.vstack([u, self._solution.u[start + len(u):end]])
+        terminal = None
+        if end < p.num_knots:
+            s = self._solution
+            terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
+        x = p.dynamics.rollout(x_next, u, t0=start * p.time_step)
         mu = prepared.regularization
         new_plan = None
         for _ in range(self._iterations):
-            linear = solver.linearize(k + 1, x, u)
+            linear = solver.linearize(start, x, u, terminal)
             outcome = solver.improve(linear, mu)
             if outcome is None:
                 new_plan = linear  # no descent: keep the re-linearised plan as it is
