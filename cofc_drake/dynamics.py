@@ -21,6 +21,9 @@ from pydrake.systems.framework import InputPort, PortDataType, System
 from cofc_drake._validation import require_positive
 from cofc_drake.symbolic_field import SymbolicVectorField
 
+# Classical RK4 as (weight in the sum, time offset of the stage, scale of the next stage point).
+_RK4_STAGES = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
+
 
 def control_input_port(system: System, input_port: str | InputPort | None = None) -> InputPort:
     """Resolves the control input port of `system` (by name, handle, or the only one).
@@ -140,6 +143,8 @@ class DiscreteDynamics:
     def step(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """One RK4 step of length h with u held constant."""
         h = self.time_step
+        if self._field is not None:  # the same arithmetic on Python floats: ~3x faster
+            return np.array(self._field.rk4_step(x.tolist(), u.tolist(), float(t), h))
         k1 = self.f(x, u, t)
         k2 = self.f(x + 0.5 * h * k1, u, t + 0.5 * h)
         k3 = self.f(x + 0.5 * h * k2, u, t + 0.5 * h)
@@ -154,9 +159,7 @@ class DiscreteDynamics:
         k_sum = np.zeros(n)
         dk_sum = np.zeros((n, self._n_derivs))
         point, d_stage = x, d_point
-        # (weight in the RK4 sum, stage time offset, scale of the next stage point)
-        stages = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
-        for weight, offset, next_scale in stages:
+        for weight, offset, next_scale in _RK4_STAGES:
             k, jac = self.f_and_jacobian(point, u, t + offset * h)
             dk = jac[:, :n] @ d_stage + jac[:, n:] @ d_u
             k_sum += weight * k
@@ -196,8 +199,7 @@ class DiscreteDynamics:
         d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
         dk_sum = 0.0
         point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
-        stages = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
-        for weight, offset, next_scale in stages:
+        for weight, offset, next_scale in _RK4_STAGES:
             k = self._field.f_many(point, u, t + offset * h)
             jac = self._field.jacobian_many(point, u, t + offset * h)
             dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u

@@ -13,6 +13,7 @@ import time
 import numpy as np
 from pydrake.planning import DirectCollocation
 from pydrake.solvers import IpoptSolver, SnoptSolver, SolverOptions
+from pydrake.trajectories import PiecewisePolynomial
 
 from cofc_drake.problem import OptimalControlProblem
 
@@ -70,8 +71,6 @@ def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: 
         u0 = np.asarray(initial_inputs, dtype=float)
         x0 = p.dynamics.rollout(p.x0, u0)
         times = p.knot_times
-        from pydrake.trajectories import PiecewisePolynomial
-
         u_traj = PiecewisePolynomial.ZeroOrderHold(times, np.vstack([u0, u0[-1:]]).T)
         x_traj = PiecewisePolynomial.FirstOrderHold(times, x0.T)
         dircol.SetInitialTrajectory(u_traj, x_traj)

@@ -23,6 +23,13 @@ to a controller mid-iteration (`Plan.shifted_gradient`, used by CII).
 Convergence control (footnote 1): H_k has its smallest eigenvalue raised to at
 least `min_eigenvalue` and mu >= 0 is raised by `regularization_factor` until
 the cost decreases, and lowered after every accepted step.
+
+Convergence is linear. Each forward pass chooses du_k knowing the updated past
+(through dx and R) but the old future, like one Gauss-Seidel sweep; on a 40-knot
+linear-quadratic problem it needs about 3000 iterations for 1e-5 accuracy
+(tests/test_solver.py), and on the bang-bang case study the cost keeps creeping
+down for thousands of iterations. `min_eigenvalue` is the main tuning knob when
+Luu = 0 (the case study uses 3e-5).
 """
 
 from __future__ import annotations
@@ -222,19 +229,17 @@ class SuccessiveApproximationSolver:
             phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
         R = np.empty((num_knots + 1, n, n))
         r = np.empty((num_knots + 1, n))
-        hess = np.empty((num_knots, m, m))
-        gain = np.empty((num_knots, m, n))
-        grad = np.empty((num_knots, m))
-        R[-1], r[-1] = phi_xx, phi_x
-        for k in range(num_knots - 1, -1, -1):
-            ak, bk, r_next, R_next = a[k], b[k], r[k + 1], R[k + 1]
-            rb = R_next @ bk
-            hess[k] = luu[k] + bk.T @ rb
-            gain[k] = lux[k] + rb.T @ ak
-            grad[k] = lu[k] + bk.T @ r_next
-            Rk = lxx[k] + ak.T @ R_next @ ak
-            R[k] = 0.5 * (Rk + Rk.T)
-            r[k] = lx[k] + ak.T @ r_next
+        R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
+        a_t = np.swapaxes(a, 1, 2).copy()
+        for k in range(num_knots - 1, -1, -1):  # the sequential part: (11) and (12)
+            R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
+            r[k] = lx[k] + a_t[k] @ r[k + 1]
+        R = 0.5 * (R + np.swapaxes(R, 1, 2))
+        # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once.
+        rb = np.einsum("kij,kjl->kil", R[1:], b)
+        hess = luu + np.einsum("kji,kjl->kil", b, rb)
+        gain = lux + np.einsum("kji,kjl->kil", rb, a)
+        grad = lu + np.einsum("kji,kj->ki", b, r[1:])
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost)
@@ -255,12 +260,14 @@ class SuccessiveApproximationSolver:
         for k in range(num_knots):
             dx = x_new[k] - plan.x[k]
             b = plan.feedback_gain[k] @ dx + plan.gradient[k]
-            if m == 1:
-                du = np.clip(-b / (plan.hessian[k, 0, 0] + mu), lower[k], upper[k])
+            if m == 1:  # closed form of the one-input box QP, on floats
+                du0 = min(max(-b[0] / (plan.hessian[k, 0, 0] + mu), lower[k, 0]), upper[k, 0])
+                u_new[k, 0] = min(max(plan.u[k, 0] + du0, p.u_min[0]), p.u_max[0])
+                step = max(step, abs(du0))
             else:
                 du = self._qp.solve(plan.hessian[k] + shift, b, lower[k], upper[k]).x
-            u_new[k] = p.clip(plan.u[k] + du)
-            step = max(step, float(np.max(np.abs(du))))
+                u_new[k] = p.clip(plan.u[k] + du)
+                step = max(step, float(np.max(np.abs(du))))
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
         return x_new, u_new, cost, step

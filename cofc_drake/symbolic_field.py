@@ -100,6 +100,18 @@ class SymbolicVectorField:
         """f at one point."""
         return np.array(self._f_scalar(x.tolist(), u.tolist(), float(t)))
 
+    def rk4_step(self, x: list, u: list, t: float, h: float) -> list:
+        """One classical RK4 step on Python floats (see `DiscreteDynamics.step`)."""
+        f = self._f_scalar
+        half = 0.5 * h
+        k1 = f(x, u, t)
+        k2 = f([a + half * b for a, b in zip(x, k1, strict=True)], u, t + half)
+        k3 = f([a + half * b for a, b in zip(x, k2, strict=True)], u, t + half)
+        k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], u, t + h)
+        sixth = h / 6.0
+        return [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+
     def f_many(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         """f at K points: x (K, n), u (K, m), t (K,) -> (K, n)."""
         k = len(x)
