@@ -61,6 +61,12 @@ class SolverOptions:
         min_regularization: mu never drops below this.
         max_regularization: Give up ("no_descent") when mu would exceed this.
         regularization_factor: Multiplier applied to mu on a failed/accepted step.
+        extrapolation: After each accepted step du of (14), also try u + omega du
+            (clipped into U) and keep it when it costs less; omega grows by 1.5 on
+            success and halves (not below 1.5) on failure. An acceleration of our
+            own, not in the paper: the fixed points are those of (14), since
+            du = 0 there. Off gives the plain method.
+        max_extrapolation: Upper limit of omega.
     """
 
     max_iterations: int = 300
@@ -72,8 +78,12 @@ class SolverOptions:
     min_regularization: float = 1e-9
     max_regularization: float = 1e12
     regularization_factor: float = 4.0
+    extrapolation: bool = True
+    max_extrapolation: float = 50.0
 
     def __post_init__(self):
+        if not self.max_extrapolation >= 1:
+            raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
         for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
@@ -172,6 +182,7 @@ class SuccessiveApproximationSolver:
         cost = p.trajectory_cost(x, u)
         history = [cost]
         mu = opts.initial_regularization
+        omega = 2.0
         status = "max_iterations"
         iterations = 0
         bar = tqdm(total=opts.max_iterations, desc="solve", disable=not progress, leave=False)
@@ -185,7 +196,17 @@ class SuccessiveApproximationSolver:
                     break
                 new_plan, mu, step = outcome
                 decrease = cost - new_plan.cost
-                x, u, cost = new_plan.x, new_plan.u, new_plan.cost
+                x_next, u_next, cost_next = new_plan.x, new_plan.u, new_plan.cost
+                if opts.extrapolation:
+                    u_far = p.clip(u + omega * (u_next - u))
+                    x_far = p.dynamics.rollout(p.x0, u_far)
+                    cost_far = p.trajectory_cost(x_far, u_far)
+                    if cost_far < cost_next:
+                        x_next, u_next, cost_next = x_far, u_far, cost_far
+                        omega = min(1.5 * omega, opts.max_extrapolation)
+                    else:
+                        omega = max(1.5, 0.5 * omega)
+                x, u, cost = x_next, u_next, cost_next
                 history.append(cost)
                 bar.update(1)
                 bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")

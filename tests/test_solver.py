@@ -42,12 +42,14 @@ def lq_reference(u_max: float, num_knots: int = 40):
     return fit.x, fit.cost  # cost = 1/2 |a u - b|^2 = our objective
 
 
+@pytest.mark.parametrize("extrapolation", [True, False])
 @pytest.mark.parametrize("u_max", [100.0, 1.0, 0.4])
-def test_linear_quadratic_solution_matches_bounded_least_squares(u_max):
+def test_linear_quadratic_solution_matches_bounded_least_squares(u_max, extrapolation):
     problem = lq_problem(u_max)
     # The method converges linearly (a Gauss-Seidel-like sweep, see solver.py), so the
     # test asks for tight stopping rules rather than few iterations.
-    options = SolverOptions(max_iterations=20000, relative_tolerance=1e-14, input_tolerance=1e-10)
+    options = SolverOptions(max_iterations=20000, relative_tolerance=1e-14, input_tolerance=1e-10,
+                            extrapolation=extrapolation)
     solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
     u_ref, cost_ref = lq_reference(u_max)
     assert solution.converged, solution.status
@@ -127,6 +129,15 @@ def test_solution_file_round_trip_and_errors(tmp_path, vsa_solved):
             Solution.load(other_path)
     finally:
         module.FORMAT_VERSION = original
+
+
+def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_config):
+    _, problem = vsa_config.make_problem()
+    costs = {}
+    for extrapolation in (False, True):
+        options = SolverOptions(max_iterations=150, min_eigenvalue=3e-5, extrapolation=extrapolation)
+        costs[extrapolation] = SuccessiveApproximationSolver(problem, options).solve().cost
+    assert costs[True] < costs[False]
 
 
 def test_bad_solver_options_are_named():
