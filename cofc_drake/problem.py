@@ -67,6 +67,14 @@ class OptimalControlProblem:
                 raise ValueError(
                     f"terminal_cost weight must be ({n}, {n}), got {terminal_cost.weight.shape}")
         self._context = context
+        self._input_port = input_port
+
+    def with_time_step(self, time_step: float) -> OptimalControlProblem:
+        """The same problem on another grid (e.g. a coarser one for a first solve)."""
+        return OptimalControlProblem(
+            self.system, x0=self.x0, horizon=self.horizon, time_step=time_step, u_min=self.u_min,
+            u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
+            input_port=self.dynamics.input_port_name, context=self._context)
 
     @property
     def system(self) -> System:

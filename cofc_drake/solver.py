@@ -67,6 +67,11 @@ class SolverOptions:
             own, not in the paper: the fixed points are those of (14), since
             du = 0 there. Off gives the plain method.
         max_extrapolation: Upper limit of omega.
+        coarsening: The default initial guess first solves the same problem on
+            a grid this many times coarser (if the horizon divides into at least
+            10 such steps), from the best constant input, and holds its inputs
+            over the fine steps. 1 turns this off.
+        coarse_iterations: Iteration cap of that coarse solve.
     """
 
     max_iterations: int = 300
@@ -80,12 +85,17 @@ class SolverOptions:
     regularization_factor: float = 4.0
     extrapolation: bool = True
     max_extrapolation: float = 50.0
+    coarsening: int = 10
+    coarse_iterations: int = 300
 
     def __post_init__(self):
         if not self.max_extrapolation >= 1:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
+        if self.coarsening < 1 or self.coarse_iterations < 0:
+            raise ValueError(f"coarsening must be >= 1 and coarse_iterations >= 0, got "
+                             f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
         for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
                      "min_eigenvalue", "initial_regularization", "min_regularization",
                      "max_regularization"):
@@ -136,18 +146,26 @@ class SuccessiveApproximationSolver:
         """The (N, m) inputs an initial guess stands for, clipped into U.
 
         Args:
-            initial_guess: None (the default: the best of the constant inputs at
-                the lower bound, the midpoint and the upper bound), a constant (m,),
-                a trajectory (N, m), or a policy ``policy(t, x) -> u`` rolled out
-                from x0.
+            initial_guess: None (the default: the solution of the same problem on
+                a grid `options.coarsening` times coarser, itself started from the
+                best of the constant inputs at the lower bound, the midpoint and the
+                upper bound; that best constant when the grid cannot be coarsened),
+                a constant (m,), a trajectory (N, m), or a policy
+                ``policy(t, x) -> u`` rolled out from x0.
         """
         p = self.problem
         num_knots, m = p.num_knots, p.num_inputs
         if initial_guess is None:
-            candidates = [np.tile(c, (num_knots, 1)) for c in
-                          (0.5 * (p.u_min + p.u_max), p.u_min, p.u_max)]
-            costs = [p.cost_of_inputs(c) for c in candidates]
-            return candidates[int(np.argmin(costs))]
+            factor = self.options.coarsening
+            if factor > 1 and num_knots % factor == 0 and num_knots // factor >= 10:
+                coarse_options = dataclasses.replace(
+                    self.options, max_iterations=self.options.coarse_iterations, coarsening=1,
+                    # the floor stands for h * Luu, so it scales with the step
+                    min_eigenvalue=self.options.min_eigenvalue * factor)
+                coarse = SuccessiveApproximationSolver(p.with_time_step(p.time_step * factor),
+                                                       coarse_options)
+                return np.repeat(coarse.solve(None).u, factor, axis=0)
+            return self.best_constant_inputs()
         if callable(initial_guess):
             u = np.empty((num_knots, m))
             x = p.x0.copy()
@@ -164,6 +182,14 @@ class SuccessiveApproximationSolver:
         if not np.all(np.isfinite(guess)):
             raise ValueError("initial_guess must be finite")
         return p.clip(guess)
+
+    def best_constant_inputs(self) -> np.ndarray:
+        """The cheapest of the constant inputs u_min, (u_min + u_max) / 2 and u_max."""
+        p = self.problem
+        candidates = [np.tile(c, (p.num_knots, 1)) for c in
+                      (0.5 * (p.u_min + p.u_max), p.u_min, p.u_max)]
+        costs = [p.cost_of_inputs(c) for c in candidates]
+        return candidates[int(np.argmin(costs))]
 
     # -- the method -----------------------------------------------------------------------
     def solve(self, initial_guess=None, *, progress: bool = False,

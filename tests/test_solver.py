@@ -77,13 +77,13 @@ def test_solution_invariants(vsa_solved):
 def test_correctness_gate_against_direct_collocation_and_snopt(vsa_solved):
     """Our plan costs no more than 1 % above DirectCollocation + SNOPT on the same problem.
 
-    The reference starts where our default does: the cheapest constant input,
-    which for the case study is u = 0 (asserted). Both plans are costed by
-    rolling out their inputs, held over our 10 ms steps, through the same map.
+    The reference starts where our default's coarse solve does: the cheapest
+    constant input, which for the case study is u = 0 (asserted). Both plans are
+    costed by rolling out their inputs, held over our 10 ms steps, through the
+    same map.
     """
     problem, solution = vsa_solved
-    solver = SuccessiveApproximationSolver(problem)
-    start = solver.initial_inputs(None)
+    start = SuccessiveApproximationSolver(problem).best_constant_inputs()
     np.testing.assert_array_equal(start, np.zeros_like(solution.u))
     reference = solve_by_direct_collocation(problem, num_samples=201, initial_inputs=start)
     assert reference.success
@@ -135,9 +135,29 @@ def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_config):
     _, problem = vsa_config.make_problem()
     costs = {}
     for extrapolation in (False, True):
-        options = SolverOptions(max_iterations=150, min_eigenvalue=3e-5, extrapolation=extrapolation)
+        options = SolverOptions(max_iterations=150, min_eigenvalue=3e-5, extrapolation=extrapolation,
+                                coarsening=1)
         costs[extrapolation] = SuccessiveApproximationSolver(problem, options).solve().cost
     assert costs[True] < costs[False]
+
+
+def test_default_start_is_the_coarse_grid_solution(vsa_config):
+    _, problem = vsa_config.make_problem()
+    options = SolverOptions(min_eigenvalue=3e-5, coarse_iterations=50)
+    start = SuccessiveApproximationSolver(problem, options).initial_inputs(None)
+    coarse_problem = problem.with_time_step(0.1)
+    coarse = SuccessiveApproximationSolver(coarse_problem, SolverOptions(
+        max_iterations=50, min_eigenvalue=3e-4, coarsening=1)).solve(None)
+    np.testing.assert_allclose(start, np.repeat(coarse.u, 10, axis=0), atol=1e-9)
+    best_constant = SuccessiveApproximationSolver(problem, options).best_constant_inputs()
+    assert problem.cost_of_inputs(start) < 0.01 * problem.cost_of_inputs(best_constant)
+    # A horizon of fewer than 10 coarse steps falls back to the best constant.
+    short = problem.with_time_step(0.01)
+    short_problem = type(problem)(short.system, x0=short.x0, horizon=0.5, time_step=0.01,
+                                  u_min=short.u_min, u_max=short.u_max,
+                                  terminal_cost=short.terminal_cost, input_port="actuator_position")
+    solver = SuccessiveApproximationSolver(short_problem, options)
+    np.testing.assert_array_equal(solver.initial_inputs(None), solver.best_constant_inputs())
 
 
 def test_bad_solver_options_are_named():
