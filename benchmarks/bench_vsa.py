@@ -28,14 +28,20 @@ from cofc_drake.solver import SuccessiveApproximationSolver
 def bench_solver(config: VsaCaseStudyConfig) -> dict:
     _, problem = config.make_problem()
     solver = SuccessiveApproximationSolver(problem, config.solver_options())
-    start_inputs = solver.initial_inputs(None)
-    reference = solve_by_direct_collocation(problem, initial_inputs=start_inputs)
+    # Both start from the same point: the cheapest constant input (our default then
+    # solves a 10x coarser grid from there; that time is counted in ours).
+    reference = solve_by_direct_collocation(problem, initial_inputs=solver.best_constant_inputs())
     trace = []
     start = time.perf_counter()
     solution = solver.solve(callback=lambda i, c: trace.append((i, c, time.perf_counter() - start)))
     target = 1.01 * reference.cost
     reached = next(((i, t) for i, c, t in trace if c <= target), None)
+    # For information: SNOPT polishing our final plan, and SNOPT from our coarse-grid start.
+    polished = solve_by_direct_collocation(problem, initial_inputs=solution.u)
+    from_coarse = solve_by_direct_collocation(problem, initial_inputs=solver.initial_inputs(None))
     return {
+        "snopt_from_our_plan_cost": polished.cost,
+        "snopt_from_our_coarse_start_cost": from_coarse.cost,
         "reference_cost": reference.cost, "reference_seconds": reference.seconds,
         "reference_solver": reference.solver, "reference_success": reference.success,
         "cost": solution.cost, "iterations": solution.iterations, "seconds": solution.seconds,
