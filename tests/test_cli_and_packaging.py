@@ -75,9 +75,11 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_the_main_job(tmp_path):
     subprocess.run([python, "-m", "pip", "install", "--no-deps", "-q", str(wheel)], check=True,
                    timeout=300)
     where = subprocess.run([python, "-c", "import cofc_drake.diagrams, cofc_drake.models as m;"
-                            "import cofc_drake; print(cofc_drake.__file__); print(m.__file__)"],
+                            "import cofc_drake, importlib.resources as r; print(cofc_drake.__file__);"
+                            "print(m.__file__); print(r.files('cofc_drake.models') / 'ur10' / 'ur10.urdf')"],
                            check=True, capture_output=True, text=True, cwd=tmp_path).stdout
     assert all(line.startswith(str(venv)) for line in where.split()), where
+    assert pathlib.Path(where.split()[-1]).read_text().startswith("<?xml")  # package data shipped
     out = tmp_path / "job"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     subprocess.run([venv / "bin" / "cofc-drake", "vsa", "--out", str(out), "--horizon", "1",
