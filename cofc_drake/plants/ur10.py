@@ -1,0 +1,302 @@
+"""The UR10 of Section V: the simulated robot, the controller's model (25), and its compensation.
+
+- `make_ur10_plant`: the simulated robot, a continuous-time MultibodyPlant from
+  ``models/ur10/ur10.urdf`` with gravity, optionally with a `ModelError`.
+- `ComputedTorqueModel`: the controller's model (25), x = [q, qdot],
+  xdot = [qdot; M(q)^-1 u], for the solver (float and AutoDiffXd).
+- `ComputedTorqueCompensation`: tau = u + C(q, qdot) qdot - tau_g(q) + F(qdot),
+  from the *controller's* model, sent to the robot.
+- `JointFrictionForce`: the robot's true joint friction as an applied force.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+import pathlib
+import xml.etree.ElementTree as ET
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia, UnitInertia
+from pydrake.systems.framework import LeafSystem, LeafSystem_
+from pydrake.systems.scalar_conversion import TemplateSystem
+
+from cofc_drake._validation import as_vector
+
+NUM_JOINTS = 6
+JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+
+
+def ur10_urdf_path() -> str:
+    """Path of the installed ``ur10.urdf``."""
+    return str(importlib.resources.files("cofc_drake.models") / "ur10" / "ur10.urdf")
+
+
+@dataclasses.dataclass(frozen=True)
+class JointFriction:
+    """F(qdot) = viscous * qdot + coulomb * tanh(qdot / smoothing_velocity), per joint [Nm].
+
+    The Coulomb term is smoothed over `smoothing_velocity` [rad/s] so that the
+    plant stays smooth for the integrator.
+    """
+
+    viscous: tuple[float, ...] = (0.0,) * NUM_JOINTS
+    coulomb: tuple[float, ...] = (0.0,) * NUM_JOINTS
+    smoothing_velocity: float = 0.01
+
+    def __post_init__(self):
+        as_vector("viscous", self.viscous, NUM_JOINTS)
+        as_vector("coulomb", self.coulomb, NUM_JOINTS)
+        if not self.smoothing_velocity > 0:
+            raise ValueError(f"smoothing_velocity must be > 0, got {self.smoothing_velocity!r}")
+
+    def torque(self, qdot: np.ndarray) -> np.ndarray:
+        return (np.asarray(self.viscous) * qdot
+                + np.asarray(self.coulomb) * np.tanh(qdot / self.smoothing_velocity))
+
+    def scaled(self, factor: float) -> JointFriction:
+        return JointFriction(tuple(factor * np.asarray(self.viscous)),
+                             tuple(factor * np.asarray(self.coulomb)), self.smoothing_velocity)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelError:
+    """How the simulated UR10 differs from the controller's model.
+
+    Attributes:
+        link_scales: Per-link factor on mass and rotational inertia (6,).
+        payload_mass: A point mass at the tool flange [kg] the model does not know.
+        friction: The robot's true joint friction.
+        known_friction_fraction: The fraction of `friction` the model knows (and
+            the compensation cancels).
+    """
+
+    link_scales: tuple[float, ...] = (1.0,) * NUM_JOINTS
+    payload_mass: float = 0.0
+    friction: JointFriction = JointFriction()
+    known_friction_fraction: float = 1.0
+
+    @classmethod
+    def draw(cls, seed: int, *, mass_spread: float = 0.05, payload_mass: float = 0.5,
+             viscous=(2.0, 2.0, 1.0, 0.3, 0.3, 0.3), coulomb=(3.0, 3.0, 1.5, 0.5, 0.5, 0.5),
+             known_friction_fraction: float = 0.5) -> ModelError:
+        """The default error of the project: link masses and inertias off by up to
+        +-`mass_spread` (uniform, seeded), a `payload_mass` kg payload, and joint
+        friction of which the model knows `known_friction_fraction`."""
+        rng = np.random.default_rng(seed)
+        scales = 1.0 + rng.uniform(-mass_spread, mass_spread, NUM_JOINTS)
+        return cls(tuple(scales), payload_mass, JointFriction(tuple(viscous), tuple(coulomb)),
+                   known_friction_fraction)
+
+    @property
+    def known_friction(self) -> JointFriction:
+        return self.friction.scaled(self.known_friction_fraction)
+
+
+def ur10_urdf_text(link_scales=None) -> str:
+    """The URDF, with each link's mass and rotational inertia scaled by `link_scales` (6,)."""
+    text = pathlib.Path(ur10_urdf_path()).read_text()
+    if link_scales is None:
+        return text
+    scales = as_vector("link_scales", link_scales, NUM_JOINTS)
+    if np.any(scales <= 0):
+        raise ValueError(f"link_scales must be positive, got link_scales={scales.tolist()}")
+    root = ET.fromstring(text)
+    for name, scale in zip(JOINT_NAMES, scales, strict=True):
+        inertial = root.find(f"./link[@name='{name}_link']/inertial")
+        mass = inertial.find("mass")
+        mass.set("value", repr(float(mass.get("value")) * float(scale)))
+        inertia = inertial.find("inertia")
+        for key, value in inertia.attrib.items():
+            inertia.set(key, repr(float(value) * float(scale)))
+    return ET.tostring(root, encoding="unicode")
+
+
+def make_ur10_plant(*, model_error: ModelError | None = None, builder=None) -> MultibodyPlant:
+    """A continuous-time, finalized UR10 MultibodyPlant with gravity, base welded to the world.
+
+    Args:
+        model_error: Scales the link inertias and adds the tool payload (the
+            friction is a separate system, `JointFrictionForce`).
+        builder: If given, the plant is added to it with a SceneGraph, so that
+            its geometry can be visualised.
+    """
+    if builder is not None:
+        plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    else:
+        plant = MultibodyPlant(0.0)
+    scales = None if model_error is None else model_error.link_scales
+    (model,) = Parser(plant).AddModelsFromString(ur10_urdf_text(scales), "urdf")
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link"))
+    if model_error is not None and model_error.payload_mass > 0:
+        payload = plant.AddRigidBody("payload", model, SpatialInertia(
+            model_error.payload_mass, np.zeros(3), UnitInertia.SolidSphere(0.03)))
+        plant.WeldFrames(plant.GetFrameByName("tool0"), payload.body_frame(),
+                         RigidTransform([0.0, 0.0, 0.03]))
+    plant.Finalize()
+    return plant
+
+
+@TemplateSystem.define("ComputedTorqueModel_", T_list=[float, AutoDiffXd])
+def ComputedTorqueModel_(T):
+    class Impl(LeafSystem_[T]):
+        """The controller's model (25): x = [q, qdot], xdot = [qdot; M(q)^-1 u].
+
+        u [Nm] is the computed-torque control, tau - C(q, qdot) qdot + tau_g(q) - F(qdot).
+        M(q) comes from a MultibodyPlant of the URDF (the nominal model unless a
+        `model_error` is given). For AutoDiffXd the derivatives are exact and
+        come from Drake: dM/dq from the AutoDiffXd plant (six seeds), then
+        d(M^-1 u) = M^-1 (du - dM M^-1 u). Float and AutoDiffXd only: M^-1 has
+        no useful symbolic form. Scratch contexts are kept on the system, so one
+        instance must not be evaluated from two threads at once.
+
+        .. pydrake_system::
+
+            name: ComputedTorqueModel
+            input_ports:
+            - control
+            output_ports:
+            - state
+        """
+
+        def _construct(self, converter=None, model_error=None):
+            LeafSystem_[T].__init__(self, converter)
+            self._model_error = model_error
+            self._plant = make_ur10_plant(model_error=model_error)
+            self._plant_context = self._plant.CreateDefaultContext()
+            self._plant_ad = self._plant.ToAutoDiffXd() if T is AutoDiffXd else None
+            self._plant_ad_context = (self._plant_ad.CreateDefaultContext()
+                                      if self._plant_ad is not None else None)
+            self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)
+            index = self.DeclareContinuousState(NUM_JOINTS, NUM_JOINTS, 0)
+            self._state = self.DeclareStateOutputPort("state", index)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, converter, model_error=other._model_error)
+
+        def get_control_input_port(self):
+            return self._control
+
+        def get_state_output_port(self):
+            return self._state
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            x = context.get_continuous_state_vector().CopyToVector()
+            u = self._control.Eval(context)
+            if T is float:
+                self._plant.SetPositions(self._plant_context, x[:NUM_JOINTS])
+                qddot = np.linalg.solve(self._plant.CalcMassMatrix(self._plant_context), u)
+                derivatives.get_mutable_vector().SetFromVector(np.concatenate([x[NUM_JOINTS:], qddot]))
+                return
+            xv, uv = ExtractValue(x)[:, 0], ExtractValue(u)[:, 0]
+            x_grad, u_grad = _gradient(x), _gradient(u)
+            q_seeded = InitializeAutoDiff(xv[:NUM_JOINTS])[:, 0]
+            self._plant_ad.SetPositions(self._plant_ad_context, q_seeded)
+            mass = self._plant_ad.CalcMassMatrix(self._plant_ad_context)
+            m_value = ExtractValue(mass)
+            dm_dq = ExtractGradient(mass.reshape(-1, 1)[:, 0]).reshape(NUM_JOINTS, NUM_JOINTS, NUM_JOINTS)
+            # (row, col, q_i) with the matrix flattened row-major by reshape above
+            qddot = np.linalg.solve(m_value, uv)
+            d_qddot_dq = -np.linalg.solve(m_value, np.einsum("ijk,j->ik", dm_dq, qddot))
+            k = max(x_grad.shape[1], u_grad.shape[1])
+            x_grad, u_grad = _pad(x_grad, k), _pad(u_grad, k)
+            grad = d_qddot_dq @ x_grad[:NUM_JOINTS] + np.linalg.solve(m_value, u_grad)
+            qddot_ad = [AutoDiffXd(v, g) for v, g in zip(qddot, grad, strict=True)]
+            derivatives.get_mutable_vector().SetFromVector(
+                np.concatenate([x[NUM_JOINTS:], np.array(qddot_ad, dtype=object)]))
+
+    return Impl
+
+
+ComputedTorqueModel = ComputedTorqueModel_[None]
+"""The float instantiation of ComputedTorqueModel_."""
+
+
+def _gradient(values) -> np.ndarray:
+    grad = ExtractGradient(values)
+    return grad if grad.ndim == 2 and grad.shape[0] == len(values) else np.zeros((len(values), 0))
+
+
+def _pad(grad: np.ndarray, width: int) -> np.ndarray:
+    if grad.shape[1] == width:
+        return grad
+    return np.hstack([grad, np.zeros((grad.shape[0], width - grad.shape[1]))])
+
+
+class ComputedTorqueCompensation(LeafSystem):
+    """tau = u + C(q, qdot) qdot - tau_g(q) + F(qdot), evaluated on the controller's model.
+
+    With the model equal to the robot, the robot then moves as qddot = M(q)^-1 u.
+
+    Args:
+        model_error: The model's own parameters (None: the nominal URDF).
+        friction: The friction the model knows, F(qdot) (None: none).
+
+    .. pydrake_system::
+
+        name: ComputedTorqueCompensation
+        input_ports:
+        - state
+        - control
+        output_ports:
+        - torque
+    """
+
+    def __init__(self, *, model_error: ModelError | None = None, friction: JointFriction | None = None):
+        super().__init__()
+        self._plant = make_ur10_plant(model_error=model_error)
+        self._plant_context = self._plant.CreateDefaultContext()
+        self._friction = friction
+        self._state = self.DeclareVectorInputPort("state", 2 * NUM_JOINTS)
+        self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)
+        self._torque = self.DeclareVectorOutputPort("torque", NUM_JOINTS, self._calc_torque)
+
+    def get_state_input_port(self):
+        return self._state
+
+    def get_control_input_port(self):
+        return self._control
+
+    def get_torque_output_port(self):
+        return self._torque
+
+    def torque(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The compensation for one state and control (also used by the output)."""
+        self._plant.SetPositionsAndVelocities(self._plant_context, x)
+        tau = (u + self._plant.CalcBiasTerm(self._plant_context)
+               - self._plant.CalcGravityGeneralizedForces(self._plant_context))
+        if self._friction is not None:
+            tau = tau + self._friction.torque(x[NUM_JOINTS:])
+        return tau
+
+    def _calc_torque(self, context, output):
+        output.SetFromVector(self.torque(self._state.Eval(context), self._control.Eval(context)))
+
+
+class JointFrictionForce(LeafSystem):
+    """The robot's joint friction as a generalized force, -F(qdot).
+
+    .. pydrake_system::
+
+        name: JointFrictionForce
+        input_ports:
+        - state
+        output_ports:
+        - generalized_force
+    """
+
+    def __init__(self, friction: JointFriction):
+        super().__init__()
+        self._friction = friction
+        self._state = self.DeclareVectorInputPort("state", 2 * NUM_JOINTS)
+        self.DeclareVectorOutputPort("generalized_force", NUM_JOINTS, self._calc)
+
+    def get_state_input_port(self):
+        return self._state
+
+    def _calc(self, context, output):
+        output.SetFromVector(-self._friction.torque(self._state.Eval(context)[NUM_JOINTS:]))
