@@ -58,7 +58,7 @@ def control_input_port(system: System, input_port: str | InputPort | None = None
 
 
 class DiscreteDynamics:
-    """Zero-order-hold RK4 discretisation of a continuous-state Drake System.
+    """Zero-order-hold discretisation of a continuous-state Drake System (RK4 by default).
 
     Args:
         system: A System (float) with continuous state only and AutoDiffXd support.
@@ -71,13 +71,21 @@ class DiscreteDynamics:
         derivatives: "autodiff" (always possible), "symbolic" (the system's
             Expression form compiled to numpy, see `SymbolicVectorField`; much
             faster, same values to rounding) or "auto" (symbolic when possible).
+        integrator: "rk4" (classical Runge-Kutta, 4 evaluations a step) or
+            "semi_implicit_euler" (v+ = v + h a(q, v, u), q+ = q + h v+; one
+            evaluation a step) for systems whose state is [q, v] with qdot = v,
+            as crocoddyl's Euler integration of a MultibodyPlant.
     """
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
-                 derivatives: str = "auto"):
+                 derivatives: str = "auto", integrator: str = "rk4"):
         if derivatives not in ("auto", "autodiff", "symbolic"):
             raise ValueError(
                 f"derivatives must be 'auto', 'autodiff' or 'symbolic', got {derivatives!r}")
+        if integrator not in ("rk4", "semi_implicit_euler"):
+            raise ValueError(
+                f"integrator must be 'rk4' or 'semi_implicit_euler', got integrator={integrator!r}")
+        self.integrator = integrator
         self.time_step = require_positive("time_step", time_step)
         self.system = system
         port = control_input_port(system, input_port)
@@ -115,6 +123,19 @@ class DiscreteDynamics:
                 if derivatives == "symbolic":
                     raise
         self.derivatives = "symbolic" if self._field is not None else "autodiff"
+        if integrator == "semi_implicit_euler":
+            self._check_second_order()
+
+    def _check_second_order(self) -> None:
+        """Semi-implicit Euler needs x = [q, v] with qdot = v; checked at a random state."""
+        n = self.num_states
+        if n % 2:
+            raise ValueError(f"semi_implicit_euler needs a state [q, v] of even size, got {n}")
+        x = np.random.default_rng(0).uniform(-1, 1, n)
+        xdot = self.f(x, np.zeros(self.num_inputs))
+        if not np.allclose(xdot[: n // 2], x[n // 2:], rtol=1e-12, atol=1e-12):
+            raise ValueError("semi_implicit_euler needs qdot = v (the first half of xdot equal "
+                             "to the second half of x); use integrator='rk4'")
 
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
@@ -141,8 +162,12 @@ class DiscreteDynamics:
 
     # -- discrete map -------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
-        """One RK4 step of length h with u held constant."""
+        """One step of length h with u held constant."""
         h = self.time_step
+        if self.integrator == "semi_implicit_euler":
+            nq = self.num_states // 2
+            v_next = x[nq:] + h * self.f(x, u, t)[nq:]
+            return np.concatenate([x[:nq] + h * v_next, v_next])
         if self._field is not None:  # the same arithmetic on Python floats: ~3x faster
             return np.array(self._field.rk4_step(x.tolist(), u.tolist(), float(t), h))
         k1 = self.f(x, u, t)
@@ -152,8 +177,14 @@ class DiscreteDynamics:
         return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def step_jacobian(self, x: np.ndarray, u: np.ndarray, t: float = 0.0):
-        """Returns (x_next, A, B): one RK4 step and its exact Jacobians."""
+        """Returns (x_next, A, B): one step and its exact Jacobians."""
         h, n = self.time_step, self.num_states
+        if self.integrator == "semi_implicit_euler":
+            xdot, jac = self.f_and_jacobian(x, u, t)
+            d_next = self._semi_implicit_chain(jac[None])[0]
+            nq = n // 2
+            v_next = x[nq:] + h * xdot[nq:]
+            return np.concatenate([x[:nq] + h * v_next, v_next]), d_next[:, :n], d_next[:, n:]
         d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])  # d(stage point)/d(x,u)
         d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
         k_sum = np.zeros(n)
@@ -191,10 +222,25 @@ class DiscreteDynamics:
         return a, b
 
 
+    def _semi_implicit_chain(self, jac: np.ndarray) -> np.ndarray:
+        """d(x_next)/d(x, u) of semi-implicit Euler from f's Jacobians (K, n, n + m)."""
+        h, n = self.time_step, self.num_states
+        nq = n // 2
+        d_v = np.zeros((n - nq, self._n_derivs))
+        d_v[:, nq:n] = np.eye(n - nq)
+        d_v_next = d_v + h * jac[:, nq:, :]  # v+ = v + h a
+        d_q = np.zeros((nq, self._n_derivs))
+        d_q[:, :nq] = np.eye(nq)
+        d_q_next = d_q + h * d_v_next  # q+ = q + h v+
+        return np.concatenate([d_q_next, d_v_next], axis=1)
+
     def _jacobians_vectorized(self, x: np.ndarray, u: np.ndarray, t0: float):
         """The chain of `step_jacobian`, for all knots at once with the compiled field."""
         h, n = self.time_step, self.num_states
         t = t0 + h * np.arange(len(u))
+        if self.integrator == "semi_implicit_euler":
+            d_next = self._semi_implicit_chain(self._field.jacobian_many(x, u, t))
+            return d_next[:, :, :n], d_next[:, :, n:]
         d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])
         d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
         dk_sum = 0.0

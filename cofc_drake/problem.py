@@ -29,6 +29,8 @@ class OptimalControlProblem:
         running_cost: L, e.g. `QuadraticRunningCost`; zero when omitted.
         input_port: The control input port (name); optional with one vector input.
         context: Optional float Context supplying the system's parameters.
+        integrator: The discrete map, "rk4" or "semi_implicit_euler" (see
+            `DiscreteDynamics`).
 
     Raises:
         ValueError: naming the bad value for wrong shapes, non-finite entries,
@@ -36,7 +38,8 @@ class OptimalControlProblem:
     """
 
     def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
-                 terminal_cost=None, running_cost=None, input_port=None, context=None):
+                 terminal_cost=None, running_cost=None, input_port=None, context=None,
+                 integrator: str = "rk4"):
         self.horizon = require_positive("horizon", horizon)
         self.time_step = require_positive("time_step", time_step)
         steps = self.horizon / self.time_step
@@ -46,8 +49,8 @@ class OptimalControlProblem:
                 f"with time_step={time_step!r}"
             )
         self.num_knots = int(round(steps))
-        self.dynamics = DiscreteDynamics(system, time_step=self.time_step,
-                                         input_port=input_port, context=context)
+        self.dynamics = DiscreteDynamics(system, time_step=self.time_step, input_port=input_port,
+                                         context=context, integrator=integrator)
         n, m = self.dynamics.num_states, self.dynamics.num_inputs
         self.x0 = as_vector("x0", x0, n)
         self.u_min = as_vector("u_min", u_min, m)
@@ -74,7 +77,8 @@ class OptimalControlProblem:
         return OptimalControlProblem(
             self.system, x0=self.x0, horizon=self.horizon, time_step=time_step, u_min=self.u_min,
             u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
-            input_port=self.dynamics.input_port_name, context=self._context)
+            input_port=self.dynamics.input_port_name, context=self._context,
+            integrator=self.dynamics.integrator)
 
     @property
     def system(self) -> System:
@@ -129,6 +133,7 @@ class OptimalControlProblem:
             "x0": self.x0.tolist(),
             "horizon": self.horizon,
             "time_step": self.time_step,
+            "integrator": self.dynamics.integrator,
             "u_min": self.u_min.tolist(),
             "u_max": self.u_max.tolist(),
             "terminal_cost": _describe(self.terminal_cost),

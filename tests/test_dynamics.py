@@ -113,3 +113,30 @@ def test_diagram_without_autodiff_support_is_reported():
     builder.AddSystem(PythonOnly())
     with pytest.raises(ValueError, match="AutoDiffXd"):
         DiscreteDynamics(PythonOnly(), time_step=0.1)
+
+
+def test_semi_implicit_euler_of_a_linear_second_order_system():
+    """x = [q, v], vdot = -k q - c v + u: v+ = v + h vdot, q+ = q + h v+ (closed form)."""
+    k, c, h = 4.0, 0.3, 0.01
+    a = np.array([[0.0, 1.0], [-k, -c]])
+    b = np.array([[0.0], [1.0]])
+    dut = DiscreteDynamics(LinearSystem(a, b, np.eye(2), np.zeros((2, 1))), time_step=h,
+                           integrator="semi_implicit_euler")
+    x, u = np.array([0.2, -0.1]), np.array([0.5])
+    v_next = x[1] + h * (-k * x[0] - c * x[1] + u[0])
+    np.testing.assert_allclose(dut.step(x, u), [x[0] + h * v_next, v_next], atol=1e-15)
+    _, a_d, b_d = dut.step_jacobian(x, u)
+    np.testing.assert_allclose(a_d, [[1 - h * h * k, h * (1 - h * c)], [-h * k, 1 - h * c]], atol=1e-15)
+    np.testing.assert_allclose(b_d, [[h * h], [h]], atol=1e-15)
+    a_all, b_all = dut.jacobians(np.vstack([x, x]), np.vstack([u]))
+    np.testing.assert_allclose(a_all[0], a_d)
+    np.testing.assert_allclose(b_all[0], b_d)
+
+
+def test_semi_implicit_euler_needs_q_v_state():
+    with pytest.raises(ValueError, match="qdot = v"):
+        DiscreteDynamics(VariableStiffnessJoint(), time_step=0.01, input_port="actuator_position",
+                         integrator="semi_implicit_euler")
+    with pytest.raises(ValueError, match="integrator='midpoint'"):
+        DiscreteDynamics(VariableStiffnessJoint(), time_step=0.01, input_port="actuator_position",
+                         integrator="midpoint")
