@@ -94,6 +94,13 @@ class BoxQP:
             qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
         qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
+        if status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x)):
+            # A warm start from a very different QP can fail: retry once from scratch.
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            qp.solve()
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
         x = np.clip(qp.results.x, lower, upper)
         if status == QPStatus.SOLVED:
             x = _polish(hessian, gradient, lower, upper, x)

@@ -72,6 +72,14 @@ class SolverOptions:
             10 such steps), from the best constant input, and holds its inputs
             over the fine steps. 1 turns this off.
         coarse_iterations: Iteration cap of that coarse solve.
+        subproblem: How the du term of (12) is treated. "sweep": r is the
+            nominal co-state and the forward pass closes the cQP on the rollout
+            (one Gauss-Seidel-like sweep, linear convergence). "exact": the
+            subproblem (5) is first solved as one sparse box QP over the horizon
+            (`cofc_drake.subproblem`), r is recomputed with its du, and the same
+            forward pass follows. Experimental: exact on linear-quadratic problems
+            (a few iterations), but on the UR10 it stalls after a large first
+            step, and on the bang-bang case study each QP is slow.
     """
 
     max_iterations: int = 300
@@ -87,12 +95,15 @@ class SolverOptions:
     max_extrapolation: float = 50.0
     coarsening: int = 10
     coarse_iterations: int = 300
+    subproblem: str = "sweep"
 
     def __post_init__(self):
         if not self.max_extrapolation >= 1:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
+        if self.subproblem not in ("sweep", "exact"):
+            raise ValueError(f"subproblem must be 'sweep' or 'exact', got subproblem={self.subproblem!r}")
         if self.coarsening < 1 or self.coarse_iterations < 0:
             raise ValueError(f"coarsening must be >= 1 and coarse_iterations >= 0, got "
                              f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
@@ -126,6 +137,7 @@ class Plan:
     r: np.ndarray
     cost: float
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
+    model: tuple | None = None  # (A, B, lx, lu, lxx, lux, luu, phi_x, phi_xx) of the linearisation
 
 
 class SuccessiveApproximationSolver:
@@ -289,7 +301,8 @@ class SuccessiveApproximationSolver:
         grad = lu + np.einsum("kji,kj->ki", b, r[1:])
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
-        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost)
+        model = (a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
+        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
 
     def forward(self, plan: Plan, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|)."""
@@ -315,9 +328,29 @@ class SuccessiveApproximationSolver:
                 du = self._qp.solve(plan.hessian[k] + shift, b, lower[k], upper[k]).x
                 u_new[k] = p.clip(plan.u[k] + du)
                 step = max(step, float(np.max(np.abs(du))))
+            if not np.all(np.isfinite(u_new[k])):
+                return x_new, u_new, np.inf, np.inf
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
         return x_new, u_new, cost, step
+
+    def exact_subproblem_plan(self, plan: Plan, mu: float) -> Plan | None:
+        """`plan` with g_k = l_u + B' r_{k+1}, r from (12) with the du of the exact subproblem."""
+        from cofc_drake.subproblem import solve_lq_subproblem
+
+        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
+        p = self.problem
+        du, _, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
+                                            p.u_min - plan.u, p.u_max - plan.u, mu)
+        if not solved or not np.all(np.isfinite(du)):
+            return None
+        r = np.empty_like(plan.r)
+        r[-1] = phi_x
+        for k in range(len(du) - 1, -1, -1):  # (12) with its du term
+            coupling = lux[k].T + a[k].T @ plan.R[k + 1] @ b[k]
+            r[k] = lx[k] + a[k].T @ r[k + 1] + coupling @ du[k]
+        gradient = lu + np.einsum("kji,kj->ki", b, r[1:])
+        return dataclasses.replace(plan, r=r, gradient=gradient)
 
     def stationarity(self, plan: Plan) -> float:
         """max |du| of the cQP (13) at dx = 0 without regularisation: zero at a KKT point."""
@@ -342,9 +375,13 @@ class SuccessiveApproximationSolver:
         opts = self.options
         eye = np.eye(self.problem.num_inputs)
         while mu <= opts.max_regularization:
-            x_new, u_new, cost, step = self.forward(plan, mu)
+            trial = self.exact_subproblem_plan(plan, mu) if opts.subproblem == "exact" else plan
+            if trial is None:  # the QP failed at this mu: regularise more
+                mu = max(mu * opts.regularization_factor, opts.min_regularization)
+                continue
+            x_new, u_new, cost, step = self.forward(trial, mu)
             if np.isfinite(cost) and cost < plan.cost:
-                shifted = (plan.gradient
+                shifted = (trial.gradient
                            + np.einsum("kij,kj->ki", plan.feedback_gain, x_new[:-1] - plan.x[:-1])
                            + np.einsum("kij,kj->ki", plan.hessian + mu * eye, u_new - plan.u))
                 new_plan = dataclasses.replace(

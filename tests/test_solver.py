@@ -59,6 +59,19 @@ def test_linear_quadratic_solution_matches_bounded_least_squares(u_max, extrapol
     assert (active == 0) == (u_max == 100.0)  # the bounded cases really have active bounds
 
 
+@pytest.mark.parametrize("u_max", [100.0, 1.0, 0.4])
+def test_exact_subproblem_solves_linear_quadratic_problems_in_a_few_iterations(u_max):
+    """With the subproblem (5) solved exactly, r carries the du term of (12) and the
+    method is exact on an LQ problem: a few iterations instead of thousands."""
+    options = SolverOptions(subproblem="exact", max_iterations=10, extrapolation=False,
+                            relative_tolerance=1e-14, input_tolerance=1e-10, coarsening=1)
+    solution = SuccessiveApproximationSolver(lq_problem(u_max), options).solve(0.0)
+    u_ref, cost_ref = lq_reference(u_max)
+    assert solution.converged and solution.iterations <= 4
+    np.testing.assert_allclose(solution.u[:, 0], u_ref, atol=1e-6)
+    assert solution.cost == pytest.approx(cost_ref, rel=1e-10)
+
+
 def test_solution_invariants(vsa_solved):
     problem, solution = vsa_solved
     assert np.all(solution.u >= problem.u_min) and np.all(solution.u <= problem.u_max)
@@ -165,3 +178,5 @@ def test_bad_solver_options_are_named():
         SolverOptions(regularization_factor=1.0)
     with pytest.raises(ValueError, match="min_eigenvalue"):
         SolverOptions(min_eigenvalue=float("nan"))
+    with pytest.raises(ValueError, match="subproblem='newton'"):
+        SolverOptions(subproblem="newton")
