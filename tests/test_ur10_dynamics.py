@@ -49,10 +49,12 @@ def test_model_is_m_inverse_u_of_drake(rng):
         np.testing.assert_allclose(xdot[6:], expected, rtol=1e-12, atol=1e-12)
 
 
-def test_model_jacobians_match_central_differences(rng):
-    dynamics = DiscreteDynamics(ComputedTorqueModel(), time_step=0.001)
+@pytest.mark.parametrize("integrator", ["rk4", "semi_implicit_euler"])
+def test_model_jacobians_match_central_differences(rng, integrator):
+    dynamics = DiscreteDynamics(ComputedTorqueModel(), time_step=0.001, integrator=integrator)
     x, u = random_state(rng), rng.normal(scale=10, size=6)
-    _, a, b = dynamics.step_jacobian(x, u)
+    x_next, a, b = dynamics.step_jacobian(x, u)
+    np.testing.assert_allclose(x_next, dynamics.step(x, u), atol=1e-14)
     eps = 1e-6
     a_fd = np.column_stack([(dynamics.step(x + eps * e, u) - dynamics.step(x - eps * e, u)) / (2 * eps)
                             for e in np.eye(12)])
@@ -127,16 +129,3 @@ def test_friction_force_opposes_motion():
     force = dut.get_output_port(0).Eval(context)
     assert np.all(force * np.linspace(-1, 1, 6) <= 0)
 
-
-def test_semi_implicit_euler_jacobians_of_the_model_match_differences(rng):
-    dynamics = DiscreteDynamics(ComputedTorqueModel(), time_step=0.001, integrator="semi_implicit_euler")
-    x, u = random_state(rng), rng.normal(scale=10, size=6)
-    x_next, a, b = dynamics.step_jacobian(x, u)
-    np.testing.assert_allclose(x_next, dynamics.step(x, u), atol=1e-14)
-    eps = 1e-6
-    a_fd = np.column_stack([(dynamics.step(x + eps * e, u) - dynamics.step(x - eps * e, u)) / (2 * eps)
-                            for e in np.eye(12)])
-    b_fd = np.column_stack([(dynamics.step(x, u + eps * e) - dynamics.step(x, u - eps * e)) / (2 * eps)
-                            for e in np.eye(6)])
-    np.testing.assert_allclose(a, a_fd, atol=1e-8)
-    np.testing.assert_allclose(b, b_fd, atol=1e-8)
