@@ -70,7 +70,6 @@ class OptimalControlProblem:
                 raise ValueError(
                     f"terminal_cost weight must be ({n}, {n}), got {terminal_cost.weight.shape}")
         self._context = context
-        self._input_port = input_port
 
     def with_time_step(self, time_step: float) -> OptimalControlProblem:
         """The same problem on another grid (e.g. a coarser one for a first solve)."""

@@ -18,7 +18,8 @@ closed through the forward pass, where dx_k = x_k - x*_k is measured on the
 nonlinear rollout. At a fixed point du = 0, so r equals the co-state of the
 Pontryagin conditions; the du term then vanishes, as reading.md requires.
 The first-order effect of the step on the co-state enters where a plan is handed
-to a controller mid-iteration (`Plan.shifted_gradient`, used by CII).
+to a controller mid-iteration: `improve` returns the new plan with its gradient
+shifted onto it (used by CII).
 
 Convergence control (footnote 1): H_k has its smallest eigenvalue raised to at
 least `min_eigenvalue` and mu >= 0 is raised by `regularization_factor` until
@@ -122,7 +123,7 @@ class SolverOptions:
 class Plan:
     """A nominal trajectory on knots [start_knot, N] with its cQP coefficients.
 
-    `shifted_gradient` is g_k moved to this plan after a forward pass,
+    A plan returned by `improve` has its `gradient` moved to the new plan,
     g_k + G_k (x_k - x*_k) + (H_k + mu I)(u_k - u*_k), so that the cQP around
     the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r).
     """

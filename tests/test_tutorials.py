@@ -8,7 +8,7 @@ import pytest
 TUTORIALS = pathlib.Path(__file__).resolve().parents[1] / "tutorials"
 
 
-def test_tutorial_01_runs_and_the_feedback_rejects_the_pulse(tmp_path, monkeypatch):
+def test_tutorial_01_runs_and_the_feedback_rejects_the_pulse(tmp_path):
     module = runpy.run_path(str(TUTORIALS / "01_variable_stiffness_joint.py"))
     result = module["main"](tmp_path, 2.0)
     assert result["solution"].num_knots == 200
