@@ -125,7 +125,7 @@ class OptimalControlProblem:
         context = self._context or self.system.CreateDefaultContext()
         for i in range(context.num_numeric_parameter_groups()):
             params.append(context.get_numeric_parameter(i).CopyToVector().tolist())
-        return {
+        description = {
             "system": type(self.system).__name__,
             "parameters": params,
             "input_port": self.dynamics.input_port_name,
@@ -138,6 +138,9 @@ class OptimalControlProblem:
             "terminal_cost": _describe(self.terminal_cost),
             "running_cost": _describe(self.running_cost),
         }
+        if hasattr(self.system, "describe"):  # e.g. which model file a plant was built from
+            description["system_description"] = self.system.describe()
+        return description
 
     def fingerprint(self) -> str:
         """A short hash identifying this problem definition."""

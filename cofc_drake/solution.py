@@ -140,3 +140,53 @@ class Solution:
             if getattr(self, name).shape != shape:
                 raise ValueError(
                     f"{origin}: {name} has shape {getattr(self, name).shape}, expected {shape}")
+
+
+def concatenate_solutions(solutions, *, start_time: float = 0.0) -> Solution:
+    """Plays `solutions` one after another as one plan (a composite task such as (27)).
+
+    Each solution's knots are shifted to start where the previous one ended;
+    its last state is dropped in favour of the next solution's first, so that at
+    a boundary knot every controller measures the state error against the plan
+    of the sub-task that starts there. All must share the time step, the state
+    and input sizes and the bounds. Costs and iteration counts are summed; the
+    result's fingerprint lists the parts.
+
+    Raises:
+        ValueError: for an empty list or parts that do not fit together.
+    """
+    solutions = list(solutions)
+    if not solutions:
+        raise ValueError("concatenate_solutions needs at least one solution")
+    first = solutions[0]
+    for i, s in enumerate(solutions):
+        if not isinstance(s, Solution):
+            raise ValueError(f"solutions[{i}] is a {type(s).__name__}, not a Solution")
+        if not np.isclose(s.time_step, first.time_step, rtol=1e-9, atol=0):
+            raise ValueError(f"solutions[{i}] has time step {s.time_step!r}, "
+                             f"solutions[0] has {first.time_step!r}")
+        if s.x.shape[1] != first.x.shape[1] or s.u.shape[1] != first.u.shape[1]:
+            raise ValueError(f"solutions[{i}] has {s.x.shape[1]} states and {s.u.shape[1]} inputs, "
+                             f"solutions[0] {first.x.shape[1]} and {first.u.shape[1]}")
+        if not (np.array_equal(s.u_min, first.u_min) and np.array_equal(s.u_max, first.u_max)):
+            raise ValueError(f"solutions[{i}] has other input bounds than solutions[0]")
+
+    def stack(name, keep_last):
+        parts = [getattr(s, name) for s in solutions]
+        if keep_last:
+            parts = [p[:-1] for p in parts[:-1]] + [parts[-1]]
+        return np.concatenate(parts)
+
+    num_knots = sum(s.num_knots for s in solutions)
+    return Solution(
+        t=start_time + first.time_step * np.arange(num_knots + 1),
+        u=stack("u", False), x=stack("x", True), hessian=stack("hessian", False),
+        feedback_gain=stack("feedback_gain", False), gradient=stack("gradient", False),
+        R=stack("R", True), r=stack("r", True), u_min=first.u_min.copy(), u_max=first.u_max.copy(),
+        cost=float(sum(s.cost for s in solutions)), cost_history=np.array([]),
+        iterations=int(sum(s.iterations for s in solutions)),
+        status="converged" if all(s.converged for s in solutions) else "mixed",
+        regularization=max(s.regularization for s in solutions),
+        seconds=float(sum(s.seconds for s in solutions)),
+        problem_fingerprint="+".join(s.problem_fingerprint for s in solutions),
+    )

@@ -81,6 +81,15 @@ class SolverOptions:
             forward pass follows. Experimental: exact on linear-quadratic problems
             (a few iterations), but on the UR10 it stalls after a large first
             step, and on the bang-bang case study each QP is slow.
+            "condensed": for running costs in u only (the UR10 task (26)), (5)
+            is solved exactly as a box QP condensed onto the inputs
+            (`cofc_drake.condensed`, n dual variables), and the forward pass
+            rolls out u + alpha du with the subproblem's own feedback on its
+            free inputs (alpha halved down to `min_step` until the cost drops; mu
+            follows the ratio of actual to predicted decrease). A Gauss-Newton
+            method: it neglects the co-state-weighted second derivatives of the
+            dynamics, as (11) does, so it too converges linearly near the end.
+        min_step: Smallest step length alpha of the condensed forward pass.
     """
 
     max_iterations: int = 300
@@ -97,14 +106,18 @@ class SolverOptions:
     coarsening: int = 10
     coarse_iterations: int = 300
     subproblem: str = "sweep"
+    min_step: float = 1e-3
 
     def __post_init__(self):
         if not self.max_extrapolation >= 1:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
-        if self.subproblem not in ("sweep", "exact"):
-            raise ValueError(f"subproblem must be 'sweep' or 'exact', got subproblem={self.subproblem!r}")
+        if self.subproblem not in ("sweep", "exact", "condensed"):
+            raise ValueError("subproblem must be 'sweep', 'exact' or 'condensed', "
+                             f"got subproblem={self.subproblem!r}")
+        if not 0 < self.min_step <= 1:
+            raise ValueError(f"min_step must be in (0, 1], got {self.min_step!r}")
         if self.coarsening < 1 or self.coarse_iterations < 0:
             raise ValueError(f"coarsening must be >= 1 and coarse_iterations >= 0, got "
                              f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
@@ -225,8 +238,30 @@ class SuccessiveApproximationSolver:
         status = "max_iterations"
         iterations = 0
         bar = tqdm(total=opts.max_iterations, desc="solve", disable=not progress, leave=False)
+        multiplier = None
+        plan = None
         try:
             for iterations in range(1, opts.max_iterations + 1):
+                if opts.subproblem == "condensed":
+                    if plan is None or plan.u is not u:
+                        plan = self.linearize(0, x, u)
+                    outcome = self._condensed_step(plan, mu, multiplier)
+                    if outcome is None:
+                        status = "converged" if self.stationarity(plan) <= opts.input_tolerance ** 0.5 \
+                            else "no_descent"
+                        break
+                    x, u, new_cost, mu, step, multiplier = outcome
+                    decrease, cost = cost - new_cost, new_cost
+                    history.append(cost)
+                    bar.update(1)
+                    bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")
+                    if callback is not None:
+                        callback(iterations, cost)
+                    if (decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
+                            or step <= opts.input_tolerance):
+                        status = "converged"
+                        break
+                    continue
                 plan = self.linearize(0, x, u)
                 outcome = self.improve(plan, mu)
                 if outcome is None:
@@ -257,13 +292,29 @@ class SuccessiveApproximationSolver:
                     break
         finally:
             bar.close()
+        return self.solution_from_inputs(u, cost_history=history, iterations=iterations,
+                                         status=status, regularization=mu,
+                                         seconds=time.perf_counter() - start)
+
+    def solution_from_inputs(self, u: np.ndarray, *, cost_history=(), iterations: int = 0,
+                             status: str = "max_iterations", regularization: float = 0.0,
+                             seconds: float = 0.0) -> Solution:
+        """The `Solution` of the plan u: its rollout, cost and cQP coefficients (13).
+
+        Everything but u is a deterministic function of the problem and u, so a
+        stored u (`cofc_drake.plan_cache`) is enough to rebuild a solution.
+        """
+        p = self.problem
+        u = self.initial_inputs(u)
+        x = p.dynamics.rollout(p.x0, u)
         final = self.linearize(0, x, u)
         return Solution(
-            t=p.knot_times, u=u, x=x, hessian=final.hessian + mu * np.eye(p.num_inputs),
+            t=p.knot_times, u=u, x=x,
+            hessian=final.hessian + regularization * np.eye(p.num_inputs),
             feedback_gain=final.feedback_gain, gradient=final.gradient, R=final.R, r=final.r,
-            u_min=p.u_min.copy(), u_max=p.u_max.copy(), cost=cost,
-            cost_history=np.array(history), iterations=iterations, status=status,
-            regularization=mu, seconds=time.perf_counter() - start,
+            u_min=p.u_min.copy(), u_max=p.u_max.copy(), cost=final.cost,
+            cost_history=np.asarray(cost_history, dtype=float), iterations=iterations,
+            status=status, regularization=regularization, seconds=seconds,
             problem_fingerprint=p.fingerprint(),
         )
 
@@ -334,6 +385,58 @@ class SuccessiveApproximationSolver:
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
         return x_new, u_new, cost, step
+
+    def _condensed_step(self, plan: Plan, mu: float, multiplier):
+        """One accepted step of subproblem="condensed" from `plan`, raising mu on failure.
+
+        Returns (x, u, cost, next mu, max |du|, multiplier) or None when no mu up to
+        `max_regularization` lowers the cost."""
+        from cofc_drake.condensed import (
+            check_condensable,
+            free_set_gains,
+            solve_condensed_box_qp,
+            terminal_sensitivities,
+        )
+
+        p, opts = self.problem, self.options
+        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
+        diagonal = check_condensable(lx, lxx, lux, luu, phi_xx)
+        sensitivities = terminal_sensitivities(a, b)
+        lower, upper = p.u_min - plan.u, p.u_max - plan.u
+        h = p.time_step
+        while mu <= opts.max_regularization:
+            d = diagonal + mu
+            sub = solve_condensed_box_qp(sensitivities, d, lu, lower, upper, phi_x, phi_xx,
+                                         multiplier=multiplier)
+            gains = free_set_gains(a, b, d, phi_xx, sub.free)
+            alpha = 1.0
+            while True:
+                x_new = np.empty_like(plan.x)
+                u_new = np.empty_like(plan.u)
+                x_new[0] = plan.x[0]
+                predicted = np.zeros(p.num_states)
+                for k in range(len(plan.u)):
+                    u_new[k] = p.clip(plan.u[k] + alpha * sub.du[k]
+                                      + gains[k] @ (x_new[k] - plan.x[k] - predicted))
+                    x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
+                    predicted = a[k] @ predicted + alpha * (b[k] @ sub.du[k])
+                cost = p.trajectory_cost(x_new, u_new)
+                if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
+                    break
+                alpha *= 0.5
+            if np.isfinite(cost) and cost < plan.cost:
+                # the Gauss-Newton model's change, without the mu term
+                model_change = sub.predicted_change - 0.5 * mu * float(np.sum(sub.du ** 2))
+                ratio = (cost - plan.cost) / model_change if model_change < 0 else 0.0
+                if alpha == 1.0 and ratio > 0.5:
+                    mu = max(mu / opts.regularization_factor, opts.min_regularization)
+                elif ratio < 0.1:
+                    mu = max(mu * opts.regularization_factor, opts.min_regularization)
+                step = float(np.max(np.abs(u_new - plan.u)))
+                return x_new, u_new, cost, mu, step, sub.multiplier
+            mu = max(mu * opts.regularization_factor, opts.min_regularization)
+            multiplier = sub.multiplier
+        return None
 
     def exact_subproblem_plan(self, plan: Plan, mu: float) -> Plan | None:
         """`plan` with g_k = l_u + B' r_{k+1}, r from (12) with the du of the exact subproblem."""

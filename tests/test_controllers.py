@@ -16,8 +16,11 @@ from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     FeedforwardController,
     GatedLinearFeedbackController,
+    SaturatedLinearFeedbackController,
     UpdatedConstrainedFeedbackController,
+    lqr_gains,
 )
+from cofc_drake.solver import SuccessiveApproximationSolver
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +40,8 @@ def all_controllers(problem, solution):
         "ci": ConstrainedFeedbackController(solution),
         "cii": UpdatedConstrainedFeedbackController(problem, solution),
         "analytic": AnalyticStiffnessLaw(time_step=solution.time_step),
+        "saturated": SaturatedLinearFeedbackController(
+            solution, lqr_gains(SuccessiveApproximationSolver(problem), solution)),
     }
 
 
@@ -95,7 +100,7 @@ def _update_once(dut, x, t):
 finite_or_not = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.inf, -np.inf, 1e300]))
 
 
-@pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic"])
+@pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic", "saturated"])
 @given(x=st.lists(finite_or_not, min_size=4, max_size=4), knot=st.integers(0, 400))
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, knot):

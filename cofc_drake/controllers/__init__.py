@@ -6,6 +6,8 @@ from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
     FeedforwardController,
     GatedLinearFeedbackController,
+    SaturatedLinearFeedbackController,
+    lqr_gains,
 )
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackController
 
@@ -16,5 +18,7 @@ __all__ = [
     "FeedforwardController",
     "GatedLinearFeedbackController",
     "SampledController",
+    "SaturatedLinearFeedbackController",
     "UpdatedConstrainedFeedbackController",
+    "lqr_gains",
 ]

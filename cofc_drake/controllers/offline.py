@@ -118,3 +118,57 @@ class GatedLinearFeedbackController(_SolutionController):
             return s.u[k], QPStatus.SOLVED
         du = -self._inverse_hessian[k] @ (s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k])
         return s.u[k] + du, QPStatus.SOLVED
+
+
+class SaturatedLinearFeedbackController(_SolutionController):
+    """The saturated linear feedback (28): u = clamp(u_opt(t_k) + K_k dx, u_min, u_max).
+
+    The cDDP-style law the paper compares with: the gains K_k (N, m, n) come from
+    an unconstrained Riccati recursion (e.g. `lqr_gains`), the bounds only clip.
+
+    .. pydrake_system::
+
+        name: SaturatedLinearFeedbackController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, solution: Solution, gains):
+        super().__init__(solution)
+        gains = np.asarray(gains, dtype=float)
+        expected = (solution.num_knots, solution.u.shape[1], solution.x.shape[1])
+        if gains.shape != expected:
+            raise ValueError(f"gains must have shape {expected}, got {gains.shape}")
+        if not np.all(np.isfinite(gains)):
+            raise ValueError("gains has non-finite entries")
+        self._gains = gains
+
+    def _control(self, context, state, t, x):
+        s = self._solution
+        k = self.knot_index(t, self._num_knots)
+        return s.u[k] + self._gains[k] @ (x - s.x[k]), QPStatus.SOLVED
+
+
+def lqr_gains(solver, solution: Solution) -> np.ndarray:
+    """Time-varying LQR gains K_k (N, m, n) along `solution` for (28).
+
+    The Riccati recursion of the Gauss-Newton model of the problem around the plan
+    (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
+    with the bounds ignored, as in the Riccati (35) with no constraint active.
+    """
+    plan = solver.linearize(0, solution.x, solution.u)
+    a, b, _lx, _lu, lxx, lux, luu, _phi_x, phi_xx = plan.model
+    num_knots, n, m = b.shape
+    gains = np.empty((num_knots, m, n))
+    value = 0.5 * (phi_xx + phi_xx.T)
+    for k in range(num_knots - 1, -1, -1):
+        bv = b[k].T @ value
+        quu, qux = luu[k] + bv @ b[k], lux[k] + bv @ a[k]
+        qxx = lxx[k] + a[k].T @ value @ a[k]
+        gains[k] = -np.linalg.solve(quu, qux)
+        value = qxx + qux.T @ gains[k]
+        value = 0.5 * (value + value.T)
+    return gains

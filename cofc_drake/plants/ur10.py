@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.resources
 import pathlib
 import xml.etree.ElementTree as ET
@@ -177,6 +178,14 @@ def ComputedTorqueModel_(T):
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, converter, model_error=other._model_error)
+
+        def describe(self) -> dict:
+            """What identifies this model, for `OptimalControlProblem.fingerprint`."""
+            scales = None if self._model_error is None else self._model_error.link_scales
+            text = ur10_urdf_text(scales)
+            return {"urdf_sha256": hashlib.sha256(text.encode()).hexdigest(),
+                    "model_error": (None if self._model_error is None
+                                    else dataclasses.asdict(self._model_error))}
 
         def get_control_input_port(self):
             return self._control

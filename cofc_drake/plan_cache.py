@@ -1,0 +1,135 @@
+"""Offline solutions kept on disk, keyed by the problem they solve.
+
+A cache entry stores only what the solver chose, the inputs u (N, m), with the
+problem's fingerprint and the solve's statistics; the states, the cost and the
+cQP coefficients are rebuilt from u (`SuccessiveApproximationSolver.solution_from_inputs`),
+so an entry is small enough to commit and cannot disagree with the current
+dynamics code. One file per name: an entry whose fingerprint differs from the
+current problem is *stale*, reported as such and never used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import warnings
+import zipfile
+
+import numpy as np
+
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+
+CACHE_FORMAT_VERSION = 1
+
+
+class StaleCacheWarning(UserWarning):
+    """A cache entry exists for another version of the problem."""
+
+
+@dataclasses.dataclass
+class CacheEntry:
+    """The stored part of a solution."""
+
+    u: np.ndarray
+    fingerprint: str
+    cost: float
+    iterations: int
+    status: str
+    regularization: float
+    seconds: float
+    cost_history: np.ndarray
+
+
+def write_entry(path, problem: OptimalControlProblem, solution: Solution) -> pathlib.Path:
+    """Stores `solution` (its inputs and statistics) for `problem` at `path`."""
+    if solution.problem_fingerprint != problem.fingerprint():
+        raise ValueError(f"the solution was made for problem {solution.problem_fingerprint!r}, "
+                         f"not {problem.fingerprint()!r}")
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"format_version": CACHE_FORMAT_VERSION, "fingerprint": solution.problem_fingerprint,
+            "cost": solution.cost, "iterations": solution.iterations, "status": solution.status,
+            "regularization": solution.regularization, "seconds": solution.seconds}
+    temporary = path.with_suffix(".tmp.npz")
+    with temporary.open("wb") as stream:
+        np.savez_compressed(stream, meta=np.array(json.dumps(meta)), u=solution.u,
+                            cost_history=solution.cost_history)
+    temporary.replace(path)  # never leave a half-written entry behind
+    return path
+
+
+def read_entry(path) -> CacheEntry:
+    """Reads an entry; ValueError names the file when it is unreadable."""
+    path = pathlib.Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            u, history = np.array(data["u"]), np.array(data["cost_history"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as error:
+        raise ValueError(f"{path} is not a readable cofc-drake cache entry: {error}") from error
+    if meta.get("format_version") != CACHE_FORMAT_VERSION:
+        raise ValueError(f"{path} has format_version={meta.get('format_version')!r}; "
+                         f"this cofc-drake reads {CACHE_FORMAT_VERSION}")
+    return CacheEntry(u, meta["fingerprint"], meta["cost"], meta["iterations"], meta["status"],
+                      meta["regularization"], meta["seconds"], history)
+
+
+class PlanCache:
+    """Solutions by name in `directory`, checked against the problem on every load.
+
+    Args:
+        directory: Where entries are read and written (created on first write).
+        fallbacks: Read-only directories searched after `directory`, such as the
+            plans shipped with the package.
+    """
+
+    def __init__(self, directory, *, fallbacks=()):
+        self.directory = pathlib.Path(directory)
+        self.fallbacks = [pathlib.Path(d) for d in fallbacks]
+        self.stale: list[pathlib.Path] = []
+
+    def path(self, name: str) -> pathlib.Path:
+        if not name or any(c in name for c in "/\\") or name.startswith("."):
+            raise ValueError(f"cache entry names are plain file names, got {name!r}")
+        return self.directory / f"{name}.npz"
+
+    def load(self, name: str, solver) -> Solution | None:
+        """The cached solution of `solver.problem` under `name`, or None.
+
+        A stale or unreadable entry gives a `StaleCacheWarning` and None.
+        """
+        fingerprint = solver.problem.fingerprint()
+        for directory in (self.directory, *self.fallbacks):
+            path = directory / f"{name}.npz"
+            if not path.exists():
+                continue
+            try:
+                entry = read_entry(path)
+            except ValueError as error:
+                warnings.warn(str(error), StaleCacheWarning, stacklevel=2)
+                self.stale.append(path)
+                continue
+            if entry.fingerprint != fingerprint:
+                warnings.warn(f"{path} is stale: made for problem {entry.fingerprint!r}, the "
+                              f"current one is {fingerprint!r}; solving again",
+                              StaleCacheWarning, stacklevel=2)
+                self.stale.append(path)
+                continue
+            return solver.solution_from_inputs(
+                entry.u, cost_history=entry.cost_history, iterations=entry.iterations,
+                status=entry.status, regularization=entry.regularization, seconds=entry.seconds)
+        return None
+
+    def store(self, name: str, solver, solution: Solution) -> pathlib.Path:
+        return write_entry(self.path(name), solver.problem, solution)
+
+    def get_or_solve(self, name: str, solver, *, progress: bool = False) -> tuple[Solution, bool]:
+        """(solution, came_from_cache): loads, or solves and stores."""
+        cached = self.load(name, solver)
+        if cached is not None:
+            return cached, True
+        solution = solver.solve(progress=progress)
+        self.store(name, solver, solution)
+        return solution, False

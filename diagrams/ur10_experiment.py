@@ -1,0 +1,348 @@
+"""The UR10 experiment of Section V (Fig. 3) in simulation: problems, diagram and runner.
+
+The simulated robot is a continuous-time MultibodyPlant of ``models/ur10/ur10.urdf``
+with a seeded `ModelError` (link masses and inertias, a tool payload, joint
+friction the model only half knows), integrated by error-controlled RK3 with
+steps of at most the control period. Its torque is the computed-torque
+compensation (25) of the controller's *nominal* model, tau = u + C + G + F_known,
+plus the true friction and the perturbation torques on the applied generalized
+force port. The controllers see the robot's exact state at 1 kHz.
+
+The composite task (27) plays the sub-task solutions A -> B, B -> A for
+`cycles` cycles as one plan (`concatenate_solutions`), so that at each boundary
+the controller switches to the next sub-task's plan and coefficients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Adder, LogVectorOutput
+from tqdm.auto import tqdm
+
+from cofc_drake.controllers import (
+    ConstrainedFeedbackController,
+    FeedforwardController,
+    SaturatedLinearFeedbackController,
+    lqr_gains,
+)
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.plan_cache import PlanCache
+from cofc_drake.plants.ur10 import (
+    NUM_JOINTS,
+    ComputedTorqueCompensation,
+    ComputedTorqueModel,
+    JointFrictionForce,
+    ModelError,
+    make_ur10_plant,
+)
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution, concatenate_solutions
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+
+PI = np.pi
+X_A = np.array([0.0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0.0, *[0.0] * 6])
+"""Pose A of reading.md section 5, with zero velocity."""
+X_B = np.array([1 / 4 * PI, -7 / 36 * PI, 2 / 9 * PI, 1 / 3 * PI, 1 / 9 * PI, 1 / 6 * PI, *[0.0] * 6])
+"""Pose B (the flattened text's reading we use, reading.md section 5), with zero velocity."""
+U_MAX = np.array([40.0, 35.0, 15.0, 5.0, 10.0, 5.0])
+"""Bounds on the computed-torque control u [Nm], u_min = -U_MAX."""
+W_U = 200.0 * np.eye(NUM_JOINTS)
+W_X = {
+    "AB": 100.0 * np.diag([2e6, 2e6, 2e6, 5e4, 100, 100, 20, 1, 1, 1, 1, 1]),
+    "BA": 100.0 * np.diag([5e6, 3e6, 2e6, 5e4, 100, 100, 20, 1, 1, 1, 1, 1]),
+}
+"""Terminal weights Wx of (26) per sub-task."""
+SUBTASKS = ("AB", "BA")
+
+CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
+"""Responses the diagram can be built with (CII on the UR10: see the README)."""
+
+DEFAULT_PERTURBATIONS = (
+    Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)),
+    Pulse(4.64, 4.84, (-10.0, -10.0, -10.0, -2.0, -2.0, -2.0)),
+)
+"""The perturbation torques of reading.md section 5 [Nm]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Ur10Config:
+    """Everything that defines the UR10 runs (times in seconds).
+
+    Attributes:
+        time_step: Control period and the solver's knot spacing.
+        t_ab, t_ba: Sub-task durations T_AB, T_BA.
+        cycles: Repetitions of A -> B -> A.
+        model_error_seed: Seed of `ModelError.draw` (the project's default error:
+            links +-5 %, a 0.5 kg payload, friction known at half); None for a
+            robot equal to the model.
+        perturbations: Torque pulses on the robot's applied generalized force.
+        max_iterations, coarsening, coarse_iterations: Solver settings of the
+            offline solves (`SolverOptions`, subproblem="condensed").
+        accuracy: Simulator integration accuracy (RK3, error-controlled).
+    """
+
+    time_step: float = 1e-3
+    t_ab: float = 1.5
+    t_ba: float = 3.0
+    cycles: int = 3
+    model_error_seed: int | None = 0
+    perturbations: tuple[Pulse, ...] = DEFAULT_PERTURBATIONS
+    max_iterations: int = 100
+    coarsening: int = 10
+    coarse_iterations: int = 300
+    accuracy: float = 1e-6
+
+    def __post_init__(self):
+        if self.cycles < 1:
+            raise ValueError(f"cycles must be >= 1, got {self.cycles!r}")
+        for name in ("time_step", "t_ab", "t_ba", "accuracy"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+
+    @property
+    def model_error(self) -> ModelError | None:
+        return None if self.model_error_seed is None else ModelError.draw(self.model_error_seed)
+
+    @property
+    def sequence(self) -> list[str]:
+        """The sub-tasks in the order they run."""
+        return list(SUBTASKS) * self.cycles
+
+    @property
+    def duration(self) -> float:
+        return self.cycles * (self.t_ab + self.t_ba)
+
+    def boundaries(self) -> np.ndarray:
+        """End time of every sub-task in `sequence`."""
+        lengths = [self.t_ab if s == "AB" else self.t_ba for s in self.sequence]
+        return np.cumsum(lengths)
+
+    def solver_options(self) -> SolverOptions:
+        return SolverOptions(subproblem="condensed", max_iterations=self.max_iterations,
+                             coarsening=self.coarsening, coarse_iterations=self.coarse_iterations,
+                             initial_regularization=1e-3, relative_tolerance=1e-10,
+                             extrapolation=False)
+
+
+def subtask_problem(name: str, config: Ur10Config) -> OptimalControlProblem:
+    """Sub-problem (26) A -> B ("AB") or B -> A ("BA") on the controller's model (25).
+
+    The cost is ||x(T) - x_target||^2_Wx + int ||u||^2_Wu dt; our costs carry a
+    factor 1/2, hence the weights 2 Wx and 2 Wu. Semi-implicit Euler on 1 ms knots.
+    """
+    if name not in SUBTASKS:
+        raise ValueError(f"sub-task must be one of {SUBTASKS}, got {name!r}")
+    start, target, horizon = (X_A, X_B, config.t_ab) if name == "AB" else (X_B, X_A, config.t_ba)
+    return OptimalControlProblem(
+        ComputedTorqueModel(), x0=start, horizon=horizon, time_step=config.time_step,
+        u_min=-U_MAX, u_max=U_MAX,
+        terminal_cost=QuadraticTerminalCost(weight=2.0 * W_X[name], target=target),
+        running_cost=QuadraticRunningCost(num_states=2 * NUM_JOINTS, num_inputs=NUM_JOINTS,
+                                          input_weight=2.0 * W_U),
+        integrator="semi_implicit_euler")
+
+
+def shipped_plans_directory():
+    """Where the package keeps the committed sub-task plans."""
+    import importlib.resources
+
+    return importlib.resources.files("cofc_drake.diagrams") / "ur10_plans"
+
+
+def solve_subtasks(config: Ur10Config, *, cache: PlanCache | None = None,
+                   progress: bool = False) -> dict[str, tuple[SuccessiveApproximationSolver, Solution, bool]]:
+    """{name: (solver, solution, came_from_cache)} for both sub-tasks."""
+    out = {}
+    for name in SUBTASKS:
+        solver = SuccessiveApproximationSolver(subtask_problem(name, config), config.solver_options())
+        if cache is None:
+            out[name] = (solver, solver.solve(progress=progress), False)
+        else:
+            solution, cached = cache.get_or_solve(f"ur10_{name}", solver, progress=progress)
+            out[name] = (solver, solution, cached)
+    return out
+
+
+@dataclasses.dataclass
+class Schedule:
+    """The composite plan (27) and, per knot, the sub-task it belongs to."""
+
+    solution: Solution
+    gains: np.ndarray  # LQR gains for (28), concatenated like the plan
+    subtask_of_knot: np.ndarray
+    boundaries: np.ndarray
+    targets: list[np.ndarray]
+
+
+def make_schedule(config: Ur10Config, solved) -> Schedule:
+    parts, gains, owner, targets = [], [], [], []
+    lqr = {name: lqr_gains(solver, solution) for name, (solver, solution, _) in solved.items()}
+    for i, name in enumerate(config.sequence):
+        solution = solved[name][1]
+        parts.append(solution)
+        gains.append(lqr[name])
+        owner.append(np.full(solution.num_knots, i))
+        targets.append(X_B if name == "AB" else X_A)
+    return Schedule(concatenate_solutions(parts), np.concatenate(gains), np.concatenate(owner),
+                    config.boundaries(), targets)
+
+
+def make_controller(name: str, schedule: Schedule):
+    if name == "feedforward":
+        return FeedforwardController(schedule.solution)
+    if name == "ci":
+        return ConstrainedFeedbackController(schedule.solution)
+    if name == "saturated_lqr":
+        return SaturatedLinearFeedbackController(schedule.solution, schedule.gains)
+    raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+
+
+@dataclasses.dataclass
+class Ur10Handles:
+    diagram: object
+    plant: object
+    controller: object
+    state_log: object
+    control_log: object
+    torque_log: object
+    status_log: object
+
+
+def make_ur10_diagram(config: Ur10Config, controller, *, meshcat=None) -> Ur10Handles:
+    """Robot, friction, perturbation, compensation and `controller`, with 1 kHz logs."""
+    builder = DiagramBuilder()
+    error = config.model_error
+    plant = make_ur10_plant(model_error=error, builder=builder if meshcat is not None else None)
+    if meshcat is None:
+        builder.AddSystem(plant)
+    plant.set_name("ur10")
+    compensation = builder.AddNamedSystem("compensation", ComputedTorqueCompensation(
+        friction=None if error is None else error.known_friction))
+    builder.AddNamedSystem("controller", controller)
+    forces = builder.AddNamedSystem("applied_forces", Adder(2, NUM_JOINTS))
+    perturbation = builder.AddNamedSystem("perturbation",
+                                          make_pulse_source(config.perturbations, NUM_JOINTS))
+    builder.Connect(perturbation.get_output_port(), forces.get_input_port(0))
+    if error is not None:
+        friction = builder.AddNamedSystem("friction", JointFrictionForce(error.friction))
+        builder.Connect(plant.get_state_output_port(), friction.get_state_input_port())
+        builder.Connect(friction.get_output_port(), forces.get_input_port(1))
+    else:
+        from pydrake.systems.primitives import ConstantVectorSource
+
+        zero = builder.AddNamedSystem("no_friction", ConstantVectorSource(np.zeros(NUM_JOINTS)))
+        builder.Connect(zero.get_output_port(), forces.get_input_port(1))
+    builder.Connect(forces.get_output_port(), plant.get_applied_generalized_force_input_port())
+    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
+    builder.Connect(plant.get_state_output_port(), compensation.get_state_input_port())
+    builder.Connect(controller.get_actuation_output_port(), compensation.get_control_input_port())
+    builder.Connect(compensation.get_torque_output_port(), plant.get_actuation_input_port())
+    h = config.time_step
+    state_log = LogVectorOutput(plant.get_state_output_port(), builder, h)
+    control_log = LogVectorOutput(controller.get_actuation_output_port(), builder, h)
+    torque_log = LogVectorOutput(compensation.get_torque_output_port(), builder, h)
+    status_log = LogVectorOutput(controller.get_status_output_port(), builder, h)
+    if meshcat is not None:
+        from pydrake.visualization import AddDefaultVisualization
+
+        AddDefaultVisualization(builder, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("ur10_experiment")
+    return Ur10Handles(diagram, plant, controller, state_log, control_log, torque_log, status_log)
+
+
+@dataclasses.dataclass
+class Ur10Run:
+    """Logs of one response at the control period (t_0 .. t_end)."""
+
+    name: str
+    t: np.ndarray
+    x: np.ndarray  # (K, 12) robot state
+    u: np.ndarray  # (K, 6) controller output
+    tau: np.ndarray  # (K, 6) torque sent to the robot
+    status: np.ndarray  # (K, 4)
+    wall_seconds: float
+
+
+def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, meshcat=None,
+             progress: bool = False) -> Ur10Run:
+    """Runs one response over the whole composite task from x_A."""
+    handles = make_ur10_diagram(config, make_controller(controller_name, schedule), meshcat=meshcat)
+    simulator = Simulator(handles.diagram)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3",
+                                         max_step_size=config.time_step,
+                                         accuracy=config.accuracy, use_error_control=True,
+                                         target_realtime_rate=0.0, publish_every_time_step=False),
+                         simulator)
+    context = simulator.get_mutable_context()
+    handles.plant.SetPositionsAndVelocities(handles.plant.GetMyMutableContextFromRoot(context), X_A)
+    simulator.Initialize()
+    end = config.duration
+    chunks = max(1, int(round(end / 0.1)))
+    bar = tqdm(total=chunks, desc=f"simulate {controller_name}", disable=not progress, leave=False)
+    start = time.perf_counter()
+    try:
+        for i in range(1, chunks + 1):
+            simulator.AdvanceTo(end * i / chunks)
+            bar.update(1)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - start
+    logs = [log.FindLog(context) for log in
+            (handles.state_log, handles.control_log, handles.torque_log, handles.status_log)]
+    t = logs[0].sample_times()
+    return Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
+                   logs[3].data().T, wall)
+
+
+def joint_limits():
+    """(position lower, position upper, velocity limit) of the URDF, each (6,)."""
+    plant = make_ur10_plant()
+    return (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits(),
+            plant.GetVelocityUpperLimits())
+
+
+def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
+    """The per-response figures of `results.json` (issue #3 section 3)."""
+    h = config.time_step
+    boundaries = schedule.boundaries
+    terminal, objective = [], []
+    start = 0.0
+    for i, (end, target) in enumerate(zip(boundaries, schedule.targets, strict=True)):
+        k_end = int(np.argmin(np.abs(run.t - end)))
+        error = run.x[k_end] - target
+        terminal.append(float(np.linalg.norm(error[:NUM_JOINTS])))
+        name = config.sequence[i]
+        knots = (run.t >= start - 1e-9) & (run.t < end - 1e-9)
+        effort = float(h * np.sum(np.einsum("ki,ij,kj->k", run.u[knots], W_U, run.u[knots])))
+        objective.append(float(error @ W_X[name] @ error) + effort)
+        start = end
+    controlled = run.t < config.duration - 1e-9
+    at_bound = np.any(np.abs(run.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
+    lower, upper, velocity = joint_limits()
+    q, v = run.x[:, :NUM_JOINTS], run.x[:, NUM_JOINTS:]
+    tripped = (q < lower) | (q > upper) | (np.abs(v) > velocity)
+    trip = None
+    if np.any(tripped):
+        k = int(np.argmax(np.any(tripped, axis=1)))
+        joints = np.flatnonzero(tripped[k])
+        kind = "position" if np.any((q[k] < lower) | (q[k] > upper)) else "velocity"
+        trip = {"time": float(run.t[k]), "joints": joints.tolist(), "kind": kind}
+    return {
+        "terminal_errors": terminal,
+        "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
+        "objective": objective,
+        "saturated_fraction": float(np.mean(at_bound)),
+        "limit_trip_time": None if trip is None else trip["time"],
+        "limit_trip": trip,
+        "max_abs_u_over_bound": float(np.max(np.abs(run.u) / U_MAX)),
+        "fallbacks": int(np.sum(run.status[:, 1] > 0)),
+        "real_time_factor": config.duration / run.wall_seconds,
+    }

@@ -1,0 +1,141 @@
+"""The condensed subproblem (5) and the Riccati gains, against independent solvers."""
+
+import numpy as np
+import proxsuite
+import pytest
+from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
+from pydrake.systems.primitives import LinearSystem
+
+from cofc_drake.condensed import (
+    CondensingError,
+    check_condensable,
+    free_set_gains,
+    solve_condensed_box_qp,
+    terminal_sensitivities,
+)
+from cofc_drake.controllers import lqr_gains
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+
+
+def random_model(rng, num_knots=12, n=4, m=2):
+    a = np.eye(n) + 0.1 * rng.standard_normal((num_knots, n, n))
+    b = rng.standard_normal((num_knots, n, m))
+    return a, b
+
+
+def test_sensitivities_are_the_linear_map_from_inputs_to_the_end(rng):
+    a, b = random_model(rng)
+    du = rng.standard_normal((len(b), b.shape[2]))
+    dx = np.zeros(a.shape[1])
+    for k in range(len(b)):
+        dx = a[k] @ dx + b[k] @ du[k]
+    s = terminal_sensitivities(a, b)
+    np.testing.assert_allclose(np.einsum("kij,kj->i", s, du), dx, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_condensed_box_qp_matches_a_dense_qp_solver(seed):
+    rng = np.random.default_rng(seed)
+    a, b = random_model(rng)
+    num_knots, n, m = b.shape
+    s = terminal_sensitivities(a, b)
+    d = rng.uniform(0.1, 2.0, (num_knots, m))
+    q = rng.standard_normal((num_knots, m))
+    lower, upper = -rng.uniform(0.0, 0.5, (num_knots, m)), rng.uniform(0.0, 0.5, (num_knots, m))
+    phi_x = 10 * rng.standard_normal(n)
+    root = rng.standard_normal((n, n))
+    phi_xx = root @ root.T + 10.0 ** rng.uniform(-1, 4) * np.eye(n)  # badly scaled on purpose
+    got = solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx)
+
+    # the same QP, uncondensed into a dense Hessian, by proxsuite
+    columns = np.transpose(s, (0, 2, 1)).reshape(num_knots * m, n)
+    hessian = np.diag(d.ravel()) + columns @ phi_xx @ columns.T
+    linear = q.ravel() + columns @ phi_x
+    qp = proxsuite.proxqp.dense.QP(num_knots * m, 0, 0, True)
+    qp.settings.eps_abs = 1e-12
+    qp.settings.eps_rel = 0.0
+    qp.init(hessian, linear, None, None, None, None, None, lower.ravel(), upper.ravel())
+    qp.solve()
+    assert qp.results.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    np.testing.assert_allclose(got.du.ravel(), qp.results.x, atol=1e-7)
+    z = columns.T @ qp.results.x
+    reference = linear @ qp.results.x + 0.5 * qp.results.x @ hessian @ qp.results.x
+    assert got.predicted_change == pytest.approx(reference, rel=1e-8, abs=1e-10)
+    np.testing.assert_allclose(got.terminal_step, z, atol=1e-6 * max(1, np.abs(z).max()))
+
+
+def test_free_set_gains_are_the_lqr_of_the_free_inputs(rng):
+    a, b = random_model(rng, num_knots=6, n=3, m=2)
+    d = np.full((6, 2), 0.5)
+    phi_xx = np.eye(3)
+    free = np.ones((6, 2), dtype=bool)
+    free[2, 1] = False
+    gains = free_set_gains(a, b, d, phi_xx, free)
+    assert np.all(gains[2, 1] == 0)
+    # knot 5 (the last): the one-step LQR with value phi_xx
+    quu = np.diag(d[5]) + b[5].T @ phi_xx @ b[5]
+    np.testing.assert_allclose(gains[5], -np.linalg.solve(quu, b[5].T @ phi_xx @ a[5]), rtol=1e-12)
+
+
+def test_structure_checks_name_what_is_wrong():
+    z = np.zeros((3, 2, 2))
+    with pytest.raises(CondensingError, match="state terms"):
+        check_condensable(np.ones((3, 2)), z, z, np.tile(np.eye(2), (3, 1, 1)), np.eye(2))
+    with pytest.raises(CondensingError, match="diagonal"):
+        check_condensable(np.zeros((3, 2)), z, z, np.ones((3, 2, 2)), np.eye(2))
+    with pytest.raises(CondensingError, match="positive definite"):
+        check_condensable(np.zeros((3, 2)), z, z, np.tile(np.eye(2), (3, 1, 1)), np.zeros((2, 2)))
+
+
+def double_integrator_problem(*, horizon=2.0, terminal_weight=None, state_weight=None, bound=1e3):
+    h = 0.05
+    system = LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                          np.eye(2), np.zeros((2, 1)))
+    return OptimalControlProblem(
+        system, x0=[1.0, 0.0], horizon=horizon, time_step=h, u_min=[-bound], u_max=[bound],
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0]) if terminal_weight is None
+                                            else terminal_weight),
+        running_cost=QuadraticRunningCost(num_states=2, num_inputs=1, state_weight=state_weight,
+                                          input_weight=[[1.0]]))
+
+
+def test_lqr_gains_equal_drakes_dare_gain_when_the_end_weight_is_its_solution():
+    problem = double_integrator_problem(state_weight=np.eye(2))
+    solver = SuccessiveApproximationSolver(problem)
+    solution = solver.solution_from_inputs(np.zeros((problem.num_knots, 1)))
+    a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
+    h = problem.time_step
+    k_dare, s_dare = DiscreteTimeLinearQuadraticRegulator(a[0], b[0], h * np.eye(2), h * np.eye(1))
+    problem = double_integrator_problem(state_weight=np.eye(2), terminal_weight=s_dare)
+    solver = SuccessiveApproximationSolver(problem)
+    gains = lqr_gains(solver, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
+    for k in (0, problem.num_knots // 2, problem.num_knots - 1):
+        np.testing.assert_allclose(gains[k], -k_dare, rtol=1e-8)
+
+
+def test_condensed_solver_reaches_the_unconstrained_optimum_of_a_linear_problem():
+    """Linear dynamics, cost in u and x_N only: the optimum is one linear solve away."""
+    problem = double_integrator_problem()
+    solution = SuccessiveApproximationSolver(
+        problem, SolverOptions(subproblem="condensed", coarsening=1, max_iterations=20,
+                               initial_regularization=0.0, min_regularization=0.0)).solve(0.0)
+    a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
+    s = terminal_sensitivities(a, b)
+    columns = s[:, :, 0].T  # (n, N)
+    h = problem.time_step
+    free_end = np.linalg.matrix_power(a[0], problem.num_knots) @ problem.x0
+    weight = problem.terminal_cost.weight
+    # stationarity of h/2 |u|^2 + 1/2 |free_end + S u|^2_W
+    u_star = np.linalg.solve(h * np.eye(problem.num_knots) + columns.T @ weight @ columns,
+                             -columns.T @ weight @ free_end)
+    np.testing.assert_allclose(solution.u[:, 0], u_star, rtol=1e-7, atol=1e-9)
+    assert solution.iterations <= 3
+
+
+def test_condensed_solver_rejects_a_running_state_cost():
+    problem = double_integrator_problem(state_weight=np.eye(2))
+    solver = SuccessiveApproximationSolver(problem, SolverOptions(subproblem="condensed", coarsening=1))
+    with pytest.raises(CondensingError, match="state terms"):
+        solver.solve(0.0)
