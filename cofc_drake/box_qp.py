@@ -44,25 +44,34 @@ def raise_smallest_eigenvalue(hessians: np.ndarray, min_eigenvalue: float) -> np
 class BoxQP:
     """A reusable solver for one box QP of fixed size, built once and warm-started.
 
-    For one variable the exact closed form clip(-g / H, lo, hi) is used (tested
-    against proxsuite); otherwise a proxsuite dense QP with box constraints only.
-    proxsuite's SOLVED can leave x slightly inside an active bound unless the
-    duality gap is checked, so ``check_duality_gap`` is on, and the returned x
-    is polished: the KKT system is solved exactly on the active set it suggests.
+    For one variable the exact closed form clip(-g / H, lo, hi) is used. Up to
+    `active_set_limit` variables, a primal active-set method (`solve_box_qp_active_set`)
+    started from the previous solve's active set: exact to round-off and a few
+    6 x 6 solves, whatever the conditioning (the UR10 cQP Hessians have condition
+    numbers near 1e8, where proxsuite needed hundreds of iterations). Larger QPs,
+    and any the active-set method does not finish, go to a Jacobi-scaled
+    proxsuite dense QP with box constraints; proxsuite's SOLVED can leave x
+    slightly inside an active bound unless the duality gap is checked, so
+    ``check_duality_gap`` is on and its x is polished (the KKT system solved
+    exactly on the active set it suggests).
 
     Args:
         num_variables: Size m of the QP.
         eps_abs: proxsuite's absolute tolerance.
         max_iterations: proxsuite's iteration cap.
         closed_form: Use the closed form when m == 1.
+        active_set_limit: Largest m solved by the active-set method (0: never).
     """
 
     def __init__(self, num_variables: int, *, eps_abs: float = 1e-10,
-                 max_iterations: int = 1000, closed_form: bool = True):
+                 max_iterations: int = 1000, closed_form: bool = True,
+                 active_set_limit: int = 12):
         if int(num_variables) < 1:
             raise ValueError(f"num_variables must be >= 1, got num_variables={num_variables!r}")
         self.num_variables = int(num_variables)
         self._closed_form = closed_form and self.num_variables == 1
+        self._active_set = self.num_variables <= active_set_limit
+        self._working = np.zeros(self.num_variables, dtype=int)
         self._qp = None
         if not self._closed_form:
             qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
@@ -85,28 +94,112 @@ class BoxQP:
             ok = bool(np.all(np.isfinite(x)))
             return BoxQPResult(x, QPStatus.SOLVED if ok else QPStatus.FAILED, 0,
                                time.perf_counter() - start)
+        if self._active_set:
+            solved = solve_box_qp_active_set(hessian, gradient, lower, upper, self._working)
+            if solved is not None:
+                x, self._working, iterations = solved
+                return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start)
+        # Jacobi scaling, so that the absolute tolerance means the same thing for
+        # a Hessian of unit diagonal whatever the problem's units (the UR10 cQP has
+        # diagonals from 1e-1 to 1e4).
+        diagonal = np.diag(hessian)
+        if not np.all(diagonal > 0) or not np.all(np.isfinite(diagonal)):
+            return BoxQPResult(np.clip(np.zeros_like(gradient), lower, upper), QPStatus.FAILED, 0,
+                               time.perf_counter() - start)
+        scale = 1.0 / np.sqrt(diagonal)
+        h_s = hessian * np.outer(scale, scale)
+        g_s, lo_s, hi_s = gradient * scale, lower / scale, upper / scale
         qp = self._qp
         if not self._initialized:
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            qp.init(h_s, g_s, None, None, None, None, None, lo_s, hi_s)
             self._initialized = True
         else:
-            qp.update(H=hessian, g=gradient, l_box=lower, u_box=upper)
+            qp.update(H=h_s, g=g_s, l_box=lo_s, u_box=hi_s)
         qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
         if status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x)):
             # A warm start from a very different QP can fail: retry once from scratch.
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-            qp.init(hessian, gradient, None, None, None, None, None, lower, upper)
+            qp.init(h_s, g_s, None, None, None, None, None, lo_s, hi_s)
             qp.solve()
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
-        x = np.clip(qp.results.x, lower, upper)
+        y = np.clip(qp.results.x, lo_s, hi_s)
         if status == QPStatus.SOLVED:
-            x = _polish(hessian, gradient, lower, upper, x)
+            y = _polish(h_s, g_s, lo_s, hi_s, y)
+        # unscale; variables at a scaled bound sit exactly at the original bound
+        x = np.where(y <= lo_s, lower, np.where(y >= hi_s, upper, np.clip(scale * y, lower, upper)))
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
         return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)
+
+
+def solve_box_qp_active_set(hessian, gradient, lower, upper, working=None, *,
+                            max_iterations: int | None = None):
+    """A primal active-set method for a strictly convex box QP.
+
+    `working` marks the bounds assumed active (-1 lower, +1 upper, 0 free),
+    typically the previous solve's. Each iteration solves the equality-constrained
+    QP on the free variables; if its minimiser is feasible and every fixed
+    variable's multiplier has the right sign it is the solution, otherwise the
+    most violated multiplier's bound is released or the step stops at the first
+    bound it meets, which joins the working set. Returns (x, working, iterations),
+    or None if it does not finish within `max_iterations` (default 5 m + 10) or
+    meets a singular reduced Hessian.
+    """
+    m = len(gradient)
+    cap = 5 * m + 10 if max_iterations is None else max_iterations
+    state = np.zeros(m, dtype=int) if working is None else np.array(working, dtype=int)
+    state[lower >= upper] = -1  # a fixed variable
+    x = np.where(state == -1, lower, np.where(state == 1, upper, 0.0))
+    x = np.clip(x, lower, upper)
+    first = True
+    for iteration in range(1, cap + 1):
+        free = state == 0
+        target = np.where(state == -1, lower, np.where(state == 1, upper, x))
+        if free.any():
+            rhs = -(gradient[free] + hessian[np.ix_(free, ~free)] @ target[~free])
+            try:
+                target[free] = np.linalg.solve(hessian[np.ix_(free, free)], rhs)
+            except np.linalg.LinAlgError:
+                return None
+        if not np.all(np.isfinite(target)):
+            return None
+        if first:  # from a guessed working set, start at the clipped point (feasible)
+            first = False
+            x = np.clip(target, lower, upper)
+            state = np.where(target < lower, -1, np.where(target > upper, 1, state))
+            state[(state == -1) & (x > lower)] = 0
+            state[(state == 1) & (x < upper)] = 0
+            if np.array_equal(x, target):
+                pass  # feasible already: check the multipliers below
+            else:
+                continue
+        step = target - x
+        outside_low = target < lower
+        outside_high = target > upper
+        if outside_low.any() or outside_high.any():
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratios = np.where(outside_low, (lower - x) / step,
+                                  np.where(outside_high, (upper - x) / step, np.inf))
+            j = int(np.argmin(ratios))
+            x = x + max(0.0, min(1.0, ratios[j])) * step
+            x[j] = lower[j] if outside_low[j] else upper[j]
+            state[j] = -1 if outside_low[j] else 1
+            x = np.clip(x, lower, upper)
+            continue
+        x = target
+        grad = hessian @ x + gradient
+        # multipliers: at a lower bound grad >= 0, at an upper bound grad <= 0
+        violation = np.where(state == -1, -grad, np.where(state == 1, grad, 0.0))
+        violation[lower >= upper] = 0.0
+        tolerance = 1e-12 * (1.0 + np.abs(grad).max())
+        j = int(np.argmax(violation))
+        if violation[j] <= tolerance:
+            return x, state, iteration
+        state[j] = 0
+    return None
 
 
 def _polish(hessian, gradient, lower, upper, x, active_tolerance: float = 1e-5):

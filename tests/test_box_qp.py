@@ -61,3 +61,32 @@ def test_raise_smallest_eigenvalue():
 def test_bad_size_is_named():
     with pytest.raises(ValueError, match="num_variables=0"):
         BoxQP(0)
+
+
+@pytest.mark.parametrize("condition", [1e2, 1e6, 1e9])
+def test_active_set_matches_enumeration_on_badly_conditioned_qps(rng, condition):
+    """The UR10 cQP Hessians reach condition numbers near 1e8; start sets are random."""
+    from cofc_drake.box_qp import solve_box_qp_active_set
+
+    m = 6
+    for _ in range(40):
+        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        h = basis @ np.diag(np.geomspace(1.0, condition, m)) @ basis.T
+        g = rng.normal(scale=condition ** 0.5, size=m)
+        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+        working = rng.integers(-1, 2, m)
+        x, state, _ = solve_box_qp_active_set(h, g, lower, upper, working)
+        exact = solve_box_qp_by_enumeration(h, g, lower, upper)
+        np.testing.assert_allclose(x, exact, atol=1e-9 * (1 + np.abs(exact).max()))
+        np.testing.assert_array_equal(x[state == -1], lower[state == -1])
+        np.testing.assert_array_equal(x[state == 1], upper[state == 1])
+
+
+def test_large_qps_still_go_to_proxsuite(rng):
+    dut = BoxQP(14)
+    h, g, lower, upper = random_qp(rng, 14)
+    result = dut.solve(h, g, lower, upper)
+    assert result.status == QPStatus.SOLVED and result.iterations > 0
+    grad = h @ result.x + g
+    free = (result.x > lower + 1e-9) & (result.x < upper - 1e-9)
+    np.testing.assert_allclose(grad[free], 0.0, atol=1e-7)

@@ -106,6 +106,7 @@ def ur10_urdf_text(link_scales=None) -> str:
     scales = as_vector("link_scales", link_scales, NUM_JOINTS)
     if np.any(scales <= 0):
         raise ValueError(f"link_scales must be positive, got link_scales={scales.tolist()}")
+    ET.register_namespace("drake", "http://drake.mit.edu")  # keep the drake: prefix on output
     root = ET.fromstring(text)
     for name, scale in zip(JOINT_NAMES, scales, strict=True):
         inertial = root.find(f"./link[@name='{name}_link']/inertial")

@@ -15,6 +15,13 @@ The UR10 data sheet gives the joint ranges (+-360 deg), the speed limits
 ratings (330, 330, 150, 56, 56, 56 Nm), used as URDF effort limits.
 Inertias are not published: each link's is that of a solid cylinder of the
 link's mass along its longest segment (our approximation, stated in the URDF).
+Nor are the motors' rotor inertias. Seen through a gear ratio near 100 they add
+to each joint's diagonal of M(q) (the armature) and dominate the light wrists;
+without them the wrist-3 inertia about its axis is 4e-4 kg m^2 and the optimal
+plans of (26) spin that joint at over 200 rad/s. We use a reflected rotor inertia
+of 0.1 kg m^2 per joint, the armature of the UR10e model in MuJoCo Menagerie
+(marked there as not carefully tuned), written as drake:rotor_inertia with
+drake:gear_ratio 1 so that the value is the reflected one.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ COM_DH = [(0.021, 0.0, 0.027), (0.38, 0.0, 0.158), (0.24, 0.0, 0.068), (0.0, 0.0
 VELOCITY = np.deg2rad([120, 120, 180, 180, 180, 180])
 EFFORT = [330.0, 330.0, 150.0, 56.0, 56.0, 56.0]
 JOINT_RADIUS = [0.075, 0.075, 0.06, 0.045, 0.045, 0.045]
+ARMATURE = [0.1] * 6  # reflected rotor inertia [kg m^2], see the docstring
 NAMES = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]
 COLORS = {"joint": "0.1 0.45 0.75 1", "link": "0.78 0.8 0.82 1"}
 
@@ -111,8 +119,9 @@ def make_urdf() -> str:
     out = ['<?xml version="1.0"?>',
            "<!-- UR10 written by cofc-drake's models/ur10/make_ur10_urdf.py from Universal Robots'",
            "     published DH, mass and centre-of-mass figures; inertias are solid-cylinder",
-           "     approximations. Geometry from primitives only. -->",
-           '<robot name="ur10">',
+           "     approximations; reflected rotor inertia 0.1 kg m^2 per joint (estimated).",
+           "     Geometry from primitives only. -->",
+           '<robot name="ur10" xmlns:drake="http://drake.mit.edu">',
            '  <link name="base_link">\n    <inertial><mass value="4.0"/>'
            '<inertia ixx="0.0061" ixy="0" ixz="0" iyy="0.0061" iyz="0" izz="0.0113"/></inertial>\n'
            '    <visual><origin xyz="0 0 0.02" rpy="0 0 0"/><geometry><cylinder radius="0.09" '
@@ -130,7 +139,9 @@ def make_urdf() -> str:
     out.append('  <link name="tool0"/>')
     for i in range(6):  # one torque actuator per joint (Drake reads SimpleTransmission)
         out.append(f'  <transmission type="SimpleTransmission" name="{NAMES[i]}_transmission">\n'
-                   f'    <actuator name="{NAMES[i]}_motor"/>\n'
+                   f'    <actuator name="{NAMES[i]}_motor">\n'
+                   f'      <drake:rotor_inertia value="{ARMATURE[i]}"/>\n'
+                   f'      <drake:gear_ratio value="1.0"/>\n    </actuator>\n'
                    f'    <joint name="{NAMES[i]}_joint"/>\n'
                    f'    <mechanicalReduction>1</mechanicalReduction>\n  </transmission>')
     out.append("</robot>")

@@ -1,8 +1,9 @@
 <?xml version="1.0"?>
 <!-- UR10 written by cofc-drake's models/ur10/make_ur10_urdf.py from Universal Robots'
      published DH, mass and centre-of-mass figures; inertias are solid-cylinder
-     approximations. Geometry from primitives only. -->
-<robot name="ur10">
+     approximations; reflected rotor inertia 0.1 kg m^2 per joint (estimated).
+     Geometry from primitives only. -->
+<robot name="ur10" xmlns:drake="http://drake.mit.edu">
   <link name="base_link">
     <inertial><mass value="4.0"/><inertia ixx="0.0061" ixy="0" ixz="0" iyy="0.0061" iyz="0" izz="0.0113"/></inertial>
     <visual><origin xyz="0 0 0.02" rpy="0 0 0"/><geometry><cylinder radius="0.09" length="0.04"/></geometry><material name="ur_base"><color rgba="0.25 0.25 0.28 1"/></material></visual>
@@ -206,32 +207,50 @@
   </joint>
   <link name="tool0"/>
   <transmission type="SimpleTransmission" name="shoulder_pan_transmission">
-    <actuator name="shoulder_pan_motor"/>
+    <actuator name="shoulder_pan_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="shoulder_pan_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <transmission type="SimpleTransmission" name="shoulder_lift_transmission">
-    <actuator name="shoulder_lift_motor"/>
+    <actuator name="shoulder_lift_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="shoulder_lift_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <transmission type="SimpleTransmission" name="elbow_transmission">
-    <actuator name="elbow_motor"/>
+    <actuator name="elbow_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="elbow_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <transmission type="SimpleTransmission" name="wrist_1_transmission">
-    <actuator name="wrist_1_motor"/>
+    <actuator name="wrist_1_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="wrist_1_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <transmission type="SimpleTransmission" name="wrist_2_transmission">
-    <actuator name="wrist_2_motor"/>
+    <actuator name="wrist_2_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="wrist_2_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <transmission type="SimpleTransmission" name="wrist_3_transmission">
-    <actuator name="wrist_3_motor"/>
+    <actuator name="wrist_3_motor">
+      <drake:rotor_inertia value="0.1"/>
+      <drake:gear_ratio value="1.0"/>
+    </actuator>
     <joint name="wrist_3_joint"/>
     <mechanicalReduction>1</mechanicalReduction>
   </transmission>
