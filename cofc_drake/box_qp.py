@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import enum
 import itertools
 import time
+import weakref
 
 import numpy as np
 import proxsuite
@@ -39,6 +41,17 @@ def raise_smallest_eigenvalue(hessians: np.ndarray, min_eigenvalue: float) -> np
     smallest = np.linalg.eigvalsh(h)[..., 0]
     shift = np.maximum(0.0, min_eigenvalue - smallest)
     return h + shift[..., None, None] * np.eye(h.shape[-1])
+
+
+_LIVE_SOLVERS: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _release_proxsuite_objects():
+    """Frees the proxsuite QPs still held at exit (e.g. by controllers inside a Drake
+    diagram), so that nanobind does not report them as leaked when Python finalises."""
+    for solver in list(_LIVE_SOLVERS):
+        solver._qp = None
 
 
 class BoxQP:
@@ -84,6 +97,7 @@ class BoxQP:
             qp.settings.verbose = False
             self._qp = qp
             self._initialized = False
+            _LIVE_SOLVERS.add(self)
 
     def solve(self, hessian: np.ndarray, gradient: np.ndarray, lower: np.ndarray,
               upper: np.ndarray) -> BoxQPResult:

@@ -28,6 +28,32 @@ def _vsa(args) -> int:
     return 0
 
 
+def _ur10(args) -> int:
+    from cofc_drake.diagrams.ur10_experiment import Ur10Config
+    from cofc_drake.ur10_report import default_cache, run_and_report
+
+    overrides = {"cycles": args.cycles}
+    if args.max_iterations is not None:
+        overrides["max_iterations"] = args.max_iterations
+    if args.perfect_model:
+        overrides["model_error_seed"] = None
+    elif args.model_error_seed is not None:
+        overrides["model_error_seed"] = args.model_error_seed
+    config = dataclasses.replace(Ur10Config(), **overrides)
+    meshcat = None
+    if args.meshcat:
+        from cofc_drake.visualization.vsa_meshcat import start_meshcat
+
+        meshcat = start_meshcat()
+        print(f"Meshcat listening at {meshcat.web_url()}")
+    run_and_report(config, out_dir=pathlib.Path(args.out), controllers=args.controller,
+                   cache=default_cache(args.cache), replay=not args.no_replay, meshcat=meshcat,
+                   progress=not args.quiet)
+    if args.meshcat:
+        input("press Enter to close Meshcat ")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -41,6 +67,26 @@ def main(argv=None) -> int:
     vsa.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
     vsa.add_argument("--quiet", action="store_true", help="no progress bars")
     vsa.set_defaults(func=_vsa)
+
+    from cofc_drake.diagrams.ur10_experiment import CONTROLLERS as UR10_CONTROLLERS
+
+    ur10 = sub.add_parser("ur10", help="the UR10 experiment in simulation (paper Fig. 3)")
+    ur10.add_argument("--out", default="out/ur10", help="output directory (default: out/ur10)")
+    ur10.add_argument("--cycles", type=int, default=3, help="A -> B -> A cycles (default 3)")
+    ur10.add_argument("--controller", nargs="+", choices=UR10_CONTROLLERS,
+                      default=list(UR10_CONTROLLERS), help="responses to run (default: all)")
+    ur10.add_argument("--max-iterations", type=int, default=None,
+                      help="solver iteration cap on the 1 ms grid (default 100)")
+    ur10.add_argument("--model-error-seed", type=int, default=None,
+                      help="seed of the robot's model error (default 0)")
+    ur10.add_argument("--perfect-model", action="store_true", help="robot equal to the model")
+    ur10.add_argument("--cache", default=None,
+                      help="plan cache directory (default ~/.cache/cofc-drake/plans)")
+    ur10.add_argument("--meshcat", action="store_true",
+                      help="replay the CI run in a live Meshcat session (prints its URL)")
+    ur10.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
+    ur10.add_argument("--quiet", action="store_true", help="no progress bars")
+    ur10.set_defaults(func=_ur10)
     args = parser.parse_args(argv)
     return args.func(args)
 

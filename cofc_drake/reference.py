@@ -96,3 +96,85 @@ def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: 
     return ReferenceSolution(
         u=u, x=x, cost=p.trajectory_cost(x, u), collocation_cost=float(result.get_optimal_cost()),
         solver=solver, success=bool(result.is_success()), seconds=time.perf_counter() - start)
+
+
+def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "snopt",
+                           initial_inputs=None, max_iterations: int = 3000,
+                           cost_scale: float | None = None) -> ReferenceSolution:
+    """Solves the *discrete* problem on our knots with a general NLP solver.
+
+    A multiple-shooting transcription: decision variables x_0..x_N and u_0..u_{N-1},
+    x_0 fixed, x_{k+1} = step(x_k, u_k) as nonlinear equality constraints with
+    the exact Jacobians of our map, the costs as quadratic costs, the bounds as
+    bounding boxes. The problem is then the one our solver solves, by another
+    algorithm (SNOPT's SQP or IPOPT's interior point), so the costs compare exactly.
+    Quadratic costs (`cofc_drake.costs`) only.
+
+    Args:
+        problem: The problem.
+        solver: "snopt" or "ipopt".
+        initial_inputs: (N, m) seed; its rollout seeds the states (default: u = 0 clipped).
+        max_iterations: Major-iteration cap.
+        cost_scale: The objective is divided by this (default: the seed's cost), which
+            keeps SNOPT's optimality test meaningful when the weights are large.
+    """
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+    from pydrake.solvers import MathematicalProgram
+
+    start = time.perf_counter()
+    p = problem
+    n, m, num_knots, h = p.num_states, p.num_inputs, p.num_knots, p.time_step
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(num_knots + 1, n, "x")
+    u = prog.NewContinuousVariables(num_knots, m, "u")
+    seed_u = p.clip(np.zeros((num_knots, m)) if initial_inputs is None
+                    else np.asarray(initial_inputs, dtype=float))
+    seed_x = p.dynamics.rollout(p.x0, seed_u)
+    scale = float(cost_scale) if cost_scale is not None else max(p.trajectory_cost(seed_x, seed_u), 1e-12)
+    prog.AddBoundingBoxConstraint(p.x0, p.x0, x[0])
+    for k in range(num_knots):
+        prog.AddBoundingBoxConstraint(p.u_min, p.u_max, u[k])
+
+        def defect(z, k=k):
+            xk, uk, xn = z[:n], z[n:n + m], z[n + m:]
+            if z.dtype == float:
+                return xn - p.dynamics.step(xk, uk, k * h)
+            zv = ExtractValue(z)[:, 0]
+            nxt, a, b = p.dynamics.step_jacobian(zv[:n], zv[n:n + m], k * h)
+            jac = np.hstack([-a, -b, np.eye(n)]) @ ExtractGradient(z)
+            return InitializeAutoDiff(zv[n + m:] - nxt, jac)[:, 0]
+
+        prog.AddConstraint(defect, np.zeros(n), np.zeros(n), np.concatenate([x[k], u[k], x[k + 1]]))
+    if p.terminal_cost is not None:
+        w, target = p.terminal_cost.weight, p.terminal_cost.target
+        prog.AddQuadraticErrorCost(0.5 * w / scale, target, x[-1])  # Drake: e'Qe, ours 1/2 e'We
+    if p.running_cost is not None:
+        rc = p.running_cost
+        for k in range(num_knots):
+            if np.any(rc.state_weight):
+                prog.AddQuadraticErrorCost(0.5 * h * rc.state_weight / scale, rc.state_reference, x[k])
+            if np.any(rc.input_weight):
+                prog.AddQuadraticErrorCost(0.5 * h * rc.input_weight / scale, rc.input_reference, u[k])
+    prog.SetInitialGuess(x, seed_x)
+    prog.SetInitialGuess(u, seed_u)
+    options = SolverOptions()
+    if solver == "snopt":
+        nlp = SnoptSolver()
+        options.SetOption(nlp.solver_id(), "Major iterations limit", max_iterations)
+        options.SetOption(nlp.solver_id(), "Major optimality tolerance", 1e-9)
+        options.SetOption(nlp.solver_id(), "Major feasibility tolerance", 1e-10)
+    elif solver == "ipopt":
+        nlp = IpoptSolver()
+        options.SetOption(nlp.solver_id(), "max_iter", max_iterations)
+        options.SetOption(nlp.solver_id(), "tol", 1e-10)
+    else:
+        raise ValueError(f"solver must be 'snopt' or 'ipopt', got solver={solver!r}")
+    if not nlp.available():
+        raise RuntimeError(f"{solver} is not available in this Drake build")
+    result = nlp.Solve(prog, None, options)
+    u_sol = p.clip(result.GetSolution(u).reshape(num_knots, m))
+    x_sol = p.dynamics.rollout(p.x0, u_sol)  # its own plan, costed by our map
+    return ReferenceSolution(
+        u=u_sol, x=x_sol, cost=p.trajectory_cost(x_sol, u_sol),
+        collocation_cost=float(result.get_optimal_cost()) * scale, solver=solver,
+        success=bool(result.is_success()), seconds=time.perf_counter() - start)

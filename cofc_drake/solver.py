@@ -166,6 +166,16 @@ class SuccessiveApproximationSolver:
         self.problem = problem
         self.options = options or SolverOptions()
         self._qp = BoxQP(problem.num_inputs)
+        self.timings: dict[str, float] = {}
+        """Seconds spent per phase since the last `solve` started: "derivatives" (the
+        Jacobians and cost derivatives), "backward" (the recursions (11)-(12) and the
+        cQP or condensed subproblem), "forward" (rollouts of the forward passes), and
+        "initial_guess" (making the initial guess, e.g. the coarse-grid solve)."""
+
+    def _clock(self, phase: str, since: float) -> float:
+        now = time.perf_counter()
+        self.timings[phase] = self.timings.get(phase, 0.0) + now - since
+        return now
 
     # -- initial guesses ------------------------------------------------------------------
     def initial_inputs(self, initial_guess=None) -> np.ndarray:
@@ -229,7 +239,10 @@ class SuccessiveApproximationSolver:
         """
         start = time.perf_counter()
         p, opts = self.problem, self.options
+        self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
         u = self.initial_inputs(initial_guess)
+        self.timings = {"initial_guess": time.perf_counter() - start,
+                        "derivatives": 0.0, "backward": 0.0, "forward": 0.0}
         x = p.dynamics.rollout(p.x0, u)
         cost = p.trajectory_cost(x, u)
         history = [cost]
@@ -325,6 +338,7 @@ class SuccessiveApproximationSolver:
         h = p.time_step
         num_knots, n, m = len(u), p.num_states, p.num_inputs
         t = h * (start_knot + np.arange(num_knots))
+        clock = time.perf_counter()
         a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
         if p.running_cost is not None:
             d = p.running_cost.derivatives(x[:-1], u, t)
@@ -338,6 +352,7 @@ class SuccessiveApproximationSolver:
             phi_x, phi_xx = terminal.derivatives(x[-1])
         else:
             phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
+        clock = self._clock("derivatives", clock)
         R = np.empty((num_knots + 1, n, n))
         r = np.empty((num_knots + 1, n))
         R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
@@ -352,6 +367,7 @@ class SuccessiveApproximationSolver:
         gain = lux + np.einsum("kji,kjl->kil", rb, a)
         grad = lu + np.einsum("kji,kj->ki", b, r[1:])
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
+        self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         model = (a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
@@ -362,6 +378,7 @@ class SuccessiveApproximationSolver:
         m = p.num_inputs
         num_knots = len(plan.u)
         h0 = plan.start_knot * p.time_step
+        clock = time.perf_counter()
         x_new = np.empty_like(plan.x)
         u_new = np.empty_like(plan.u)
         x_new[0] = plan.x[0]
@@ -384,6 +401,7 @@ class SuccessiveApproximationSolver:
                 return x_new, u_new, np.inf, np.inf
             x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
+        self._clock("forward", clock)
         return x_new, u_new, cost, step
 
     def _condensed_step(self, plan: Plan, mu: float, multiplier):
@@ -399,6 +417,7 @@ class SuccessiveApproximationSolver:
         )
 
         p, opts = self.problem, self.options
+        clock = time.perf_counter()
         a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
         diagonal = check_condensable(lx, lxx, lux, luu, phi_xx)
         sensitivities = terminal_sensitivities(a, b)
@@ -409,6 +428,7 @@ class SuccessiveApproximationSolver:
             sub = solve_condensed_box_qp(sensitivities, d, lu, lower, upper, phi_x, phi_xx,
                                          multiplier=multiplier)
             gains = free_set_gains(a, b, d, phi_xx, sub.free)
+            clock = self._clock("backward", clock)
             alpha = 1.0
             while True:
                 x_new = np.empty_like(plan.x)
@@ -424,6 +444,7 @@ class SuccessiveApproximationSolver:
                 if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
                     break
                 alpha *= 0.5
+            clock = self._clock("forward", clock)
             if np.isfinite(cost) and cost < plan.cost:
                 # the Gauss-Newton model's change, without the mu term
                 model_change = sub.predicted_change - 0.5 * mu * float(np.sum(sub.du ** 2))

@@ -250,9 +250,10 @@ def make_ur10_diagram(config: Ur10Config, controller, *, meshcat=None) -> Ur10Ha
     torque_log = LogVectorOutput(compensation.get_torque_output_port(), builder, h)
     status_log = LogVectorOutput(controller.get_status_output_port(), builder, h)
     if meshcat is not None:
-        from pydrake.visualization import AddDefaultVisualization
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
-        AddDefaultVisualization(builder, meshcat)
+        MeshcatVisualizer.AddToBuilder(builder, builder.GetSubsystemByName("scene_graph"), meshcat,
+                                       MeshcatVisualizerParams(publish_period=1 / 32))
     diagram = builder.Build()
     diagram.set_name("ur10_experiment")
     return Ur10Handles(diagram, plant, controller, state_log, control_log, torque_log, status_log)
@@ -309,6 +310,20 @@ def joint_limits():
             plant.GetVelocityUpperLimits())
 
 
+def first_limit_trip(t: np.ndarray, x: np.ndarray) -> dict | None:
+    """When and where the UR10's emulated safety limits (the URDF's joint position and
+    velocity limits) are first exceeded along states x (K, 12) at times t, or None."""
+    lower, upper, velocity = joint_limits()
+    q, v = x[:, :NUM_JOINTS], x[:, NUM_JOINTS:]
+    tripped = (q < lower) | (q > upper) | (np.abs(v) > velocity)
+    if not np.any(tripped):
+        return None
+    k = int(np.argmax(np.any(tripped, axis=1)))
+    kind = "position" if np.any((q[k] < lower) | (q[k] > upper)) else "velocity"
+    return {"time": float(t[k]), "joints": np.flatnonzero(tripped[k]).tolist(), "kind": kind,
+            "value": float(np.max(np.abs(x[k, NUM_JOINTS:] if kind == "velocity" else x[k, :NUM_JOINTS])))}
+
+
 def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
     """The per-response figures of `results.json` (issue #3 section 3)."""
     h = config.time_step
@@ -326,15 +341,7 @@ def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
         start = end
     controlled = run.t < config.duration - 1e-9
     at_bound = np.any(np.abs(run.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
-    lower, upper, velocity = joint_limits()
-    q, v = run.x[:, :NUM_JOINTS], run.x[:, NUM_JOINTS:]
-    tripped = (q < lower) | (q > upper) | (np.abs(v) > velocity)
-    trip = None
-    if np.any(tripped):
-        k = int(np.argmax(np.any(tripped, axis=1)))
-        joints = np.flatnonzero(tripped[k])
-        kind = "position" if np.any((q[k] < lower) | (q[k] > upper)) else "velocity"
-        trip = {"time": float(run.t[k]), "joints": joints.tolist(), "kind": kind}
+    trip = first_limit_trip(run.t, run.x)
     return {
         "terminal_errors": terminal,
         "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",

@@ -3,6 +3,7 @@
 import pathlib
 import runpy
 
+import numpy as np
 import pytest
 
 TUTORIALS = pathlib.Path(__file__).resolve().parents[1] / "tutorials"
@@ -29,3 +30,16 @@ def test_readme_example_runs():
     exec(compile(code[0], "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["context"].get_time() == pytest.approx(3.0)
     assert namespace["solution"].num_knots == 300
+
+
+def test_tutorial_02_runs_and_ci_beats_feedforward(tmp_path):
+    module = runpy.run_path(str(TUTORIALS / "02_ur10_reaching.py"))
+    result = module["main"](tmp_path, 0.01)
+    assert result["solution"].num_knots == 150 and result["solution"].converged
+    errors = result["errors"]
+    # measured: feed-forward 2.6 rad, CI 0.068 rad at T
+    assert errors["CI"] < 0.15 and errors["CI"] < 0.1 * errors["feed-forward"]
+    for _, _, u in result["runs"].values():
+        assert np.all(np.abs(u) <= module["U_MAX"])
+    assert (tmp_path / "tutorial02.png").stat().st_size > 20_000
+    assert "meshcat" in (tmp_path / "tutorial02_replay.html").read_text().lower()

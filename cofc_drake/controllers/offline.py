@@ -158,7 +158,11 @@ def lqr_gains(solver, solution: Solution) -> np.ndarray:
     The Riccati recursion of the Gauss-Newton model of the problem around the plan
     (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
     with the bounds ignored, as in the Riccati (35) with no constraint active.
+    Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`, as the
+    cQP Hessians are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
     """
+    from cofc_drake.box_qp import raise_smallest_eigenvalue
+
     plan = solver.linearize(0, solution.x, solution.u)
     a, b, _lx, _lu, lxx, lux, luu, _phi_x, phi_xx = plan.model
     num_knots, n, m = b.shape
@@ -166,7 +170,8 @@ def lqr_gains(solver, solution: Solution) -> np.ndarray:
     value = 0.5 * (phi_xx + phi_xx.T)
     for k in range(num_knots - 1, -1, -1):
         bv = b[k].T @ value
-        quu, qux = luu[k] + bv @ b[k], lux[k] + bv @ a[k]
+        quu = raise_smallest_eigenvalue(luu[k] + bv @ b[k], solver.options.min_eigenvalue)
+        qux = lux[k] + bv @ a[k]
         qxx = lxx[k] + a[k].T @ value @ a[k]
         gains[k] = -np.linalg.solve(quu, qux)
         value = qxx + qux.T @ gains[k]

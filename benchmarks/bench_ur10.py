@@ -1,0 +1,142 @@
+"""Benchmarks of the UR10 experiment (issue #3, section 5). Prints and writes JSON; not a test.
+
+    python benchmarks/bench_ur10.py [--out benchmarks/results/ur10.json] [--repeats 3] [--no-peer]
+
+1. Offline solve of A -> B (1500 knots, n = 12, m = 6) from u = 0 with our default
+   options (a 150-knot solve first, then the 1 ms grid): iterations, seconds, cost,
+   and the share of each iteration spent on derivatives, backward pass and forward pass.
+2. The same problem solved by crocoddyl's SolverBoxFDDP (``pip install crocoddyl``;
+   `crocoddyl_ur10.py`), in the same run, on the 1500-knot grid and on the 150-knot
+   / 10 ms grid: both costs, and the ratio of our time to reach crocoddyl's
+   converged cost to crocoddyl's time.
+3. CI update time per step at m = 6 (median, p99), measured inside the update and
+   reported on the ``status`` port, over the three-cycle run.
+4. Real-time factor of the three-cycle run with CI at 1 kHz (median of the repeats).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+from cofc_drake.diagrams.ur10_experiment import (
+    Ur10Config,
+    make_schedule,
+    simulate,
+    solve_subtasks,
+    subtask_problem,
+)
+
+from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.ur10_report import default_cache
+
+
+def bench_ours(config: Ur10Config, name: str = "AB") -> dict:
+    problem = subtask_problem(name, config)
+    solver = SuccessiveApproximationSolver(problem, config.solver_options())
+    trace = []
+    start = time.perf_counter()
+    # From u = 0 like the peer (with coarsening, u = 0 seeds the coarse solve).
+    guess = 0.0 if config.coarsening == 1 else None
+    solution = solver.solve(guess, callback=lambda i, c: trace.append((i, c, time.perf_counter() - start)))
+    # the fine grid's first cost is that of the coarse solution, known when the coarse solve ends
+    trace.insert(0, (0, float(solution.cost_history[0]), solver.timings["initial_guess"]))
+    iterations = max(solution.iterations, 1)
+    phases = {k: solver.timings[k] for k in ("derivatives", "backward", "forward")}
+    total = sum(phases.values())
+    return {"knots": problem.num_knots, "cost": solution.cost, "iterations": solution.iterations,
+            "status": solution.status, "seconds": solution.seconds,
+            "coarse_solve_seconds": solver.timings["initial_guess"],
+            "seconds_per_iteration": total / iterations,
+            "share_per_iteration": {k: v / total for k, v in phases.items()},
+            "trace": trace, "u": solution.u}
+
+
+def time_to_reach(trace, target):
+    return next((t for _, c, t in trace if c <= target), None)
+
+
+def bench_peer(config: Ur10Config, ours: dict, name: str = "AB") -> dict:
+    sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from crocoddyl_ur10 import solve_box_fddp
+
+    problem = subtask_problem(name, config)
+    horizon = problem.horizon
+    out = {}
+    for label, kwargs in (("default_start", {}), ("feasible_start", {"feasible_start": True})):
+        peer = solve_box_fddp(name, config.time_step, horizon, **kwargs)
+        reached = time_to_reach(ours["trace"], peer["cost"] * (1 + 1e-9))
+        out[label] = {"cost": peer["cost"], "iterations": peer["iterations"],
+                      "seconds": peer["seconds"], "converged": peer["converged"],
+                      "our_cost_of_its_inputs": problem.cost_of_inputs(peer["u"]),
+                      "our_seconds_to_its_cost": reached,
+                      "ratio": None if reached is None else reached / peer["seconds"]}
+    polished = solve_box_fddp(name, config.time_step, horizon, initial_inputs=ours["u"],
+                              max_iterations=2000)
+    out["from_our_plan"] = {"cost": polished["cost"], "iterations": polished["iterations"],
+                            "seconds": polished["seconds"]}
+    return out
+
+
+def bench_closed_loop(config: Ur10Config, repeats: int) -> dict:
+    solved = solve_subtasks(config, cache=default_cache())
+    schedule = make_schedule(config, solved)
+    factors, updates = [], []
+    for _ in range(repeats):
+        run = simulate(config, schedule, "ci")
+        factors.append(config.duration / run.wall_seconds)
+        updates.append(run.status[1:, 2])
+    update = np.concatenate(updates) * 1e6
+    return {"real_time_factor_median": statistics.median(factors), "real_time_factors": factors,
+            "simulated_seconds": config.duration,
+            "ci_update_us_median": float(np.median(update)),
+            "ci_update_us_p99": float(np.percentile(update, 99)),
+            "ci_update_samples": int(update.size)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="benchmarks/results/ur10.json")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--no-peer", action="store_true", help="skip crocoddyl")
+    args = parser.parse_args()
+    config = Ur10Config()
+    results = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
+                           "python": platform.python_version()}}
+    for label, grid in (("1ms_1500_knots", config),
+                        ("10ms_150_knots", dataclasses.replace(config, time_step=0.01, coarsening=1,
+                                                               max_iterations=300))):
+        ours = bench_ours(grid)
+        entry = {"ours": {k: v for k, v in ours.items() if k not in ("u", "trace")}}
+        shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in ours["share_per_iteration"].items())
+        print(f"[{label}] ours: cost {ours['cost']:.6g}, {ours['iterations']} iterations, "
+              f"{ours['seconds']:.1f} s ({ours['status']}); "
+              f"per iteration {ours['seconds_per_iteration']:.3f} s: {shares}", flush=True)
+        if not args.no_peer:
+            entry["crocoddyl_box_fddp"] = bench_peer(grid, ours)
+            for start, peer in entry["crocoddyl_box_fddp"].items():
+                reach = (f"; ours reach it in {peer['our_seconds_to_its_cost']:.2f} s, "
+                         f"ratio {peer['ratio']:.2f}") if peer.get("ratio") else ""
+                print(f"[{label}] crocoddyl {start}: cost {peer['cost']:.6g}, "
+                      f"{peer['iterations']} iterations, {peer['seconds']:.2f} s{reach}", flush=True)
+        results[label] = entry
+    results["closed_loop"] = bench_closed_loop(config, args.repeats)
+    loop = results["closed_loop"]
+    print(f"CI update: median {loop['ci_update_us_median']:.1f} us, p99 {loop['ci_update_us_p99']:.1f} us; "
+          f"three cycles at {loop['real_time_factor_median']:.2f}x real time (median of {args.repeats})")
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

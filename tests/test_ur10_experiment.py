@@ -1,0 +1,225 @@
+"""The UR10 experiment (issue #3): offline plans, the composite task, the responses, the replay."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from cofc_drake.diagrams.ur10_experiment import (
+    SUBTASKS,
+    U_MAX,
+    X_A,
+    X_B,
+    Ur10Config,
+    first_limit_trip,
+    make_schedule,
+    shipped_plans_directory,
+    simulate,
+    solve_subtasks,
+    subtask_problem,
+    summarize,
+)
+
+from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
+from cofc_drake.reference import solve_by_transcription
+from cofc_drake.solver import SuccessiveApproximationSolver
+
+
+@pytest.fixture(scope="module")
+def config():
+    return Ur10Config()
+
+
+@pytest.fixture(scope="module")
+def shipped(config, tmp_path_factory):
+    """The committed plans, through a cache whose own directory is empty."""
+    cache = PlanCache(tmp_path_factory.mktemp("cache"), fallbacks=[str(shipped_plans_directory())])
+    with _no_stale_warning():
+        solved = solve_subtasks(config, cache=cache)
+    return solved
+
+
+class _no_stale_warning:
+    def __enter__(self):
+        import warnings
+
+        self._catcher = warnings.catch_warnings(record=True)
+        self._records = self._catcher.__enter__()
+        warnings.simplefilter("always")
+
+    def __exit__(self, *exc):
+        self._catcher.__exit__(*exc)
+        stale = [w for w in self._records if issubclass(w.category, StaleCacheWarning)]
+        assert not stale, f"the committed plans are stale: {stale[0].message}"
+
+
+def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(config, shipped):
+    for name in SUBTASKS:
+        solver, solution, from_cache = shipped[name]
+        assert from_cache, f"{name} was solved again instead of loaded"
+        assert solution.problem_fingerprint == solver.problem.fingerprint()
+        once_more = SuccessiveApproximationSolver(
+            solver.problem, dataclasses.replace(solver.options, max_iterations=1)).solve(solution.u)
+        assert (solution.cost - once_more.cost) <= 1e-8 * solution.cost
+        assert np.max(np.abs(once_more.u - solution.u)) < 1e-3  # Nm, against bounds of 5-40 Nm
+
+
+def test_committed_plans_reach_their_targets_inside_the_bounds(shipped):
+    for name in SUBTASKS:
+        _, solution, _ = shipped[name]
+        target = X_B if name == "AB" else X_A
+        assert np.max(np.abs(solution.x[-1, :6] - target[:6])) < 2e-3  # rad
+        assert np.all(np.abs(solution.u) <= U_MAX)
+        assert np.all(np.isfinite(solution.hessian)) and np.all(np.isfinite(solution.feedback_gain))
+
+
+@pytest.fixture(scope="module")
+def coarse_ab():
+    """A -> B on a 50 ms grid (30 knots): small enough for SNOPT in a test."""
+    problem = subtask_problem("AB", Ur10Config(time_step=0.05))
+    options = dataclasses.replace(Ur10Config().solver_options(), coarsening=1, max_iterations=300)
+    return problem, SuccessiveApproximationSolver(problem, options).solve()
+
+
+def test_offline_solution_against_snopt_on_the_same_discrete_problem(coarse_ab):
+    problem, ours = coarse_ab
+    assert ours.converged
+    assert np.all(ours.u >= problem.u_min) and np.all(ours.u <= problem.u_max)
+    assert np.max(np.abs(ours.x[-1, :6] - X_B[:6])) < 2e-3
+    # SNOPT on a multiple-shooting transcription of the same map, from u = 0 ...
+    cold = solve_by_transcription(problem, solver="snopt")
+    assert cold.success
+    # ... finds a local optimum no better than ours (measured: 11228 against our 3271);
+    assert ours.cost <= cold.cost * (1 + 1e-9)
+    # ... and started on our plan it cannot improve it: ours is a local optimum.
+    warm = solve_by_transcription(problem, solver="snopt", initial_inputs=ours.u)
+    assert warm.cost >= ours.cost * (1 - 1e-7)
+    assert np.max(np.abs(warm.u - ours.u)) < 1e-4
+
+
+def test_offline_solution_is_stationary_by_finite_differences(coarse_ab):
+    """The cost's gradient by central differences (not our co-state) vanishes at free inputs."""
+    problem, ours = coarse_ab
+    rng = np.random.default_rng(3)
+    free = np.argwhere(np.abs(ours.u) < U_MAX - 1e-6)
+    scale = 0.0
+    for k, j in free[rng.choice(len(free), 12, replace=False)]:
+        step = 1e-5
+        plus, minus = ours.u.copy(), ours.u.copy()
+        plus[k, j] += step
+        minus[k, j] -= step
+        grad = (problem.cost_of_inputs(plus) - problem.cost_of_inputs(minus)) / (2 * step)
+        # the cost changes by ~ h * 400 * |u| per unit u at a non-stationary point
+        scale = max(scale, abs(grad))
+    assert scale < 1e-2 * problem.time_step * 400 * np.max(np.abs(ours.u))
+
+
+def test_cache_detects_a_stale_entry_and_an_unreadable_file(tmp_path, coarse_ab):
+    problem, ours = coarse_ab
+    cache = PlanCache(tmp_path)
+    solver = SuccessiveApproximationSolver(problem)
+    cache.store("ab", solver, ours)
+    loaded = cache.load("ab", solver)
+    np.testing.assert_array_equal(loaded.u, ours.u)
+    assert loaded.cost == pytest.approx(ours.cost, rel=1e-12)
+    other = SuccessiveApproximationSolver(subtask_problem("AB", Ur10Config(time_step=0.05, t_ab=1.45)))
+    with pytest.warns(StaleCacheWarning, match="stale"):
+        assert cache.load("ab", other) is None
+    (tmp_path / "broken.npz").write_bytes(b"not a zip file")
+    with pytest.warns(StaleCacheWarning, match="not a readable"):
+        assert cache.load("broken", solver) is None
+    with pytest.raises(ValueError, match="plain file names"):
+        cache.path("../escape")
+
+
+@pytest.fixture(scope="module")
+def three_cycles(config, shipped):
+    schedule = make_schedule(config, shipped)
+    runs = {name: simulate(config, schedule, name) for name in ("feedforward", "ci")}
+    return schedule, runs, {name: summarize(run, config, schedule) for name, run in runs.items()}
+
+
+def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(config, three_cycles):
+    """Regression on our measured run (perturbation and the default model error, seed 0).
+
+    Measured: CI terminal errors 0.027, 0.053, 0.088, 0.053, 0.011, 0.053 rad;
+    feed-forward 2.7, 3.5, 5.6, 8.6, 9.9, 8.3 rad.
+    """
+    _, _, summary = three_cycles
+    ci, ff = summary["ci"], summary["feedforward"]
+    assert len(ci["terminal_errors"]) == 2 * config.cycles
+    measured_ci = np.array([0.027, 0.053, 0.088, 0.053, 0.011, 0.053])
+    assert np.all(np.array(ci["terminal_errors"]) < 1.5 * measured_ci + 0.005)
+    # bounded from cycle to cycle: the last cycle no worse than twice the first
+    first, last = np.array(ci["terminal_errors"][:2]), np.array(ci["terminal_errors"][-2:])
+    assert np.all(last < 2 * first + 0.01)
+    # smaller than feed-forward's at every sub-task end, by an order of magnitude
+    assert np.all(10 * np.array(ci["terminal_errors"]) < np.array(ff["terminal_errors"]))
+    assert ff["terminal_errors"][-1] > 2.0  # feed-forward drifts
+    assert sum(ci["objective"]) < 1e-3 * sum(ff["objective"])
+
+
+def test_no_response_leaves_its_bounds(three_cycles):
+    _, runs, summary = three_cycles
+    for name, run in runs.items():
+        assert np.all(np.isfinite(run.u)), name
+        assert np.all(np.abs(run.u) <= U_MAX * (1 + 1e-12)), name
+        assert summary[name]["max_abs_u_over_bound"] <= 1.0
+        assert summary[name]["fallbacks"] == 0
+    assert summary["ci"]["saturated_fraction"] > 0  # the bounds matter to CI here
+
+
+def test_limit_trips_are_reported_where_they_happen():
+    t = np.arange(4) * 0.1
+    x = np.zeros((4, 12))
+    assert first_limit_trip(t, x) is None
+    x[2, 6 + 3] = 3.5  # wrist 1 above pi rad/s
+    x[3, 1] = 7.0  # shoulder lift beyond 2 pi
+    trip = first_limit_trip(t, x)
+    assert trip == {"time": 0.2, "joints": [3], "kind": "velocity", "value": 3.5}
+
+
+def test_cli_writes_results_plot_and_replay(tmp_path):
+    from cofc_drake.cli import main
+
+    out = tmp_path / "out"
+    assert main(["ur10", "--out", str(out), "--cycles", "1", "--cache", str(tmp_path / "cache"),
+                 "--controller", "ci", "feedforward", "--quiet"]) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["responses"]) == {"ci", "feedforward"}
+    for entry in results["responses"].values():
+        assert len(entry["terminal_errors"]) == 2 and len(entry["objective"]) == 2
+        assert all(isinstance(v, float) for v in entry["terminal_errors"] + entry["objective"])
+        assert isinstance(entry["saturated_fraction"], float)
+        assert entry["limit_trip_time"] is None or isinstance(entry["limit_trip_time"], float)
+        assert 0 <= entry["max_abs_u_over_bound"] <= 1
+    for name in SUBTASKS:
+        solver = results["solver"][name]
+        assert isinstance(solver["iterations"], int) and solver["cost"] > 0 and solver["from_cache"]
+    assert (out / "fig3.png").stat().st_size > 50_000
+    assert (out / "ci_replay.html").stat().st_size > 100_000
+
+
+def test_replay_shows_the_robot_in_a_real_browser(tmp_path, config, shipped):
+    import matplotlib.image
+
+    from cofc_drake.ur10_report import write_replay
+    from cofc_drake.visualization.screenshot import render_html_to_png
+    from cofc_drake.visualization.vsa_meshcat import start_meshcat
+
+    short = dataclasses.replace(config, cycles=1)
+    pages = {}
+    for name in ("replay", "empty"):  # the axes triad is blue too: hide it on both pages
+        pages[name] = start_meshcat()
+        pages[name].SetProperty("/Axes", "visible", False)
+    write_replay(short, make_schedule(short, shipped), tmp_path / "replay.html", meshcat=pages["replay"])
+    (tmp_path / "empty.html").write_text(pages["empty"].StaticHtml())
+
+    def blue_pixels(name):
+        png = render_html_to_png(tmp_path / f"{name}.html", tmp_path / f"{name}.png")
+        rgb = matplotlib.image.imread(png)[..., :3]
+        r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+        return int(np.sum((b > r + 0.25) & (b > 0.45) & (g < b)))  # the URDF's blue joints
+
+    assert blue_pixels("empty") < 20  # the check sees no robot on a page without one
+    assert blue_pixels("replay") > 500
