@@ -70,7 +70,10 @@ class DiscreteDynamics:
             used; defaults to the system's default parameters.
         derivatives: "autodiff" (always possible), "symbolic" (the system's
             Expression form compiled to numpy, see `SymbolicVectorField`; much
-            faster, same values to rounding) or "auto" (symbolic when possible).
+            faster, same values to rounding), "system" (the system's own batch
+            methods ``batch_time_derivatives(x, u, t)`` and ``batch_jacobians(x, u, t)``,
+            as `ComputedTorqueModel` has: the same values without the systems
+            framework's per-call cost) or "auto" (system, else symbolic, else autodiff).
         integrator: "rk4" (classical Runge-Kutta, 4 evaluations a step) or
             "semi_implicit_euler" (v+ = v + h a(q, v, u), q+ = q + h v+; one
             evaluation a step) for systems whose state is [q, v] with qdot = v,
@@ -79,9 +82,9 @@ class DiscreteDynamics:
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
                  derivatives: str = "auto", integrator: str = "rk4"):
-        if derivatives not in ("auto", "autodiff", "symbolic"):
+        if derivatives not in ("auto", "autodiff", "symbolic", "system"):
             raise ValueError(
-                f"derivatives must be 'auto', 'autodiff' or 'symbolic', got {derivatives!r}")
+                f"derivatives must be 'auto', 'autodiff', 'symbolic' or 'system', got {derivatives!r}")
         if integrator not in ("rk4", "semi_implicit_euler"):
             raise ValueError(
                 f"integrator must be 'rk4' or 'semi_implicit_euler', got integrator={integrator!r}")
@@ -116,13 +119,18 @@ class DiscreteDynamics:
         )
         self._n_derivs = self.num_states + self.num_inputs
         self._field = None
-        if derivatives != "autodiff":
+        has_batch = hasattr(system, "batch_time_derivatives") and hasattr(system, "batch_jacobians")
+        if derivatives == "system" and not has_batch:
+            raise ValueError(f"{type(system).__name__} has no batch_time_derivatives/batch_jacobians")
+        self._batch = system if (has_batch and derivatives in ("auto", "system")) else None
+        if self._batch is None and derivatives not in ("autodiff", "system"):
             try:
                 self._field = SymbolicVectorField(system, port_index, self._context)
             except ValueError:
                 if derivatives == "symbolic":
                     raise
-        self.derivatives = "symbolic" if self._field is not None else "autodiff"
+        self.derivatives = ("system" if self._batch is not None
+                            else "symbolic" if self._field is not None else "autodiff")
         if integrator == "semi_implicit_euler":
             self._check_second_order()
 
@@ -140,6 +148,8 @@ class DiscreteDynamics:
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Time derivative of the state, from the float system."""
+        if self._batch is not None:
+            return self._batch.batch_time_derivatives(x[None], u[None], np.array([t]))[0]
         if self._field is not None:
             return self._field.f(x, u, t)
         self._context.SetTime(t)
@@ -150,6 +160,9 @@ class DiscreteDynamics:
     def f_and_jacobian(self, x: np.ndarray, u: np.ndarray, t: float = 0.0):
         """Returns f(x, u) and its Jacobian [f_x, f_u] from the AutoDiffXd system."""
         n = self.num_states
+        if self._batch is not None:
+            xdot, jac = self._batch.batch_jacobians(x[None], u[None], np.array([t]))
+            return xdot[0], jac[0]
         seeded = InitializeAutoDiff(np.concatenate([x, u]))[:, 0]
         self._context_ad.SetTime(t)
         self._context_ad.SetContinuousState(seeded[:n])
@@ -212,6 +225,12 @@ class DiscreteDynamics:
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, t0: float = 0.0):
         """Per-knot A_k (N, n, n) and B_k (N, n, m) along a trajectory."""
+        if self._batch is not None and self.integrator == "semi_implicit_euler":
+            t = t0 + self.time_step * np.arange(len(u))
+            _, jac = self._batch.batch_jacobians(x[:-1], u, t)
+            d_next = self._semi_implicit_chain(jac)
+            n = self.num_states
+            return d_next[:, :, :n], d_next[:, :, n:]
         if self._field is not None:
             return self._jacobians_vectorized(x[:-1], u, t0)
         num_knots = len(u)

@@ -30,7 +30,20 @@ def test_model_ports_and_scalar_types():
     assert isinstance(dut.ToAutoDiffXd(), ComputedTorqueModel_[ComputedTorqueModel_.param_list[1][0]])
     with pytest.raises(RuntimeError):
         dut.ToSymbolic()  # M^-1 u has no symbolic form here; the solver uses AutoDiffXd
-    assert DiscreteDynamics(dut, time_step=0.001).derivatives == "autodiff"
+    assert DiscreteDynamics(dut, time_step=0.001).derivatives == "system"  # its batch methods
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "semi_implicit_euler"])
+def test_batch_derivatives_equal_the_systems_framework_path(rng, integrator):
+    """The model's batch methods against EvalTimeDerivatives on its AutoDiffXd form."""
+    x = np.array([random_state(rng) for _ in range(7)])
+    u = rng.normal(scale=10, size=(6, 6))
+    fast = DiscreteDynamics(ComputedTorqueModel(), time_step=0.002, integrator=integrator)
+    framework = DiscreteDynamics(ComputedTorqueModel(), time_step=0.002, integrator=integrator,
+                                 derivatives="autodiff")
+    for got, expected in zip(fast.jacobians(x, u), framework.jacobians(x, u), strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(fast.rollout(x[0], u), framework.rollout(x[0], u), rtol=1e-13, atol=1e-13)
 
 
 def test_model_is_m_inverse_u_of_drake(rng):

@@ -173,12 +173,52 @@ def ComputedTorqueModel_(T):
             self._plant_ad = self._plant.ToAutoDiffXd() if T is AutoDiffXd else None
             self._plant_ad_context = (self._plant_ad.CreateDefaultContext()
                                       if self._plant_ad is not None else None)
+            self._plant_ad_batch = None  # built on first use by batch_jacobians
+            self._plant_ad_batch_context = None
             self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)
             index = self.DeclareContinuousState(NUM_JOINTS, NUM_JOINTS, 0)
             self._state = self.DeclareStateOutputPort("state", index)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, converter, model_error=other._model_error)
+
+        def batch_time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
+            """xdot for K states and controls at once (K, 12), (K, 6) -> (K, 12), without
+            the systems framework; equal to EvalTimeDerivatives (tested)."""
+            plant, context = self._float_plant()
+            out = np.empty((len(x), 2 * NUM_JOINTS))
+            out[:, :NUM_JOINTS] = x[:, NUM_JOINTS:]
+            for k in range(len(x)):
+                plant.SetPositions(context, x[k, :NUM_JOINTS])
+                out[k, NUM_JOINTS:] = np.linalg.solve(plant.CalcMassMatrix(context), u[k])
+            return out
+
+        def batch_jacobians(self, x: np.ndarray, u: np.ndarray, t=None):
+            """(xdot (K, 12), d xdot / d(x, u) (K, 12, 18)) for K points, exact: dM/dq from
+            the AutoDiffXd plant (six seeds), then d(M^-1 u) = M^-1 (du - dM M^-1 u)."""
+            if self._plant_ad_batch is None:
+                self._plant_ad_batch = make_ur10_plant(model_error=self._model_error).ToAutoDiffXd()
+                self._plant_ad_batch_context = self._plant_ad_batch.CreateDefaultContext()
+            plant, context = self._plant_ad_batch, self._plant_ad_batch_context
+            num = len(x)
+            n = NUM_JOINTS
+            mass = np.empty((num, n, n))
+            d_mass = np.empty((num, n, n, n))  # (row, col, q_i)
+            for k in range(num):
+                plant.SetPositions(context, InitializeAutoDiff(x[k, :n])[:, 0])
+                m_ad = plant.CalcMassMatrix(context)
+                mass[k] = ExtractValue(m_ad)
+                d_mass[k] = ExtractGradient(m_ad.reshape(-1, 1)[:, 0]).reshape(n, n, n)
+            inverse = np.linalg.inv(mass)
+            qddot = np.einsum("kij,kj->ki", inverse, u)
+            jac = np.zeros((num, 2 * n, 3 * n))
+            jac[:, :n, n:2 * n] = np.eye(n)
+            jac[:, n:, :n] = -np.einsum("kij,kjl->kil", inverse, np.einsum("kjmi,km->kji", d_mass, qddot))
+            jac[:, n:, 2 * n:] = inverse
+            return np.concatenate([x[:, n:], qddot], axis=1), jac
+
+        def _float_plant(self):
+            return self._plant, self._plant_context
 
         def describe(self) -> dict:
             """What identifies this model, for `OptimalControlProblem.fingerprint`."""
