@@ -73,11 +73,14 @@ def bench_peer(config: Ur10Config, ours: dict, name: str = "AB") -> dict:
     for label, kwargs in (("default_start", {}), ("feasible_start", {"feasible_start": True})):
         peer = solve_box_fddp(name, config.time_step, horizon, **kwargs)
         reached = time_to_reach(ours["trace"], peer["cost"] * (1 + 1e-9))
+        within = time_to_reach(ours["trace"], peer["cost"] * (1 + 1e-6))
         out[label] = {"cost": peer["cost"], "iterations": peer["iterations"],
                       "seconds": peer["seconds"], "converged": peer["converged"],
                       "our_cost_of_its_inputs": problem.cost_of_inputs(peer["u"]),
                       "our_seconds_to_its_cost": reached,
-                      "ratio": None if reached is None else reached / peer["seconds"]}
+                      "ratio": None if reached is None else reached / peer["seconds"],
+                      "our_seconds_to_within_1e-6": within,
+                      "ratio_within_1e-6": None if within is None else within / peer["seconds"]}
     polished = solve_box_fddp(name, config.time_step, horizon, initial_inputs=ours["u"],
                               max_iterations=2000)
     out["from_our_plan"] = {"cost": polished["cost"], "iterations": polished["iterations"],
@@ -123,7 +126,8 @@ def main() -> int:
             entry["crocoddyl_box_fddp"] = bench_peer(grid, ours)
             for start, peer in entry["crocoddyl_box_fddp"].items():
                 reach = (f"; ours reach it in {peer['our_seconds_to_its_cost']:.2f} s, "
-                         f"ratio {peer['ratio']:.2f}") if peer.get("ratio") else ""
+                         f"ratio {peer['ratio']:.2f} (within 1e-6: "
+                         f"{peer['ratio_within_1e-6']:.2f})") if peer.get("ratio") else ""
                 print(f"[{label}] crocoddyl {start}: cost {peer['cost']:.6g}, "
                       f"{peer['iterations']} iterations, {peer['seconds']:.2f} s{reach}", flush=True)
         results[label] = entry

@@ -58,9 +58,11 @@ class BoxQP:
     """A reusable solver for one box QP of fixed size, built once and warm-started.
 
     For one variable the exact closed form clip(-g / H, lo, hi) is used. Up to
-    `active_set_limit` variables, a primal active-set method (`solve_box_qp_active_set`)
-    started from the previous solve's active set: exact to round-off and a few
-    6 x 6 solves, whatever the conditioning (the UR10 cQP Hessians have condition
+    `active_set_limit` variables, an exact active-set method started from the
+    previous solve's active set: the primal-dual one (`solve_box_qp_pdas`, all
+    bounds move at once, usually 1-3 solves) and, should it not pass its KKT
+    check, the primal one (`solve_box_qp_active_set`, one bound per iteration,
+    always finishes); exact to round-off, whatever the conditioning (the UR10 cQP Hessians have condition
     numbers near 1e8, where proxsuite needed hundreds of iterations). Larger QPs,
     and any the active-set method does not finish, go to a Jacobi-scaled
     proxsuite dense QP with box constraints; proxsuite's SOLVED can leave x
@@ -109,7 +111,9 @@ class BoxQP:
             return BoxQPResult(x, QPStatus.SOLVED if ok else QPStatus.FAILED, 0,
                                time.perf_counter() - start)
         if self._active_set:
-            solved = solve_box_qp_active_set(hessian, gradient, lower, upper, self._working)
+            solved = solve_box_qp_pdas(hessian, gradient, lower, upper, self._working)
+            if solved is None:
+                solved = solve_box_qp_active_set(hessian, gradient, lower, upper, self._working)
             if solved is not None:
                 x, self._working, iterations = solved
                 return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start)
@@ -147,6 +151,51 @@ class BoxQP:
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
         return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)
+
+
+def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None, *, max_iterations: int = 6):
+    """The primal-dual active-set method (a semismooth Newton method) for a box QP.
+
+    Every iteration solves the free variables' system with the others at the bound
+    the working set names, then moves every bound at once: a variable is at its lower
+    bound where x - grad / diag(H) falls below it, at its upper where it rises above.
+    It usually ends in two or three iterations; it can cycle when H is far from
+    diagonally dominant, so the result is returned only when it passes the KKT test
+    (feasible, multipliers of the right sign), and None otherwise (the caller then
+    uses the primal active-set method, which always finishes).
+    Returns (x, working, iterations) like `solve_box_qp_active_set`.
+    """
+    m = len(gradient)
+    state = np.zeros(m, dtype=int) if working is None else np.array(working, dtype=int)
+    fixed = lower >= upper
+    diagonal = np.diag(hessian)
+    for iteration in range(1, max_iterations + 1):
+        x = np.where(state < 0, lower, np.where(state > 0, upper, 0.0))
+        free = (state == 0) & ~fixed
+        if fixed.any():
+            x[fixed] = lower[fixed]
+        if free.any():
+            bound = ~free
+            rhs = -gradient[free]
+            if bound.any():
+                rhs = rhs - hessian[free][:, bound] @ x[bound]
+            try:
+                x[free] = np.linalg.solve(hessian[free][:, free], rhs)
+            except np.linalg.LinAlgError:
+                return None
+        grad = hessian @ x + gradient
+        trial = x - grad / diagonal
+        new_state = np.where(trial < lower, -1, np.where(trial > upper, 1, 0))
+        new_state[fixed] = -1
+        if np.array_equal(new_state, state) or iteration == max_iterations:
+            tol_x = 1e-12 * (1.0 + np.abs(x))
+            tol_g = 1e-12 * (1.0 + np.abs(grad).max())
+            ok = (np.all(x >= lower - tol_x) and np.all(x <= upper + tol_x)
+                  and np.all(grad[(state < 0) & ~fixed] >= -tol_g)
+                  and np.all(grad[state > 0] <= tol_g) and np.all(np.isfinite(x)))
+            return (np.clip(x, lower, upper), state, iteration) if ok else None
+        state = new_state
+    return None
 
 
 def solve_box_qp_active_set(hessian, gradient, lower, upper, working=None, *,

@@ -210,7 +210,9 @@ class SuccessiveApproximationSolver:
                 x = p.dynamics.step(x, u[k], k * p.time_step)
             return u
         guess = np.asarray(initial_guess, dtype=float)
-        if guess.shape in ((m,), ()) and guess.size == m:
+        if guess.ndim == 0:  # one value for every input
+            guess = np.full(m, float(guess))
+        if guess.shape == (m,):
             guess = np.tile(guess.reshape(m), (num_knots, 1))
         if guess.shape != (num_knots, m):
             raise ValueError(f"initial_guess must have shape ({m},) or ({num_knots}, {m}), "

@@ -90,3 +90,23 @@ def test_large_qps_still_go_to_proxsuite(rng):
     grad = h @ result.x + g
     free = (result.x > lower + 1e-9) & (result.x < upper - 1e-9)
     np.testing.assert_allclose(grad[free], 0.0, atol=1e-7)
+
+
+@pytest.mark.parametrize("condition", [1e2, 1e8])
+def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
+    from cofc_drake.box_qp import solve_box_qp_pdas
+
+    m, answered = 6, 0
+    for _ in range(60):
+        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        h = basis @ np.diag(np.geomspace(1.0, condition, m)) @ basis.T
+        g = rng.normal(scale=condition ** 0.5, size=m)
+        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+        result = solve_box_qp_pdas(h, g, lower, upper, rng.integers(-1, 2, m))
+        if result is None:
+            continue  # declined: BoxQP falls back to the primal method
+        answered += 1
+        exact = solve_box_qp_by_enumeration(h, g, lower, upper)
+        np.testing.assert_allclose(result[0], exact, atol=1e-9 * (1 + np.abs(exact).max()))
+    # well-conditioned: it answers nearly all (measured 58 of 60); at 1e8 few (5 of 60)
+    assert answered >= (45 if condition < 1e4 else 1)
