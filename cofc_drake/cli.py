@@ -35,6 +35,8 @@ def _ur10(args) -> int:
     overrides = {"cycles": args.cycles}
     if args.max_iterations is not None:
         overrides["max_iterations"] = args.max_iterations
+    if args.cii_horizon_knots is not None:
+        overrides["cii_horizon_knots"] = args.cii_horizon_knots
     if args.perfect_model:
         overrides["model_error_seed"] = None
     elif args.model_error_seed is not None:
@@ -69,12 +71,16 @@ def main(argv=None) -> int:
     vsa.set_defaults(func=_vsa)
 
     from cofc_drake.diagrams.ur10_experiment import CONTROLLERS as UR10_CONTROLLERS
+    from cofc_drake.diagrams.ur10_experiment import DEFAULT_CONTROLLERS as UR10_DEFAULT
 
     ur10 = sub.add_parser("ur10", help="the UR10 experiment in simulation (paper Fig. 3)")
     ur10.add_argument("--out", default="out/ur10", help="output directory (default: out/ur10)")
     ur10.add_argument("--cycles", type=int, default=3, help="A -> B -> A cycles (default 3)")
     ur10.add_argument("--controller", nargs="+", choices=UR10_CONTROLLERS,
-                      default=list(UR10_CONTROLLERS), help="responses to run (default: all)")
+                      default=list(UR10_DEFAULT),
+                      help="responses to run (default: feedforward ci saturated_lqr; cii is slow)")
+    ur10.add_argument("--cii-horizon-knots", type=int, default=None,
+                      help="CII's horizon cap in knots (default 50)")
     ur10.add_argument("--max-iterations", type=int, default=None,
                       help="solver iteration cap on the 1 ms grid (default 100)")
     ur10.add_argument("--model-error-seed", type=int, default=None,

@@ -10,6 +10,7 @@ import numpy as np
 
 from cofc_drake.diagrams.ur10_experiment import (
     CONTROLLERS,
+    DEFAULT_CONTROLLERS,
     U_MAX,
     Schedule,
     Ur10Config,
@@ -26,8 +27,8 @@ from cofc_drake.plan_cache import PlanCache
 from cofc_drake.plants.ur10 import JOINT_NAMES
 
 LABELS = {"feedforward": "feed-forward", "ci": "CI (17)-(18)",
-          "saturated_lqr": "saturated LQR (28)"}
-COLORS = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green"}
+          "saturated_lqr": "saturated LQR (28)", "cii": "CII (19)-(21), capped"}
+COLORS = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red"}
 
 
 def default_cache(directory=None) -> PlanCache:
@@ -131,7 +132,7 @@ def write_replay(config: Ur10Config, schedule: Schedule, path: pathlib.Path, *,
     return path
 
 
-def run_and_report(config: Ur10Config, *, out_dir: pathlib.Path, controllers=CONTROLLERS,
+def run_and_report(config: Ur10Config, *, out_dir: pathlib.Path, controllers=DEFAULT_CONTROLLERS,
                    cache: PlanCache | None = None, replay: bool = True, meshcat=None,
                    progress: bool = True) -> dict:
     """Solves or loads the sub-tasks, runs `controllers`, writes DIR/results.json, fig3.png, replay."""

@@ -28,6 +28,7 @@ from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     FeedforwardController,
     SaturatedLinearFeedbackController,
+    ScheduledUpdatedController,
     lqr_gains,
 )
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
@@ -60,8 +61,11 @@ W_X = {
 """Terminal weights Wx of (26) per sub-task."""
 SUBTASKS = ("AB", "BA")
 
-CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
-"""Responses the diagram can be built with (CII on the UR10: see the README)."""
+CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii")
+"""Responses the diagram can be built with."""
+DEFAULT_CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
+"""Those run by default; CII re-optimises 50 knots every 1 ms step and runs about 20x
+slower than real time here, so it is asked for by name."""
 
 DEFAULT_PERTURBATIONS = (
     Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)),
@@ -85,6 +89,9 @@ class Ur10Config:
         max_iterations, coarsening, coarse_iterations: Solver settings of the
             offline solves (`SolverOptions`, subproblem="condensed").
         accuracy: Simulator integration accuracy (RK3, error-controlled).
+        cii_horizon_knots: CII's cap on the re-optimised horizon (knots); the cap's
+            end is costed by the cost-to-go (10) around the offline plan.
+        cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
     """
 
     time_step: float = 1e-3
@@ -97,6 +104,8 @@ class Ur10Config:
     coarsening: int = 10
     coarse_iterations: int = 300
     accuracy: float = 1e-6
+    cii_horizon_knots: int = 50
+    cii_iterations: int = 1
 
     def __post_init__(self):
         if self.cycles < 1:
@@ -179,10 +188,11 @@ class Schedule:
     subtask_of_knot: np.ndarray
     boundaries: np.ndarray
     targets: list[np.ndarray]
+    segments: list  # (problem, solution) per sub-task in the order they run
 
 
 def make_schedule(config: Ur10Config, solved) -> Schedule:
-    parts, gains, owner, targets = [], [], [], []
+    parts, gains, owner, targets, segments = [], [], [], [], []
     lqr = {name: lqr_gains(solver, solution) for name, (solver, solution, _) in solved.items()}
     for i, name in enumerate(config.sequence):
         solution = solved[name][1]
@@ -190,17 +200,22 @@ def make_schedule(config: Ur10Config, solved) -> Schedule:
         gains.append(lqr[name])
         owner.append(np.full(solution.num_knots, i))
         targets.append(X_B if name == "AB" else X_A)
+        segments.append((solved[name][0].problem, solution))
     return Schedule(concatenate_solutions(parts), np.concatenate(gains), np.concatenate(owner),
-                    config.boundaries(), targets)
+                    config.boundaries(), targets, segments)
 
 
-def make_controller(name: str, schedule: Schedule):
+def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = None):
     if name == "feedforward":
         return FeedforwardController(schedule.solution)
     if name == "ci":
         return ConstrainedFeedbackController(schedule.solution)
     if name == "saturated_lqr":
         return SaturatedLinearFeedbackController(schedule.solution, schedule.gains)
+    if name == "cii":
+        config = config or Ur10Config()
+        return ScheduledUpdatedController(schedule.segments, iterations=config.cii_iterations,
+                                          max_horizon_knots=config.cii_horizon_knots)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
 
 
@@ -275,7 +290,8 @@ class Ur10Run:
 def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, meshcat=None,
              progress: bool = False) -> Ur10Run:
     """Runs one response over the whole composite task from x_A."""
-    handles = make_ur10_diagram(config, make_controller(controller_name, schedule), meshcat=meshcat)
+    handles = make_ur10_diagram(config, make_controller(controller_name, schedule, config),
+                                meshcat=meshcat)
     simulator = Simulator(handles.diagram)
     ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3",
                                          max_step_size=config.time_step,

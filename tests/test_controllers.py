@@ -17,6 +17,7 @@ from cofc_drake.controllers import (
     FeedforwardController,
     GatedLinearFeedbackController,
     SaturatedLinearFeedbackController,
+    ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
     lqr_gains,
 )
@@ -42,6 +43,8 @@ def all_controllers(problem, solution):
         "analytic": AnalyticStiffnessLaw(time_step=solution.time_step),
         "saturated": SaturatedLinearFeedbackController(
             solution, lqr_gains(SuccessiveApproximationSolver(problem), solution)),
+        "scheduled_cii": ScheduledUpdatedController([(problem, solution), (problem, solution)],
+                                                    max_horizon_knots=20),
     }
 
 
@@ -100,7 +103,8 @@ def _update_once(dut, x, t):
 finite_or_not = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.inf, -np.inf, 1e300]))
 
 
-@pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic", "saturated"])
+@pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic", "saturated",
+                                  "scheduled_cii"])
 @given(x=st.lists(finite_or_not, min_size=4, max_size=4), knot=st.integers(0, 400))
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, knot):
@@ -157,6 +161,30 @@ def test_gated_feedback_acts_only_where_u_opt_is_interior(short_solved, rng):
     for k in rng.choice(saturated, 10):
         u, _ = _update_once(dut, solution.x[k] + 0.1, k * solution.time_step)
         np.testing.assert_array_equal(u, solution.u[k])
+
+
+def test_scheduled_cii_switches_to_the_next_segments_plan(short_solved):
+    """Two segments: inside each, the plan is that segment's; at the boundary it restarts from
+    the next segment's offline solution, re-optimised from the measured state."""
+    problem, solution = short_solved
+    dut = ScheduledUpdatedController([(problem, solution), (problem, solution)])
+    n = solution.num_knots
+    context = dut.CreateDefaultContext()
+    h = solution.time_step
+    # measured exactly on the second segment's plan at its first knot: the cQP returns its u_0
+    context.SetTime(n * h)
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    Simulator(dut, context).AdvanceTo((n + 0.5) * h)
+    np.testing.assert_allclose(dut.get_actuation_output_port().Eval(context), solution.u[0], atol=1e-9)
+    segment, cii_state = context.get_abstract_state(0).get_value()
+    assert segment == 1 and cii_state.prepared.plan.start_knot == 1  # local knots of segment 2
+    # one step before the boundary it is still on the first segment's last knot
+    context = dut.CreateDefaultContext()
+    context.SetTime((n - 1) * h)
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[n - 1])
+    Simulator(dut, context).AdvanceTo((n - 0.5) * h)
+    assert context.get_abstract_state(0).get_value()[0] == 0
+    np.testing.assert_allclose(dut.get_actuation_output_port().Eval(context), solution.u[n - 1], atol=1e-6)
 
 
 def test_cii_prepares_at_tk_for_tk_plus_1(short_solved):

@@ -9,7 +9,10 @@ from cofc_drake.controllers.offline import (
     SaturatedLinearFeedbackController,
     lqr_gains,
 )
-from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackController
+from cofc_drake.controllers.updated import (
+    ScheduledUpdatedController,
+    UpdatedConstrainedFeedbackController,
+)
 
 __all__ = [
     "STATUS_FIELDS",
@@ -19,6 +22,7 @@ __all__ = [
     "GatedLinearFeedbackController",
     "SampledController",
     "SaturatedLinearFeedbackController",
+    "ScheduledUpdatedController",
     "UpdatedConstrainedFeedbackController",
     "lqr_gains",
 ]

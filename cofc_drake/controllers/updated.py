@@ -116,11 +116,8 @@ class UpdatedConstrainedFeedbackController(SampledController):
         self._solution = solution
         self._qp = BoxQP(problem.num_inputs)
         self._num_knots = problem.num_knots
-        initial = _Prepared(
-            Plan(0, solution.u, solution.x, solution.hessian, solution.feedback_gain,
-                 solution.gradient, solution.R, solution.r, solution.cost),
-            solution.regularization)
-        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(_CiiState(initial)))
+        self._plan_index = self.DeclareAbstractState(
+            AbstractValue.Make(_CiiState(self._initial_prepared())))
         self._mode = mode
         self._deadline = float(deadline) if deadline is not None else problem.time_step
         self._executor = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="cii")
@@ -129,6 +126,12 @@ class UpdatedConstrainedFeedbackController(SampledController):
     @property
     def mode(self) -> str:
         return self._mode
+
+    def _initial_prepared(self) -> _Prepared:
+        """The plan at t_0: the offline solution."""
+        s = self._solution
+        return _Prepared(Plan(0, s.u, s.x, s.hessian, s.feedback_gain, s.gradient, s.R, s.r, s.cost),
+                         s.regularization)
 
     @property
     def iterations(self) -> int:
@@ -196,3 +199,89 @@ class UpdatedConstrainedFeedbackController(SampledController):
             new_plan, mu, _ = outcome
             x, u = new_plan.x, new_plan.u
         return _Prepared(new_plan, mu)
+
+
+class ScheduledUpdatedController(SampledController):
+    """CII over a composite task: one sub-problem after another, as the schedule (27) of the UR10.
+
+    `segments` lists (problem, solution) in the order they run; segment i starts
+    at the knot where segment i-1 ends. Within a segment the controller is
+    `UpdatedConstrainedFeedbackController` on that segment's problem (its
+    preparation, its one-step latency, its horizon cap); at a boundary it drops the
+    finished segment's plan and starts from the next segment's offline solution,
+    re-optimised from the measured state. Deterministic mode only.
+
+    .. pydrake_system::
+
+        name: ScheduledUpdatedController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
+                 max_horizon_knots: int | None = None):
+        segments = list(segments)
+        if not segments:
+            raise ValueError("segments must list at least one (problem, solution)")
+        first_problem, first_solution = segments[0]
+        for i, (problem, solution) in enumerate(segments):
+            if not np.isclose(problem.time_step, first_problem.time_step, rtol=1e-12, atol=0):
+                raise ValueError(f"segment {i} has time step {problem.time_step}, "
+                                 f"segment 0 has {first_problem.time_step}")
+            if not (np.array_equal(problem.u_min, first_problem.u_min)
+                    and np.array_equal(problem.u_max, first_problem.u_max)):
+                raise ValueError(f"segment {i} has other input bounds than segment 0")
+        super().__init__(num_states=first_problem.num_states, u_min=first_problem.u_min,
+                         u_max=first_problem.u_max, time_step=first_problem.time_step,
+                         initial_input=first_solution.u[0])
+        # one CII per distinct problem, used as a helper (its own ports stay unconnected)
+        helpers: dict[str, UpdatedConstrainedFeedbackController] = {}
+        self._segments = []
+        offset = 0
+        for problem, solution in segments:
+            key = problem.fingerprint()
+            if key not in helpers:
+                helpers[key] = UpdatedConstrainedFeedbackController(
+                    problem, solution, iterations=iterations, options=options,
+                    max_horizon_knots=max_horizon_knots)
+            self._segments.append((offset, helpers[key]))
+            offset += problem.num_knots
+        self._total_knots = offset
+        self._qp = BoxQP(first_problem.num_inputs)
+        initial = (0, _CiiState(helpers[first_problem.fingerprint()]._initial_prepared()))
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+
+    def _segment(self, k: int) -> int:
+        for i in range(len(self._segments) - 1, -1, -1):
+            if k >= self._segments[i][0]:
+                return i
+        return 0
+
+    def _fallback(self, context, state, t):
+        k = self.knot_index(t, self._total_knots)
+        index, cii_state = context.get_abstract_state(self._state_index).get_value()
+        offset, helper = self._segments[index]
+        prepared = cii_state.prepared if index == self._segment(k) else helper._initial_prepared()
+        return prepared.plan.u[helper._local(prepared, k - offset)].copy()
+
+    def _control(self, context, state, t, x):
+        k = self.knot_index(t, self._total_knots)
+        segment = self._segment(k)
+        index, cii_state = context.get_abstract_state(self._state_index).get_value()
+        offset, helper = self._segments[segment]
+        prepared = cii_state.prepared if index == segment else helper._initial_prepared()
+        local = k - offset
+        plan = prepared.plan
+        i = helper._local(prepared, local)
+        problem = helper._problem
+        b = plan.feedback_gain[i] @ (x - plan.x[i]) + plan.gradient[i]
+        result = self._qp.solve(plan.hessian[i], b, problem.u_min - plan.u[i], problem.u_max - plan.u[i])
+        u = np.clip(plan.u[i] + result.x, problem.u_min, problem.u_max)
+        if (result.status == QPStatus.SOLVED and local + 1 < problem.num_knots
+                and i == local - plan.start_knot):
+            prepared = helper.prepare(prepared, local, x, u)
+        state.get_mutable_abstract_state(self._state_index).set_value((segment, _CiiState(prepared)))
+        return u, result.status
