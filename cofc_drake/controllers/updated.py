@@ -227,7 +227,7 @@ class ScheduledUpdatedController(SampledController):
         if not segments:
             raise ValueError("segments must list at least one (problem, solution)")
         first_problem, first_solution = segments[0]
-        for i, (problem, solution) in enumerate(segments):
+        for i, (problem, _solution) in enumerate(segments):
             if not np.isclose(problem.time_step, first_problem.time_step, rtol=1e-12, atol=0):
                 raise ValueError(f"segment {i} has time step {problem.time_step}, "
                                  f"segment 0 has {first_problem.time_step}")
