@@ -62,6 +62,12 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_the_main_job(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),
                     str(REPO)], check=True, timeout=600)
     wheel = next(wheels.glob("cofc_drake-*.whl"))
+    import zipfile
+
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for shipped in ("cofc_drake/models/ur10/ur10.urdf", "cofc_drake/diagrams/ur10_plans/ur10_AB.npz",
+                    "cofc_drake/diagrams/ur10_plans/ur10_BA.npz"):
+        assert shipped in names, f"the wheel lacks {shipped}"
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     python = venv / "bin" / "python"
