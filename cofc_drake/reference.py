@@ -29,6 +29,27 @@ class ReferenceSolution:
     seconds: float
 
 
+def _solve_nlp(prog, solver: str, max_iterations: int, *, optimality: float,
+               feasibility: float | None = None):
+    """Solves `prog` with SNOPT or IPOPT under our tolerances."""
+    options = SolverOptions()
+    if solver == "snopt":
+        nlp = SnoptSolver()
+        options.SetOption(nlp.solver_id(), "Major iterations limit", max_iterations)
+        options.SetOption(nlp.solver_id(), "Major optimality tolerance", optimality)
+        if feasibility is not None:
+            options.SetOption(nlp.solver_id(), "Major feasibility tolerance", feasibility)
+    elif solver == "ipopt":
+        nlp = IpoptSolver()
+        options.SetOption(nlp.solver_id(), "max_iter", max_iterations)
+        options.SetOption(nlp.solver_id(), "tol", 1e-10)
+    else:
+        raise ValueError(f"solver must be 'snopt' or 'ipopt', got solver={solver!r}")
+    if not nlp.available():
+        raise RuntimeError(f"{solver} is not available in this Drake build")
+    return nlp.Solve(prog, None, options)
+
+
 def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: int = 201,
                                 solver: str = "snopt", initial_inputs=None,
                                 max_iterations: int = 3000) -> ReferenceSolution:
@@ -74,20 +95,7 @@ def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: 
         u_traj = PiecewisePolynomial.ZeroOrderHold(times, np.vstack([u0, u0[-1:]]).T)
         x_traj = PiecewisePolynomial.FirstOrderHold(times, x0.T)
         dircol.SetInitialTrajectory(u_traj, x_traj)
-    options = SolverOptions()
-    if solver == "snopt":
-        nlp = SnoptSolver()
-        options.SetOption(nlp.solver_id(), "Major iterations limit", max_iterations)
-        options.SetOption(nlp.solver_id(), "Major optimality tolerance", 1e-8)
-    elif solver == "ipopt":
-        nlp = IpoptSolver()
-        options.SetOption(nlp.solver_id(), "max_iter", max_iterations)
-        options.SetOption(nlp.solver_id(), "tol", 1e-10)
-    else:
-        raise ValueError(f"solver must be 'snopt' or 'ipopt', got solver={solver!r}")
-    if not nlp.available():
-        raise RuntimeError(f"{solver} is not available in this Drake build")
-    result = nlp.Solve(prog, None, options)
+    result = _solve_nlp(prog, solver, max_iterations, optimality=1e-8)
     u_traj = dircol.ReconstructInputTrajectory(result)
     # Our plant sees u held over each step; sample the collocation input mid-step.
     mid = p.knot_times[:-1] + 0.5 * p.time_step
@@ -157,21 +165,7 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
                 prog.AddQuadraticErrorCost(0.5 * h * rc.input_weight / scale, rc.input_reference, u[k])
     prog.SetInitialGuess(x, seed_x)
     prog.SetInitialGuess(u, seed_u)
-    options = SolverOptions()
-    if solver == "snopt":
-        nlp = SnoptSolver()
-        options.SetOption(nlp.solver_id(), "Major iterations limit", max_iterations)
-        options.SetOption(nlp.solver_id(), "Major optimality tolerance", 1e-9)
-        options.SetOption(nlp.solver_id(), "Major feasibility tolerance", 1e-10)
-    elif solver == "ipopt":
-        nlp = IpoptSolver()
-        options.SetOption(nlp.solver_id(), "max_iter", max_iterations)
-        options.SetOption(nlp.solver_id(), "tol", 1e-10)
-    else:
-        raise ValueError(f"solver must be 'snopt' or 'ipopt', got solver={solver!r}")
-    if not nlp.available():
-        raise RuntimeError(f"{solver} is not available in this Drake build")
-    result = nlp.Solve(prog, None, options)
+    result = _solve_nlp(prog, solver, max_iterations, optimality=1e-9, feasibility=1e-10)
     u_sol = p.clip(result.GetSolution(u).reshape(num_knots, m))
     x_sol = p.dynamics.rollout(p.x0, u_sol)  # its own plan, costed by our map
     return ReferenceSolution(

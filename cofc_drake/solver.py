@@ -261,40 +261,24 @@ class SuccessiveApproximationSolver:
                     if plan is None or plan.u is not u:
                         plan = self.linearize(0, x, u)
                     outcome = self._condensed_step(plan, mu, multiplier)
-                    if outcome is None:
-                        status = "converged" if self.stationarity(plan) <= opts.input_tolerance ** 0.5 \
-                            else "no_descent"
-                        break
-                    x, u, new_cost, mu, step, multiplier = outcome
-                    decrease, cost = cost - new_cost, new_cost
-                    history.append(cost)
-                    bar.update(1)
-                    bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")
-                    if callback is not None:
-                        callback(iterations, cost)
-                    if (decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
-                            or step <= opts.input_tolerance):
-                        status = "converged"
-                        break
-                    continue
-                plan = self.linearize(0, x, u)
-                outcome = self.improve(plan, mu)
+                    if outcome is not None:
+                        x_next, u_next, cost_next, mu, step, multiplier = outcome
+                        decrease = cost - cost_next
+                else:
+                    plan = self.linearize(0, x, u)
+                    outcome = self.improve(plan, mu)
+                    if outcome is not None:
+                        new_plan, mu, step = outcome
+                        decrease = cost - new_plan.cost
+                        x_next, u_next, cost_next = self._extrapolate(u, new_plan, omega)
+                        if cost_next < new_plan.cost:
+                            omega = min(1.5 * omega, opts.max_extrapolation)
+                        elif opts.extrapolation:
+                            omega = max(1.5, 0.5 * omega)
                 if outcome is None:
                     stationary = self.stationarity(plan) <= opts.input_tolerance ** 0.5
                     status = "converged" if stationary else "no_descent"
                     break
-                new_plan, mu, step = outcome
-                decrease = cost - new_plan.cost
-                x_next, u_next, cost_next = new_plan.x, new_plan.u, new_plan.cost
-                if opts.extrapolation:
-                    u_far = p.clip(u + omega * (u_next - u))
-                    x_far = p.dynamics.rollout(p.x0, u_far)
-                    cost_far = p.trajectory_cost(x_far, u_far)
-                    if cost_far < cost_next:
-                        x_next, u_next, cost_next = x_far, u_far, cost_far
-                        omega = min(1.5 * omega, opts.max_extrapolation)
-                    else:
-                        omega = max(1.5, 0.5 * omega)
                 x, u, cost = x_next, u_next, cost_next
                 history.append(cost)
                 bar.update(1)
@@ -307,9 +291,23 @@ class SuccessiveApproximationSolver:
                     break
         finally:
             bar.close()
+        # the sweep's cQP carries its mu; the condensed method's mu is a trust-region
+        # weight of its own subproblem, not part of the cQP (13)
+        shift = mu if opts.subproblem != "condensed" else 0.0
         return self.solution_from_inputs(u, cost_history=history, iterations=iterations,
-                                         status=status, regularization=mu,
+                                         status=status, regularization=shift,
                                          seconds=time.perf_counter() - start)
+
+    def _extrapolate(self, u, new_plan, omega):
+        """The accepted step of (14), or u + omega du (clipped) when that costs less."""
+        if self.options.extrapolation:
+            p = self.problem
+            u_far = p.clip(u + omega * (new_plan.u - u))
+            x_far = p.dynamics.rollout(p.x0, u_far)
+            cost_far = p.trajectory_cost(x_far, u_far)
+            if cost_far < new_plan.cost:
+                return x_far, u_far, cost_far
+        return new_plan.x, new_plan.u, new_plan.cost
 
     def solution_from_inputs(self, u: np.ndarray, *, cost_history=(), iterations: int = 0,
                              status: str = "max_iterations", regularization: float = 0.0,
