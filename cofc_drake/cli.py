@@ -52,7 +52,10 @@ def _ur10(args) -> int:
                    cache=default_cache(args.cache), replay=not args.no_replay, meshcat=meshcat,
                    progress=not args.quiet)
     if args.meshcat:
-        input("press Enter to close Meshcat ")
+        try:
+            input("the replay is in the Meshcat tab; press Enter to close it ")
+        except EOFError:  # not interactive: nothing to wait for
+            pass
     return 0
 
 
