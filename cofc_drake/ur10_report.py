@@ -47,6 +47,8 @@ def results_dict(config: Ur10Config, solved, summaries: dict, schedule: Schedule
         "problem": problem,
         "responses": summaries,
         "plan": {"limit_trip": first_limit_trip(schedule.solution.t, schedule.solution.x),
+                 "velocity_limit_exceeded_fraction": float(np.mean(np.any(
+                     np.abs(schedule.solution.x[:, 6:]) > joint_limits()[2], axis=1))),
                  "max_abs_velocity": np.abs(schedule.solution.x[:, 6:]).max(axis=0).tolist()},
         "solver": {
             name: {"iterations": int(sol.iterations), "seconds": float(sol.seconds),
@@ -69,9 +71,14 @@ def format_table(results: dict, config: Ur10Config) -> str:
         trip_text = ("none" if trip is None else
                      f"{trip['kind']} limit at t = {trip['time']:.3f} s, joints "
                      + ", ".join(JOINT_NAMES[j] for j in trip["joints"]))
+        position = entry["position_limit_trip"]
+        position_text = "none" if position is None else f"t = {position['time']:.3f} s"
         lines.append(f"  saturated {100 * entry['saturated_fraction']:.1f} % of the time; "
-                     f"max |u|/u_max {entry['max_abs_u_over_bound']:.3f}; first limit trip: {trip_text}; "
+                     f"max |u|/u_max {entry['max_abs_u_over_bound']:.3f}; "
                      f"{entry['real_time_factor']:.1f}x real time")
+        lines.append(f"  first limit trip: {trip_text}; first position-limit trip: {position_text}; "
+                     f"over a velocity limit {100 * entry['velocity_limit_exceeded_fraction']:.1f} % "
+                     "of the time")
     return "\n".join(lines)
 
 

@@ -326,12 +326,17 @@ def joint_limits():
             plant.GetVelocityUpperLimits())
 
 
-def first_limit_trip(t: np.ndarray, x: np.ndarray) -> dict | None:
+def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "velocity")) -> dict | None:
     """When and where the UR10's emulated safety limits (the URDF's joint position and
-    velocity limits) are first exceeded along states x (K, 12) at times t, or None."""
+    velocity limits, or only the `kinds` named) are first exceeded along states x (K, 12)
+    at times t, or None."""
     lower, upper, velocity = joint_limits()
     q, v = x[:, :NUM_JOINTS], x[:, NUM_JOINTS:]
-    tripped = (q < lower) | (q > upper) | (np.abs(v) > velocity)
+    tripped = np.zeros(q.shape, dtype=bool)
+    if "position" in kinds:
+        tripped |= (q < lower) | (q > upper)
+    if "velocity" in kinds:
+        tripped |= np.abs(v) > velocity
     if not np.any(tripped):
         return None
     k = int(np.argmax(np.any(tripped, axis=1)))
@@ -358,6 +363,7 @@ def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
     controlled = run.t < config.duration - 1e-9
     at_bound = np.any(np.abs(run.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
     trip = first_limit_trip(run.t, run.x)
+    position_trip = first_limit_trip(run.t, run.x, kinds=("position",))
     return {
         "terminal_errors": terminal,
         "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
@@ -365,6 +371,9 @@ def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
         "saturated_fraction": float(np.mean(at_bound)),
         "limit_trip_time": None if trip is None else trip["time"],
         "limit_trip": trip,
+        "position_limit_trip": position_trip,
+        "velocity_limit_exceeded_fraction": float(np.mean(np.any(
+            np.abs(run.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
         "max_abs_u_over_bound": float(np.max(np.abs(run.u) / U_MAX)),
         "fallbacks": int(np.sum(run.status[:, 1] > 0)),
         "real_time_factor": config.duration / run.wall_seconds,
