@@ -9,6 +9,11 @@ from cofc_drake.controllers.offline import (
     SaturatedLinearFeedbackController,
     lqr_gains,
 )
+from cofc_drake.controllers.riccati import (
+    RiccatiCoefficients,
+    RiccatiConstrainedFeedbackController,
+    riccati_coefficients,
+)
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
@@ -20,9 +25,12 @@ __all__ = [
     "ConstrainedFeedbackController",
     "FeedforwardController",
     "GatedLinearFeedbackController",
+    "RiccatiCoefficients",
+    "RiccatiConstrainedFeedbackController",
     "SampledController",
     "SaturatedLinearFeedbackController",
     "ScheduledUpdatedController",
     "UpdatedConstrainedFeedbackController",
     "lqr_gains",
+    "riccati_coefficients",
 ]

@@ -155,25 +155,12 @@ class SaturatedLinearFeedbackController(_SolutionController):
 def lqr_gains(solver, solution: Solution) -> np.ndarray:
     """Time-varying LQR gains K_k (N, m, n) along `solution` for (28).
 
-    The Riccati recursion of the Gauss-Newton model of the problem around the plan
-    (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
-    with the bounds ignored, as in the Riccati (35) with no constraint active.
+    The Riccati recursion (35) of the problem's linear-quadratic model around the
+    plan (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
+    with the bounds ignored: K = -Q_uu^-1 Q_ux (`cofc_drake.controllers.riccati`).
     Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`, as the
     cQP Hessians are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
     """
-    from cofc_drake.box_qp import raise_smallest_eigenvalue
+    from cofc_drake.controllers.riccati import riccati_coefficients
 
-    plan = solver.linearize(0, solution.x, solution.u)
-    a, b, _lx, _lu, lxx, lux, luu, _phi_x, phi_xx = plan.model
-    num_knots, n, m = b.shape
-    gains = np.empty((num_knots, m, n))
-    value = 0.5 * (phi_xx + phi_xx.T)
-    for k in range(num_knots - 1, -1, -1):
-        bv = b[k].T @ value
-        quu = raise_smallest_eigenvalue(luu[k] + bv @ b[k], solver.options.min_eigenvalue)
-        qux = lux[k] + bv @ a[k]
-        qxx = lxx[k] + a[k].T @ value @ a[k]
-        gains[k] = -np.linalg.solve(quu, qux)
-        value = qxx + qux.T @ gains[k]
-        value = 0.5 * (value + value.T)
-    return gains
+    return riccati_coefficients(solver, solution).gains

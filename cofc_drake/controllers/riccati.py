@@ -1,0 +1,94 @@
+"""The Riccati-based comparison laws of the paper's Appendix: (35)-(37) and the gains of (28).
+
+Under the two assumptions A1 (lambda = R_hat dx + r_hat) and A2 (du = K dx + k)
+the conditions of optimality give the Riccati equations (35)-(36). In discrete
+time, backwards from R_hat_N = phi_xx, r_hat_N = phi_x, along a plan::
+
+    Q_xx = l_xx + A' R_hat A,   Q_ux = l_ux + B' R_hat A,   Q_uu = l_uu + B' R_hat B
+    Q_x  = l_x  + A' r_hat,     Q_u  = l_u  + B' r_hat                    (R_hat, r_hat at k+1)
+    R_hat_k = Q_xx - Q_ux' Q_uu^-1 Q_ux                                  (35)
+    r_hat_k = Q_x  - Q_ux' Q_uu^-1 Q_u                                   (36)
+
+The cQP (37) is (18) with these coefficients, H = Q_uu, G = Q_ux, g = Q_u, and
+the linear law of (28) has K = -Q_uu^-1 Q_ux. Compared with the paper's own
+(11)-(12), the difference is the A2 term: where the plan's inputs are free and
+Q_u = 0 the two co-states agree; where an input sits at a bound, Q_u != 0 and
+r_hat is not the optimal co-state (the Appendix's point, measured by issue #4).
+Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`
+(footnote 1), as for the cQP Hessians, so that l_uu = 0 stays solvable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cofc_drake.box_qp import raise_smallest_eigenvalue
+from cofc_drake.controllers.offline import ConstrainedFeedbackController
+from cofc_drake.solution import Solution
+
+
+@dataclasses.dataclass
+class RiccatiCoefficients:
+    """R_hat (N+1, n, n), r_hat (N+1, n), and per knot the cQP (37) and the gain of (28)."""
+
+    R_hat: np.ndarray
+    r_hat: np.ndarray
+    hessian: np.ndarray  # Q_uu (N, m, m)
+    feedback_gain: np.ndarray  # Q_ux (N, m, n)
+    gradient: np.ndarray  # Q_u (N, m)
+    gains: np.ndarray  # K = -Q_uu^-1 Q_ux (N, m, n)
+
+
+def riccati_coefficients(solver, solution: Solution) -> RiccatiCoefficients:
+    """(35)-(37) along `solution`, from the linearisation `solver` makes of its problem."""
+    plan = solver.linearize(0, solution.x, solution.u)
+    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
+    num_knots, n, m = b.shape
+    r_big = np.empty((num_knots + 1, n, n))
+    r_small = np.empty((num_knots + 1, n))
+    r_big[-1], r_small[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
+    hessian = np.empty((num_knots, m, m))
+    coupling = np.empty((num_knots, m, n))
+    gradient = np.empty((num_knots, m))
+    gains = np.empty((num_knots, m, n))
+    floor = solver.options.min_eigenvalue
+    for k in range(num_knots - 1, -1, -1):
+        rb = r_big[k + 1] @ b[k]
+        quu = raise_smallest_eigenvalue(luu[k] + b[k].T @ rb, floor)
+        qux = lux[k] + rb.T @ a[k]
+        qu = lu[k] + b[k].T @ r_small[k + 1]
+        solve = np.linalg.solve(quu, np.column_stack([qux, qu]))
+        gains[k] = -solve[:, :n]
+        r_big[k] = lxx[k] + a[k].T @ r_big[k + 1] @ a[k] - qux.T @ solve[:, :n]
+        r_big[k] = 0.5 * (r_big[k] + r_big[k].T)
+        r_small[k] = lx[k] + a[k].T @ r_small[k + 1] - qux.T @ solve[:, n]
+        hessian[k], coupling[k], gradient[k] = quu, qux, qu
+    return RiccatiCoefficients(r_big, r_small, hessian, coupling, gradient, gains)
+
+
+class RiccatiConstrainedFeedbackController(ConstrainedFeedbackController):
+    """The cQP (37): CI's controller with the Riccati coefficients (35)-(36) in place of (11)-(12).
+
+    du = argmin_{du in dU} 1/2 du' Q_uu du + du' (Q_ux dx + Q_u), u = u_opt + du.
+
+    .. pydrake_system::
+
+        name: RiccatiConstrainedFeedbackController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, solution: Solution, coefficients: RiccatiCoefficients):
+        expected = (solution.num_knots, solution.u.shape[1])
+        if coefficients.hessian.shape[:2] != expected:
+            raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
+                             f"the solution has {expected}")
+        riccati = dataclasses.replace(
+            solution, hessian=coefficients.hessian, feedback_gain=coefficients.feedback_gain,
+            gradient=coefficients.gradient, R=coefficients.R_hat, r=coefficients.r_hat)
+        super().__init__(riccati)

@@ -1,0 +1,99 @@
+"""The Riccati-based laws (35)-(37) and (28), against Drake's LQR and the paper's own (18)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.controllers import (
+    FiniteHorizonLinearQuadraticRegulator,
+    FiniteHorizonLinearQuadraticRegulatorOptions,
+)
+from pydrake.systems.primitives import LinearSystem
+
+from cofc_drake.box_qp import BoxQP
+from cofc_drake.controllers import lqr_gains, riccati_coefficients
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+
+Q = np.diag([1.0, 0.1])
+R = np.array([[0.5]])
+QF = np.diag([100.0, 10.0])
+
+
+def lq_problem(bound=1e3):
+    """A double integrator, x0 = [1, 0], cost int 1/2 (x'Qx + u'Ru) dt + 1/2 x(T)' Qf x(T)."""
+    system = LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                          np.eye(2), np.zeros((2, 1)))
+    return OptimalControlProblem(
+        system, x0=[1.0, 0.0], horizon=2.0, time_step=0.05, u_min=[-bound], u_max=[bound],
+        terminal_cost=QuadraticTerminalCost(weight=QF),
+        running_cost=QuadraticRunningCost(num_states=2, num_inputs=1, state_weight=Q, input_weight=R))
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """The LQ problem and its exact optimum: the policy u = K x rolled out (K from (35) at any
+    plan, since the problem is linear-quadratic)."""
+    problem = lq_problem()
+    solver = SuccessiveApproximationSolver(problem)
+    gains = lqr_gains(solver, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
+    u = np.empty((problem.num_knots, 1))
+    x = np.array(problem.x0)
+    for k in range(problem.num_knots):
+        u[k] = gains[k] @ x
+        x = problem.dynamics.step(x, u[k])
+    return problem, solver, solver.solution_from_inputs(u)
+
+
+def test_gains_equal_drakes_finite_horizon_lqr_on_the_same_discrete_system(solved):
+    problem, solver, solution = solved
+    a, b = problem.dynamics.jacobians(solution.x, solution.u)  # the (linear) map: constant
+    h = problem.time_step
+    discrete = LinearSystem(a[0], b[0], np.eye(2), np.zeros((2, 1)), h)
+    context = discrete.CreateDefaultContext()
+    discrete.get_input_port().FixValue(context, [0.0])
+    options = FiniteHorizonLinearQuadraticRegulatorOptions()
+    options.Qf = QF  # ours: sum h/2 (x'Qx + u'Ru) + 1/2 x'Qf x, Drake's: sum x'Qx + u'Ru + x'Qf x
+    drake = FiniteHorizonLinearQuadraticRegulator(discrete, context, 0.0, problem.horizon,
+                                                 h * Q, h * R, options)
+    ours = lqr_gains(solver, solution)
+    for k in range(problem.num_knots):
+        np.testing.assert_allclose(ours[k], -drake.K.value(k * h), rtol=1e-9, atol=1e-12)
+
+
+def test_unconstrained_37_and_28_coincide_and_18_differs(solved):
+    """At an unconstrained optimum r_hat is the co-state, so (37) gives K dx like (28);
+    (18) uses the Lyapunov R of (11), whose correction is not K dx. Measured: see the print."""
+    problem, solver, solution = solved
+    riccati = riccati_coefficients(solver, solution)
+    # the plan is the optimum: Q_u = l_u + B' r_hat = 0 and r_hat equals the co-state r of (12)
+    np.testing.assert_allclose(riccati.gradient, 0.0, atol=1e-10)
+    np.testing.assert_allclose(riccati.r_hat, solution.r, atol=1e-9)
+    qp = BoxQP(1)
+    rng = np.random.default_rng(0)
+    worst_37_28, worst_18 = 0.0, 0.0
+    for k in (0, problem.num_knots // 2, problem.num_knots - 5):
+        dx = 1e-2 * rng.normal(size=2)
+        lower, upper = problem.u_min - solution.u[k], problem.u_max - solution.u[k]
+        du_37 = qp.solve(riccati.hessian[k], riccati.feedback_gain[k] @ dx + riccati.gradient[k],
+                         lower, upper).x
+        du_28 = riccati.gains[k] @ dx
+        du_18 = qp.solve(solution.hessian[k], solution.feedback_gain[k] @ dx + solution.gradient[k],
+                         lower, upper).x
+        worst_37_28 = max(worst_37_28, float(np.max(np.abs(du_37 - du_28))))
+        worst_18 = max(worst_18, float(np.max(np.abs(du_18 - du_28)) / np.max(np.abs(du_28))))
+    print(f"(37) vs (28): {worst_37_28:.2e}; (18) vs (28), relative: {worst_18:.3f}")
+    assert worst_37_28 < 1e-6
+    assert worst_18 > 1e-3  # a real difference, reported rather than assumed away
+
+
+def test_riccati_coefficients_are_finite_when_luu_is_zero():
+    """The case study has l_uu = 0; the floor of footnote 1 keeps Q_uu invertible."""
+    from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
+
+    _, problem = make_variable_stiffness_problem(horizon=1.0)
+    solver = SuccessiveApproximationSolver(problem, SolverOptions(min_eigenvalue=3e-5))
+    solution = solver.solution_from_inputs(np.full((problem.num_knots, 1), 0.5))
+    riccati = riccati_coefficients(solver, solution)
+    for name in ("R_hat", "r_hat", "hessian", "feedback_gain", "gradient", "gains"):
+        assert np.all(np.isfinite(getattr(riccati, name))), name
+    assert np.all(np.linalg.eigvalsh(riccati.hessian) >= 3e-5 * (1 - 1e-9))
