@@ -16,10 +16,13 @@ from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     FeedforwardController,
     GatedLinearFeedbackController,
+    RealTimeIterationController,
+    RiccatiConstrainedFeedbackController,
     SaturatedLinearFeedbackController,
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
     lqr_gains,
+    riccati_coefficients,
 )
 from cofc_drake.solver import SuccessiveApproximationSolver
 
@@ -45,6 +48,9 @@ def all_controllers(problem, solution):
             solution, lqr_gains(SuccessiveApproximationSolver(problem), solution)),
         "scheduled_cii": ScheduledUpdatedController([(problem, solution), (problem, solution)],
                                                     max_horizon_knots=20),
+        "rti": RealTimeIterationController(problem, solution, horizon_knots=20),
+        "riccati_cqp": RiccatiConstrainedFeedbackController(
+            solution, riccati_coefficients(SuccessiveApproximationSolver(problem), solution)),
     }
 
 
@@ -104,7 +110,7 @@ finite_or_not = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.in
 
 
 @pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic", "saturated",
-                                  "scheduled_cii"])
+                                  "scheduled_cii", "rti", "riccati_cqp"])
 @given(x=st.lists(finite_or_not, min_size=4, max_size=4), knot=st.integers(0, 400))
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, knot):

@@ -14,6 +14,7 @@ from cofc_drake.controllers.riccati import (
     RiccatiConstrainedFeedbackController,
     riccati_coefficients,
 )
+from cofc_drake.controllers.rti import RealTimeIterationController, condense
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
@@ -25,12 +26,14 @@ __all__ = [
     "ConstrainedFeedbackController",
     "FeedforwardController",
     "GatedLinearFeedbackController",
+    "RealTimeIterationController",
     "RiccatiCoefficients",
     "RiccatiConstrainedFeedbackController",
     "SampledController",
     "SaturatedLinearFeedbackController",
     "ScheduledUpdatedController",
     "UpdatedConstrainedFeedbackController",
+    "condense",
     "lqr_gains",
     "riccati_coefficients",
 ]

@@ -1,0 +1,194 @@
+"""RTI-MPC (29): one SQP iteration per step on the condensed QP of the remaining horizon.
+
+At knot k the controller holds a nominal (u*, x*) on the window k .. k + nT (the
+offline plan at first, then its own shifted iterate) and, prepared during the
+previous step, the condensed quadratic model of the problem's cost in
+dU = [du_k .. du_{k+nT-1}] (m nT variables)::
+
+    dx_j = Phi_j dx_0 + G_j dU                               (the linearised map)
+    J(dU) = 1/2 dU' H dU + (g0 + F dx_0)' dU + const         (its Gauss-Newton model)
+    lower <= dU <= upper,  u* + dU inside the bounds         (29)
+
+Feedback phase (at t_k, with the measured state): dx_0 = x_m - x*_k, solve the
+box QP (dense proxsuite, warm-started by the shifted previous dU), apply
+u_k = u*_k + du_k. Preparation phase (same update, for t_{k+1}): the new
+nominal is u* + dU shifted by one knot (the offline plan appended at the far
+end), rolled out from the model's prediction of x_{k+1}; the window is
+re-linearised and H, g0, F are condensed. The cost is O(nT^2) for the condensing
+and O((m nT)^3) for the QP, against CI's O(m^3) (Table I). A window shorter than
+the remaining horizon (`horizon_knots`) ends with the cost-to-go (10) of the
+offline plan, as CII's cap does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+
+from cofc_drake.box_qp import BoxQP, QPStatus
+from cofc_drake.controllers.base import SampledController
+from cofc_drake.costs import QuadraticCostToGo
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+from cofc_drake.solver import SuccessiveApproximationSolver
+
+
+@dataclasses.dataclass(frozen=True)
+class CondensedWindow:
+    """The prepared QP of one step: nominal on knots start .. start + T, and H, g0, F."""
+
+    start: int
+    u: np.ndarray  # (T, m)
+    x: np.ndarray  # (T + 1, n)
+    hessian: np.ndarray  # (m T, m T)
+    gradient: np.ndarray  # g0 (m T,)
+    state_gain: np.ndarray  # F (m T, n)
+    previous: np.ndarray | None = None  # the last dU, shifted, as a warm start
+
+
+def condense(model, *, floor: float = 0.0):
+    """H, g0, F of the condensed QP from a window's linearisation (`Plan.model`)."""
+    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
+    num, n, m = b.shape
+    size = m * num
+    g = np.zeros((num + 1, n, size))  # dx_j = Phi_j dx_0 + G_j dU
+    phi = np.empty((num + 1, n, n))
+    phi[0] = np.eye(n)
+    for j in range(num):
+        g[j + 1] = a[j] @ g[j]
+        g[j + 1][:, j * m:(j + 1) * m] += b[j]
+        phi[j + 1] = a[j] @ phi[j]
+    hessian = np.zeros((size, size))
+    gradient = np.zeros(size)
+    state_gain = np.zeros((size, n))
+    index = np.arange(size).reshape(num, m)
+    blocks = np.zeros((num, m, size))  # l_ux G_j, placed in the rows of du_j
+    for j in range(num):
+        blocks[j] = lux[j] @ g[j]
+        rows = index[j]
+        hessian[np.ix_(rows, rows)] += luu[j]
+        gradient[rows] += lu[j]
+        state_gain[rows] += lux[j] @ phi[j]
+    cross = np.zeros((size, size))
+    for j in range(num):
+        cross[index[j]] += blocks[j]
+    hessian += cross + cross.T
+    if np.any(lxx):
+        stacked = g[:num].reshape(num * n, size)
+        weighted = np.einsum("jab,jbs->jas", lxx, g[:num]).reshape(num * n, size)
+        hessian += stacked.T @ weighted
+        gradient += np.einsum("jas,ja->s", g[:num], lx)
+        state_gain += np.einsum("jas,jab,jbc->sc", g[:num], lxx, phi[:num])
+    elif np.any(lx):
+        gradient += np.einsum("jas,ja->s", g[:num], lx)
+    end = g[num]
+    hessian += end.T @ phi_xx @ end
+    gradient += end.T @ phi_x
+    state_gain += end.T @ phi_xx @ phi[num]
+    hessian = 0.5 * (hessian + hessian.T)
+    if floor > 0:
+        hessian[np.diag_indices_from(hessian)] += floor
+    return hessian, gradient, state_gain
+
+
+class RealTimeIterationController(SampledController):
+    """RTI-MPC (29) as a Drake system (same ports and status as CI and CII).
+
+    Args:
+        problem: The problem (its system is the model).
+        solution: The offline solution, the first nominal.
+        horizon_knots: Window length nT (default: the remaining horizon, shrinking to T).
+        regularization: Added to the condensed Hessian's diagonal (default: the solver's
+            `min_eigenvalue`, footnote 1), keeping it positive definite when l_uu = 0.
+
+    .. pydrake_system::
+
+        name: RealTimeIterationController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, problem: OptimalControlProblem, solution: Solution, *,
+                 horizon_knots: int | None = None, regularization: float | None = None):
+        if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
+            raise ValueError("solution was computed for a different problem "
+                             f"({solution.problem_fingerprint} != {problem.fingerprint()})")
+        if horizon_knots is not None and int(horizon_knots) < 1:
+            raise ValueError(f"horizon_knots must be >= 1, got horizon_knots={horizon_knots!r}")
+        super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
+                         time_step=problem.time_step, initial_input=solution.u[0])
+        self._problem = problem
+        self._solution = solution
+        self._solver = SuccessiveApproximationSolver(problem)
+        self._cap = None if horizon_knots is None else int(horizon_knots)
+        self._floor = (self._solver.options.min_eigenvalue if regularization is None
+                       else float(regularization))
+        self._qps: dict[int, BoxQP] = {}
+        first = self.prepare(0, solution.u[:self._window_length(0)], solution.x[0])
+        self._window_index = self.DeclareAbstractState(AbstractValue.Make(first))
+
+    @property
+    def horizon_knots(self) -> int | None:
+        return self._cap
+
+    def _window_length(self, start: int) -> int:
+        remaining = self._problem.num_knots - start
+        return remaining if self._cap is None else min(self._cap, remaining)
+
+    def prepare(self, start: int, u_nominal: np.ndarray, x_start: np.ndarray) -> CondensedWindow:
+        """Preparation phase: roll out, linearise and condense the window starting at `start`."""
+        p = self._problem
+        length = self._window_length(start)
+        u = p.clip(np.asarray(u_nominal)[:length])
+        if len(u) < length:  # extend by the offline plan
+            u = np.vstack([u, self._solution.u[start + len(u):start + length]])
+        end = start + length
+        terminal = None
+        if end < p.num_knots:
+            s = self._solution
+            terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
+        x = p.dynamics.rollout(x_start, u, t0=start * p.time_step)
+        plan = self._solver.linearize(start, x, u, terminal)
+        hessian, gradient, state_gain = condense(plan.model, floor=self._floor)
+        return CondensedWindow(start, u, x, hessian, gradient, state_gain)
+
+    def _qp(self, size: int) -> BoxQP:
+        if size not in self._qps:
+            self._qps[size] = BoxQP(size)
+        return self._qps[size]
+
+    def _fallback(self, context, state, t):
+        """The current window's nominal input at t, or the offline plan's outside the window."""
+        window = context.get_abstract_state(self._window_index).get_value()
+        k = self.knot_index(t, self._problem.num_knots)
+        if 0 <= k - window.start < len(window.u):
+            return window.u[k - window.start].copy()
+        return self._solution.u[k].copy()
+
+    def _control(self, context, state, t, x):
+        p = self._problem
+        window = context.get_abstract_state(self._window_index).get_value()
+        k = self.knot_index(t, p.num_knots)
+        i = k - window.start
+        if i != 0:  # not the knot the window was prepared for (e.g. past T): plan input
+            return self._fallback(context, state, t), QPStatus.SOLVED
+        m = p.num_inputs
+        lower = (p.u_min - window.u).ravel()
+        upper = (p.u_max - window.u).ravel()
+        linear = window.gradient + window.state_gain @ (x - window.x[0])
+        result = self._qp(len(linear)).solve(window.hessian, linear, lower, upper)
+        if result.status != QPStatus.SOLVED:
+            return None, result.status
+        d_u = result.x.reshape(-1, m)
+        u = p.clip(window.u[0] + d_u[0])
+        if k + 1 < p.num_knots:  # preparation for t_{k+1}
+            x_next = p.dynamics.step(x, u, k * p.time_step)
+            nominal = p.clip(window.u + d_u)[1:]
+            state.get_mutable_abstract_state(self._window_index).set_value(
+                self.prepare(k + 1, nominal, x_next))
+        return u, result.status
