@@ -59,6 +59,14 @@ def _ur10(args) -> int:
     return 0
 
 
+def _table1(args) -> int:
+    from cofc_drake import table1
+
+    table1.run(pathlib.Path(args.out), cases=tuple(args.case), steps=args.steps,
+               progress=not args.quiet)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -96,6 +104,14 @@ def main(argv=None) -> int:
     ur10.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
     ur10.add_argument("--quiet", action="store_true", help="no progress bars")
     ur10.set_defaults(func=_ur10)
+
+    table1 = sub.add_parser("table1", help="online cost per step of CI, CII and RTI against nT (Table I)")
+    table1.add_argument("--out", default="out/table1", help="output directory (default: out/table1)")
+    table1.add_argument("--case", nargs="+", choices=("vsa", "ur10"), default=["vsa", "ur10"],
+                        help="case studies to measure (default: both)")
+    table1.add_argument("--steps", type=int, default=5, help="updates timed per point (default 5)")
+    table1.add_argument("--quiet", action="store_true", help="no progress bars")
+    table1.set_defaults(func=_table1)
     args = parser.parse_args(argv)
     return args.func(args)
 

@@ -1,0 +1,57 @@
+"""Table I's structure (no timing in tests): what each controller's step works on, against nT."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cofc_drake import table1
+from cofc_drake.controllers import (
+    ConstrainedFeedbackController,
+    RealTimeIterationController,
+    UpdatedConstrainedFeedbackController,
+)
+
+
+@pytest.fixture(scope="module")
+def short_vsa(vsa_config):
+    import dataclasses
+
+    from cofc_drake.diagrams.vsa_case_study import solve_vsa
+
+    return solve_vsa(dataclasses.replace(vsa_config, horizon=1.0, max_iterations=50))
+
+
+def test_fit_slope_recovers_a_power_law():
+    horizons = np.array([5, 10, 50, 200])
+    assert table1.fit_slope(horizons, 3e-6 * horizons ** 2.5) == pytest.approx(2.5, abs=1e-12)
+
+
+@pytest.mark.parametrize("horizon", [4, 8, 16])
+def test_step_work_grows_as_table_i_says(short_vsa, horizon):
+    """CI's QP has m variables whatever nT; CII re-linearises nT knots; RTI's QP has m nT
+    variables and a dense (m nT)^2 Hessian, so its factorisation costs O((m nT)^3)."""
+    problem, solution = short_vsa
+    m = problem.num_inputs
+    ci = ConstrainedFeedbackController(solution)
+    assert ci._qp.num_variables == m
+    cii = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=horizon)
+    x = solution.x[0] + 1e-3
+    prepared = cii.prepare(cii._initial_prepared(), 0, x, solution.u[0])
+    assert len(prepared.plan.u) == horizon and prepared.plan.R.shape[0] == horizon + 1
+    rti = RealTimeIterationController(problem, solution, horizon_knots=horizon)
+    window = rti.prepare(1, solution.u[1:], x)
+    assert window.hessian.shape == (m * horizon, m * horizon)
+    assert np.count_nonzero(np.abs(window.hessian) > 1e-14) > 0.5 * (m * horizon) ** 2  # dense
+    assert window.state_gain.shape == (m * horizon, problem.num_states)
+
+
+def test_measure_writes_every_controller_and_slope(short_vsa, tmp_path):
+    problem, solution = short_vsa
+    result = table1.measure(problem, solution, [4, 8], steps=2)
+    assert set(result["slopes"]) == {"ci", "cii", "rti"}
+    for values in result["seconds_per_step"].values():
+        assert len(values) == 2 and all(v > 0 for v in values)
+    table1.plot({"cases": {"vsa": result}}, tmp_path / "t.png")
+    assert (tmp_path / "t.png").stat().st_size > 10_000
+    json.dumps(result)  # JSON-ready
