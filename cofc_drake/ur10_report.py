@@ -27,8 +27,10 @@ from cofc_drake.plan_cache import PlanCache
 from cofc_drake.plants.ur10 import JOINT_NAMES
 
 LABELS = {"feedforward": "feed-forward", "ci": "CI (17)-(18)",
-          "saturated_lqr": "saturated LQR (28)", "cii": "CII (19)-(21), capped"}
-COLORS = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red"}
+          "saturated_lqr": "saturated LQR (28)", "cii": "CII (19)-(21), capped",
+          "riccati_cqp": "Riccati cQP (37)"}
+COLORS = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red",
+          "riccati_cqp": "tab:orange"}
 
 
 def default_cache(directory=None) -> PlanCache:

@@ -27,9 +27,11 @@ from tqdm.auto import tqdm
 from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     FeedforwardController,
+    RiccatiCoefficients,
+    RiccatiConstrainedFeedbackController,
     SaturatedLinearFeedbackController,
     ScheduledUpdatedController,
-    lqr_gains,
+    riccati_coefficients,
 )
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.perturbations import Pulse, make_pulse_source
@@ -61,7 +63,7 @@ W_X = {
 """Terminal weights Wx of (26) per sub-task."""
 SUBTASKS = ("AB", "BA")
 
-CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii")
+CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp")
 """Responses the diagram can be built with."""
 DEFAULT_CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
 """Those run by default; CII re-optimises 50 knots every 1 ms step and runs about 20x
@@ -185,6 +187,7 @@ class Schedule:
 
     solution: Solution
     gains: np.ndarray  # LQR gains for (28), concatenated like the plan
+    riccati: object  # RiccatiCoefficients of (35)-(37), concatenated like the plan
     subtask_of_knot: np.ndarray
     boundaries: np.ndarray
     targets: list[np.ndarray]
@@ -192,17 +195,25 @@ class Schedule:
 
 
 def make_schedule(config: Ur10Config, solved) -> Schedule:
-    parts, gains, owner, targets, segments = [], [], [], [], []
-    lqr = {name: lqr_gains(solver, solution) for name, (solver, solution, _) in solved.items()}
+    parts, gains, owner, targets, segments, riccati = [], [], [], [], [], []
+    coefficients = {name: riccati_coefficients(solver, solution)
+                    for name, (solver, solution, _) in solved.items()}
     for i, name in enumerate(config.sequence):
         solution = solved[name][1]
         parts.append(solution)
-        gains.append(lqr[name])
+        gains.append(coefficients[name].gains)
+        riccati.append(coefficients[name])
         owner.append(np.full(solution.num_knots, i))
         targets.append(X_B if name == "AB" else X_A)
         segments.append((solved[name][0].problem, solution))
-    return Schedule(concatenate_solutions(parts), np.concatenate(gains), np.concatenate(owner),
-                    config.boundaries(), targets, segments)
+    last = len(riccati) - 1
+    joined = RiccatiCoefficients(
+        R_hat=np.concatenate([c.R_hat[:-1] if i < last else c.R_hat for i, c in enumerate(riccati)]),
+        r_hat=np.concatenate([c.r_hat[:-1] if i < last else c.r_hat for i, c in enumerate(riccati)]),
+        **{key: np.concatenate([getattr(c, key) for c in riccati])
+           for key in ("hessian", "feedback_gain", "gradient", "gains")})
+    return Schedule(concatenate_solutions(parts), np.concatenate(gains), joined,
+                    np.concatenate(owner), config.boundaries(), targets, segments)
 
 
 def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = None):
@@ -212,6 +223,8 @@ def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = N
         return ConstrainedFeedbackController(schedule.solution)
     if name == "saturated_lqr":
         return SaturatedLinearFeedbackController(schedule.solution, schedule.gains)
+    if name == "riccati_cqp":
+        return RiccatiConstrainedFeedbackController(schedule.solution, schedule.riccati)
     if name == "cii":
         config = config or Ur10Config()
         return ScheduledUpdatedController(schedule.segments, iterations=config.cii_iterations,

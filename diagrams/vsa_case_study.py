@@ -16,7 +16,11 @@ from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     FeedforwardController,
     GatedLinearFeedbackController,
+    RealTimeIterationController,
+    RiccatiConstrainedFeedbackController,
+    SaturatedLinearFeedbackController,
     UpdatedConstrainedFeedbackController,
+    riccati_coefficients,
 )
 from cofc_drake.dynamics import simulator_config_for
 from cofc_drake.perturbations import Pulse, make_pulse_source
@@ -30,8 +34,10 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
-CONTROLLERS = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii")
-"""Controllers the Fig. 2 diagram can be built with."""
+CONTROLLERS = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
+               "saturated_lqr", "riccati_cqp", "rti")
+"""Controllers the Fig. 2 diagram can be built with (the last three are the comparisons of
+Sections VI-VII: (28) with Riccati gains, the cQP (37), RTI-MPC (29))."""
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
              "baseline_unperturbed")
@@ -60,6 +66,7 @@ class VsaCaseStudyConfig:
     min_eigenvalue: float = 3e-5
     cii_iterations: int = 1
     cii_max_horizon_knots: int | None = None
+    rti_horizon_knots: int | None = 50
     random_seed: int = 0
 
     @property
@@ -92,6 +99,14 @@ def make_controller(name: str, *, problem: OptimalControlProblem, solution: Solu
         return UpdatedConstrainedFeedbackController(
             problem, solution, iterations=config.cii_iterations, options=config.solver_options(),
             max_horizon_knots=config.cii_max_horizon_knots)
+    if name in ("saturated_lqr", "riccati_cqp"):
+        riccati = riccati_coefficients(SuccessiveApproximationSolver(problem, config.solver_options()),
+                                       solution)
+        if name == "saturated_lqr":
+            return SaturatedLinearFeedbackController(solution, riccati.gains)
+        return RiccatiConstrainedFeedbackController(solution, riccati)
+    if name == "rti":
+        return RealTimeIterationController(problem, solution, horizon_knots=config.rti_horizon_knots)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={name!r}")
 
 
