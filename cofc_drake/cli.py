@@ -67,6 +67,13 @@ def _table1(args) -> int:
     return 0
 
 
+def _appendix(args) -> int:
+    from cofc_drake import appendix
+
+    appendix.run(pathlib.Path(args.out), cases=tuple(args.case), progress=not args.quiet)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +119,13 @@ def main(argv=None) -> int:
     table1.add_argument("--steps", type=int, default=5, help="updates timed per point (default 5)")
     table1.add_argument("--quiet", action="store_true", help="no progress bars")
     table1.set_defaults(func=_table1)
+
+    appendix = sub.add_parser("appendix", help="first corrections of (18), (37), (28) against a re-solve")
+    appendix.add_argument("--out", default="out/appendix", help="output directory (default: out/appendix)")
+    appendix.add_argument("--case", nargs="+", choices=("lq", "ur10"), default=["lq", "ur10"],
+                          help="problems (default: both; ur10 re-solves 1 ms plans, a few minutes)")
+    appendix.add_argument("--quiet", action="store_true", help="no progress bars")
+    appendix.set_defaults(func=_appendix)
     args = parser.parse_args(argv)
     return args.func(args)
 

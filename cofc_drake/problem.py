@@ -79,6 +79,20 @@ class OptimalControlProblem:
             input_port=self.dynamics.input_port_name, context=self._context,
             integrator=self.dynamics.integrator)
 
+    def tail(self, start_knot: int, x_start) -> OptimalControlProblem:
+        """The problem from knot `start_knot` on, started at `x_start` (same costs and grid).
+
+        The costs must not depend on time (ours do not), since the tail starts at t = 0.
+        """
+        if not 0 <= int(start_knot) < self.num_knots:
+            raise ValueError(f"start_knot must be in [0, {self.num_knots}), got {start_knot!r}")
+        return OptimalControlProblem(
+            self.system, x0=x_start, horizon=(self.num_knots - int(start_knot)) * self.time_step,
+            time_step=self.time_step, u_min=self.u_min, u_max=self.u_max,
+            terminal_cost=self.terminal_cost, running_cost=self.running_cost,
+            input_port=self.dynamics.input_port_name, context=self._context,
+            integrator=self.dynamics.integrator)
+
     @property
     def system(self) -> System:
         return self.dynamics.system

@@ -105,12 +105,62 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def vsa_case(max_iterations: int = 200):
-    """(problem, solution) of the case study, less converged than Fig. 2's (timing only)."""
+def vsa_case(max_iterations: int | None = None):
+    """(problem, solution) of the case study (Fig. 2's settings unless capped)."""
     from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, solve_vsa
 
-    config = dataclasses.replace(VsaCaseStudyConfig(), max_iterations=max_iterations)
+    config = VsaCaseStudyConfig()
+    if max_iterations is not None:
+        config = dataclasses.replace(config, max_iterations=max_iterations)
     return solve_vsa(config)
+
+
+VSA_CLOSED_LOOP = ("feedforward", "ci", "cii", "rti", "riccati_cqp", "saturated_lqr")
+UR10_CLOSED_LOOP = ("feedforward", "ci", "riccati_cqp", "saturated_lqr")
+
+
+def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
+    """Fig. 2's perturbed run with each controller: cost (23), normalised by the unperturbed
+    feed-forward baseline, and the median update time, so speed and quality show together."""
+    from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, make_vsa_diagram, simulate_vsa
+
+    config = VsaCaseStudyConfig()
+    baseline = simulate_vsa(make_vsa_diagram(config, controller="feedforward", solution=solution,
+                                             problem=problem, perturbed=False), config).cost
+    out = {}
+    for name in tqdm(VSA_CLOSED_LOOP, desc="closed loop vsa", disable=not progress, leave=False):
+        log = simulate_vsa(make_vsa_diagram(config, controller=name, solution=solution,
+                                            problem=problem), config)
+        out[name] = {"cost": log.cost, "normalized": log.cost / baseline,
+                     "update_seconds_median": float(np.median(log.status[1:, 2])),
+                     "fallbacks": int(np.sum(log.status[:, 1]))}
+    if "rti" in out:
+        out["rti"]["horizon_knots"] = config.rti_horizon_knots
+    return out
+
+
+def closed_loop_ur10(*, progress: bool = False) -> dict:
+    """The three-cycle perturbed UR10 run (issue #3) with the fast controllers: objective (26)
+    summed over the sub-tasks and the median update time. CII: `cofc-drake ur10 --controller cii`."""
+    from cofc_drake.diagrams.ur10_experiment import (
+        Ur10Config,
+        make_schedule,
+        simulate,
+        solve_subtasks,
+        summarize,
+    )
+    from cofc_drake.ur10_report import default_cache
+
+    config = Ur10Config()
+    schedule = make_schedule(config, solve_subtasks(config, cache=default_cache()))
+    out = {}
+    for name in tqdm(UR10_CLOSED_LOOP, desc="closed loop ur10", disable=not progress, leave=False):
+        run = simulate(config, schedule, name)
+        summary = summarize(run, config, schedule)
+        out[name] = {"objective_sum": float(sum(summary["objective"])),
+                     "terminal_errors": summary["terminal_errors"],
+                     "update_seconds_median": float(np.median(run.status[1:, 2]))}
+    return out
 
 
 def ur10_case():
@@ -127,11 +177,13 @@ def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progres
     """Measures, writes DIR/table1.json and table1.png, prints the slopes."""
     horizons = horizons or {"vsa": [5, 10, 20, 50, 100, 200, 500], "ur10": [5, 10, 20, 50, 100, 200]}
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = {"cases": {}}
+    results = {"cases": {}, "closed_loop": {}}
     for case in cases:
         problem, solution = vsa_case() if case == "vsa" else ur10_case()
         results["cases"][case] = measure(problem, solution, horizons[case], steps=steps,
                                          progress=progress, label=case)
+        results["closed_loop"][case] = (closed_loop_vsa(problem, solution, progress=progress)
+                                        if case == "vsa" else closed_loop_ur10(progress=progress))
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     (out_dir / "table1.json").write_text(json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
@@ -140,5 +192,10 @@ def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progres
                            for name, value in entry["slopes"].items())
         ratios = ", ".join(f"nT = {nt}: {value:.1f}x" for nt, value in entry["rti_over_cii"].items())
         print(f"{case}: log-log slopes {slopes}; RTI / CII {ratios}")
+        for name, loop in results["closed_loop"][case].items():
+            quality = (f"cost (23) / baseline {loop['normalized']:.3g}" if "normalized" in loop
+                       else f"objective (26) summed {loop['objective_sum']:.4g}")
+            print(f"  closed loop {name:<14} {quality}; update median "
+                  f"{1e6 * loop['update_seconds_median']:.0f} us")
     print(f"wrote {out_dir}/table1.json, table1.png")
     return results

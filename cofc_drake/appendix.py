@@ -1,0 +1,170 @@
+"""The Appendix's claim measured: which first control correction is locally optimal?
+
+At a knot k of an optimal plan, the state is moved by dx = eps d (d a fixed unit
+direction, eps decreasing), the whole remaining problem is re-solved from
+x_k + dx to convergence, and the first input of that solution minus u_k is the
+*true* correction. The corrections of (18) (the paper's cQP on the Lyapunov R of
+(11)), of (37) (the cQP on the Riccati R_hat, r_hat of (35)-(36)) and of (28)
+(clamp(u_k + K dx)) are compared with it. A locally optimal law has an error
+o(eps) (fitted order above 1); a law that is only right to zeroth order has an
+error O(eps) (order 1). Knots where the plan's input sits at a bound ("active")
+are reported apart from the others.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cofc_drake.box_qp import BoxQP
+from cofc_drake.controllers.riccati import riccati_coefficients
+from cofc_drake.solver import SuccessiveApproximationSolver
+
+LAWS = ("18", "37", "28")
+
+
+def corrections(problem, solution, riccati, k: int, dx: np.ndarray) -> dict[str, np.ndarray]:
+    """The first corrections of (18), (37) and (28) at knot k for a state error dx."""
+    qp = BoxQP(problem.num_inputs)
+    lower, upper = problem.u_min - solution.u[k], problem.u_max - solution.u[k]
+    d18 = qp.solve(solution.hessian[k], solution.feedback_gain[k] @ dx + solution.gradient[k],
+                   lower, upper).x
+    d37 = qp.solve(riccati.hessian[k], riccati.feedback_gain[k] @ dx + riccati.gradient[k],
+                   lower, upper).x
+    d28 = np.clip(solution.u[k] + riccati.gains[k] @ dx, problem.u_min, problem.u_max) - solution.u[k]
+    return {"18": d18, "37": d37, "28": d28}
+
+
+def true_correction(problem, solution, k: int, dx: np.ndarray, options) -> tuple[np.ndarray, str]:
+    """Re-solves the tail from x_k + dx (warm-started by the plan's tail); (du_0, status)."""
+    tail = problem.tail(k, solution.x[k] + dx)
+    solved = SuccessiveApproximationSolver(tail, options).solve(solution.u[k:])
+    return solved.u[0] - solution.u[k], solved.status
+
+
+def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e-3, 1e-3),
+            seed: int = 0, progress: bool = False, label: str = "") -> dict:
+    """Errors of each law against the re-solved truth, per knot and eps, with fitted orders."""
+    solver = SuccessiveApproximationSolver(problem, options)
+    riccati = riccati_coefficients(solver, solution)
+    rng = np.random.default_rng(seed)
+    direction = rng.normal(size=problem.num_states)
+    direction /= np.linalg.norm(direction)
+    out = []
+    work = [(k, eps) for k in knots for eps in epsilons]
+    rows = {}
+    for k, eps in tqdm(work, desc=f"appendix {label}", disable=not progress, leave=False):
+        dx = eps * direction
+        truth, status = true_correction(problem, solution, k, dx, options)
+        laws = corrections(problem, solution, riccati, k, dx)
+        rows.setdefault(k, []).append({
+            "eps": eps, "truth": truth.tolist(), "status": status,
+            "errors": {name: float(np.linalg.norm(du - truth)) for name, du in laws.items()},
+            "truth_norm": float(np.linalg.norm(truth))})
+    for k, entries in rows.items():
+        u_k = solution.u[k]
+        at_bound = bool(np.any(np.isclose(u_k, problem.u_min) | np.isclose(u_k, problem.u_max)))
+        eps = np.array([e["eps"] for e in entries])
+        orders = {}
+        for name in LAWS:
+            errors = np.array([e["errors"][name] for e in entries])
+            keep = errors > 1e-13  # exact to round-off: no order to fit
+            orders[name] = (float(np.polyfit(np.log(eps[keep]), np.log(errors[keep]), 1)[0])
+                            if keep.sum() >= 2 else None)
+        out.append({"knot": int(k), "time": float(k * problem.time_step), "active": at_bound,
+                    "orders": orders, "entries": entries})
+    return {"direction": direction.tolist(), "epsilons": list(epsilons), "knots": out}
+
+
+def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(results["cases"])
+    fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5), constrained_layout=True,
+                             squeeze=False)
+    styles = {"18": ("tab:blue", "o"), "37": ("tab:orange", "s"), "28": ("tab:green", "^")}
+    for ax, case in zip(axes[0], cases, strict=True):
+        for entry in results["cases"][case]["knots"]:
+            eps = [e["eps"] for e in entry["entries"]]
+            for name in LAWS:
+                color, marker = styles[name]
+                errors = [max(e["errors"][name], 1e-16) for e in entry["entries"]]
+                ax.loglog(eps, errors, marker=marker, color=color, ls="-" if entry["active"] else ":",
+                          lw=0.9, ms=4, label=f"({name})" if entry is results["cases"][case]["knots"][0]
+                          else None)
+        ax.set_xlabel("|dx|")
+        ax.set_ylabel("|du - du_true|")
+        ax.set_title(f"{case}: solid = input at a bound, dotted = free")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def lq_case():
+    """A double integrator with a box that is active on the first part of the optimum; the
+    re-solve is exact there (the sweep's fixed point of a linear-quadratic problem)."""
+    from pydrake.systems.primitives import LinearSystem
+
+    from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+    from cofc_drake.problem import OptimalControlProblem
+    from cofc_drake.solver import SolverOptions
+
+    system = LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                          np.eye(2), np.zeros((2, 1)))
+    problem = OptimalControlProblem(
+        system, x0=[1.0, 0.0], horizon=2.0, time_step=0.05, u_min=[-0.8], u_max=[0.8],
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0])),
+        running_cost=QuadraticRunningCost(num_states=2, num_inputs=1, state_weight=np.diag([1.0, 0.1]),
+                                          input_weight=[[0.5]]))
+    options = SolverOptions(subproblem="exact", max_iterations=50, coarsening=1, relative_tolerance=1e-14,
+                            absolute_tolerance=1e-15, input_tolerance=1e-12)
+    solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
+    return problem, solution, options
+
+
+def ur10_case():
+    from cofc_drake.diagrams.ur10_experiment import Ur10Config, solve_subtasks
+    from cofc_drake.ur10_report import default_cache
+
+    config = Ur10Config()
+    solver, solution, _ = solve_subtasks(config, cache=default_cache())["AB"]
+    options = dataclasses.replace(config.solver_options(), coarsening=1, max_iterations=60,
+                                  relative_tolerance=1e-13)
+    return solver.problem, solution, options
+
+
+def run(out_dir: pathlib.Path, *, cases=("lq", "ur10"), progress: bool = True) -> dict:
+    """Measures, writes DIR/appendix.json and appendix.png, prints the fitted orders."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = {"cases": {}}
+    for case in cases:
+        if case == "lq":
+            problem, solution, options = lq_case()
+            knots, epsilons = (0, 5, 20, 35), (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)
+        else:
+            problem, solution, options = ur10_case()
+            knots, epsilons = (700, 1300), (1e-1, 1e-2, 1e-3)
+        results["cases"][case] = measure(problem, solution, options, knots=knots, epsilons=epsilons,
+                                         progress=progress, label=case)
+    (out_dir / "appendix.json").write_text(json.dumps(results, indent=2))
+    plot(results, out_dir / "appendix.png")
+    for case, entry in results["cases"].items():
+        for knot in entry["knots"]:
+            orders = ", ".join(f"({name}) {'exact' if value is None else f'{value:.2f}'}"
+                               for name, value in knot["orders"].items())
+            small = knot["entries"][-1]
+            errors = ", ".join(f"({name}) {small['errors'][name]:.2e}" for name in LAWS)
+            print(f"{case} t = {knot['time']:.2f} s ({'active' if knot['active'] else 'free'}): "
+                  f"orders {orders}; at |dx| = {small['eps']:g}: errors {errors}, |du_true| "
+                  f"{small['truth_norm']:.2e}")
+    print(f"wrote {out_dir}/appendix.json, appendix.png")
+    return results
