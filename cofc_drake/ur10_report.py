@@ -28,9 +28,9 @@ from cofc_drake.plants.ur10 import JOINT_NAMES
 
 LABELS = {"feedforward": "feed-forward", "ci": "CI (17)-(18)",
           "saturated_lqr": "saturated LQR (28)", "cii": "CII (19)-(21), capped",
-          "riccati_cqp": "Riccati cQP (37)"}
+          "riccati_cqp": "Riccati cQP (37)", "rti": "RTI-MPC (29), nT = 50"}
 COLORS = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red",
-          "riccati_cqp": "tab:orange"}
+          "riccati_cqp": "tab:orange", "rti": "tab:purple"}
 
 
 def default_cache(directory=None) -> PlanCache:

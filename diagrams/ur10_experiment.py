@@ -30,6 +30,7 @@ from cofc_drake.controllers import (
     RiccatiCoefficients,
     RiccatiConstrainedFeedbackController,
     SaturatedLinearFeedbackController,
+    ScheduledRealTimeIterationController,
     ScheduledUpdatedController,
     riccati_coefficients,
 )
@@ -63,7 +64,7 @@ W_X = {
 """Terminal weights Wx of (26) per sub-task."""
 SUBTASKS = ("AB", "BA")
 
-CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp")
+CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp", "rti")
 """Responses the diagram can be built with."""
 DEFAULT_CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
 """Those run by default; CII re-optimises 50 knots every 1 ms step and runs about 20x
@@ -94,6 +95,7 @@ class Ur10Config:
         cii_horizon_knots: CII's cap on the re-optimised horizon (knots); the cap's
             end is costed by the cost-to-go (10) around the offline plan.
         cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
+        rti_horizon_knots: RTI-MPC's window nT (knots), ending with the same cost-to-go.
     """
 
     time_step: float = 1e-3
@@ -108,6 +110,7 @@ class Ur10Config:
     accuracy: float = 1e-6
     cii_horizon_knots: int = 50
     cii_iterations: int = 1
+    rti_horizon_knots: int = 50
 
     def __post_init__(self):
         if self.cycles < 1:
@@ -225,6 +228,10 @@ def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = N
         return SaturatedLinearFeedbackController(schedule.solution, schedule.gains)
     if name == "riccati_cqp":
         return RiccatiConstrainedFeedbackController(schedule.solution, schedule.riccati)
+    if name == "rti":
+        config = config or Ur10Config()
+        return ScheduledRealTimeIterationController(schedule.segments,
+                                                    horizon_knots=config.rti_horizon_knots)
     if name == "cii":
         config = config or Ur10Config()
         return ScheduledUpdatedController(schedule.segments, iterations=config.cii_iterations,

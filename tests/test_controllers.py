@@ -19,6 +19,7 @@ from cofc_drake.controllers import (
     RealTimeIterationController,
     RiccatiConstrainedFeedbackController,
     SaturatedLinearFeedbackController,
+    ScheduledRealTimeIterationController,
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
     lqr_gains,
@@ -49,6 +50,8 @@ def all_controllers(problem, solution):
         "scheduled_cii": ScheduledUpdatedController([(problem, solution), (problem, solution)],
                                                     max_horizon_knots=20),
         "rti": RealTimeIterationController(problem, solution, horizon_knots=20),
+        "scheduled_rti": ScheduledRealTimeIterationController(
+            [(problem, solution), (problem, solution)], horizon_knots=10),
         "riccati_cqp": RiccatiConstrainedFeedbackController(
             solution, riccati_coefficients(SuccessiveApproximationSolver(problem), solution)),
     }
@@ -110,7 +113,7 @@ finite_or_not = st.one_of(st.floats(-1e12, 1e12), st.sampled_from([np.nan, np.in
 
 
 @pytest.mark.parametrize("name", ["feedforward", "gated", "ci", "cii", "analytic", "saturated",
-                                  "scheduled_cii", "rti", "riccati_cqp"])
+                                  "scheduled_cii", "rti", "riccati_cqp", "scheduled_rti"])
 @given(x=st.lists(finite_or_not, min_size=4, max_size=4), knot=st.integers(0, 400))
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, knot):

@@ -225,17 +225,21 @@ def test_replay_shows_the_robot_in_a_real_browser(tmp_path, config, shipped):
     assert blue_pixels("replay") > 500
 
 
-def test_cii_runs_on_the_composite_task_inside_its_bounds(config, shipped):
-    """CII is slow here (~17 ms a step); 0.2 s of the first sub-task, against CI on the same run.
+def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(config, shipped):
+    """CII and RTI are slow here (~15-20 ms a step); 0.2 s of the first sub-task, against CI.
 
     Measured on the whole three cycles (README): CII's objective (26) about 5 % below CI's.
     """
     schedule = make_schedule(config, shipped)
     short = dataclasses.replace(config, t_ab=0.2, t_ba=0.001, cycles=1)
-    runs = {name: simulate(short, schedule, name) for name in ("cii", "ci")}
+    runs = {name: simulate(short, schedule, name) for name in ("cii", "rti", "ci")}
     plan = schedule.solution.x[:len(runs["ci"].x)]
     for name, run in runs.items():
         assert np.all(np.isfinite(run.u)) and np.all(np.abs(run.u) <= U_MAX), name
         assert np.sum(run.status[:, 1]) == 0, name  # no fallback
     deviation = {name: np.max(np.abs(run.x[:, :6] - plan[:, :6])) for name, run in runs.items()}
     assert deviation["cii"] < 2 * deviation["ci"] + 1e-3
+    # RTI's correction is the small, re-optimised one (see docs/comparisons.md): with the model
+    # error it lets the state drift from the plan mid-task (measured 0.071 rad after 0.2 s,
+    # against CI's 0.005; 0.003 for both with a perfect model)
+    assert deviation["rti"] < 0.15

@@ -14,7 +14,11 @@ from cofc_drake.controllers.riccati import (
     RiccatiConstrainedFeedbackController,
     riccati_coefficients,
 )
-from cofc_drake.controllers.rti import RealTimeIterationController, condense
+from cofc_drake.controllers.rti import (
+    RealTimeIterationController,
+    ScheduledRealTimeIterationController,
+    condense,
+)
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
@@ -31,6 +35,7 @@ __all__ = [
     "RiccatiConstrainedFeedbackController",
     "SampledController",
     "SaturatedLinearFeedbackController",
+    "ScheduledRealTimeIterationController",
     "ScheduledUpdatedController",
     "UpdatedConstrainedFeedbackController",
     "condense",

@@ -170,25 +170,97 @@ class RealTimeIterationController(SampledController):
             return window.u[k - window.start].copy()
         return self._solution.u[k].copy()
 
-    def _control(self, context, state, t, x):
+    def feedback_and_prepare(self, window: CondensedWindow, k: int, x: np.ndarray):
+        """Feedback phase at knot k, then the preparation for k + 1.
+
+        Returns (u, qp_status, next window or None)."""
         p = self._problem
-        window = context.get_abstract_state(self._window_index).get_value()
-        k = self.knot_index(t, p.num_knots)
-        i = k - window.start
-        if i != 0:  # not the knot the window was prepared for (e.g. past T): plan input
-            return self._fallback(context, state, t), QPStatus.SOLVED
         m = p.num_inputs
         lower = (p.u_min - window.u).ravel()
         upper = (p.u_max - window.u).ravel()
         linear = window.gradient + window.state_gain @ (x - window.x[0])
         result = self._qp(len(linear)).solve(window.hessian, linear, lower, upper)
         if result.status != QPStatus.SOLVED:
-            return None, result.status
+            return None, result.status, None
         d_u = result.x.reshape(-1, m)
         u = p.clip(window.u[0] + d_u[0])
-        if k + 1 < p.num_knots:  # preparation for t_{k+1}
-            x_next = p.dynamics.step(x, u, k * p.time_step)
-            nominal = p.clip(window.u + d_u)[1:]
-            state.get_mutable_abstract_state(self._window_index).set_value(
-                self.prepare(k + 1, nominal, x_next))
-        return u, result.status
+        if k + 1 >= p.num_knots:
+            return u, result.status, None
+        x_next = p.dynamics.step(x, u, k * p.time_step)
+        return u, result.status, self.prepare(k + 1, p.clip(window.u + d_u)[1:], x_next)
+
+    def _control(self, context, state, t, x):
+        window = context.get_abstract_state(self._window_index).get_value()
+        k = self.knot_index(t, self._problem.num_knots)
+        if k != window.start:  # not the knot the window was prepared for (e.g. past T): plan input
+            return self._fallback(context, state, t), QPStatus.SOLVED
+        u, status, next_window = self.feedback_and_prepare(window, k, x)
+        if next_window is not None:
+            state.get_mutable_abstract_state(self._window_index).set_value(next_window)
+        return u, status
+
+
+class ScheduledRealTimeIterationController(SampledController):
+    """RTI-MPC (29) over a composite task, one sub-problem after another (as CII's schedule).
+
+    Within segment i it is `RealTimeIterationController` on that segment's problem; at a
+    boundary it starts from the next segment's offline plan, prepared from the measured state.
+
+    .. pydrake_system::
+
+        name: ScheduledRealTimeIterationController
+        input_ports:
+        - estimated_state
+        output_ports:
+        - actuation
+        - status
+    """
+
+    def __init__(self, segments, *, horizon_knots: int | None = None):
+        segments = list(segments)
+        if not segments:
+            raise ValueError("segments must list at least one (problem, solution)")
+        first_problem, first_solution = segments[0]
+        super().__init__(num_states=first_problem.num_states, u_min=first_problem.u_min,
+                         u_max=first_problem.u_max, time_step=first_problem.time_step,
+                         initial_input=first_solution.u[0])
+        helpers: dict[str, RealTimeIterationController] = {}
+        self._segments = []
+        offset = 0
+        for i, (problem, solution) in enumerate(segments):
+            if not np.isclose(problem.time_step, first_problem.time_step, rtol=1e-12, atol=0):
+                raise ValueError(f"segment {i} has time step {problem.time_step}, "
+                                 f"segment 0 has {first_problem.time_step}")
+            key = problem.fingerprint()
+            if key not in helpers:
+                helpers[key] = RealTimeIterationController(problem, solution, horizon_knots=horizon_knots)
+            self._segments.append((offset, helpers[key]))
+            offset += problem.num_knots
+        self._total_knots = offset
+        first = self._segments[0][1]
+        self._state_index = self.DeclareAbstractState(
+            AbstractValue.Make((0, first.prepare(0, first_solution.u, first_solution.x[0]))))
+
+    def _segment(self, k: int) -> int:
+        for i in range(len(self._segments) - 1, -1, -1):
+            if k >= self._segments[i][0]:
+                return i
+        return 0
+
+    def _fallback(self, context, state, t):
+        k = self.knot_index(t, self._total_knots)
+        offset, helper = self._segments[self._segment(k)]
+        return helper._solution.u[min(k - offset, helper._problem.num_knots - 1)].copy()
+
+    def _control(self, context, state, t, x):
+        k = self.knot_index(t, self._total_knots)
+        segment = self._segment(k)
+        offset, helper = self._segments[segment]
+        index, window = context.get_abstract_state(self._state_index).get_value()
+        local = k - offset
+        if index != segment or window.start != local:  # a new segment: prepare from x now
+            window = helper.prepare(local, helper._solution.u[local:], x)
+        u, status, next_window = helper.feedback_and_prepare(window, local, x)
+        state.get_mutable_abstract_state(self._state_index).set_value(
+            (segment, next_window if next_window is not None else window))
+        return u, status
