@@ -67,12 +67,16 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
         controller = make(name, problem, solution, int(nt))
         medians[name].append(float(np.median(step_times(controller, x_measured, steps))))
     slopes = {name: fit_slope(horizons, values) for name, values in medians.items()}
+    # the fixed per-step overhead (Python, the systems framework) flattens the small horizons:
+    # the slope over the three largest is the closer to the asymptotic exponent
+    tail_slopes = {name: fit_slope(list(horizons)[-3:], values[-3:]) for name, values in medians.items()}
     ratios = {}
     for nt in (10, 50, 100):
         if nt in horizons:
             i = list(horizons).index(nt)
             ratios[str(nt)] = medians["rti"][i] / medians["cii"][i]
     return {"horizons": [int(h) for h in horizons], "seconds_per_step": medians, "slopes": slopes,
+            "slopes_largest_three": tail_slopes,
             "rti_over_cii": ratios, "steps": steps, "paper_exponents": PAPER_EXPONENTS,
             "num_states": problem.num_states, "num_inputs": problem.num_inputs}
 
@@ -191,7 +195,9 @@ def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progres
         slopes = ", ".join(f"{name.upper()} {value:.2f} (paper {PAPER_EXPONENTS[name]:.0f})"
                            for name, value in entry["slopes"].items())
         ratios = ", ".join(f"nT = {nt}: {value:.1f}x" for nt, value in entry["rti_over_cii"].items())
-        print(f"{case}: log-log slopes {slopes}; RTI / CII {ratios}")
+        tail = ", ".join(f"{name.upper()} {value:.2f}"
+                         for name, value in entry["slopes_largest_three"].items())
+        print(f"{case}: log-log slopes {slopes}; over the three largest nT: {tail}; RTI / CII {ratios}")
         for name, loop in results["closed_loop"][case].items():
             quality = (f"cost (23) / baseline {loop['normalized']:.3g}" if "normalized" in loop
                        else f"objective (26) summed {loop['objective_sum']:.4g}")
