@@ -51,3 +51,17 @@ def test_at_a_free_knot_18_is_wrong_to_first_order_and_37_does_not_vanish(lq_res
     smallest = free["entries"][-1]
     assert smallest["errors"]["18"] > 0.5 * smallest["truth_norm"]  # not a small relative error
     assert smallest["errors"]["37"] > 10 * smallest["truth_norm"]  # its du(0) is not 0
+
+
+def test_cli_writes_json_and_plot(tmp_path):
+    import json
+
+    from cofc_drake.cli import main
+
+    assert main(["appendix", "--case", "lq", "--out", str(tmp_path), "--quiet"]) == 0
+    result = json.loads((tmp_path / "appendix.json").read_text())
+    knots = result["cases"]["lq"]["knots"]
+    assert {k["active"] for k in knots} == {True, False}  # both kinds of knot are measured
+    for knot in knots:
+        assert set(knot["orders"]) == {"18", "37", "28"}
+    assert (tmp_path / "appendix.png").stat().st_size > 20_000
