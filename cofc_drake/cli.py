@@ -63,7 +63,7 @@ def _table1(args) -> int:
     from cofc_drake import table1
 
     table1.run(pathlib.Path(args.out), cases=tuple(args.case), steps=args.steps,
-               progress=not args.quiet)
+               progress=not args.quiet, slow=not args.skip_slow)
     return 0
 
 
@@ -117,6 +117,8 @@ def main(argv=None) -> int:
     table1.add_argument("--case", nargs="+", choices=("vsa", "ur10"), default=["vsa", "ur10"],
                         help="case studies to measure (default: both)")
     table1.add_argument("--steps", type=int, default=5, help="updates timed per point (default 5)")
+    table1.add_argument("--skip-slow", action="store_true",
+                        help="leave CII and RTI out of the UR10 closed loop (about 8 minutes)")
     table1.add_argument("--quiet", action="store_true", help="no progress bars")
     table1.set_defaults(func=_table1)
 

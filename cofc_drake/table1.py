@@ -120,7 +120,8 @@ def vsa_case(max_iterations: int | None = None):
 
 
 VSA_CLOSED_LOOP = ("feedforward", "ci", "cii", "rti", "riccati_cqp", "saturated_lqr")
-UR10_CLOSED_LOOP = ("feedforward", "ci", "riccati_cqp", "saturated_lqr")
+UR10_CLOSED_LOOP = ("feedforward", "ci", "riccati_cqp", "saturated_lqr", "cii", "rti")
+UR10_SLOW = ("cii", "rti")  # some 20x slower than real time: 3-5 minutes each
 
 
 def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
@@ -143,9 +144,10 @@ def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
     return out
 
 
-def closed_loop_ur10(*, progress: bool = False) -> dict:
-    """The three-cycle perturbed UR10 run (issue #3) with the fast controllers: objective (26)
-    summed over the sub-tasks and the median update time. CII: `cofc-drake ur10 --controller cii`."""
+def closed_loop_ur10(*, progress: bool = False, slow: bool = True) -> dict:
+    """The three-cycle perturbed UR10 run (issue #3) with every controller (CII and RTI at
+    nT = 50 unless `slow` is False): objective (26) summed over the sub-tasks and the median
+    update time."""
     from cofc_drake.diagrams.ur10_experiment import (
         Ur10Config,
         make_schedule,
@@ -158,8 +160,9 @@ def closed_loop_ur10(*, progress: bool = False) -> dict:
     config = Ur10Config()
     schedule = make_schedule(config, solve_subtasks(config, cache=default_cache()))
     out = {}
-    for name in tqdm(UR10_CLOSED_LOOP, desc="closed loop ur10", disable=not progress, leave=False):
-        run = simulate(config, schedule, name)
+    names = [n for n in UR10_CLOSED_LOOP if slow or n not in UR10_SLOW]
+    for name in tqdm(names, desc="closed loop ur10", disable=not progress, leave=False):
+        run = simulate(config, schedule, name, progress=progress)
         summary = summarize(run, config, schedule)
         out[name] = {"objective_sum": float(sum(summary["objective"])),
                      "terminal_errors": summary["terminal_errors"],
@@ -177,7 +180,7 @@ def ur10_case():
 
 
 def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progress: bool = True,
-        horizons: dict | None = None) -> dict:
+        horizons: dict | None = None, slow: bool = True) -> dict:
     """Measures, writes DIR/table1.json and table1.png, prints the slopes."""
     horizons = horizons or {"vsa": [5, 10, 20, 50, 100, 200, 500], "ur10": [5, 10, 20, 50, 100, 200]}
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -187,7 +190,8 @@ def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progres
         results["cases"][case] = measure(problem, solution, horizons[case], steps=steps,
                                          progress=progress, label=case)
         results["closed_loop"][case] = (closed_loop_vsa(problem, solution, progress=progress)
-                                        if case == "vsa" else closed_loop_ur10(progress=progress))
+                                        if case == "vsa" else closed_loop_ur10(progress=progress,
+                                                                               slow=slow))
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     (out_dir / "table1.json").write_text(json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
