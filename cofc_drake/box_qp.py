@@ -101,9 +101,22 @@ class BoxQP:
             self._initialized = False
             _LIVE_SOLVERS.add(self)
 
+    @property
+    def working_set(self) -> np.ndarray:
+        """The bounds active at the last solution (-1 lower, +1 upper, 0 free), the next warm start."""
+        return self._working.copy()
+
     def solve(self, hessian: np.ndarray, gradient: np.ndarray, lower: np.ndarray,
-              upper: np.ndarray) -> BoxQPResult:
-        """Solves the QP; `hessian` must be symmetric positive definite."""
+              upper: np.ndarray, *, initial_guess: np.ndarray | None = None,
+              working_set: np.ndarray | None = None) -> BoxQPResult:
+        """Solves the QP; `hessian` must be symmetric positive definite.
+
+        By default each solve is warm-started by the previous one. `initial_guess` (x)
+        and `working_set` (see the property) replace that warm start, e.g. with a
+        shifted one (RTI-MPC).
+        """
+        if working_set is not None:
+            self._working = np.array(working_set, dtype=int)
         start = time.perf_counter()
         if self._closed_form:
             x = np.clip(-gradient / hessian.reshape(1), lower, upper)
@@ -134,7 +147,12 @@ class BoxQP:
             self._initialized = True
         else:
             qp.update(H=h_s, g=g_s, l_box=lo_s, u_box=hi_s)
-        qp.solve()
+        if initial_guess is not None:
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            qp.solve(np.asarray(initial_guess, dtype=float) / scale, None, None)
+            qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        else:
+            qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
         if status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x)):
             # A warm start from a very different QP can fail: retry once from scratch.
@@ -148,6 +166,7 @@ class BoxQP:
             y = _polish(h_s, g_s, lo_s, hi_s, y)
         # unscale; variables at a scaled bound sit exactly at the original bound
         x = np.where(y <= lo_s, lower, np.where(y >= hi_s, upper, np.clip(scale * y, lower, upper)))
+        self._working = np.where(y <= lo_s, -1, np.where(y >= hi_s, 1, 0))
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
         return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)

@@ -158,3 +158,24 @@ def test_rti_respects_the_bounds_at_every_step():
     us = u_log.FindLog(context).data().T
     assert np.all(np.abs(us) <= 0.8) and np.any(np.isclose(np.abs(us), 0.8))
     assert np.all(status_log.FindLog(context).data()[1, 1:] == 0)  # no fallback
+
+
+def test_rti_warm_start_is_the_previous_solution_shifted_by_one_knot():
+    from cofc_drake.controllers import RealTimeIterationController
+
+    problem = lq_problem(bound=0.8)
+    solution = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=300)).solve(0.0)
+    rti = RealTimeIterationController(problem, solution, horizon_knots=15)
+    window = rti.prepare(0, solution.u, np.array([2.0, 1.0]))  # far off: bounds become active
+    u, _, following = rti.feedback_and_prepare(window, 0, np.array([2.0, 1.0]))
+    previous = rti._qp(15).working_set
+    assert np.any(previous != 0)
+    np.testing.assert_array_equal(following.working_set[:14], previous[1:])
+    # and the warm-started solve agrees with a cold one on the next QP
+    x_next = problem.dynamics.step(np.array([2.0, 1.0]), u)
+    linear = following.gradient + following.state_gain @ (x_next - following.x[0])
+    lower, upper = (problem.u_min - following.u).ravel(), (problem.u_max - following.u).ravel()
+    warm = rti._qp(15).solve(following.hessian, linear, lower, upper, initial_guess=np.zeros(15),
+                             working_set=following.working_set).x
+    cold = BoxQP(15).solve(following.hessian, linear, lower, upper).x
+    np.testing.assert_allclose(warm, cold, atol=1e-7)

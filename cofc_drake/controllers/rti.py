@@ -10,8 +10,10 @@ dU = [du_k .. du_{k+nT-1}] (m nT variables)::
     lower <= dU <= upper,  u* + dU inside the bounds         (29)
 
 Feedback phase (at t_k, with the measured state): dx_0 = x_m - x*_k, solve the
-box QP (dense proxsuite, warm-started by the shifted previous dU), apply
-u_k = u*_k + du_k. Preparation phase (same update, for t_{k+1}): the new
+box QP (dense proxsuite above 12 variables, the exact active-set method below),
+warm-started by the previous solution shifted by one knot: since the nominal is
+that shifted solution, the guess is dU = 0 with the previous active bounds moved
+one knot on; apply u_k = u*_k + du_k. Preparation phase (same update, for t_{k+1}): the new
 nominal is u* + dU shifted by one knot (the offline plan appended at the far
 end), rolled out from the model's prediction of x_{k+1}; the window is
 re-linearised and H, g0, F are condensed. The cost is O(nT^2) for the condensing
@@ -45,7 +47,7 @@ class CondensedWindow:
     hessian: np.ndarray  # (m T, m T)
     gradient: np.ndarray  # g0 (m T,)
     state_gain: np.ndarray  # F (m T, n)
-    previous: np.ndarray | None = None  # the last dU, shifted, as a warm start
+    working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
 
 
 def condense(model, *, floor: float = 0.0):
@@ -179,7 +181,11 @@ class RealTimeIterationController(SampledController):
         lower = (p.u_min - window.u).ravel()
         upper = (p.u_max - window.u).ravel()
         linear = window.gradient + window.state_gain @ (x - window.x[0])
-        result = self._qp(len(linear)).solve(window.hessian, linear, lower, upper)
+        qp = self._qp(len(linear))
+        guess = working = None
+        if window.working_set is not None and len(window.working_set) == len(linear):
+            guess, working = np.zeros(len(linear)), window.working_set
+        result = qp.solve(window.hessian, linear, lower, upper, initial_guess=guess, working_set=working)
         if result.status != QPStatus.SOLVED:
             return None, result.status, None
         d_u = result.x.reshape(-1, m)
@@ -187,7 +193,10 @@ class RealTimeIterationController(SampledController):
         if k + 1 >= p.num_knots:
             return u, result.status, None
         x_next = p.dynamics.step(x, u, k * p.time_step)
-        return u, result.status, self.prepare(k + 1, p.clip(window.u + d_u)[1:], x_next)
+        next_window = self.prepare(k + 1, p.clip(window.u + d_u)[1:], x_next)
+        active = qp.working_set.reshape(-1, m)[1:]  # the shifted solution's bounds, one knot on
+        shifted = np.concatenate([active, np.zeros((len(next_window.u) - len(active), m), int)])
+        return u, result.status, dataclasses.replace(next_window, working_set=shifted.ravel())
 
     def _control(self, context, state, t, x):
         window = context.get_abstract_state(self._window_index).get_value()
