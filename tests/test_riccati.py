@@ -99,9 +99,8 @@ def test_riccati_coefficients_are_finite_when_luu_is_zero():
     assert np.all(np.linalg.eigvalsh(riccati.hessian) >= 3e-5 * (1 - 1e-9))
 
 
-def test_rti_on_an_unconstrained_lq_problem_is_the_lqr_policy(solved):
-    """One SQP iteration is exact on a linear-quadratic problem: from any measured state the
-    RTI input is Drake's finite-horizon LQR law, at every step of a closed loop."""
+def run_rti_loop(problem, solution, x_start, *, horizon_knots=None):
+    """RTI around the double integrator from x_start over [0, T); logs of x, u and status."""
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput
@@ -109,55 +108,41 @@ def test_rti_on_an_unconstrained_lq_problem_is_the_lqr_policy(solved):
     from cofc_drake.controllers import RealTimeIterationController
     from cofc_drake.dynamics import simulator_config_for
 
-    problem, solver, solution = solved
-    gains = lqr_gains(solver, solution)
     builder = DiagramBuilder()
     plant = builder.AddSystem(LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
                                            np.eye(2), np.zeros((2, 1))))
-    rti = builder.AddSystem(RealTimeIterationController(problem, solution))
+    rti = builder.AddSystem(RealTimeIterationController(problem, solution, horizon_knots=horizon_knots))
     builder.Connect(plant.get_output_port(), rti.get_estimated_state_input_port())
     builder.Connect(rti.get_actuation_output_port(), plant.get_input_port())
-    x_log = LogVectorOutput(plant.get_output_port(), builder, problem.time_step)
-    u_log = LogVectorOutput(rti.get_actuation_output_port(), builder, problem.time_step)
+    logs = [LogVectorOutput(port, builder, problem.time_step) for port in
+            (plant.get_output_port(), rti.get_actuation_output_port(), rti.get_status_output_port())]
     diagram = builder.Build()
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config_for(problem.time_step, accuracy=1e-12), simulator)
     context = simulator.get_mutable_context()
-    x_start = np.array([1.3, -0.4])  # not the plan's x0
     diagram.GetMutableSubsystemContext(plant, context).SetContinuousState(x_start)
     simulator.AdvanceTo(problem.horizon - 0.5 * problem.time_step)
-    xs, us = x_log.FindLog(context).data().T, u_log.FindLog(context).data().T
+    return [log.FindLog(context).data().T for log in logs]
+
+
+def test_rti_on_an_unconstrained_lq_problem_is_the_lqr_policy(solved):
+    """One SQP iteration is exact on a linear-quadratic problem: from any measured state the
+    RTI input is Drake's finite-horizon LQR law, at every step of a closed loop."""
+    problem, solver, solution = solved
+    gains = lqr_gains(solver, solution)
+    xs, us, _ = run_rti_loop(problem, solution, np.array([1.3, -0.4]))  # not the plan's x0
     # sample k of the input log holds u_{k-1} (logged before the update at t_k)
     for k in range(problem.num_knots - 1):
         np.testing.assert_allclose(us[k + 1], gains[k] @ xs[k], rtol=1e-6, atol=1e-7)
 
 
 def test_rti_respects_the_bounds_at_every_step():
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput
-
-    from cofc_drake.controllers import RealTimeIterationController
-
     problem = lq_problem(bound=0.8)  # the unconstrained optimum needs more than 0.8 early on
     solution = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=300)).solve(0.0)
     assert np.any(np.isclose(np.abs(solution.u), 0.8))
-    builder = DiagramBuilder()
-    plant = builder.AddSystem(LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
-                                           np.eye(2), np.zeros((2, 1))))
-    rti = builder.AddSystem(RealTimeIterationController(problem, solution, horizon_knots=15))
-    builder.Connect(plant.get_output_port(), rti.get_estimated_state_input_port())
-    builder.Connect(rti.get_actuation_output_port(), plant.get_input_port())
-    u_log = LogVectorOutput(rti.get_actuation_output_port(), builder, problem.time_step)
-    status_log = LogVectorOutput(rti.get_status_output_port(), builder, problem.time_step)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    diagram.GetMutableSubsystemContext(plant, context).SetContinuousState([2.0, 1.0])
-    simulator.AdvanceTo(problem.horizon)
-    us = u_log.FindLog(context).data().T
+    _, us, status = run_rti_loop(problem, solution, np.array([2.0, 1.0]), horizon_knots=15)
     assert np.all(np.abs(us) <= 0.8) and np.any(np.isclose(np.abs(us), 0.8))
-    assert np.all(status_log.FindLog(context).data()[1, 1:] == 0)  # no fallback
+    assert np.all(status[1:, 1] == 0)  # no fallback
 
 
 def test_rti_warm_start_is_the_previous_solution_shifted_by_one_knot():

@@ -108,3 +108,44 @@ class SampledController(LeafSystem):
         state.get_mutable_discrete_state().get_mutable_vector(self._status_index).set_value(
             np.array([float(status), fallback, time.perf_counter() - start, misses]))
         return EventStatus.Succeeded()
+
+
+class SegmentTable:
+    """The sub-problems of a composite task, one after another, with one helper each.
+
+    `segments` lists (problem, solution) in the order they run; segment i starts at
+    the knot where segment i-1 ends. `make_helper(problem, solution)` builds the
+    per-problem controller logic once per distinct problem (by fingerprint).
+    Checks that every segment has the first one's time step and bounds.
+    """
+
+    def __init__(self, segments, make_helper):
+        segments = list(segments)
+        if not segments:
+            raise ValueError("segments must list at least one (problem, solution)")
+        first = segments[0][0]
+        for i, (problem, _solution) in enumerate(segments):
+            if not np.isclose(problem.time_step, first.time_step, rtol=1e-12, atol=0):
+                raise ValueError(f"segment {i} has time step {problem.time_step}, "
+                                 f"segment 0 has {first.time_step}")
+            if not (np.array_equal(problem.u_min, first.u_min)
+                    and np.array_equal(problem.u_max, first.u_max)):
+                raise ValueError(f"segment {i} has other input bounds than segment 0")
+        helpers = {}
+        self.entries = []  # (first knot, helper) per segment
+        offset = 0
+        for problem, solution in segments:
+            key = problem.fingerprint()
+            if key not in helpers:
+                helpers[key] = make_helper(problem, solution)
+            self.entries.append((offset, helpers[key]))
+            offset += problem.num_knots
+        self.total_knots = offset
+        self.first_problem, self.first_solution = segments[0]
+
+    def index(self, k: int) -> int:
+        """The segment that knot k (of the whole task) belongs to."""
+        for i in range(len(self.entries) - 1, -1, -1):
+            if k >= self.entries[i][0]:
+                return i
+        return 0

@@ -30,7 +30,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import SampledController
+from cofc_drake.controllers.base import SampledController, SegmentTable
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -226,35 +226,17 @@ class ScheduledRealTimeIterationController(SampledController):
     """
 
     def __init__(self, segments, *, horizon_knots: int | None = None):
-        segments = list(segments)
-        if not segments:
-            raise ValueError("segments must list at least one (problem, solution)")
-        first_problem, first_solution = segments[0]
-        super().__init__(num_states=first_problem.num_states, u_min=first_problem.u_min,
-                         u_max=first_problem.u_max, time_step=first_problem.time_step,
-                         initial_input=first_solution.u[0])
-        helpers: dict[str, RealTimeIterationController] = {}
-        self._segments = []
-        offset = 0
-        for i, (problem, solution) in enumerate(segments):
-            if not np.isclose(problem.time_step, first_problem.time_step, rtol=1e-12, atol=0):
-                raise ValueError(f"segment {i} has time step {problem.time_step}, "
-                                 f"segment 0 has {first_problem.time_step}")
-            key = problem.fingerprint()
-            if key not in helpers:
-                helpers[key] = RealTimeIterationController(problem, solution, horizon_knots=horizon_knots)
-            self._segments.append((offset, helpers[key]))
-            offset += problem.num_knots
-        self._total_knots = offset
-        first = self._segments[0][1]
+        table = SegmentTable(segments, lambda problem, solution: RealTimeIterationController(
+            problem, solution, horizon_knots=horizon_knots))
+        first, first_solution = table.first_problem, table.first_solution
+        super().__init__(num_states=first.num_states, u_min=first.u_min, u_max=first.u_max,
+                         time_step=first.time_step, initial_input=first_solution.u[0])
+        self._segments = table.entries
+        self._total_knots = table.total_knots
+        self._segment = table.index
+        helper = self._segments[0][1]
         self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make((0, first.prepare(0, first_solution.u, first_solution.x[0]))))
-
-    def _segment(self, k: int) -> int:
-        for i in range(len(self._segments) - 1, -1, -1):
-            if k >= self._segments[i][0]:
-                return i
-        return 0
+            AbstractValue.Make((0, helper.prepare(0, first_solution.u, first_solution.x[0]))))
 
     def _fallback(self, context, state, t):
         k = self.knot_index(t, self._total_knots)

@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import SampledController
+from cofc_drake.controllers.base import SampledController, SegmentTable
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -223,42 +223,19 @@ class ScheduledUpdatedController(SampledController):
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
                  max_horizon_knots: int | None = None):
-        segments = list(segments)
-        if not segments:
-            raise ValueError("segments must list at least one (problem, solution)")
-        first_problem, first_solution = segments[0]
-        for i, (problem, _solution) in enumerate(segments):
-            if not np.isclose(problem.time_step, first_problem.time_step, rtol=1e-12, atol=0):
-                raise ValueError(f"segment {i} has time step {problem.time_step}, "
-                                 f"segment 0 has {first_problem.time_step}")
-            if not (np.array_equal(problem.u_min, first_problem.u_min)
-                    and np.array_equal(problem.u_max, first_problem.u_max)):
-                raise ValueError(f"segment {i} has other input bounds than segment 0")
-        super().__init__(num_states=first_problem.num_states, u_min=first_problem.u_min,
-                         u_max=first_problem.u_max, time_step=first_problem.time_step,
-                         initial_input=first_solution.u[0])
         # one CII per distinct problem, used as a helper (its own ports stay unconnected)
-        helpers: dict[str, UpdatedConstrainedFeedbackController] = {}
-        self._segments = []
-        offset = 0
-        for problem, solution in segments:
-            key = problem.fingerprint()
-            if key not in helpers:
-                helpers[key] = UpdatedConstrainedFeedbackController(
-                    problem, solution, iterations=iterations, options=options,
-                    max_horizon_knots=max_horizon_knots)
-            self._segments.append((offset, helpers[key]))
-            offset += problem.num_knots
-        self._total_knots = offset
-        self._qp = BoxQP(first_problem.num_inputs)
-        initial = (0, _CiiState(helpers[first_problem.fingerprint()]._initial_prepared()))
+        table = SegmentTable(segments, lambda problem, solution: UpdatedConstrainedFeedbackController(
+            problem, solution, iterations=iterations, options=options,
+            max_horizon_knots=max_horizon_knots))
+        first = table.first_problem
+        super().__init__(num_states=first.num_states, u_min=first.u_min, u_max=first.u_max,
+                         time_step=first.time_step, initial_input=table.first_solution.u[0])
+        self._segments = table.entries
+        self._total_knots = table.total_knots
+        self._segment = table.index
+        self._qp = BoxQP(first.num_inputs)
+        initial = (0, _CiiState(self._segments[0][1]._initial_prepared()))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-
-    def _segment(self, k: int) -> int:
-        for i in range(len(self._segments) - 1, -1, -1):
-            if k >= self._segments[i][0]:
-                return i
-        return 0
 
     def _fallback(self, context, state, t):
         k = self.knot_index(t, self._total_knots)
