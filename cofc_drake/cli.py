@@ -19,9 +19,12 @@ def _vsa(args) -> int:
         overrides["horizon"] = args.horizon
     if args.max_iterations is not None:
         overrides["max_iterations"] = args.max_iterations
+    if args.cii_horizon_knots is not None:
+        overrides["cii_max_horizon_knots"] = args.cii_horizon_knots
     config = dataclasses.replace(config, **overrides)
     results = run_and_report(config, out_dir=pathlib.Path(args.out), reference=args.reference,
-                             replay=not args.no_replay, progress=not args.quiet)
+                             replay=not args.no_replay, progress=not args.quiet,
+                             realtime=args.realtime)
     if args.quiet:
         return 0
     print(json.dumps(results["solver"], indent=2))
@@ -50,7 +53,7 @@ def _ur10(args) -> int:
         print(f"Meshcat listening at {meshcat.web_url()}")
     run_and_report(config, out_dir=pathlib.Path(args.out), controllers=args.controller,
                    cache=default_cache(args.cache), replay=not args.no_replay, meshcat=meshcat,
-                   progress=not args.quiet)
+                   progress=not args.quiet, realtime=args.realtime)
     if args.meshcat:
         try:
             input("the replay is in the Meshcat tab; press Enter to close it ")
@@ -86,6 +89,10 @@ def main(argv=None) -> int:
                      help="also solve with DirectCollocation + SNOPT (default: on)")
     vsa.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
     vsa.add_argument("--quiet", action="store_true", help="no progress bars")
+    vsa.add_argument("--cii-horizon-knots", type=int, default=None,
+                     help="cap CII's re-optimised horizon (default: none, to T)")
+    vsa.add_argument("--realtime", action="store_true",
+                     help="also run CII paced to wall-clock time, its preparation on a worker thread")
     vsa.set_defaults(func=_vsa)
 
     from cofc_drake.diagrams.ur10_experiment import CONTROLLERS as UR10_CONTROLLERS
@@ -109,6 +116,8 @@ def main(argv=None) -> int:
     ur10.add_argument("--meshcat", action="store_true",
                       help="replay the CI run in a live Meshcat session (prints its URL)")
     ur10.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
+    ur10.add_argument("--realtime", action="store_true",
+                      help="also run CII paced to wall-clock time (preparation on a worker thread)")
     ur10.add_argument("--quiet", action="store_true", help="no progress bars")
     ur10.set_defaults(func=_ur10)
 

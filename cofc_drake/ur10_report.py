@@ -141,9 +141,28 @@ def write_replay(config: Ur10Config, schedule: Schedule, path: pathlib.Path, *,
     return path
 
 
+def realtime_cii(config: Ur10Config, schedule: Schedule, deterministic: dict | None,
+                 *, progress: bool = False) -> dict:
+    """CII paced to wall-clock time, its preparation on a worker thread with a deadline of one
+    control period, beside the deterministic CII run when there is one."""
+    from cofc_drake.vsa_report import distribution
+
+    realtime_config = dataclasses.replace(config, cii_mode="realtime")
+    run = simulate(realtime_config, schedule, "cii", progress=progress, realtime=True)
+    summary = summarize(run, realtime_config, schedule)
+    return {"deadline_seconds": config.time_step, "deadline_misses": int(run.status[-1, 3]),
+            "updates": int(len(run.status) - 1), "update_seconds": distribution(run.status[1:, 2]),
+            "preparation_seconds": distribution(run.preparation_seconds),
+            "objective": summary["objective"], "terminal_errors": summary["terminal_errors"],
+            "wall_seconds": run.wall_seconds, "real_time_factor": config.duration / run.wall_seconds,
+            "deterministic": None if deterministic is None else {
+                "objective": deterministic["objective"],
+                "terminal_errors": deterministic["terminal_errors"]}}
+
+
 def run_and_report(config: Ur10Config, *, out_dir: pathlib.Path, controllers=DEFAULT_CONTROLLERS,
                    cache: PlanCache | None = None, replay: bool = True, meshcat=None,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, realtime: bool = False) -> dict:
     """Solves or loads the sub-tasks, runs `controllers`, writes DIR/results.json, fig3.png, replay."""
     for name in controllers:
         if name not in CONTROLLERS:
@@ -159,6 +178,9 @@ def run_and_report(config: Ur10Config, *, out_dir: pathlib.Path, controllers=DEF
         runs[name] = simulate(config, schedule, name, progress=progress)
         summaries[name] = summarize(runs[name], config, schedule)
     results = results_dict(config, solved, summaries, schedule)
+    if realtime:
+        results["realtime"] = {"cii": realtime_cii(config, schedule, summaries.get("cii"),
+                                                   progress=progress)}
     (out_dir / "results.json").write_text(json.dumps(results, indent=2))
     plot_fig3(config, schedule, runs, out_dir / "fig3.png")
     written = ["results.json", "fig3.png"]
@@ -170,6 +192,13 @@ def run_and_report(config: Ur10Config, *, out_dir: pathlib.Path, controllers=DEF
         write_replay(config, schedule, out_dir / "ci_replay.html")
         written.append("ci_replay.html")
     print(format_table(results, config))
+    if realtime:
+        rt = results["realtime"]["cii"]
+        print(f"CII in real time (1 ms deadline): {rt['deadline_misses']} misses in {rt['updates']} "
+              f"updates; preparation median {1e3 * rt['preparation_seconds'].get('median', 0):.1f} ms; "
+              f"objective (26) summed {sum(rt['objective']):.4g}; {rt['real_time_factor']:.2f}x real time"
+              + ("" if rt["deterministic"] is None else
+                 f" (deterministic {sum(rt['deterministic']['objective']):.4g})"))
     trip = results["plan"]["limit_trip"]
     if trip is not None:
         print(f"note: the offline plan itself exceeds the {trip['kind']} limit at t = {trip['time']:.3f} s "

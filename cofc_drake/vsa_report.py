@@ -119,8 +119,44 @@ def write_replay(config: VsaCaseStudyConfig, result: CaseStudyResult, path: path
     return path
 
 
+def distribution(seconds) -> dict:
+    """Median, 90th and 99th percentile and maximum of a list of durations [s]."""
+    values = np.asarray(seconds, dtype=float)
+    if values.size == 0:
+        return {"count": 0}
+    return {"count": int(values.size), "median": float(np.median(values)),
+            "p90": float(np.percentile(values, 90)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max())}
+
+
+def realtime_cii(config: VsaCaseStudyConfig, result: CaseStudyResult) -> dict:
+    """CII in real-time mode, paced to wall-clock time, beside the deterministic CII run.
+
+    The preparation runs on CII's worker thread with a deadline of one control period;
+    a late preparation is a miss, and the update then uses the previous plan."""
+    realtime_config = dataclasses.replace(config, cii_mode="realtime")
+    diagram = make_vsa_diagram(realtime_config, controller="cii", solution=result.solution,
+                               problem=result.problem)
+    log = simulate_vsa(diagram, realtime_config, realtime=True)
+    controller = diagram.GetSubsystemByName("controller")
+    base = result.responses["baseline_unperturbed"].cost
+    deterministic = result.responses.get("cii")
+    return {
+        "deadline_seconds": config.time_step,
+        "deadline_misses": int(log.status[-1, 3]),
+        "updates": int(len(log.status) - 1),
+        "update_seconds": distribution(log.status[1:, 2]),
+        "preparation_seconds": distribution(controller.preparation_seconds),
+        "cost": log.cost, "normalized": log.cost / base, "wall_time": log.wall_time,
+        "real_time_factor": config.horizon / log.wall_time,
+        "deterministic": None if deterministic is None else {
+            "cost": deterministic.cost, "normalized": deterministic.cost / base,
+            "update_seconds": distribution(deterministic.status[1:, 2])},
+    }
+
+
 def run_and_report(config: VsaCaseStudyConfig, *, out_dir: pathlib.Path, reference: bool = True,
-                   replay: bool = True, progress: bool = True) -> dict:
+                   replay: bool = True, progress: bool = True, realtime: bool = False) -> dict:
     """Solves, runs the six responses, prints the table and writes DIR/results.json, fig2.png, replay."""
     out_dir.mkdir(parents=True, exist_ok=True)
     problem, solution = solve_vsa(config, progress=progress)
@@ -135,11 +171,21 @@ def run_and_report(config: VsaCaseStudyConfig, *, out_dir: pathlib.Path, referen
         reference_cost, reference_seconds = float(ref.cost), time.perf_counter() - start
     results = results_dict(config, result, reference_cost=reference_cost,
                            reference_seconds=reference_seconds)
+    if realtime:
+        results["realtime"] = {"cii": realtime_cii(config, result)}
     (out_dir / "results.json").write_text(json.dumps(results, indent=2))
     plot_fig2(result, out_dir / "fig2.png")
     if replay:
         write_replay(config, result, out_dir / "ci_replay.html")
     print(format_table(results))
+    if realtime:
+        rt = results["realtime"]["cii"]
+        print(f"CII in real time ({1e3 * rt['deadline_seconds']:.0f} ms deadline): "
+              f"{rt['deadline_misses']} misses in {rt['updates']} updates; preparation median "
+              f"{1e3 * rt['preparation_seconds']['median']:.1f} ms, p99 "
+              f"{1e3 * rt['preparation_seconds']['p99']:.1f} ms; cost / baseline "
+              f"{rt['normalized']:.3g} (deterministic {rt['deterministic']['normalized']:.3g}); "
+              f"{rt['real_time_factor']:.2f}x real time")
     print(f"solver: {solution.status} after {solution.iterations} iterations, cost "
           f"{solution.cost:.6g} in {solution.seconds:.1f} s"
           + (f"; DirectCollocation+SNOPT reference {reference_cost:.6g}" if reference else ""))

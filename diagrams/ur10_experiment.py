@@ -95,6 +95,8 @@ class Ur10Config:
         cii_horizon_knots: CII's cap on the re-optimised horizon (knots); the cap's
             end is costed by the cost-to-go (10) around the offline plan.
         cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
+        cii_mode: "deterministic" or "realtime" (preparation on a worker thread with a
+            deadline of one control period; see `UpdatedConstrainedFeedbackController`).
         rti_horizon_knots: RTI-MPC's window nT (knots), ending with the same cost-to-go.
     """
 
@@ -110,6 +112,7 @@ class Ur10Config:
     accuracy: float = 1e-6
     cii_horizon_knots: int = 50
     cii_iterations: int = 1
+    cii_mode: str = "deterministic"
     rti_horizon_knots: int = 50
 
     def __post_init__(self):
@@ -235,7 +238,8 @@ def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = N
     if name == "cii":
         config = config or Ur10Config()
         return ScheduledUpdatedController(schedule.segments, iterations=config.cii_iterations,
-                                          max_horizon_knots=config.cii_horizon_knots)
+                                          max_horizon_knots=config.cii_horizon_knots,
+                                          mode=config.cii_mode)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
 
 
@@ -305,11 +309,13 @@ class Ur10Run:
     tau: np.ndarray  # (K, 6) torque sent to the robot
     status: np.ndarray  # (K, 4)
     wall_seconds: float
+    preparation_seconds: list = dataclasses.field(default_factory=list)  # CII only
 
 
 def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, meshcat=None,
-             progress: bool = False) -> Ur10Run:
-    """Runs one response over the whole composite task from x_A."""
+             progress: bool = False, realtime: bool = False) -> Ur10Run:
+    """Runs one response over the whole composite task from x_A (`realtime`: paced to
+    wall-clock time)."""
     handles = make_ur10_diagram(config, make_controller(controller_name, schedule, config),
                                 meshcat=meshcat)
     simulator = Simulator(handles.diagram)
@@ -318,6 +324,8 @@ def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, me
                                          accuracy=config.accuracy, use_error_control=True,
                                          target_realtime_rate=0.0, publish_every_time_step=False),
                          simulator)
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
     handles.plant.SetPositionsAndVelocities(handles.plant.GetMyMutableContextFromRoot(context), X_A)
     simulator.Initialize()
@@ -335,8 +343,10 @@ def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, me
     logs = [log.FindLog(context) for log in
             (handles.state_log, handles.control_log, handles.torque_log, handles.status_log)]
     t = logs[0].sample_times()
-    return Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
-                   logs[3].data().T, wall)
+    run = Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
+                  logs[3].data().T, wall)
+    run.preparation_seconds = list(getattr(handles.controller, "preparation_seconds", []))
+    return run
 
 
 def joint_limits():

@@ -66,6 +66,7 @@ class VsaCaseStudyConfig:
     min_eigenvalue: float = 3e-5
     cii_iterations: int = 1
     cii_max_horizon_knots: int | None = None
+    cii_mode: str = "deterministic"
     rti_horizon_knots: int | None = 50
     random_seed: int = 0
 
@@ -98,7 +99,7 @@ def make_controller(name: str, *, problem: OptimalControlProblem, solution: Solu
     if name == "cii":
         return UpdatedConstrainedFeedbackController(
             problem, solution, iterations=config.cii_iterations, options=config.solver_options(),
-            max_horizon_knots=config.cii_max_horizon_knots)
+            max_horizon_knots=config.cii_max_horizon_knots, mode=config.cii_mode)
     if name in ("saturated_lqr", "riccati_cqp"):
         riccati = riccati_coefficients(SuccessiveApproximationSolver(problem, config.solver_options()),
                                        solution)
@@ -159,10 +160,13 @@ class ResponseLog:
     wall_time: float
 
 
-def simulate_vsa(diagram: Diagram, config: VsaCaseStudyConfig) -> ResponseLog:
-    """Runs `diagram` over [0, T] with the RK4 integrator at the control period."""
+def simulate_vsa(diagram: Diagram, config: VsaCaseStudyConfig, *, realtime: bool = False) -> ResponseLog:
+    """Runs `diagram` over [0, T] (error-controlled RK5, steps of at most the control period);
+    `realtime` paces the simulator to wall-clock time (target real-time rate 1)."""
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config_for(config.time_step), simulator)
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
     plant = diagram.GetSubsystemByName("plant")
     diagram.GetMutableSubsystemContext(plant, context).SetContinuousState(np.asarray(config.x0))

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import sysconfig
 
+import numpy as np
 import pytest
 
 from cofc_drake.cli import main
@@ -48,6 +49,17 @@ def test_vsa_job_writes_results_figure_and_replay(tmp_path, capsys):
     animations = [c for c in commands if b"set_animation" in c[:40]]
     assert len(animations) == 1 and b"/vsa/link" in animations[0]  # the recorded joint motion
     assert any(b"/vsa/link/spring" in c for c in commands)
+
+
+def test_vsa_realtime_runs_cii_paced_to_the_wall_clock(tmp_path):
+    out = tmp_path / "vsa_rt"
+    assert main(["vsa", "--out", str(out), "--horizon", "1", "--max-iterations", "20", "--quiet",
+                 "--no-reference", "--no-replay", "--realtime", "--cii-horizon-knots", "20"]) == 0
+    realtime = json.loads((out / "results.json").read_text())["realtime"]["cii"]
+    assert realtime["updates"] == 100 and 0 <= realtime["deadline_misses"] <= 100
+    assert realtime["preparation_seconds"]["count"] >= 1
+    assert realtime["wall_time"] >= 0.95  # paced: 1 s of simulated time takes at least ~1 s
+    assert np.isfinite(realtime["cost"]) and realtime["deterministic"] is not None
 
 
 def test_bad_arguments_exit_with_usage_error(capsys):

@@ -252,6 +252,26 @@ def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
         UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=-1)
 
 
+def test_cii_realtime_mode_lets_a_late_preparation_finish_instead_of_queueing_more(short_solved):
+    """A miss keeps the running preparation (no second one is queued behind it); the first
+    update after it finishes uses its plan."""
+    problem, solution = short_solved
+    dut = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=1e-9)
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(1.5 * solution.time_step)  # t_0 starts a preparation, t_1 misses it
+    first = context.get_abstract_state(0).get_value().pending
+    simulator.AdvanceTo(2.5 * solution.time_step)
+    second = context.get_abstract_state(0).get_value().pending
+    assert first is not None and second is not None
+    if not first.future.done():  # still running at t_2: the same preparation, not a new one
+        assert second.future is first.future
+    first.future.result(timeout=60)
+    simulator.AdvanceTo(3.5 * solution.time_step)  # t_3: finished, so it is used
+    assert context.get_abstract_state(0).get_value().prepared.plan.start_knot >= 1
+
+
 def test_cii_capped_horizon(short_config, short_solved):
     problem, solution = short_solved
     capped = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=50)

@@ -66,8 +66,10 @@ class UpdatedConstrainedFeedbackController(SampledController):
     finished within the step, so runs are repeatable. "realtime" runs (P) on a
     worker thread; the next update waits for it until `deadline` seconds (wall
     clock) after it started, and on a miss keeps using the previous plan (its
-    next knot) and adds one to ``deadline_misses`` on the status port. Pair it
-    with a Simulator paced at real time.
+    next knot), adds one to ``deadline_misses`` on the status port, and lets the
+    late preparation finish (no new one starts meanwhile; the first update after it
+    finishes uses it, one knot further on). Pair it with a Simulator paced at real
+    time.
 
     This controller holds a solver and a QP and is float-only.
 
@@ -122,6 +124,8 @@ class UpdatedConstrainedFeedbackController(SampledController):
         self._deadline = float(deadline) if deadline is not None else problem.time_step
         self._executor = (concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="cii")
                           if mode == "realtime" else None)
+        self.preparation_seconds: list[float] = []
+        """Wall time of every preparation (P) so far [s], in the order they finished."""
 
     @property
     def mode(self) -> str:
@@ -149,32 +153,53 @@ class UpdatedConstrainedFeedbackController(SampledController):
 
     def _control(self, context, state, t, x):
         current = context.get_abstract_state(self._plan_index).get_value()
-        prepared, misses = current.prepared, 0
+        u, status, misses, next_state = self.step(current, self.knot_index(t, self._num_knots), x)
+        state.get_mutable_abstract_state(self._plan_index).set_value(next_state)
+        return u, status, misses
+
+    def step(self, current: _CiiState, k: int, x: np.ndarray):
+        """One update at knot k from the state `current`: (u, qp_status, misses, next state).
+
+        Collects a pending real-time preparation (or counts a miss), solves the cQP on
+        the plan for knot k, and starts (P) for k + 1."""
+        prepared, misses, still_running = current.prepared, 0, None
         if current.pending is not None:
             try:
                 remaining = current.pending.deadline - time.perf_counter()
                 prepared = current.pending.future.result(timeout=max(remaining, 0.0))
             except concurrent.futures.TimeoutError:
-                misses = 1  # keep the previous plan, one knot further on
+                # keep the previous plan, one knot further on, and let the late preparation
+                # finish (it is used by the first update after it does); start no other
+                misses, still_running = 1, current.pending
         plan = prepared.plan
-        k = self.knot_index(t, self._num_knots)
         i = self._local(prepared, k)
         b = plan.feedback_gain[i] @ (x - plan.x[i]) + plan.gradient[i]
         result = self._qp.solve(plan.hessian[i], b, self._problem.u_min - plan.u[i],
                                 self._problem.u_max - plan.u[i])
         u = np.clip(plan.u[i] + result.x, self._problem.u_min, self._problem.u_max)
         next_state = _CiiState(prepared)
-        if result.status == QPStatus.SOLVED and k + 1 < self._num_knots and i == k - plan.start_knot:
+        if still_running is not None:
+            still_running.deadline = time.perf_counter() + self._deadline
+            next_state = _CiiState(prepared, still_running)
+        elif result.status == QPStatus.SOLVED and k + 1 < self._num_knots and i == k - plan.start_knot:
             if self._executor is None:
                 next_state = _CiiState(self.prepare(prepared, k, x, u))
             else:
                 future = self._executor.submit(self.prepare, prepared, k, x.copy(), u.copy())
                 next_state = _CiiState(prepared, _Pending(future, time.perf_counter() + self._deadline))
-        state.get_mutable_abstract_state(self._plan_index).set_value(next_state)
-        return u, result.status, misses
+        return u, result.status, misses, next_state
 
     def prepare(self, prepared: _Prepared, k: int, x_measured: np.ndarray, u_applied: np.ndarray):
-        """Step (P): the plan for knots k+1..N-1 from the state measured at t_k."""
+        """Step (P): the plan for knots k+1..N-1 from the state measured at t_k.
+
+        Its wall time is appended to `preparation_seconds`."""
+        start_clock = time.perf_counter()
+        try:
+            return self._prepare(prepared, k, x_measured, u_applied)
+        finally:
+            self.preparation_seconds.append(time.perf_counter() - start_clock)
+
+    def _prepare(self, prepared: _Prepared, k: int, x_measured: np.ndarray, u_applied: np.ndarray):
         p, solver = self._problem, self._solver
         plan = prepared.plan
         x_next = p.dynamics.step(x_measured, u_applied, k * p.time_step)
@@ -222,20 +247,26 @@ class ScheduledUpdatedController(SampledController):
     """
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
-                 max_horizon_knots: int | None = None):
+                 max_horizon_knots: int | None = None, mode: str = "deterministic",
+                 deadline: float | None = None):
         # one CII per distinct problem, used as a helper (its own ports stay unconnected)
         table = SegmentTable(segments, lambda problem, solution: UpdatedConstrainedFeedbackController(
             problem, solution, iterations=iterations, options=options,
-            max_horizon_knots=max_horizon_knots))
+            max_horizon_knots=max_horizon_knots, mode=mode, deadline=deadline))
         first = table.first_problem
         super().__init__(num_states=first.num_states, u_min=first.u_min, u_max=first.u_max,
                          time_step=first.time_step, initial_input=table.first_solution.u[0])
         self._segments = table.entries
         self._total_knots = table.total_knots
         self._segment = table.index
-        self._qp = BoxQP(first.num_inputs)
+        self._helpers = list({id(h): h for _, h in table.entries}.values())
         initial = (0, _CiiState(self._segments[0][1]._initial_prepared()))
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(initial))
+
+    @property
+    def preparation_seconds(self) -> list[float]:
+        """Wall time of every preparation so far, over all segments [s]."""
+        return [t for helper in self._helpers for t in helper.preparation_seconds]
 
     def _fallback(self, context, state, t):
         k = self.knot_index(t, self._total_knots)
@@ -249,16 +280,8 @@ class ScheduledUpdatedController(SampledController):
         segment = self._segment(k)
         index, cii_state = context.get_abstract_state(self._state_index).get_value()
         offset, helper = self._segments[segment]
-        prepared = cii_state.prepared if index == segment else helper._initial_prepared()
-        local = k - offset
-        plan = prepared.plan
-        i = helper._local(prepared, local)
-        problem = helper._problem
-        b = plan.feedback_gain[i] @ (x - plan.x[i]) + plan.gradient[i]
-        result = self._qp.solve(plan.hessian[i], b, problem.u_min - plan.u[i], problem.u_max - plan.u[i])
-        u = np.clip(plan.u[i] + result.x, problem.u_min, problem.u_max)
-        if (result.status == QPStatus.SOLVED and local + 1 < problem.num_knots
-                and i == local - plan.start_knot):
-            prepared = helper.prepare(prepared, local, x, u)
-        state.get_mutable_abstract_state(self._state_index).set_value((segment, _CiiState(prepared)))
-        return u, result.status
+        if index != segment:  # a new sub-task: start from its offline plan (drop any pending work)
+            cii_state = _CiiState(helper._initial_prepared())
+        u, status, misses, next_state = helper.step(cii_state, k - offset, x)
+        state.get_mutable_abstract_state(self._state_index).set_value((segment, next_state))
+        return u, status, misses
