@@ -43,3 +43,21 @@ def test_tutorial_02_runs_and_ci_beats_feedforward(tmp_path):
         assert np.all(np.abs(u) <= module["U_MAX"])
     assert (tmp_path / "tutorial02.png").stat().st_size > 20_000
     assert "meshcat" in (tmp_path / "tutorial02_replay.html").read_text().lower()
+
+
+def test_tutorial_03_runs_ci_on_a_plant_it_does_not_know(tmp_path):
+    module = runpy.run_path(str(TUTORIALS / "03_bring_your_own_plant.py"))
+    result = module["main"](tmp_path, 0.01)
+    assert result["solution"].converged
+    assert result["saturated_fraction"] > 0.3  # the force limit shapes the plan
+    errors = result["errors"]
+    # measured: feed-forward 1.52, saturated LQR 0.96, CI 0.20 (|x(T) - upright|)
+    assert errors["CI"] < 0.4 and errors["CI"] < 0.5 * errors["saturated LQR (28)"]
+    assert errors["CI"] < 0.5 * errors["feed-forward"]
+    limit = module["FORCE_LIMIT"]
+    for _, _, u in result["runs"].values():
+        assert np.all(np.abs(u) <= limit)
+    messages = result["messages"]
+    assert "continuous state" in messages["discrete state"]
+    assert "input_port=" in messages["several inputs"] and "actuation" in messages["several inputs"]
+    assert (tmp_path / "tutorial03.png").stat().st_size > 20_000

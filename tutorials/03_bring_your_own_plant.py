@@ -1,0 +1,154 @@
+"""Tutorial 3: CI on a plant of your own, here Drake's cart-pole, with a tight force limit.
+
+Run it with ``python tutorials/03_bring_your_own_plant.py [--out DIR] [--time-step H]``.
+Nothing in cofc-drake knows the cart-pole: any Drake System with continuous state, one
+vector input (name it when there are several) and AutoDiffXd support will do, and a
+MultibodyPlant loaded from your own URDF/SDF is one. The tutorial swings the pole up
+with the cart force limited to 40 N (the plan sits on that limit most of the time),
+pushes the pole during the swing, and compares CI with the saturated LQR (28) and with
+feed-forward alone. It ends with the errors a plant that cannot be used gives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from pydrake.common import FindResourceOrThrow  # noqa: E402
+from pydrake.multibody.parsing import Parser  # noqa: E402
+from pydrake.multibody.plant import MultibodyPlant  # noqa: E402
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
+from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
+
+from cofc_drake.controllers import (  # noqa: E402
+    ConstrainedFeedbackController,
+    FeedforwardController,
+    SaturatedLinearFeedbackController,
+    lqr_gains,
+)
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost  # noqa: E402
+from cofc_drake.dynamics import DiscreteDynamics, simulator_config_for  # noqa: E402
+from cofc_drake.perturbations import Pulse, make_pulse_source  # noqa: E402
+from cofc_drake.problem import OptimalControlProblem  # noqa: E402
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver  # noqa: E402
+
+CART_POLE = "drake/examples/multibody/cart_pole/cart_pole.sdf"
+FORCE_LIMIT = 40.0  # [N] on the cart
+UPRIGHT = np.array([0.0, np.pi, 0.0, 0.0])  # [cart x, pole angle (0 = hanging), their rates]
+
+
+def cart_pole(time_step: float = 0.0) -> MultibodyPlant:
+    """Step 1: your plant. Here Drake's own cart-pole model; any URDF/SDF works the same way."""
+    plant = MultibodyPlant(time_step)
+    Parser(plant).AddModels(FindResourceOrThrow(CART_POLE))
+    plant.Finalize()
+    return plant
+
+
+def swing_up_problem(plant, *, time_step: float, horizon: float = 3.0) -> OptimalControlProblem:
+    """Step 2: the optimal-control problem: reach the upright at T with little force."""
+    return OptimalControlProblem(
+        plant, x0=np.zeros(4), horizon=horizon, time_step=time_step,
+        u_min=[-FORCE_LIMIT], u_max=[FORCE_LIMIT],
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([1e3, 1e4, 1e3, 1e3]), target=UPRIGHT),
+        running_cost=QuadraticRunningCost(num_states=4, num_inputs=1, input_weight=[[0.02]]),
+        input_port="actuation",  # a MultibodyPlant has several inputs: name the control
+        integrator="semi_implicit_euler")  # its state is [q, v] with qdot = v
+
+
+def simulate(plant, controller, problem, pulse: Pulse):
+    """Step 3: the closed loop, with a push on the pole through the applied-force port."""
+    builder = DiagramBuilder()
+    builder.AddSystem(plant)
+    builder.AddSystem(controller)
+    push = builder.AddSystem(make_pulse_source([pulse], plant.num_velocities()))
+    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
+    builder.Connect(controller.get_actuation_output_port(), plant.get_actuation_input_port())
+    builder.Connect(push.get_output_port(), plant.get_applied_generalized_force_input_port())
+    x_log = LogVectorOutput(plant.get_state_output_port(), builder, problem.time_step)
+    u_log = LogVectorOutput(controller.get_actuation_output_port(), builder, problem.time_step)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(simulator_config_for(problem.time_step, accuracy=1e-7), simulator)
+    simulator.AdvanceTo(problem.horizon)
+    context = simulator.get_context()
+    return (x_log.FindLog(context).sample_times(), x_log.FindLog(context).data().T,
+            u_log.FindLog(context).data().T)
+
+
+def unusable_plants() -> dict[str, str]:
+    """Step 5: what a plant that cannot be used says."""
+    messages = {}
+    try:  # a discrete-time MultibodyPlant: the solver needs continuous state
+        DiscreteDynamics(cart_pole(time_step=0.01), time_step=0.01, input_port="actuation")
+    except ValueError as error:
+        messages["discrete state"] = str(error)
+    try:  # several inputs and none named
+        DiscreteDynamics(cart_pole(), time_step=0.01)
+    except ValueError as error:
+        messages["several inputs"] = str(error)
+    return messages
+
+
+def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plant = cart_pole()
+    problem = swing_up_problem(plant, time_step=time_step)
+    # The running cost has no state term: the condensed Gauss-Newton subproblem applies.
+    solver = SuccessiveApproximationSolver(problem, SolverOptions(
+        subproblem="condensed", max_iterations=200, initial_regularization=1e-3,
+        relative_tolerance=1e-10, extrapolation=False))
+    solution = solver.solve(progress=True)
+    saturated = float(np.mean(np.abs(solution.u) >= FORCE_LIMIT * (1 - 1e-9)))
+    print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.4g}; "
+          f"the plan is at the force limit {100 * saturated:.0f} % of the time")
+
+    # Step 4: the same push for every controller, each in its own diagram (a fresh plant).
+    pulse = Pulse(1.0, 1.1, (0.0, 1.5))  # 1.5 N m on the pole for 0.1 s
+    controllers = {
+        "feed-forward": lambda: FeedforwardController(solution),
+        "saturated LQR (28)": lambda: SaturatedLinearFeedbackController(
+            solution, lqr_gains(solver, solution)),
+        "CI": lambda: ConstrainedFeedbackController(solution),
+    }
+    runs = {name: simulate(cart_pole(), make(), problem, pulse) for name, make in controllers.items()}
+    errors = {}
+    for name, (_, x, _) in runs.items():
+        errors[name] = float(np.linalg.norm(x[-1] - UPRIGHT))
+        print(f"{name:>20}: |x(T) - upright| = {errors[name]:.4f}")
+    messages = unusable_plants()
+    for case, message in messages.items():
+        print(f"unusable plant ({case}): {message}")
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    axes[0].plot(solution.t, solution.x[:, 1], color="0.6", lw=3, label="plan")
+    for name, (t, x, u) in runs.items():
+        axes[0].plot(t, x[:, 1], lw=1, label=name)
+        axes[1].step(t, u[:, 0], where="pre", lw=0.8, label=name)
+    for ax in axes:
+        ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+    axes[1].axhline(FORCE_LIMIT, color="tab:red", ls="--", lw=0.8)
+    axes[1].axhline(-FORCE_LIMIT, color="tab:red", ls="--", lw=0.8)
+    axes[0].set_ylabel("pole angle [rad]")
+    axes[0].legend(fontsize=8)
+    axes[1].set_ylabel("cart force [N]")
+    axes[1].set_xlabel("t [s]")
+    fig.savefig(out_dir / "tutorial03.png", dpi=110)
+    plt.close(fig)
+    print(f"wrote {out_dir}/tutorial03.png")
+    return {"problem": problem, "solution": solution, "errors": errors, "runs": runs,
+            "saturated_fraction": saturated, "messages": messages}
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="out/tutorial03")
+    parser.add_argument("--time-step", type=float, default=0.01)
+    args = parser.parse_args()
+    main(pathlib.Path(args.out), args.time_step)
