@@ -77,6 +77,15 @@ def _appendix(args) -> int:
     return 0
 
 
+def _sweep(args) -> int:
+    from cofc_drake import sweep
+
+    sweep.run(pathlib.Path(args.out), case=args.case, runs=args.runs, seed=args.seed,
+              controllers=tuple(args.controllers.split(",")), config_file=args.config,
+              scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -137,6 +146,21 @@ def main(argv=None) -> int:
                           help="problems (default: both; ur10 re-solves 1 ms plans, a few minutes)")
     appendix.add_argument("--quiet", action="store_true", help="no progress bars")
     appendix.set_defaults(func=_appendix)
+
+    sweep = sub.add_parser("sweep", help="Monte Carlo robustness sweep (issue #5, in progress)")
+    sweep.add_argument("--case", choices=("vsa", "ur10"), default="vsa")
+    sweep.add_argument("--runs", type=int, default=20)
+    sweep.add_argument("--controllers", default="feedforward,offline_gated_feedback,ci",
+                       help="comma-separated (default: feedforward,offline_gated_feedback,ci)")
+    sweep.add_argument("--seed", type=int, default=0)
+    sweep.add_argument("--config", default=None, help='JSON file: {"pulses": {"count": ..., '
+                       '"start": [a, b], "duration": [a, b], "amplitude": [a, b]}}')
+    sweep.add_argument("--scheduler", default=None,
+                       help="a Dask scheduler address (default: local processes)")
+    sweep.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    sweep.add_argument("--out", default="out/sweep")
+    sweep.add_argument("--quiet", action="store_true")
+    sweep.set_defaults(func=_sweep)
     args = parser.parse_args(argv)
     return args.func(args)
 

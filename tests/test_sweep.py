@@ -1,0 +1,86 @@
+"""Monte Carlo sweeps (issue #5, section 1, in progress): seeded draws, resume, corrupt records."""
+
+import concurrent.futures
+import dataclasses
+import json
+
+import pytest
+
+from cofc_drake import sweep
+
+
+class _InProcess(concurrent.futures.Executor):
+    """Runs each task at submit time, in this process: the serial reference."""
+
+    def submit(self, fn, *args, **kwargs):
+        future = concurrent.futures.Future()
+        future.set_result(fn(*args, **kwargs))
+        return future
+
+
+@pytest.fixture(scope="module")
+def tasks(vsa_config):
+    config = dataclasses.replace(vsa_config, horizon=2.0, max_iterations=60)
+    distribution = sweep.PulseDistribution(count=1, start=(0.3, 1.2), duration=(0.1, 0.3))
+    return sweep.vsa_tasks(4, 11, ["feedforward", "ci"], distribution, config=config)
+
+
+def strip(records):
+    """Records without their wall times (which differ run to run)."""
+    return {run: {k: v for k, v in r.items() if k != "wall_seconds"} for run, r in records.items()}
+
+
+def test_process_pool_equals_the_serial_run_and_every_run_sees_one_draw(tasks, tmp_path):
+    pooled = sweep.run_sweep(tasks, tmp_path / "pool", workers=2, progress=False)
+    serial = sweep.run_sweep(tasks, tmp_path / "serial", executor=_InProcess(), progress=False)
+    assert strip(pooled) == strip(serial)
+    assert sorted(pooled) == [0, 1, 2, 3]
+    draws = {json.dumps(r["draws"]) for r in pooled.values()}
+    assert len(draws) == 4  # each run its own draw, shared by both controllers
+    for record in pooled.values():
+        assert set(record["controllers"]) == {"feedforward", "ci"}
+        assert all(c["bound_violations"] == 0 for c in record["controllers"].values())
+
+
+def test_interrupted_sweep_resumes_without_recomputing_or_duplicating(tasks, tmp_path):
+    out = tmp_path / "resume"
+    sweep.run_sweep(tasks[:2], out, executor=_InProcess(), progress=False)  # "interrupted"
+    calls = []
+
+    def counting(task):
+        calls.append(task["run"])
+        return sweep.vsa_run(task)
+
+    records = sweep.run_sweep(tasks, out, executor=_InProcess(), progress=False, function=counting)
+    assert sorted(calls) == [2, 3]  # only the missing runs
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["run"] for line in lines) == [0, 1, 2, 3]
+    assert sorted(records) == [0, 1, 2, 3]
+
+
+def test_a_corrupt_record_is_an_error_naming_the_line(tasks, tmp_path):
+    out = tmp_path / "corrupt"
+    sweep.run_sweep(tasks[:1], out, executor=_InProcess(), progress=False)
+    with (out / "runs.jsonl").open("a") as stream:
+        stream.write('{"run": 1, "seed": \n')
+    with pytest.raises(ValueError, match=r"runs.jsonl:2 is not a sweep record"):
+        sweep.run_sweep(tasks, out, executor=_InProcess(), progress=False)
+
+
+def test_another_sweeps_file_is_refused(tasks, tmp_path):
+    out = tmp_path / "other"
+    sweep.run_sweep(tasks[:1], out, executor=_InProcess(), progress=False)
+    changed = [dict(tasks[0], seed=tasks[0]["seed"] + 1)]
+    with pytest.raises(ValueError, match="another sweep's file"):
+        sweep.run_sweep(changed, out, executor=_InProcess(), progress=False)
+
+
+def test_summary_and_plot(tasks, tmp_path):
+    records = sweep.run_sweep(tasks, tmp_path / "s", executor=_InProcess(), progress=False)
+    summary = sweep.summarize(records, success_threshold=5.0)
+    assert set(summary) == {"feedforward", "ci"}
+    for entry in summary.values():
+        assert entry["runs"] == 4 and entry["bound_violations"] == 0
+        assert entry["normalized_median"] <= entry["normalized_p90"]
+    sweep.plot(records, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 10_000
