@@ -84,3 +84,16 @@ def test_summary_and_plot(tasks, tmp_path):
         assert entry["normalized_median"] <= entry["normalized_p90"]
     sweep.plot(records, tmp_path / "s.png")
     assert (tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_a_local_dask_cluster_on_loopback_gives_the_process_pool_records(tasks, tmp_path):
+    """A real LocalCluster: scheduler, workers and dashboard on 127.0.0.1 only."""
+    import distributed  # in the test extra
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                  protocol="tcp") as cluster, distributed.Client(cluster) as client:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        on_dask = sweep.run_sweep(tasks, tmp_path / "dask", executor=client.get_executor(),
+                                  progress=False)
+    pooled = sweep.run_sweep(tasks, tmp_path / "pool", workers=2, progress=False)
+    assert strip(on_dask) == strip(pooled)
