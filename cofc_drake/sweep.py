@@ -122,12 +122,13 @@ def read_records(path: pathlib.Path) -> dict[int, dict]:
 
 
 def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, workers: int = 1,
-              progress: bool = True, function=vsa_run) -> dict[int, dict]:
+              progress: bool = True, function=vsa_run, on_record=None) -> dict[int, dict]:
     """Runs the tasks missing from ``out_dir/runs.jsonl`` and appends their records.
 
     Args:
         tasks: One dict per run with at least ``run`` and ``seed`` (shipped to `function`).
         executor: A concurrent.futures-style executor; default a process pool of `workers`.
+        on_record: Called with each record once it is written.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "runs.jsonl"
@@ -150,6 +151,8 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
                 stream.flush()
                 done[record["run"]] = record
                 bar.update(1)
+                if on_record is not None:
+                    on_record(record)
     finally:
         bar.close()
         if own:

@@ -97,3 +97,27 @@ def test_a_local_dask_cluster_on_loopback_gives_the_process_pool_records(tasks, 
                                   progress=False)
     pooled = sweep.run_sweep(tasks, tmp_path / "pool", workers=2, progress=False)
     assert strip(on_dask) == strip(pooled)
+
+
+def test_a_worker_killed_mid_sweep_loses_no_run_and_repeats_none(tasks, tmp_path):
+    """Dask reruns the killed worker's tasks elsewhere; each run is recorded once."""
+    import distributed
+
+    many = [dict(tasks[i % len(tasks)], run=i, seed=sweep.run_seed(5, i)) for i in range(12)]
+    killed = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                  protocol="tcp") as cluster, distributed.Client(cluster) as client:
+
+        def kill_one(record):
+            if not killed:
+                nanny = next(iter(cluster.workers.values()))
+                nanny.process.process.kill()  # the worker process dies; its nanny restarts it
+                killed.append(record["run"])
+
+        records = sweep.run_sweep(many, tmp_path / "killed", executor=client.get_executor(),
+                                  progress=False, on_record=kill_one)
+    assert killed
+    lines = (tmp_path / "killed" / "runs.jsonl").read_text().splitlines()
+    runs = [json.loads(line)["run"] for line in lines]
+    assert sorted(runs) == list(range(12)) and sorted(records) == list(range(12))
