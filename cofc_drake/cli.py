@@ -80,8 +80,11 @@ def _appendix(args) -> int:
 def _sweep(args) -> int:
     from cofc_drake import sweep
 
+    default = ("feedforward,offline_gated_feedback,ci" if args.case == "vsa"
+               else "feedforward,ci,saturated_lqr")
+    controllers = tuple((args.controllers or default).split(","))
     sweep.run(pathlib.Path(args.out), case=args.case, runs=args.runs, seed=args.seed,
-              controllers=tuple(args.controllers.split(",")), config_file=args.config,
+              controllers=controllers, config_file=args.config,
               scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
     return 0
 
@@ -150,8 +153,9 @@ def main(argv=None) -> int:
     sweep = sub.add_parser("sweep", help="Monte Carlo robustness sweep (issue #5, in progress)")
     sweep.add_argument("--case", choices=("vsa", "ur10"), default="vsa")
     sweep.add_argument("--runs", type=int, default=20)
-    sweep.add_argument("--controllers", default="feedforward,offline_gated_feedback,ci",
-                       help="comma-separated (default: feedforward,offline_gated_feedback,ci)")
+    sweep.add_argument("--controllers", default=None,
+                       help="comma-separated (default: feedforward,offline_gated_feedback,ci on the "
+                            "joint, feedforward,ci,saturated_lqr on the UR10)")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--config", default=None, help='JSON file: {"pulses": {"count": ..., '
                        '"start": [a, b], "duration": [a, b], "amplitude": [a, b]}}')

@@ -26,6 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake.perturbations import Pulse
+from cofc_drake.solver import SuccessiveApproximationSolver
 
 VSA_CONTROLLERS = ("feedforward", "offline_gated_feedback", "ci", "cii", "saturated_lqr",
                    "riccati_cqp", "rti")
@@ -41,13 +42,18 @@ class PulseDistribution:
     start: tuple[float, float] = (0.5, 8.0)
     duration: tuple[float, float] = (0.2, 0.6)
     amplitude: tuple[float, float] = (-0.2, 0.2)
+    scale: tuple[float, ...] | None = None  # per input, multiplies the drawn amplitude
 
     def draw(self, rng: np.random.Generator, size: int) -> list[Pulse]:
+        scale = np.ones(size) if self.scale is None else np.asarray(self.scale, dtype=float)
+        if scale.shape != (size,):
+            raise ValueError(f"scale must have {size} entries, got {self.scale!r}")
         pulses = []
         for _ in range(self.count):
             start = float(rng.uniform(*self.start))
+            amplitude = scale * rng.uniform(*self.amplitude, size)
             pulses.append(Pulse(start, start + float(rng.uniform(*self.duration)),
-                                tuple(float(a) for a in rng.uniform(*self.amplitude, size))))
+                                tuple(float(a) for a in amplitude)))
         return pulses
 
     @classmethod
@@ -93,10 +99,81 @@ def vsa_run(task: dict) -> dict:
             "fallbacks": int(np.sum(log.status[:, 1] > 0)),
             "qp_failures": int(np.sum(log.status[1:, 0] != 0)),
             "final_angle_error": float(abs(log.x[-1, 0])),
+            "task_error": float(log.cost / baseline),  # cost (23) over the baseline
         }
     return {"run": task["run"], "seed": task["seed"],
             "draws": {"pulses": [dataclasses.asdict(p) for p in pulses]},
             "controllers": results, "wall_seconds": time.perf_counter() - start}
+
+
+UR10_CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "riccati_cqp", "cii", "rti")
+UR10_PULSES = PulseDistribution(count=2, start=(0.2, 12.0), duration=(0.1, 0.3),
+                                amplitude=(-10.0, 10.0), scale=(1.0, 1.0, 1.0, 0.2, 0.2, 0.2))
+"""The UR10's default draws: two pulses anywhere in the three cycles, up to the paper's
+[10, 10, 10, 2, 2, 2] Nm in either direction."""
+_SCHEDULES: dict[str, object] = {}
+
+
+def ur10_run(task: dict) -> dict:
+    """One run of the UR10 experiment: a drawn model error and drawn pulses (on a worker)."""
+    from cofc_drake.diagrams.ur10_experiment import (
+        SUBTASKS,
+        U_MAX,
+        make_schedule,
+        simulate,
+        subtask_problem,
+        summarize,
+    )
+
+    start = time.perf_counter()
+    config = task["config"]
+    key = repr(config) + "".join(s.problem_fingerprint for s in task["solutions"].values())
+    if key not in _SCHEDULES:
+        solved = {}
+        for name in SUBTASKS:
+            solver = SuccessiveApproximationSolver(subtask_problem(name, config), config.solver_options())
+            solved[name] = (solver, task["solutions"][name], True)
+        _SCHEDULES[key] = make_schedule(config, solved)
+    schedule = _SCHEDULES[key]
+    rng = np.random.default_rng(task["seed"])
+    pulses = task["distribution"].draw(rng, 6)
+    error_seed = int(rng.integers(0, 2**31 - 1))
+    drawn = dataclasses.replace(config, perturbations=tuple(pulses), model_error_seed=error_seed)
+    baseline = task["baseline"]
+    results = {}
+    for name in task["controllers"]:
+        run_log = simulate(drawn, schedule, name)
+        summary = summarize(run_log, drawn, schedule)
+        objective = float(sum(summary["objective"]))
+        results[name] = {
+            "cost": objective, "normalized": objective / baseline,
+            "terminal_errors": summary["terminal_errors"],
+            "task_error": float(max(summary["terminal_errors"])),
+            "bound_violations": int(np.sum(np.abs(run_log.u) > U_MAX * (1 + 1e-12))),
+            "fallbacks": summary["fallbacks"],
+            "position_limit_trip": summary["position_limit_trip"],
+        }
+    return {"run": task["run"], "seed": task["seed"],
+            "draws": {"pulses": [dataclasses.asdict(p) for p in pulses], "model_error_seed": error_seed},
+            "controllers": results, "wall_seconds": time.perf_counter() - start}
+
+
+def ur10_tasks(runs: int, seed: int, controllers, distribution: PulseDistribution = UR10_PULSES, *,
+               config=None) -> list[dict]:
+    """Loads (or solves) the sub-task plans once and makes one task per run."""
+    from cofc_drake.diagrams.ur10_experiment import Ur10Config, solve_subtasks
+    from cofc_drake.ur10_report import default_cache
+
+    for name in controllers:
+        if name not in UR10_CONTROLLERS:
+            raise ValueError(f"controller must be one of {UR10_CONTROLLERS}, got {name!r}")
+    config = config or Ur10Config()
+    solved = solve_subtasks(config, cache=default_cache())
+    solutions = {name: solution for name, (_, solution, _) in solved.items()}
+    baseline = config.cycles * sum(s.cost for s in solutions.values())  # the plans' own (26)
+    return [{"run": i, "seed": run_seed(seed, i), "config": config, "solutions": solutions,
+             "baseline": baseline, "controllers": list(controllers), "distribution": distribution}
+            for i in range(runs)]
 
 
 def read_records(path: pathlib.Path) -> dict[int, dict]:
@@ -162,8 +239,9 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
 
 def summarize(records: dict[int, dict], *, success_threshold: float = 5.0) -> dict:
     """Per controller: median and 90th percentile of the normalised cost, success rate (the
-    task error, cost (23) over the unperturbed baseline, at most `success_threshold`) and the
-    bound violations (must be 0)."""
+    record's task error at most `success_threshold`: cost (23) over the baseline on the joint,
+    the largest joint error at a sub-task end [rad] on the UR10) and the bound violations
+    (must be 0)."""
     names = sorted({name for r in records.values() for name in r["controllers"]})
     summary = {}
     for name in names:
@@ -173,7 +251,7 @@ def summarize(records: dict[int, dict], *, success_threshold: float = 5.0) -> di
             "runs": len(entries),
             "normalized_median": float(np.median(normalized)),
             "normalized_p90": float(np.percentile(normalized, 90)),
-            "success_rate": float(np.mean(normalized <= success_threshold)),
+            "success_rate": float(np.mean([e["task_error"] <= success_threshold for e in entries])),
             "success_threshold": success_threshold,
             "bound_violations": int(sum(e["bound_violations"] for e in entries)),
             "fallbacks": int(sum(e["fallbacks"] for e in entries)),
@@ -227,22 +305,27 @@ def run(out_dir: pathlib.Path, *, case: str = "vsa", runs: int = 20, seed: int =
         controllers=("feedforward", "offline_gated_feedback", "ci"), config_file=None,
         scheduler: str | None = None, workers: int = 2, progress: bool = True) -> dict:
     """The ``cofc-drake sweep`` job: tasks, execution (process pool or Dask), summary, plot."""
-    if case != "vsa":
-        raise ValueError(f"case {case!r} is not supported yet; only 'vsa' (issue #5 is open)")
+    if case not in ("vsa", "ur10"):
+        raise ValueError(f"case must be 'vsa' or 'ur10', got {case!r}")
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs!r}")
-    distribution = PulseDistribution()
+    distribution = PulseDistribution() if case == "vsa" else UR10_PULSES
     if config_file is not None:
         data = json.loads(pathlib.Path(config_file).read_text())
         distribution = PulseDistribution.from_dict(data.get("pulses", {}))
-    tasks = vsa_tasks(runs, seed, controllers, distribution, progress=progress)
+    if case == "vsa":
+        tasks, function, threshold = vsa_tasks(runs, seed, controllers, distribution,
+                                               progress=progress), vsa_run, 5.0
+    else:
+        tasks, function, threshold = ur10_tasks(runs, seed, controllers, distribution), ur10_run, 0.1
     executor = None
     if scheduler is not None:
         from distributed import Client
 
         executor = Client(scheduler).get_executor()
-    records = run_sweep(tasks, out_dir, executor=executor, workers=workers, progress=progress)
-    summary = summarize(records)
+    records = run_sweep(tasks, out_dir, executor=executor, workers=workers, progress=progress,
+                        function=function)
+    summary = summarize(records, success_threshold=threshold)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     plot(records, out_dir / "sweep.png")
     for name, entry in summary.items():

@@ -121,3 +121,21 @@ def test_a_worker_killed_mid_sweep_loses_no_run_and_repeats_none(tasks, tmp_path
     lines = (tmp_path / "killed" / "runs.jsonl").read_text().splitlines()
     runs = [json.loads(line)["run"] for line in lines]
     assert sorted(runs) == list(range(12)) and sorted(records) == list(range(12))
+
+
+def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
+    from cofc_drake.diagrams.ur10_experiment import Ur10Config
+
+    tasks = sweep.ur10_tasks(2, 4, ["feedforward", "ci"], config=Ur10Config(cycles=1))
+    records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=_InProcess(), progress=False,
+                              function=sweep.ur10_run)
+    seeds = {r["draws"]["model_error_seed"] for r in records.values()}
+    assert len(seeds) == 2  # each run its own robot
+    for record in records.values():
+        assert len(record["draws"]["pulses"]) == 2
+        ci, ff = record["controllers"]["ci"], record["controllers"]["feedforward"]
+        assert ci["bound_violations"] == 0 and ff["bound_violations"] == 0
+        assert len(ci["terminal_errors"]) == 2
+        assert ci["task_error"] < ff["task_error"]
+    summary = sweep.summarize(records, success_threshold=0.1)
+    assert summary["ci"]["runs"] == 2
