@@ -158,7 +158,9 @@ def main(argv=None) -> int:
                             "joint, feedforward,ci,saturated_lqr on the UR10)")
     sweep.add_argument("--seed", type=int, default=0)
     sweep.add_argument("--config", default=None, help='JSON file: {"pulses": {"count": ..., '
-                       '"start": [a, b], "duration": [a, b], "amplitude": [a, b]}}')
+                       '"start": [a, b], "duration": [a, b], "amplitude": [a, b], "scale": [...]}, '
+                       '"model_error": {"mass_spread": ..., "payload_mass": ..., '
+                       '"known_friction_fraction": ...}}')
     sweep.add_argument("--scheduler", default=None,
                        help="a Dask scheduler address (default: local processes)")
     sweep.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")

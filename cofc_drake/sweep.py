@@ -151,6 +151,7 @@ def ur10_run(task: dict) -> dict:
             "task_error": float(max(summary["terminal_errors"])),
             "bound_violations": int(np.sum(np.abs(run_log.u) > U_MAX * (1 + 1e-12))),
             "fallbacks": summary["fallbacks"],
+            "qp_failures": int(np.sum(run_log.status[1:, 0] != 0)),
             "position_limit_trip": summary["position_limit_trip"],
         }
     return {"run": task["run"], "seed": task["seed"],
@@ -301,6 +302,30 @@ def vsa_tasks(runs: int, seed: int, controllers, distribution: PulseDistribution
             for i in range(runs)]
 
 
+def load_config(path, case: str) -> tuple[PulseDistribution, dict]:
+    """The sweep's configuration file (JSON): the pulse distribution and, for the UR10, the
+    model error's distribution (keyword arguments of `ModelError.draw`). Defaults when
+    `path` is None; ValueError naming the file for unknown sections or keys."""
+    distribution = PulseDistribution() if case == "vsa" else UR10_PULSES
+    if path is None:
+        return distribution, {}
+    data = json.loads(pathlib.Path(path).read_text())
+    unknown = set(data) - {"pulses", "model_error"}
+    if unknown:
+        raise ValueError(f"{path}: unknown sections {sorted(unknown)}; "
+                         "expected 'pulses' and (UR10) 'model_error'")
+    if "pulses" in data:
+        distribution = PulseDistribution.from_dict(data["pulses"])
+    model_error = dict(data.get("model_error", {}))
+    allowed = {"mass_spread", "payload_mass", "known_friction_fraction"}
+    if set(model_error) - allowed:
+        raise ValueError(f"{path}: unknown model_error keys {sorted(set(model_error) - allowed)}; "
+                         f"expected {sorted(allowed)}")
+    if model_error and case != "ur10":
+        raise ValueError(f"{path}: a model_error section applies to the UR10 only")
+    return distribution, model_error
+
+
 def run(out_dir: pathlib.Path, *, case: str = "vsa", runs: int = 20, seed: int = 0,
         controllers=("feedforward", "offline_gated_feedback", "ci"), config_file=None,
         scheduler: str | None = None, workers: int = 2, progress: bool = True) -> dict:
@@ -309,15 +334,16 @@ def run(out_dir: pathlib.Path, *, case: str = "vsa", runs: int = 20, seed: int =
         raise ValueError(f"case must be 'vsa' or 'ur10', got {case!r}")
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs!r}")
-    distribution = PulseDistribution() if case == "vsa" else UR10_PULSES
-    if config_file is not None:
-        data = json.loads(pathlib.Path(config_file).read_text())
-        distribution = PulseDistribution.from_dict(data.get("pulses", {}))
+    distribution, model_error = load_config(config_file, case)
     if case == "vsa":
         tasks, function, threshold = vsa_tasks(runs, seed, controllers, distribution,
                                                progress=progress), vsa_run, 5.0
     else:
-        tasks, function, threshold = ur10_tasks(runs, seed, controllers, distribution), ur10_run, 0.1
+        from cofc_drake.diagrams.ur10_experiment import Ur10Config
+
+        config = dataclasses.replace(Ur10Config(), **model_error)
+        tasks, function, threshold = (ur10_tasks(runs, seed, controllers, distribution, config=config),
+                                      ur10_run, 0.1)
     executor = None
     if scheduler is not None:
         from distributed import Client

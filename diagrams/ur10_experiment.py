@@ -88,6 +88,8 @@ class Ur10Config:
         model_error_seed: Seed of `ModelError.draw` (the project's default error:
             links +-5 %, a 0.5 kg payload, friction known at half); None for a
             robot equal to the model.
+        mass_spread, payload_mass, known_friction_fraction: The model error's
+            distribution (`ModelError.draw`).
         perturbations: Torque pulses on the robot's applied generalized force.
         max_iterations, coarsening, coarse_iterations: Solver settings of the
             offline solves (`SolverOptions`, subproblem="condensed").
@@ -105,6 +107,9 @@ class Ur10Config:
     t_ba: float = 3.0
     cycles: int = 3
     model_error_seed: int | None = 0
+    mass_spread: float = 0.05
+    payload_mass: float = 0.5
+    known_friction_fraction: float = 0.5
     perturbations: tuple[Pulse, ...] = DEFAULT_PERTURBATIONS
     max_iterations: int = 100
     coarsening: int = 10
@@ -125,7 +130,11 @@ class Ur10Config:
 
     @property
     def model_error(self) -> ModelError | None:
-        return None if self.model_error_seed is None else ModelError.draw(self.model_error_seed)
+        if self.model_error_seed is None:
+            return None
+        return ModelError.draw(self.model_error_seed, mass_spread=self.mass_spread,
+                               payload_mass=self.payload_mass,
+                               known_friction_fraction=self.known_friction_fraction)
 
     @property
     def sequence(self) -> list[str]:

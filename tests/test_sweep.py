@@ -139,3 +139,24 @@ def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
         assert ci["task_error"] < ff["task_error"]
     summary = sweep.summarize(records, success_threshold=0.1)
     assert summary["ci"]["runs"] == 2
+
+
+def test_config_file_sets_the_distributions_and_names_mistakes(tmp_path):
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"pulses": {"count": 1, "start": [0.5, 3.0], "duration": [0.1, 0.2],
+                                           "amplitude": [-5, 5], "scale": [1, 1, 1, 0.2, 0.2, 0.2]},
+                                "model_error": {"mass_spread": 0.1, "payload_mass": 1.0}}))
+    distribution, model_error = sweep.load_config(good, "ur10")
+    assert distribution.count == 1 and distribution.scale == (1, 1, 1, 0.2, 0.2, 0.2)
+    assert model_error == {"mass_spread": 0.1, "payload_mass": 1.0}
+    import numpy as np
+
+    pulses = distribution.draw(np.random.default_rng(0), 6)
+    assert len(pulses) == 1 and abs(pulses[0].amplitude[4]) <= 1.0  # 0.2 x 5 Nm
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"model_error": {"mass": 0.1}}))
+    with pytest.raises(ValueError, match="bad.json: unknown model_error keys"):
+        sweep.load_config(bad, "ur10")
+    bad.write_text(json.dumps({"noise": {}}))
+    with pytest.raises(ValueError, match="unknown sections"):
+        sweep.load_config(bad, "vsa")
