@@ -11,12 +11,12 @@ and Dask's overhead against the pool.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import platform
 import sys
 import tempfile
 import time
+
+from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake import sweep
 
@@ -35,7 +35,7 @@ def main() -> int:
     args = parser.parse_args()
     tasks = sweep.vsa_tasks(args.runs, 0, ["feedforward", "offline_gated_feedback", "ci"],
                             sweep.PulseDistribution())
-    results = {"machine": {"platform": platform.platform(), "python": platform.python_version()},
+    results = {"machine": machine(),
                "runs": args.runs}
     with tempfile.TemporaryDirectory() as scratch:
         root = pathlib.Path(scratch)
@@ -55,10 +55,7 @@ def main() -> int:
         print(f"{key}: {results[key]['runs_per_second']:.2f} runs/s ({results[key]['seconds']:.1f} s)")
     print(f"1 -> 2 workers: {results['speedup_1_to_2_workers']:.2f}x (target >= 1.8x); "
           f"Dask against the pool: {100 * results['dask_overhead']:+.0f} %")
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2))
-    print(f"wrote {out}")
+    write(results, args.out)
     return 0
 
 

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import pathlib
-import platform
 import statistics
 import sys
 import time
 
 import numpy as np
+from _results import machine, write  # benchmarks/_results.py
 from cofc_drake.diagrams.ur10_experiment import (
     Ur10Config,
     make_schedule,
@@ -111,8 +110,7 @@ def main() -> int:
     parser.add_argument("--no-peer", action="store_true", help="skip crocoddyl")
     args = parser.parse_args()
     config = Ur10Config()
-    results = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
-                           "python": platform.python_version()}}
+    results = {"machine": machine()}
     for label, grid in (("1ms_1500_knots", config),
                         ("10ms_150_knots", dataclasses.replace(config, time_step=0.01, coarsening=1,
                                                                max_iterations=300))):
@@ -135,10 +133,7 @@ def main() -> int:
     loop = results["closed_loop"]
     print(f"CI update: median {loop['ci_update_us_median']:.1f} us, p99 {loop['ci_update_us_p99']:.1f} us; "
           f"three cycles at {loop['real_time_factor_median']:.2f}x real time (median of {args.repeats})")
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2))
-    print(f"wrote {out}")
+    write(results, args.out)
     return 0
 
 

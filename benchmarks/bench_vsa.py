@@ -12,13 +12,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
-import platform
 import statistics
 import time
 
 import numpy as np
+from _results import machine, write  # benchmarks/_results.py
 from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, make_vsa_diagram, simulate_vsa
 
 from cofc_drake.reference import solve_by_direct_collocation
@@ -86,15 +85,11 @@ def main() -> None:
         print(f"{controller}: update median {loops[controller]['update_median_us']:.1f} us, "
               f"p99 {loops[controller]['update_p99_us']:.1f} us; real-time factor "
               f"{loops[controller]['realtime_factor']:.1f}x")
-    results = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
-                           "python": platform.python_version()},
+    results = {"machine": machine(),
                "solver": solver, "closed_loop": loops,
                "targets": {"solver_ratio_to_snopt": 1.0, "ci_update_median_us": 50.0,
                            "ci_realtime_factor": 50.0}}
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2))
-    print(f"wrote {out}")
+    write(results, args.out)
 
 
 if __name__ == "__main__":

@@ -28,9 +28,6 @@ from tqdm.auto import tqdm
 from cofc_drake.perturbations import Pulse
 from cofc_drake.solver import SuccessiveApproximationSolver
 
-VSA_CONTROLLERS = ("feedforward", "offline_gated_feedback", "ci", "cii", "saturated_lqr",
-                   "riccati_cqp", "rti")
-
 
 @dataclasses.dataclass(frozen=True)
 class PulseDistribution:
@@ -106,7 +103,6 @@ def vsa_run(task: dict) -> dict:
             "controllers": results, "wall_seconds": time.perf_counter() - start}
 
 
-UR10_CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "riccati_cqp", "cii", "rti")
 UR10_PULSES = PulseDistribution(count=2, start=(0.2, 12.0), duration=(0.1, 0.3),
                                 amplitude=(-10.0, 10.0), scale=(1.0, 1.0, 1.0, 0.2, 0.2, 0.2))
 """The UR10's default draws: two pulses anywhere in the three cycles, up to the paper's
@@ -162,12 +158,12 @@ def ur10_run(task: dict) -> dict:
 def ur10_tasks(runs: int, seed: int, controllers, distribution: PulseDistribution = UR10_PULSES, *,
                config=None) -> list[dict]:
     """Loads (or solves) the sub-task plans once and makes one task per run."""
-    from cofc_drake.diagrams.ur10_experiment import Ur10Config, solve_subtasks
+    from cofc_drake.diagrams.ur10_experiment import CONTROLLERS, Ur10Config, solve_subtasks
     from cofc_drake.ur10_report import default_cache
 
     for name in controllers:
-        if name not in UR10_CONTROLLERS:
-            raise ValueError(f"controller must be one of {UR10_CONTROLLERS}, got {name!r}")
+        if name not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
     config = config or Ur10Config()
     solved = solve_subtasks(config, cache=default_cache())
     solutions = {name: solution for name, (_, solution, _) in solved.items()}
@@ -284,6 +280,7 @@ def vsa_tasks(runs: int, seed: int, controllers, distribution: PulseDistribution
               config=None, progress: bool = False) -> list[dict]:
     """Solves the joint's problem once and makes one task per run."""
     from cofc_drake.diagrams.vsa_case_study import (
+        CONTROLLERS,
         VsaCaseStudyConfig,
         make_vsa_diagram,
         simulate_vsa,
@@ -291,8 +288,8 @@ def vsa_tasks(runs: int, seed: int, controllers, distribution: PulseDistribution
     )
 
     for name in controllers:
-        if name not in VSA_CONTROLLERS:
-            raise ValueError(f"controller must be one of {VSA_CONTROLLERS}, got {name!r}")
+        if name not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
     config = config or VsaCaseStudyConfig()
     problem, solution = solve_vsa(config, progress=progress)
     baseline = simulate_vsa(make_vsa_diagram(config, controller="feedforward", solution=solution,

@@ -198,27 +198,23 @@ def solve_subtasks(config: Ur10Config, *, cache: PlanCache | None = None,
 
 @dataclasses.dataclass
 class Schedule:
-    """The composite plan (27) and, per knot, the sub-task it belongs to."""
+    """The composite plan (27), its Riccati coefficients, and where each sub-task ends."""
 
     solution: Solution
-    gains: np.ndarray  # LQR gains for (28), concatenated like the plan
-    riccati: object  # RiccatiCoefficients of (35)-(37), concatenated like the plan
-    subtask_of_knot: np.ndarray
+    riccati: object  # RiccatiCoefficients of (35)-(37) and the gains of (28), like the plan
     boundaries: np.ndarray
     targets: list[np.ndarray]
     segments: list  # (problem, solution) per sub-task in the order they run
 
 
 def make_schedule(config: Ur10Config, solved) -> Schedule:
-    parts, gains, owner, targets, segments, riccati = [], [], [], [], [], []
+    parts, targets, segments, riccati = [], [], [], []
     coefficients = {name: riccati_coefficients(solver, solution)
                     for name, (solver, solution, _) in solved.items()}
-    for i, name in enumerate(config.sequence):
+    for name in config.sequence:
         solution = solved[name][1]
         parts.append(solution)
-        gains.append(coefficients[name].gains)
         riccati.append(coefficients[name])
-        owner.append(np.full(solution.num_knots, i))
         targets.append(X_B if name == "AB" else X_A)
         segments.append((solved[name][0].problem, solution))
     last = len(riccati) - 1
@@ -227,8 +223,7 @@ def make_schedule(config: Ur10Config, solved) -> Schedule:
         r_hat=np.concatenate([c.r_hat[:-1] if i < last else c.r_hat for i, c in enumerate(riccati)]),
         **{key: np.concatenate([getattr(c, key) for c in riccati])
            for key in ("hessian", "feedback_gain", "gradient", "gains")})
-    return Schedule(concatenate_solutions(parts), np.concatenate(gains), joined,
-                    np.concatenate(owner), config.boundaries(), targets, segments)
+    return Schedule(concatenate_solutions(parts), joined, config.boundaries(), targets, segments)
 
 
 def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = None):
@@ -237,7 +232,7 @@ def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = N
     if name == "ci":
         return ConstrainedFeedbackController(schedule.solution)
     if name == "saturated_lqr":
-        return SaturatedLinearFeedbackController(schedule.solution, schedule.gains)
+        return SaturatedLinearFeedbackController(schedule.solution, schedule.riccati.gains)
     if name == "riccati_cqp":
         return RiccatiConstrainedFeedbackController(schedule.solution, schedule.riccati)
     if name == "rti":
@@ -352,10 +347,9 @@ def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, me
     logs = [log.FindLog(context) for log in
             (handles.state_log, handles.control_log, handles.torque_log, handles.status_log)]
     t = logs[0].sample_times()
-    run = Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
-                  logs[3].data().T, wall)
-    run.preparation_seconds = list(getattr(handles.controller, "preparation_seconds", []))
-    return run
+    return Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
+                   logs[3].data().T, wall,
+                   list(getattr(handles.controller, "preparation_seconds", [])))
 
 
 def joint_limits():

@@ -185,7 +185,7 @@ def ComputedTorqueModel_(T):
         def batch_time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
             """xdot for K states and controls at once (K, 12), (K, 6) -> (K, 12), without
             the systems framework; equal to EvalTimeDerivatives (tested)."""
-            plant, context = self._float_plant()
+            plant, context = self._plant, self._plant_context
             out = np.empty((len(x), 2 * NUM_JOINTS))
             out[:, :NUM_JOINTS] = x[:, NUM_JOINTS:]
             for k in range(len(x)):
@@ -216,9 +216,6 @@ def ComputedTorqueModel_(T):
             jac[:, n:, :n] = -np.einsum("kij,kjl->kil", inverse, np.einsum("kjmi,km->kji", d_mass, qddot))
             jac[:, n:, 2 * n:] = inverse
             return np.concatenate([x[:, n:], qddot], axis=1), jac
-
-        def _float_plant(self):
-            return self._plant, self._plant_context
 
         def describe(self) -> dict:
             """What identifies this model, for `OptimalControlProblem.fingerprint`."""
