@@ -125,7 +125,7 @@ def lq_case():
         terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0])),
         running_cost=QuadraticRunningCost(num_states=2, num_inputs=1, state_weight=np.diag([1.0, 0.1]),
                                           input_weight=[[0.5]]))
-    options = SolverOptions(subproblem="exact", max_iterations=50, coarsening=1, relative_tolerance=1e-14,
+    options = SolverOptions(max_iterations=50, coarsening=1, relative_tolerance=1e-14,
                             absolute_tolerance=1e-15, input_tolerance=1e-12)
     solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
     return problem, solution, options

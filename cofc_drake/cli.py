@@ -27,7 +27,7 @@ def _vsa(args) -> int:
                              realtime=args.realtime)
     if args.quiet:
         return 0
-    print(json.dumps(results["solver"], indent=2))
+    print(json.dumps({k: v for k, v in results["solver"].items() if k != "starts"}, indent=2))
     return 0
 
 
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
                      help="override T [s] (default 10; shorter for a quick look)")
     vsa.add_argument("--max-iterations", type=int, default=None, help="solver iteration cap")
     vsa.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
-                     help="also solve with DirectCollocation + SNOPT (default: on)")
+                     help="check the plan with SNOPT on the same discrete problem (default: on)")
     vsa.add_argument("--no-replay", action="store_true", help="skip the Meshcat HTML replay")
     vsa.add_argument("--quiet", action="store_true", help="no progress bars")
     vsa.add_argument("--cii-horizon-knots", type=int, default=None,

@@ -1,26 +1,29 @@
 """The subproblem (5) condensed onto the inputs, for costs with no running state term.
 
 When the running cost depends on u only (l_x = 0, l_xx = 0, l_ux = 0, diagonal
-l_uu) the states enter the linear-quadratic subproblem through dx_N alone::
+l_uu >= 0) the states enter the linear-quadratic subproblem through dx_N alone::
 
     dx_N = sum_k S_k du_k,    S_k = A_{N-1} ... A_{k+1} B_k
 
-and (5) becomes a box QP in the inputs whose Hessian is diagonal plus rank n::
+and (5) with the proximal term mu/2 |du|^2 becomes a box QP in the inputs whose
+Hessian is diagonal plus rank r = rank(phi_xx)::
 
     min_{lo <= du <= hi}  sum_k [ q_k' du_k + 1/2 du_k' D_k du_k ] + phi_x' z + 1/2 z' P z,   z = S du
 
-(D_k = l_uu + mu I, q_k = l_u, P = phi_xx). Its dual has only n variables: for a
-multiplier lam of z = S du, each input is a clipped closed form
-du_k(lam) = clip(-(q_k + S_k' lam) / D_k), and lam maximises the concave,
-piecewise-quadratic dual function, found by a Newton method on the current
-free set with a backtracking line search (finite for a piecewise-quadratic
-dual). This is the subproblem the UR10 task (26) of the paper poses:
-1500 knots x 6 inputs, but n = 12 dual variables.
+(D_k = l_uu + mu I > 0, q_k = l_u, P = phi_xx = L L' positive semi-definite). Its
+dual has only r variables: for a multiplier w of y = L' z, each input is a
+clipped closed form du_k(w) = clip(-(q_k + S_k' (phi_x + L w)) / D_k), and w
+maximises the concave, piecewise-quadratic dual function, found by a Newton
+method on the current free set with a backtracking line search (finite for a
+piecewise-quadratic dual). This covers the UR10 task (26) (1500 knots x 6
+inputs, r = 12) and the case study's (23), which has no running cost at all
+(l_uu = 0: mu is the only input weight) and a terminal Hessian diag(kmin, 1, 0, 0)
+of rank 2. With P = 0 the subproblem is a clipped closed form.
 
 `free_set_gains` gives the feedback law of the same subproblem with the inputs
-at their bounds held fixed (a Riccati recursion over the free inputs); the
-forward pass of ``SolverOptions(subproblem="condensed")`` rolls out
-u_k + alpha du_k + K_k (x_k - x*_k - alpha dx^lin_k) on the nonlinear map.
+at their bounds held fixed (a Riccati recursion over the free inputs, with the
+running state terms when there are any); the proximal forward pass of the solver
+rolls out u_k + alpha du_k + K_k (x_k - x*_k - alpha dx^lin_k) on the nonlinear map.
 """
 
 from __future__ import annotations
@@ -34,22 +37,52 @@ class CondensingError(ValueError):
     """The problem does not have the structure the condensed subproblem needs."""
 
 
+def condensable_input_weight(lx, lxx, lux, luu) -> np.ndarray | None:
+    """The diagonals of l_uu (N, m) when the running cost has the structure above, else None."""
+    if np.any(lx) or np.any(lxx) or np.any(lux):
+        return None
+    diagonal = np.einsum("kii->ki", luu)
+    off = luu - np.einsum("ki,ij->kij", diagonal, np.eye(luu.shape[1]))
+    if np.any(off) or np.any(diagonal < 0):
+        return None
+    return diagonal.copy()
+
+
 def check_condensable(lx, lxx, lux, luu, phi_xx) -> np.ndarray:
-    """Checks the structure above; returns the diagonals of l_uu, shape (N, m)."""
+    """Checks the structure above; returns the diagonals of l_uu, shape (N, m).
+
+    Raises:
+        CondensingError: naming what is wrong (state terms, a non-diagonal or
+            negative input weight, an indefinite terminal Hessian).
+    """
     if np.any(lx) or np.any(lxx) or np.any(lux):
         raise CondensingError(
-            "subproblem='condensed' needs a running cost without state terms (l_x = l_xx = l_ux = 0); "
-            "use subproblem='sweep' or 'exact' for this problem")
+            "the condensed subproblem needs a running cost without state terms "
+            "(l_x = l_xx = l_ux = 0); the proximal solver uses the sparse QP for this problem")
     diagonal = np.einsum("kii->ki", luu)
     off = luu - np.einsum("ki,ij->kij", diagonal, np.eye(luu.shape[1]))
     if np.any(off):
-        raise CondensingError("subproblem='condensed' needs a diagonal input weight (l_uu)")
-    if np.any(diagonal <= 0):
-        raise CondensingError("subproblem='condensed' needs a positive input weight (l_uu > 0), "
-                              f"got a smallest diagonal of {diagonal.min()!r}")
-    if np.linalg.eigvalsh(0.5 * (phi_xx + phi_xx.T)).min() <= 0:
-        raise CondensingError("subproblem='condensed' needs a positive definite terminal Hessian")
+        raise CondensingError("the condensed subproblem needs a diagonal input weight (l_uu)")
+    if np.any(diagonal < 0):
+        raise CondensingError("the condensed subproblem needs a non-negative input weight, "
+                              f"got a smallest diagonal of {float(diagonal.min())!r}")
+    psd_factor(phi_xx)
     return diagonal
+
+
+def psd_factor(phi_xx: np.ndarray, *, tolerance: float = 1e-12) -> np.ndarray:
+    """L (n, r) with L L' = phi_xx, r its numerical rank.
+
+    Raises:
+        CondensingError: if phi_xx has a clearly negative eigenvalue.
+    """
+    values, vectors = np.linalg.eigh(0.5 * (phi_xx + phi_xx.T))
+    scale = max(float(np.max(np.abs(values))), 1e-300)
+    if values.min() < -1e-9 * scale:
+        raise CondensingError("the terminal Hessian must be positive semi-definite, got an "
+                              f"eigenvalue of {float(values.min())!r}")
+    keep = values > tolerance * scale
+    return vectors[:, keep] * np.sqrt(values[keep])
 
 
 def terminal_sensitivities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -65,8 +98,8 @@ def terminal_sensitivities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass
 class CondensedSolution:
-    """du (N, m), the multiplier lam (n,) of z = S du, the free-input mask, z, and the
-    model's predicted change of the cost."""
+    """du (N, m), the dual multiplier w (r,), the free-input mask, z = dx_N, and the
+    model's predicted change of the cost (the proximal term included)."""
 
     du: np.ndarray
     multiplier: np.ndarray
@@ -85,42 +118,48 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
         d: Positive diagonal Hessian (N, m).
         q: Linear term (N, m).
         lower, upper: Bounds of du (N, m), lower <= 0 <= upper.
-        phi_x, phi_xx: Gradient and positive definite Hessian of the cost in z.
-        multiplier: Warm start of lam.
+        phi_x, phi_xx: Gradient and positive semi-definite Hessian of the cost in z.
+        multiplier: Warm start of w (ignored when its size is not the rank of phi_xx).
     """
     num_knots, n, m = s.shape
+    if np.any(d <= 0):
+        raise CondensingError("the diagonal Hessian D must be positive, "
+                              f"got a smallest entry {float(d.min())!r}")
     columns = np.transpose(s, (0, 2, 1)).reshape(num_knots * m, n)  # rows: S_k' per input
+    factor = psd_factor(phi_xx)
+    rank = factor.shape[1]
     dd, qq = d.ravel(), q.ravel()
     lo, hi = lower.ravel(), upper.ravel()
-    p_inv = np.linalg.inv(0.5 * (phi_xx + phi_xx.T))
-    lam = np.array(phi_x if multiplier is None else multiplier, dtype=float)
+    base = qq + columns @ phi_x
+    weighted = columns @ factor  # (N m, r)
+    w = np.zeros(rank)
+    if multiplier is not None and np.shape(multiplier) == (rank,):
+        w = np.array(multiplier, dtype=float)
 
-    def primal(lam_):
-        linear = qq + columns @ lam_
+    def primal(w_):
+        linear = base + weighted @ w_
         du_ = np.clip(-linear / dd, lo, hi)
-        shifted = lam_ - phi_x
-        value = float(linear @ du_ + 0.5 * dd @ du_ ** 2 - 0.5 * shifted @ p_inv @ shifted)
-        return du_, value
+        return du_, float(linear @ du_ + 0.5 * dd @ du_ ** 2 - 0.5 * w_ @ w_)
 
-    du, value = primal(lam)
+    du, value = primal(w)
     iterations = 0
-    while iterations < max_newton_iterations:
+    while rank and iterations < max_newton_iterations:
         iterations += 1
         free = (du > lo) & (du < hi)
-        gradient = columns.T @ du - p_inv @ (lam - phi_x)
-        cf = columns[free]
-        curvature = (cf.T / dd[free]) @ cf + p_inv
+        gradient = weighted.T @ du - w
+        wf = weighted[free]
+        curvature = (wf.T / dd[free]) @ wf + np.eye(rank)
         direction = np.linalg.solve(curvature, gradient)
         slope = float(gradient @ direction)
         if slope <= 1e-15 * max(1.0, abs(value)):
             break
         alpha = 1.0
         while True:
-            du_new, value_new = primal(lam + alpha * direction)
+            du_new, value_new = primal(w + alpha * direction)
             if value_new >= value + 1e-4 * alpha * slope or alpha < 1e-10:
                 break
             alpha *= 0.5
-        lam = lam + alpha * direction
+        w = w + alpha * direction
         same_set = np.array_equal(free, (du_new > lo) & (du_new < hi))
         du, value = du_new, value_new
         if alpha == 1.0 and same_set:
@@ -128,22 +167,37 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
     z = columns.T @ du
     change = float(qq @ du + 0.5 * dd @ du ** 2 + phi_x @ z + 0.5 * z @ phi_xx @ z)
     free = ((du > lo) & (du < hi)).reshape(num_knots, m)
-    return CondensedSolution(du.reshape(num_knots, m), lam, free, z, change, iterations)
+    return CondensedSolution(du.reshape(num_knots, m), w, free, z, change, iterations)
 
 
-def free_set_gains(a, b, d, phi_xx, free) -> np.ndarray:
-    """Feedback gains K (N, m, n) of the subproblem with the non-free inputs held fixed."""
+def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
+    """Feedback gains K (N, m, n) of the subproblem with the non-free inputs held fixed.
+
+    Args:
+        a, b: The linearised map (N, n, n), (N, n, m).
+        d: The input Hessian l_uu + mu I: its diagonals (N, m) or matrices (N, m, m).
+        phi_xx: Terminal Hessian (n, n).
+        free: Mask (N, m) of the inputs off their bounds.
+        lxx, lux: Running state terms (N, n, n), (N, m, n), zero when omitted.
+    """
     num_knots, n, m = b.shape
+    d = np.asarray(d, dtype=float)
+    if d.ndim == 2:
+        d = np.einsum("ki,ij->kij", d, np.eye(m))
     gains = np.zeros((num_knots, m, n))
     value = 0.5 * (phi_xx + phi_xx.T)
     for k in range(num_knots - 1, -1, -1):
         bv = b[k].T @ value
+        cross = bv @ a[k] if lux is None else lux[k] + bv @ a[k]
         f = free[k]
         if f.any():
-            quu = bv[f] @ b[k][:, f]
-            quu[np.diag_indices_from(quu)] += d[k, f]
-            gains[k, f] = -np.linalg.solve(quu, bv[f] @ a[k])
+            quu = (bv @ b[k])[np.ix_(f, f)] + d[k][np.ix_(f, f)]
+            gains[k, f] = -np.linalg.solve(quu, cross[f])
         closed = a[k] + b[k] @ gains[k]
-        value = closed.T @ value @ closed + (gains[k].T * d[k]) @ gains[k]
+        value = closed.T @ value @ closed + gains[k].T @ d[k] @ gains[k]
+        if lux is not None:
+            value += gains[k].T @ lux[k] + lux[k].T @ gains[k]
+        if lxx is not None:
+            value += lxx[k]
         value = 0.5 * (value + value.T)
     return gains

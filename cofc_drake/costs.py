@@ -33,15 +33,28 @@ class QuadraticRunningCost:
     Args:
         state_weight: Wx, (n, n) or its diagonal; zero when omitted.
         input_weight: Wu, (m, m) or its diagonal; zero when omitted.
-        num_states: n.
-        num_inputs: m.
+        num_states: n; when omitted, taken from the weights or references given,
+            else from the problem the cost is passed to (`sized_for`).
+        num_inputs: m; likewise.
         state_reference: x_ref (default zero).
         input_reference: u_ref (default zero).
+
+    Raises:
+        ValueError: naming the argument whose size disagrees with n or m.
     """
 
-    def __init__(self, *, num_states: int, num_inputs: int, state_weight=None, input_weight=None,
-                 state_reference=None, input_reference=None):
-        n, m = int(num_states), int(num_inputs)
+    def __init__(self, *, num_states: int | None = None, num_inputs: int | None = None,
+                 state_weight=None, input_weight=None, state_reference=None, input_reference=None):
+        self._arguments = dict(state_weight=state_weight, input_weight=input_weight,
+                               state_reference=state_reference, input_reference=input_reference)
+        n = _size("num_states", num_states, state_weight, state_reference)
+        m = _size("num_inputs", num_inputs, input_weight, input_reference)
+        self._unsized = n is None or m is None
+        if self._unsized:  # sizes come from the problem; until then the cost is a template
+            self.state_weight = self.input_weight = None
+            self.state_reference = self.input_reference = None
+            return
+        n, m = int(n), int(m)
         self.state_weight = as_weight_matrix(
             "state_weight", np.zeros((n, n)) if state_weight is None else state_weight, n)
         self.input_weight = as_weight_matrix(
@@ -50,6 +63,12 @@ class QuadraticRunningCost:
             "state_reference", np.zeros(n) if state_reference is None else state_reference, n)
         self.input_reference = as_vector(
             "input_reference", np.zeros(m) if input_reference is None else input_reference, m)
+
+    def sized_for(self, num_states: int, num_inputs: int) -> QuadraticRunningCost:
+        """This cost with the sizes of a problem's system (itself when already sized)."""
+        if not self._unsized:
+            return self
+        return QuadraticRunningCost(num_states=num_states, num_inputs=num_inputs, **self._arguments)
 
     def value(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         ex = x - self.state_reference
@@ -73,6 +92,22 @@ class QuadraticRunningCost:
                 "input_weight": self.input_weight.tolist(),
                 "state_reference": self.state_reference.tolist(),
                 "input_reference": self.input_reference.tolist()}
+
+
+def _size(name: str, given, weight, reference) -> int | None:
+    """The size a weight or reference implies, checked against the one given."""
+    implied = None
+    if weight is not None:
+        shape = np.shape(weight)
+        implied = shape[0] if len(shape) else None
+    if implied is None and reference is not None:
+        shape = np.shape(reference)
+        implied = shape[0] if len(shape) else 1
+    if given is None:
+        return implied
+    if int(given) < 1:
+        raise ValueError(f"{name} must be >= 1, got {name}={given!r}")
+    return int(given)
 
 
 class QuadraticTerminalCost:

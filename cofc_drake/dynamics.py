@@ -224,22 +224,48 @@ class DiscreteDynamics:
         return x
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, t0: float = 0.0):
-        """Per-knot A_k (N, n, n) and B_k (N, n, m) along a trajectory."""
-        if self._batch is not None and self.integrator == "semi_implicit_euler":
-            t = t0 + self.time_step * np.arange(len(u))
-            _, jac = self._batch.batch_jacobians(x[:-1], u, t)
-            d_next = self._semi_implicit_chain(jac)
-            n = self.num_states
-            return d_next[:, :, :n], d_next[:, :, n:]
-        if self._field is not None:
-            return self._jacobians_vectorized(x[:-1], u, t0)
-        num_knots = len(u)
-        a = np.empty((num_knots, self.num_states, self.num_states))
-        b = np.empty((num_knots, self.num_states, self.num_inputs))
-        for k in range(num_knots):
-            _, a[k], b[k] = self.step_jacobian(x[k], u[k], t0 + k * self.time_step)
+        """Per-knot A_k (N, n, n) and B_k (N, n, m) along a trajectory x (N+1, n), u (N, m)."""
+        _, a, b = self.steps_and_jacobians(x[:-1], u, t0 + self.time_step * np.arange(len(u)))
         return a, b
 
+    def steps_and_jacobians(self, x: np.ndarray, u: np.ndarray, t: np.ndarray):
+        """F(x_k, u_k) (K, n) with A_k (K, n, n) and B_k (K, n, m) for K independent pairs
+        of states x (K, n) and inputs u (K, m) at times t (K,), vectorised when the
+        system's own batch methods or its compiled symbolic form are available."""
+        h, n = self.time_step, self.num_states
+        if self.integrator == "semi_implicit_euler" and (self._batch is not None or self._field is not None):
+            if self._batch is not None:
+                xdot, jac = self._batch.batch_jacobians(x, u, t)
+            else:
+                xdot, jac = self._field.f_many(x, u, t), self._field.jacobian_many(x, u, t)
+            d_next = self._semi_implicit_chain(jac)
+            nq = n // 2
+            v_next = x[:, nq:] + h * xdot[:, nq:]
+            x_next = np.concatenate([x[:, :nq] + h * v_next, v_next], axis=1)
+            return x_next, d_next[:, :, :n], d_next[:, :, n:]
+        if self._field is None:
+            x_next = np.empty_like(x)
+            a = np.empty((len(u), n, n))
+            b = np.empty((len(u), n, self.num_inputs))
+            for k in range(len(u)):
+                x_next[k], a[k], b[k] = self.step_jacobian(x[k], u[k], t[k])
+            return x_next, a, b
+        d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])
+        d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
+        k_sum, dk_sum = 0.0, 0.0
+        point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
+        for weight, offset, next_scale in _RK4_STAGES:
+            k = self._field.f_many(point, u, t + offset * h)
+            jac = self._field.jacobian_many(point, u, t + offset * h)
+            dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u
+            k_sum = k_sum + weight * k
+            dk_sum = dk_sum + weight * dk
+            if next_scale is not None:
+                point = x + next_scale * h * k
+                d_stage = d_point + next_scale * h * dk
+        x_next = x + (h / 6.0) * k_sum
+        d_next = d_point + (h / 6.0) * dk_sum
+        return x_next, d_next[:, :, :n], d_next[:, :, n:]
 
     def _semi_implicit_chain(self, jac: np.ndarray) -> np.ndarray:
         """d(x_next)/d(x, u) of semi-implicit Euler from f's Jacobians (K, n, n + m)."""
@@ -252,28 +278,6 @@ class DiscreteDynamics:
         d_q[:, :nq] = np.eye(nq)
         d_q_next = d_q + h * d_v_next  # q+ = q + h v+
         return np.concatenate([d_q_next, d_v_next], axis=1)
-
-    def _jacobians_vectorized(self, x: np.ndarray, u: np.ndarray, t0: float):
-        """The chain of `step_jacobian`, for all knots at once with the compiled field."""
-        h, n = self.time_step, self.num_states
-        t = t0 + h * np.arange(len(u))
-        if self.integrator == "semi_implicit_euler":
-            d_next = self._semi_implicit_chain(self._field.jacobian_many(x, u, t))
-            return d_next[:, :, :n], d_next[:, :, n:]
-        d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])
-        d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
-        dk_sum = 0.0
-        point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
-        for weight, offset, next_scale in _RK4_STAGES:
-            k = self._field.f_many(point, u, t + offset * h)
-            jac = self._field.jacobian_many(point, u, t + offset * h)
-            dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u
-            dk_sum = dk_sum + weight * dk
-            if next_scale is not None:
-                point = x + next_scale * h * k
-                d_stage = d_point + next_scale * h * dk
-        d_next = d_point + (h / 6.0) * dk_sum
-        return d_next[:, :, :n], d_next[:, :, n:]
 
 
 def simulator_config_for(time_step: float, accuracy: float = 1e-9) -> SimulatorConfig:

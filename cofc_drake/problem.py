@@ -31,6 +31,8 @@ class OptimalControlProblem:
         context: Optional float Context supplying the system's parameters.
         integrator: The discrete map, "rk4" or "semi_implicit_euler" (see
             `DiscreteDynamics`).
+        initial_policy: Optional ``policy(t, x) -> u`` that the default multi-start
+            solve adds to its starts (the analytic law (24) for the case study).
 
     Raises:
         ValueError: naming the bad value for wrong shapes, non-finite entries,
@@ -39,7 +41,7 @@ class OptimalControlProblem:
 
     def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
                  terminal_cost=None, running_cost=None, input_port=None, context=None,
-                 integrator: str = "rk4"):
+                 integrator: str = "rk4", initial_policy=None):
         self.horizon = require_positive("horizon", horizon)
         self.time_step = require_positive("time_step", time_step)
         steps = self.horizon / self.time_step
@@ -68,7 +70,20 @@ class OptimalControlProblem:
         if terminal_cost is not None and hasattr(terminal_cost, "weight"):
             if terminal_cost.weight.shape != (n, n):
                 raise ValueError(
-                    f"terminal_cost weight must be ({n}, {n}), got {terminal_cost.weight.shape}")
+                    f"terminal_cost weight must be ({n}, {n}) for this system's {n} states, "
+                    f"got {terminal_cost.weight.shape}")
+        if hasattr(running_cost, "sized_for"):  # a cost built without sizes takes the system's
+            self.running_cost = running_cost = running_cost.sized_for(n, m)
+        for name, expected in (("state_weight", (n, n)), ("input_weight", (m, m)),
+                               ("state_reference", (n,)), ("input_reference", (m,))):
+            value = getattr(running_cost, name, None)
+            if value is not None and np.shape(value) != expected:
+                raise ValueError(
+                    f"running_cost {name} must have shape {expected} for this system's {n} states "
+                    f"and {m} inputs, got shape {np.shape(value)}")
+        if initial_policy is not None and not callable(initial_policy):
+            raise ValueError(f"initial_policy must be callable as policy(t, x), got {initial_policy!r}")
+        self.initial_policy = initial_policy
         self._context = context
 
     def with_time_step(self, time_step: float) -> OptimalControlProblem:
@@ -77,7 +92,7 @@ class OptimalControlProblem:
             self.system, x0=self.x0, horizon=self.horizon, time_step=time_step, u_min=self.u_min,
             u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
             input_port=self.dynamics.input_port_name, context=self._context,
-            integrator=self.dynamics.integrator)
+            integrator=self.dynamics.integrator, initial_policy=self.initial_policy)
 
     def tail(self, start_knot: int, x_start) -> OptimalControlProblem:
         """The problem from knot `start_knot` on, started at `x_start` (same costs and grid).

@@ -27,6 +27,7 @@ class ReferenceSolution:
     solver: str
     success: bool
     seconds: float
+    evaluation_seconds: float = 0.0  # of `seconds`, in our Python constraint evaluations
 
 
 def _solve_nlp(prog, solver: str, max_iterations: int, *, optimality: float,
@@ -108,15 +109,19 @@ def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: 
 
 def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "snopt",
                            initial_inputs=None, max_iterations: int = 3000,
-                           cost_scale: float | None = None) -> ReferenceSolution:
+                           cost_scale: float | None = None, block_knots: int = 25) -> ReferenceSolution:
     """Solves the *discrete* problem on our knots with a general NLP solver.
 
     A multiple-shooting transcription: decision variables x_0..x_N and u_0..u_{N-1},
-    x_0 fixed, x_{k+1} = step(x_k, u_k) as nonlinear equality constraints with
-    the exact Jacobians of our map, the costs as quadratic costs, the bounds as
-    bounding boxes. The problem is then the one our solver solves, by another
-    algorithm (SNOPT's SQP or IPOPT's interior point), so the costs compare exactly.
-    Quadratic costs (`cofc_drake.costs`) only.
+    x_0 fixed, x_{k+1} = F(x_k, u_k) as nonlinear equality constraints with the exact
+    Jacobians of our map, the costs as quadratic costs, the bounds as bounding boxes.
+    The problem is then the one our solver solves, by another algorithm (SNOPT's SQP
+    or IPOPT's interior point), so the costs compare exactly. This is the correctness
+    gate of issue #9. Quadratic costs (`cofc_drake.costs`) only.
+
+    The defects are grouped into constraints of `block_knots` knots, each evaluated
+    in one vectorised call and declared with its exact sparsity pattern, so the NLP
+    solver sees the same sparse Jacobian as with one constraint per knot.
 
     Args:
         problem: The problem.
@@ -125,6 +130,11 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
         max_iterations: Major-iteration cap.
         cost_scale: The objective is divided by this (default: the seed's cost), which
             keeps SNOPT's optimality test meaningful when the weights are large.
+        block_knots: Knots per defect constraint.
+
+    Returns:
+        The reference; ``evaluation_seconds`` is the time spent in our defect
+        evaluations (Python), so ``seconds - evaluation_seconds`` is the solver's own.
     """
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
     from pydrake.solvers import MathematicalProgram
@@ -140,19 +150,45 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
     seed_x = p.dynamics.rollout(p.x0, seed_u)
     scale = float(cost_scale) if cost_scale is not None else max(p.trajectory_cost(seed_x, seed_u), 1e-12)
     prog.AddBoundingBoxConstraint(p.x0, p.x0, x[0])
-    for k in range(num_knots):
-        prog.AddBoundingBoxConstraint(p.u_min, p.u_max, u[k])
+    prog.AddBoundingBoxConstraint(np.tile(p.u_min, num_knots), np.tile(p.u_max, num_knots), u.ravel())
+    spent = [0.0]
+    for k0 in range(0, num_knots, max(1, int(block_knots))):
+        k1 = min(k0 + int(block_knots), num_knots)
+        size = k1 - k0
+        times = h * np.arange(k0, k1)
+        num_x = (size + 1) * n
 
-        def defect(z, k=k):
-            xk, uk, xn = z[:n], z[n:n + m], z[n + m:]
-            if z.dtype == float:
-                return xn - p.dynamics.step(xk, uk, k * h)
-            zv = ExtractValue(z)[:, 0]
-            nxt, a, b = p.dynamics.step_jacobian(zv[:n], zv[n:n + m], k * h)
-            jac = np.hstack([-a, -b, np.eye(n)]) @ ExtractGradient(z)
-            return InitializeAutoDiff(zv[n + m:] - nxt, jac)[:, 0]
+        def defects(z, size=size, times=times, num_x=num_x):
+            clock = time.perf_counter()
+            values = z if z.dtype == float else ExtractValue(z)[:, 0]
+            xs = values[:num_x].reshape(size + 1, n)
+            us = values[num_x:].reshape(size, m)
+            nxt, a, b = p.dynamics.steps_and_jacobians(xs[:-1], us, times)
+            out = (xs[1:] - nxt).ravel()
+            if z.dtype != float:
+                jac = np.zeros((size * n, len(values)))
+                for j in range(size):
+                    rows = slice(j * n, (j + 1) * n)
+                    jac[rows, j * n:(j + 1) * n] = -a[j]
+                    jac[rows, (j + 1) * n:(j + 2) * n] = np.eye(n)
+                    jac[rows, num_x + j * m:num_x + (j + 1) * m] = -b[j]
+                seeds = np.ascontiguousarray(ExtractGradient(z))  # strided: slow in matmul
+                if not (seeds.shape == (len(values),) * 2 and np.array_equal(seeds, np.eye(len(values)))):
+                    jac = jac @ seeds
+                out = InitializeAutoDiff(out, jac)[:, 0]
+            spent[0] += time.perf_counter() - clock
+            return out
 
-        prog.AddConstraint(defect, np.zeros(n), np.zeros(n), np.concatenate([x[k], u[k], x[k + 1]]))
+        variables = np.concatenate([x[k0:k1 + 1].ravel(), u[k0:k1].ravel()])
+        binding = prog.AddConstraint(defects, np.zeros(size * n), np.zeros(size * n), variables)
+        pattern = []
+        for j in range(size):
+            for i in range(n):
+                row = j * n + i
+                pattern += [(row, j * n + c) for c in range(n)]
+                pattern.append((row, (j + 1) * n + i))
+                pattern += [(row, num_x + j * m + c) for c in range(m)]
+        binding.evaluator().SetGradientSparsityPattern(pattern)
     if p.terminal_cost is not None:
         w, target = p.terminal_cost.weight, p.terminal_cost.target
         prog.AddQuadraticErrorCost(0.5 * w / scale, target, x[-1])  # Drake: e'Qe, ours 1/2 e'We
@@ -171,4 +207,5 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
     return ReferenceSolution(
         u=u_sol, x=x_sol, cost=p.trajectory_cost(x_sol, u_sol),
         collocation_cost=float(result.get_optimal_cost()) * scale, solver=solver,
-        success=bool(result.is_success()), seconds=time.perf_counter() - start)
+        success=bool(result.is_success()), seconds=time.perf_counter() - start,
+        evaluation_seconds=spent[0])

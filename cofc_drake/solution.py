@@ -43,6 +43,9 @@ class Solution:
         regularization: Final value of the shift added to the cQP Hessian.
         seconds: Wall time of the solve.
         problem_fingerprint: `OptimalControlProblem.fingerprint()` of the problem solved.
+        diagnostics: JSON-friendly facts about the solve, e.g. ``"starts"``: per
+            initial guess of a multi-start solve its name, coarse-grid cost,
+            iterations, status and seconds, and which one was refined.
     """
 
     t: np.ndarray
@@ -62,6 +65,7 @@ class Solution:
     regularization: float
     seconds: float = 0.0
     problem_fingerprint: str = ""
+    diagnostics: dict = dataclasses.field(default_factory=dict)
 
     @property
     def time_step(self) -> float:
@@ -93,6 +97,7 @@ class Solution:
             "cost": self.cost, "iterations": self.iterations, "status": self.status,
             "regularization": self.regularization, "seconds": self.seconds,
             "problem_fingerprint": self.problem_fingerprint,
+            "diagnostics": self.diagnostics,
         }
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         with path.open("wb") as stream:
@@ -125,7 +130,8 @@ class Solution:
                 f"not the current problem {expected_fingerprint!r}")
         solution = cls(**arrays, cost=meta["cost"], iterations=meta["iterations"],
                        status=meta["status"], regularization=meta["regularization"],
-                       seconds=meta["seconds"], problem_fingerprint=meta["problem_fingerprint"])
+                       seconds=meta["seconds"], problem_fingerprint=meta["problem_fingerprint"],
+                       diagnostics=meta.get("diagnostics", {}))
         solution._check_shapes(path)
         return solution
 

@@ -44,7 +44,9 @@ from tqdm.auto import tqdm
 
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.proximal import ProximalSubproblem, proximal_step
 from cofc_drake.solution import Solution
+from cofc_drake.starts import STARTS, Start, as_starts, coarse_problem, default_starts, inputs_for
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,28 +70,29 @@ class SolverOptions:
             own, not in the paper: the fixed points are those of (14), since
             du = 0 there. Off gives the plain method.
         max_extrapolation: Upper limit of omega.
-        coarsening: The default initial guess first solves the same problem on
-            a grid this many times coarser (if the horizon divides into at least
-            10 such steps), from the best constant input, and holds its inputs
-            over the fine steps. 1 turns this off.
-        coarse_iterations: Iteration cap of that coarse solve.
-        subproblem: How the du term of (12) is treated. "sweep": r is the
-            nominal co-state and the forward pass closes the cQP on the rollout
-            (one Gauss-Seidel-like sweep, linear convergence). "exact": the
-            subproblem (5) is first solved as one sparse box QP over the horizon
-            (`cofc_drake.subproblem`), r is recomputed with its du, and the same
-            forward pass follows. Experimental: exact on linear-quadratic problems
-            (a few iterations), but on the UR10 it stalls after a large first
-            step, and on the bang-bang case study each QP is slow.
-            "condensed": for running costs in u only (the UR10 task (26)), (5)
-            is solved exactly as a box QP condensed onto the inputs
-            (`cofc_drake.condensed`, n dual variables), and the forward pass
-            rolls out u + alpha du with the subproblem's own feedback on its
-            free inputs (alpha halved down to `min_step` until the cost drops; mu
-            follows the ratio of actual to predicted decrease). A Gauss-Newton
-            method: it neglects the co-state-weighted second derivatives of the
-            dynamics, as (11) does, so it too converges linearly near the end.
-        min_step: Smallest step length alpha of the condensed forward pass.
+        coarsening: Starts of a multi-start solve are solved on a grid about this
+            many times coarser (any N: inputs are resampled), when that grid keeps
+            at least 10 knots; 1 solves them on the problem's grid. 5 by default:
+            on the acrobot a 10x coarser grid (100 ms steps) misrepresents the
+            swing-up so badly that its best start refines to twice the optimum.
+        coarse_iterations: Iteration cap of each coarse-grid solve.
+        starts: The named starts a solve without an initial guess tries, among
+            "zero", "midpoint", "lower bound", "upper bound" (constant inputs) and
+            "problem policy" (`OptimalControlProblem.initial_policy`, when set).
+        random_starts: Seeded random input sequences added to those starts.
+        random_seed: Seed of those sequences.
+        subproblem: "proximal" (the default): the subproblem (5) solved exactly at
+            every iteration as one box QP over the horizon with a trust-region term
+            mu/2 |du|^2, mu controlled by the ratio of actual to predicted decrease
+            (`cofc_drake.proximal`; condensed onto r = rank(phi_xx) dual variables
+            when the running cost has no state terms, a sparse QP otherwise).
+            "condensed": the same method (the name it had before it covered every
+            problem). "sweep": the paper's method (11)-(14): r is the nominal
+            co-state and the forward pass closes the cQP (13) knot by knot on the
+            rollout, one Gauss-Seidel-like sweep of (5) per iteration; it converges
+            linearly and slowly (measured in docs/comparisons.md), so it is the
+            reference implementation of the paper, not the default.
+        min_step: Smallest step length alpha of the proximal forward pass.
     """
 
     max_iterations: int = 300
@@ -103,9 +106,12 @@ class SolverOptions:
     regularization_factor: float = 4.0
     extrapolation: bool = True
     max_extrapolation: float = 50.0
-    coarsening: int = 10
+    coarsening: int = 5
     coarse_iterations: int = 300
-    subproblem: str = "sweep"
+    starts: tuple[str, ...] = STARTS
+    random_starts: int = 3
+    random_seed: int = 0
+    subproblem: str = "proximal"
     min_step: float = 1e-3
 
     def __post_init__(self):
@@ -113,9 +119,15 @@ class SolverOptions:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
             raise ValueError(f"max_iterations must be >= 0, got {self.max_iterations!r}")
-        if self.subproblem not in ("sweep", "exact", "condensed"):
-            raise ValueError("subproblem must be 'sweep', 'exact' or 'condensed', "
+        if self.subproblem not in ("proximal", "condensed", "sweep"):
+            raise ValueError("subproblem must be 'proximal', 'condensed' or 'sweep', "
                              f"got subproblem={self.subproblem!r}")
+        unknown = [name for name in self.starts if name not in STARTS]
+        if unknown or not (self.starts or self.random_starts):
+            raise ValueError(f"starts must be a non-empty selection of {STARTS} (or random_starts > 0), "
+                             f"got starts={self.starts!r}")
+        if self.random_starts < 0:
+            raise ValueError(f"random_starts must be >= 0, got {self.random_starts!r}")
         if not 0 < self.min_step <= 1:
             raise ValueError(f"min_step must be in (0, 1], got {self.min_step!r}")
         if self.coarsening < 1 or self.coarse_iterations < 0:
@@ -182,44 +194,22 @@ class SuccessiveApproximationSolver:
         """The (N, m) inputs an initial guess stands for, clipped into U.
 
         Args:
-            initial_guess: None (the default: the solution of the same problem on
-                a grid `options.coarsening` times coarser, itself started from the
-                best of the constant inputs at the lower bound, the midpoint and the
-                upper bound; that best constant when the grid cannot be coarsened),
-                a constant (m,), a trajectory (N, m), or a policy
+            initial_guess: None (the inputs the default multi-start ends its coarse
+                stage with, see `solve`), a constant (m,), an input sequence (K, m)
+                on K equal pieces of the horizon (resampled when K != N), or a policy
                 ``policy(t, x) -> u`` rolled out from x0.
         """
-        p = self.problem
-        num_knots, m = p.num_knots, p.num_inputs
         if initial_guess is None:
-            factor = self.options.coarsening
-            if factor > 1 and num_knots % factor == 0 and num_knots // factor >= 10:
-                coarse_options = dataclasses.replace(
-                    self.options, max_iterations=self.options.coarse_iterations, coarsening=1,
-                    # the floor stands for h * Luu, so it scales with the step
-                    min_eigenvalue=self.options.min_eigenvalue * factor)
-                coarse = SuccessiveApproximationSolver(p.with_time_step(p.time_step * factor),
-                                                       coarse_options)
-                return np.repeat(coarse.solve(None).u, factor, axis=0)
-            return self.best_constant_inputs()
-        if callable(initial_guess):
-            u = np.empty((num_knots, m))
-            x = p.x0.copy()
-            for k in range(num_knots):
-                u[k] = p.clip(np.asarray(initial_guess(k * p.time_step, x), dtype=float).reshape(m))
-                x = p.dynamics.step(x, u[k], k * p.time_step)
-            return u
-        guess = np.asarray(initial_guess, dtype=float)
-        if guess.ndim == 0:  # one value for every input
-            guess = np.full(m, float(guess))
-        if guess.shape == (m,):
-            guess = np.tile(guess.reshape(m), (num_knots, 1))
-        if guess.shape != (num_knots, m):
-            raise ValueError(f"initial_guess must have shape ({m},) or ({num_knots}, {m}), "
-                             f"got shape {guess.shape}")
-        if not np.all(np.isfinite(guess)):
-            raise ValueError("initial_guess must be finite")
-        return p.clip(guess)
+            return self._multi_start(self.default_starts(), progress=False)[0]
+        return inputs_for(self.problem, initial_guess)
+
+    def default_starts(self) -> list[Start]:
+        """The starts a solve without an initial guess tries (`starts.default_starts`)."""
+        opts = self.options
+        coarse = coarse_problem(self.problem, opts.coarsening)
+        grid = coarse.num_knots if coarse is not None else self.problem.num_knots
+        return default_starts(self.problem, num_knots=grid, names=opts.starts,
+                              random_starts=opts.random_starts, seed=opts.random_seed)
 
     def best_constant_inputs(self) -> np.ndarray:
         """The cheapest of the constant inputs u_min, (u_min + u_max) / 2 and u_max."""
@@ -229,22 +219,78 @@ class SuccessiveApproximationSolver:
         costs = [p.cost_of_inputs(c) for c in candidates]
         return candidates[int(np.argmin(costs))]
 
+    def _multi_start(self, starts: list[Start], *, progress: bool):
+        """Solves every start on the coarse grid; returns (the best one's inputs on the
+        fine grid, diagnostics). Without a coarse grid the starts are solved on the fine
+        grid and the best is returned as it is."""
+        p, opts = self.problem, self.options
+        coarse = coarse_problem(p, opts.coarsening)
+        target = coarse if coarse is not None else p
+        factor = p.num_knots / target.num_knots
+        target_options = dataclasses.replace(
+            opts, max_iterations=opts.coarse_iterations if coarse is not None else opts.max_iterations,
+            coarsening=1,
+            # the sweep's floor stands for h * Luu, so it scales with the step
+            min_eigenvalue=opts.min_eigenvalue * factor)
+        target_solver = SuccessiveApproximationSolver(target, target_options)
+        records, best_u, best_cost = [], None, np.inf
+        bar = tqdm(starts, disable=not progress, leave=False, unit="start")
+        for i, start in enumerate(bar):
+            bar.set_description(f"start {i + 1}/{len(starts)} ({start.name})")
+            clock = time.perf_counter()
+            u0 = inputs_for(target, start.guess)
+            solution = target_solver._iterate(u0, progress=False)
+            records.append({"name": start.name, "initial_cost": float(solution.cost_history[0]),
+                            "cost": float(solution.cost), "iterations": int(solution.iterations),
+                            "status": solution.status, "seconds": time.perf_counter() - clock})
+            if solution.cost < best_cost:
+                best_u, best_cost = solution.u, solution.cost
+        bar.close()
+        best = int(np.argmin([r["cost"] for r in records]))
+        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots,
+                       "starts": records, "refined": records[best]["name"]}
+        return inputs_for(p, best_u), diagnostics
+
     # -- the method -----------------------------------------------------------------------
     def solve(self, initial_guess=None, *, progress: bool = False,
               callback: Callable[[int, float], None] | None = None) -> Solution:
-        """Iterates (11)-(14) from the initial guess to convergence.
+        """Solves the problem from one initial guess or the best of several.
 
         Args:
-            initial_guess: See `initial_inputs`.
-            progress: Show a progress bar.
-            callback: Called as ``callback(iteration, cost)`` after each iteration.
+            initial_guess: None (the default multi-start: the starts of
+                `default_starts`, each solved on a grid `options.coarsening` times
+                coarser, the cheapest refined on the problem's grid), a list of guesses
+                (the same with these starts; a Python list always means several
+                starts, give a single constant vector as an array or tuple), or one
+                guess (see `initial_inputs`), iterated on the problem's grid directly.
+            progress: Show progress bars (which start is running, then the refinement).
+            callback: Called as ``callback(iteration, cost)`` after each iteration of
+                the refinement on the problem's grid.
+
+        Returns:
+            The `Solution`; for a multi-start its ``diagnostics["starts"]`` lists every
+            start's coarse-grid cost, and ``seconds`` counts all starts.
         """
+        start = time.perf_counter()
+        diagnostics = {}
+        if initial_guess is None or isinstance(initial_guess, list):
+            starts = self.default_starts() if initial_guess is None else as_starts(initial_guess)
+            u, diagnostics = self._multi_start(starts, progress=progress)
+        else:
+            u = inputs_for(self.problem, initial_guess)
+        guess_seconds = time.perf_counter() - start
+        solution = self._iterate(u, progress=progress, callback=callback)
+        self.timings["initial_guess"] = guess_seconds
+        solution.seconds = time.perf_counter() - start
+        solution.diagnostics = {**diagnostics, "initial_guess_seconds": guess_seconds}
+        return solution
+
+    def _iterate(self, u: np.ndarray, *, progress: bool = False,
+                 callback: Callable[[int, float], None] | None = None) -> Solution:
+        """Iterates the chosen subproblem from the inputs u (N, m) to convergence."""
         start = time.perf_counter()
         p, opts = self.problem, self.options
         self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
-        u = self.initial_inputs(initial_guess)
-        self.timings = {"initial_guess": time.perf_counter() - start,
-                        "derivatives": 0.0, "backward": 0.0, "forward": 0.0}
         x = p.dynamics.rollout(p.x0, u)
         cost = p.trajectory_cost(x, u)
         history = [cost]
@@ -255,14 +301,17 @@ class SuccessiveApproximationSolver:
         bar = tqdm(total=opts.max_iterations, desc="solve", disable=not progress, leave=False)
         multiplier = None
         plan = None
+        proximal = opts.subproblem in ("proximal", "condensed")
         try:
             for iterations in range(1, opts.max_iterations + 1):
-                if opts.subproblem == "condensed":
-                    if plan is None or plan.u is not u:
-                        plan = self.linearize(0, x, u)
-                    outcome = self._condensed_step(plan, mu, multiplier)
+                if proximal:
+                    plan = self.linearize(0, x, u)
+                    subproblem = ProximalSubproblem(plan.model, p.u_min - plan.u, p.u_max - plan.u,
+                                                    multiplier=multiplier)
+                    outcome = proximal_step(self, plan, mu, subproblem)
+                    multiplier = subproblem.multiplier
                     if outcome is not None:
-                        x_next, u_next, cost_next, mu, step, multiplier = outcome
+                        x_next, u_next, cost_next, mu, step = outcome
                         decrease = cost - cost_next
                 else:
                     plan = self.linearize(0, x, u)
@@ -291,9 +340,9 @@ class SuccessiveApproximationSolver:
                     break
         finally:
             bar.close()
-        # the sweep's cQP carries its mu; the condensed method's mu is a trust-region
+        # the sweep's cQP carries its mu; the proximal method's mu is a trust-region
         # weight of its own subproblem, not part of the cQP (13)
-        shift = mu if opts.subproblem != "condensed" else 0.0
+        shift = 0.0 if proximal else mu
         return self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                          status=status, regularization=shift,
                                          seconds=time.perf_counter() - start)
@@ -404,79 +453,6 @@ class SuccessiveApproximationSolver:
         self._clock("forward", clock)
         return x_new, u_new, cost, step
 
-    def _condensed_step(self, plan: Plan, mu: float, multiplier):
-        """One accepted step of subproblem="condensed" from `plan`, raising mu on failure.
-
-        Returns (x, u, cost, next mu, max |du|, multiplier) or None when no mu up to
-        `max_regularization` lowers the cost."""
-        from cofc_drake.condensed import (
-            check_condensable,
-            free_set_gains,
-            solve_condensed_box_qp,
-            terminal_sensitivities,
-        )
-
-        p, opts = self.problem, self.options
-        clock = time.perf_counter()
-        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
-        diagonal = check_condensable(lx, lxx, lux, luu, phi_xx)
-        sensitivities = terminal_sensitivities(a, b)
-        lower, upper = p.u_min - plan.u, p.u_max - plan.u
-        h = p.time_step
-        while mu <= opts.max_regularization:
-            d = diagonal + mu
-            sub = solve_condensed_box_qp(sensitivities, d, lu, lower, upper, phi_x, phi_xx,
-                                         multiplier=multiplier)
-            gains = free_set_gains(a, b, d, phi_xx, sub.free)
-            clock = self._clock("backward", clock)
-            alpha = 1.0
-            while True:
-                x_new = np.empty_like(plan.x)
-                u_new = np.empty_like(plan.u)
-                x_new[0] = plan.x[0]
-                predicted = np.zeros(p.num_states)
-                for k in range(len(plan.u)):
-                    u_new[k] = p.clip(plan.u[k] + alpha * sub.du[k]
-                                      + gains[k] @ (x_new[k] - plan.x[k] - predicted))
-                    x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
-                    predicted = a[k] @ predicted + alpha * (b[k] @ sub.du[k])
-                cost = p.trajectory_cost(x_new, u_new)
-                if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
-                    break
-                alpha *= 0.5
-            clock = self._clock("forward", clock)
-            if np.isfinite(cost) and cost < plan.cost:
-                # the Gauss-Newton model's change, without the mu term
-                model_change = sub.predicted_change - 0.5 * mu * float(np.sum(sub.du ** 2))
-                ratio = (cost - plan.cost) / model_change if model_change < 0 else 0.0
-                if alpha == 1.0 and ratio > 0.5:
-                    mu = max(mu / opts.regularization_factor, opts.min_regularization)
-                elif ratio < 0.1:
-                    mu = max(mu * opts.regularization_factor, opts.min_regularization)
-                step = float(np.max(np.abs(u_new - plan.u)))
-                return x_new, u_new, cost, mu, step, sub.multiplier
-            mu = max(mu * opts.regularization_factor, opts.min_regularization)
-            multiplier = sub.multiplier
-        return None
-
-    def exact_subproblem_plan(self, plan: Plan, mu: float) -> Plan | None:
-        """`plan` with g_k = l_u + B' r_{k+1}, r from (12) with the du of the exact subproblem."""
-        from cofc_drake.subproblem import solve_lq_subproblem
-
-        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
-        p = self.problem
-        du, _, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
-                                            p.u_min - plan.u, p.u_max - plan.u, mu)
-        if not solved or not np.all(np.isfinite(du)):
-            return None
-        r = np.empty_like(plan.r)
-        r[-1] = phi_x
-        for k in range(len(du) - 1, -1, -1):  # (12) with its du term
-            coupling = lux[k].T + a[k].T @ plan.R[k + 1] @ b[k]
-            r[k] = lx[k] + a[k].T @ r[k + 1] + coupling @ du[k]
-        gradient = lu + np.einsum("kji,kj->ki", b, r[1:])
-        return dataclasses.replace(plan, r=r, gradient=gradient)
-
     def stationarity(self, plan: Plan) -> float:
         """max |du| of the cQP (13) at dx = 0 without regularisation: zero at a KKT point."""
         p = self.problem
@@ -500,10 +476,7 @@ class SuccessiveApproximationSolver:
         opts = self.options
         eye = np.eye(self.problem.num_inputs)
         while mu <= opts.max_regularization:
-            trial = self.exact_subproblem_plan(plan, mu) if opts.subproblem == "exact" else plan
-            if trial is None:  # the QP failed at this mu: regularise more
-                mu = max(mu * opts.regularization_factor, opts.min_regularization)
-                continue
+            trial = plan
             x_new, u_new, cost, step = self.forward(trial, mu)
             if np.isfinite(cost) and cost < plan.cost:
                 shifted = (trial.gradient

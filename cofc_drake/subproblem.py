@@ -22,7 +22,7 @@ import scipy.sparse as sp
 
 
 def solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx, lower, upper, mu: float,
-                        *, eps_abs: float = 1e-9, max_iterations: int = 10_000):
+                        *, eps_abs: float = 1e-10, max_iterations: int = 10_000):
     """Returns (du (N, m), dx (N+1, n), converged) of the subproblem above."""
     num_knots, n, m = b.shape
     block = m + n  # [du_k, dx_{k+1}]

@@ -114,13 +114,18 @@ class SymbolicVectorField:
 
     def f_many(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         """f at K points: x (K, n), u (K, m), t (K,) -> (K, n)."""
-        k = len(x)
-        values = self._f_vector(x.T, u.T, t)
-        return np.stack([np.broadcast_to(v, (k,)) for v in values], axis=1)
+        return self._columns(self._f_vector(x.T, u.T, t), len(x))
 
     def jacobian_many(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         """[f_x, f_u] at K points -> (K, n, n + m)."""
         k = len(x)
-        values = self._j_vector(x.T, u.T, t)
-        flat = np.stack([np.broadcast_to(v, (k,)) for v in values], axis=1)
+        flat = self._columns(self._j_vector(x.T, u.T, t), k)
         return flat.reshape(k, self.num_states, self.num_states + self.num_inputs)
+
+    @staticmethod
+    def _columns(values, k: int) -> np.ndarray:
+        """(K, len(values)) from per-entry results, constants broadcast over the K points."""
+        out = np.empty((k, len(values)))
+        for i, value in enumerate(values):
+            out[:, i] = value
+        return out

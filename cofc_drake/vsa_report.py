@@ -29,9 +29,22 @@ LABELS = {
 }
 
 
+def plan_shape(solution, u_min: float, u_max: float, *, tolerance: float = 1e-6) -> dict:
+    """How bang-bang a plan is: the fraction of knots at a bound and the switches between
+    the bounds (a run of interior knots between two opposite bounds is one switch)."""
+    u = solution.u[:, 0]
+    at_lower, at_upper = u <= u_min + tolerance, u >= u_max - tolerance
+    sides = np.where(at_upper, 1, np.where(at_lower, -1, 0))
+    sides = sides[sides != 0]
+    return {"bound_fraction": float(np.mean(at_lower | at_upper)),
+            "switches": int(np.sum(sides[1:] != sides[:-1])),
+            "interior_knots": int(np.sum(~(at_lower | at_upper)))}
+
+
 def results_dict(config: VsaCaseStudyConfig, result: CaseStudyResult, *,
                  reference_cost: float | None, reference_seconds: float | None) -> dict:
-    """The ``results.json`` content (keys as specified in issue #2)."""
+    """The ``results.json`` content (keys as specified in issue #2; "starts" and "plan"
+    added by issue #9)."""
     normalized = result.normalized_costs()
     sol = result.solution
     return {
@@ -39,7 +52,12 @@ def results_dict(config: VsaCaseStudyConfig, result: CaseStudyResult, *,
         "solver": {"iterations": int(sol.iterations), "cost": float(sol.cost),
                    "seconds": float(sol.seconds), "status": sol.status,
                    "reference_cost": reference_cost, "reference_seconds": reference_seconds,
-                   "regularization": float(sol.regularization)},
+                   "reference": "SNOPT on the transcription of the same discrete problem, "
+                                "started from our plan",
+                   "regularization": float(sol.regularization),
+                   "starts": sol.diagnostics.get("starts", []),
+                   "refined_start": sol.diagnostics.get("refined")},
+        "plan": plan_shape(sol, config.u_min, config.u_max),
         "responses": {
             name: {"cost": float(log.cost), "normalized": float(normalized[name]),
                    "fallbacks": int(np.sum(log.status[:, 1])),
@@ -164,10 +182,12 @@ def run_and_report(config: VsaCaseStudyConfig, *, out_dir: pathlib.Path, referen
     result = run_vsa_case_study(config, solution=solution, progress=progress)
     reference_cost = reference_seconds = None
     if reference:
-        from cofc_drake.reference import solve_by_direct_collocation
+        # a local-optimality check by an independent solver on the same discrete problem;
+        # the multi-start comparison with SNOPT is benchmarks/bench_solver.py (minutes)
+        from cofc_drake.reference import solve_by_transcription
 
         start = time.perf_counter()
-        ref = solve_by_direct_collocation(problem, initial_inputs=np.zeros_like(solution.u))
+        ref = solve_by_transcription(problem, initial_inputs=solution.u)
         reference_cost, reference_seconds = float(ref.cost), time.perf_counter() - start
     results = results_dict(config, result, reference_cost=reference_cost,
                            reference_seconds=reference_seconds)
@@ -186,8 +206,13 @@ def run_and_report(config: VsaCaseStudyConfig, *, out_dir: pathlib.Path, referen
               f"{1e3 * rt['preparation_seconds']['p99']:.1f} ms; cost / baseline "
               f"{rt['normalized']:.3g} (deterministic {rt['deterministic']['normalized']:.3g}); "
               f"{rt['real_time_factor']:.2f}x real time")
-    print(f"solver: {solution.status} after {solution.iterations} iterations, cost "
-          f"{solution.cost:.6g} in {solution.seconds:.1f} s"
-          + (f"; DirectCollocation+SNOPT reference {reference_cost:.6g}" if reference else ""))
+    starts = solution.diagnostics.get("starts", [])
+    print(f"solver: {len(starts)} starts on {solution.diagnostics.get('grid_knots')} knots, best "
+          f"{solution.diagnostics.get('refined')!r}; {solution.status} after {solution.iterations} "
+          f"iterations on {solution.num_knots} knots, cost {solution.cost:.6g} in {solution.seconds:.1f} s"
+          + (f"; SNOPT started from our plan: {reference_cost:.6g}" if reference else ""))
+    shape = results["plan"]
+    print(f"plan: at a bound at {100 * shape['bound_fraction']:.1f} % of the knots, "
+          f"{shape['switches']} switches")
     print(f"wrote {out_dir}/results.json, fig2.png" + (", ci_replay.html" if replay else ""))
     return results

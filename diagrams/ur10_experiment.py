@@ -92,7 +92,7 @@ class Ur10Config:
             distribution (`ModelError.draw`).
         perturbations: Torque pulses on the robot's applied generalized force.
         max_iterations, coarsening, coarse_iterations: Solver settings of the
-            offline solves (`SolverOptions`, subproblem="condensed").
+            offline solves (`SolverOptions`, the default proximal subproblem from u = 0).
         accuracy: Simulator integration accuracy (RK3, error-controlled).
         cii_horizon_knots: CII's cap on the re-optimised horizon (knots); the cap's
             end is costed by the cost-to-go (10) around the offline plan.
@@ -151,7 +151,9 @@ class Ur10Config:
         return np.cumsum(lengths)
 
     def solver_options(self) -> SolverOptions:
-        return SolverOptions(subproblem="condensed", max_iterations=self.max_iterations,
+        # One start, u = 0: from it both we and crocoddyl reach the same optimum (3397.2
+        # for A -> B), and each further coarse start costs about 0.7 s here.
+        return SolverOptions(max_iterations=self.max_iterations, starts=("zero",), random_starts=0,
                              coarsening=self.coarsening, coarse_iterations=self.coarse_iterations,
                              initial_regularization=1e-3, relative_tolerance=1e-10,
                              extrapolation=False)

@@ -62,7 +62,7 @@ class VsaCaseStudyConfig:
     u_min: float = 0.0
     u_max: float = 1.0
     perturbations: tuple[Pulse, ...] = (Pulse(1.0, 1.45, (-0.12,)), Pulse(7.0, 7.45, (-0.2,)))
-    max_iterations: int = 1200
+    max_iterations: int = 300
     min_eigenvalue: float = 3e-5
     cii_iterations: int = 1
     cii_max_horizon_knots: int | None = None

@@ -27,10 +27,12 @@ def lq_result(lq_case):
 
 
 def test_the_truth_is_the_re_solved_tail(lq_case):
-    """At dx = 0 the re-solve returns the plan itself (the plan is optimal on its tail)."""
+    """At dx = 0 the re-solve returns the plan itself (the plan is optimal on its tail), to
+    the accuracy of the sparse QP that solves the subproblem (measured 4e-9; the corrections
+    measured below are 1e-4 and more)."""
     problem, solution, options = lq_case
     du, status = appendix.true_correction(problem, solution, 20, np.zeros(2), options)
-    assert np.max(np.abs(du)) < 1e-9
+    assert np.max(np.abs(du)) < 2e-8
     assert status == "converged"
 
 

@@ -28,34 +28,57 @@ def test_unperturbed_baseline_is_the_lowest_cost(costs):
     assert min(v for k, v in costs.items() if k != "baseline_unperturbed") > 1.5
 
 
+def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
+    """Issue #9: the default solve's plan is a local optimum of the discrete problem to an
+    independent solver: SNOPT on the transcription, started from it, lowers it by less than
+    1e-6 (measured: it moves no input by more than 5e-5 and ends 2e-6 above)."""
+    from cofc_drake.reference import solve_by_transcription
+
+    problem, solution = vsa_solved
+    polished = solve_by_transcription(problem, initial_inputs=solution.u)
+    assert polished.cost >= solution.cost * (1 - 1e-6), (polished.cost, solution.cost)
+    assert solution.cost < 7.33e-5  # SNOPT's DirectCollocation from the analytic law (issue #9)
+
+
+def test_the_plan_is_bang_bang(vsa_solved):
+    """Measured: at a bound at 99.7 % of the knots (3 interior knots, where it switches), 9 switches."""
+    from cofc_drake.vsa_report import plan_shape
+
+    _, solution = vsa_solved
+    shape = plan_shape(solution, 0.0, 1.0)
+    assert shape["bound_fraction"] > 0.99
+    assert 5 <= shape["switches"] <= 15
+
+
 def test_ci_rejects_the_perturbation_better_than_feedforward_and_the_analytic_law(costs):
-    # Measured: CI ~6.8, feed-forward ~44, analytic law ~98 (normalised).
-    assert costs["ci"] < 0.3 * costs["feedforward"]
-    assert costs["ci"] < 0.1 * costs["analytic_law"]
+    # Measured: CI 6.6, analytic law 459, feed-forward 3159 (normalised).
+    assert costs["ci"] < 0.01 * costs["feedforward"]
+    assert costs["ci"] < 0.05 * costs["analytic_law"]
 
 
 def test_cii_improves_on_ci(costs):
-    # Measured: CII ~2.1 against CI ~6.8.
+    # Measured: CII 2.7 against CI 6.6.
     assert costs["cii"] < 0.6 * costs["ci"]
 
 
 def test_gated_offline_feedback_is_not_feedforward_in_our_run(vsa_case_study, costs):
     """The paper: responses 1 and 2 coincide because u_opt is saturated throughout.
 
-    Our discrete optimum is saturated except at the knots where it switches
-    (fractional switch times, about 2 % of the knots). There the gate lets the
-    unconstrained feedback of (18) in, with the large gain of a small cQP
-    Hessian, which moves the switching times. Measured: gated ~11 against
-    feed-forward ~44. (Whether gated beats CI depends on the plan's last digits:
-    with a slightly less converged plan it scored 2.2 against CI's 5.3.)
+    Around the optimum the plan is at a bound at all but 3 of 1000 knots (the switching
+    knots, fractional switch times). There the gate lets the unconstrained feedback of
+    (18) in, with the large gain of a small cQP Hessian, which moves the switching
+    times; after a perturbation the plant is far from the plan, so a few knots matter.
+    Measured: gated 1491 against feed-forward 3159 (normalised).
     """
     u = vsa_case_study.solution.u[:, 0]
     interior = np.mean((u > 1e-6) & (u < 1 - 1e-6))
-    assert 0 < interior < 0.05
-    assert costs["offline_gated_feedback"] < 0.5 * costs["feedforward"]
+    assert 0 < interior < 0.01
+    assert costs["offline_gated_feedback"] < 0.7 * costs["feedforward"]
 
 
-def test_analytic_law_is_worst_in_our_run(costs):
-    """Finite actuator bandwidth (alpha = 5/s) makes (24) switch late: in our run it ends
-    with more energy than plain feed-forward, which the paper does not report."""
-    assert costs["analytic_law"] > max(costs["feedforward"], costs["offline_gated_feedback"])
+def test_analytic_law_beats_feedforward_but_not_ci(costs):
+    """Around the true optimum the perturbed feed-forward is very costly (3159 times the
+    baseline), and the analytic law (24), a feedback, does better (459), though far
+    worse than CI (6.6). Around the earlier, 4.5x worse plan it was the other way round."""
+    assert costs["analytic_law"] < 0.3 * costs["feedforward"]
+    assert costs["analytic_law"] > 20 * costs["ci"]

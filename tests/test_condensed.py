@@ -35,8 +35,11 @@ def test_sensitivities_are_the_linear_map_from_inputs_to_the_end(rng):
     np.testing.assert_allclose(np.einsum("kij,kj->i", s, du), dx, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_condensed_box_qp_matches_a_dense_qp_solver(seed):
+@pytest.mark.parametrize("rank", [4, 2, 0])
+@pytest.mark.parametrize("seed", range(4))
+def test_condensed_box_qp_matches_a_dense_qp_solver(seed, rank):
+    """Full-rank, rank-deficient (the case study's diag(kmin, 1, 0, 0)) and zero terminal
+    Hessians, against proxsuite on the uncondensed dense QP."""
     rng = np.random.default_rng(seed)
     a, b = random_model(rng)
     num_knots, n, m = b.shape
@@ -45,9 +48,13 @@ def test_condensed_box_qp_matches_a_dense_qp_solver(seed):
     q = rng.standard_normal((num_knots, m))
     lower, upper = -rng.uniform(0.0, 0.5, (num_knots, m)), rng.uniform(0.0, 0.5, (num_knots, m))
     phi_x = 10 * rng.standard_normal(n)
-    root = rng.standard_normal((n, n))
-    phi_xx = root @ root.T + 10.0 ** rng.uniform(-1, 4) * np.eye(n)  # badly scaled on purpose
+    root = rng.standard_normal((n, rank))
+    if rank == n:
+        phi_xx = root @ root.T + 10.0 ** rng.uniform(-1, 4) * np.eye(n)  # badly scaled on purpose
+    else:
+        phi_xx = 10.0 ** rng.uniform(-1, 2) * root @ root.T
     got = solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx)
+    assert got.multiplier.shape == (rank,)
 
     # the same QP, uncondensed into a dense Hessian, by proxsuite
     columns = np.transpose(s, (0, 2, 1)).reshape(num_knots * m, n)
@@ -85,8 +92,12 @@ def test_structure_checks_name_what_is_wrong():
         check_condensable(np.ones((3, 2)), z, z, np.tile(np.eye(2), (3, 1, 1)), np.eye(2))
     with pytest.raises(CondensingError, match="diagonal"):
         check_condensable(np.zeros((3, 2)), z, z, np.ones((3, 2, 2)), np.eye(2))
-    with pytest.raises(CondensingError, match="positive definite"):
-        check_condensable(np.zeros((3, 2)), z, z, np.tile(np.eye(2), (3, 1, 1)), np.zeros((2, 2)))
+    with pytest.raises(CondensingError, match="non-negative input weight, got a smallest diagonal of -1"):
+        check_condensable(np.zeros((3, 2)), z, z, -np.tile(np.eye(2), (3, 1, 1)), np.eye(2))
+    with pytest.raises(CondensingError, match="semi-definite, got an eigenvalue of -2"):
+        check_condensable(np.zeros((3, 2)), z, z, np.tile(np.eye(2), (3, 1, 1)), np.diag([1.0, -2.0]))
+    # no input weight and a singular terminal Hessian: the case study's structure
+    check_condensable(np.zeros((3, 2)), z, z, np.zeros((3, 2, 2)), np.diag([1.0, 0.0]))
 
 
 def double_integrator_problem(*, horizon=2.0, terminal_weight=None, state_weight=None, bound=1e3):
@@ -119,7 +130,7 @@ def test_condensed_solver_reaches_the_unconstrained_optimum_of_a_linear_problem(
     """Linear dynamics, cost in u and x_N only: the optimum is one linear solve away."""
     problem = double_integrator_problem()
     solution = SuccessiveApproximationSolver(
-        problem, SolverOptions(subproblem="condensed", coarsening=1, max_iterations=20,
+        problem, SolverOptions(coarsening=1, max_iterations=20,
                                initial_regularization=0.0, min_regularization=0.0)).solve(0.0)
     a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
     s = terminal_sensitivities(a, b)
@@ -134,8 +145,37 @@ def test_condensed_solver_reaches_the_unconstrained_optimum_of_a_linear_problem(
     assert solution.iterations <= 3
 
 
-def test_condensed_solver_rejects_a_running_state_cost():
-    problem = double_integrator_problem(state_weight=np.eye(2))
-    solver = SuccessiveApproximationSolver(problem, SolverOptions(subproblem="condensed", coarsening=1))
-    with pytest.raises(CondensingError, match="state terms"):
-        solver.solve(0.0)
+def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares():
+    """A running state cost takes the sparse-QP branch of the proximal subproblem; on a
+    linear problem the optimum is a bounded least-squares problem in u (scipy's BVLS)."""
+    from scipy.optimize import lsq_linear
+
+    problem = double_integrator_problem(state_weight=np.diag([4.0, 1.0]), bound=2.0)
+    solution = SuccessiveApproximationSolver(
+        problem, SolverOptions(coarsening=1, max_iterations=30, relative_tolerance=1e-14,
+                               input_tolerance=1e-11)).solve(0.0)
+    h, num_knots = problem.time_step, problem.num_knots
+    a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
+    # x_k = a^k x0 + sum_{j<k} a^(k-1-j) b u_j, stacked for k = 1..N
+    transition = np.zeros((num_knots * 2, num_knots))
+    free = np.zeros(num_knots * 2)
+    for k in range(1, num_knots + 1):
+        free[2 * (k - 1):2 * k] = np.linalg.matrix_power(a[0], k) @ problem.x0
+        for j in range(k):
+            transition[2 * (k - 1):2 * k, j] = (np.linalg.matrix_power(a[0], k - 1 - j) @ b[0])[:, 0]
+    wx = np.sqrt(h) * np.sqrt(np.diag([4.0, 1.0]))
+    wn = np.sqrt(problem.terminal_cost.weight)
+    rows_a, rows_b = [], []
+    for k in range(1, num_knots):  # running state cost on x_1..x_{N-1} (x_0 is fixed)
+        rows_a.append(wx @ transition[2 * (k - 1):2 * k])
+        rows_b.append(-wx @ free[2 * (k - 1):2 * k])
+    rows_a.append(wn @ transition[-2:])
+    rows_b.append(-wn @ free[-2:])
+    rows_a.append(np.sqrt(h) * np.eye(num_knots))
+    rows_b.append(np.zeros(num_knots))
+    fit = lsq_linear(np.vstack(rows_a), np.concatenate(rows_b), bounds=(-2.0, 2.0), method="bvls",
+                     tol=1e-14)
+    constant = 0.5 * h * problem.x0 @ np.diag([4.0, 1.0]) @ problem.x0  # x_0's running cost
+    assert np.any(np.isclose(np.abs(fit.x), 2.0))  # a bound is active
+    assert solution.cost == pytest.approx(fit.cost + constant, rel=1e-9)
+    np.testing.assert_allclose(solution.u[:, 0], fit.x, atol=1e-5)

@@ -9,9 +9,10 @@ from scipy.optimize import lsq_linear
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.reference import solve_by_direct_collocation
+from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.starts import Start, inputs_for
 
 H = 0.05
 A_C = np.array([[0.0, 1.0], [-1.0, -0.2]])
@@ -48,8 +49,8 @@ def test_linear_quadratic_solution_matches_bounded_least_squares(u_max, extrapol
     problem = lq_problem(u_max)
     # The method converges linearly (a Gauss-Seidel-like sweep, see solver.py), so the
     # test asks for tight stopping rules rather than few iterations.
-    options = SolverOptions(max_iterations=20000, relative_tolerance=1e-14, input_tolerance=1e-10,
-                            extrapolation=extrapolation)
+    options = SolverOptions(subproblem="sweep", max_iterations=20000, relative_tolerance=1e-14,
+                            input_tolerance=1e-10, extrapolation=extrapolation)
     solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
     u_ref, cost_ref = lq_reference(u_max)
     assert solution.converged, solution.status
@@ -60,11 +61,12 @@ def test_linear_quadratic_solution_matches_bounded_least_squares(u_max, extrapol
 
 
 @pytest.mark.parametrize("u_max", [100.0, 1.0, 0.4])
-def test_exact_subproblem_solves_linear_quadratic_problems_in_a_few_iterations(u_max):
-    """With the subproblem (5) solved exactly, r carries the du term of (12) and the
-    method is exact on an LQ problem: a few iterations instead of thousands."""
-    options = SolverOptions(subproblem="exact", max_iterations=10, extrapolation=False,
-                            relative_tolerance=1e-14, input_tolerance=1e-10, coarsening=1)
+def test_proximal_subproblem_solves_linear_quadratic_problems_in_a_few_iterations(u_max):
+    """The default subproblem solves (5) exactly, so on an LQ problem the method is exact
+    after a few iterations (the trust region only delays it), where the paper's sweep
+    above needs thousands."""
+    options = SolverOptions(max_iterations=10, relative_tolerance=1e-14, input_tolerance=1e-10,
+                            coarsening=1)
     solution = SuccessiveApproximationSolver(lq_problem(u_max), options).solve(0.0)
     u_ref, cost_ref = lq_reference(u_max)
     assert solution.converged and solution.iterations <= 4
@@ -87,20 +89,20 @@ def test_solution_invariants(vsa_solved):
     np.testing.assert_allclose(solution.x_trajectory().value(solution.t[7]).ravel(), solution.x[7])
 
 
-def test_correctness_gate_against_direct_collocation_and_snopt(vsa_solved):
-    """Our plan costs no more than 1 % above DirectCollocation + SNOPT on the same problem.
-
-    The reference starts where our default's coarse solve does: the cheapest
-    constant input, which for the case study is u = 0 (asserted). Both plans are
-    costed by rolling out their inputs, held over our 10 ms steps, through the
-    same map.
-    """
-    problem, solution = vsa_solved
-    start = SuccessiveApproximationSolver(problem).best_constant_inputs()
-    np.testing.assert_array_equal(start, np.zeros_like(solution.u))
-    reference = solve_by_direct_collocation(problem, num_samples=201, initial_inputs=start)
-    assert reference.success
-    assert solution.cost <= 1.01 * reference.cost, (solution.cost, reference.cost)
+def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_config):
+    """Issue #9's gate: the default solve is no worse than the best SNOPT optimum of the
+    same discrete problem (multiple-shooting transcription of our map) started from each
+    of the default starts, plus 0.5 %. A 3 s horizon keeps SNOPT's seven solves short;
+    `benchmarks/bench_solver.py` runs the 10 s case study."""
+    _, problem = dataclasses.replace(vsa_config, horizon=3.0).make_problem()
+    solver = SuccessiveApproximationSolver(problem)
+    ours = solver.solve()
+    references = [solve_by_transcription(problem, initial_inputs=inputs_for(problem, start.guess))
+                  for start in solver.default_starts()]
+    best = min(r.cost for r in references if r.success)
+    assert ours.cost <= 1.005 * best, (ours.cost, sorted(r.cost for r in references))
+    # the starts differ: SNOPT alone does not find the best optimum from every one
+    assert max(r.cost for r in references) > 1.05 * best
 
 
 def test_initial_guesses(vsa_config):
@@ -110,11 +112,20 @@ def test_initial_guesses(vsa_config):
     np.testing.assert_array_equal(solver.initial_inputs(5.0), np.ones((50, 1)))  # clipped into U
     ramp = np.linspace(0, 1, 50)[:, None]
     np.testing.assert_array_equal(solver.initial_inputs(ramp), ramp)
+    # a sequence on another grid is resampled: 25 pieces onto 50 knots, 100 onto 50
+    coarse = np.linspace(0, 1, 25)[:, None]
+    np.testing.assert_array_equal(solver.initial_inputs(coarse), np.repeat(coarse, 2, axis=0))
+    np.testing.assert_array_equal(solver.initial_inputs(np.repeat(ramp, 2, axis=0)), ramp)
     policy = solver.initial_inputs(lambda t, x: [1.0 if x[0] * x[1] > 0 else 0.0])
     assert set(np.unique(policy)) <= {0.0, 1.0}
-    expected = r"initial_guess must have shape \(1,\) or \(50, 1\), got shape \(3,\)"
+    expected = (r"initial_guess must have shape \(1,\) or \(K, 1\) for K pieces of the horizon, "
+                r"got shape \(3,\)")
     with pytest.raises(ValueError, match=expected):
-        solver.initial_inputs([0.1, 0.2, 0.3])
+        solver.initial_inputs(np.array([0.1, 0.2, 0.3]))
+    with pytest.raises(ValueError, match=r"policy returned \[nan\] at knot 0"):
+        solver.initial_inputs(lambda t, x: [float("nan")])
+    with pytest.raises(ValueError, match="empty list"):
+        solver.solve([])
 
 
 def test_solution_file_round_trip_and_errors(tmp_path, vsa_solved):
@@ -148,29 +159,47 @@ def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_config):
     _, problem = vsa_config.make_problem()
     costs = {}
     for extrapolation in (False, True):
-        options = SolverOptions(max_iterations=150, min_eigenvalue=3e-5, extrapolation=extrapolation,
-                                coarsening=1)
-        costs[extrapolation] = SuccessiveApproximationSolver(problem, options).solve().cost
+        options = SolverOptions(subproblem="sweep", max_iterations=150, min_eigenvalue=3e-5,
+                                extrapolation=extrapolation)
+        costs[extrapolation] = SuccessiveApproximationSolver(problem, options).solve(0.0).cost
     assert costs[True] < costs[False]
 
 
-def test_default_start_is_the_coarse_grid_solution(vsa_config):
-    _, problem = vsa_config.make_problem()
-    options = SolverOptions(min_eigenvalue=3e-5, coarse_iterations=50)
-    start = SuccessiveApproximationSolver(problem, options).initial_inputs(None)
-    coarse_problem = problem.with_time_step(0.1)
-    coarse = SuccessiveApproximationSolver(coarse_problem, SolverOptions(
-        max_iterations=50, min_eigenvalue=3e-4, coarsening=1)).solve(None)
-    np.testing.assert_allclose(start, np.repeat(coarse.u, 10, axis=0), atol=1e-9)
-    best_constant = SuccessiveApproximationSolver(problem, options).best_constant_inputs()
-    assert problem.cost_of_inputs(start) < 0.01 * problem.cost_of_inputs(best_constant)
-    # A horizon of fewer than 10 coarse steps falls back to the best constant.
-    short = problem.with_time_step(0.01)
-    short_problem = type(problem)(short.system, x0=short.x0, horizon=0.5, time_step=0.01,
-                                  u_min=short.u_min, u_max=short.u_max,
-                                  terminal_cost=short.terminal_cost, input_port="actuator_position")
-    solver = SuccessiveApproximationSolver(short_problem, options)
-    np.testing.assert_array_equal(solver.initial_inputs(None), solver.best_constant_inputs())
+def test_multi_start_refines_the_cheapest_coarse_start_and_reports_every_start(vsa_solved):
+    problem, solution = vsa_solved
+    starts = solution.diagnostics["starts"]
+    names = [s["name"] for s in starts]
+    # zero is the lower bound here and appears once; the analytic law (24) is the problem's policy
+    assert names == ["zero", "midpoint", "upper bound", "random 0", "random 1", "random 2",
+                     "problem policy"]
+    cheapest = min(starts, key=lambda s: s["cost"])
+    assert solution.diagnostics["refined"] == cheapest["name"]
+    assert solution.diagnostics["grid_knots"] == problem.num_knots // 5
+    assert solution.cost <= cheapest["cost"]  # the refinement only descends
+    assert max(s["cost"] for s in starts) > 10 * cheapest["cost"]  # the starts matter here
+
+
+def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
+    """Issue #9: at T = 3.49 s the old default fell back to the best constant input
+    (an initial cost 1e4 times that at T = 3.5 s). Now any N is resampled."""
+    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
+
+    costs = {}
+    for horizon in (3.5, 3.49):
+        problem = make_pendulum_swing_up_problem(horizon=horizon)
+        solution = SuccessiveApproximationSolver(problem).solve()
+        assert solution.diagnostics["grid_knots"] == 70
+        costs[horizon] = solution.cost
+    assert costs[3.49] == pytest.approx(costs[3.5], rel=0.05)
+
+
+def test_a_list_of_guesses_is_a_multi_start(vsa_config):
+    _, problem = dataclasses.replace(vsa_config, horizon=2.0).make_problem()
+    solver = SuccessiveApproximationSolver(problem)
+    several = solver.solve([0.0, 1.0, Start("law", problem.initial_policy)])
+    assert [s["name"] for s in several.diagnostics["starts"]] == ["guess 0", "guess 1", "law"]
+    alone = {s["name"]: s["cost"] for s in several.diagnostics["starts"]}
+    assert several.cost <= min(alone.values())
 
 
 def test_bad_solver_options_are_named():

@@ -56,10 +56,12 @@ def solve_reach(time_step: float, horizon: float = 1.5):
     problem = OptimalControlProblem(
         model, x0=X_A, horizon=horizon, time_step=time_step, u_min=-U_MAX, u_max=U_MAX,
         terminal_cost=terminal, running_cost=running, integrator="semi_implicit_euler")
-    # The running cost has no state term, so the condensed Gauss-Newton subproblem applies
-    # (12 dual variables whatever the horizon); see SolverOptions.subproblem.
-    options = SolverOptions(subproblem="condensed", max_iterations=100, initial_regularization=1e-3,
-                            relative_tolerance=1e-10, extrapolation=False)
+    # The default subproblem solves (5) exactly; with no running state term it is condensed
+    # onto 12 dual variables whatever the horizon (see SolverOptions.subproblem). One start,
+    # u = 0, instead of the default multi-start: on this task it reaches the same optimum
+    # as crocoddyl, and every further start costs another coarse solve.
+    options = SolverOptions(max_iterations=100, initial_regularization=1e-3, relative_tolerance=1e-10,
+                            starts=("zero",), random_starts=0)
     solution = SuccessiveApproximationSolver(problem, options).solve(progress=True)
     print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.6g}, "
           f"{solution.seconds:.1f} s")

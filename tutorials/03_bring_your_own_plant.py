@@ -100,10 +100,11 @@ def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     plant = cart_pole()
     problem = swing_up_problem(plant, time_step=time_step)
-    # The running cost has no state term: the condensed Gauss-Newton subproblem applies.
+    # The default solve: the starts of SolverOptions.starts and three random input
+    # sequences on a 10x coarser grid, the cheapest refined on this grid by the exact
+    # (proximal) subproblem. The progress bar says which start is running.
     solver = SuccessiveApproximationSolver(problem, SolverOptions(
-        subproblem="condensed", max_iterations=200, initial_regularization=1e-3,
-        relative_tolerance=1e-10, extrapolation=False))
+        max_iterations=200, initial_regularization=1e-3, relative_tolerance=1e-10))
     solution = solver.solve(progress=True)
     saturated = float(np.mean(np.abs(solution.u) >= FORCE_LIMIT * (1 - 1e-9)))
     print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.4g}; "

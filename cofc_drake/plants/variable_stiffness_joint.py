@@ -146,9 +146,13 @@ def make_variable_stiffness_problem(*, params: VariableStiffnessJointParams | No
 
     params = params or VariableStiffnessJointParams()
     plant = VariableStiffnessJoint(params=params)
+
+    def analytic_law(t, x):  # (24), a start of the default multi-start solve
+        return [u_max if x[0] * x[1] > 0.0 else u_min]
+
     # (23): 1/2 [q, qdot] diag(kmin, 1) [q, qdot]', the joint's mechanical energy.
     cost = QuadraticTerminalCost(weight=np.diag([params.kmin, 1.0, 0.0, 0.0]))
     problem = OptimalControlProblem(
         plant, x0=x0, horizon=horizon, time_step=time_step, u_min=[u_min], u_max=[u_max],
-        terminal_cost=cost, input_port="actuator_position")
+        terminal_cost=cost, input_port="actuator_position", initial_policy=analytic_law)
     return plant, problem

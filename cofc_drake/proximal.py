@@ -1,0 +1,154 @@
+"""The proximal subproblem: (5) solved exactly as a box QP with a trust-region weight mu.
+
+Around a nominal (u*, x*) the linear-quadratic subproblem (5) is solved exactly, all
+knots coupled, with a proximal term mu/2 |du|^2 added to its input weight::
+
+    min  sum_k [ l_x' dx_k + l_u' du_k + 1/2 dx_k' l_xx dx_k + du_k' l_ux dx_k
+                 + 1/2 du_k' (l_uu + mu I) du_k ] + phi_x' dx_N + 1/2 dx_N' phi_xx dx_N
+    s.t. dx_{k+1} = A_k dx_k + B_k du_k,  dx_0 = 0,  u_min - u*_k <= du_k <= u_max - u*_k
+
+Two exact solvers of the same QP, chosen by the problem's structure:
+
+- no running state terms (l_x = l_xx = l_ux = 0, diagonal l_uu >= 0; the case study,
+  whose l_uu = 0 leaves mu as the only input weight, and the UR10 task (26)): the QP
+  condensed onto the inputs, with r = rank(phi_xx) dual variables
+  (`cofc_drake.condensed`);
+- otherwise: the sparse QP in (du, dx) by proxsuite (`cofc_drake.subproblem`).
+
+The step is a rollout of u* + alpha du + K (x - x* - alpha dx_lin) on the nonlinear
+map, K the feedback law of the same QP on its free inputs (`free_set_gains`), with
+alpha halved down to `min_step` until the cost drops. mu follows the ratio of the
+actual to the predicted decrease (a trust region): lowered after a full step that
+did at least half of what the model predicted, raised when the ratio is below 0.1
+or no step lowers the cost. Like (11), the model neglects the co-state-weighted
+second derivatives of the dynamics (Gauss-Newton), so convergence near the end is
+linear, but every iteration solves (5), not one sweep of it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cofc_drake.condensed import (
+    condensable_input_weight,
+    free_set_gains,
+    psd_factor,
+    solve_condensed_box_qp,
+    terminal_sensitivities,
+)
+from cofc_drake.subproblem import solve_lq_subproblem
+
+# mu when it must be positive (no input weight at all) and the options allow zero
+_SMALLEST_MU = 1e-12
+
+
+def _model_change(model, du, dx, mu) -> float:
+    """Value of the subproblem's objective at (du, dx), without the mu term."""
+    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
+    x_k = dx[:-1]
+    running = (np.einsum("ki,ki->", lx, x_k) + np.einsum("ki,ki->", lu, du)
+               + 0.5 * np.einsum("ki,kij,kj->", x_k, lxx, x_k)
+               + np.einsum("ki,kij,kj->", du, lux, x_k)
+               + 0.5 * np.einsum("ki,kij,kj->", du, luu, du))
+    end = dx[-1]
+    return float(running + phi_x @ end + 0.5 * end @ phi_xx @ end)
+
+
+class ProximalSubproblem:
+    """The exact subproblem of one linearisation (`Plan.model`), for any mu.
+
+    Args:
+        model: (A, B, lx, lu, lxx, lux, luu, phi_x, phi_xx) of the linearisation.
+        lower, upper: Bounds of du (N, m).
+    """
+
+    def __init__(self, model, lower: np.ndarray, upper: np.ndarray, *, multiplier=None):
+        self.model = model
+        self.lower, self.upper = lower, upper
+        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
+        psd_factor(phi_xx)  # a clear error for an indefinite terminal Hessian
+        self.input_weight = condensable_input_weight(lx, lxx, lux, luu)
+        self.condensed = self.input_weight is not None
+        self.needs_mu = (np.any(self.input_weight <= 0) if self.condensed
+                         else np.linalg.eigvalsh(luu).min() <= 0)
+        self._sensitivities = terminal_sensitivities(a, b) if self.condensed else None
+        self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
+
+    def smallest_mu(self, mu: float) -> float:
+        return max(mu, _SMALLEST_MU) if self.needs_mu else mu
+
+    def solve(self, mu: float):
+        """Returns (du (N, m), free mask (N, m), gains (N, m, n), model change) or None
+        when the QP solver fails at this mu."""
+        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = self.model
+        m = b.shape[2]
+        if self.condensed:
+            d = self.input_weight + mu
+            sub = solve_condensed_box_qp(self._sensitivities, d, lu, self.lower, self.upper,
+                                         phi_x, phi_xx, multiplier=self.multiplier)
+            self.multiplier = sub.multiplier
+            du, free = sub.du, sub.free
+            change = sub.predicted_change - 0.5 * mu * float(np.sum(du ** 2))
+            gains = free_set_gains(a, b, d, phi_xx, free)
+            return du, free, gains, change
+        du, dx, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
+                                             self.lower, self.upper, mu)
+        if not solved or not np.all(np.isfinite(du)):
+            return None
+        margin = 1e-9 * (1.0 + np.abs(self.upper - self.lower))
+        free = (du > self.lower + margin) & (du < self.upper - margin)
+        d = luu + mu * np.eye(m)
+        gains = free_set_gains(a, b, d, phi_xx, free, lxx=lxx, lux=lux)
+        return du, free, gains, _model_change(self.model, du, dx, mu)
+
+
+def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
+    """One accepted step from `plan`, raising mu until the cost drops.
+
+    Returns (x, u, cost, next mu, max |du|) or None when no mu up to the options'
+    `max_regularization` lowers the cost.
+    """
+    p, opts = solver.problem, solver.options
+    a, b = plan.model[0], plan.model[1]
+    h = p.time_step
+    clock = time.perf_counter()
+    mu = subproblem.smallest_mu(mu)
+    while mu <= opts.max_regularization:
+        outcome = subproblem.solve(mu)
+        clock = solver._clock("backward", clock)
+        if outcome is None:
+            mu = _raised(mu, opts)
+            continue
+        du, _, gains, model_change = outcome
+        alpha = 1.0
+        while True:
+            x_new = np.empty_like(plan.x)
+            u_new = np.empty_like(plan.u)
+            x_new[0] = plan.x[0]
+            predicted = np.zeros(p.num_states)
+            for k in range(len(plan.u)):
+                u_new[k] = p.clip(plan.u[k] + alpha * du[k]
+                                  + gains[k] @ (x_new[k] - plan.x[k] - predicted))
+                x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
+                predicted = a[k] @ predicted + alpha * (b[k] @ du[k])
+            cost = p.trajectory_cost(x_new, u_new)
+            if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
+                break
+            alpha *= 0.5
+        clock = solver._clock("forward", clock)
+        if np.isfinite(cost) and cost < plan.cost:
+            ratio = (cost - plan.cost) / model_change if model_change < 0 else 0.0
+            if alpha == 1.0 and ratio > 0.5:
+                mu = max(mu / opts.regularization_factor, opts.min_regularization)
+            elif ratio < 0.1:
+                mu = max(mu * opts.regularization_factor, opts.min_regularization)
+            step = float(np.max(np.abs(u_new - plan.u)))
+            return x_new, u_new, cost, mu, step
+        mu = _raised(mu, opts)
+    return None
+
+
+def _raised(mu: float, opts) -> float:
+    return max(mu * opts.regularization_factor, opts.min_regularization, _SMALLEST_MU)
