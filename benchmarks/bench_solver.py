@@ -7,8 +7,8 @@ For every case: our default solve (multi-start on the coarse grid, the best refi
 then SNOPT (and IPOPT with --ipopt) on the multiple-shooting transcription of the same
 discrete map (`solve_by_transcription`) from each of the same starts. Printed and
 written: every start's cost and time for both, the best reference optimum, our final
-cost against it, and the ratio of our time to reach the best SNOPT cost to SNOPT's
-time, in the same run. SNOPT's time is given as the sum over the starts (what it needs
+cost against it, and the ratio of our time to reach the best SNOPT cost (to 1e-6
+relative) to SNOPT's time, in the same run. SNOPT's time is given as the sum over the starts (what it needs
 to find that optimum from this set) and for the one start that found it; each also less
 the time spent in our Python defect evaluations ("own").
 """
@@ -19,6 +19,7 @@ import argparse
 import pathlib
 import time
 
+import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.plants.drake_examples import (
@@ -30,9 +31,22 @@ from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SuccessiveApproximationSolver
 from cofc_drake.starts import inputs_for
 
+
+def pendulum_with_state_cost():
+    """The pendulum swing-up with a running state cost too: the proximal subproblem's
+    sparse-QP branch (running state terms), where the others take the condensed one."""
+    from cofc_drake.costs import QuadraticRunningCost
+
+    problem = make_pendulum_swing_up_problem()
+    problem.running_cost = QuadraticRunningCost(num_states=2, num_inputs=1, input_weight=[0.01],
+                                                state_weight=[0.1, 0.01], state_reference=[np.pi, 0.0])
+    return problem
+
+
 CASES = {
     "vsa": lambda: make_variable_stiffness_problem()[1],  # the case study, T = 10 s
     "pendulum": make_pendulum_swing_up_problem,
+    "pendulum_state_cost": pendulum_with_state_cost,
     "acrobot": make_acrobot_swing_up_problem,
 }
 
@@ -64,7 +78,8 @@ def bench_case(name: str, solvers) -> dict:
               "iterations": ours.iterations, "status": ours.status, "diagnostics": ours.diagnostics,
               "references": references}
     if best_ref is not None:
-        reached = next((t for _, c, t in trace if c <= best_ref["cost"]), None)
+        # "reached": within 1e-6 of SNOPT's best (the final gap is reported on its own)
+        reached = next((t for _, c, t in trace if c <= best_ref["cost"] * (1 + 1e-6)), None)
         total = sum(r["seconds"] for r in snopt)
         total_own = sum(r["own_seconds"] for r in snopt)
         result.update({

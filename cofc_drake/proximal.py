@@ -13,7 +13,12 @@ Two exact solvers of the same QP, chosen by the problem's structure:
   whose l_uu = 0 leaves mu as the only input weight, and the UR10 task (26)): the QP
   condensed onto the inputs, with r = rank(phi_xx) dual variables
   (`cofc_drake.condensed`);
-- otherwise: the sparse QP in (du, dx) by proxsuite (`cofc_drake.subproblem`).
+- otherwise, up to `DENSE_LIMIT` inputs in all (N m): the QP condensed onto the
+  inputs as a dense box QP (dx = G du with G the stacked sensitivities), solved by
+  `BoxQP` (proxsuite's dense solver, polished on its active set);
+- beyond that: the sparse QP in (du, dx) by proxsuite (`cofc_drake.subproblem`). On
+  the pendulum swing-up with a running state cost (350 knots) the dense form was
+  measured 6x faster than the sparse one (2.4 s against 15 s for the whole solve).
 
 The step is a rollout of u* + alpha du + K (x - x* - alpha dx_lin) on the nonlinear
 map, K the feedback law of the same QP on its free inputs (`free_set_gains`), with
@@ -31,6 +36,7 @@ import time
 
 import numpy as np
 
+from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.condensed import (
     condensable_input_weight,
     free_set_gains,
@@ -42,6 +48,38 @@ from cofc_drake.subproblem import solve_lq_subproblem
 
 # mu when it must be positive (no input weight at all) and the options allow zero
 _SMALLEST_MU = 1e-12
+
+DENSE_LIMIT = 2000
+"""Largest N m whose subproblem with running state terms is solved as a dense QP."""
+
+
+def input_to_state_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """G (N+1, n, N m) with dx_k = G_k du of the linearised map from dx_0 = 0."""
+    num_knots, n, m = b.shape
+    g = np.zeros((num_knots + 1, n, num_knots * m))
+    for k in range(num_knots):
+        g[k + 1, :, :k * m] = a[k] @ g[k, :, :k * m]
+        g[k + 1, :, k * m:(k + 1) * m] = b[k]
+    return g
+
+
+def dense_subproblem(model, mu: float):
+    """(H, g, G) of the subproblem condensed onto du = [du_0, ..., du_{N-1}]."""
+    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
+    num_knots, n, m = b.shape
+    size = num_knots * m
+    g_map = input_to_state_map(a, b)
+    states = g_map[:num_knots]  # dx_0 .. dx_{N-1}, weighted by the running cost
+    hessian = np.zeros((size, size))
+    for k in range(num_knots):
+        hessian[k * m:(k + 1) * m, k * m:(k + 1) * m] = luu[k] + mu * np.eye(m)
+    flat = states.reshape(num_knots * n, size)
+    hessian += flat.T @ np.einsum("kij,kjl->kil", lxx, states).reshape(num_knots * n, size)
+    hessian += g_map[-1].T @ phi_xx @ g_map[-1]
+    cross = np.einsum("kai,kil->kal", lux, states).reshape(size, size)  # row (k, a): du_k' l_ux dx_k
+    hessian += cross + cross.T
+    gradient = lu.ravel() + np.einsum("ki,kil->l", lx, states) + g_map[-1].T @ phi_x
+    return 0.5 * (hessian + hessian.T), gradient, g_map
 
 
 def _model_change(model, du, dx, mu) -> float:
@@ -74,6 +112,8 @@ class ProximalSubproblem:
         self.needs_mu = (np.any(self.input_weight <= 0) if self.condensed
                          else np.linalg.eigvalsh(luu).min() <= 0)
         self._sensitivities = terminal_sensitivities(a, b) if self.condensed else None
+        self.dense = not self.condensed and b.shape[0] * b.shape[2] <= DENSE_LIMIT
+        self._dense_qp = None
         self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
 
     def smallest_mu(self, mu: float) -> float:
@@ -93,10 +133,20 @@ class ProximalSubproblem:
             change = sub.predicted_change - 0.5 * mu * float(np.sum(du ** 2))
             gains = free_set_gains(a, b, d, phi_xx, free)
             return du, free, gains, change
-        du, dx, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
-                                             self.lower, self.upper, mu)
-        if not solved or not np.all(np.isfinite(du)):
-            return None
+        if self.dense:
+            hessian, gradient, g_map = dense_subproblem(self.model, mu)
+            if self._dense_qp is None:
+                self._dense_qp = BoxQP(len(gradient))
+            result = self._dense_qp.solve(hessian, gradient, self.lower.ravel(), self.upper.ravel())
+            if result.status != QPStatus.SOLVED or not np.all(np.isfinite(result.x)):
+                return None
+            du = np.clip(result.x.reshape(self.lower.shape), self.lower, self.upper)
+            dx = np.einsum("kil,l->ki", g_map, du.ravel())
+        else:
+            du, dx, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
+                                                 self.lower, self.upper, mu)
+            if not solved or not np.all(np.isfinite(du)):
+                return None
         margin = 1e-9 * (1.0 + np.abs(self.upper - self.lower))
         free = (du > self.lower + margin) & (du < self.upper - margin)
         d = luu + mu * np.eye(m)

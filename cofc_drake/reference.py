@@ -1,8 +1,10 @@
-"""An independent solve of the same problem with Drake's DirectCollocation and SNOPT/IPOPT.
+"""Independent solves of our problem with Drake's NLP solvers (SNOPT, IPOPT).
 
-Used as the correctness gate of our solver: the reference plan's inputs are sampled
-at our control period and simulated by the same discrete map, so both plans are
-costed in the same way.
+`solve_by_transcription` is the correctness gate: the *same* discrete problem (our
+zero-order-hold map on our knots) transcribed for SNOPT or IPOPT, so its optimum and
+ours compare exactly. `solve_by_direct_collocation` solves a *nearby continuous*
+problem (Hermite-Simpson collocation of the ODE, with its own input interpolation);
+its plan, sampled onto our grid, is for information only (see its docstring).
 """
 
 from __future__ import annotations
@@ -54,7 +56,16 @@ def _solve_nlp(prog, solver: str, max_iterations: int, *, optimality: float,
 def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: int = 201,
                                 solver: str = "snopt", initial_inputs=None,
                                 max_iterations: int = 3000) -> ReferenceSolution:
-    """Solves `problem` by direct collocation on `num_samples` equally spaced knots.
+    """Solves the continuous-time version of `problem` by direct collocation (information only).
+
+    What it measures: the optimum of a different problem, Drake's Hermite-Simpson
+    collocation of the ODE on `num_samples` knots with a first-order-hold input. Its
+    input trajectory is sampled mid-step onto our knots, held, and costed by our
+    discrete map; that plan is not optimal for our discrete problem. On the pendulum
+    swing-up it costs 0.3 % (201 knots) to 36 % (51 knots) above the discrete optimum
+    (tests/test_solver.py), so it cannot show a gap of our solver below that. Use
+    `solve_by_transcription` to check our solver; this one shows how far the discrete
+    problem is from a continuous one.
 
     Only terminal and running costs with the methods of `cofc_drake.costs` are
     supported (the costs are re-expressed symbolically).

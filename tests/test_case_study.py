@@ -31,7 +31,7 @@ def test_unperturbed_baseline_is_the_lowest_cost(costs):
 def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
     """Issue #9: the default solve's plan is a local optimum of the discrete problem to an
     independent solver: SNOPT on the transcription, started from it, lowers it by less than
-    1e-6 (measured: it moves no input by more than 5e-5 and ends 2e-6 above)."""
+    1e-6 (measured: it ends at the same cost to 2e-10)."""
     from cofc_drake.reference import solve_by_transcription
 
     problem, solution = vsa_solved
@@ -41,7 +41,7 @@ def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
 
 
 def test_the_plan_is_bang_bang(vsa_solved):
-    """Measured: at a bound at 99.7 % of the knots (3 interior knots, where it switches), 9 switches."""
+    """Measured: at a bound at 99.5 % of the knots (5 interior knots, where it switches), 9 switches."""
     from cofc_drake.vsa_report import plan_shape
 
     _, solution = vsa_solved
@@ -51,34 +51,37 @@ def test_the_plan_is_bang_bang(vsa_solved):
 
 
 def test_ci_rejects_the_perturbation_better_than_feedforward_and_the_analytic_law(costs):
-    # Measured: CI 6.6, analytic law 459, feed-forward 3159 (normalised).
+    # Measured: CI 6.4, analytic law 460, feed-forward 3226 (normalised).
     assert costs["ci"] < 0.01 * costs["feedforward"]
     assert costs["ci"] < 0.05 * costs["analytic_law"]
 
 
 def test_cii_improves_on_ci(costs):
-    # Measured: CII 2.7 against CI 6.6.
+    # Measured: CII 2.45 against CI 6.4.
     assert costs["cii"] < 0.6 * costs["ci"]
 
 
-def test_gated_offline_feedback_is_not_feedforward_in_our_run(vsa_case_study, costs):
+def test_gated_offline_feedback_is_close_to_feedforward_around_the_optimum(vsa_case_study, costs):
     """The paper: responses 1 and 2 coincide because u_opt is saturated throughout.
 
-    Around the optimum the plan is at a bound at all but 3 of 1000 knots (the switching
-    knots, fractional switch times). There the gate lets the unconstrained feedback of
-    (18) in, with the large gain of a small cQP Hessian, which moves the switching
-    times; after a perturbation the plant is far from the plan, so a few knots matter.
-    Measured: gated 1491 against feed-forward 3159 (normalised).
+    Around the optimum the plan is at a bound at all but 5 of 1000 knots (the switching
+    knots: fractional switch times). Only there does the gate let the unconstrained
+    feedback of (18) in, so the two responses nearly coincide (Fig. 2's joint angles
+    overlap), but not exactly: measured gated 2710 against feed-forward 3226 (around the
+    previous, 4.5x worse plan: 10.9 against 44.5).
     """
     u = vsa_case_study.solution.u[:, 0]
     interior = np.mean((u > 1e-6) & (u < 1 - 1e-6))
     assert 0 < interior < 0.01
-    assert costs["offline_gated_feedback"] < 0.7 * costs["feedforward"]
+    assert 0.5 * costs["feedforward"] < costs["offline_gated_feedback"] < costs["feedforward"]
+    q_gated = vsa_case_study.responses["offline_gated_feedback"].x[:, 0]
+    q_feedforward = vsa_case_study.responses["feedforward"].x[:, 0]
+    assert np.max(np.abs(q_gated - q_feedforward)) < 0.1  # rad, on a swing of 0.6 rad
 
 
 def test_analytic_law_beats_feedforward_but_not_ci(costs):
-    """Around the true optimum the perturbed feed-forward is very costly (3159 times the
-    baseline), and the analytic law (24), a feedback, does better (459), though far
-    worse than CI (6.6). Around the earlier, 4.5x worse plan it was the other way round."""
+    """Around the true optimum the perturbed feed-forward is very costly (3226 times the
+    baseline), and the analytic law (24), a feedback, does better (460), though far
+    worse than CI (6.4). Around the earlier, 4.5x worse plan it was the other way round."""
     assert costs["analytic_law"] < 0.3 * costs["feedforward"]
     assert costs["analytic_law"] > 20 * costs["ci"]

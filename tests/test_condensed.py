@@ -145,11 +145,17 @@ def test_condensed_solver_reaches_the_unconstrained_optimum_of_a_linear_problem(
     assert solution.iterations <= 3
 
 
-def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares():
-    """A running state cost takes the sparse-QP branch of the proximal subproblem; on a
-    linear problem the optimum is a bounded least-squares problem in u (scipy's BVLS)."""
+@pytest.mark.parametrize("dense_limit", [2000, 0])
+def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares(dense_limit,
+                                                                                 monkeypatch):
+    """A running state cost takes the dense (N m <= DENSE_LIMIT) or the sparse QP branch of
+    the proximal subproblem; on a linear problem the optimum is a bounded least-squares
+    problem in u (scipy's BVLS)."""
     from scipy.optimize import lsq_linear
 
+    import cofc_drake.proximal
+
+    monkeypatch.setattr(cofc_drake.proximal, "DENSE_LIMIT", dense_limit)
     problem = double_integrator_problem(state_weight=np.diag([4.0, 1.0]), bound=2.0)
     solution = SuccessiveApproximationSolver(
         problem, SolverOptions(coarsening=1, max_iterations=30, relative_tolerance=1e-14,

@@ -105,6 +105,23 @@ def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_config)
     assert max(r.cost for r in references) > 1.05 * best
 
 
+def test_direct_collocation_solves_a_nearby_problem_not_ours():
+    """DirectCollocation (information only) optimises the continuous problem; its plan on
+    our grid costs more than the discrete optimum that the transcription and our solver
+    agree on (measured: +0.3 % with 201 knots, +36 % with 51), so it is no gate."""
+    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
+    from cofc_drake.reference import solve_by_direct_collocation
+
+    problem = make_pendulum_swing_up_problem()
+    ours = SuccessiveApproximationSolver(problem).solve()
+    exact = solve_by_transcription(problem, initial_inputs=ours.u)
+    nearby = solve_by_direct_collocation(problem, initial_inputs=ours.u)
+    assert abs(exact.cost - ours.cost) <= 1e-6 * ours.cost  # SNOPT finds nothing better
+    assert nearby.cost > (1 + 1e-3) * ours.cost, (nearby.cost, ours.cost)
+    coarse = solve_by_direct_collocation(problem, num_samples=51, initial_inputs=ours.u)
+    assert coarse.cost > 1.1 * ours.cost
+
+
 def test_initial_guesses(vsa_config):
     _, problem = dataclasses.replace(vsa_config, horizon=0.5).make_problem()
     solver = SuccessiveApproximationSolver(problem)

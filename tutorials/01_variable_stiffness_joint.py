@@ -79,10 +79,14 @@ def main(out_dir: pathlib.Path, horizon: float) -> dict:
         terminal_cost=QuadraticTerminalCost(weight=np.diag([params.kmin, 1.0, 0.0, 0.0])),
         input_port="actuator_position")
 
-    # 2. Solve offline: u_opt, x_opt and the cQP coefficients of (18) at every knot.
-    solver = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=600,
-                                                                  min_eigenvalue=3e-5))
+    # 2. Solve offline: u_opt, x_opt and the cQP coefficients of (18) at every knot. The
+    #    problem is nonconvex, so the default solve tries several starts (zero, the bounds'
+    #    midpoint and ends, random inputs) on a coarser grid and refines the cheapest.
+    #    min_eigenvalue is the floor of footnote 1 on the cQP Hessian CI uses (Luu = 0 here).
+    solver = SuccessiveApproximationSolver(problem, SolverOptions(min_eigenvalue=3e-5))
     solution = solver.solve(progress=True)
+    costs = {s["name"]: f"{s['cost']:.3g}" for s in solution.diagnostics["starts"]}
+    print(f"starts on the coarse grid: {costs}")
     print(f"solved: {solution.status}, {solution.iterations} iterations, cost {solution.cost:.4g}")
 
     # 3. Close the loop with CI, without and with a square-pulse perturbation.
