@@ -182,8 +182,7 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
     """
     num_knots, n, m = b.shape
     d = np.asarray(d, dtype=float)
-    if d.ndim == 2:
-        d = np.einsum("ki,ij->kij", d, np.eye(m))
+    diagonal = d.ndim == 2
     gains = np.zeros((num_knots, m, n))
     value = 0.5 * (phi_xx + phi_xx.T)
     for k in range(num_knots - 1, -1, -1):
@@ -191,10 +190,15 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
         cross = bv @ a[k] if lux is None else lux[k] + bv @ a[k]
         f = free[k]
         if f.any():
-            quu = (bv @ b[k])[np.ix_(f, f)] + d[k][np.ix_(f, f)]
+            if diagonal:
+                quu = bv[f] @ b[k][:, f]
+                quu[np.diag_indices_from(quu)] += d[k, f]
+            else:
+                quu = (bv @ b[k])[np.ix_(f, f)] + d[k][np.ix_(f, f)]
             gains[k, f] = -np.linalg.solve(quu, cross[f])
         closed = a[k] + b[k] @ gains[k]
-        value = closed.T @ value @ closed + gains[k].T @ d[k] @ gains[k]
+        weighted = gains[k].T * d[k] if diagonal else gains[k].T @ d[k]
+        value = closed.T @ value @ closed + weighted @ gains[k]
         if lux is not None:
             value += gains[k].T @ lux[k] + lux[k].T @ gains[k]
         if lxx is not None:

@@ -46,7 +46,15 @@ from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.proximal import ProximalSubproblem, proximal_step
 from cofc_drake.solution import Solution
-from cofc_drake.starts import STARTS, Start, as_starts, coarse_problem, default_starts, inputs_for
+from cofc_drake.starts import (
+    STARTS,
+    Start,
+    as_starts,
+    coarse_problem,
+    default_starts,
+    inputs_for,
+    solve_starts,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +89,9 @@ class SolverOptions:
             "problem policy" (`OptimalControlProblem.initial_policy`, when set).
         random_starts: Seeded random input sequences added to those starts.
         random_seed: Seed of those sequences.
+        start_workers: Processes that solve the starts at once (forked, so Linux and
+            macOS only; the results equal a serial run's). 1, the default, solves them
+            one after another in this process.
         subproblem: "proximal" (the default): the subproblem (5) solved exactly at
             every iteration as one box QP over the horizon with a trust-region term
             mu/2 |du|^2, mu controlled by the ratio of actual to predicted decrease
@@ -111,6 +122,7 @@ class SolverOptions:
     starts: tuple[str, ...] = STARTS
     random_starts: int = 3
     random_seed: int = 0
+    start_workers: int = 1
     subproblem: str = "proximal"
     min_step: float = 1e-3
 
@@ -126,6 +138,8 @@ class SolverOptions:
         if unknown or not (self.starts or self.random_starts):
             raise ValueError(f"starts must be a non-empty selection of {STARTS} (or random_starts > 0), "
                              f"got starts={self.starts!r}")
+        if self.start_workers < 1:
+            raise ValueError(f"start_workers must be >= 1, got {self.start_workers!r}")
         if self.random_starts < 0:
             raise ValueError(f"random_starts must be >= 0, got {self.random_starts!r}")
         if not 0 < self.min_step <= 1:
@@ -233,23 +247,12 @@ class SuccessiveApproximationSolver:
             # the sweep's floor stands for h * Luu, so it scales with the step
             min_eigenvalue=opts.min_eigenvalue * factor)
         target_solver = SuccessiveApproximationSolver(target, target_options)
-        records, best_u, best_cost = [], None, np.inf
-        bar = tqdm(starts, disable=not progress, leave=False, unit="start")
-        for i, start in enumerate(bar):
-            bar.set_description(f"start {i + 1}/{len(starts)} ({start.name})")
-            clock = time.perf_counter()
-            u0 = inputs_for(target, start.guess)
-            solution = target_solver._iterate(u0, progress=False)
-            records.append({"name": start.name, "initial_cost": float(solution.cost_history[0]),
-                            "cost": float(solution.cost), "iterations": int(solution.iterations),
-                            "status": solution.status, "seconds": time.perf_counter() - clock})
-            if solution.cost < best_cost:
-                best_u, best_cost = solution.u, solution.cost
-        bar.close()
+        results = solve_starts(target_solver, starts, workers=opts.start_workers, progress=progress)
+        records = [record for record, _ in results]
         best = int(np.argmin([r["cost"] for r in records]))
         diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots,
                        "starts": records, "refined": records[best]["name"]}
-        return inputs_for(p, best_u), diagnostics
+        return inputs_for(p, results[best][1]), diagnostics
 
     # -- the method -----------------------------------------------------------------------
     def solve(self, initial_guess=None, *, progress: bool = False,
@@ -298,7 +301,8 @@ class SuccessiveApproximationSolver:
         omega = 2.0
         status = "max_iterations"
         iterations = 0
-        bar = tqdm(total=opts.max_iterations, desc="solve", disable=not progress, leave=False)
+        bar = tqdm(total=opts.max_iterations, desc=f"solve on {p.num_knots} knots", disable=not progress,
+                   leave=False)
         multiplier = None
         plan = None
         proximal = opts.subproblem in ("proximal", "condensed")

@@ -9,10 +9,14 @@ pieces of [0, T], or a policy ``policy(t, x) -> u`` rolled out from x0.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import multiprocessing
+import time
 from collections.abc import Callable
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from cofc_drake.problem import OptimalControlProblem
 
@@ -136,3 +140,61 @@ def coarse_problem(problem: OptimalControlProblem, factor: int,
     if factor <= 1 or num_knots < min_knots:
         return None
     return problem.with_time_step(problem.horizon / num_knots)
+
+
+def _solve_one(solver, start: Start):
+    """(record, u) of one start solved by `solver` from its own grid's inputs."""
+    clock = time.perf_counter()
+    solution = solver._iterate(inputs_for(solver.problem, start.guess), progress=False)
+    record = {"name": start.name, "initial_cost": float(solution.cost_history[0]),
+              "cost": float(solution.cost), "iterations": int(solution.iterations),
+              "status": solution.status, "seconds": time.perf_counter() - clock}
+    return record, solution.u
+
+
+_FORKED_JOB = None  # (solver, starts), inherited by the forked workers of `solve_starts`
+
+
+def _solve_forked(index: int):
+    solver, starts = _FORKED_JOB
+    return _solve_one(solver, starts[index])
+
+
+def solve_starts(solver, starts: list[Start], *, workers: int = 1, progress: bool = False):
+    """Solves every start with `solver`; returns [(record, u)] in the order of `starts`.
+
+    With workers > 1 the starts run in a pool of forked processes: Drake systems do not
+    pickle, so the workers inherit the solver and the starts (policies included) from
+    the parent instead of receiving them. The results are those of a serial run.
+    """
+    bar = tqdm(total=len(starts), disable=not progress, leave=False, unit="start")
+    results: list = [None] * len(starts)
+    best = np.inf
+
+    def done(index, result):
+        nonlocal best
+        results[index] = result
+        best = min(best, result[0]["cost"])
+        bar.update(1)
+        bar.set_postfix(best=f"{best:.6g}")
+
+    try:
+        if workers <= 1 or len(starts) <= 1:
+            for i, start in enumerate(starts):
+                bar.set_description(f"start {i + 1}/{len(starts)} ({start.name})")
+                done(i, _solve_one(solver, start))
+        else:
+            global _FORKED_JOB
+            _FORKED_JOB = (solver, starts)
+            bar.set_description(f"{len(starts)} starts on {workers} workers")
+            try:
+                context = multiprocessing.get_context("fork")
+                with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+                    futures = {pool.submit(_solve_forked, i): i for i in range(len(starts))}
+                    for future in concurrent.futures.as_completed(futures):
+                        done(futures[future], future.result())
+            finally:
+                _FORKED_JOB = None
+    finally:
+        bar.close()
+    return results

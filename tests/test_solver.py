@@ -210,6 +210,22 @@ def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
     assert costs[3.49] == pytest.approx(costs[3.5], rel=0.05)
 
 
+def test_starts_in_a_process_pool_give_the_serial_result():
+    """start_workers=2 forks two workers that inherit the problem (Drake systems do not
+    pickle); every start's record and the refined plan equal a serial run's."""
+    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
+
+    problem = make_pendulum_swing_up_problem(horizon=2.0)
+    serial = SuccessiveApproximationSolver(problem).solve()
+    pooled = SuccessiveApproximationSolver(problem, SolverOptions(start_workers=2)).solve()
+    strip = [{k: v for k, v in r.items() if k != "seconds"} for r in serial.diagnostics["starts"]]
+    assert strip == [{k: v for k, v in r.items() if k != "seconds"}
+                     for r in pooled.diagnostics["starts"]]
+    np.testing.assert_array_equal(pooled.u, serial.u)
+    with pytest.raises(ValueError, match="start_workers must be >= 1, got 0"):
+        SolverOptions(start_workers=0)
+
+
 def test_a_list_of_guesses_is_a_multi_start(vsa_config):
     _, problem = dataclasses.replace(vsa_config, horizon=2.0).make_problem()
     solver = SuccessiveApproximationSolver(problem)
@@ -226,3 +242,5 @@ def test_bad_solver_options_are_named():
         SolverOptions(min_eigenvalue=float("nan"))
     with pytest.raises(ValueError, match="subproblem='newton'"):
         SolverOptions(subproblem="newton")
+    with pytest.raises(ValueError, match=r"starts=\('best guess',\)"):
+        SolverOptions(starts=("best guess",))
