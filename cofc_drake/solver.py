@@ -1,6 +1,17 @@
-"""The iterative constrained optimal-control method of Section II, eqs. (10)-(14).
+"""The iterative constrained optimal-control method of Section II, eqs. (5), (10)-(14).
 
-Discrete-time form (reading.md section 2). Around a nominal (u*, x*), backwards
+Two ways to compute each iteration's update du around the nominal, and a multi-start:
+
+- ``subproblem="proximal"`` (the default, `cofc_drake.proximal`): the linear-quadratic
+  subproblem (5) solved exactly over the whole horizon as one box QP, with a
+  trust-region weight mu. It reaches the optimum that SNOPT reaches on the same
+  discrete problem (benchmarks/bench_solver.py).
+- ``subproblem="sweep"``: the paper's method (11)-(14), below, which CII runs online.
+- `SuccessiveApproximationSolver.solve` without an initial guess solves several starts
+  on a coarser grid and refines the cheapest (`cofc_drake.starts`): the problems are
+  nonconvex, and the case study's local optima differ by 200x.
+
+The sweep, in discrete-time form (reading.md section 2). Around a nominal (u*, x*), backwards
 from R_N = phi_xx, r_N = phi_x::
 
     R_k = l_xx + A_k' R_{k+1} A_k                      (11), a Lyapunov recursion
@@ -25,12 +36,15 @@ Convergence control (footnote 1): H_k has its smallest eigenvalue raised to at
 least `min_eigenvalue` and mu >= 0 is raised by `regularization_factor` until
 the cost decreases, and lowered after every accepted step.
 
-Convergence is linear. Each forward pass chooses du_k knowing the updated past
-(through dx and R) but the old future, like one Gauss-Seidel sweep; on a 40-knot
+The sweep's convergence is linear. Each forward pass chooses du_k knowing the updated
+past (through dx and R) but the old future, like one Gauss-Seidel sweep; on a 40-knot
 linear-quadratic problem it needs about 3000 iterations for 1e-5 accuracy
-(tests/test_solver.py), and on the bang-bang case study the cost keeps creeping
-down for thousands of iterations. `min_eigenvalue` is the main tuning knob when
-Luu = 0 (the case study uses 3e-5).
+(tests/test_solver.py), where the proximal subproblem needs 2 or 3. Measured in issue
+#9 before the proximal default: on the case study it stopped at 3.1e-4 after 1200
+iterations (the optimum is 6.66e-5), on Drake's pendulum swing-up at +0.8 % after 300
+iterations, and on the acrobot it was at 793 after 1500 iterations against an optimum
+below 0.26. `min_eigenvalue` is its main tuning knob when Luu = 0 (the case study uses
+3e-5, also the floor of the cQP Hessian that CI uses).
 """
 
 from __future__ import annotations

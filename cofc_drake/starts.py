@@ -99,7 +99,10 @@ def inputs_for(problem: OptimalControlProblem, guess) -> np.ndarray:
     num_knots, m = problem.num_knots, problem.num_inputs
     if callable(guess):
         return rollout_policy(problem, guess)
-    values = np.asarray(guess, dtype=float)
+    try:
+        values = np.asarray(guess, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"initial_guess must be numeric or a policy(t, x), got {guess!r}") from error
     if values.ndim == 0:  # one value for every input
         values = np.full(m, float(values))
     if values.shape == (m,):

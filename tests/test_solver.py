@@ -143,6 +143,8 @@ def test_initial_guesses(vsa_config):
         solver.initial_inputs(lambda t, x: [float("nan")])
     with pytest.raises(ValueError, match="empty list"):
         solver.solve([])
+    with pytest.raises(ValueError, match="initial_guess must be numeric or a policy"):
+        solver.solve([0.0, "fast"])
 
 
 def test_solution_file_round_trip_and_errors(tmp_path, vsa_solved):
