@@ -41,9 +41,9 @@ past (through dx and R) but the old future, like one Gauss-Seidel sweep; on a 40
 linear-quadratic problem it needs about 3000 iterations for 1e-5 accuracy
 (tests/test_solver.py), where the proximal subproblem needs 2 or 3. Measured in issue
 #9 before the proximal default: on the case study it stopped at 3.1e-4 after 1200
-iterations (the optimum is 6.66e-5), on Drake's pendulum swing-up at +0.8 % after 300
-iterations, and on the acrobot it was at 793 after 1500 iterations against an optimum
-below 0.26. `min_eigenvalue` is its main tuning knob when Luu = 0 (the case study uses
+iterations (the optimum is 6.66e-5); on the issue's swing-ups of Drake's pendulum it
+ended +0.8 % above SNOPT after 300 iterations, and on its acrobot at 793 after 1500
+iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when Luu = 0 (the case study uses
 3e-5, also the floor of the cQP Hessian that CI uses).
 """
 
