@@ -1,4 +1,4 @@
-"""Benchmark of the default solve against SNOPT on the same discrete problems (issue #9).
+"""Benchmark of the default solve against SNOPT on the same discrete problems.
 
     python benchmarks/bench_solver.py [--cases vsa pendulum acrobot] [--ipopt]
                                       [--out benchmarks/results/solver.json]

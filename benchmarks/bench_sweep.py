@@ -1,4 +1,4 @@
-"""Sweep throughput (issue #5, section 5). Prints and writes JSON; not a test.
+"""Sweep throughput. Prints and writes JSON; not a test.
 
     python benchmarks/bench_sweep.py [--runs 24] [--out benchmarks/results/sweep.json]
 

@@ -1,4 +1,4 @@
-"""Benchmarks of the UR10 experiment (issue #3, section 5). Prints and writes JSON; not a test.
+"""Benchmarks of the UR10 experiment (Fig. 3). Prints and writes JSON; not a test.
 
     python benchmarks/bench_ur10.py [--out benchmarks/results/ur10.json] [--repeats 3] [--no-peer]
 

@@ -1,10 +1,10 @@
-"""Benchmarks of the case study (issue #2, section 7). Prints and writes JSON; not a test.
+"""Benchmarks of the case study (Fig. 2). Prints and writes JSON; not a test.
 
     python benchmarks/bench_vsa.py [--out benchmarks/results/vsa.json] [--repeats 3]
 
 1. Solver: our default solve (cost, iterations, seconds, every start). Its comparison
    with SNOPT on the same discrete problem from the same starts is
-   `bench_solver.py` (issue #9; about 15 minutes, as SNOPT needs 10 to 50 s a start).
+   `bench_solver.py` (about 15 minutes, as SNOPT needs 10 to 50 s a start).
 2. Controllers: CI and CII update time per step (median, p99), as measured inside
    the update and reported on the ``status`` port during the 10 s closed loop.
 3. Closed loop: real-time factor of the 10 s perturbed case study with CI and CII.

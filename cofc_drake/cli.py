@@ -150,7 +150,8 @@ def main(argv=None) -> int:
     appendix.add_argument("--quiet", action="store_true", help="no progress bars")
     appendix.set_defaults(func=_appendix)
 
-    sweep = sub.add_parser("sweep", help="Monte Carlo robustness sweep (issue #5, in progress)")
+    sweep = sub.add_parser(
+        "sweep", help="Monte Carlo robustness sweep: seeded perturbations (and UR10 model errors)")
     sweep.add_argument("--case", choices=("vsa", "ur10"), default="vsa")
     sweep.add_argument("--runs", type=int, default=20)
     sweep.add_argument("--controllers", default=None,

@@ -44,6 +44,7 @@ from cofc_drake.condensed import (
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
+from cofc_drake.linearization import Linearization, condense
 from cofc_drake.subproblem import solve_lq_subproblem
 
 # mu when it must be positive (no input weight at all) and the options allow zero
@@ -53,38 +54,10 @@ DENSE_LIMIT = 2000
 """Largest N m whose subproblem with running state terms is solved as a dense QP."""
 
 
-def input_to_state_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """G (N+1, n, N m) with dx_k = G_k du of the linearised map from dx_0 = 0."""
-    num_knots, n, m = b.shape
-    g = np.zeros((num_knots + 1, n, num_knots * m))
-    for k in range(num_knots):
-        g[k + 1, :, :k * m] = a[k] @ g[k, :, :k * m]
-        g[k + 1, :, k * m:(k + 1) * m] = b[k]
-    return g
-
-
-def dense_subproblem(model, mu: float):
-    """(H, g, G) of the subproblem condensed onto du = [du_0, ..., du_{N-1}]."""
-    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
-    num_knots, n, m = b.shape
-    size = num_knots * m
-    g_map = input_to_state_map(a, b)
-    states = g_map[:num_knots]  # dx_0 .. dx_{N-1}, weighted by the running cost
-    hessian = np.zeros((size, size))
-    for k in range(num_knots):
-        hessian[k * m:(k + 1) * m, k * m:(k + 1) * m] = luu[k] + mu * np.eye(m)
-    flat = states.reshape(num_knots * n, size)
-    hessian += flat.T @ np.einsum("kij,kjl->kil", lxx, states).reshape(num_knots * n, size)
-    hessian += g_map[-1].T @ phi_xx @ g_map[-1]
-    cross = np.einsum("kai,kil->kal", lux, states).reshape(size, size)  # row (k, a): du_k' l_ux dx_k
-    hessian += cross + cross.T
-    gradient = lu.ravel() + np.einsum("ki,kil->l", lx, states) + g_map[-1].T @ phi_x
-    return 0.5 * (hessian + hessian.T), gradient, g_map
-
-
-def _model_change(model, du, dx, mu) -> float:
+def _model_change(model: Linearization, du, dx) -> float:
     """Value of the subproblem's objective at (du, dx), without the mu term."""
-    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
+    lx, lu, lxx, lux, luu = model.lx, model.lu, model.lxx, model.lux, model.luu
+    phi_x, phi_xx = model.phi_x, model.phi_xx
     x_k = dx[:-1]
     running = (np.einsum("ki,ki->", lx, x_k) + np.einsum("ki,ki->", lu, du)
                + 0.5 * np.einsum("ki,kij,kj->", x_k, lxx, x_k)
@@ -95,24 +68,24 @@ def _model_change(model, du, dx, mu) -> float:
 
 
 class ProximalSubproblem:
-    """The exact subproblem of one linearisation (`Plan.model`), for any mu.
+    """The exact subproblem of one linearisation, for any mu.
 
     Args:
-        model: (A, B, lx, lu, lxx, lux, luu, phi_x, phi_xx) of the linearisation.
+        model: The linearisation (`Plan.model`).
         lower, upper: Bounds of du (N, m).
     """
 
-    def __init__(self, model, lower: np.ndarray, upper: np.ndarray, *, multiplier=None):
+    def __init__(self, model: Linearization, lower: np.ndarray, upper: np.ndarray, *,
+                 multiplier=None):
         self.model = model
         self.lower, self.upper = lower, upper
-        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
-        psd_factor(phi_xx)  # a clear error for an indefinite terminal Hessian
-        self.input_weight = condensable_input_weight(lx, lxx, lux, luu)
+        psd_factor(model.phi_xx)  # a clear error for an indefinite terminal Hessian
+        self.input_weight = condensable_input_weight(model.lx, model.lxx, model.lux, model.luu)
         self.condensed = self.input_weight is not None
         self.needs_mu = (np.any(self.input_weight <= 0) if self.condensed
-                         else np.linalg.eigvalsh(luu).min() <= 0)
-        self._sensitivities = terminal_sensitivities(a, b) if self.condensed else None
-        self.dense = not self.condensed and b.shape[0] * b.shape[2] <= DENSE_LIMIT
+                         else np.linalg.eigvalsh(model.luu).min() <= 0)
+        self._sensitivities = terminal_sensitivities(model.a, model.b) if self.condensed else None
+        self.dense = not self.condensed and model.b.shape[0] * model.b.shape[2] <= DENSE_LIMIT
         self._dense_qp = None
         self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
 
@@ -122,36 +95,39 @@ class ProximalSubproblem:
     def solve(self, mu: float):
         """Returns (du (N, m), free mask (N, m), gains (N, m, n), model change) or None
         when the QP solver fails at this mu."""
-        a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = self.model
+        model = self.model
+        a, b, lxx, lux, luu, phi_xx = model.a, model.b, model.lxx, model.lux, model.luu, model.phi_xx
         m = b.shape[2]
         if self.condensed:
             d = self.input_weight + mu
-            sub = solve_condensed_box_qp(self._sensitivities, d, lu, self.lower, self.upper,
-                                         phi_x, phi_xx, multiplier=self.multiplier)
+            sub = solve_condensed_box_qp(self._sensitivities, d, model.lu, self.lower, self.upper,
+                                         model.phi_x, phi_xx, multiplier=self.multiplier)
             self.multiplier = sub.multiplier
             du, free = sub.du, sub.free
             change = sub.predicted_change - 0.5 * mu * float(np.sum(du ** 2))
             gains = free_set_gains(a, b, d, phi_xx, free)
             return du, free, gains, change
         if self.dense:
-            hessian, gradient, g_map = dense_subproblem(self.model, mu)
+            hessian, gradient, _ = condense(model)  # dx_0 = 0: the state gain is not needed
             if self._dense_qp is None:
                 self._dense_qp = BoxQP(len(gradient))
-            result = self._dense_qp.solve(hessian, gradient, self.lower.ravel(), self.upper.ravel())
+            result = self._dense_qp.solve(hessian + mu * np.eye(len(gradient)), gradient,
+                                          self.lower.ravel(), self.upper.ravel())
             if result.status != QPStatus.SOLVED or not np.all(np.isfinite(result.x)):
                 return None
             du = np.clip(result.x.reshape(self.lower.shape), self.lower, self.upper)
-            dx = np.einsum("kil,l->ki", g_map, du.ravel())
+            flat = du.ravel()
+            change = float(gradient @ flat + 0.5 * flat @ hessian @ flat)
         else:
-            du, dx, solved = solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
-                                                 self.lower, self.upper, mu)
+            du, dx, solved = solve_lq_subproblem(model, self.lower, self.upper, mu)
             if not solved or not np.all(np.isfinite(du)):
                 return None
+            change = _model_change(model, du, dx)
         margin = 1e-9 * (1.0 + np.abs(self.upper - self.lower))
         free = (du > self.lower + margin) & (du < self.upper - margin)
         d = luu + mu * np.eye(m)
         gains = free_set_gains(a, b, d, phi_xx, free, lxx=lxx, lux=lux)
-        return du, free, gains, _model_change(self.model, du, dx, mu)
+        return du, free, gains, change
 
 
 def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
@@ -161,7 +137,7 @@ def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
     `max_regularization` lowers the cost.
     """
     p, opts = solver.problem, solver.options
-    a, b = plan.model[0], plan.model[1]
+    a, b = plan.model.a, plan.model.b
     h = p.time_step
     clock = time.perf_counter()
     mu = subproblem.smallest_mu(mu)

@@ -128,7 +128,7 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
     Jacobians of our map, the costs as quadratic costs, the bounds as bounding boxes.
     The problem is then the one our solver solves, by another algorithm (SNOPT's SQP
     or IPOPT's interior point), so the costs compare exactly. This is the correctness
-    gate of issue #9. Quadratic costs (`cofc_drake.costs`) only.
+    gate of our solver. Quadratic costs (`cofc_drake.costs`) only.
 
     The defects are grouped into constraints of `block_knots` knots, each evaluated
     in one vectorised call and declared with its exact sparsity pattern, so the NLP

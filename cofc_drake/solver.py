@@ -11,8 +11,8 @@ Two ways to compute each iteration's update du around the nominal, and a multi-s
   on a coarser grid and refines the cheapest (`cofc_drake.starts`): the problems are
   nonconvex, and the case study's local optima differ by 200x.
 
-The sweep, in discrete-time form (reading.md section 2). Around a nominal (u*, x*), backwards
-from R_N = phi_xx, r_N = phi_x::
+The sweep, in discrete-time form (the analogue of (11)-(14) for a zero-order-hold
+input). Around a nominal (u*, x*), backwards from R_N = phi_xx, r_N = phi_x::
 
     R_k = l_xx + A_k' R_{k+1} A_k                      (11), a Lyapunov recursion
     r_k = l_x  + A_k' r_{k+1}                          (12) with du = 0, see below
@@ -27,7 +27,7 @@ Treatment of the du term of (12): r is the exact discrete co-state of the
 nominal trajectory (du = 0 in (12)), and the dependence of the update on dx is
 closed through the forward pass, where dx_k = x_k - x*_k is measured on the
 nonlinear rollout. At a fixed point du = 0, so r equals the co-state of the
-Pontryagin conditions; the du term then vanishes, as reading.md requires.
+Pontryagin conditions; the du term then vanishes, as (12) requires at convergence.
 The first-order effect of the step on the co-state enters where a plan is handed
 to a controller mid-iteration: `improve` returns the new plan with its gradient
 shifted onto it (used by CII).
@@ -57,6 +57,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
+from cofc_drake.linearization import Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.proximal import ProximalSubproblem, proximal_step
 from cofc_drake.solution import Solution
@@ -191,7 +192,7 @@ class Plan:
     r: np.ndarray
     cost: float
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
-    model: tuple | None = None  # (A, B, lx, lu, lxx, lux, luu, phi_x, phi_xx) of the linearisation
+    model: Linearization | None = None  # the model (5) the coefficients were computed from
 
 
 class SuccessiveApproximationSolver:
@@ -402,23 +403,11 @@ class SuccessiveApproximationSolver:
         """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
         backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons)."""
         p, opts = self.problem, self.options
-        h = p.time_step
-        num_knots, n, m = len(u), p.num_states, p.num_inputs
-        t = h * (start_knot + np.arange(num_knots))
+        num_knots, n = len(u), p.num_states
         clock = time.perf_counter()
-        a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
-        if p.running_cost is not None:
-            d = p.running_cost.derivatives(x[:-1], u, t)
-            lx, lu, lxx, lux, luu = h * d.lx, h * d.lu, h * d.lxx, h * d.lux, h * d.luu
-        else:
-            lx, lu = np.zeros((num_knots, n)), np.zeros((num_knots, m))
-            lxx = np.zeros((num_knots, n, n))
-            lux, luu = np.zeros((num_knots, m, n)), np.zeros((num_knots, m, m))
-        terminal = p.terminal_cost if terminal_cost is None else terminal_cost
-        if terminal is not None:
-            phi_x, phi_xx = terminal.derivatives(x[-1])
-        else:
-            phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
+        model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost)
+        a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
+        phi_x, phi_xx = model.phi_x, model.phi_xx
         clock = self._clock("derivatives", clock)
         R = np.empty((num_knots + 1, n, n))
         r = np.empty((num_knots + 1, n))
@@ -436,7 +425,6 @@ class SuccessiveApproximationSolver:
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
-        model = (a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
 
     def forward(self, plan: Plan, mu: float):

@@ -11,7 +11,8 @@ constraints, solved by proxsuite's sparse ProxQP. Its solution satisfies the
 coupled conditions (11)-(13) *with* the du term of (12): with R from (11),
 r_k = l_x + A' r_{k+1} + (l_xu + A' R_{k+1} B) du_k reproduces the subproblem's
 co-state as lambda_k = R_k dx_k + r_k, and the cQP (13) with that r returns du_k.
-`SuccessiveApproximationSolver` uses it with ``SolverOptions(subproblem="exact")``.
+The proximal subproblem (`cofc_drake.proximal`) uses it for problems with running state
+terms and more than `DENSE_LIMIT` inputs in all.
 """
 
 from __future__ import annotations
@@ -21,9 +22,17 @@ import proxsuite
 import scipy.sparse as sp
 
 
-def solve_lq_subproblem(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx, lower, upper, mu: float,
-                        *, eps_abs: float = 1e-10, max_iterations: int = 10_000):
-    """Returns (du (N, m), dx (N+1, n), converged) of the subproblem above."""
+def solve_lq_subproblem(model, lower, upper, mu: float, *, eps_abs: float = 1e-10,
+                        max_iterations: int = 10_000):
+    """Returns (du (N, m), dx (N+1, n), converged) of the subproblem above.
+
+    Args:
+        model: The `Linearization` (A, B and the cost derivatives).
+        lower, upper: Bounds of du (N, m).
+        mu: The proximal weight added to l_uu.
+    """
+    a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
+    phi_x, phi_xx = model.phi_x, model.phi_xx
     num_knots, n, m = b.shape
     block = m + n  # [du_k, dx_{k+1}]
     size = num_knots * block

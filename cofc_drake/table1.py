@@ -145,7 +145,7 @@ def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
 
 
 def closed_loop_ur10(*, progress: bool = False, slow: bool = True) -> dict:
-    """The three-cycle perturbed UR10 run (issue #3) with every controller (CII and RTI at
+    """The three-cycle perturbed UR10 run of Fig. 3 with every controller (CII and RTI at
     nT = 50 unless `slow` is False): objective (26) summed over the sub-tasks and the median
     update time."""
     from cofc_drake.diagrams.ur10_experiment import (

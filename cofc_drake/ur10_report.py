@@ -41,7 +41,7 @@ def default_cache(directory=None) -> PlanCache:
 
 
 def results_dict(config: Ur10Config, solved, summaries: dict, schedule: Schedule) -> dict:
-    """The ``results.json`` content (keys as specified in issue #3, and "plan")."""
+    """The ``results.json`` content (the keys the README lists, and "plan")."""
     problem = {key: value for key, value in dataclasses.asdict(config).items()
                if key != "perturbations"}
     problem["perturbations"] = [dataclasses.asdict(p) for p in config.perturbations]

@@ -43,8 +43,7 @@ def plan_shape(solution, u_min: float, u_max: float, *, tolerance: float = 1e-6)
 
 def results_dict(config: VsaCaseStudyConfig, result: CaseStudyResult, *,
                  reference_cost: float | None, reference_seconds: float | None) -> dict:
-    """The ``results.json`` content (keys as specified in issue #2; "starts" and "plan"
-    added by issue #9)."""
+    """The ``results.json`` content (the keys the README lists)."""
     normalized = result.normalized_costs()
     sol = result.solution
     return {

@@ -51,9 +51,9 @@ from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
 PI = np.pi
 X_A = np.array([0.0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0.0, *[0.0] * 6])
-"""Pose A of reading.md section 5, with zero velocity."""
+"""Pose A of the paper's Section V, with zero velocity."""
 X_B = np.array([1 / 4 * PI, -7 / 36 * PI, 2 / 9 * PI, 1 / 3 * PI, 1 / 9 * PI, 1 / 6 * PI, *[0.0] * 6])
-"""Pose B (the flattened text's reading we use, reading.md section 5), with zero velocity."""
+"""Pose B of Section V (our reading of the flattened text), with zero velocity."""
 U_MAX = np.array([40.0, 35.0, 15.0, 5.0, 10.0, 5.0])
 """Bounds on the computed-torque control u [Nm], u_min = -U_MAX."""
 W_U = 200.0 * np.eye(NUM_JOINTS)
@@ -74,7 +74,7 @@ DEFAULT_PERTURBATIONS = (
     Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)),
     Pulse(4.64, 4.84, (-10.0, -10.0, -10.0, -2.0, -2.0, -2.0)),
 )
-"""The perturbation torques of reading.md section 5 [Nm]."""
+"""The perturbation torques of Section V [Nm]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -381,7 +381,7 @@ def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "veloci
 
 
 def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
-    """The per-response figures of `results.json` (issue #3 section 3)."""
+    """The per-response figures of `results.json`."""
     h = config.time_step
     boundaries = schedule.boundaries
     terminal, objective = [], []

@@ -41,7 +41,7 @@ Sections VI-VII: (28) with Riccati gains, the cQP (37), RTI-MPC (29))."""
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
              "baseline_unperturbed")
-"""The six responses of Fig. 2 (reading.md section 4), in the paper's order."""
+"""The six responses of Fig. 2, in the paper's order."""
 
 
 @dataclasses.dataclass
@@ -49,7 +49,7 @@ class VsaCaseStudyConfig:
     """Everything that defines the case-study runs.
 
     The paper does not print beta, kmin, eps, alpha, T or x0; these defaults are
-    the project's (issue #2). Times in seconds.
+    the project's. Times in seconds.
     """
 
     beta: float = 0.05

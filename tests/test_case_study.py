@@ -1,8 +1,8 @@
-"""Fig. 2 as our run measures it (reading.md section 4, claims 1-6).
+"""Fig. 2 as our run measures it (the paper's claims about its six responses).
 
 These are regression tests of our own measured run, not of the paper's figure:
 the ordering asserted here is the one we measured with the project defaults, and
-the closing note of issue #2 says which paper claims it does and does not match.
+docs/comparisons.md and the README say which paper claims it does and does not match.
 """
 
 import numpy as np
@@ -37,7 +37,7 @@ def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
     problem, solution = vsa_solved
     polished = solve_by_transcription(problem, initial_inputs=solution.u)
     assert polished.cost >= solution.cost * (1 - 1e-6), (polished.cost, solution.cost)
-    assert solution.cost < 7.33e-5  # SNOPT's DirectCollocation from the analytic law (issue #9)
+    assert solution.cost < 7.33e-5  # SNOPT's DirectCollocation from the analytic law, measured
 
 
 def test_the_plan_is_bang_bang(vsa_solved):

@@ -16,7 +16,7 @@ from cofc_drake.plants.variable_stiffness_joint import (
 
 
 def reference_field(x, u, w, p: VariableStiffnessJointParams):
-    """(22) as read in reading.md section 4, written directly in numpy."""
+    """(22) as we read the paper's flattened text, written directly in numpy."""
     q, qd, z, zd = x
     return np.array([
         qd,

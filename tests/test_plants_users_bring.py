@@ -1,4 +1,4 @@
-"""Plants users bring (issue #9): Drake's pendulum and acrobot, sizes inferred and checked,
+"""Plants users bring: Drake's pendulum and acrobot, sizes inferred and checked,
 and a perturbation input added to a plant that has none."""
 
 import numpy as np

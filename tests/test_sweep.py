@@ -1,4 +1,4 @@
-"""Monte Carlo sweeps (issue #5, section 1, in progress): seeded draws, resume, corrupt records."""
+"""Monte Carlo sweeps: seeded draws, resume, corrupt records."""
 
 import concurrent.futures
 import dataclasses

@@ -1,4 +1,4 @@
-"""The UR10's controller model (25), its compensation, and the model error (issue #3, section 1)."""
+"""The UR10's controller model (25), its compensation, and the model error."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The UR10 experiment (issue #3): offline plans, the composite task, the responses, the replay."""
+"""The UR10 experiment (Fig. 3): offline plans, the composite task, the responses, the replay."""
 
 import dataclasses
 import json

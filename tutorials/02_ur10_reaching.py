@@ -39,7 +39,7 @@ from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver  # no
 from cofc_drake.visualization.vsa_meshcat import start_meshcat  # noqa: E402
 
 PI = np.pi
-# Poses A and B of the paper's Section V (reading.md section 5), at rest.
+# Poses A and B of the paper's Section V, at rest.
 X_A = np.array([0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0, 0, 0, 0, 0, 0, 0])
 X_B = np.array([1 / 4 * PI, -7 / 36 * PI, 2 / 9 * PI, 1 / 3 * PI, 1 / 9 * PI, 1 / 6 * PI, 0, 0, 0, 0, 0, 0])
 U_MAX = np.array([40.0, 35.0, 15.0, 5.0, 10.0, 5.0])  # bounds on the computed-torque control [Nm]

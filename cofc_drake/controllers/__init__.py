@@ -17,7 +17,6 @@ from cofc_drake.controllers.riccati import (
 from cofc_drake.controllers.rti import (
     RealTimeIterationController,
     ScheduledRealTimeIterationController,
-    condense,
 )
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
@@ -38,7 +37,6 @@ __all__ = [
     "ScheduledRealTimeIterationController",
     "ScheduledUpdatedController",
     "UpdatedConstrainedFeedbackController",
-    "condense",
     "lqr_gains",
     "riccati_coefficients",
 ]

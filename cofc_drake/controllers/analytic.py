@@ -9,7 +9,7 @@ from cofc_drake.controllers.base import SampledController
 class AnalyticStiffnessLaw(SampledController):
     """u = u_max if q qdot > 0 (moving away from q = 0: stiffen), else u_min (eq. (24)).
 
-    We read the flattened "x1 xdot2" of (24) as q * qdot (reading.md section 4).
+    We read the flattened "x1 xdot2" of (24) as q * qdot.
     Non-finite state input gives u_min with fallback = 1.
 
     Args:

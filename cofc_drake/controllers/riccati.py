@@ -13,7 +13,7 @@ The cQP (37) is (18) with these coefficients, H = Q_uu, G = Q_ux, g = Q_u, and
 the linear law of (28) has K = -Q_uu^-1 Q_ux. Compared with the paper's own
 (11)-(12), the difference is the A2 term: where the plan's inputs are free and
 Q_u = 0 the two co-states agree; where an input sits at a bound, Q_u != 0 and
-r_hat is not the optimal co-state (the Appendix's point, measured by issue #4).
+r_hat is not the optimal co-state (the Appendix's point, measured in docs/comparisons.md).
 Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`
 (footnote 1), as for the cQP Hessians, so that l_uu = 0 stays solvable.
 """
@@ -44,7 +44,9 @@ class RiccatiCoefficients:
 def riccati_coefficients(solver, solution: Solution) -> RiccatiCoefficients:
     """(35)-(37) along `solution`, from the linearisation `solver` makes of its problem."""
     plan = solver.linearize(0, solution.x, solution.u)
-    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = plan.model
+    lin = plan.model
+    a, b, lx, lu, lxx, lux, luu = lin.a, lin.b, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu
+    phi_x, phi_xx = lin.phi_x, lin.phi_xx
     num_knots, n, m = b.shape
     r_big = np.empty((num_knots + 1, n, n))
     r_small = np.empty((num_knots + 1, n))

@@ -32,6 +32,7 @@ from pydrake.common.value import AbstractValue
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import SampledController, SegmentTable
 from cofc_drake.costs import QuadraticCostToGo
+from cofc_drake.linearization import condense
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SuccessiveApproximationSolver
@@ -48,51 +49,6 @@ class CondensedWindow:
     gradient: np.ndarray  # g0 (m T,)
     state_gain: np.ndarray  # F (m T, n)
     working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
-
-
-def condense(model, *, floor: float = 0.0):
-    """H, g0, F of the condensed QP from a window's linearisation (`Plan.model`)."""
-    a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx = model
-    num, n, m = b.shape
-    size = m * num
-    g = np.zeros((num + 1, n, size))  # dx_j = Phi_j dx_0 + G_j dU
-    phi = np.empty((num + 1, n, n))
-    phi[0] = np.eye(n)
-    for j in range(num):
-        g[j + 1] = a[j] @ g[j]
-        g[j + 1][:, j * m:(j + 1) * m] += b[j]
-        phi[j + 1] = a[j] @ phi[j]
-    hessian = np.zeros((size, size))
-    gradient = np.zeros(size)
-    state_gain = np.zeros((size, n))
-    index = np.arange(size).reshape(num, m)
-    blocks = np.zeros((num, m, size))  # l_ux G_j, placed in the rows of du_j
-    for j in range(num):
-        blocks[j] = lux[j] @ g[j]
-        rows = index[j]
-        hessian[np.ix_(rows, rows)] += luu[j]
-        gradient[rows] += lu[j]
-        state_gain[rows] += lux[j] @ phi[j]
-    cross = np.zeros((size, size))
-    for j in range(num):
-        cross[index[j]] += blocks[j]
-    hessian += cross + cross.T
-    if np.any(lxx):
-        stacked = g[:num].reshape(num * n, size)
-        weighted = np.einsum("jab,jbs->jas", lxx, g[:num]).reshape(num * n, size)
-        hessian += stacked.T @ weighted
-        gradient += np.einsum("jas,ja->s", g[:num], lx)
-        state_gain += np.einsum("jas,jab,jbc->sc", g[:num], lxx, phi[:num])
-    elif np.any(lx):
-        gradient += np.einsum("jas,ja->s", g[:num], lx)
-    end = g[num]
-    hessian += end.T @ phi_xx @ end
-    gradient += end.T @ phi_x
-    state_gain += end.T @ phi_xx @ phi[num]
-    hessian = 0.5 * (hessian + hessian.T)
-    if floor > 0:
-        hessian[np.diag_indices_from(hessian)] += floor
-    return hessian, gradient, state_gain
 
 
 class RealTimeIterationController(SampledController):

@@ -1,4 +1,4 @@
-"""Swing-up problems on Drake's own example plants, the "plants users bring" of issue #9.
+"""Swing-up problems on Drake's own example plants, plants cofc-drake does not own.
 
 Neither plant is ours: `PendulumPlant` (input ``tau``) and `AcrobotPlant` (input
 ``elbow_torque``) come with pydrake. Each problem swings the plant from hanging down

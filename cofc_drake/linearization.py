@@ -1,0 +1,124 @@
+"""The linear-quadratic model (5) of a problem along a trajectory, as a named type.
+
+`linearize` evaluates, on knots [start_knot, start_knot + K], the Jacobians of the
+discrete map and the derivatives of the costs, the running ones multiplied by the step
+h (the rectangle rule of the problem's cost). Every method of the project that needs
+the subproblem (5) reads it from a `Linearization`: the paper's sweep (11)-(14), the
+proximal subproblem, the Riccati laws (35)-(37) and RTI-MPC (29).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cofc_drake.problem import OptimalControlProblem
+
+
+@dataclasses.dataclass(frozen=True)
+class Linearization:
+    """dx_{k+1} = A_k dx_k + B_k du_k, and the cost's expansion (h-weighted running terms).
+
+    Attributes:
+        a: A_k (K, n, n).
+        b: B_k (K, n, m).
+        lx, lu: Running cost gradients (K, n), (K, m).
+        lxx, lux, luu: Running cost Hessians (K, n, n), (K, m, n), (K, m, m).
+        phi_x, phi_xx: Terminal cost gradient (n,) and Hessian (n, n).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    lx: np.ndarray
+    lu: np.ndarray
+    lxx: np.ndarray
+    lux: np.ndarray
+    luu: np.ndarray
+    phi_x: np.ndarray
+    phi_xx: np.ndarray
+
+    @property
+    def num_knots(self) -> int:
+        return self.b.shape[0]
+
+
+def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, start_knot: int = 0,
+              terminal_cost=None) -> Linearization:
+    """The model (5) along states x (K+1, n) and inputs u (K, m) from knot `start_knot`.
+
+    Args:
+        problem: The problem (its map and costs).
+        x, u: The trajectory.
+        start_knot: Knot of x[0] (the costs and the map may depend on time).
+        terminal_cost: Replaces the problem's phi at x[-1] (a capped horizon's cost-to-go).
+    """
+    p = problem
+    h = p.time_step
+    num_knots, n, m = len(u), p.num_states, p.num_inputs
+    t = h * (start_knot + np.arange(num_knots))
+    a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
+    if p.running_cost is not None:
+        d = p.running_cost.derivatives(x[:-1], u, t)
+        lx, lu, lxx, lux, luu = h * d.lx, h * d.lu, h * d.lxx, h * d.lux, h * d.luu
+    else:
+        lx, lu = np.zeros((num_knots, n)), np.zeros((num_knots, m))
+        lxx = np.zeros((num_knots, n, n))
+        lux, luu = np.zeros((num_knots, m, n)), np.zeros((num_knots, m, m))
+    terminal = p.terminal_cost if terminal_cost is None else terminal_cost
+    if terminal is not None:
+        phi_x, phi_xx = terminal.derivatives(x[-1])
+    else:
+        phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
+    return Linearization(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
+
+
+def condense(model: Linearization, *, floor: float = 0.0):
+    """The subproblem (5) condensed onto dU = [du_0, ..., du_{K-1}], with dx_0 free.
+
+    Returns (H, g0, F) of J(dU) = 1/2 dU' H dU + (g0 + F dx_0)' dU + const, the dense
+    QP of RTI-MPC (29) and of the proximal subproblem with running state terms. `floor`
+    is added to H's diagonal.
+    """
+    a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
+    phi_x, phi_xx = model.phi_x, model.phi_xx
+    num, n, m = b.shape
+    size = m * num
+    g = np.zeros((num + 1, n, size))  # dx_j = Phi_j dx_0 + G_j dU
+    phi = np.empty((num + 1, n, n))
+    phi[0] = np.eye(n)
+    for j in range(num):
+        g[j + 1] = a[j] @ g[j]
+        g[j + 1][:, j * m:(j + 1) * m] += b[j]
+        phi[j + 1] = a[j] @ phi[j]
+    hessian = np.zeros((size, size))
+    gradient = np.zeros(size)
+    state_gain = np.zeros((size, n))
+    index = np.arange(size).reshape(num, m)
+    blocks = np.zeros((num, m, size))  # l_ux G_j, placed in the rows of du_j
+    for j in range(num):
+        blocks[j] = lux[j] @ g[j]
+        rows = index[j]
+        hessian[np.ix_(rows, rows)] += luu[j]
+        gradient[rows] += lu[j]
+        state_gain[rows] += lux[j] @ phi[j]
+    cross = np.zeros((size, size))
+    for j in range(num):
+        cross[index[j]] += blocks[j]
+    hessian += cross + cross.T
+    if np.any(lxx):
+        stacked = g[:num].reshape(num * n, size)
+        weighted = np.einsum("jab,jbs->jas", lxx, g[:num]).reshape(num * n, size)
+        hessian += stacked.T @ weighted
+        gradient += np.einsum("jas,ja->s", g[:num], lx)
+        state_gain += np.einsum("jas,jab,jbc->sc", g[:num], lxx, phi[:num])
+    elif np.any(lx):
+        gradient += np.einsum("jas,ja->s", g[:num], lx)
+    end = g[num]
+    hessian += end.T @ phi_xx @ end
+    gradient += end.T @ phi_x
+    state_gain += end.T @ phi_xx @ phi[num]
+    hessian = 0.5 * (hessian + hessian.T)
+    if floor > 0:
+        hessian[np.diag_indices_from(hessian)] += floor
+    return hessian, gradient, state_gain
