@@ -7,11 +7,11 @@ from cofc_drake.controllers.offline import (
     FeedforwardController,
     GatedLinearFeedbackController,
     SaturatedLinearFeedbackController,
-    lqr_gains,
 )
 from cofc_drake.controllers.riccati import (
     RiccatiCoefficients,
     RiccatiConstrainedFeedbackController,
+    lqr_gains,
     riccati_coefficients,
 )
 from cofc_drake.controllers.rti import (

@@ -150,17 +150,3 @@ class SaturatedLinearFeedbackController(_SolutionController):
         s = self._solution
         k = self.knot_index(t, self._num_knots)
         return s.u[k] + self._gains[k] @ (x - s.x[k]), QPStatus.SOLVED
-
-
-def lqr_gains(solver, solution: Solution) -> np.ndarray:
-    """Time-varying LQR gains K_k (N, m, n) along `solution` for (28).
-
-    The Riccati recursion (35) of the problem's linear-quadratic model around the
-    plan (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
-    with the bounds ignored: K = -Q_uu^-1 Q_ux (`cofc_drake.controllers.riccati`).
-    Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`, as the
-    cQP Hessians are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
-    """
-    from cofc_drake.controllers.riccati import riccati_coefficients
-
-    return riccati_coefficients(solver, solution).gains

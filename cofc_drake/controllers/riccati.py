@@ -94,3 +94,15 @@ class RiccatiConstrainedFeedbackController(ConstrainedFeedbackController):
             solution, hessian=coefficients.hessian, feedback_gain=coefficients.feedback_gain,
             gradient=coefficients.gradient, R=coefficients.R_hat, r=coefficients.r_hat)
         super().__init__(riccati)
+
+
+def lqr_gains(solver, solution: Solution) -> np.ndarray:
+    """Time-varying LQR gains K_k (N, m, n) along `solution` for (28).
+
+    The Riccati recursion (35) of the problem's linear-quadratic model around the
+    plan (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
+    with the bounds ignored: K = -Q_uu^-1 Q_ux (`riccati_coefficients`).
+    Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`, as the
+    cQP Hessians are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
+    """
+    return riccati_coefficients(solver, solution).gains
