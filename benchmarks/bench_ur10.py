@@ -33,6 +33,7 @@ from cofc_drake.diagrams.ur10_experiment import (
     subtask_problem,
 )
 
+from cofc_drake.controllers import status_columns
 from cofc_drake.solver import SuccessiveApproximationSolver
 from cofc_drake.ur10_report import default_cache
 
@@ -94,7 +95,7 @@ def bench_closed_loop(config: Ur10Config, repeats: int) -> dict:
     for _ in range(repeats):
         run = simulate(config, schedule, "ci")
         factors.append(config.duration / run.wall_seconds)
-        updates.append(run.status[1:, 2])
+        updates.append(status_columns(run.status).solve_time[1:])
     update = np.concatenate(updates) * 1e6
     return {"real_time_factor_median": statistics.median(factors), "real_time_factors": factors,
             "simulated_seconds": config.duration,

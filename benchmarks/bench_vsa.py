@@ -20,6 +20,7 @@ import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, make_vsa_diagram, simulate_vsa
 
+from cofc_drake.controllers import status_columns
 from cofc_drake.solver import SuccessiveApproximationSolver
 
 
@@ -41,7 +42,7 @@ def bench_solver(config: VsaCaseStudyConfig) -> dict:
 def bench_closed_loop(config, problem, solution, controller: str) -> dict:
     diagram = make_vsa_diagram(config, controller=controller, solution=solution, problem=problem)
     log = simulate_vsa(diagram, config)
-    update = log.status[1:, 2]  # solve_time of every update, measured inside it
+    update = status_columns(log.status).solve_time[1:]  # measured inside every update
     return {
         "update_median_us": 1e6 * float(np.median(update)),
         "update_p99_us": 1e6 * float(np.percentile(update, 99)),

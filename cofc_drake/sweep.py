@@ -25,6 +25,7 @@ import time
 import numpy as np
 from tqdm.auto import tqdm
 
+from cofc_drake.controllers import status_columns
 from cofc_drake.perturbations import Pulse
 from cofc_drake.solver import SuccessiveApproximationSolver
 
@@ -93,8 +94,8 @@ def vsa_run(task: dict) -> dict:
         results[name] = {
             "cost": float(log.cost), "normalized": float(log.cost / baseline),
             "bound_violations": int(np.sum((log.u < config.u_min - 1e-12) | (log.u > config.u_max + 1e-12))),
-            "fallbacks": int(np.sum(log.status[:, 1] > 0)),
-            "qp_failures": int(np.sum(log.status[1:, 0] != 0)),
+            "fallbacks": int(np.sum(status_columns(log.status).fallback > 0)),
+            "qp_failures": int(np.sum(status_columns(log.status).qp_status[1:] != 0)),
             "final_angle_error": float(abs(log.x[-1, 0])),
             "task_error": float(log.cost / baseline),  # cost (23) over the baseline
         }
@@ -147,7 +148,7 @@ def ur10_run(task: dict) -> dict:
             "task_error": float(max(summary["terminal_errors"])),
             "bound_violations": int(np.sum(np.abs(run_log.u) > U_MAX * (1 + 1e-12))),
             "fallbacks": summary["fallbacks"],
-            "qp_failures": int(np.sum(run_log.status[1:, 0] != 0)),
+            "qp_failures": int(np.sum(status_columns(run_log.status).qp_status[1:] != 0)),
             "position_limit_trip": summary["position_limit_trip"],
         }
     return {"run": task["run"], "seed": task["seed"],

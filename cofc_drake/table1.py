@@ -23,6 +23,7 @@ from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     RealTimeIterationController,
     UpdatedConstrainedFeedbackController,
+    status_columns,
 )
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
@@ -137,8 +138,8 @@ def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
         log = simulate_vsa(make_vsa_diagram(config, controller=name, solution=solution,
                                             problem=problem), config)
         out[name] = {"cost": log.cost, "normalized": log.cost / baseline,
-                     "update_seconds_median": float(np.median(log.status[1:, 2])),
-                     "fallbacks": int(np.sum(log.status[:, 1]))}
+                     "update_seconds_median": float(np.median(status_columns(log.status).solve_time[1:])),
+                     "fallbacks": int(np.sum(status_columns(log.status).fallback > 0))}
     if "rti" in out:
         out["rti"]["horizon_knots"] = config.rti_horizon_knots
     return out
@@ -166,7 +167,7 @@ def closed_loop_ur10(*, progress: bool = False, slow: bool = True) -> dict:
         summary = summarize(run, config, schedule)
         out[name] = {"objective_sum": float(sum(summary["objective"])),
                      "terminal_errors": summary["terminal_errors"],
-                     "update_seconds_median": float(np.median(run.status[1:, 2]))}
+                     "update_seconds_median": float(np.median(status_columns(run.status).solve_time[1:]))}
     return out
 
 

@@ -8,6 +8,7 @@ import pathlib
 
 import numpy as np
 
+from cofc_drake.controllers import status_columns
 from cofc_drake.diagrams.ur10_experiment import (
     CONTROLLERS,
     DEFAULT_CONTROLLERS,
@@ -150,8 +151,9 @@ def realtime_cii(config: Ur10Config, schedule: Schedule, deterministic: dict | N
     realtime_config = dataclasses.replace(config, cii_mode="realtime")
     run = simulate(realtime_config, schedule, "cii", progress=progress, realtime=True)
     summary = summarize(run, realtime_config, schedule)
-    return {"deadline_seconds": config.time_step, "deadline_misses": int(run.status[-1, 3]),
-            "updates": int(len(run.status) - 1), "update_seconds": distribution(run.status[1:, 2]),
+    status = status_columns(run.status)
+    return {"deadline_seconds": config.time_step, "deadline_misses": int(status.deadline_misses[-1]),
+            "updates": int(len(run.status) - 1), "update_seconds": distribution(status.solve_time[1:]),
             "preparation_seconds": distribution(run.preparation_seconds),
             "objective": summary["objective"], "terminal_errors": summary["terminal_errors"],
             "wall_seconds": run.wall_seconds, "real_time_factor": config.duration / run.wall_seconds,

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from cofc_drake.controllers import status_columns
 from cofc_drake.diagrams.vsa_case_study import (
     RESPONSES,
     CaseStudyResult,
@@ -59,7 +60,7 @@ def results_dict(config: VsaCaseStudyConfig, result: CaseStudyResult, *,
         "plan": plan_shape(sol, config.u_min, config.u_max),
         "responses": {
             name: {"cost": float(log.cost), "normalized": float(normalized[name]),
-                   "fallbacks": int(np.sum(log.status[:, 1])),
+                   "fallbacks": int(np.sum(status_columns(log.status).fallback > 0)),
                    "wall_time": float(log.wall_time)}
             for name, log in result.responses.items()
         },
@@ -160,15 +161,15 @@ def realtime_cii(config: VsaCaseStudyConfig, result: CaseStudyResult) -> dict:
     deterministic = result.responses.get("cii")
     return {
         "deadline_seconds": config.time_step,
-        "deadline_misses": int(log.status[-1, 3]),
+        "deadline_misses": int(status_columns(log.status).deadline_misses[-1]),
         "updates": int(len(log.status) - 1),
-        "update_seconds": distribution(log.status[1:, 2]),
+        "update_seconds": distribution(status_columns(log.status).solve_time[1:]),
         "preparation_seconds": distribution(controller.preparation_seconds),
         "cost": log.cost, "normalized": log.cost / base, "wall_time": log.wall_time,
         "real_time_factor": config.horizon / log.wall_time,
         "deterministic": None if deterministic is None else {
             "cost": deterministic.cost, "normalized": deterministic.cost / base,
-            "update_seconds": distribution(deterministic.status[1:, 2])},
+            "update_seconds": distribution(status_columns(deterministic.status).solve_time[1:])},
     }
 
 

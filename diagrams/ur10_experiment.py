@@ -33,6 +33,7 @@ from cofc_drake.controllers import (
     ScheduledRealTimeIterationController,
     ScheduledUpdatedController,
     riccati_coefficients,
+    status_columns,
 )
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.perturbations import Pulse, make_pulse_source
@@ -410,6 +411,6 @@ def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
         "velocity_limit_exceeded_fraction": float(np.mean(np.any(
             np.abs(run.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
         "max_abs_u_over_bound": float(np.max(np.abs(run.u) / U_MAX)),
-        "fallbacks": int(np.sum(run.status[:, 1] > 0)),
+        "fallbacks": int(np.sum(status_columns(run.status).fallback > 0)),
         "real_time_factor": config.duration / run.wall_seconds,
     }

@@ -21,9 +21,11 @@ from cofc_drake.controllers import (
     SaturatedLinearFeedbackController,
     ScheduledRealTimeIterationController,
     ScheduledUpdatedController,
+    Status,
     UpdatedConstrainedFeedbackController,
     lqr_gains,
     riccati_coefficients,
+    status_columns,
 )
 from cofc_drake.solver import SuccessiveApproximationSolver
 
@@ -66,6 +68,7 @@ def test_ports_and_sizes(short_solved):
         assert [dut.get_output_port(i).get_name() for i in range(2)] == ["actuation", "status"]
         assert dut.get_actuation_output_port().size() == 1
         assert dut.get_status_output_port().size() == len(STATUS_FIELDS)
+        assert Status.get_fields() == STATUS_FIELDS
         assert not dut.HasAnyDirectFeedthrough(), name  # ZOH output: no algebraic loop
         assert dut.time_step == pytest.approx(0.01)
 
@@ -96,7 +99,7 @@ def test_unperturbed_feedback_stays_near_zero_and_cost_at_optimum(short_config, 
     assert np.median(np.abs(feedback)) < 1e-9
     assert np.mean(np.abs(feedback) > 1e-3) < 0.01
     assert log.cost == pytest.approx(solution.cost, rel=1e-3)
-    assert np.all(log.status[1:, 1] == 0)  # no fallback
+    assert np.all(status_columns(log.status).fallback[1:] == 0)  # no fallback
 
 
 def _update_once(dut, x, t):
@@ -123,7 +126,7 @@ def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, 
     assert np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.0)
     assert np.all(np.isfinite(status))
     if not np.all(np.isfinite(x)):
-        assert status[1] == 1.0  # fallback reported
+        assert Status(status).fallback == 1.0  # fallback reported
         if name != "analytic":
             k = min(knot, solution.num_knots - 1)
             np.testing.assert_array_equal(u, np.clip(solution.u[k], 0, 1))
@@ -135,7 +138,7 @@ def test_qp_failure_falls_back_to_clamped_feedforward(short_solved, monkeypatch)
     monkeypatch.setattr(dut._qp, "solve", lambda *a: BoxQPResult(np.array([5.0]), QPStatus.FAILED, 0, 0.0))
     u, status = _update_once(dut, solution.x[10], 10 * solution.time_step)
     np.testing.assert_array_equal(u, solution.u[10])
-    assert status[0] == QPStatus.FAILED and status[1] == 1.0
+    assert Status(status).qp_status == QPStatus.FAILED and Status(status).fallback == 1.0
 
 
 def test_past_the_horizon_the_last_knot_is_held(short_solved):
@@ -233,7 +236,7 @@ def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
     strict.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(strict, context).AdvanceTo(5.5 * solution.time_step)
     status = strict.get_status_output_port().Eval(context)
-    assert status[3] >= 4  # updates at t_1..t_5 found their preparation unfinished
+    assert Status(status).deadline_misses >= 4  # updates at t_1..t_5 found their preparation unfinished
     assert status[1] == 0.0
     patient = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=60.0)
     context = patient.CreateDefaultContext()

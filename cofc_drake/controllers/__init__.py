@@ -1,7 +1,7 @@
 """Controllers as Drake systems: ports ``estimated_state`` -> ``actuation``, ``status``."""
 
 from cofc_drake.controllers.analytic import AnalyticStiffnessLaw
-from cofc_drake.controllers.base import STATUS_FIELDS, SampledController
+from cofc_drake.controllers.base import STATUS_FIELDS, SampledController, Status, status_columns
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
     FeedforwardController,
@@ -25,6 +25,8 @@ from cofc_drake.controllers.updated import (
 
 __all__ = [
     "STATUS_FIELDS",
+    "Status",
+    "status_columns",
     "AnalyticStiffnessLaw",
     "ConstrainedFeedbackController",
     "FeedforwardController",

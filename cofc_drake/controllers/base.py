@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
@@ -18,6 +19,15 @@ needed), fallback is 1 when the last output is the clamped feed-forward because
 the input or the QP was unusable, solve_time [s] is the wall time of the last
 update, and deadline_misses counts missed preparations (CII in real-time mode).
 """
+
+Status = namedview("Status", STATUS_FIELDS)
+"""Named access to a ``status`` vector: ``Status(vector).fallback``."""
+
+
+def status_columns(log) -> Status:
+    """The fields of a logged ``status`` signal (K, 4), each a (K,) column:
+    ``status_columns(log).solve_time[1:]``."""
+    return Status(np.asarray(log, dtype=float).T)
 
 
 class SampledController(LeafSystem):
