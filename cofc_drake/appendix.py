@@ -49,8 +49,7 @@ def true_correction(problem, solution, k: int, dx: np.ndarray, options) -> tuple
 def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e-3, 1e-3),
             seed: int = 0, progress: bool = False, label: str = "") -> dict:
     """Errors of each law against the re-solved truth, per knot and eps, with fitted orders."""
-    solver = SuccessiveApproximationSolver(problem, options)
-    riccati = riccati_coefficients(solver, solution)
+    riccati = riccati_coefficients(problem, solution, min_eigenvalue=options.min_eigenvalue)
     rng = np.random.default_rng(seed)
     direction = rng.normal(size=problem.num_states)
     direction /= np.linalg.norm(direction)

@@ -212,7 +212,8 @@ class Schedule:
 
 def make_schedule(config: Ur10Config, solved) -> Schedule:
     parts, targets, segments, riccati = [], [], [], []
-    coefficients = {name: riccati_coefficients(solver, solution)
+    coefficients = {name: riccati_coefficients(solver.problem, solution,
+                                               min_eigenvalue=solver.options.min_eigenvalue)
                     for name, (solver, solution, _) in solved.items()}
     for name in config.sequence:
         solution = solved[name][1]

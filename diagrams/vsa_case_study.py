@@ -101,8 +101,7 @@ def make_controller(name: str, *, problem: OptimalControlProblem, solution: Solu
             problem, solution, iterations=config.cii_iterations, options=config.solver_options(),
             max_horizon_knots=config.cii_max_horizon_knots, mode=config.cii_mode)
     if name in ("saturated_lqr", "riccati_cqp"):
-        riccati = riccati_coefficients(SuccessiveApproximationSolver(problem, config.solver_options()),
-                                       solution)
+        riccati = riccati_coefficients(problem, solution, min_eigenvalue=config.min_eigenvalue)
         if name == "saturated_lqr":
             return SaturatedLinearFeedbackController(solution, riccati.gains)
         return RiccatiConstrainedFeedbackController(solution, riccati)

@@ -121,7 +121,7 @@ def test_lqr_gains_equal_drakes_dare_gain_when_the_end_weight_is_its_solution():
     k_dare, s_dare = DiscreteTimeLinearQuadraticRegulator(a[0], b[0], h * np.eye(2), h * np.eye(1))
     problem = double_integrator_problem(state_weight=np.eye(2), terminal_weight=s_dare)
     solver = SuccessiveApproximationSolver(problem)
-    gains = lqr_gains(solver, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
+    gains = lqr_gains(problem, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
     for k in (0, problem.num_knots // 2, problem.num_knots - 1):
         np.testing.assert_allclose(gains[k], -k_dare, rtol=1e-8)
 

@@ -27,7 +27,6 @@ from cofc_drake.controllers import (
     riccati_coefficients,
     status_columns,
 )
-from cofc_drake.solver import SuccessiveApproximationSolver
 
 
 @pytest.fixture(scope="module")
@@ -48,14 +47,14 @@ def all_controllers(problem, solution):
         "cii": UpdatedConstrainedFeedbackController(problem, solution),
         "analytic": AnalyticStiffnessLaw(time_step=solution.time_step),
         "saturated": SaturatedLinearFeedbackController(
-            solution, lqr_gains(SuccessiveApproximationSolver(problem), solution)),
+            solution, lqr_gains(problem, solution)),
         "scheduled_cii": ScheduledUpdatedController([(problem, solution), (problem, solution)],
                                                     max_horizon_knots=20),
         "rti": RealTimeIterationController(problem, solution, horizon_knots=20),
         "scheduled_rti": ScheduledRealTimeIterationController(
             [(problem, solution), (problem, solution)], horizon_knots=10),
         "riccati_cqp": RiccatiConstrainedFeedbackController(
-            solution, riccati_coefficients(SuccessiveApproximationSolver(problem), solution)),
+            solution, riccati_coefficients(problem, solution)),
     }
 
 

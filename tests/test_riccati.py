@@ -35,7 +35,7 @@ def solved():
     plan, since the problem is linear-quadratic)."""
     problem = lq_problem()
     solver = SuccessiveApproximationSolver(problem)
-    gains = lqr_gains(solver, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
+    gains = lqr_gains(problem, solver.solution_from_inputs(np.zeros((problem.num_knots, 1))))
     u = np.empty((problem.num_knots, 1))
     x = np.array(problem.x0)
     for k in range(problem.num_knots):
@@ -55,7 +55,7 @@ def test_gains_equal_drakes_finite_horizon_lqr_on_the_same_discrete_system(solve
     options.Qf = QF  # ours: sum h/2 (x'Qx + u'Ru) + 1/2 x'Qf x, Drake's: sum x'Qx + u'Ru + x'Qf x
     drake = FiniteHorizonLinearQuadraticRegulator(discrete, context, 0.0, problem.horizon,
                                                  h * Q, h * R, options)
-    ours = lqr_gains(solver, solution)
+    ours = lqr_gains(problem, solution)
     for k in range(problem.num_knots):
         np.testing.assert_allclose(ours[k], -drake.K.value(k * h), rtol=1e-9, atol=1e-12)
 
@@ -64,7 +64,7 @@ def test_unconstrained_37_and_28_coincide_and_18_differs(solved):
     """At an unconstrained optimum r_hat is the co-state, so (37) gives K dx like (28);
     (18) uses the Lyapunov R of (11), whose correction is not K dx. Measured: see the print."""
     problem, solver, solution = solved
-    riccati = riccati_coefficients(solver, solution)
+    riccati = riccati_coefficients(problem, solution)
     # the plan is the optimum: Q_u = l_u + B' r_hat = 0 and r_hat equals the co-state r of (12)
     np.testing.assert_allclose(riccati.gradient, 0.0, atol=1e-10)
     np.testing.assert_allclose(riccati.r_hat, solution.r, atol=1e-9)
@@ -93,7 +93,7 @@ def test_riccati_coefficients_are_finite_when_luu_is_zero():
     _, problem = make_variable_stiffness_problem(horizon=1.0)
     solver = SuccessiveApproximationSolver(problem, SolverOptions(min_eigenvalue=3e-5))
     solution = solver.solution_from_inputs(np.full((problem.num_knots, 1), 0.5))
-    riccati = riccati_coefficients(solver, solution)
+    riccati = riccati_coefficients(problem, solution, min_eigenvalue=3e-5)
     for name in ("R_hat", "r_hat", "hessian", "feedback_gain", "gradient", "gains"):
         assert np.all(np.isfinite(getattr(riccati, name))), name
     assert np.all(np.linalg.eigvalsh(riccati.hessian) >= 3e-5 * (1 - 1e-9))
@@ -129,7 +129,7 @@ def test_rti_on_an_unconstrained_lq_problem_is_the_lqr_policy(solved):
     """One SQP iteration is exact on a linear-quadratic problem: from any measured state the
     RTI input is Drake's finite-horizon LQR law, at every step of a closed loop."""
     problem, solver, solution = solved
-    gains = lqr_gains(solver, solution)
+    gains = lqr_gains(problem, solution)
     xs, us, _ = run_rti_loop(problem, solution, np.array([1.3, -0.4]))  # not the plan's x0
     # sample k of the input log holds u_{k-1} (logged before the update at t_k)
     for k in range(problem.num_knots - 1):

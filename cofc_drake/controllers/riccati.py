@@ -14,7 +14,7 @@ the linear law of (28) has K = -Q_uu^-1 Q_ux. Compared with the paper's own
 (11)-(12), the difference is the A2 term: where the plan's inputs are free and
 Q_u = 0 the two co-states agree; where an input sits at a bound, Q_u != 0 and
 r_hat is not the optimal co-state (the Appendix's point, measured in docs/comparisons.md).
-Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`
+Q_uu has its smallest eigenvalue raised to `min_eigenvalue`
 (footnote 1), as for the cQP Hessians, so that l_uu = 0 stays solvable.
 """
 
@@ -26,6 +26,8 @@ import numpy as np
 
 from cofc_drake.box_qp import raise_smallest_eigenvalue
 from cofc_drake.controllers.offline import ConstrainedFeedbackController
+from cofc_drake.linearization import linearize
+from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
 
@@ -41,10 +43,17 @@ class RiccatiCoefficients:
     gains: np.ndarray  # K = -Q_uu^-1 Q_ux (N, m, n)
 
 
-def riccati_coefficients(solver, solution: Solution) -> RiccatiCoefficients:
-    """(35)-(37) along `solution`, from the linearisation `solver` makes of its problem."""
-    plan = solver.linearize(0, solution.x, solution.u)
-    lin = plan.model
+def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
+                         min_eigenvalue: float = 1e-9) -> RiccatiCoefficients:
+    """(35)-(37) along `solution`, from the linearisation of `problem` around it.
+
+    Args:
+        problem: The problem the solution belongs to (its map and costs).
+        solution: The plan, e.g. from `Solution.load`.
+        min_eigenvalue: Floor on the smallest eigenvalue of Q_uu (footnote 1); use the
+            solver's `SolverOptions.min_eigenvalue` (the case study: 3e-5).
+    """
+    lin = linearize(problem, solution.x, solution.u)
     a, b, lx, lu, lxx, lux, luu = lin.a, lin.b, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu
     phi_x, phi_xx = lin.phi_x, lin.phi_xx
     num_knots, n, m = b.shape
@@ -55,7 +64,7 @@ def riccati_coefficients(solver, solution: Solution) -> RiccatiCoefficients:
     coupling = np.empty((num_knots, m, n))
     gradient = np.empty((num_knots, m))
     gains = np.empty((num_knots, m, n))
-    floor = solver.options.min_eigenvalue
+    floor = min_eigenvalue
     for k in range(num_knots - 1, -1, -1):
         rb = r_big[k + 1] @ b[k]
         quu = raise_smallest_eigenvalue(luu[k] + b[k].T @ rb, floor)
@@ -96,13 +105,14 @@ class RiccatiConstrainedFeedbackController(ConstrainedFeedbackController):
         super().__init__(riccati)
 
 
-def lqr_gains(solver, solution: Solution) -> np.ndarray:
+def lqr_gains(problem: OptimalControlProblem, solution: Solution, *,
+              min_eigenvalue: float = 1e-9) -> np.ndarray:
     """Time-varying LQR gains K_k (N, m, n) along `solution` for (28).
 
     The Riccati recursion (35) of the problem's linear-quadratic model around the
     plan (l_uu, l_ux, l_xx of the running cost, phi_xx at the end, the linearised map),
     with the bounds ignored: K = -Q_uu^-1 Q_ux (`riccati_coefficients`).
-    Q_uu has its smallest eigenvalue raised to the solver's `min_eigenvalue`, as the
-    cQP Hessians are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
+    Q_uu has its smallest eigenvalue raised to `min_eigenvalue`, as the cQP Hessians
+    are (footnote 1), so that l_uu = 0 (the case study) stays solvable.
     """
-    return riccati_coefficients(solver, solution).gains
+    return riccati_coefficients(problem, solution, min_eigenvalue=min_eigenvalue).gains
