@@ -22,6 +22,7 @@ import time
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
+from cofc_drake.costs import QuadraticRunningCost
 from cofc_drake.plants.drake_examples import (
     make_acrobot_swing_up_problem,
     make_pendulum_swing_up_problem,
@@ -35,8 +36,6 @@ from cofc_drake.starts import inputs_for
 def pendulum_with_state_cost():
     """The pendulum swing-up with a running state cost too: the proximal subproblem's
     sparse-QP branch (running state terms), where the others take the condensed one."""
-    from cofc_drake.costs import QuadraticRunningCost
-
     problem = make_pendulum_swing_up_problem()
     problem.running_cost = QuadraticRunningCost(num_states=2, num_inputs=1, input_weight=[0.01],
                                                 state_weight=[0.1, 0.01], state_reference=[np.pi, 0.0])

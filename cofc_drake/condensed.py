@@ -39,13 +39,10 @@ class CondensingError(ValueError):
 
 def condensable_input_weight(lx, lxx, lux, luu) -> np.ndarray | None:
     """The diagonals of l_uu (N, m) when the running cost has the structure above, else None."""
-    if np.any(lx) or np.any(lxx) or np.any(lux):
+    try:
+        return _input_weight(lx, lxx, lux, luu)
+    except CondensingError:
         return None
-    diagonal = np.einsum("kii->ki", luu)
-    off = luu - np.einsum("ki,ij->kij", diagonal, np.eye(luu.shape[1]))
-    if np.any(off) or np.any(diagonal < 0):
-        return None
-    return diagonal.copy()
 
 
 def check_condensable(lx, lxx, lux, luu, phi_xx) -> np.ndarray:
@@ -55,6 +52,12 @@ def check_condensable(lx, lxx, lux, luu, phi_xx) -> np.ndarray:
         CondensingError: naming what is wrong (state terms, a non-diagonal or
             negative input weight, an indefinite terminal Hessian).
     """
+    diagonal = _input_weight(lx, lxx, lux, luu)
+    psd_factor(phi_xx)
+    return diagonal
+
+
+def _input_weight(lx, lxx, lux, luu) -> np.ndarray:
     if np.any(lx) or np.any(lxx) or np.any(lux):
         raise CondensingError(
             "the condensed subproblem needs a running cost without state terms "
@@ -66,8 +69,7 @@ def check_condensable(lx, lxx, lux, luu, phi_xx) -> np.ndarray:
     if np.any(diagonal < 0):
         raise CondensingError("the condensed subproblem needs a non-negative input weight, "
                               f"got a smallest diagonal of {float(diagonal.min())!r}")
-    psd_factor(phi_xx)
-    return diagonal
+    return diagonal.copy()
 
 
 def psd_factor(phi_xx: np.ndarray, *, tolerance: float = 1e-12) -> np.ndarray:

@@ -12,6 +12,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.trajectories import PiecewisePolynomial
 
 from cofc_drake._validation import as_vector
+from cofc_drake.dynamics import control_input_port
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +115,6 @@ def add_perturbation_input(plant: System, *, input_port=None) -> Diagram:
         ValueError: when the actuation port cannot be determined (see
             `cofc_drake.dynamics.control_input_port`).
     """
-    from cofc_drake.dynamics import control_input_port
-
     port = control_input_port(plant, input_port)
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)

@@ -65,6 +65,7 @@ from cofc_drake.starts import (
     STARTS,
     Start,
     as_starts,
+    coarse_knots,
     coarse_problem,
     default_starts,
     inputs_for,
@@ -235,18 +236,9 @@ class SuccessiveApproximationSolver:
     def default_starts(self) -> list[Start]:
         """The starts a solve without an initial guess tries (`starts.default_starts`)."""
         opts = self.options
-        coarse = coarse_problem(self.problem, opts.coarsening)
-        grid = coarse.num_knots if coarse is not None else self.problem.num_knots
+        grid = coarse_knots(self.problem, opts.coarsening) or self.problem.num_knots
         return default_starts(self.problem, num_knots=grid, names=opts.starts,
                               random_starts=opts.random_starts, seed=opts.random_seed)
-
-    def best_constant_inputs(self) -> np.ndarray:
-        """The cheapest of the constant inputs u_min, (u_min + u_max) / 2 and u_max."""
-        p = self.problem
-        candidates = [np.tile(c, (p.num_knots, 1)) for c in
-                      (0.5 * (p.u_min + p.u_max), p.u_min, p.u_max)]
-        costs = [p.cost_of_inputs(c) for c in candidates]
-        return candidates[int(np.argmin(costs))]
 
     def _multi_start(self, starts: list[Start], *, progress: bool):
         """Solves every start on the coarse grid; returns (the best one's inputs on the
@@ -482,10 +474,9 @@ class SuccessiveApproximationSolver:
         opts = self.options
         eye = np.eye(self.problem.num_inputs)
         while mu <= opts.max_regularization:
-            trial = plan
-            x_new, u_new, cost, step = self.forward(trial, mu)
+            x_new, u_new, cost, step = self.forward(plan, mu)
             if np.isfinite(cost) and cost < plan.cost:
-                shifted = (trial.gradient
+                shifted = (plan.gradient
                            + np.einsum("kij,kj->ki", plan.feedback_gain, x_new[:-1] - plan.x[:-1])
                            + np.einsum("kij,kj->ki", plan.hessian + mu * eye, u_new - plan.u))
                 new_plan = dataclasses.replace(

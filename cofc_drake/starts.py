@@ -135,14 +135,18 @@ def rollout_policy(problem: OptimalControlProblem, policy: Callable) -> np.ndarr
     return u
 
 
+def coarse_knots(problem: OptimalControlProblem, factor: int, min_knots: int = 10) -> int | None:
+    """About N / factor, the knots of the coarse grid, or None when that leaves fewer than
+    `min_knots` knots (or factor is 1)."""
+    num_knots = int(round(problem.num_knots / factor))
+    return None if factor <= 1 or num_knots < min_knots else num_knots
+
+
 def coarse_problem(problem: OptimalControlProblem, factor: int,
                    min_knots: int = 10) -> OptimalControlProblem | None:
-    """The same problem on about N / factor equal steps, or None when that leaves fewer
-    than `min_knots` knots (or factor is 1)."""
-    num_knots = int(round(problem.num_knots / factor))
-    if factor <= 1 or num_knots < min_knots:
-        return None
-    return problem.with_time_step(problem.horizon / num_knots)
+    """The same problem on `coarse_knots` equal steps, or None (see there)."""
+    num_knots = coarse_knots(problem, factor, min_knots)
+    return None if num_knots is None else problem.with_time_step(problem.horizon / num_knots)
 
 
 def _solve_one(solver, start: Start):

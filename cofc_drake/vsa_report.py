@@ -19,6 +19,7 @@ from cofc_drake.diagrams.vsa_case_study import (
     simulate_vsa,
     solve_vsa,
 )
+from cofc_drake.reference import solve_by_transcription
 
 LABELS = {
     "feedforward": "1 feed-forward",
@@ -184,8 +185,6 @@ def run_and_report(config: VsaCaseStudyConfig, *, out_dir: pathlib.Path, referen
     if reference:
         # a local-optimality check by an independent solver on the same discrete problem;
         # the multi-start comparison with SNOPT is benchmarks/bench_solver.py (minutes)
-        from cofc_drake.reference import solve_by_transcription
-
         start = time.perf_counter()
         ref = solve_by_transcription(problem, initial_inputs=solution.u)
         reference_cost, reference_seconds = float(ref.cost), time.perf_counter() - start

@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 from cofc_drake.diagrams.vsa_case_study import RESPONSES
 
+from cofc_drake.reference import solve_by_transcription
+from cofc_drake.vsa_report import plan_shape
+
 
 @pytest.fixture(scope="module")
 def costs(vsa_case_study):
@@ -32,8 +35,6 @@ def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
     """Issue #9: the default solve's plan is a local optimum of the discrete problem to an
     independent solver: SNOPT on the transcription, started from it, lowers it by less than
     1e-6 (measured: it ends at the same cost to 2e-10)."""
-    from cofc_drake.reference import solve_by_transcription
-
     problem, solution = vsa_solved
     polished = solve_by_transcription(problem, initial_inputs=solution.u)
     assert polished.cost >= solution.cost * (1 - 1e-6), (polished.cost, solution.cost)
@@ -42,8 +43,6 @@ def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
 
 def test_the_plan_is_bang_bang(vsa_solved):
     """Measured: at a bound at 99.5 % of the knots (5 interior knots, where it switches), 9 switches."""
-    from cofc_drake.vsa_report import plan_shape
-
     _, solution = vsa_solved
     shape = plan_shape(solution, 0.0, 1.0)
     assert shape["bound_fraction"] > 0.99

@@ -5,7 +5,9 @@ import proxsuite
 import pytest
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 from pydrake.systems.primitives import LinearSystem
+from scipy.optimize import lsq_linear
 
+import cofc_drake.proximal
 from cofc_drake.condensed import (
     CondensingError,
     check_condensable,
@@ -151,10 +153,6 @@ def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares
     """A running state cost takes the dense (N m <= DENSE_LIMIT) or the sparse QP branch of
     the proximal subproblem; on a linear problem the optimum is a bounded least-squares
     problem in u (scipy's BVLS)."""
-    from scipy.optimize import lsq_linear
-
-    import cofc_drake.proximal
-
     monkeypatch.setattr(cofc_drake.proximal, "DENSE_LIMIT", dense_limit)
     problem = double_integrator_problem(state_weight=np.diag([4.0, 1.0]), bound=2.0)
     solution = SuccessiveApproximationSolver(

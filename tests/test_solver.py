@@ -8,8 +8,9 @@ from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.reference import solve_by_transcription
+from cofc_drake.reference import solve_by_direct_collocation, solve_by_transcription
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 from cofc_drake.starts import Start, inputs_for
@@ -109,9 +110,6 @@ def test_direct_collocation_solves_a_nearby_problem_not_ours():
     """DirectCollocation (information only) optimises the continuous problem; its plan on
     our grid costs more than the discrete optimum that the transcription and our solver
     agree on (measured: +0.3 % with 201 knots, +36 % with 51), so it is no gate."""
-    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-    from cofc_drake.reference import solve_by_direct_collocation
-
     problem = make_pendulum_swing_up_problem()
     ours = SuccessiveApproximationSolver(problem).solve()
     exact = solve_by_transcription(problem, initial_inputs=ours.u)
@@ -201,8 +199,6 @@ def test_multi_start_refines_the_cheapest_coarse_start_and_reports_every_start(v
 def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
     """Issue #9: at T = 3.49 s the old default fell back to the best constant input
     (an initial cost 1e4 times that at T = 3.5 s). Now any N is resampled."""
-    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-
     costs = {}
     for horizon in (3.5, 3.49):
         problem = make_pendulum_swing_up_problem(horizon=horizon)
@@ -215,8 +211,6 @@ def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
 def test_starts_in_a_process_pool_give_the_serial_result():
     """start_workers=2 forks two workers that inherit the problem (Drake systems do not
     pickle); every start's record and the refined plan equal a serial run's."""
-    from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-
     problem = make_pendulum_swing_up_problem(horizon=2.0)
     serial = SuccessiveApproximationSolver(problem).solve()
     pooled = SuccessiveApproximationSolver(problem, SolverOptions(start_workers=2)).solve()
