@@ -1,8 +1,6 @@
 """Perturbations: square pulses as a TrajectorySource over a zero-order hold, and a
 perturbation input for plants that have none."""
 
-from __future__ import annotations
-
 import dataclasses
 
 import numpy as np
@@ -15,13 +13,58 @@ from cofc_drake._validation import as_vector
 from cofc_drake.dynamics import control_input_port
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class Pulse:
-    """A square pulse of value `amplitude` on [start, stop) [s]."""
+    """A square pulse of value `amplitude` on [start, stop) [s].
 
-    start: float
-    stop: float
-    amplitude: tuple[float, ...]
+    A plain dataclass (lists, not tuples) so that scenarios load and save it with
+    Drake's ``yaml_load_typed`` / ``yaml_dump_typed``.
+    """
+
+    start: float = 0.0
+    stop: float = 0.0
+    amplitude: list[float] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class PulseDistribution:
+    """Pulses drawn per run of a sweep: `count` pulses, each with a uniform start in
+    `start` [s], a uniform duration in `duration` [s] and a uniform amplitude in
+    `amplitude` (per input of the perturbation port), times `scale` per input.
+
+    Attributes:
+        count: Pulses per run.
+        start, duration, amplitude: [low, high] of each uniform draw.
+        scale: Per-input factor on the drawn amplitude (empty: 1 for every input).
+    """
+
+    count: int = 2
+    start: list[float] = dataclasses.field(default_factory=lambda: [0.5, 8.0])
+    duration: list[float] = dataclasses.field(default_factory=lambda: [0.2, 0.6])
+    amplitude: list[float] = dataclasses.field(default_factory=lambda: [-0.2, 0.2])
+    scale: list[float] = dataclasses.field(default_factory=list)
+
+    def __post_init__(self):
+        if int(self.count) != self.count or self.count < 0:
+            raise ValueError(f"count must be an integer >= 0, got count={self.count!r}")
+        for name in ("start", "duration", "amplitude"):
+            low_high = np.asarray(getattr(self, name), dtype=float)
+            if low_high.shape != (2,) or not np.all(np.isfinite(low_high)) or low_high[0] > low_high[1]:
+                raise ValueError(f"{name} must be [low, high] with low <= high, "
+                                 f"got {name}={getattr(self, name)!r}")
+
+    def draw(self, rng: np.random.Generator, size: int) -> list[Pulse]:
+        """`count` pulses for a perturbation port of `size` inputs."""
+        scale = np.ones(size) if len(self.scale) == 0 else np.asarray(self.scale, dtype=float)
+        if scale.shape != (size,):
+            raise ValueError(f"scale must have {size} entries, got scale={list(self.scale)!r}")
+        pulses = []
+        for _ in range(self.count):
+            start = float(rng.uniform(*self.start))
+            amplitude = scale * rng.uniform(*self.amplitude, size)
+            pulses.append(Pulse(start, start + float(rng.uniform(*self.duration)),
+                                [float(a) for a in amplitude]))
+        return pulses
 
 
 def pulse_trajectory(pulses, size: int) -> PiecewisePolynomial:

@@ -47,8 +47,6 @@ iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when L
 3e-5, also the floor of the cQP Hessian that CI uses).
 """
 
-from __future__ import annotations
-
 import dataclasses
 import time
 from collections.abc import Callable
@@ -73,7 +71,7 @@ from cofc_drake.starts import (
 )
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class SolverOptions:
     """Stopping rules and convergence control of `SuccessiveApproximationSolver`.
 
@@ -135,7 +133,7 @@ class SolverOptions:
     max_extrapolation: float = 50.0
     coarsening: int = 5
     coarse_iterations: int = 300
-    starts: tuple[str, ...] = STARTS
+    starts: list[str] = dataclasses.field(default_factory=lambda: list(STARTS))
     random_starts: int = 3
     random_seed: int = 0
     start_workers: int = 1

@@ -1,4 +1,4 @@
-"""The UR10 experiment of Section V (Fig. 3) in simulation: problems, diagram and runner.
+"""The UR10 experiment of Section V (Fig. 3) in simulation, as an `Experiment`.
 
 The simulated robot is a continuous-time MultibodyPlant of ``models/ur10/ur10.urdf``
 with a seeded `ModelError` (link masses and inertias, a tool payload, joint
@@ -9,36 +9,28 @@ plus the true friction and the perturbation torques on the applied generalized
 force port. The controllers see the robot's exact state at 1 kHz.
 
 The composite task (27) plays the sub-task solutions A -> B, B -> A for
-`cycles` cycles as one plan (`concatenate_solutions`), so that at each boundary
-the controller switches to the next sub-task's plan and coefficients.
+`cycles` cycles as one plan (`cofc_drake.controllers.make_plan`), so that at each
+boundary the controller switches to the next sub-task's plan and coefficients.
 """
 
-from __future__ import annotations
-
 import dataclasses
-import time
+import functools
+import importlib.resources
+import pathlib
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import Adder, LogVectorOutput
-from tqdm.auto import tqdm
+from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+from pydrake.systems.analysis import SimulatorConfig
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Adder, ConstantVectorSource
 
-from cofc_drake.controllers import (
-    ConstrainedFeedbackController,
-    FeedforwardController,
-    RiccatiCoefficients,
-    RiccatiConstrainedFeedbackController,
-    SaturatedLinearFeedbackController,
-    ScheduledRealTimeIterationController,
-    ScheduledUpdatedController,
-    riccati_coefficients,
-    status_columns,
-)
+from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plan_cache import PlanCache
 from cofc_drake.plants.ur10 import (
+    JOINT_NAMES,
     NUM_JOINTS,
     ComputedTorqueCompensation,
     ComputedTorqueModel,
@@ -47,7 +39,6 @@ from cofc_drake.plants.ur10 import (
     make_ur10_plant,
 )
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solution import Solution, concatenate_solutions
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
 PI = np.pi
@@ -65,77 +56,97 @@ W_X = {
 """Terminal weights Wx of (26) per sub-task."""
 SUBTASKS = ("AB", "BA")
 
-CONTROLLERS = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp", "rti")
-"""Responses the diagram can be built with."""
-DEFAULT_CONTROLLERS = ("feedforward", "ci", "saturated_lqr")
-"""Those run by default; CII re-optimises 50 knots every 1 ms step and runs about 20x
-slower than real time here, so it is asked for by name."""
 
-DEFAULT_PERTURBATIONS = (
-    Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)),
-    Pulse(4.64, 4.84, (-10.0, -10.0, -10.0, -2.0, -2.0, -2.0)),
-)
-"""The perturbation torques of Section V [Nm]."""
+def _default_perturbations() -> list[Pulse]:
+    """The perturbation torques of Section V [Nm]."""
+    return [Pulse(0.48, 0.68, [10.0, 10.0, 10.0, 2.0, 2.0, 2.0]),
+            Pulse(4.64, 4.84, [-10.0, -10.0, -10.0, -2.0, -2.0, -2.0])]
 
 
-@dataclasses.dataclass(frozen=True)
-class Ur10Config:
+def _default_solver() -> SolverOptions:
+    # One start, u = 0: from it both we and crocoddyl reach the same optimum (3397.2 for
+    # A -> B), and each further coarse start costs about 0.7 s here.
+    return SolverOptions(max_iterations=100, starts=["zero"], random_starts=0, coarsening=10,
+                         coarse_iterations=300, initial_regularization=1e-3, relative_tolerance=1e-10,
+                         extrapolation=False)
+
+
+@dataclasses.dataclass
+class ModelErrorDistribution:
+    """How the simulated robot's `ModelError` is drawn (`ModelError.draw`).
+
+    Attributes:
+        seed: Seed of the draw; None for a robot equal to the model.
+        mass_spread: Links' masses and inertias off by up to +-this fraction (uniform).
+        payload_mass: A tool payload the model does not know [kg].
+        known_friction_fraction: The fraction of the joint friction the model knows.
+    """
+
+    seed: int | None = 0
+    mass_spread: float = 0.05
+    payload_mass: float = 0.5
+    known_friction_fraction: float = 0.5
+
+    def __post_init__(self):
+        if self.seed is not None and (isinstance(self.seed, bool) or int(self.seed) != self.seed
+                                      or self.seed < 0):
+            raise ValueError(f"model error seed must be an integer >= 0 or None, got seed={self.seed!r}")
+        for name in ("mass_spread", "payload_mass"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {name}={getattr(self, name)!r}")
+        if not 0 <= self.known_friction_fraction <= 1:
+            raise ValueError("known_friction_fraction must lie in [0, 1], "
+                             f"got {self.known_friction_fraction!r}")
+
+    def draw(self) -> ModelError | None:
+        if self.seed is None:
+            return None
+        return ModelError.draw(int(self.seed), mass_spread=self.mass_spread, payload_mass=self.payload_mass,
+                               known_friction_fraction=self.known_friction_fraction)
+
+
+@dataclasses.dataclass
+class Ur10Scenario:
     """Everything that defines the UR10 runs (times in seconds).
 
     Attributes:
         time_step: Control period and the solver's knot spacing.
         t_ab, t_ba: Sub-task durations T_AB, T_BA.
         cycles: Repetitions of A -> B -> A.
-        model_error_seed: Seed of `ModelError.draw` (the project's default error:
-            links +-5 %, a 0.5 kg payload, friction known at half); None for a
-            robot equal to the model.
-        mass_spread, payload_mass, known_friction_fraction: The model error's
-            distribution (`ModelError.draw`).
-        perturbations: Torque pulses on the robot's applied generalized force.
-        max_iterations, coarsening, coarse_iterations: Solver settings of the
-            offline solves (`SolverOptions`, the default proximal subproblem from u = 0).
-        accuracy: Simulator integration accuracy (RK3, error-controlled).
-        cii_horizon_knots: CII's cap on the re-optimised horizon (knots); the cap's
-            end is costed by the cost-to-go (10) around the offline plan.
-        cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
-        cii_mode: "deterministic" or "realtime" (preparation on a worker thread with a
-            deadline of one control period; see `UpdatedConstrainedFeedbackController`).
-        rti_horizon_knots: RTI-MPC's window nT (knots), ending with the same cost-to-go.
+        model_error: The simulated robot's difference from the model.
+        perturbations: Torque pulses on the robot's applied generalized force [Nm].
+        solver: Options of the offline solves (the proximal subproblem from u = 0).
+        simulator: Integration of the robot (error-controlled RK3, steps of at most
+            the period).
+        controllers: Options of the online controllers (CII and RTI over 50 knots,
+            each window's end costed by the cost-to-go (10) around the offline plan).
+        sweep: The pulses a Monte Carlo sweep draws per run (up to the paper's
+            [10, 10, 10, 2, 2, 2] Nm in either direction, anywhere in three cycles).
     """
 
     time_step: float = 1e-3
     t_ab: float = 1.5
     t_ba: float = 3.0
     cycles: int = 3
-    model_error_seed: int | None = 0
-    mass_spread: float = 0.05
-    payload_mass: float = 0.5
-    known_friction_fraction: float = 0.5
-    perturbations: tuple[Pulse, ...] = DEFAULT_PERTURBATIONS
-    max_iterations: int = 100
-    coarsening: int = 10
-    coarse_iterations: int = 300
-    accuracy: float = 1e-6
-    cii_horizon_knots: int = 50
-    cii_iterations: int = 1
-    cii_mode: str = "deterministic"
-    rti_horizon_knots: int = 50
+    model_error: ModelErrorDistribution = dataclasses.field(default_factory=ModelErrorDistribution)
+    perturbations: list[Pulse] = dataclasses.field(default_factory=_default_perturbations)
+    solver: SolverOptions = dataclasses.field(default_factory=_default_solver)
+    simulator: SimulatorConfig = dataclasses.field(default_factory=lambda: SimulatorConfig(
+        integration_scheme="runge_kutta3", max_step_size=1e-3, accuracy=1e-6, use_error_control=True,
+        target_realtime_rate=0.0, publish_every_time_step=False))
+    controllers: ControllerOptions = dataclasses.field(
+        default_factory=lambda: ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=50))
+    sweep: PulseDistribution = dataclasses.field(default_factory=lambda: PulseDistribution(
+        count=2, start=[0.2, 12.0], duration=[0.1, 0.3], amplitude=[-10.0, 10.0],
+        scale=[1.0, 1.0, 1.0, 0.2, 0.2, 0.2]))
 
     def __post_init__(self):
-        if self.cycles < 1:
-            raise ValueError(f"cycles must be >= 1, got {self.cycles!r}")
-        for name in ("time_step", "t_ab", "t_ba", "accuracy"):
+        if isinstance(self.cycles, bool) or int(self.cycles) != self.cycles or self.cycles < 1:
+            raise ValueError(f"cycles must be an integer >= 1, got cycles={self.cycles!r}")
+        for name in ("time_step", "t_ab", "t_ba"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-
-    @property
-    def model_error(self) -> ModelError | None:
-        if self.model_error_seed is None:
-            return None
-        return ModelError.draw(self.model_error_seed, mass_spread=self.mass_spread,
-                               payload_mass=self.payload_mass,
-                               known_friction_fraction=self.known_friction_fraction)
+                raise ValueError(f"{name} must be finite and > 0, got {name}={value!r}")
 
     @property
     def sequence(self) -> list[str]:
@@ -148,19 +159,10 @@ class Ur10Config:
 
     def boundaries(self) -> np.ndarray:
         """End time of every sub-task in `sequence`."""
-        lengths = [self.t_ab if s == "AB" else self.t_ba for s in self.sequence]
-        return np.cumsum(lengths)
-
-    def solver_options(self) -> SolverOptions:
-        # One start, u = 0: from it both we and crocoddyl reach the same optimum (3397.2
-        # for A -> B), and each further coarse start costs about 0.7 s here.
-        return SolverOptions(max_iterations=self.max_iterations, starts=("zero",), random_starts=0,
-                             coarsening=self.coarsening, coarse_iterations=self.coarse_iterations,
-                             initial_regularization=1e-3, relative_tolerance=1e-10,
-                             extrapolation=False)
+        return np.cumsum([self.t_ab if s == "AB" else self.t_ba for s in self.sequence])
 
 
-def subtask_problem(name: str, config: Ur10Config) -> OptimalControlProblem:
+def subtask_problem(name: str, scenario: Ur10Scenario) -> OptimalControlProblem:
     """Sub-problem (26) A -> B ("AB") or B -> A ("BA") on the controller's model (25).
 
     The cost is ||x(T) - x_target||^2_Wx + int ||u||^2_Wu dt; our costs carry a
@@ -168,9 +170,9 @@ def subtask_problem(name: str, config: Ur10Config) -> OptimalControlProblem:
     """
     if name not in SUBTASKS:
         raise ValueError(f"sub-task must be one of {SUBTASKS}, got {name!r}")
-    start, target, horizon = (X_A, X_B, config.t_ab) if name == "AB" else (X_B, X_A, config.t_ba)
+    start, target, horizon = (X_A, X_B, scenario.t_ab) if name == "AB" else (X_B, X_A, scenario.t_ba)
     return OptimalControlProblem(
-        ComputedTorqueModel(), x0=start, horizon=horizon, time_step=config.time_step,
+        ComputedTorqueModel(), x0=start, horizon=horizon, time_step=scenario.time_step,
         u_min=-U_MAX, u_max=U_MAX,
         terminal_cost=QuadraticTerminalCost(weight=2.0 * W_X[name], target=target),
         running_cost=QuadraticRunningCost(num_states=2 * NUM_JOINTS, num_inputs=NUM_JOINTS,
@@ -178,185 +180,20 @@ def subtask_problem(name: str, config: Ur10Config) -> OptimalControlProblem:
         integrator="semi_implicit_euler")
 
 
-def shipped_plans_directory():
+def shipped_plans_directory() -> pathlib.Path:
     """Where the package keeps the committed sub-task plans."""
-    import importlib.resources
-
-    return importlib.resources.files("cofc_drake.diagrams") / "ur10_plans"
+    return pathlib.Path(str(importlib.resources.files("cofc_drake.diagrams") / "ur10_plans"))
 
 
-def solve_subtasks(config: Ur10Config, *, cache: PlanCache | None = None,
-                   progress: bool = False) -> dict[str, tuple[SuccessiveApproximationSolver, Solution, bool]]:
-    """{name: (solver, solution, came_from_cache)} for both sub-tasks."""
-    out = {}
-    for name in SUBTASKS:
-        solver = SuccessiveApproximationSolver(subtask_problem(name, config), config.solver_options())
-        if cache is None:
-            out[name] = (solver, solver.solve(progress=progress), False)
-        else:
-            solution, cached = cache.get_or_solve(f"ur10_{name}", solver, progress=progress)
-            out[name] = (solver, solution, cached)
-    return out
+def default_cache(directory=None) -> PlanCache:
+    """The user's cache (default ``~/.cache/cofc-drake/plans``) with the shipped plans behind it."""
+    directory = (pathlib.Path.home() / ".cache" / "cofc-drake" / "plans" if directory is None
+                 else pathlib.Path(directory))
+    return PlanCache(directory, fallbacks=[shipped_plans_directory()])
 
 
-@dataclasses.dataclass
-class Schedule:
-    """The composite plan (27), its Riccati coefficients, and where each sub-task ends."""
-
-    solution: Solution
-    riccati: object  # RiccatiCoefficients of (35)-(37) and the gains of (28), like the plan
-    boundaries: np.ndarray
-    targets: list[np.ndarray]
-    segments: list  # (problem, solution) per sub-task in the order they run
-
-
-def make_schedule(config: Ur10Config, solved) -> Schedule:
-    parts, targets, segments, riccati = [], [], [], []
-    coefficients = {name: riccati_coefficients(solver.problem, solution,
-                                               min_eigenvalue=solver.options.min_eigenvalue)
-                    for name, (solver, solution, _) in solved.items()}
-    for name in config.sequence:
-        solution = solved[name][1]
-        parts.append(solution)
-        riccati.append(coefficients[name])
-        targets.append(X_B if name == "AB" else X_A)
-        segments.append((solved[name][0].problem, solution))
-    last = len(riccati) - 1
-    joined = RiccatiCoefficients(
-        R_hat=np.concatenate([c.R_hat[:-1] if i < last else c.R_hat for i, c in enumerate(riccati)]),
-        r_hat=np.concatenate([c.r_hat[:-1] if i < last else c.r_hat for i, c in enumerate(riccati)]),
-        **{key: np.concatenate([getattr(c, key) for c in riccati])
-           for key in ("hessian", "feedback_gain", "gradient", "gains")})
-    return Schedule(concatenate_solutions(parts), joined, config.boundaries(), targets, segments)
-
-
-def make_controller(name: str, schedule: Schedule, config: Ur10Config | None = None):
-    if name == "feedforward":
-        return FeedforwardController(schedule.solution)
-    if name == "ci":
-        return ConstrainedFeedbackController(schedule.solution)
-    if name == "saturated_lqr":
-        return SaturatedLinearFeedbackController(schedule.solution, schedule.riccati.gains)
-    if name == "riccati_cqp":
-        return RiccatiConstrainedFeedbackController(schedule.solution, schedule.riccati)
-    if name == "rti":
-        config = config or Ur10Config()
-        return ScheduledRealTimeIterationController(schedule.segments,
-                                                    horizon_knots=config.rti_horizon_knots)
-    if name == "cii":
-        config = config or Ur10Config()
-        return ScheduledUpdatedController(schedule.segments, iterations=config.cii_iterations,
-                                          max_horizon_knots=config.cii_horizon_knots,
-                                          mode=config.cii_mode)
-    raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
-
-
-@dataclasses.dataclass
-class Ur10Handles:
-    diagram: object
-    plant: object
-    controller: object
-    state_log: object
-    control_log: object
-    torque_log: object
-    status_log: object
-
-
-def make_ur10_diagram(config: Ur10Config, controller, *, meshcat=None) -> Ur10Handles:
-    """Robot, friction, perturbation, compensation and `controller`, with 1 kHz logs."""
-    builder = DiagramBuilder()
-    error = config.model_error
-    plant = make_ur10_plant(model_error=error, builder=builder if meshcat is not None else None)
-    if meshcat is None:
-        builder.AddSystem(plant)
-    plant.set_name("ur10")
-    compensation = builder.AddNamedSystem("compensation", ComputedTorqueCompensation(
-        friction=None if error is None else error.known_friction))
-    builder.AddNamedSystem("controller", controller)
-    forces = builder.AddNamedSystem("applied_forces", Adder(2, NUM_JOINTS))
-    perturbation = builder.AddNamedSystem("perturbation",
-                                          make_pulse_source(config.perturbations, NUM_JOINTS))
-    builder.Connect(perturbation.get_output_port(), forces.get_input_port(0))
-    if error is not None:
-        friction = builder.AddNamedSystem("friction", JointFrictionForce(error.friction))
-        builder.Connect(plant.get_state_output_port(), friction.get_state_input_port())
-        builder.Connect(friction.get_output_port(), forces.get_input_port(1))
-    else:
-        from pydrake.systems.primitives import ConstantVectorSource
-
-        zero = builder.AddNamedSystem("no_friction", ConstantVectorSource(np.zeros(NUM_JOINTS)))
-        builder.Connect(zero.get_output_port(), forces.get_input_port(1))
-    builder.Connect(forces.get_output_port(), plant.get_applied_generalized_force_input_port())
-    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
-    builder.Connect(plant.get_state_output_port(), compensation.get_state_input_port())
-    builder.Connect(controller.get_actuation_output_port(), compensation.get_control_input_port())
-    builder.Connect(compensation.get_torque_output_port(), plant.get_actuation_input_port())
-    h = config.time_step
-    state_log = LogVectorOutput(plant.get_state_output_port(), builder, h)
-    control_log = LogVectorOutput(controller.get_actuation_output_port(), builder, h)
-    torque_log = LogVectorOutput(compensation.get_torque_output_port(), builder, h)
-    status_log = LogVectorOutput(controller.get_status_output_port(), builder, h)
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
-
-        MeshcatVisualizer.AddToBuilder(builder, builder.GetSubsystemByName("scene_graph"), meshcat,
-                                       MeshcatVisualizerParams(publish_period=1 / 32))
-    diagram = builder.Build()
-    diagram.set_name("ur10_experiment")
-    return Ur10Handles(diagram, plant, controller, state_log, control_log, torque_log, status_log)
-
-
-@dataclasses.dataclass
-class Ur10Run:
-    """Logs of one response at the control period (t_0 .. t_end)."""
-
-    name: str
-    t: np.ndarray
-    x: np.ndarray  # (K, 12) robot state
-    u: np.ndarray  # (K, 6) controller output
-    tau: np.ndarray  # (K, 6) torque sent to the robot
-    status: np.ndarray  # (K, 4)
-    wall_seconds: float
-    preparation_seconds: list = dataclasses.field(default_factory=list)  # CII only
-
-
-def simulate(config: Ur10Config, schedule: Schedule, controller_name: str, *, meshcat=None,
-             progress: bool = False, realtime: bool = False) -> Ur10Run:
-    """Runs one response over the whole composite task from x_A (`realtime`: paced to
-    wall-clock time)."""
-    handles = make_ur10_diagram(config, make_controller(controller_name, schedule, config),
-                                meshcat=meshcat)
-    simulator = Simulator(handles.diagram)
-    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3",
-                                         max_step_size=config.time_step,
-                                         accuracy=config.accuracy, use_error_control=True,
-                                         target_realtime_rate=0.0, publish_every_time_step=False),
-                         simulator)
-    if realtime:
-        simulator.set_target_realtime_rate(1.0)
-    context = simulator.get_mutable_context()
-    handles.plant.SetPositionsAndVelocities(handles.plant.GetMyMutableContextFromRoot(context), X_A)
-    simulator.Initialize()
-    end = config.duration
-    chunks = max(1, int(round(end / 0.1)))
-    bar = tqdm(total=chunks, desc=f"simulate {controller_name}", disable=not progress, leave=False)
-    start = time.perf_counter()
-    try:
-        for i in range(1, chunks + 1):
-            simulator.AdvanceTo(end * i / chunks)
-            bar.update(1)
-    finally:
-        bar.close()
-    wall = time.perf_counter() - start
-    logs = [log.FindLog(context) for log in
-            (handles.state_log, handles.control_log, handles.torque_log, handles.status_log)]
-    t = logs[0].sample_times()
-    return Ur10Run(controller_name, t, logs[0].data().T, logs[1].data().T, logs[2].data().T,
-                   logs[3].data().T, wall,
-                   list(getattr(handles.controller, "preparation_seconds", [])))
-
-
-def joint_limits():
+@functools.cache
+def joint_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position lower, position upper, velocity limit) of the URDF, each (6,)."""
     plant = make_ur10_plant()
     return (plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits(),
@@ -382,36 +219,273 @@ def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "veloci
             "value": float(np.max(np.abs(x[k, NUM_JOINTS:] if kind == "velocity" else x[k, :NUM_JOINTS])))}
 
 
-def summarize(run: Ur10Run, config: Ur10Config, schedule: Schedule) -> dict:
-    """The per-response figures of `results.json`."""
-    h = config.time_step
-    boundaries = schedule.boundaries
-    terminal, objective = [], []
-    start = 0.0
-    for i, (end, target) in enumerate(zip(boundaries, schedule.targets, strict=True)):
-        k_end = int(np.argmin(np.abs(run.t - end)))
-        error = run.x[k_end] - target
-        terminal.append(float(np.linalg.norm(error[:NUM_JOINTS])))
-        name = config.sequence[i]
-        knots = (run.t >= start - 1e-9) & (run.t < end - 1e-9)
-        effort = float(h * np.sum(np.einsum("ki,ij,kj->k", run.u[knots], W_U, run.u[knots])))
-        objective.append(float(error @ W_X[name] @ error) + effort)
-        start = end
-    controlled = run.t < config.duration - 1e-9
-    at_bound = np.any(np.abs(run.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
-    trip = first_limit_trip(run.t, run.x)
-    position_trip = first_limit_trip(run.t, run.x, kinds=("position",))
-    return {
-        "terminal_errors": terminal,
-        "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
-        "objective": objective,
-        "saturated_fraction": float(np.mean(at_bound)),
-        "limit_trip_time": None if trip is None else trip["time"],
-        "limit_trip": trip,
-        "position_limit_trip": position_trip,
-        "velocity_limit_exceeded_fraction": float(np.mean(np.any(
-            np.abs(run.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
-        "max_abs_u_over_bound": float(np.max(np.abs(run.u) / U_MAX)),
-        "fallbacks": int(np.sum(status_columns(run.status).fallback > 0)),
-        "real_time_factor": config.duration / run.wall_seconds,
-    }
+def make_ur10_diagram(scenario: Ur10Scenario, *, controller, perturbed: bool = True,
+                      meshcat=None) -> Diagram:
+    """Robot, friction, perturbation, compensation and `controller` (a system), with 1 kHz logs.
+
+    Subsystems: ``ur10`` (the robot), ``compensation``, ``controller``,
+    ``applied_forces``, ``perturbation``, ``friction`` (or ``no_friction``) and the
+    loggers ``state_logger``, ``actuation_logger``, ``status_logger``,
+    ``torque_logger``; exported outputs ``state``, ``actuation``, ``status``,
+    ``torque``. With a Meshcat, the robot's geometry is drawn at 32 Hz.
+    """
+    builder = DiagramBuilder()
+    error = scenario.model_error.draw()
+    plant = make_ur10_plant(model_error=error, builder=builder if meshcat is not None else None)
+    if meshcat is None:
+        builder.AddSystem(plant)
+    plant.set_name("ur10")
+    compensation = builder.AddNamedSystem("compensation", ComputedTorqueCompensation(
+        friction=None if error is None else error.known_friction))
+    builder.AddNamedSystem("controller", controller)
+    forces = builder.AddNamedSystem("applied_forces", Adder(2, NUM_JOINTS))
+    pulses = scenario.perturbations if perturbed else []
+    perturbation = builder.AddNamedSystem("perturbation", make_pulse_source(pulses, NUM_JOINTS))
+    builder.Connect(perturbation.get_output_port(), forces.get_input_port(0))
+    if error is not None:
+        friction = builder.AddNamedSystem("friction", JointFrictionForce(error.friction))
+        builder.Connect(plant.get_state_output_port(), friction.get_state_input_port())
+        builder.Connect(friction.get_output_port(), forces.get_input_port(1))
+    else:
+        zero = builder.AddNamedSystem("no_friction", ConstantVectorSource(np.zeros(NUM_JOINTS)))
+        builder.Connect(zero.get_output_port(), forces.get_input_port(1))
+    builder.Connect(forces.get_output_port(), plant.get_applied_generalized_force_input_port())
+    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
+    builder.Connect(plant.get_state_output_port(), compensation.get_state_input_port())
+    builder.Connect(controller.get_actuation_output_port(), compensation.get_control_input_port())
+    builder.Connect(compensation.get_torque_output_port(), plant.get_actuation_input_port())
+    add_loggers(builder, period=scenario.time_step, state=plant.get_state_output_port(),
+                actuation=controller.get_actuation_output_port(),
+                status=controller.get_status_output_port(),
+                torque=compensation.get_torque_output_port())
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, builder.GetSubsystemByName("scene_graph"), meshcat,
+                                       MeshcatVisualizerParams(publish_period=1 / 32))
+    diagram = builder.Build()
+    diagram.set_name("ur10_experiment")
+    return diagram
+
+
+class Ur10Experiment(Experiment):
+    """The UR10 experiment of Section V: A -> B -> A (27) on a robot that differs from the model."""
+
+    name = "ur10"
+    scenario_type = Ur10Scenario
+    controllers = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp", "rti",
+                   "offline_gated_feedback")
+    default_controllers = ("feedforward", "ci", "saturated_lqr")
+    """CII re-optimises 50 knots every 1 ms step and runs about 20x slower than real time
+    here, so it is asked for by name."""
+    slow_controllers = ("cii", "rti")
+    sweep_controllers = ("feedforward", "ci", "saturated_lqr")
+    labels = {"feedforward": "feed-forward", "ci": "CI (17)-(18)", "saturated_lqr": "saturated LQR (28)",
+              "cii": "CII (19)-(21), capped", "riccati_cqp": "Riccati cQP (37)",
+              "rti": "RTI-MPC (29), nT = 50", "offline_gated_feedback": "gated offline FB [6]"}
+    colors = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red",
+              "riccati_cqp": "tab:orange", "rti": "tab:purple", "offline_gated_feedback": "tab:brown"}
+    figure_name = "fig3.png"
+    cost_name = "objective (26), summed / the plan's"
+    success_threshold = 0.1
+    table1_horizons = (5, 10, 20, 50, 100, 200)
+    closed_loop_controllers = ("feedforward", "ci", "riccati_cqp", "saturated_lqr", "cii", "rti")
+    problem_fields = ("time_step", "t_ab", "t_ba")
+    closed_loop_fields = ("perturbations", "controllers", "sweep", "model_error", "simulator")
+    appendix_knots = (700, 1300)
+
+    # offline
+    def problems(self):
+        return self._memo("problems", lambda: {name: subtask_problem(name, self.scenario)
+                                                for name in SUBTASKS})
+
+    def solve(self, *, progress: bool = False, check: bool = True, cache: PlanCache | None = None) -> dict:
+        """Loads the sub-task plans from `cache` (default: the user's cache with the shipped
+        plans behind it), solving any that is missing or stale."""
+        cache = default_cache() if cache is None else cache
+        solutions, figures = {}, {}
+        for name, problem in self.problems().items():
+            solver = SuccessiveApproximationSolver(problem, self.scenario.solver)
+            solution, cached = cache.get_or_solve(f"ur10_{name}", solver, progress=progress)
+            solutions[name] = solution
+            figures[name] = {"iterations": int(solution.iterations), "seconds": float(solution.seconds),
+                             "cost": float(solution.cost), "status": solution.status,
+                             "from_cache": bool(cached), "fingerprint": solution.problem_fingerprint}
+        for path in cache.stale:
+            print(f"note: ignored the stale cache entry {path}")
+        self._solutions, self._baseline = solutions, None
+        self._built = {"problems": self.problems()}
+        return figures
+
+    def describe_solve(self, solver: dict) -> str:
+        return "\n".join(
+            f"solver {name}: {entry['status']}, {entry['iterations']} iterations, cost {entry['cost']:.6g}, "
+            f"{entry['seconds']:.1f} s ({'cache' if entry['from_cache'] else 'solved'})"
+            for name, entry in solver.items())
+
+    @property
+    def plan(self):
+        """The composite plan (27) of `cycles` cycles, with its Riccati coefficients."""
+        problems = self.problems()
+        return self._memo("plan", lambda: make_plan(
+            [(problems[name], self.solutions[name]) for name in self.scenario.sequence],
+            min_eigenvalue=self.scenario.solver.min_eigenvalue))
+
+    @property
+    def targets(self) -> list[np.ndarray]:
+        return [X_B if name == "AB" else X_A for name in self.scenario.sequence]
+
+    def plan_summary(self) -> dict:
+        plan = self.plan.solution
+        return {"limit_trip": first_limit_trip(plan.t, plan.x),
+                "velocity_limit_exceeded_fraction": float(np.mean(np.any(
+                    np.abs(plan.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
+                "max_abs_velocity": np.abs(plan.x[:, NUM_JOINTS:]).max(axis=0).tolist()}
+
+    # closed loop
+    def make_controller(self, name: str):
+        if name not in self.controllers:
+            raise ValueError(f"controller must be one of {self.controllers}, got controller={name!r}")
+        return make_controller(name, self.plan, options=self.scenario.controllers,
+                               solver=self.scenario.solver)
+
+    def make_diagram(self, *, controller: str, meshcat=None, perturbed: bool = True) -> Diagram:
+        return make_ur10_diagram(self.scenario, controller=self.make_controller(controller),
+                                 perturbed=perturbed, meshcat=meshcat)
+
+    def simulate(self, controller: str, *, meshcat=None, perturbed: bool = True, realtime: bool = False,
+                 progress: bool = False) -> RunLog:
+        """Runs one response over the whole composite task from x_A."""
+        diagram = self.make_diagram(controller=controller, meshcat=meshcat, perturbed=perturbed)
+        robot = diagram.GetSubsystemByName("ur10")
+
+        def initial(context):
+            robot.SetPositionsAndVelocities(robot.GetMyMutableContextFromRoot(context), X_A)
+
+        return run_diagram(diagram, controller=controller, duration=self.scenario.duration,
+                           simulator_config=self.scenario.simulator, set_initial_state=initial,
+                           realtime=realtime, progress=progress, signals=("torque",))
+
+    @property
+    def duration(self) -> float:
+        return self.scenario.duration
+
+    def baseline_cost(self) -> float:
+        """The plans' own objective (26), summed over the cycles."""
+        if self._baseline is None:
+            self._baseline = float(self.scenario.cycles * sum(s.cost for s in self.solutions.values()))
+        return self._baseline
+
+    def summary(self, log: RunLog) -> dict:
+        """Per sub-task: the joint error at its end and its objective (26); the time at a
+        bound, the first limit trips, fallbacks and the real-time factor."""
+        s = self.scenario
+        terminal, objective = [], []
+        start = 0.0
+        for i, (end, target) in enumerate(zip(s.boundaries(), self.targets, strict=True)):
+            k_end = int(np.argmin(np.abs(log.t - end)))
+            error = log.x[k_end] - target
+            terminal.append(float(np.linalg.norm(error[:NUM_JOINTS])))
+            knots = (log.t >= start - 1e-9) & (log.t < end - 1e-9)
+            effort = float(s.time_step * np.sum(np.einsum("ki,ij,kj->k", log.u[knots], W_U, log.u[knots])))
+            objective.append(float(error @ W_X[s.sequence[i]] @ error) + effort)
+            start = end
+        controlled = log.t < s.duration - 1e-9
+        at_bound = np.any(np.abs(log.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
+        trip = first_limit_trip(log.t, log.x)
+        cost = float(sum(objective))
+        return {
+            "cost": cost, "normalized": cost / self.baseline_cost(), "task_error": float(max(terminal)),
+            "terminal_errors": terminal,
+            "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
+            "objective": objective,
+            "saturated_fraction": float(np.mean(at_bound)),
+            "limit_trip_time": None if trip is None else trip["time"],
+            "limit_trip": trip,
+            "position_limit_trip": first_limit_trip(log.t, log.x, kinds=("position",)),
+            "velocity_limit_exceeded_fraction": float(np.mean(np.any(
+                np.abs(log.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
+            "max_abs_u_over_bound": float(np.max(np.abs(log.u) / U_MAX)),
+            "bound_violations": log.bound_violations(-U_MAX, U_MAX, tolerance=1e-12 * U_MAX),
+            "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
+            "real_time_factor": s.duration / log.wall_seconds,
+        }
+
+    def drawn(self, rng: np.random.Generator):
+        """Drawn pulses and a drawn model-error seed (the distribution's spreads kept)."""
+        pulses = self.scenario.sweep.draw(rng, NUM_JOINTS)
+        error_seed = int(rng.integers(0, 2**31 - 1))
+        error = dataclasses.replace(self.scenario.model_error, seed=error_seed)
+        return (self.replace(perturbations=pulses, model_error=error),
+                {"pulses": [dataclasses.asdict(p) for p in pulses], "model_error_seed": error_seed})
+
+    # report
+    def format_table(self, results: dict) -> str:
+        s = self.scenario
+        lines = []
+        for name, entry in results["responses"].items():
+            lines.append(f"{self.labels.get(name, name)}:")
+            lines.append(f"  {'sub-task':<10}{'end [s]':>9}{'|q(T)-q*| [rad]':>18}{'objective (26)':>16}")
+            for i, (task, end) in enumerate(zip(s.sequence, s.boundaries(), strict=True)):
+                lines.append(f"  {task:<10}{end:>9.2f}{entry['terminal_errors'][i]:>18.4g}"
+                             f"{entry['objective'][i]:>16.5g}")
+            trip = entry["limit_trip"]
+            trip_text = ("none" if trip is None else
+                         f"{trip['kind']} limit at t = {trip['time']:.3f} s, joints "
+                         + ", ".join(JOINT_NAMES[j] for j in trip["joints"]))
+            position = entry["position_limit_trip"]
+            position_text = "none" if position is None else f"t = {position['time']:.3f} s"
+            lines.append(f"  saturated {100 * entry['saturated_fraction']:.1f} % of the time; "
+                         f"max |u|/u_max {entry['max_abs_u_over_bound']:.3f}; "
+                         f"{entry['real_time_factor']:.1f}x real time")
+            lines.append(f"  first limit trip: {trip_text}; first position-limit trip: {position_text}; "
+                         f"over a velocity limit {100 * entry['velocity_limit_exceeded_fraction']:.1f} % "
+                         "of the time")
+        trip = results["plan"]["limit_trip"]
+        if trip is not None:
+            joints = ", ".join(JOINT_NAMES[j] for j in trip["joints"])
+            lines.append(f"note: the offline plan itself exceeds the {trip['kind']} limit at t = "
+                         f"{trip['time']:.3f} s (joints {joints}), so every response trips it")
+        return "\n".join(lines)
+
+    def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
+        """Fig. 3-style: joint angles (with the plan) and controls u (with bounds) of every response."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        s = self.scenario
+        fig, axes = plt.subplots(6, 2, figsize=(13, 12), sharex=True, constrained_layout=True)
+        plan = self.plan.solution
+        lower, upper, _ = joint_limits()
+        for j in range(NUM_JOINTS):
+            ax_q, ax_u = axes[j]
+            ax_q.plot(plan.t, plan.x[:, j], color="0.6", lw=2.5, label="plan (offline optimum)")
+            for name, log in logs.items():
+                ax_q.plot(log.t, log.x[:, j], color=self.colors.get(name), lw=1.0,
+                          label=self.labels.get(name, name))
+                # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
+                ax_u.step(log.t, log.u[:, j], where="pre", color=self.colors.get(name), lw=0.8)
+            ax_u.axhline(U_MAX[j], color="tab:red", ls="--", lw=0.8)
+            ax_u.axhline(-U_MAX[j], color="tab:red", ls="--", lw=0.8)
+            span = np.ptp(plan.x[:, j])
+            low, high = plan.x[:, j].min() - 0.5 * span - 0.1, plan.x[:, j].max() + 0.5 * span + 0.1
+            ax_q.set_ylim(max(low, lower[j]), min(high, upper[j]))
+            ax_q.set_ylabel(f"q{j + 1} [rad]")
+            ax_u.set_ylabel(f"u{j + 1} [Nm]")
+            for pulse in s.perturbations:
+                for ax in (ax_q, ax_u):
+                    ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+            for end in s.boundaries()[:-1]:
+                for ax in (ax_q, ax_u):
+                    ax.axvline(end, color="0.8", lw=0.6)
+        axes[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
+        axes[0, 0].set_title("joint angles (grey: plan; shaded: perturbation; lines: sub-task ends)")
+        axes[0, 1].set_title("computed-torque control u (dashed: bounds)")
+        axes[-1, 0].set_xlabel("t [s]")
+        axes[-1, 1].set_xlabel("t [s]")
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return path
+
+    def replay_camera(self):
+        return [2.0, -2.4, 1.4], [0.0, 0.0, 0.5]

@@ -1,43 +1,32 @@
-"""The case study of Section IV (Fig. 2): diagrams for each response and the runner."""
+"""The case study of Section IV (Fig. 2): the variable-stiffness joint as an `Experiment`.
 
-from __future__ import annotations
+`VsaScenario` is everything that defines the runs (a YAML file for
+``cofc-drake vsa --scenario``); `VsaExperiment` solves the problem (22)-(23), builds the
+Fig. 2 loop with any controller of the registry (and the analytic law (24)) and
+summarises a run by the cost (23) over the unperturbed feed-forward baseline.
+"""
 
 import dataclasses
+import pathlib
 import time
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
-from tqdm.auto import tqdm
 
-from cofc_drake.controllers import (
-    AnalyticStiffnessLaw,
-    ConstrainedFeedbackController,
-    FeedforwardController,
-    GatedLinearFeedbackController,
-    RealTimeIterationController,
-    RiccatiConstrainedFeedbackController,
-    SaturatedLinearFeedbackController,
-    UpdatedConstrainedFeedbackController,
-    riccati_coefficients,
-)
+from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions, make_controller, make_plan
 from cofc_drake.dynamics import simulator_config_for
-from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plants.variable_stiffness_joint import (
     VariableStiffnessJoint,
     VariableStiffnessJointParams,
     make_variable_stiffness_problem,
     mechanical_energy,
 )
-from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solution import Solution
+from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-
-CONTROLLERS = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
-               "saturated_lqr", "riccati_cqp", "rti")
-"""Controllers the Fig. 2 diagram can be built with (the last three are the comparisons of
-Sections VI-VII: (28) with Riccati gains, the cQP (37), RTI-MPC (29))."""
+from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
              "baseline_unperturbed")
@@ -45,176 +34,250 @@ RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii
 
 
 @dataclasses.dataclass
-class VsaCaseStudyConfig:
-    """Everything that defines the case-study runs.
+class VsaScenario:
+    """Everything that defines the case-study runs (times in seconds).
 
-    The paper does not print beta, kmin, eps, alpha, T or x0; these defaults are
-    the project's. Times in seconds.
+    The paper does not print beta, kmin, eps, alpha, T or x0; these defaults are the
+    project's.
+
+    Attributes:
+        plant: The joint's parameters (22).
+        x0: Initial state (q, qdot, theta, z).
+        horizon: T of the problem and of every run.
+        time_step: Knot spacing of the problem and the controllers' period.
+        u_min, u_max: Bounds of the stiffness actuator's position command.
+        perturbations: Torque pulses on the joint (Fig. 2's two pushes).
+        solver: Options of the offline solve (and of CII's re-optimisation); the
+            Hessian floor 3e-5 is also CI's cQP floor (footnote 1).
+        simulator: Integration of the closed loop (error-controlled RK5, steps of at
+            most the period; keep ``max_step_size`` at most `time_step`).
+        controllers: Options of the online controllers.
+        sweep: The pulses a Monte Carlo sweep draws per run.
     """
 
-    beta: float = 0.05
-    kmin: float = 1.0
-    eps: float = 0.5
-    alpha: float = 5.0
-    x0: tuple[float, ...] = (0.6, 0.0, 0.0, 0.0)
+    plant: VariableStiffnessJointParams = dataclasses.field(default_factory=VariableStiffnessJointParams)
+    x0: list[float] = dataclasses.field(default_factory=lambda: [0.6, 0.0, 0.0, 0.0])
     horizon: float = 10.0
     time_step: float = 0.01
     u_min: float = 0.0
     u_max: float = 1.0
-    perturbations: tuple[Pulse, ...] = (Pulse(1.0, 1.45, (-0.12,)), Pulse(7.0, 7.45, (-0.2,)))
-    max_iterations: int = 300
-    min_eigenvalue: float = 3e-5
-    cii_iterations: int = 1
-    cii_max_horizon_knots: int | None = None
-    cii_mode: str = "deterministic"
-    rti_horizon_knots: int | None = 50
-    random_seed: int = 0
-
-    @property
-    def params(self) -> VariableStiffnessJointParams:
-        return VariableStiffnessJointParams(self.beta, self.kmin, self.eps, self.alpha)
-
-    def solver_options(self) -> SolverOptions:
-        return SolverOptions(max_iterations=self.max_iterations, min_eigenvalue=self.min_eigenvalue)
-
-    def make_problem(self):
-        """Returns (plant, problem) for this configuration."""
-        return make_variable_stiffness_problem(
-            params=self.params, x0=self.x0, horizon=self.horizon, time_step=self.time_step,
-            u_min=self.u_min, u_max=self.u_max)
+    perturbations: list[Pulse] = dataclasses.field(default_factory=lambda: [
+        Pulse(1.0, 1.45, [-0.12]), Pulse(7.0, 7.45, [-0.2])])
+    solver: SolverOptions = dataclasses.field(
+        default_factory=lambda: SolverOptions(max_iterations=300, min_eigenvalue=3e-5))
+    simulator: SimulatorConfig = dataclasses.field(default_factory=lambda: simulator_config_for(0.01))
+    controllers: ControllerOptions = dataclasses.field(
+        default_factory=lambda: ControllerOptions(cii_horizon_knots=None, rti_horizon_knots=50))
+    sweep: PulseDistribution = dataclasses.field(default_factory=PulseDistribution)
 
 
-def make_controller(name: str, *, problem: OptimalControlProblem, solution: Solution,
-                    config: VsaCaseStudyConfig):
-    """The controller system for one of `CONTROLLERS`."""
-    if name == "feedforward":
-        return FeedforwardController(solution)
-    if name == "offline_gated_feedback":
-        return GatedLinearFeedbackController(solution)
-    if name == "analytic_law":
-        return AnalyticStiffnessLaw(time_step=config.time_step, u_min=config.u_min,
-                                    u_max=config.u_max)
-    if name == "ci":
-        return ConstrainedFeedbackController(solution)
-    if name == "cii":
-        return UpdatedConstrainedFeedbackController(
-            problem, solution, iterations=config.cii_iterations, options=config.solver_options(),
-            max_horizon_knots=config.cii_max_horizon_knots, mode=config.cii_mode)
-    if name in ("saturated_lqr", "riccati_cqp"):
-        riccati = riccati_coefficients(problem, solution, min_eigenvalue=config.min_eigenvalue)
-        if name == "saturated_lqr":
-            return SaturatedLinearFeedbackController(solution, riccati.gains)
-        return RiccatiConstrainedFeedbackController(solution, riccati)
-    if name == "rti":
-        return RealTimeIterationController(problem, solution, horizon_knots=config.rti_horizon_knots)
-    raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={name!r}")
-
-
-def make_vsa_diagram(config: VsaCaseStudyConfig, *, controller: str, solution: Solution,
-                     problem: OptimalControlProblem | None = None, perturbed: bool = True,
+def make_vsa_diagram(scenario: VsaScenario, *, controller, perturbed: bool = True,
                      meshcat=None) -> Diagram:
-    """The Fig. 2 loop: plant <- controller <- plant state, perturbation into the plant.
+    """The Fig. 2 loop: joint <- `controller` (a system) <- joint state, pulses into the joint.
 
     Subsystems are named ``plant``, ``controller``, ``perturbation`` and
     ``state_logger``, ``actuation_logger``, ``status_logger``; the diagram exports
-    ``state``, ``actuation`` and ``status``. With a Meshcat, a joint visualiser
-    named ``visualizer`` is added.
+    ``state``, ``actuation`` and ``status``. With a Meshcat, a joint visualiser named
+    ``visualizer`` is added.
     """
-    if problem is None:
-        _, problem = config.make_problem()
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", VariableStiffnessJoint(params=config.params))
-    ctrl = builder.AddNamedSystem(
-        "controller", make_controller(controller, problem=problem, solution=solution, config=config))
-    builder.Connect(plant.get_state_output_port(), ctrl.get_estimated_state_input_port())
-    builder.Connect(ctrl.get_actuation_output_port(), plant.get_actuator_position_input_port())
-    if perturbed and config.perturbations:
-        source = builder.AddNamedSystem("perturbation", make_pulse_source(config.perturbations, 1))
+    plant = builder.AddNamedSystem("plant", VariableStiffnessJoint(params=scenario.plant))
+    builder.AddNamedSystem("controller", controller)
+    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
+    builder.Connect(controller.get_actuation_output_port(), plant.get_actuator_position_input_port())
+    if perturbed and scenario.perturbations:
+        source = builder.AddNamedSystem("perturbation", make_pulse_source(scenario.perturbations, 1))
         builder.Connect(source.get_output_port(), plant.get_perturbation_input_port())
-    for name, port in (("state", plant.get_state_output_port()),
-                       ("actuation", ctrl.get_actuation_output_port()),
-                       ("status", ctrl.get_status_output_port())):
-        logger = LogVectorOutput(port, builder, publish_period=config.time_step)
-        logger.set_name(f"{name}_logger")
-        builder.ExportOutput(port, name)
+    add_loggers(builder, period=scenario.time_step, state=plant.get_state_output_port(),
+                actuation=controller.get_actuation_output_port(),
+                status=controller.get_status_output_port())
     if meshcat is not None:
-        from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer
-
         viz = builder.AddNamedSystem("visualizer", VariableStiffnessJointVisualizer(meshcat=meshcat))
         builder.Connect(plant.get_state_output_port(), viz.get_state_input_port())
     diagram = builder.Build()
-    diagram.set_name(f"vsa_{controller}")
+    diagram.set_name(f"vsa_{controller.get_name() or type(controller).__name__}")
     return diagram
 
 
-@dataclasses.dataclass
-class ResponseLog:
-    """Logged signals of one closed-loop run, sampled at the control period."""
-
-    t: np.ndarray
-    x: np.ndarray  # (K, 4)
-    u: np.ndarray  # (K, 1)
-    status: np.ndarray  # (K, 4)
-    cost: float
-    wall_time: float
-
-
-def simulate_vsa(diagram: Diagram, config: VsaCaseStudyConfig, *, realtime: bool = False) -> ResponseLog:
-    """Runs `diagram` over [0, T] (error-controlled RK5, steps of at most the control period);
-    `realtime` paces the simulator to wall-clock time (target real-time rate 1)."""
-    simulator = Simulator(diagram)
-    ApplySimulatorConfig(simulator_config_for(config.time_step), simulator)
-    if realtime:
-        simulator.set_target_realtime_rate(1.0)
-    context = simulator.get_mutable_context()
-    plant = diagram.GetSubsystemByName("plant")
-    diagram.GetMutableSubsystemContext(plant, context).SetContinuousState(np.asarray(config.x0))
-    plant.SetParams(diagram.GetMutableSubsystemContext(plant, context), config.params)
-    start = time.perf_counter()
-    simulator.AdvanceTo(config.horizon)
-    wall = time.perf_counter() - start
-    logs = {}
-    for name in ("state", "actuation", "status"):
-        log = diagram.GetSubsystemByName(f"{name}_logger").FindLog(context)
-        logs[name] = (log.sample_times(), log.data().T)
-    t, x = logs["state"]
-    final_state = diagram.GetOutputPort("state").Eval(context)
-    return ResponseLog(t=t, x=x, u=logs["actuation"][1], status=logs["status"][1],
-                       cost=float(mechanical_energy(final_state, config.kmin)), wall_time=wall)
+def plan_shape(solution, u_min: float, u_max: float, *, tolerance: float = 1e-6) -> dict:
+    """How bang-bang a plan is: the fraction of knots at a bound and the switches between
+    the bounds (a run of interior knots between two opposite bounds is one switch)."""
+    u = solution.u[:, 0]
+    at_lower, at_upper = u <= u_min + tolerance, u >= u_max - tolerance
+    sides = np.where(at_upper, 1, np.where(at_lower, -1, 0))
+    sides = sides[sides != 0]
+    return {"bound_fraction": float(np.mean(at_lower | at_upper)),
+            "switches": int(np.sum(sides[1:] != sides[:-1])),
+            "interior_knots": int(np.sum(~(at_lower | at_upper)))}
 
 
-@dataclasses.dataclass
-class CaseStudyResult:
-    problem: OptimalControlProblem
-    solution: Solution
-    responses: dict[str, ResponseLog]
-    config_perturbations: tuple[Pulse, ...] = ()
+class VsaExperiment(Experiment):
+    """The case study of Section IV: problem (22)-(23), Fig. 2's responses, cost (23)."""
 
-    def normalized_costs(self) -> dict[str, float]:
-        base = self.responses["baseline_unperturbed"].cost
-        return {name: log.cost / base for name, log in self.responses.items()}
+    name = "vsa"
+    scenario_type = VsaScenario
+    controllers = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
+                   "saturated_lqr", "riccati_cqp", "rti")
+    default_controllers = RESPONSES[:-1]
+    sweep_controllers = ("feedforward", "offline_gated_feedback", "ci")
+    labels = {"feedforward": "1 feed-forward", "offline_gated_feedback": "2 gated offline FB [6]",
+              "analytic_law": "3 analytic law (24)", "ci": "4 CI (17)-(18)", "cii": "5 CII (19)-(21)",
+              "baseline_unperturbed": "6 unperturbed FF", "saturated_lqr": "saturated LQR (28)",
+              "riccati_cqp": "Riccati cQP (37)", "rti": "RTI-MPC (29)"}
+    figure_name = "fig2.png"
+    cost_name = "cost (23) / unperturbed baseline"
+    success_threshold = 5.0
+    table1_horizons = (5, 10, 20, 50, 100, 200, 500)
+    problem_fields = ("plant", "x0", "horizon", "time_step", "u_min", "u_max")
 
+    # offline
+    def problems(self):
+        s = self.scenario
+        return self._memo("problems", lambda: {"vsa": make_variable_stiffness_problem(
+            params=s.plant, x0=s.x0, horizon=s.horizon, time_step=s.time_step,
+            u_min=s.u_min, u_max=s.u_max)[1]})
 
-def solve_vsa(config: VsaCaseStudyConfig, *, progress: bool = False):
-    """Returns (problem, solution) of the case-study optimal-control problem."""
-    _, problem = config.make_problem()
-    solver = SuccessiveApproximationSolver(problem, config.solver_options())
-    return problem, solver.solve(progress=progress)
+    def solve(self, *, progress: bool = False, check: bool = True, cache=None) -> dict:
+        """Solves the problem (multi-start by default); with `check`, SNOPT on the same
+        discrete problem started from our plan (a local-optimality check; the multi-start
+        comparison is benchmarks/bench_solver.py)."""
+        solution = SuccessiveApproximationSolver(self.problem, self.scenario.solver).solve(progress=progress)
+        self._solutions, self._built, self._baseline = {"vsa": solution}, {"problems": self.problems()}, None
+        reference_cost = reference_seconds = None
+        if check:
+            start = time.perf_counter()
+            reference_cost = float(solve_by_transcription(self.problem, initial_inputs=solution.u).cost)
+            reference_seconds = time.perf_counter() - start
+        return {"iterations": int(solution.iterations), "cost": float(solution.cost),
+                "seconds": float(solution.seconds), "status": solution.status,
+                "reference_cost": reference_cost, "reference_seconds": reference_seconds,
+                "reference": "SNOPT on the transcription of the same discrete problem, started from our plan",
+                "regularization": float(solution.regularization),
+                "starts": solution.diagnostics.get("starts", []),
+                "refined_start": solution.diagnostics.get("refined")}
 
+    def describe_solve(self, solver: dict) -> str:
+        d = self.solution.diagnostics
+        text = (f"solver: {len(d.get('starts', []))} starts on {d.get('grid_knots')} knots, best "
+                f"{d.get('refined')!r}; {solver['status']} after {solver['iterations']} iterations on "
+                f"{self.solution.num_knots} knots, cost {solver['cost']:.6g} in {solver['seconds']:.1f} s")
+        if solver["reference_cost"] is not None:
+            text += f"; SNOPT started from our plan: {solver['reference_cost']:.6g}"
+        shape = self.plan_summary()
+        return text + (f"\nplan: at a bound at {100 * shape['bound_fraction']:.1f} % of the knots, "
+                       f"{shape['switches']} switches")
 
-def run_vsa_case_study(config: VsaCaseStudyConfig, *, solution: Solution | None = None,
-                       responses=RESPONSES, progress: bool = False) -> CaseStudyResult:
-    """Solves (unless given a solution) and runs the requested Fig. 2 responses."""
-    if solution is None:
-        problem, solution = solve_vsa(config, progress=progress)
-    else:
-        _, problem = config.make_problem()
-    logs = {}
-    for name in tqdm(responses, desc="responses", disable=not progress, leave=False):
-        if name not in RESPONSES:
-            raise ValueError(f"response must be one of {RESPONSES}, got {name!r}")
-        controller = "feedforward" if name == "baseline_unperturbed" else name
-        diagram = make_vsa_diagram(config, controller=controller, solution=solution,
-                                   problem=problem, perturbed=name != "baseline_unperturbed")
-        logs[name] = simulate_vsa(diagram, config)
-    return CaseStudyResult(problem, solution, logs, tuple(config.perturbations))
+    def plan_summary(self) -> dict:
+        return plan_shape(self.solution, self.scenario.u_min, self.scenario.u_max)
+
+    def save_offline(self, out_dir: pathlib.Path) -> list[str]:
+        self.solution.save(out_dir / "solution.npz")
+        return ["solution.npz"]
+
+    # closed loop
+    def make_controller(self, name: str):
+        s = self.scenario
+        if name == "analytic_law":
+            return AnalyticStiffnessLaw(time_step=s.time_step, u_min=s.u_min, u_max=s.u_max)
+        if name not in self.controllers:
+            raise ValueError(f"controller must be one of {self.controllers}, got controller={name!r}")
+        plan = self._memo("plan", lambda: make_plan([(self.problem, self.solution)],
+                                                    min_eigenvalue=s.solver.min_eigenvalue))
+        return make_controller(name, plan, options=s.controllers, solver=s.solver)
+
+    def make_diagram(self, *, controller: str, meshcat=None, perturbed: bool = True) -> Diagram:
+        diagram = make_vsa_diagram(self.scenario, controller=self.make_controller(controller),
+                                   perturbed=perturbed, meshcat=meshcat)
+        diagram.set_name(f"vsa_{controller}")
+        return diagram
+
+    def simulate(self, controller: str, *, meshcat=None, perturbed: bool = True, realtime: bool = False,
+                 progress: bool = False) -> RunLog:
+        diagram = self.make_diagram(controller=controller, meshcat=meshcat, perturbed=perturbed)
+        plant = diagram.GetSubsystemByName("plant")
+
+        def initial(context):
+            plant_context = diagram.GetMutableSubsystemContext(plant, context)
+            plant_context.SetContinuousState(np.asarray(self.scenario.x0, dtype=float))
+            plant.SetParams(plant_context, self.scenario.plant)
+
+        return run_diagram(diagram, controller=controller, duration=self.scenario.horizon,
+                           simulator_config=self.scenario.simulator, set_initial_state=initial,
+                           realtime=realtime, progress=progress)
+
+    def cost(self, log: RunLog) -> float:
+        """Cost (23) of a run: the mechanical energy at T."""
+        return float(mechanical_energy(log.final_state, self.scenario.plant.kmin))
+
+    def baseline_run(self) -> RunLog:
+        """Feed-forward without perturbation (Fig. 2's response 6), run once."""
+        return self._memo("baseline", lambda: self.simulate("feedforward", perturbed=False))
+
+    def baseline_cost(self) -> float:
+        if self._baseline is None:
+            self._baseline = self.cost(self.baseline_run())
+        return self._baseline
+
+    def summary(self, log: RunLog) -> dict:
+        cost = self.cost(log)
+        normalized = cost / self.baseline_cost()
+        return {"cost": cost, "normalized": normalized, "task_error": normalized,
+                "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
+                "bound_violations": log.bound_violations([self.scenario.u_min], [self.scenario.u_max]),
+                "final_angle_error": float(abs(log.final_state[0])), "wall_time": float(log.wall_seconds)}
+
+    def drawn(self, rng: np.random.Generator):
+        pulses = self.scenario.sweep.draw(rng, 1)
+        return self.replace(perturbations=pulses), {"pulses": [dataclasses.asdict(p) for p in pulses]}
+
+    # report
+    def extra_responses(self, *, progress: bool = False) -> dict[str, RunLog]:
+        return {"baseline_unperturbed": self.baseline_run()}
+
+    def format_table(self, results: dict) -> str:
+        rows = [f"{'response':<26}{'cost (23)':>14}{'normalised':>12}"]
+        for name, entry in results["responses"].items():
+            label = self.labels.get(name, name)
+            rows.append(f"{label:<26}{entry['cost']:>14.6g}{entry['normalized']:>12.3f}")
+        return "\n".join(rows)
+
+    def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
+        """A Fig. 2-style figure: bar chart of normalised costs, u(t) and q(t) of every response."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        names = list(logs)
+        normalized = {name: self.cost(log) / self.baseline_cost() for name, log in logs.items()}
+        colors = {"feedforward": "k", "offline_gated_feedback": "tab:green", "analytic_law": "tab:blue",
+                  "ci": "0.1", "cii": "tab:red", "baseline_unperturbed": "0.6", "saturated_lqr": "tab:olive",
+                  "riccati_cqp": "tab:orange", "rti": "tab:purple"}
+        styles = {"feedforward": "--", "analytic_law": "--", "cii": ":"}
+        fig = plt.figure(figsize=(11, 7.5), constrained_layout=True)
+        grid = fig.add_gridspec(2, 2, width_ratios=[1, 2.2])
+        ax_bar = fig.add_subplot(grid[:, 0])
+        ax_bar.bar(range(len(names)), [normalized[n] for n in names], color=[colors.get(n) for n in names])
+        ax_bar.set_xticks(range(len(names)), [self.labels.get(n, n) for n in names], rotation=60, ha="right")
+        ax_bar.set_yscale("log")
+        ax_bar.set_ylabel(self.cost_name)
+        ax_bar.set_title("(a) normalised cost")
+        ax_u = fig.add_subplot(grid[0, 1])
+        ax_q = fig.add_subplot(grid[1, 1], sharex=ax_u)
+        for name, log in logs.items():
+            # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
+            ax_u.step(log.t, log.u[:, 0], where="pre", color=colors.get(name), ls=styles.get(name, "-"),
+                      lw=1.0, label=self.labels.get(name, name))
+            ax_q.plot(log.t, log.x[:, 0], color=colors.get(name), ls=styles.get(name, "-"), lw=1.0)
+        for pulse in self.scenario.perturbations:
+            for ax in (ax_u, ax_q):
+                ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+        ax_u.set_ylabel("u (actuator position)")
+        ax_u.set_title("(b) input")
+        ax_u.legend(fontsize=7, ncol=3, loc="upper right")
+        ax_q.set_ylabel("q [rad]")
+        ax_q.set_xlabel("t [s]")
+        ax_q.set_title("(c) joint angle")
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path

@@ -8,6 +8,13 @@ from cofc_drake.controllers.offline import (
     GatedLinearFeedbackController,
     SaturatedLinearFeedbackController,
 )
+from cofc_drake.controllers.registry import (
+    CONTROLLERS,
+    ControllerOptions,
+    Plan,
+    make_controller,
+    make_plan,
+)
 from cofc_drake.controllers.riccati import (
     RiccatiCoefficients,
     RiccatiConstrainedFeedbackController,
@@ -24,6 +31,11 @@ from cofc_drake.controllers.updated import (
 )
 
 __all__ = [
+    "CONTROLLERS",
+    "ControllerOptions",
+    "Plan",
+    "make_controller",
+    "make_plan",
     "STATUS_FIELDS",
     "Status",
     "status_columns",

@@ -181,9 +181,9 @@ class ScheduledRealTimeIterationController(SampledController):
         - status
     """
 
-    def __init__(self, segments, *, horizon_knots: int | None = None):
+    def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float | None = None):
         table = SegmentTable(segments, lambda problem, solution: RealTimeIterationController(
-            problem, solution, horizon_knots=horizon_knots))
+            problem, solution, horizon_knots=horizon_knots, regularization=regularization))
         first, first_solution = table.first_problem, table.first_solution
         super().__init__(num_states=first.num_states, u_min=first.u_min, u_max=first.u_max,
                          time_step=first.time_step, initial_input=first_solution.u[0])

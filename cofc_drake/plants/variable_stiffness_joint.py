@@ -1,7 +1,5 @@
 """The variable-stiffness joint of the paper's case study (Section IV, eq. (22))."""
 
-from __future__ import annotations
-
 import dataclasses
 
 import numpy as np
@@ -12,7 +10,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from cofc_drake._validation import require_finite
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class VariableStiffnessJointParams:
     """Physical parameters of (22); the paper does not print its values.
 

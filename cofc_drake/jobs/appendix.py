@@ -18,11 +18,15 @@ import json
 import pathlib
 
 import numpy as np
+from pydrake.systems.primitives import LinearSystem
 from tqdm.auto import tqdm
 
 from cofc_drake.box_qp import BoxQP
-from cofc_drake.controllers.riccati import riccati_coefficients
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.controllers import riccati_coefficients
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.experiment import Experiment
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
 LAWS = ("18", "37", "28")
 
@@ -111,12 +115,6 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
 def lq_case():
     """A double integrator with a box that is active on the first part of the optimum; the
     re-solve is exact there (the sweep's fixed point of a linear-quadratic problem)."""
-    from pydrake.systems.primitives import LinearSystem
-
-    from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-    from cofc_drake.problem import OptimalControlProblem
-    from cofc_drake.solver import SolverOptions
-
     system = LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
                           np.eye(2), np.zeros((2, 1)))
     problem = OptimalControlProblem(
@@ -130,30 +128,32 @@ def lq_case():
     return problem, solution, options
 
 
-def ur10_case():
-    from cofc_drake.diagrams.ur10_experiment import Ur10Config, solve_subtasks
-    from cofc_drake.ur10_report import default_cache
-
-    config = Ur10Config()
-    solver, solution, _ = solve_subtasks(config, cache=default_cache())["AB"]
-    options = dataclasses.replace(config.solver_options(), coarsening=1, max_iterations=60,
+def experiment_case(experiment: Experiment, knots, epsilons=(1e-1, 1e-2, 1e-3)) -> dict:
+    """A case of `run` from a solved experiment's main problem; the re-solves use its solver
+    options on the fine grid, tightened (60 iterations, relative tolerance 1e-13)."""
+    options = dataclasses.replace(experiment.solver_options, coarsening=1, max_iterations=60,
                                   relative_tolerance=1e-13)
-    return solver.problem, solution, options
+    return {"problem": experiment.problem, "solution": experiment.solution, "options": options,
+            "knots": tuple(knots), "epsilons": tuple(epsilons)}
 
 
-def run(out_dir: pathlib.Path, *, cases=("lq", "ur10"), progress: bool = True) -> dict:
-    """Measures, writes DIR/appendix.json and appendix.png, prints the fitted orders."""
+def lq_appendix_case() -> dict:
+    """`lq_case` as a case of `run`."""
+    problem, solution, options = lq_case()
+    return {"problem": problem, "solution": solution, "options": options, "knots": (0, 5, 20, 35),
+            "epsilons": (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)}
+
+
+def run(out_dir: pathlib.Path, cases: dict[str, dict], *, progress: bool = True) -> dict:
+    """Measures every case ({name: `lq_appendix_case()` or `experiment_case(...)`}), writes
+    DIR/appendix.json and appendix.png, prints the fitted orders."""
+    out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {"cases": {}}
-    for case in cases:
-        if case == "lq":
-            problem, solution, options = lq_case()
-            knots, epsilons = (0, 5, 20, 35), (1e-1, 3e-2, 1e-2, 3e-3, 1e-3)
-        else:
-            problem, solution, options = ur10_case()
-            knots, epsilons = (700, 1300), (1e-1, 1e-2, 1e-3)
-        results["cases"][case] = measure(problem, solution, options, knots=knots, epsilons=epsilons,
-                                         progress=progress, label=case)
+    for name, case in cases.items():
+        results["cases"][name] = measure(case["problem"], case["solution"], case["options"],
+                                         knots=case["knots"], epsilons=case["epsilons"],
+                                         progress=progress, label=name)
     (out_dir / "appendix.json").write_text(json.dumps(results, indent=2))
     plot(results, out_dir / "appendix.png")
     for case, entry in results["cases"].items():

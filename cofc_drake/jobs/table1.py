@@ -19,25 +19,21 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from tqdm.auto import tqdm
 
-from cofc_drake.controllers import (
-    ConstrainedFeedbackController,
-    RealTimeIterationController,
-    UpdatedConstrainedFeedbackController,
-    status_columns,
-)
+from cofc_drake.controllers import ControllerOptions, Status, make_controller, make_plan
+from cofc_drake.experiment import Experiment, save_scenario
+from cofc_drake.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
 CONTROLLERS = ("ci", "cii", "rti")
 
 
-def make(name: str, problem, solution, horizon: int):
-    if name == "ci":
-        return ConstrainedFeedbackController(solution)
-    if name == "cii":
-        return UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=horizon)
-    if name == "rti":
-        return RealTimeIterationController(problem, solution, horizon_knots=horizon)
-    raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+def make(name: str, plan, horizon: int, *, options: ControllerOptions, solver: SolverOptions):
+    """Controller `name` of `CONTROLLERS` from the registry, its window (CII, RTI) `horizon` knots."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
+    windowed = dataclasses.replace(options, cii_horizon_knots=horizon, rti_horizon_knots=horizon,
+                                   cii_mode="deterministic")
+    return make_controller(name, plan, options=windowed, solver=solver)
 
 
 def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
@@ -49,7 +45,7 @@ def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
     h = controller.time_step
     for k in range(steps):
         simulator.AdvanceTo((k + 0.5) * h)
-        times.append(controller.get_status_output_port().Eval(context)[2])
+        times.append(Status(controller.get_status_output_port().Eval(context)).solve_time)
     return np.array(times)
 
 
@@ -59,13 +55,26 @@ def fit_slope(horizons, seconds) -> float:
 
 
 def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3,
+            options: ControllerOptions | None = None, solver: SolverOptions | None = None,
             progress: bool = False, label: str = "") -> dict:
-    """Median step cost of each controller at each nT, the fitted slopes and the RTI/CII ratios."""
+    """Median step cost of each controller at each nT, the fitted slopes and the RTI/CII ratios.
+
+    Args:
+        problem, solution: The plan the controllers follow.
+        horizons: The windows nT [knots].
+        steps: Updates timed per point.
+        offset: The measured state is the plan's x_0 plus this in every entry.
+        options, solver: The experiment's controller and solver options (defaults: the
+            classes' defaults); the windows are replaced by each nT.
+    """
+    options = ControllerOptions() if options is None else options
+    solver = SolverOptions() if solver is None else solver
+    plan = make_plan([(problem, solution)], min_eigenvalue=solver.min_eigenvalue)
     x_measured = solution.x[0] + offset * np.ones(problem.num_states)
     medians = {name: [] for name in CONTROLLERS}
     work = [(name, nt) for nt in horizons for name in CONTROLLERS]
     for name, nt in tqdm(work, desc=f"table1 {label}", disable=not progress, leave=False):
-        controller = make(name, problem, solution, int(nt))
+        controller = make(name, plan, int(nt), options=options, solver=solver)
         medians[name].append(float(np.median(step_times(controller, x_measured, steps))))
     slopes = {name: fit_slope(horizons, values) for name, values in medians.items()}
     # the fixed per-step overhead (Python, the systems framework) flattens the small horizons:
@@ -110,89 +119,47 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def vsa_case(max_iterations: int | None = None):
-    """(problem, solution) of the case study (Fig. 2's settings unless capped)."""
-    from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, solve_vsa
-
-    config = VsaCaseStudyConfig()
-    if max_iterations is not None:
-        config = dataclasses.replace(config, max_iterations=max_iterations)
-    return solve_vsa(config)
-
-
-VSA_CLOSED_LOOP = ("feedforward", "ci", "cii", "rti", "riccati_cqp", "saturated_lqr")
-UR10_CLOSED_LOOP = ("feedforward", "ci", "riccati_cqp", "saturated_lqr", "cii", "rti")
-UR10_SLOW = ("cii", "rti")  # some 20x slower than real time: 3-5 minutes each
-
-
-def closed_loop_vsa(problem, solution, *, progress: bool = False) -> dict:
-    """Fig. 2's perturbed run with each controller: cost (23), normalised by the unperturbed
-    feed-forward baseline, and the median update time, so speed and quality show together."""
-    from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, make_vsa_diagram, simulate_vsa
-
-    config = VsaCaseStudyConfig()
-    baseline = simulate_vsa(make_vsa_diagram(config, controller="feedforward", solution=solution,
-                                             problem=problem, perturbed=False), config).cost
+def closed_loop(experiment: Experiment, *, slow: bool = True, progress: bool = False) -> dict:
+    """The experiment's perturbed run with each of its `closed_loop_controllers` (without its
+    `slow_controllers` unless `slow`): cost and normalised cost, the median update time
+    and the fallbacks, so that speed and quality show together."""
+    names = [n for n in experiment.closed_loop_controllers if slow or n not in experiment.slow_controllers]
     out = {}
-    for name in tqdm(VSA_CLOSED_LOOP, desc="closed loop vsa", disable=not progress, leave=False):
-        log = simulate_vsa(make_vsa_diagram(config, controller=name, solution=solution,
-                                            problem=problem), config)
-        out[name] = {"cost": log.cost, "normalized": log.cost / baseline,
-                     "update_seconds_median": float(np.median(status_columns(log.status).solve_time[1:])),
-                     "fallbacks": int(np.sum(status_columns(log.status).fallback > 0))}
+    for name in tqdm(names, desc=f"closed loop {experiment.name}", disable=not progress, leave=False):
+        log = experiment.simulate(name, progress=progress)
+        summary = experiment.summary(log)
+        out[name] = {"cost": summary["cost"], "normalized": summary["normalized"],
+                     "update_seconds_median": float(np.median(log.update_seconds)),
+                     "fallbacks": summary["fallbacks"]}
+        if "terminal_errors" in summary:
+            out[name]["terminal_errors"] = summary["terminal_errors"]
     if "rti" in out:
-        out["rti"]["horizon_knots"] = config.rti_horizon_knots
+        out["rti"]["horizon_knots"] = experiment.scenario.controllers.rti_horizon_knots
     return out
 
 
-def closed_loop_ur10(*, progress: bool = False, slow: bool = True) -> dict:
-    """The three-cycle perturbed UR10 run of Fig. 3 with every controller (CII and RTI at
-    nT = 50 unless `slow` is False): objective (26) summed over the sub-tasks and the median
-    update time."""
-    from cofc_drake.diagrams.ur10_experiment import (
-        Ur10Config,
-        make_schedule,
-        simulate,
-        solve_subtasks,
-        summarize,
-    )
-    from cofc_drake.ur10_report import default_cache
-
-    config = Ur10Config()
-    schedule = make_schedule(config, solve_subtasks(config, cache=default_cache()))
-    out = {}
-    names = [n for n in UR10_CLOSED_LOOP if slow or n not in UR10_SLOW]
-    for name in tqdm(names, desc="closed loop ur10", disable=not progress, leave=False):
-        run = simulate(config, schedule, name, progress=progress)
-        summary = summarize(run, config, schedule)
-        out[name] = {"objective_sum": float(sum(summary["objective"])),
-                     "terminal_errors": summary["terminal_errors"],
-                     "update_seconds_median": float(np.median(status_columns(run.status).solve_time[1:]))}
-    return out
-
-
-def ur10_case():
-    """(problem, solution) of the UR10's A -> B, from the shipped plan."""
-    from cofc_drake.diagrams.ur10_experiment import Ur10Config, solve_subtasks
-    from cofc_drake.ur10_report import default_cache
-
-    solver, solution, _ = solve_subtasks(Ur10Config(), cache=default_cache())["AB"]
-    return solver.problem, solution
-
-
-def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progress: bool = True,
+def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = True,
         horizons: dict | None = None, slow: bool = True) -> dict:
-    """Measures, writes DIR/table1.json and table1.png, prints the slopes."""
-    horizons = horizons or {"vsa": [5, 10, 20, 50, 100, 200, 500], "ur10": [5, 10, 20, 50, 100, 200]}
+    """Measures each experiment, writes DIR/table1.json and table1.png, prints the slopes.
+
+    Args:
+        experiments: `Experiment` objects (solved here).
+        horizons: nT per experiment name (default: each experiment's `table1_horizons`).
+        slow: Include the experiments' slow controllers in the closed loops.
+    """
+    horizons = horizons or {}
+    out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {"cases": {}, "closed_loop": {}}
-    for case in cases:
-        problem, solution = vsa_case() if case == "vsa" else ur10_case()
-        results["cases"][case] = measure(problem, solution, horizons[case], steps=steps,
-                                         progress=progress, label=case)
-        results["closed_loop"][case] = (closed_loop_vsa(problem, solution, progress=progress)
-                                        if case == "vsa" else closed_loop_ur10(progress=progress,
-                                                                               slow=slow))
+    for experiment in experiments:
+        experiment.solve(progress=progress, check=False)
+        save_scenario(experiment.scenario, out_dir / f"scenario_{experiment.name}.yaml")
+        case = experiment.name
+        results["cases"][case] = measure(
+            experiment.problem, experiment.solution, horizons.get(case, experiment.table1_horizons),
+            steps=steps, options=experiment.scenario.controllers, solver=experiment.solver_options,
+            progress=progress, label=case)
+        results["closed_loop"][case] = closed_loop(experiment, slow=slow, progress=progress)
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     (out_dir / "table1.json").write_text(json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
@@ -204,9 +171,7 @@ def run(out_dir: pathlib.Path, *, cases=("vsa", "ur10"), steps: int = 5, progres
                          for name, value in entry["slopes_largest_three"].items())
         print(f"{case}: log-log slopes {slopes}; over the three largest nT: {tail}; RTI / CII {ratios}")
         for name, loop in results["closed_loop"][case].items():
-            quality = (f"cost (23) / baseline {loop['normalized']:.3g}" if "normalized" in loop
-                       else f"objective (26) summed {loop['objective_sum']:.4g}")
-            print(f"  closed loop {name:<14} {quality}; update median "
+            print(f"  closed loop {name:<14} cost / baseline {loop['normalized']:.4g}; update median "
                   f"{1e6 * loop['update_seconds_median']:.0f} us")
     print(f"wrote {out_dir}/table1.json, table1.png")
     return results

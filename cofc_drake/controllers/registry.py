@@ -1,0 +1,149 @@
+"""One registry of the controllers: a name and the offline plan(s) in, a controller system out.
+
+Every experiment builds its controllers here, so the paper's CI and CII and the
+comparison controllers are made the same way for every plant. A plan is one or
+more segments (problem, solution) played one after another (the UR10's composite
+task (27)); for one segment the plain controllers are used, for several the
+scheduled CII and RTI and the concatenated plan with its concatenated Riccati
+coefficients.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from cofc_drake.controllers.offline import (
+    ConstrainedFeedbackController,
+    FeedforwardController,
+    GatedLinearFeedbackController,
+    SaturatedLinearFeedbackController,
+)
+from cofc_drake.controllers.riccati import (
+    RiccatiCoefficients,
+    RiccatiConstrainedFeedbackController,
+    riccati_coefficients,
+)
+from cofc_drake.controllers.rti import RealTimeIterationController, ScheduledRealTimeIterationController
+from cofc_drake.controllers.updated import ScheduledUpdatedController, UpdatedConstrainedFeedbackController
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution, concatenate_solutions
+from cofc_drake.solver import SolverOptions
+
+CONTROLLERS = ("feedforward", "offline_gated_feedback", "ci", "cii", "saturated_lqr", "riccati_cqp", "rti")
+"""The names `make_controller` knows: the paper's CI (17)-(18) and CII (19)-(21), and the
+comparisons: feed-forward, the gated offline feedback of [6], the saturated LQR (28), the
+Riccati cQP (37) and RTI-MPC (29)."""
+
+
+@dataclasses.dataclass
+class ControllerOptions:
+    """Options of the online controllers, the same fields for every experiment.
+
+    Attributes:
+        cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
+        cii_horizon_knots: CII's cap on the re-optimised horizon [knots]; None for the
+            whole remaining horizon. The cap's end is costed by the cost-to-go (10).
+        cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
+            thread with a deadline of one control period).
+        rti_horizon_knots: RTI-MPC's window nT [knots] (None: to the horizon).
+        rti_regularization: Added to RTI's condensed Hessian's diagonal (footnote 1).
+        gate_tolerance: How far inside a bound an input counts as free for the gated
+            offline feedback [input units].
+    """
+
+    cii_iterations: int = 1
+    cii_horizon_knots: int | None = None
+    cii_mode: str = "deterministic"
+    rti_horizon_knots: int | None = 50
+    rti_regularization: float = 1e-9
+    gate_tolerance: float = 1e-6
+
+    def __post_init__(self):
+        if self.cii_mode not in ("deterministic", "realtime"):
+            raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
+                             f"got cii_mode={self.cii_mode!r}")
+        for name in ("cii_iterations", "cii_horizon_knots", "rti_horizon_knots"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {name}={value!r}")
+        for name in ("rti_regularization", "gate_tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
+
+
+@dataclasses.dataclass
+class Plan:
+    """The offline plan a controller follows: its segments, joined.
+
+    Attributes:
+        segments: (problem, solution) per segment, in the order they run.
+        solution: The segments' solutions as one (`concatenate_solutions`), or the only one.
+        riccati: The Riccati coefficients (35)-(37) and gains of (28) along `solution`.
+    """
+
+    segments: list[tuple[OptimalControlProblem, Solution]]
+    solution: Solution
+    riccati: RiccatiCoefficients
+
+
+def make_plan(segments, *, min_eigenvalue: float) -> Plan:
+    """The `Plan` of `segments` [(problem, solution), ...], with the Riccati coefficients
+    computed once per distinct problem (Q_uu floored at `min_eigenvalue`)."""
+    segments = list(segments)
+    if not segments:
+        raise ValueError("segments must list at least one (problem, solution)")
+    coefficients, parts = {}, []
+    for problem, solution in segments:
+        key = (problem.fingerprint(), id(solution))
+        if key not in coefficients:
+            coefficients[key] = riccati_coefficients(problem, solution, min_eigenvalue=min_eigenvalue)
+        parts.append(coefficients[key])
+    if len(segments) == 1:
+        return Plan(segments, segments[0][1], parts[0])
+    last = len(parts) - 1
+    joined = RiccatiCoefficients(
+        R_hat=np.concatenate([c.R_hat[:-1] if i < last else c.R_hat for i, c in enumerate(parts)]),
+        r_hat=np.concatenate([c.r_hat[:-1] if i < last else c.r_hat for i, c in enumerate(parts)]),
+        **{key: np.concatenate([getattr(c, key) for c in parts])
+           for key in ("hessian", "feedback_gain", "gradient", "gains")})
+    return Plan(segments, concatenate_solutions([s for _, s in segments]), joined)
+
+
+def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver: SolverOptions):
+    """The controller system `name` (one of `CONTROLLERS`) following `plan`.
+
+    Args:
+        name: The registry name.
+        plan: The offline plan (`make_plan`).
+        options: The online controllers' options.
+        solver: The solver options CII re-optimises with (and the Hessian floor it uses).
+
+    Raises:
+        ValueError: for an unknown name.
+    """
+    solution, scheduled = plan.solution, len(plan.segments) > 1
+    if name == "feedforward":
+        return FeedforwardController(solution)
+    if name == "offline_gated_feedback":
+        return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance)
+    if name == "ci":
+        return ConstrainedFeedbackController(solution)
+    if name == "saturated_lqr":
+        return SaturatedLinearFeedbackController(solution, plan.riccati.gains)
+    if name == "riccati_cqp":
+        return RiccatiConstrainedFeedbackController(solution, plan.riccati)
+    if name == "cii":
+        kwargs = dict(iterations=options.cii_iterations, options=solver,
+                      max_horizon_knots=options.cii_horizon_knots, mode=options.cii_mode)
+        if scheduled:
+            return ScheduledUpdatedController(plan.segments, **kwargs)
+        problem, solution = plan.segments[0]
+        return UpdatedConstrainedFeedbackController(problem, solution, **kwargs)
+    if name == "rti":
+        kwargs = dict(horizon_knots=options.rti_horizon_knots, regularization=options.rti_regularization)
+        if scheduled:
+            return ScheduledRealTimeIterationController(plan.segments, **kwargs)
+        problem, solution = plan.segments[0]
+        return RealTimeIterationController(problem, solution, **kwargs)
+    raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={name!r}")

@@ -1,0 +1,394 @@
+"""What every experiment provides to the jobs: the `Experiment` interface, its `RunLog`, typed scenarios.
+
+An experiment is a plant with its optimal-control problem(s), a registry of
+controllers and one closed-loop diagram. The jobs (`cofc_drake.jobs`: the report,
+the Monte Carlo sweep, Table I, the Appendix) are written once against this
+interface; the case studies of the paper (``diagrams/``) and a user's own plant
+(``tutorials/04_acrobot_experiment.py``) implement it.
+
+A scenario is a nested dataclass (plant parameters, `SolverOptions`, Drake's
+`SimulatorConfig`, `cofc_drake.controllers.ControllerOptions`, perturbations) that `load_scenario` and
+`save_scenario` read and write as YAML with Drake's ``yaml_load_typed`` /
+``yaml_dump_typed``. Every job writes the scenario it ran beside its results.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import pathlib
+import time
+from collections.abc import Callable, Sequence
+from typing import ClassVar
+
+import numpy as np
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import LogVectorOutput
+from tqdm.auto import tqdm
+
+from cofc_drake.controllers import Status, status_columns
+from cofc_drake.perturbations import PulseDistribution
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+from cofc_drake.solver import SolverOptions
+
+# --- scenarios as YAML --------------------------------------------------------------------------
+
+
+def revalidated(value):
+    """`value` with every nested dataclass rebuilt through its constructor, so that the
+    checks of ``__post_init__`` run on what a YAML file set field by field."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return type(value)(**{f.name: revalidated(getattr(value, f.name))
+                              for f in dataclasses.fields(value) if f.init})
+    if isinstance(value, list):
+        return [revalidated(item) for item in value]
+    return value
+
+
+def load_scenario(schema: type, filename) -> object:
+    """The scenario of `schema` in the YAML file `filename`; fields it leaves out keep
+    the schema's defaults.
+
+    Raises:
+        ValueError: naming the file, for unknown keys, wrong types or values that the
+            scenario's checks refuse.
+    """
+    path = pathlib.Path(filename)
+    if not path.is_file():
+        raise ValueError(f"scenario file {str(path)!r} does not exist")
+    try:
+        loaded = yaml_load_typed(schema=schema, filename=str(path), defaults=schema())
+        return revalidated(loaded)
+    except (RuntimeError, TypeError, ValueError, KeyError) as error:
+        raise ValueError(f"{path}: not a {schema.__name__} scenario: {error}") from error
+
+
+def save_scenario(scenario, path) -> pathlib.Path:
+    """Writes `scenario` as YAML (every field, so the file reproduces the run alone)."""
+    path = pathlib.Path(path)
+    path.write_text(yaml_dump_typed(scenario))
+    return path
+
+
+def scenario_dict(scenario) -> dict:
+    """`scenario` as plain JSON-able data (for ``results.json``)."""
+    if dataclasses.is_dataclass(scenario) and not isinstance(scenario, type):
+        return {f.name: scenario_dict(getattr(scenario, f.name)) for f in dataclasses.fields(scenario)}
+    if isinstance(scenario, SimulatorConfig):
+        return {name: getattr(scenario, name) for name in (
+            "integration_scheme", "max_step_size", "accuracy", "use_error_control", "start_time",
+            "target_realtime_rate", "publish_every_time_step")}
+    if isinstance(scenario, (list, tuple)):
+        return [scenario_dict(item) for item in scenario]
+    if isinstance(scenario, np.ndarray):
+        return scenario.tolist()
+    return scenario
+
+
+# --- one closed-loop run ------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class RunLog:
+    """One closed-loop run, sampled at the control period on the knots t_0 .. t_end.
+
+    The loggers sample just before the update at t_k, so ``u[k]`` is the input held
+    over [t_{k-1}, t_k) (u[0] is the controller's initial output).
+
+    Attributes:
+        controller: The registry name of the controller that ran.
+        t: Sample times (K,) [s].
+        x: The plant's state (K, n).
+        u: The controller's ``actuation`` output (K, m).
+        status: The controller's ``status`` output (K, 4); see `status`.
+        wall_seconds: Wall-clock time of the simulation [s].
+        preparation_seconds: CII's preparation times [s] (empty for the others).
+        signals: Further logged signals by name, each (K, ...).
+        final_state: The plant's state at the end of the run (n,).
+    """
+
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    status: np.ndarray
+    wall_seconds: float
+    preparation_seconds: tuple[float, ...] = ()
+    signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    final_state: np.ndarray | None = None
+
+    @property
+    def fields(self) -> Status:
+        """The status columns by name (``log.fields.solve_time``)."""
+        return status_columns(self.status)
+
+    @property
+    def fallbacks(self) -> int:
+        """Updates whose output was the clamped feed-forward."""
+        return int(np.sum(self.fields.fallback > 0))
+
+    @property
+    def qp_failures(self) -> int:
+        """Updates whose QP did not report SOLVED (the initial sample excluded)."""
+        return int(np.sum(self.fields.qp_status[1:] != 0))
+
+    @property
+    def update_seconds(self) -> np.ndarray:
+        """Wall time of every update [s] (the initial sample excluded)."""
+        return self.fields.solve_time[1:]
+
+    def bound_violations(self, u_min, u_max, *, tolerance: float = 1e-12) -> int:
+        """Samples with an input outside [u_min - tol, u_max + tol]."""
+        return int(np.sum(np.any((self.u < np.asarray(u_min) - tolerance)
+                                 | (self.u > np.asarray(u_max) + tolerance), axis=1)))
+
+
+def add_loggers(builder: DiagramBuilder, *, period: float, **ports: OutputPort) -> None:
+    """One `VectorLogSink` named ``<name>_logger`` per port, sampling every `period` [s],
+    and each port exported under its name."""
+    for name, port in ports.items():
+        logger = LogVectorOutput(port, builder, publish_period=period)
+        logger.set_name(f"{name}_logger")
+        builder.ExportOutput(port, name)
+
+
+def run_diagram(diagram: Diagram, *, controller: str, duration: float, simulator_config: SimulatorConfig,
+                set_initial_state: Callable, realtime: bool = False, progress: bool = False,
+                signals: Sequence[str] = ()) -> RunLog:
+    """Simulates a diagram of `add_loggers` over [0, duration] and returns its `RunLog`.
+
+    Args:
+        diagram: Has loggers ``state_logger``, ``actuation_logger``, ``status_logger``
+            (and ``<name>_logger`` for each of `signals`) and a subsystem ``controller``.
+        controller: The registry name recorded in the log.
+        duration: Simulated time [s].
+        simulator_config: Drake's integrator settings (applied as given).
+        set_initial_state: Called with the root context before the simulator starts.
+        realtime: Pace the simulation to wall-clock time (target real-time rate 1).
+        progress: Show a progress bar in 0.1 s steps of simulated time.
+    """
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(simulator_config, simulator)
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    context = simulator.get_mutable_context()
+    set_initial_state(context)
+    simulator.Initialize()
+    chunks = max(1, int(round(duration / 0.1)))
+    bar = tqdm(total=chunks, desc=f"simulate {controller}", disable=not progress, leave=False)
+    start = time.perf_counter()
+    try:
+        for i in range(1, chunks + 1):
+            simulator.AdvanceTo(duration * i / chunks)
+            bar.update(1)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - start
+    logs = {name: diagram.GetSubsystemByName(f"{name}_logger").FindLog(context)
+            for name in ("state", "actuation", "status", *signals)}
+    system = diagram.GetSubsystemByName("controller")
+    return RunLog(controller=controller, t=logs["state"].sample_times(), x=logs["state"].data().T,
+                  u=logs["actuation"].data().T, status=logs["status"].data().T, wall_seconds=wall,
+                  preparation_seconds=tuple(getattr(system, "preparation_seconds", ())),
+                  signals={name: logs[name].data().T for name in signals},
+                  final_state=np.array(diagram.GetOutputPort("state").Eval(context)))
+
+
+# --- the interface ------------------------------------------------------------------------------
+
+
+class Experiment(abc.ABC):
+    """A plant, its optimal-control problem(s), a controller registry and one closed loop.
+
+    Subclasses set the class attributes and implement the abstract methods; the jobs
+    use nothing else. An experiment holds its scenario and, once `solve` has run, its
+    offline solutions; it pickles as those two (Drake systems are rebuilt lazily), so
+    a sweep ships it to worker processes.
+
+    Class attributes:
+        name: The experiment's command name (``cofc-drake <name>``).
+        scenario_type: The scenario dataclass.
+        controllers: Every controller name `make_controller` knows, in display order.
+        default_controllers: The responses a report runs by default.
+        slow_controllers: Those that run far slower than real time (asked for by name).
+        sweep_controllers: A sweep's default controllers (empty: `default_controllers`).
+        labels: Display names of the responses.
+        figure_name: The report's figure file.
+        cost_name: What ``cost`` in a summary measures (axis labels, tables).
+        success_threshold: A sweep run succeeds when its ``task_error`` is at most this.
+        table1_horizons: Windows nT [knots] at which Table I times the controllers.
+        closed_loop_controllers: Those Table I runs in the perturbed closed loop.
+        problem_fields: Scenario fields that define the problem(s).
+        closed_loop_fields: Scenario fields that change only the closed loop (the problems,
+            the plan and the baseline stay).
+    """
+
+    name: ClassVar[str]
+    scenario_type: ClassVar[type]
+    controllers: ClassVar[tuple[str, ...]]
+    default_controllers: ClassVar[tuple[str, ...]]
+    slow_controllers: ClassVar[tuple[str, ...]] = ()
+    sweep_controllers: ClassVar[tuple[str, ...]] = ()
+    labels: ClassVar[dict[str, str]] = {}
+    figure_name: ClassVar[str] = "responses.png"
+    cost_name: ClassVar[str] = "cost"
+    success_threshold: ClassVar[float] = 5.0
+    table1_horizons: ClassVar[tuple[int, ...]] = (5, 10, 20, 50, 100, 200)
+    closed_loop_controllers: ClassVar[tuple[str, ...]] = ("feedforward", "ci", "cii", "rti",
+                                                          "riccati_cqp", "saturated_lqr")
+    problem_fields: ClassVar[tuple[str, ...]] = ()
+    closed_loop_fields: ClassVar[tuple[str, ...]] = ("perturbations", "controllers", "sweep")
+
+    def __init__(self, scenario=None, *, solutions: dict[str, Solution] | None = None):
+        """
+        Args:
+            scenario: An instance of `scenario_type` (default: its defaults). Never mutated.
+            solutions: Offline solutions by problem name, as `solutions` returns them
+                (skips `solve`).
+        """
+        scenario = self.scenario_type() if scenario is None else scenario
+        if not isinstance(scenario, self.scenario_type):
+            raise TypeError(f"{type(self).__name__} needs a {self.scenario_type.__name__}, "
+                            f"got scenario={scenario!r}")
+        self.scenario = scenario
+        self._solutions = None if solutions is None else dict(solutions)
+        self._baseline = None
+        self._built: dict[str, object] = {}
+
+    def __getstate__(self):
+        return {"scenario": self.scenario, "_solutions": self._solutions, "_baseline": self._baseline}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._built = {}
+
+    def _memo(self, key: str, make: Callable):
+        """What `make()` returns, built once per experiment object (not pickled)."""
+        if key not in self._built:
+            self._built[key] = make()
+        return self._built[key]
+
+    def replace(self, **changes) -> Experiment:
+        """The same experiment with scenario fields replaced, its offline solutions kept.
+
+        ``replace(controllers=...)`` swaps controller options, ``replace(perturbations=...)``
+        the pulses. Raises ValueError for a change of a field in `problem_fields` once
+        solved (the solutions would belong to another problem)."""
+        moved = [name for name in changes if name in self.problem_fields
+                 and changes[name] != getattr(self.scenario, name)]
+        if moved and self._solutions is not None:
+            raise ValueError(f"{', '.join(moved)} define the problem; make a new {type(self).__name__} "
+                             "for other values")
+        other = type(self)(dataclasses.replace(self.scenario, **changes), solutions=self._solutions)
+        if set(changes) <= set(self.closed_loop_fields):  # problems, plan and baseline still hold
+            other._built = dict(self._built)
+            other._baseline = self._baseline
+        return other
+
+    def key(self) -> str:
+        """Identifies the scenario and the solutions (a worker's cache key)."""
+        prints = "" if self._solutions is None else ",".join(
+            f"{k}:{s.problem_fingerprint}:{s.cost!r}" for k, s in sorted(self._solutions.items()))
+        return f"{type(self).__name__}({self.scenario!r})[{prints}]"
+
+    # offline
+    @abc.abstractmethod
+    def problems(self) -> dict[str, OptimalControlProblem]:
+        """The optimal-control problems by name (the first is the main one)."""
+
+    @abc.abstractmethod
+    def solve(self, *, progress: bool = False, check: bool = True, cache=None) -> dict:
+        """Computes (or loads) the offline solutions and returns their figures for the
+        report's ``solver`` entry. `check` asks for an independent check where the
+        experiment has one; `cache` is a `PlanCache` where the experiment uses one."""
+
+    @property
+    def solutions(self) -> dict[str, Solution]:
+        if self._solutions is None:
+            raise RuntimeError(f"{type(self).__name__}: call solve() (or pass solutions=) first")
+        return self._solutions
+
+    @property
+    def problem(self) -> OptimalControlProblem:
+        """The main problem (Table I, the Appendix)."""
+        return next(iter(self.problems().values()))
+
+    @property
+    def solution(self) -> Solution:
+        """The main problem's solution."""
+        return self.solutions[next(iter(self.problems()))]
+
+    @property
+    def solver_options(self) -> SolverOptions:
+        return self.scenario.solver
+
+    # closed loop
+    @abc.abstractmethod
+    def make_controller(self, name: str):
+        """The controller system `name` of `controllers` (ports ``estimated_state`` ->
+        ``actuation``, ``status``)."""
+
+    @abc.abstractmethod
+    def make_diagram(self, *, controller: str, meshcat=None, perturbed: bool = True) -> Diagram:
+        """The closed loop with `controller`, loggers and (with a Meshcat) a visualiser."""
+
+    @abc.abstractmethod
+    def simulate(self, controller: str, *, meshcat=None, perturbed: bool = True, realtime: bool = False,
+                 progress: bool = False) -> RunLog:
+        """Runs `make_diagram(controller=...)` over the scenario's duration."""
+
+    @abc.abstractmethod
+    def summary(self, log: RunLog) -> dict:
+        """The figures of one run; always ``cost``, ``normalized`` (cost over
+        `baseline_cost`), ``task_error``, ``bound_violations`` and ``fallbacks``."""
+
+    @abc.abstractmethod
+    def baseline_cost(self) -> float:
+        """What ``normalized`` divides by."""
+
+    @abc.abstractmethod
+    def drawn(self, rng: np.random.Generator) -> tuple[Experiment, dict]:
+        """The experiment under one random draw of the scenario's ``sweep`` distribution
+        (perturbations and, where the experiment has one, a model error), with the
+        draws as JSON-able data."""
+
+    @property
+    def sweep_distribution(self) -> PulseDistribution:
+        return self.scenario.sweep
+
+    # report
+    def extra_responses(self, *, progress: bool = False) -> dict[str, RunLog]:
+        """Runs the report adds to the controllers' (e.g. an unperturbed baseline)."""
+        return {}
+
+    def describe_solve(self, solver: dict) -> str:
+        """A line or two on the offline solve for the report's printout."""
+        return ""
+
+    def plan_summary(self) -> dict:
+        """The report's ``plan`` entry: figures of the offline plan."""
+        return {}
+
+    def save_offline(self, out_dir: pathlib.Path) -> list[str]:
+        """Writes the offline solutions the report keeps; returns the file names."""
+        return []
+
+    @abc.abstractmethod
+    def format_table(self, results: dict) -> str:
+        """The report's printed table of its ``responses``."""
+
+    @abc.abstractmethod
+    def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
+        """The report's figure of the runs."""
+
+    def replay_camera(self) -> tuple | None:
+        """(camera position, target) of the replay, or None for Meshcat's default."""
+        return None
+
+    @property
+    def duration(self) -> float:
+        """Simulated time of a closed-loop run [s]."""
+        return float(self.problem.horizon)

@@ -1,0 +1,126 @@
+"""The report of any `Experiment` (``cofc-drake vsa``, ``cofc-drake ur10``): solve, run, write.
+
+In the output directory: ``results.json`` (``problem``: the scenario; ``solver``;
+``plan``; ``responses``: every run's summary; ``realtime`` when asked), the
+experiment's figure, ``scenario.yaml`` (the scenario that ran, loadable with
+``--scenario``) and ``ci_replay.html`` (a Meshcat recording of the CI run).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
+from cofc_drake.visualization.vsa_meshcat import start_meshcat
+
+
+def distribution(seconds) -> dict:
+    """Median, 90th and 99th percentile and maximum of a list of durations [s]."""
+    values = np.asarray(seconds, dtype=float)
+    if values.size == 0:
+        return {"count": 0}
+    return {"count": int(values.size), "median": float(np.median(values)),
+            "p90": float(np.percentile(values, 90)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max())}
+
+
+def write_replay(experiment: Experiment, path: pathlib.Path, *, controller: str = "ci",
+                 meshcat=None) -> pathlib.Path:
+    """Runs `controller` with a Meshcat visualiser and saves the recording as static HTML."""
+    if meshcat is None:
+        meshcat = start_meshcat()
+        camera = experiment.replay_camera()
+        if camera is not None:
+            meshcat.SetCameraPose(*camera)
+    meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=False)
+    experiment.simulate(controller, meshcat=meshcat)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    path.write_text(meshcat.StaticHtml())
+    return path
+
+
+def realtime_cii(experiment: Experiment, deterministic: dict | None, *, progress: bool = False) -> dict:
+    """CII paced to wall-clock time, its preparation on a worker thread with a deadline of
+    one control period (a late preparation is a miss; the update then uses the previous
+    plan), beside the deterministic CII run when there is one."""
+    options = dataclasses.replace(experiment.scenario.controllers, cii_mode="realtime")
+    paced = experiment.replace(controllers=options)
+    log = paced.simulate("cii", realtime=True, progress=progress)
+    return {"deadline_seconds": experiment.problem.time_step,
+            "deadline_misses": int(log.fields.deadline_misses[-1]),
+            "updates": int(len(log.status) - 1),
+            "update_seconds": distribution(log.update_seconds),
+            "preparation_seconds": distribution(log.preparation_seconds),
+            "summary": paced.summary(log), "wall_seconds": log.wall_seconds,
+            "real_time_factor": paced.duration / log.wall_seconds,
+            "deterministic": deterministic}
+
+
+def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers=None,
+                   check: bool = True, cache=None, replay: bool = True, meshcat=None,
+                   progress: bool = True, realtime: bool = False) -> dict:
+    """Solves (or loads), runs `controllers` (default: the experiment's), prints the table and
+    writes DIR/results.json, the figure, scenario.yaml and the replay.
+
+    Args:
+        experiment: What to run.
+        out_dir: The output directory (made if missing).
+        controllers: Registry names of the responses (default `default_controllers`).
+        check: Ask the experiment for its independent check of the offline solve.
+        cache: A `PlanCache` for experiments that keep their plans in one.
+        replay: Write ``ci_replay.html``.
+        meshcat: Replay in this live Meshcat instead of a fresh one.
+        realtime: Also run CII paced to wall-clock time (``"realtime"`` in the results).
+
+    Raises:
+        ValueError: naming an unknown controller, before any work.
+    """
+    controllers = tuple(experiment.default_controllers if controllers is None else controllers)
+    for name in controllers:
+        if name not in experiment.controllers:
+            raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_scenario(experiment.scenario, out_dir / "scenario.yaml")
+    solver = experiment.solve(progress=progress, check=check, cache=cache)
+    written = ["scenario.yaml", *experiment.save_offline(out_dir)]
+    logs = {name: experiment.simulate(name, progress=progress)
+            for name in tqdm(controllers, desc="responses", disable=not progress, leave=False)}
+    logs.update(experiment.extra_responses(progress=progress))
+    results = {"experiment": experiment.name, "problem": scenario_dict(experiment.scenario),
+               "solver": solver, "plan": experiment.plan_summary(),
+               "responses": {name: experiment.summary(log) for name, log in logs.items()}}
+    results["problem"]["fingerprints"] = {name: p.fingerprint() for name, p in experiment.problems().items()}
+    if realtime:
+        results["realtime"] = {"cii": realtime_cii(experiment, results["responses"].get("cii"),
+                                                   progress=progress)}
+    (out_dir / "results.json").write_text(json.dumps(results, indent=2))
+    experiment.plot(logs, out_dir / experiment.figure_name)
+    written += ["results.json", experiment.figure_name]
+    if meshcat is not None or replay:
+        if meshcat is not None:
+            print(f"Meshcat: {meshcat.web_url()} (replaying the CI run there)")
+        write_replay(experiment, out_dir / "ci_replay.html", meshcat=meshcat)
+        written.append("ci_replay.html")
+    print(experiment.format_table(results))
+    if realtime:
+        rt = results["realtime"]["cii"]
+        deterministic = rt["deterministic"]
+        print(f"CII in real time ({1e3 * rt['deadline_seconds']:g} ms deadline): {rt['deadline_misses']} "
+              f"misses in {rt['updates']} updates; preparation median "
+              f"{1e3 * rt['preparation_seconds'].get('median', 0.0):.1f} ms, p99 "
+              f"{1e3 * rt['preparation_seconds'].get('p99', 0.0):.1f} ms; cost / baseline "
+              f"{rt['summary']['normalized']:.4g}"
+              + ("" if deterministic is None else f" (deterministic {deterministic['normalized']:.4g})")
+              + f"; {rt['real_time_factor']:.2f}x real time")
+    description = experiment.describe_solve(solver)
+    if description:
+        print(description)
+    print(f"wrote {out_dir}/" + ", ".join(written))
+    return results

@@ -1,0 +1,199 @@
+"""Monte Carlo robustness sweeps of any `Experiment`: every controller on the same seeded draws.
+
+A sweep is `runs` independent runs. Run i draws, from ``numpy.random.default_rng(seed_i)``
+(`run_seed`), what `Experiment.drawn` draws: the perturbation pulses of the scenario's
+``sweep`` distribution and, for the UR10, the seed of the model error; every controller
+then runs on that same draw. The experiment is solved once by the caller and shipped,
+with its solutions, to the workers with each task.
+
+Records are appended to ``DIR/runs.jsonl`` as runs finish, one JSON object a line with
+``run`` and ``seed`` first. Starting the same sweep again reads the file, keeps what is
+there and runs only the missing runs; a line that is not a valid record is an error
+that names the file and line. Execution goes through any ``concurrent.futures``-style
+executor: a local process pool by default, or a Dask cluster's
+(``distributed.Client(address).get_executor()``).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import pathlib
+import time
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cofc_drake.experiment import Experiment, save_scenario
+
+
+def run_seed(seed: int, run: int) -> int:
+    """The seed of run `run` of a sweep with `seed`, as recorded."""
+    return int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
+
+
+_EXPERIMENTS: dict[str, Experiment] = {}  # per worker process: one unpickled copy per experiment
+
+
+def make_tasks(experiment: Experiment, runs: int, seed: int, controllers) -> list[dict]:
+    """One task per run of a solved `experiment` (ValueError naming an unknown controller)."""
+    for name in controllers:
+        if name not in experiment.controllers:
+            raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
+    experiment.baseline_cost()  # computed once here, shipped with the experiment
+    return [{"run": i, "seed": run_seed(seed, i), "experiment": experiment, "controllers": list(controllers)}
+            for i in range(runs)]
+
+
+def run_task(task: dict) -> dict:
+    """One run (executed on a worker): the draw, then every controller on it.
+
+    Drake systems do not pickle; the experiment ships as its scenario and solutions and
+    builds its problems and plan once per worker process (kept by `Experiment.key`)."""
+    start = time.perf_counter()
+    experiment = _EXPERIMENTS.setdefault(task["experiment"].key(), task["experiment"])
+    drawn, draws = experiment.drawn(np.random.default_rng(task["seed"]))
+    results = {name: drawn.summary(drawn.simulate(name)) for name in task["controllers"]}
+    return {"run": task["run"], "seed": task["seed"], "draws": draws, "controllers": results,
+            "wall_seconds": time.perf_counter() - start}
+
+
+def read_records(path: pathlib.Path) -> dict[int, dict]:
+    """The records of `path` by run; ValueError naming the line for a corrupt one."""
+    records: dict[int, dict] = {}
+    if not path.exists():
+        return records
+    with path.open() as stream:
+        for number, line in enumerate(stream, start=1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+                run = int(record["run"])
+                int(record["seed"])
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+                raise ValueError(f"{path}:{number} is not a sweep record ({error}); "
+                                 "remove or repair that line to resume") from error
+            if run in records:
+                raise ValueError(f"{path}:{number} repeats run {run}")
+            records[run] = record
+    return records
+
+
+def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, workers: int = 1,
+              progress: bool = True, function=run_task, on_record=None) -> dict[int, dict]:
+    """Runs the tasks missing from ``out_dir/runs.jsonl`` and appends their records.
+
+    Args:
+        tasks: One dict per run with at least ``run`` and ``seed`` (shipped to `function`).
+        executor: A concurrent.futures-style executor; default a process pool of `workers`.
+        on_record: Called with each record once it is written.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "runs.jsonl"
+    done = read_records(path)
+    for task in tasks:
+        if task["run"] in done and done[task["run"]]["seed"] != task["seed"]:
+            raise ValueError(f"{path} has run {task['run']} with seed {done[task['run']]['seed']}, "
+                             f"this sweep draws it with seed {task['seed']}: another sweep's file")
+    todo = [task for task in tasks if task["run"] not in done]
+    own = executor is None
+    if own:
+        executor = concurrent.futures.ProcessPoolExecutor(max_workers=workers)
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep", disable=not progress)
+    try:
+        futures = {executor.submit(function, task): task["run"] for task in todo}
+        with path.open("a") as stream:
+            for future in concurrent.futures.as_completed(futures):
+                record = future.result()
+                stream.write(json.dumps(record) + "\n")
+                stream.flush()
+                done[record["run"]] = record
+                bar.update(1)
+                if on_record is not None:
+                    on_record(record)
+    finally:
+        bar.close()
+        if own:
+            executor.shutdown(cancel_futures=True)
+    return done
+
+
+def summarize(records: dict[int, dict], *, success_threshold: float = 5.0) -> dict:
+    """Per controller: median and 90th percentile of the normalised cost, success rate (the
+    record's task error at most `success_threshold`; the experiment says what its task
+    error is, e.g. cost (23) over the baseline on the joint, the largest joint error at a
+    sub-task end [rad] on the UR10) and the bound violations (must be 0)."""
+    names = sorted({name for r in records.values() for name in r["controllers"]})
+    summary = {}
+    for name in names:
+        entries = [r["controllers"][name] for r in records.values() if name in r["controllers"]]
+        normalized = np.array([e["normalized"] for e in entries])
+        summary[name] = {
+            "runs": len(entries),
+            "normalized_median": float(np.median(normalized)),
+            "normalized_p90": float(np.percentile(normalized, 90)),
+            "success_rate": float(np.mean([e["task_error"] <= success_threshold for e in entries])),
+            "success_threshold": success_threshold,
+            "bound_violations": int(sum(e["bound_violations"] for e in entries)),
+            "fallbacks": int(sum(e["fallbacks"] for e in entries)),
+        }
+    return summary
+
+
+def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normalised cost") -> pathlib.Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted({name for r in records.values() for name in r["controllers"]})
+    data = [[r["controllers"][n]["normalized"] for r in records.values() if n in r["controllers"]]
+            for n in names]
+    fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2, 4.5), constrained_layout=True)
+    ax.boxplot(data, showfliers=True)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
+    ax.set_yscale("log")
+    ax.set_ylabel(ylabel)
+    ax.set_title(f"{len(records)} runs, the same draws for every controller")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: int = 0, controllers=None,
+        scheduler: str | None = None, workers: int = 2, progress: bool = True) -> dict:
+    """The ``cofc-drake sweep`` job: solve, tasks, execution (process pool or Dask), summary, plot.
+
+    Args:
+        out_dir: Where ``runs.jsonl``, ``summary.json``, ``sweep.png`` and ``scenario.yaml`` go.
+        experiment: What to sweep (its scenario's ``sweep`` distribution is drawn from).
+        runs: Number of runs (>= 1).
+        seed: The sweep's seed; run i uses `run_seed(seed, i)`.
+        controllers: Registry names (default: the experiment's `sweep_controllers`).
+        scheduler: A Dask scheduler address (default: a local process pool of `workers`).
+    """
+    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+        raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+    if controllers is None:
+        controllers = experiment.sweep_controllers or experiment.default_controllers
+    controllers = tuple(controllers)
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    save_scenario(experiment.scenario, out_dir / "scenario.yaml")
+    experiment.solve(progress=progress, check=False)
+    tasks = make_tasks(experiment, runs, seed, controllers)
+    executor = None
+    if scheduler is not None:
+        from distributed import Client  # optional: the "cluster" extra
+
+        executor = Client(scheduler).get_executor()
+    records = run_sweep(tasks, out_dir, executor=executor, workers=workers, progress=progress)
+    summary = summarize(records, success_threshold=experiment.success_threshold)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    plot(records, out_dir / "sweep.png", ylabel=experiment.cost_name)
+    for name, entry in summary.items():
+        print(f"{name:<24} median {entry['normalized_median']:.3g}, p90 {entry['normalized_p90']:.3g}, "
+              f"success {100 * entry['success_rate']:.0f} %, bound violations {entry['bound_violations']}")
+    print(f"wrote {out_dir}/runs.jsonl, summary.json, sweep.png, scenario.yaml")
+    return summary
