@@ -17,8 +17,9 @@ import tempfile
 import time
 
 from _results import machine, write  # benchmarks/_results.py
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
-from cofc_drake import sweep
+from cofc_drake.jobs import sweep
 
 
 def timed(tasks, out, **kwargs) -> float:
@@ -33,8 +34,9 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=24)
     parser.add_argument("--out", default="benchmarks/results/sweep.json")
     args = parser.parse_args()
-    tasks = sweep.vsa_tasks(args.runs, 0, ["feedforward", "offline_gated_feedback", "ci"],
-                            sweep.PulseDistribution())
+    experiment = VsaExperiment()
+    experiment.solve(check=False)
+    tasks = sweep.make_tasks(experiment, args.runs, 0, VsaExperiment.sweep_controllers)
     results = {"machine": machine(),
                "runs": args.runs}
     with tempfile.TemporaryDirectory() as scratch:

@@ -25,26 +25,18 @@ import time
 
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.ur10_experiment import (
-    Ur10Config,
-    make_schedule,
-    simulate,
-    solve_subtasks,
-    subtask_problem,
-)
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
 
-from cofc_drake.controllers import status_columns
 from cofc_drake.solver import SuccessiveApproximationSolver
-from cofc_drake.ur10_report import default_cache
 
 
-def bench_ours(config: Ur10Config, name: str = "AB") -> dict:
+def bench_ours(config: Ur10Scenario, name: str = "AB") -> dict:
     problem = subtask_problem(name, config)
-    solver = SuccessiveApproximationSolver(problem, config.solver_options())
+    solver = SuccessiveApproximationSolver(problem, config.solver)
     trace = []
     start = time.perf_counter()
     # From u = 0 like the peer (with coarsening, u = 0 seeds the coarse solve).
-    guess = 0.0 if config.coarsening == 1 else None
+    guess = 0.0 if config.solver.coarsening == 1 else None
     solution = solver.solve(guess, callback=lambda i, c: trace.append((i, c, time.perf_counter() - start)))
     # the fine grid's first cost is that of the coarse solution, known when the coarse solve ends
     trace.insert(0, (0, float(solution.cost_history[0]), solver.timings["initial_guess"]))
@@ -63,7 +55,7 @@ def time_to_reach(trace, target):
     return next((t for _, c, t in trace if c <= target), None)
 
 
-def bench_peer(config: Ur10Config, ours: dict, name: str = "AB") -> dict:
+def bench_peer(config: Ur10Scenario, ours: dict, name: str = "AB") -> dict:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
     from crocoddyl_ur10 import solve_box_fddp
 
@@ -88,14 +80,14 @@ def bench_peer(config: Ur10Config, ours: dict, name: str = "AB") -> dict:
     return out
 
 
-def bench_closed_loop(config: Ur10Config, repeats: int) -> dict:
-    solved = solve_subtasks(config, cache=default_cache())
-    schedule = make_schedule(config, solved)
+def bench_closed_loop(config: Ur10Scenario, repeats: int) -> dict:
+    experiment = Ur10Experiment(config)
+    experiment.solve()
     factors, updates = [], []
     for _ in range(repeats):
-        run = simulate(config, schedule, "ci")
+        run = experiment.simulate("ci")
         factors.append(config.duration / run.wall_seconds)
-        updates.append(status_columns(run.status).solve_time[1:])
+        updates.append(run.update_seconds)
     update = np.concatenate(updates) * 1e6
     return {"real_time_factor_median": statistics.median(factors), "real_time_factors": factors,
             "simulated_seconds": config.duration,
@@ -110,11 +102,11 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-peer", action="store_true", help="skip crocoddyl")
     args = parser.parse_args()
-    config = Ur10Config()
+    config = Ur10Scenario()
+    coarse = dataclasses.replace(config, time_step=0.01, solver=dataclasses.replace(
+        config.solver, coarsening=1, max_iterations=300))
     results = {"machine": machine()}
-    for label, grid in (("1ms_1500_knots", config),
-                        ("10ms_150_knots", dataclasses.replace(config, time_step=0.01, coarsening=1,
-                                                               max_iterations=300))):
+    for label, grid in (("1ms_1500_knots", config), ("10ms_150_knots", coarse)):
         ours = bench_ours(grid)
         entry = {"ours": {k: v for k, v in ours.items() if k not in ("u", "trace")}}
         shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in ours["share_per_iteration"].items())

@@ -18,16 +18,12 @@ import statistics
 
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.vsa_case_study import VsaCaseStudyConfig, make_vsa_diagram, simulate_vsa
-
-from cofc_drake.controllers import status_columns
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
 
-def bench_solver(config: VsaCaseStudyConfig) -> dict:
-    _, problem = config.make_problem()
-    solver = SuccessiveApproximationSolver(problem, config.solver_options())
-    solution = solver.solve()
+def bench_solver(experiment: VsaExperiment) -> dict:
+    experiment.solve(check=False)
+    problem, solution = experiment.problem, experiment.solution
     return {
         "cost": solution.cost, "iterations": solution.iterations, "seconds": solution.seconds,
         "status": solution.status, "starts": solution.diagnostics["starts"],
@@ -36,20 +32,19 @@ def bench_solver(config: VsaCaseStudyConfig) -> dict:
         "seconds_per_iteration": (solution.seconds - solution.diagnostics["initial_guess_seconds"])
         / max(solution.iterations, 1),
         "derivatives": problem.dynamics.derivatives,
-    }, solution, problem
+    }
 
 
-def bench_closed_loop(config, problem, solution, controller: str) -> dict:
-    diagram = make_vsa_diagram(config, controller=controller, solution=solution, problem=problem)
-    log = simulate_vsa(diagram, config)
-    update = status_columns(log.status).solve_time[1:]  # measured inside every update
+def bench_closed_loop(experiment: VsaExperiment, controller: str) -> dict:
+    log = experiment.simulate(controller)
+    update = log.update_seconds  # measured inside every update
     return {
         "update_median_us": 1e6 * float(np.median(update)),
         "update_p99_us": 1e6 * float(np.percentile(update, 99)),
         "update_max_us": 1e6 * float(np.max(update)),
-        "wall_seconds": log.wall_time,
-        "realtime_factor": config.horizon / log.wall_time,
-        "cost": log.cost,
+        "wall_seconds": log.wall_seconds,
+        "realtime_factor": experiment.duration / log.wall_seconds,
+        "cost": experiment.cost(log),
     }
 
 
@@ -58,14 +53,14 @@ def main() -> None:
     parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "vsa.json"))
     parser.add_argument("--repeats", type=int, default=3, help="closed-loop repeats (median)")
     args = parser.parse_args()
-    config = VsaCaseStudyConfig()
-    solver, solution, problem = bench_solver(config)
+    experiment = VsaExperiment()
+    solver = bench_solver(experiment)
     print(f"solver: {len(solver['starts'])} starts ({solver['multi_start_seconds']:.1f} s), then "
           f"{solver['iterations']} iterations, {solver['seconds']:.1f} s in all, cost {solver['cost']:.6g}; "
           "the comparison with SNOPT is benchmarks/bench_solver.py")
     loops = {}
     for controller in ("ci", "cii", "feedforward"):
-        runs = [bench_closed_loop(config, problem, solution, controller) for _ in range(args.repeats)]
+        runs = [bench_closed_loop(experiment, controller) for _ in range(args.repeats)]
         loops[controller] = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
         print(f"{controller}: update median {loops[controller]['update_median_us']:.1f} us, "
               f"p99 {loops[controller]['update_p99_us']:.1f} us; real-time factor "

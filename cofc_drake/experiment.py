@@ -15,6 +15,7 @@ A scenario is a nested dataclass (plant parameters, `SolverOptions`, Drake's
 from __future__ import annotations
 
 import abc
+import copy
 import dataclasses
 import pathlib
 import time
@@ -86,6 +87,37 @@ def scenario_dict(scenario) -> dict:
     if isinstance(scenario, np.ndarray):
         return scenario.tolist()
     return scenario
+
+
+class _SimulatorConfigState(dict):
+    """A `SimulatorConfig` while pickled (the pybind class does not pickle)."""
+
+
+def _picklable(value):
+    """`value` (a scenario) with every nested `SimulatorConfig` replaced by its fields."""
+    if isinstance(value, SimulatorConfig):
+        return _SimulatorConfigState(scenario_dict(value))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        clone = copy.copy(value)
+        for field in dataclasses.fields(value):
+            setattr(clone, field.name, _picklable(getattr(value, field.name)))
+        return clone
+    if isinstance(value, list):
+        return [_picklable(item) for item in value]
+    return value
+
+
+def _unpickled(value):
+    """The inverse of `_picklable`."""
+    if isinstance(value, _SimulatorConfigState):
+        return SimulatorConfig(**value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for field in dataclasses.fields(value):
+            setattr(value, field.name, _unpickled(getattr(value, field.name)))
+        return value
+    if isinstance(value, list):
+        return [_unpickled(item) for item in value]
+    return value
 
 
 # --- one closed-loop run ------------------------------------------------------------------------
@@ -259,10 +291,12 @@ class Experiment(abc.ABC):
         self._built: dict[str, object] = {}
 
     def __getstate__(self):
-        return {"scenario": self.scenario, "_solutions": self._solutions, "_baseline": self._baseline}
+        return {"scenario": _picklable(self.scenario), "_solutions": self._solutions,
+                "_baseline": self._baseline}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+        self.scenario = _unpickled(self.scenario)
         self._built = {}
 
     def _memo(self, key: str, make: Callable):
@@ -304,6 +338,11 @@ class Experiment(abc.ABC):
         """Computes (or loads) the offline solutions and returns their figures for the
         report's ``solver`` entry. `check` asks for an independent check where the
         experiment has one; `cache` is a `PlanCache` where the experiment uses one."""
+
+    @property
+    def solved(self) -> bool:
+        """Whether the offline solutions are there (from `solve` or the constructor)."""
+        return self._solutions is not None
 
     @property
     def solutions(self) -> dict[str, Solution]:

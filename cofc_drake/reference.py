@@ -13,8 +13,9 @@ import dataclasses
 import time
 
 import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.planning import DirectCollocation
-from pydrake.solvers import IpoptSolver, SnoptSolver, SolverOptions
+from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 from pydrake.trajectories import PiecewisePolynomial
 
 from cofc_drake.problem import OptimalControlProblem
@@ -147,8 +148,6 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
         The reference; ``evaluation_seconds`` is the time spent in our defect
         evaluations (Python), so ``seconds - evaluation_seconds`` is the solver's own.
     """
-    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-    from pydrake.solvers import MathematicalProgram
 
     start = time.perf_counter()
     p = problem

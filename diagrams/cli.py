@@ -71,9 +71,10 @@ def scenario_from_args(name: str, args) -> object:
     if getattr(args, "cycles", None) is not None:
         changes["cycles"] = args.cycles
     if getattr(args, "perfect_model", False):
-        changes["model_error"] = dataclasses.replace(scenario.model_error, seed=None)
+        changes["model_error"] = dataclasses.replace(scenario.model_error, exact_model=True)
     elif getattr(args, "model_error_seed", None) is not None:
-        changes["model_error"] = dataclasses.replace(scenario.model_error, seed=args.model_error_seed)
+        changes["model_error"] = dataclasses.replace(scenario.model_error, seed=args.model_error_seed,
+                                                     exact_model=False)
     return dataclasses.replace(scenario, **changes)
 
 

@@ -76,21 +76,22 @@ class ModelErrorDistribution:
     """How the simulated robot's `ModelError` is drawn (`ModelError.draw`).
 
     Attributes:
-        seed: Seed of the draw; None for a robot equal to the model.
+        exact_model: The robot equals the controller's model (no error drawn).
+        seed: Seed of the draw.
         mass_spread: Links' masses and inertias off by up to +-this fraction (uniform).
         payload_mass: A tool payload the model does not know [kg].
         known_friction_fraction: The fraction of the joint friction the model knows.
     """
 
-    seed: int | None = 0
+    exact_model: bool = False
+    seed: int = 0
     mass_spread: float = 0.05
     payload_mass: float = 0.5
     known_friction_fraction: float = 0.5
 
     def __post_init__(self):
-        if self.seed is not None and (isinstance(self.seed, bool) or int(self.seed) != self.seed
-                                      or self.seed < 0):
-            raise ValueError(f"model error seed must be an integer >= 0 or None, got seed={self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"model error seed must be an integer >= 0, got seed={self.seed!r}")
         for name in ("mass_spread", "payload_mass"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={getattr(self, name)!r}")
@@ -99,7 +100,7 @@ class ModelErrorDistribution:
                              f"got {self.known_friction_fraction!r}")
 
     def draw(self) -> ModelError | None:
-        if self.seed is None:
+        if self.exact_model:
             return None
         return ModelError.draw(int(self.seed), mass_spread=self.mass_spread, payload_mass=self.payload_mass,
                                known_friction_fraction=self.known_friction_fraction)

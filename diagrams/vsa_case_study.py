@@ -67,7 +67,7 @@ class VsaScenario:
         default_factory=lambda: SolverOptions(max_iterations=300, min_eigenvalue=3e-5))
     simulator: SimulatorConfig = dataclasses.field(default_factory=lambda: simulator_config_for(0.01))
     controllers: ControllerOptions = dataclasses.field(
-        default_factory=lambda: ControllerOptions(cii_horizon_knots=None, rti_horizon_knots=50))
+        default_factory=lambda: ControllerOptions(cii_horizon_knots=0, rti_horizon_knots=50))
     sweep: PulseDistribution = dataclasses.field(default_factory=PulseDistribution)
 
 
@@ -224,7 +224,7 @@ class VsaExperiment(Experiment):
         return {"cost": cost, "normalized": normalized, "task_error": normalized,
                 "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
                 "bound_violations": log.bound_violations([self.scenario.u_min], [self.scenario.u_max]),
-                "final_angle_error": float(abs(log.final_state[0])), "wall_time": float(log.wall_seconds)}
+                "final_angle_error": float(abs(log.final_state[0]))}
 
     def drawn(self, rng: np.random.Generator):
         pulses = self.scenario.sweep.draw(rng, 1)

@@ -6,10 +6,13 @@ both keep it there (error 0) while (28) leaves it (error O(|dx|)); at a free kno
 co-state when a bound is active anywhere after the knot.
 """
 
+import json
+
 import numpy as np
 import pytest
+from cofc_drake.diagrams.cli import main
 
-from cofc_drake import appendix
+from cofc_drake.jobs import appendix
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +59,6 @@ def test_at_a_free_knot_18_is_wrong_to_first_order_and_37_does_not_vanish(lq_res
 
 
 def test_cli_writes_json_and_plot(tmp_path):
-    import json
-
-    from cofc_drake.cli import main
-
     assert main(["appendix", "--case", "lq", "--out", str(tmp_path), "--quiet"]) == 0
     result = json.loads((tmp_path / "appendix.json").read_text())
     knots = result["cases"]["lq"]["knots"]

@@ -7,21 +7,20 @@ docs/comparisons.md and the README say which paper claims it does and does not m
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.vsa_case_study import RESPONSES
+from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
 
 from cofc_drake.reference import solve_by_transcription
-from cofc_drake.vsa_report import plan_shape
 
 
 @pytest.fixture(scope="module")
-def costs(vsa_case_study):
-    return vsa_case_study.normalized_costs()
+def costs(vsa_experiment, vsa_responses):
+    return {name: vsa_experiment.summary(log)["normalized"] for name, log in vsa_responses.items()}
 
 
-def test_all_six_responses_ran_without_fallback(vsa_case_study):
-    assert set(vsa_case_study.responses) == set(RESPONSES)
-    for name, log in vsa_case_study.responses.items():
-        assert np.all(log.status[1:, 1] == 0), name
+def test_all_six_responses_ran_without_fallback(vsa_responses):
+    assert list(vsa_responses) == list(RESPONSES)
+    for name, log in vsa_responses.items():
+        assert np.all(log.fields.fallback[1:] == 0), name
         assert np.all((log.u >= 0) & (log.u <= 1)), name
         assert log.t[-1] == pytest.approx(10.0)
 
@@ -60,7 +59,8 @@ def test_cii_improves_on_ci(costs):
     assert costs["cii"] < 0.6 * costs["ci"]
 
 
-def test_gated_offline_feedback_is_close_to_feedforward_around_the_optimum(vsa_case_study, costs):
+def test_gated_offline_feedback_is_close_to_feedforward_around_the_optimum(vsa_solved, vsa_responses,
+                                                                           costs):
     """The paper: responses 1 and 2 coincide because u_opt is saturated throughout.
 
     Around the optimum the plan is at a bound at all but 5 of 1000 knots (the switching
@@ -69,12 +69,12 @@ def test_gated_offline_feedback_is_close_to_feedforward_around_the_optimum(vsa_c
     overlap), but not exactly: measured gated 2710 against feed-forward 3226 (around the
     previous, 4.5x worse plan: 10.9 against 44.5).
     """
-    u = vsa_case_study.solution.u[:, 0]
+    u = vsa_solved[1].u[:, 0]
     interior = np.mean((u > 1e-6) & (u < 1 - 1e-6))
     assert 0 < interior < 0.01
     assert 0.5 * costs["feedforward"] < costs["offline_gated_feedback"] < costs["feedforward"]
-    q_gated = vsa_case_study.responses["offline_gated_feedback"].x[:, 0]
-    q_feedforward = vsa_case_study.responses["feedforward"].x[:, 0]
+    q_gated = vsa_responses["offline_gated_feedback"].x[:, 0]
+    q_feedforward = vsa_responses["feedforward"].x[:, 0]
     assert np.max(np.abs(q_gated - q_feedforward)) < 0.1  # rad, on a swing of 0.6 rad
 
 

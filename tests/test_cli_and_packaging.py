@@ -11,8 +11,7 @@ import sysconfig
 
 import numpy as np
 import pytest
-
-from cofc_drake.cli import main
+from cofc_drake.diagrams.cli import main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 RESPONSE_KEYS = {"feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
@@ -58,8 +57,8 @@ def test_vsa_realtime_runs_cii_paced_to_the_wall_clock(tmp_path):
     realtime = json.loads((out / "results.json").read_text())["realtime"]["cii"]
     assert realtime["updates"] == 100 and 0 <= realtime["deadline_misses"] <= 100
     assert realtime["preparation_seconds"]["count"] >= 1
-    assert realtime["wall_time"] >= 0.95  # paced: 1 s of simulated time takes at least ~1 s
-    assert np.isfinite(realtime["cost"]) and realtime["deterministic"] is not None
+    assert realtime["wall_seconds"] >= 0.95  # paced: 1 s of simulated time takes at least ~1 s
+    assert np.isfinite(realtime["summary"]["cost"]) and realtime["deterministic"] is not None
 
 
 def test_bad_arguments_exit_with_usage_error(capsys):

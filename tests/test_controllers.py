@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram, simulate_vsa, solve_vsa
+from conftest import vsa_experiment_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
@@ -30,13 +30,13 @@ from cofc_drake.controllers import (
 
 
 @pytest.fixture(scope="module")
-def short_config(vsa_config):
-    return dataclasses.replace(vsa_config, horizon=3.0, max_iterations=200)
+def short_experiment(vsa_scenario):
+    return vsa_experiment_for(vsa_scenario, horizon=3.0, max_iterations=200)
 
 
 @pytest.fixture(scope="module")
-def short_solved(short_config):
-    return solve_vsa(short_config)
+def short_solved(short_experiment):
+    return short_experiment.problem, short_experiment.solution
 
 
 def all_controllers(problem, solution):
@@ -72,32 +72,29 @@ def test_ports_and_sizes(short_solved):
         assert dut.time_step == pytest.approx(0.01)
 
 
-def test_unperturbed_feedforward_reproduces_x_opt(vsa_case_study):
+def test_unperturbed_feedforward_reproduces_x_opt(vsa_experiment, vsa_responses):
     """Tolerance: the simulator integrates at accuracy 1e-9 with RK5 while x_opt is the RK4
     map; RK4's local error on the actuator is about 3e-8 (test_dynamics) and the plant is
     stable, so over 1000 steps the states differ by well under 1e-5."""
-    log = vsa_case_study.responses["baseline_unperturbed"]
-    solution = vsa_case_study.solution
+    log = vsa_responses["baseline_unperturbed"]
+    solution = vsa_experiment.solution
     assert len(log.t) == solution.num_knots + 1
     np.testing.assert_allclose(log.t, solution.t, atol=1e-12)
     np.testing.assert_allclose(log.x, solution.x, atol=1e-5)
     np.testing.assert_allclose(log.u[1:], solution.u)  # sample k holds u_{k-1}
-    assert log.cost == pytest.approx(solution.cost, rel=1e-4)
+    assert vsa_experiment.cost(log) == pytest.approx(solution.cost, rel=1e-4)
 
 
 @pytest.mark.parametrize("controller", ["ci", "cii"])
-def test_unperturbed_feedback_stays_near_zero_and_cost_at_optimum(short_config, short_solved,
-                                                                  controller):
-    problem, solution = short_solved
-    diagram = make_vsa_diagram(short_config, controller=controller, solution=solution,
-                               problem=problem, perturbed=False)
-    log = simulate_vsa(diagram, short_config)
+def test_unperturbed_feedback_stays_near_zero_and_cost_at_optimum(short_experiment, controller):
+    solution = short_experiment.solution
+    log = short_experiment.simulate(controller, perturbed=False)
     feedback = log.u[1:, 0] - solution.u[:, 0]
     # The only dx is the RK5-vs-RK4 mismatch (< 1e-6); the feedback it causes is tiny
     # except where the cQP Hessian is at its floor and u_opt is interior (switch knots).
     assert np.median(np.abs(feedback)) < 1e-9
     assert np.mean(np.abs(feedback) > 1e-3) < 0.01
-    assert log.cost == pytest.approx(solution.cost, rel=1e-3)
+    assert short_experiment.cost(log) == pytest.approx(solution.cost, rel=1e-3)
     assert np.all(status_columns(log.status).fallback[1:] == 0)  # no fallback
 
 
@@ -274,7 +271,7 @@ def test_cii_realtime_mode_lets_a_late_preparation_finish_instead_of_queueing_mo
     assert context.get_abstract_state(0).get_value().prepared.plan.start_knot >= 1
 
 
-def test_cii_capped_horizon(short_config, short_solved):
+def test_cii_capped_horizon(short_experiment, short_solved):
     problem, solution = short_solved
     capped = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=50)
     context = capped.CreateDefaultContext()
@@ -297,10 +294,11 @@ def test_cii_capped_horizon(short_config, short_solved):
         outputs.append(ctx.get_abstract_state(0).get_value().prepared.plan.u)
     np.testing.assert_array_equal(outputs[0], outputs[1])
     # Closed loop, unperturbed: the capped controller still holds the optimum.
-    config = dataclasses.replace(short_config, cii_max_horizon_knots=50)
-    diagram = make_vsa_diagram(config, controller="cii", solution=solution, problem=problem,
-                               perturbed=False)
+    capped_run = short_experiment.replace(controllers=dataclasses.replace(
+        short_experiment.scenario.controllers, cii_horizon_knots=50))
+    diagram = capped_run.make_diagram(controller="cii", perturbed=False)
     assert diagram.GetSubsystemByName("controller")._cap == 50
-    assert simulate_vsa(diagram, config).cost == pytest.approx(solution.cost, rel=1e-3)
+    log = capped_run.simulate("cii", perturbed=False)
+    assert capped_run.cost(log) == pytest.approx(solution.cost, rel=1e-3)
     with pytest.raises(ValueError, match="max_horizon_knots=0"):
         UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=0)

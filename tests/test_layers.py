@@ -2,9 +2,12 @@
 
 From the bottom: the core (problem, costs, dynamics, linearisation, solvers, QP,
 solution I/O, references); then controllers, plants and visualisation, each using
-only the core (controllers also their own base); then the case-study diagrams; then
-the jobs (reports, sweeps, Table I, the Appendix, the CLI). Imports inside functions
-count too, and the controllers have no import cycle among themselves.
+only the core (controllers also their own base); then the `Experiment` interface;
+then the jobs written against it (report, sweep, Table I, the Appendix); then the
+case studies in ``diagrams/`` (installed as ``cofc_drake.diagrams``) with the CLI, the
+one module that knows every experiment. Imports inside functions count too; the
+project imports nothing of its own inside a function; the controllers have no import
+cycle among themselves.
 """
 
 import ast
@@ -13,18 +16,16 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-JOBS = {"appendix", "cli", "sweep", "table1", "ur10_report", "vsa_report"}
-RANK = {"core": 0, "controllers": 1, "plants": 1, "visualization": 1, "diagrams": 2, "jobs": 3}
+RANK = {"core": 0, "controllers": 1, "plants": 1, "visualization": 1, "experiment": 2, "jobs": 3,
+        "diagrams": 4}
 
 
 def layer(module: str) -> str:
     """The layer of a module name under cofc_drake (cofc_drake.diagrams is the top-level folder)."""
     parts = module.split(".")[1:]
-    if not parts:
-        return "core"
-    if parts[0] in ("controllers", "plants", "visualization", "diagrams"):
+    if parts and parts[0] in RANK:
         return parts[0]
-    return "jobs" if parts[0] in JOBS else "core"
+    return "core"
 
 
 def modules():
@@ -50,9 +51,10 @@ def imports(path: pathlib.Path) -> set[str]:
 def test_the_layer_map_knows_every_module():
     names = {name for name, _ in modules()}
     assert {"cofc_drake.solver", "cofc_drake.controllers.offline", "cofc_drake.plants.ur10",
-            "cofc_drake.diagrams.vsa_case_study", "cofc_drake.cli"} <= names
+            "cofc_drake.experiment", "cofc_drake.jobs.report", "cofc_drake.jobs.sweep",
+            "cofc_drake.jobs.table1", "cofc_drake.jobs.appendix",
+            "cofc_drake.diagrams.vsa_case_study", "cofc_drake.diagrams.cli"} <= names
     assert {layer(n) for n in names} == set(RANK)
-    assert JOBS <= {n.split(".")[1] for n in names if n.count(".") == 1}
 
 
 @pytest.mark.parametrize("name, path", list(modules()), ids=lambda v: v if isinstance(v, str) else "")
@@ -79,3 +81,28 @@ def test_controllers_have_no_import_cycle():
 
     cycles = sorted(name for name in graph if reaches(name, name))
     assert not cycles, f"import cycle through {cycles}"
+
+
+def test_only_the_cli_knows_more_than_one_experiment():
+    experiments = {"cofc_drake.diagrams.vsa_case_study", "cofc_drake.diagrams.ur10_experiment"}
+    for name, path in modules():
+        known = {m for m in imports(path) if m in experiments} | ({name} & experiments)
+        if name != "cofc_drake.diagrams.cli":
+            assert len(known) <= 1, f"{name} knows {sorted(known)}"
+
+
+OPTIONAL = {"matplotlib", "matplotlib.pyplot", "distributed", "crocoddyl", "pinocchio"}
+
+
+@pytest.mark.parametrize("name, path", list(modules()), ids=lambda v: v if isinstance(v, str) else "")
+def test_imports_sit_at_the_top_except_optional_heavy_ones(name, path):
+    tree = ast.parse(path.read_text())
+    nested = []
+    for function in ast.walk(tree):
+        if isinstance(function, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for node in ast.walk(function):
+                if isinstance(node, ast.Import):
+                    nested += [a.name for a in node.names if a.name not in OPTIONAL]
+                elif isinstance(node, ast.ImportFrom) and node.module not in OPTIONAL:
+                    nested.append(node.module)
+    assert not nested, f"{name} imports {nested} inside a function"

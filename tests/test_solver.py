@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
 
@@ -90,12 +91,12 @@ def test_solution_invariants(vsa_solved):
     np.testing.assert_allclose(solution.x_trajectory().value(solution.t[7]).ravel(), solution.x[7])
 
 
-def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_config):
+def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_scenario):
     """Issue #9's gate: the default solve is no worse than the best SNOPT optimum of the
     same discrete problem (multiple-shooting transcription of our map) started from each
     of the default starts, plus 0.5 %. A 3 s horizon keeps SNOPT's seven solves short;
     `benchmarks/bench_solver.py` runs the 10 s case study."""
-    _, problem = dataclasses.replace(vsa_config, horizon=3.0).make_problem()
+    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=3.0)).problem
     solver = SuccessiveApproximationSolver(problem)
     ours = solver.solve()
     references = [solve_by_transcription(problem, initial_inputs=inputs_for(problem, start.guess))
@@ -120,8 +121,8 @@ def test_direct_collocation_solves_a_nearby_problem_not_ours():
     assert coarse.cost > 1.1 * ours.cost
 
 
-def test_initial_guesses(vsa_config):
-    _, problem = dataclasses.replace(vsa_config, horizon=0.5).make_problem()
+def test_initial_guesses(vsa_scenario):
+    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=0.5)).problem
     solver = SuccessiveApproximationSolver(problem)
     np.testing.assert_array_equal(solver.initial_inputs(0.3), np.full((50, 1), 0.3))
     np.testing.assert_array_equal(solver.initial_inputs(5.0), np.ones((50, 1)))  # clipped into U
@@ -172,8 +173,8 @@ def test_solution_file_round_trip_and_errors(tmp_path, vsa_solved):
         module.FORMAT_VERSION = original
 
 
-def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_config):
-    _, problem = vsa_config.make_problem()
+def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_scenario):
+    problem = VsaExperiment(vsa_scenario).problem
     costs = {}
     for extrapolation in (False, True):
         options = SolverOptions(subproblem="sweep", max_iterations=150, min_eigenvalue=3e-5,
@@ -222,8 +223,8 @@ def test_starts_in_a_process_pool_give_the_serial_result():
         SolverOptions(start_workers=0)
 
 
-def test_a_list_of_guesses_is_a_multi_start(vsa_config):
-    _, problem = dataclasses.replace(vsa_config, horizon=2.0).make_problem()
+def test_a_list_of_guesses_is_a_multi_start(vsa_scenario):
+    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=2.0)).problem
     solver = SuccessiveApproximationSolver(problem)
     several = solver.solve([0.0, 1.0, Start("law", problem.initial_policy)])
     assert [s["name"] for s in several.diagnostics["starts"]] == ["guess 0", "guess 1", "law"]

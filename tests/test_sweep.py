@@ -4,9 +4,15 @@ import concurrent.futures
 import dataclasses
 import json
 
+import numpy as np
 import pytest
+from cofc_drake.diagrams.cli import main
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+from conftest import vsa_experiment_for
 
-from cofc_drake import sweep
+from cofc_drake.experiment import save_scenario
+from cofc_drake.jobs import sweep
+from cofc_drake.perturbations import PulseDistribution
 
 
 class _InProcess(concurrent.futures.Executor):
@@ -19,10 +25,10 @@ class _InProcess(concurrent.futures.Executor):
 
 
 @pytest.fixture(scope="module")
-def tasks(vsa_config):
-    config = dataclasses.replace(vsa_config, horizon=2.0, max_iterations=60)
-    distribution = sweep.PulseDistribution(count=1, start=(0.3, 1.2), duration=(0.1, 0.3))
-    return sweep.vsa_tasks(4, 11, ["feedforward", "ci"], distribution, config=config)
+def tasks(vsa_scenario):
+    distribution = PulseDistribution(count=1, start=[0.3, 1.2], duration=[0.1, 0.3])
+    experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60, sweep=distribution)
+    return sweep.make_tasks(experiment, 4, 11, ["feedforward", "ci"])
 
 
 def strip(records):
@@ -49,7 +55,7 @@ def test_interrupted_sweep_resumes_without_recomputing_or_duplicating(tasks, tmp
 
     def counting(task):
         calls.append(task["run"])
-        return sweep.vsa_run(task)
+        return sweep.run_task(task)
 
     records = sweep.run_sweep(tasks, out, executor=_InProcess(), progress=False, function=counting)
     assert sorted(calls) == [2, 3]  # only the missing runs
@@ -124,11 +130,10 @@ def test_a_worker_killed_mid_sweep_loses_no_run_and_repeats_none(tasks, tmp_path
 
 
 def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
-    from cofc_drake.diagrams.ur10_experiment import Ur10Config
-
-    tasks = sweep.ur10_tasks(2, 4, ["feedforward", "ci"], config=Ur10Config(cycles=1))
-    records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=_InProcess(), progress=False,
-                              function=sweep.ur10_run)
+    experiment = Ur10Experiment(Ur10Scenario(cycles=1))
+    experiment.solve()
+    tasks = sweep.make_tasks(experiment, 2, 4, ["feedforward", "ci"])
+    records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=_InProcess(), progress=False)
     seeds = {r["draws"]["model_error_seed"] for r in records.values()}
     assert len(seeds) == 2  # each run its own robot
     for record in records.values():
@@ -137,26 +142,25 @@ def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
         assert ci["bound_violations"] == 0 and ff["bound_violations"] == 0
         assert len(ci["terminal_errors"]) == 2
         assert ci["task_error"] < ff["task_error"]
-    summary = sweep.summarize(records, success_threshold=0.1)
+    summary = sweep.summarize(records, success_threshold=Ur10Experiment.success_threshold)
     assert summary["ci"]["runs"] == 2
 
 
-def test_config_file_sets_the_distributions_and_names_mistakes(tmp_path):
-    good = tmp_path / "good.json"
-    good.write_text(json.dumps({"pulses": {"count": 1, "start": [0.5, 3.0], "duration": [0.1, 0.2],
-                                           "amplitude": [-5, 5], "scale": [1, 1, 1, 0.2, 0.2, 0.2]},
-                                "model_error": {"mass_spread": 0.1, "payload_mass": 1.0}}))
-    distribution, model_error = sweep.load_config(good, "ur10")
-    assert distribution.count == 1 and distribution.scale == (1, 1, 1, 0.2, 0.2, 0.2)
-    assert model_error == {"mass_spread": 0.1, "payload_mass": 1.0}
-    import numpy as np
-
-    pulses = distribution.draw(np.random.default_rng(0), 6)
-    assert len(pulses) == 1 and abs(pulses[0].amplitude[4]) <= 1.0  # 0.2 x 5 Nm
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"model_error": {"mass": 0.1}}))
-    with pytest.raises(ValueError, match="bad.json: unknown model_error keys"):
-        sweep.load_config(bad, "ur10")
-    bad.write_text(json.dumps({"noise": {}}))
-    with pytest.raises(ValueError, match="unknown sections"):
-        sweep.load_config(bad, "vsa")
+def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path):
+    scenario = Ur10Scenario(sweep=PulseDistribution(count=1, start=[0.5, 3.0], duration=[0.1, 0.2],
+                                                    amplitude=[-5.0, 5.0], scale=[1, 1, 1, 0.2, 0.2, 0.2]))
+    scenario = dataclasses.replace(scenario, model_error=dataclasses.replace(scenario.model_error,
+                                                                              mass_spread=0.1))
+    drawn, draws = Ur10Experiment(scenario).drawn(np.random.default_rng(0))
+    assert len(draws["pulses"]) == 1 and abs(draws["pulses"][0]["amplitude"][4]) <= 1.0  # 0.2 x 5 Nm
+    assert drawn.scenario.model_error.mass_spread == 0.1
+    assert drawn.scenario.model_error.seed == draws["model_error_seed"]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sweep:\n  count: 1\n  noise: 3\n")
+    with pytest.raises(ValueError, match="bad.yaml: not a VsaScenario scenario"):
+        main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
+    bad.write_text("sweep:\n  start: [5.0, 1.0]\n")
+    with pytest.raises(ValueError, match=r"start must be \[low, high\]"):
+        main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
+    save_scenario(scenario, tmp_path / "ur10.yaml")  # a saved scenario is a valid --scenario
+    assert "mass_spread: 0.1" in (tmp_path / "ur10.yaml").read_text()

@@ -4,22 +4,20 @@ import json
 
 import numpy as np
 import pytest
+from conftest import vsa_experiment_for
 
-from cofc_drake import table1
 from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     RealTimeIterationController,
     UpdatedConstrainedFeedbackController,
 )
+from cofc_drake.jobs import table1
 
 
 @pytest.fixture(scope="module")
-def short_vsa(vsa_config):
-    import dataclasses
-
-    from cofc_drake.diagrams.vsa_case_study import solve_vsa
-
-    return solve_vsa(dataclasses.replace(vsa_config, horizon=1.0, max_iterations=50))
+def short_vsa(vsa_scenario):
+    experiment = vsa_experiment_for(vsa_scenario, horizon=1.0, max_iterations=50)
+    return experiment.problem, experiment.solution
 
 
 def test_fit_slope_recovers_a_power_law():

@@ -61,3 +61,29 @@ def test_tutorial_03_runs_ci_on_a_plant_it_does_not_know(tmp_path):
     assert "continuous state" in messages["discrete state"]
     assert "input_port=" in messages["several inputs"] and "actuation" in messages["several inputs"]
     assert (tmp_path / "tutorial03.png").stat().st_size > 20_000
+
+
+def test_tutorial_04_a_third_experiment_runs_through_the_projects_own_jobs(tmp_path):
+    from cofc_drake.experiment import load_scenario, scenario_dict
+    from cofc_drake.solver import SolverOptions
+
+    module = runpy.run_path(str(TUTORIALS / "04_acrobot_experiment.py"))
+    quick = module["AcrobotScenario"](solver=SolverOptions(max_iterations=60, starts=["zero"],
+                                                           random_starts=0))
+    result = module["main"](tmp_path, quick, runs=2, progress=False)
+    experiment = result["experiment"]
+    # feed-forward on the perfect model reproduces the plan's own cost through the run's summary
+    unperturbed = experiment.summary(experiment.simulate("feedforward", perturbed=False))
+    assert unperturbed["normalized"] == pytest.approx(1.0, abs=1e-3)
+    responses = result["results"]["responses"]
+    assert set(responses) == {"feedforward", "saturated_lqr", "ci"}
+    # measured: perturbed feed-forward 2752x the plan's cost, CI 1.03, saturated LQR 1.03
+    assert responses["feedforward"]["normalized"] > 100
+    assert responses["ci"]["normalized"] < 0.01 * responses["feedforward"]["normalized"]
+    assert all(entry["bound_violations"] == 0 for entry in responses.values())
+    assert result["sweep"]["ci"]["runs"] == 2
+    for name in ("report/results.json", "report/acrobot.png", "report/ci_replay.html",
+                 "sweep/runs.jsonl", "sweep/sweep.png"):
+        assert (tmp_path / name).stat().st_size > 1000, name
+    again = load_scenario(module["AcrobotScenario"], tmp_path / "report" / "scenario.yaml")
+    assert scenario_dict(again) == scenario_dict(quick)  # the written scenario is the run's

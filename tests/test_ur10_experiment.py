@@ -5,38 +5,35 @@ import json
 
 import numpy as np
 import pytest
+from cofc_drake.diagrams.cli import main
 from cofc_drake.diagrams.ur10_experiment import (
     SUBTASKS,
     U_MAX,
     X_A,
     X_B,
-    Ur10Config,
+    Ur10Experiment,
+    Ur10Scenario,
     first_limit_trip,
-    make_schedule,
     shipped_plans_directory,
-    simulate,
-    solve_subtasks,
     subtask_problem,
-    summarize,
 )
 
+from cofc_drake.experiment import run_diagram
+from cofc_drake.jobs.report import write_replay
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SuccessiveApproximationSolver
 
 
 @pytest.fixture(scope="module")
-def config():
-    return Ur10Config()
-
-
-@pytest.fixture(scope="module")
-def shipped(config, tmp_path_factory):
-    """The committed plans, through a cache whose own directory is empty."""
+def experiment(tmp_path_factory):
+    """The default experiment with the committed plans, through a cache whose own directory is empty."""
     cache = PlanCache(tmp_path_factory.mktemp("cache"), fallbacks=[str(shipped_plans_directory())])
+    experiment = Ur10Experiment()
     with _no_stale_warning():
-        solved = solve_subtasks(config, cache=cache)
-    return solved
+        figures = experiment.solve(cache=cache)
+    assert all(entry["from_cache"] for entry in figures.values()), "solved again instead of loaded"
+    return experiment
 
 
 class _no_stale_warning:
@@ -53,20 +50,19 @@ class _no_stale_warning:
         assert not stale, f"the committed plans are stale: {stale[0].message}"
 
 
-def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(config, shipped):
-    for name in SUBTASKS:
-        solver, solution, from_cache = shipped[name]
-        assert from_cache, f"{name} was solved again instead of loaded"
-        assert solution.problem_fingerprint == solver.problem.fingerprint()
+def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(experiment):
+    for name, problem in experiment.problems().items():
+        solution = experiment.solutions[name]
+        assert solution.problem_fingerprint == problem.fingerprint()
         once_more = SuccessiveApproximationSolver(
-            solver.problem, dataclasses.replace(solver.options, max_iterations=1)).solve(solution.u)
+            problem, dataclasses.replace(experiment.solver_options, max_iterations=1)).solve(solution.u)
         assert (solution.cost - once_more.cost) <= 1e-8 * solution.cost
         assert np.max(np.abs(once_more.u - solution.u)) < 1e-3  # Nm, against bounds of 5-40 Nm
 
 
-def test_committed_plans_reach_their_targets_inside_the_bounds(shipped):
+def test_committed_plans_reach_their_targets_inside_the_bounds(experiment):
     for name in SUBTASKS:
-        _, solution, _ = shipped[name]
+        solution = experiment.solutions[name]
         target = X_B if name == "AB" else X_A
         assert np.max(np.abs(solution.x[-1, :6] - target[:6])) < 2e-3  # rad
         assert np.all(np.abs(solution.u) <= U_MAX)
@@ -76,8 +72,8 @@ def test_committed_plans_reach_their_targets_inside_the_bounds(shipped):
 @pytest.fixture(scope="module")
 def coarse_ab():
     """A -> B on a 50 ms grid (30 knots): small enough for SNOPT in a test."""
-    problem = subtask_problem("AB", Ur10Config(time_step=0.05))
-    options = dataclasses.replace(Ur10Config().solver_options(), coarsening=1, max_iterations=300)
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
+    options = dataclasses.replace(Ur10Scenario().solver, coarsening=1, max_iterations=300)
     return problem, SuccessiveApproximationSolver(problem, options).solve()
 
 
@@ -122,7 +118,7 @@ def test_cache_detects_a_stale_entry_and_an_unreadable_file(tmp_path, coarse_ab)
     loaded = cache.load("ab", solver)
     np.testing.assert_array_equal(loaded.u, ours.u)
     assert loaded.cost == pytest.approx(ours.cost, rel=1e-12)
-    other = SuccessiveApproximationSolver(subtask_problem("AB", Ur10Config(time_step=0.05, t_ab=1.45)))
+    other = SuccessiveApproximationSolver(subtask_problem("AB", Ur10Scenario(time_step=0.05, t_ab=1.45)))
     with pytest.warns(StaleCacheWarning, match="stale"):
         assert cache.load("ab", other) is None
     (tmp_path / "broken.npz").write_bytes(b"not a zip file")
@@ -133,21 +129,20 @@ def test_cache_detects_a_stale_entry_and_an_unreadable_file(tmp_path, coarse_ab)
 
 
 @pytest.fixture(scope="module")
-def three_cycles(config, shipped):
-    schedule = make_schedule(config, shipped)
-    runs = {name: simulate(config, schedule, name) for name in ("feedforward", "ci")}
-    return schedule, runs, {name: summarize(run, config, schedule) for name, run in runs.items()}
+def three_cycles(experiment):
+    runs = {name: experiment.simulate(name) for name in ("feedforward", "ci")}
+    return runs, {name: experiment.summary(run) for name, run in runs.items()}
 
 
-def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(config, three_cycles):
+def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(experiment, three_cycles):
     """Regression on our measured run (perturbation and the default model error, seed 0).
 
     Measured: CI terminal errors 0.027, 0.053, 0.088, 0.053, 0.011, 0.053 rad;
     feed-forward 2.7, 3.5, 5.6, 8.6, 9.9, 8.3 rad.
     """
-    _, _, summary = three_cycles
+    _, summary = three_cycles
     ci, ff = summary["ci"], summary["feedforward"]
-    assert len(ci["terminal_errors"]) == 2 * config.cycles
+    assert len(ci["terminal_errors"]) == 2 * experiment.scenario.cycles
     measured_ci = np.array([0.027, 0.053, 0.088, 0.053, 0.011, 0.053])
     assert np.all(np.array(ci["terminal_errors"]) < 1.5 * measured_ci + 0.005)
     # bounded from cycle to cycle: the last cycle no worse than twice the first
@@ -160,7 +155,7 @@ def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(config, thre
 
 
 def test_no_response_leaves_its_bounds(three_cycles):
-    _, runs, summary = three_cycles
+    runs, summary = three_cycles
     for name, run in runs.items():
         assert np.all(np.isfinite(run.u)), name
         assert np.all(np.abs(run.u) <= U_MAX * (1 + 1e-12)), name
@@ -180,8 +175,6 @@ def test_limit_trips_are_reported_where_they_happen():
 
 
 def test_cli_writes_results_plot_and_replay(tmp_path):
-    from cofc_drake.cli import main
-
     out = tmp_path / "out"
     assert main(["ur10", "--out", str(out), "--cycles", "1", "--cache", str(tmp_path / "cache"),
                  "--controller", "ci", "feedforward", "--quiet"]) == 0
@@ -200,19 +193,18 @@ def test_cli_writes_results_plot_and_replay(tmp_path):
     assert (out / "ci_replay.html").stat().st_size > 100_000
 
 
-def test_replay_shows_the_robot_in_a_real_browser(tmp_path, config, shipped):
+def test_replay_shows_the_robot_in_a_real_browser(tmp_path, experiment):
     import matplotlib.image
 
-    from cofc_drake.ur10_report import write_replay
     from cofc_drake.visualization.screenshot import render_html_to_png
     from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
-    short = dataclasses.replace(config, cycles=1)
+    short = experiment.replace(cycles=1)
     pages = {}
     for name in ("replay", "empty"):  # the axes triad is blue too: hide it on both pages
         pages[name] = start_meshcat()
         pages[name].SetProperty("/Axes", "visible", False)
-    write_replay(short, make_schedule(short, shipped), tmp_path / "replay.html", meshcat=pages["replay"])
+    write_replay(short, tmp_path / "replay.html", meshcat=pages["replay"])
     (tmp_path / "empty.html").write_text(pages["empty"].StaticHtml())
 
     def blue_pixels(name):
@@ -225,18 +217,25 @@ def test_replay_shows_the_robot_in_a_real_browser(tmp_path, config, shipped):
     assert blue_pixels("replay") > 500
 
 
-def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(config, shipped):
+def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment):
     """CII and RTI are slow here (~15-20 ms a step); 0.2 s of the first sub-task, against CI.
 
     Measured on the whole three cycles (README): CII's objective (26) about 5 % below CI's.
     """
-    schedule = make_schedule(config, shipped)
-    short = dataclasses.replace(config, t_ab=0.2, t_ba=0.001, cycles=1)
-    runs = {name: simulate(short, schedule, name) for name in ("cii", "rti", "ci")}
-    plan = schedule.solution.x[:len(runs["ci"].x)]
+
+    def first_200_ms(name):
+        diagram = experiment.make_diagram(controller=name)
+        robot = diagram.GetSubsystemByName("ur10")
+        return run_diagram(diagram, controller=name, duration=0.2,
+                           simulator_config=experiment.scenario.simulator,
+                           set_initial_state=lambda context: robot.SetPositionsAndVelocities(
+                               robot.GetMyMutableContextFromRoot(context), X_A))
+
+    runs = {name: first_200_ms(name) for name in ("cii", "rti", "ci")}
+    plan = experiment.plan.solution.x[:len(runs["ci"].x)]
     for name, run in runs.items():
         assert np.all(np.isfinite(run.u)) and np.all(np.abs(run.u) <= U_MAX), name
-        assert np.sum(run.status[:, 1]) == 0, name  # no fallback
+        assert run.fallbacks == 0, name
     deviation = {name: np.max(np.abs(run.x[:, :6] - plan[:, :6])) for name, run in runs.items()}
     assert deviation["cii"] < 2 * deviation["ci"] + 1e-3
     # RTI's correction is the small, re-optimised one (see docs/comparisons.md): with the model

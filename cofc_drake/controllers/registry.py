@@ -39,22 +39,25 @@ Riccati cQP (37) and RTI-MPC (29)."""
 class ControllerOptions:
     """Options of the online controllers, the same fields for every experiment.
 
+    No field is optional (None): Drake's YAML writer leaves None out, so a scenario
+    file could not say it.
+
     Attributes:
         cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
-        cii_horizon_knots: CII's cap on the re-optimised horizon [knots]; None for the
+        cii_horizon_knots: CII's cap on the re-optimised horizon [knots]; 0 for the
             whole remaining horizon. The cap's end is costed by the cost-to-go (10).
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
-        rti_horizon_knots: RTI-MPC's window nT [knots] (None: to the horizon).
+        rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).
         rti_regularization: Added to RTI's condensed Hessian's diagonal (footnote 1).
         gate_tolerance: How far inside a bound an input counts as free for the gated
             offline feedback [input units].
     """
 
     cii_iterations: int = 1
-    cii_horizon_knots: int | None = None
+    cii_horizon_knots: int = 0
     cii_mode: str = "deterministic"
-    rti_horizon_knots: int | None = 50
+    rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
 
@@ -62,10 +65,10 @@ class ControllerOptions:
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")
-        for name in ("cii_iterations", "cii_horizon_knots", "rti_horizon_knots"):
+        for name, least in (("cii_iterations", 1), ("cii_horizon_knots", 0), ("rti_horizon_knots", 0)):
             value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {name}={value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {name}={value!r}")
         for name in ("rti_regularization", "gate_tolerance"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
@@ -135,13 +138,14 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
         return RiccatiConstrainedFeedbackController(solution, plan.riccati)
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=solver,
-                      max_horizon_knots=options.cii_horizon_knots, mode=options.cii_mode)
+                      max_horizon_knots=options.cii_horizon_knots or None, mode=options.cii_mode)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]
         return UpdatedConstrainedFeedbackController(problem, solution, **kwargs)
     if name == "rti":
-        kwargs = dict(horizon_knots=options.rti_horizon_knots, regularization=options.rti_regularization)
+        kwargs = dict(horizon_knots=options.rti_horizon_knots or None,
+                      regularization=options.rti_regularization)
         if scheduled:
             return ScheduledRealTimeIterationController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]

@@ -95,7 +95,8 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     logs.update(experiment.extra_responses(progress=progress))
     results = {"experiment": experiment.name, "problem": scenario_dict(experiment.scenario),
                "solver": solver, "plan": experiment.plan_summary(),
-               "responses": {name: experiment.summary(log) for name, log in logs.items()}}
+               "responses": {name: {**experiment.summary(log), "wall_seconds": log.wall_seconds}
+                             for name, log in logs.items()}}
     results["problem"]["fingerprints"] = {name: p.fingerprint() for name, p in experiment.problems().items()}
     if realtime:
         results["realtime"] = {"cii": realtime_cii(experiment, results["responses"].get("cii"),

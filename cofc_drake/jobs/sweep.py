@@ -27,6 +27,19 @@ from tqdm.auto import tqdm
 from cofc_drake.experiment import Experiment, save_scenario
 
 
+class SerialExecutor(concurrent.futures.Executor):
+    """Runs each task when it is submitted, in this process (one worker needs no pool, and
+    an experiment defined in a script need not be importable by a worker)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        future = concurrent.futures.Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as error:  # delivered through the future, as a pool would
+            future.set_exception(error)
+        return future
+
+
 def run_seed(seed: int, run: int) -> int:
     """The seed of run `run` of a sweep with `seed`, as recorded."""
     return int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
@@ -171,7 +184,8 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         runs: Number of runs (>= 1).
         seed: The sweep's seed; run i uses `run_seed(seed, i)`.
         controllers: Registry names (default: the experiment's `sweep_controllers`).
-        scheduler: A Dask scheduler address (default: a local process pool of `workers`).
+        scheduler: A Dask scheduler address (default: a local process pool of `workers`;
+            one worker runs the tasks in this process).
     """
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
         raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
@@ -181,9 +195,10 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
-    experiment.solve(progress=progress, check=False)
+    if not experiment.solved:
+        experiment.solve(progress=progress, check=False)
     tasks = make_tasks(experiment, runs, seed, controllers)
-    executor = None
+    executor = SerialExecutor() if workers == 1 else None
     if scheduler is not None:
         from distributed import Client  # optional: the "cluster" extra
 

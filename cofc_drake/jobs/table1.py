@@ -152,7 +152,8 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
     out_dir.mkdir(parents=True, exist_ok=True)
     results = {"cases": {}, "closed_loop": {}}
     for experiment in experiments:
-        experiment.solve(progress=progress, check=False)
+        if not experiment.solved:
+            experiment.solve(progress=progress, check=False)
         save_scenario(experiment.scenario, out_dir / f"scenario_{experiment.name}.yaml")
         case = experiment.name
         results["cases"][case] = measure(

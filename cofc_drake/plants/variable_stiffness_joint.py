@@ -8,6 +8,8 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from cofc_drake._validation import require_finite
+from cofc_drake.costs import QuadraticTerminalCost
+from cofc_drake.problem import OptimalControlProblem
 
 
 @dataclasses.dataclass
@@ -139,9 +141,6 @@ def make_variable_stiffness_problem(*, params: VariableStiffnessJointParams | No
     Returns:
         (plant, problem): the float plant and its `OptimalControlProblem`.
     """
-    from cofc_drake.costs import QuadraticTerminalCost
-    from cofc_drake.problem import OptimalControlProblem
-
     params = params or VariableStiffnessJointParams()
     plant = VariableStiffnessJoint(params=params)
 
