@@ -113,10 +113,15 @@ class BoxQP:
 
         By default each solve is warm-started by the previous one. `initial_guess` (x)
         and `working_set` (see the property) replace that warm start, e.g. with a
-        shifted one (RTI-MPC).
+        shifted one (RTI-MPC) or one a controller keeps in its Context; a working set
+        given alone also sets the guess (its bounds, zero elsewhere), so that the result
+        depends on the arguments only.
         """
         if working_set is not None:
             self._working = np.array(working_set, dtype=int)
+            if initial_guess is None and not self._closed_form:
+                at_bounds = np.where(self._working < 0, lower, np.where(self._working > 0, upper, 0.0))
+                initial_guess = np.clip(at_bounds, lower, upper)
         start = time.perf_counter()
         if self._closed_form:
             x = np.clip(-gradient / hessian.reshape(1), lower, upper)

@@ -135,9 +135,8 @@ class RunLog:
         t: Sample times (K,) [s].
         x: The plant's state (K, n).
         u: The controller's ``actuation`` output (K, m).
-        status: The controller's ``status`` output (K, 4); see `status`.
+        status: The controller's ``status`` output (K, 5); `fields` names its columns.
         wall_seconds: Wall-clock time of the simulation [s].
-        preparation_seconds: CII's preparation times [s] (empty for the others).
         signals: Further logged signals by name, each (K, ...).
         final_state: The plant's state at the end of the run (n,).
     """
@@ -148,7 +147,6 @@ class RunLog:
     u: np.ndarray
     status: np.ndarray
     wall_seconds: float
-    preparation_seconds: tuple[float, ...] = ()
     signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     final_state: np.ndarray | None = None
 
@@ -169,8 +167,20 @@ class RunLog:
 
     @property
     def update_seconds(self) -> np.ndarray:
-        """Wall time of every update [s] (the initial sample excluded)."""
+        """Wall time of every feedback [s] (the initial sample excluded)."""
         return self.fields.solve_time[1:]
+
+    @property
+    def step_seconds(self) -> np.ndarray:
+        """Wall time of every step's work in this thread [s]: the feedback and, in
+        deterministic mode, the preparation (the initial sample excluded)."""
+        return self.fields.solve_time[1:] + self.fields.preparation_time[1:]
+
+    @property
+    def preparation_seconds(self) -> np.ndarray:
+        """The wall time of every preparation that finished [s] (CII, RTI-MPC)."""
+        times = self.fields.preparation_time
+        return times[times > 0]
 
     def bound_violations(self, u_min, u_max, *, tolerance: float = 1e-12) -> int:
         """Samples with an input outside [u_min - tol, u_max + tol]."""
@@ -221,10 +231,8 @@ def run_diagram(diagram: Diagram, *, controller: str, duration: float, simulator
     wall = time.perf_counter() - start
     logs = {name: diagram.GetSubsystemByName(f"{name}_logger").FindLog(context)
             for name in ("state", "actuation", "status", *signals)}
-    system = diagram.GetSubsystemByName("controller")
     return RunLog(controller=controller, t=logs["state"].sample_times(), x=logs["state"].data().T,
                   u=logs["actuation"].data().T, status=logs["status"].data().T, wall_seconds=wall,
-                  preparation_seconds=tuple(getattr(system, "preparation_seconds", ())),
                   signals={name: logs[name].data().T for name in signals},
                   final_state=np.array(diagram.GetOutputPort("state").Eval(context)))
 

@@ -31,7 +31,7 @@ def test_unperturbed_baseline_is_the_lowest_cost(costs):
 
 
 def test_the_plan_is_the_optimum_snopt_cannot_improve(vsa_solved):
-    """Issue #9: the default solve's plan is a local optimum of the discrete problem to an
+    """The default solve's plan is a local optimum of the discrete problem to an
     independent solver: SNOPT on the transcription, started from it, lowers it by less than
     1e-6 (measured: it ends at the same cost to 2e-10)."""
     problem, solution = vsa_solved

@@ -44,17 +44,17 @@ def all_controllers(problem, solution):
         "feedforward": FeedforwardController(solution),
         "gated": GatedLinearFeedbackController(solution),
         "ci": ConstrainedFeedbackController(solution),
-        "cii": UpdatedConstrainedFeedbackController(problem, solution),
+        "cii": UpdatedConstrainedFeedbackController(problem, solution=solution),
         "analytic": AnalyticStiffnessLaw(time_step=solution.time_step),
         "saturated": SaturatedLinearFeedbackController(
-            solution, lqr_gains(problem, solution)),
+            solution, gains=lqr_gains(problem, solution)),
         "scheduled_cii": ScheduledUpdatedController([(problem, solution), (problem, solution)],
                                                     max_horizon_knots=20),
-        "rti": RealTimeIterationController(problem, solution, horizon_knots=20),
+        "rti": RealTimeIterationController(problem, solution=solution, horizon_knots=20),
         "scheduled_rti": ScheduledRealTimeIterationController(
             [(problem, solution), (problem, solution)], horizon_knots=10),
         "riccati_cqp": RiccatiConstrainedFeedbackController(
-            solution, riccati_coefficients(problem, solution)),
+            solution, coefficients=riccati_coefficients(problem, solution)),
     }
 
 
@@ -131,7 +131,8 @@ def test_output_is_finite_and_bounded_whatever_the_input(short_solved, name, x, 
 def test_qp_failure_falls_back_to_clamped_feedforward(short_solved, monkeypatch):
     _, solution = short_solved
     dut = ConstrainedFeedbackController(solution)
-    monkeypatch.setattr(dut._qp, "solve", lambda *a: BoxQPResult(np.array([5.0]), QPStatus.FAILED, 0, 0.0))
+    monkeypatch.setattr(dut.policy._qp, "solve",
+                        lambda *a, **kw: BoxQPResult(np.array([5.0]), QPStatus.FAILED, 0, 0.0))
     u, status = _update_once(dut, solution.x[10], 10 * solution.time_step)
     np.testing.assert_array_equal(u, solution.u[10])
     assert Status(status).qp_status == QPStatus.FAILED and Status(status).fallback == 1.0
@@ -184,27 +185,27 @@ def test_scheduled_cii_switches_to_the_next_segments_plan(short_solved):
     dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(dut, context).AdvanceTo((n + 0.5) * h)
     np.testing.assert_allclose(dut.get_actuation_output_port().Eval(context), solution.u[0], atol=1e-9)
-    segment, cii_state = context.get_abstract_state(0).get_value()
-    assert segment == 1 and cii_state.prepared.plan.start_knot == 1  # local knots of segment 2
+    segment, cii_memory = dut.memory(context)
+    assert segment == 1 and cii_memory.plan.start_knot == 1  # local knots of segment 2
     # one step before the boundary it is still on the first segment's last knot
     context = dut.CreateDefaultContext()
     context.SetTime((n - 1) * h)
     dut.get_estimated_state_input_port().FixValue(context, solution.x[n - 1])
     Simulator(dut, context).AdvanceTo((n - 0.5) * h)
-    assert context.get_abstract_state(0).get_value()[0] == 0
+    assert dut.memory(context)[0] == 0
     np.testing.assert_allclose(dut.get_actuation_output_port().Eval(context), solution.u[n - 1], atol=1e-6)
 
 
 def test_cii_prepares_at_tk_for_tk_plus_1(short_solved):
     """The plan used at t_1 is predicted from the state measured at t_0 (one-step latency)."""
     problem, solution = short_solved
-    dut = UpdatedConstrainedFeedbackController(problem, solution)
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution)
     context = dut.CreateDefaultContext()
     x_measured = solution.x[0] + np.array([0.02, -0.01, 0.0, 0.0])
     dut.get_estimated_state_input_port().FixValue(context, x_measured)
     Simulator(dut, context).AdvanceTo(0.5 * solution.time_step)
     u0 = dut.get_actuation_output_port().Eval(context)
-    prepared = context.get_abstract_state(0).get_value().prepared
+    prepared = dut.memory(context)
     assert prepared.plan.start_knot == 1
     assert len(prepared.plan.u) == solution.num_knots - 1
     np.testing.assert_allclose(prepared.plan.x[0], problem.dynamics.step(x_measured, u0), atol=1e-14)
@@ -218,87 +219,149 @@ def test_cii_rejects_a_solution_of_another_problem(short_solved, vsa_solved):
     problem, _ = short_solved
     _, other = vsa_solved
     with pytest.raises(ValueError, match="different problem"):
-        UpdatedConstrainedFeedbackController(problem, other)
+        UpdatedConstrainedFeedbackController(problem, solution=other)
     with pytest.raises(ValueError, match="iterations=0"):
-        UpdatedConstrainedFeedbackController(problem, short_solved[1], iterations=0)
+        UpdatedConstrainedFeedbackController(problem, solution=short_solved[1], iterations=0)
 
 
 def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
     """With a deadline no preparation can meet, every update after the first misses it
     and the controller keeps playing the previous plan; a generous deadline misses none."""
     problem, solution = short_solved
-    strict = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=1e-9)
+    strict = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=1e-9)
     context = strict.CreateDefaultContext()
     strict.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(strict, context).AdvanceTo(5.5 * solution.time_step)
     status = strict.get_status_output_port().Eval(context)
     assert Status(status).deadline_misses >= 4  # updates at t_1..t_5 found their preparation unfinished
     assert status[1] == 0.0
-    patient = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=60.0)
+    patient = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0)
     context = patient.CreateDefaultContext()
     patient.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(patient, context).AdvanceTo(5.5 * solution.time_step)
-    assert patient.get_status_output_port().Eval(context)[3] == 0
-    deterministic = UpdatedConstrainedFeedbackController(problem, solution)
+    assert Status(patient.get_status_output_port().Eval(context)).deadline_misses == 0
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution)
     context_d = deterministic.CreateDefaultContext()
     deterministic.get_estimated_state_input_port().FixValue(context_d, solution.x[0])
     Simulator(deterministic, context_d).AdvanceTo(5.5 * solution.time_step)
     np.testing.assert_allclose(patient.get_actuation_output_port().Eval(context),
                                deterministic.get_actuation_output_port().Eval(context_d), atol=1e-12)
     with pytest.raises(ValueError, match="mode='fast'"):
-        UpdatedConstrainedFeedbackController(problem, solution, mode="fast")
+        UpdatedConstrainedFeedbackController(problem, solution=solution, mode="fast")
     with pytest.raises(ValueError, match="deadline=-1"):
-        UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=-1)
+        UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=-1)
 
 
 def test_cii_realtime_mode_lets_a_late_preparation_finish_instead_of_queueing_more(short_solved):
     """A miss keeps the running preparation (no second one is queued behind it); the first
     update after it finishes uses its plan."""
     problem, solution = short_solved
-    dut = UpdatedConstrainedFeedbackController(problem, solution, mode="realtime", deadline=1e-9)
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=1e-9)
     context = dut.CreateDefaultContext()
     dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
     simulator = Simulator(dut, context)
     simulator.AdvanceTo(1.5 * solution.time_step)  # t_0 starts a preparation, t_1 misses it
-    first = context.get_abstract_state(0).get_value().pending
+    first = dut.pending(context)
     simulator.AdvanceTo(2.5 * solution.time_step)
-    second = context.get_abstract_state(0).get_value().pending
+    second = dut.pending(context)
     assert first is not None and second is not None
     if not first.future.done():  # still running at t_2: the same preparation, not a new one
         assert second.future is first.future
     first.future.result(timeout=60)
     simulator.AdvanceTo(3.5 * solution.time_step)  # t_3: finished, so it is used
-    assert context.get_abstract_state(0).get_value().prepared.plan.start_knot >= 1
+    assert dut.memory(context).plan.start_knot >= 1
 
 
 def test_cii_capped_horizon(short_experiment, short_solved):
     problem, solution = short_solved
-    capped = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=50)
+    capped = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=50)
     context = capped.CreateDefaultContext()
     x_measured = solution.x[0] + np.array([0.01, 0.0, 0.0, 0.0])
     capped.get_estimated_state_input_port().FixValue(context, x_measured)
     Simulator(capped, context).AdvanceTo(3.5 * solution.time_step)
-    plan = context.get_abstract_state(0).get_value().prepared.plan
+    plan = capped.memory(context).plan
     assert (plan.start_knot, len(plan.u)) == (4, 50)
     cost_to_go = plan.terminal_cost
     np.testing.assert_array_equal(cost_to_go.x_bar, solution.x[54])
     np.testing.assert_array_equal(cost_to_go.r, solution.r[54])
     # A cap longer than the horizon changes nothing.
-    long_cap = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=10_000)
-    uncapped = UpdatedConstrainedFeedbackController(problem, solution)
+    long_cap = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10_000)
+    uncapped = UpdatedConstrainedFeedbackController(problem, solution=solution)
     outputs = []
     for dut in (long_cap, uncapped):
         ctx = dut.CreateDefaultContext()
         dut.get_estimated_state_input_port().FixValue(ctx, x_measured)
         Simulator(dut, ctx).AdvanceTo(3.5 * solution.time_step)
-        outputs.append(ctx.get_abstract_state(0).get_value().prepared.plan.u)
+        outputs.append(dut.memory(ctx).plan.u)
     np.testing.assert_array_equal(outputs[0], outputs[1])
     # Closed loop, unperturbed: the capped controller still holds the optimum.
     capped_run = short_experiment.replace(controllers=dataclasses.replace(
         short_experiment.scenario.controllers, cii_horizon_knots=50))
     diagram = capped_run.make_diagram(controller="cii", perturbed=False)
-    assert diagram.GetSubsystemByName("controller")._cap == 50
+    assert diagram.GetSubsystemByName("controller").max_horizon_knots == 50
     log = capped_run.simulate("cii", perturbed=False)
     assert capped_run.cost(log) == pytest.approx(solution.cost, rel=1e-3)
     with pytest.raises(ValueError, match="max_horizon_knots=0"):
-        UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=0)
+        UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=0)
+
+
+def test_cii_and_rti_declare_their_preparation_apart_from_the_feedback(short_solved):
+    problem, solution = short_solved
+    controllers = all_controllers(problem, solution)
+    for name in ("cii", "rti", "scheduled_cii", "scheduled_rti"):
+        assert controllers[name].events == ("feedback", "preparation"), name
+    for name in ("feedforward", "ci", "gated", "saturated", "riccati_cqp", "analytic"):
+        assert controllers[name].events == ("feedback",), name
+    # after the step at t_0 the plan for t_1 is there and the status reports both events' times
+    dut = controllers["cii"]
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+    Simulator(dut, context).AdvanceTo(0.5 * solution.time_step)
+    status = Status(dut.get_status_output_port().Eval(context))
+    assert dut.memory(context).plan.start_knot == 1
+    assert status.preparation_time > 0 and status.solve_time > 0
+
+
+@pytest.mark.parametrize("name", ["ci", "cii", "rti", "scheduled_rti"])
+def test_per_run_state_lives_in_the_context(short_solved, name):
+    """One controller, two contexts: a run far off the plan in one leaves the other's outputs
+    bit for bit those of a fresh controller (warm starts and plans are not on the object)."""
+    problem, solution = short_solved
+    shared, fresh = all_controllers(problem, solution)[name], all_controllers(problem, solution)[name]
+    wild = shared.CreateDefaultContext()
+    shared.get_estimated_state_input_port().FixValue(wild, solution.x[0] + np.array([3.0, -40.0, 0.5, 0.9]))
+    Simulator(shared, wild).AdvanceTo(6.5 * solution.time_step)
+    outputs = []
+    for dut in (shared, fresh):
+        context = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+        Simulator(dut, context).AdvanceTo(6.5 * solution.time_step)
+        outputs.append(dut.get_actuation_output_port().Eval(context).copy())
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+
+
+def test_the_realtime_worker_is_owned_shut_down_and_a_failed_preparation_dropped(short_solved):
+    problem, solution = short_solved
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0)
+    calls = []
+    prepare = dut.policy.prepare
+
+    def fails_once(*args):
+        calls.append(1)
+        if len(calls) == 1:
+            raise OverflowError("a state of 1e200")
+        return prepare(*args)
+
+    dut.policy.prepare = fails_once
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    simulator = Simulator(dut, context)
+    for k in range(1, 6):
+        simulator.AdvanceTo((k + 0.5) * solution.time_step)
+        assert Status(dut.get_status_output_port().Eval(context)).fallback == 0, k
+    assert len(calls) >= 4 and dut.memory(context).plan.start_knot >= 4  # preparing again after the failure
+    worker = dut._executor
+    dut.close()
+    assert worker._shutdown
+    simulator.AdvanceTo(8.5 * solution.time_step)  # closed: preparations run inline
+    assert dut.memory(context).plan.start_knot == 9

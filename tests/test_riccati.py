@@ -111,7 +111,8 @@ def run_rti_loop(problem, solution, x_start, *, horizon_knots=None):
     builder = DiagramBuilder()
     plant = builder.AddSystem(LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
                                            np.eye(2), np.zeros((2, 1))))
-    rti = builder.AddSystem(RealTimeIterationController(problem, solution, horizon_knots=horizon_knots))
+    rti = builder.AddSystem(RealTimeIterationController(problem, solution=solution,
+                                                        horizon_knots=horizon_knots))
     builder.Connect(plant.get_output_port(), rti.get_estimated_state_input_port())
     builder.Connect(rti.get_actuation_output_port(), plant.get_input_port())
     logs = [LogVectorOutput(port, builder, problem.time_step) for port in
@@ -150,17 +151,18 @@ def test_rti_warm_start_is_the_previous_solution_shifted_by_one_knot():
 
     problem = lq_problem(bound=0.8)
     solution = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=300)).solve(0.0)
-    rti = RealTimeIterationController(problem, solution, horizon_knots=15)
-    window = rti.prepare(0, solution.u, np.array([2.0, 1.0]))  # far off: bounds become active
-    u, _, following = rti.feedback_and_prepare(window, 0, np.array([2.0, 1.0]))
-    previous = rti._qp(15).working_set
+    policy = RealTimeIterationController(problem, solution=solution, horizon_knots=15).policy
+    x0 = np.array([2.0, 1.0])  # far off: bounds become active
+    u, _, memory = policy.control(0, x0, policy.enter(0, x0))
+    previous = memory.working_set
     assert np.any(previous != 0)
+    following = policy.prepare(0, x0, u, memory).window
     np.testing.assert_array_equal(following.working_set[:14], previous[1:])
     # and the warm-started solve agrees with a cold one on the next QP
     x_next = problem.dynamics.step(np.array([2.0, 1.0]), u)
     linear = following.gradient + following.state_gain @ (x_next - following.x[0])
     lower, upper = (problem.u_min - following.u).ravel(), (problem.u_max - following.u).ravel()
-    warm = rti._qp(15).solve(following.hessian, linear, lower, upper, initial_guess=np.zeros(15),
+    warm = policy.qp(15).solve(following.hessian, linear, lower, upper, initial_guess=np.zeros(15),
                              working_set=following.working_set).x
     cold = BoxQP(15).solve(following.hessian, linear, lower, upper).x
     np.testing.assert_allclose(warm, cold, atol=1e-7)

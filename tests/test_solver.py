@@ -92,7 +92,7 @@ def test_solution_invariants(vsa_solved):
 
 
 def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_scenario):
-    """Issue #9's gate: the default solve is no worse than the best SNOPT optimum of the
+    """The gate: the default solve is no worse than the best SNOPT optimum of the
     same discrete problem (multiple-shooting transcription of our map) started from each
     of the default starts, plus 0.5 %. A 3 s horizon keeps SNOPT's seven solves short;
     `benchmarks/bench_solver.py` runs the 10 s case study."""
@@ -198,7 +198,7 @@ def test_multi_start_refines_the_cheapest_coarse_start_and_reports_every_start(v
 
 
 def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
-    """Issue #9: at T = 3.49 s the old default fell back to the best constant input
+    """At T = 3.49 s the old default fell back to the best constant input
     (an initial cost 1e4 times that at T = 3.5 s). Now any N is resampled."""
     costs = {}
     for horizon in (3.5, 3.49):

@@ -31,14 +31,14 @@ def test_step_work_grows_as_table_i_says(short_vsa, horizon):
     variables and a dense (m nT)^2 Hessian, so its factorisation costs O((m nT)^3)."""
     problem, solution = short_vsa
     m = problem.num_inputs
-    ci = ConstrainedFeedbackController(solution)
-    assert ci._qp.num_variables == m
-    cii = UpdatedConstrainedFeedbackController(problem, solution, max_horizon_knots=horizon)
+    ci = ConstrainedFeedbackController(solution).policy
+    assert ci.num_qp_variables == m
+    cii = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=horizon).policy
     x = solution.x[0] + 1e-3
-    prepared = cii.prepare(cii._initial_prepared(), 0, x, solution.u[0])
+    prepared = cii.prepare(0, x, solution.u[0], cii.initial_memory())
     assert len(prepared.plan.u) == horizon and prepared.plan.R.shape[0] == horizon + 1
-    rti = RealTimeIterationController(problem, solution, horizon_knots=horizon)
-    window = rti.prepare(1, solution.u[1:], x)
+    rti = RealTimeIterationController(problem, solution=solution, horizon_knots=horizon).policy
+    window = rti.window(1, solution.u[1:], x)
     assert window.hessian.shape == (m * horizon, m * horizon)
     assert np.count_nonzero(np.abs(window.hessian) > 1e-14) > 0.5 * (m * horizon) ** 2  # dense
     assert window.state_gain.shape == (m * horizon, problem.num_states)

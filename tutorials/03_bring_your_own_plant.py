@@ -115,7 +115,7 @@ def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
     controllers = {
         "feed-forward": lambda: FeedforwardController(solution),
         "saturated LQR (28)": lambda: SaturatedLinearFeedbackController(
-            solution, lqr_gains(problem, solution)),
+            solution, gains=lqr_gains(problem, solution)),
         "CI": lambda: ConstrainedFeedbackController(solution),
     }
     runs = {name: simulate(cart_pole(), make(), problem, pulse) for name, make in controllers.items()}

@@ -1,12 +1,29 @@
-"""Controllers as Drake systems: ports ``estimated_state`` -> ``actuation``, ``status``."""
+"""Controllers as Drake systems: ports ``estimated_state`` -> ``actuation``, ``status``.
 
-from cofc_drake.controllers.analytic import AnalyticStiffnessLaw
-from cofc_drake.controllers.base import STATUS_FIELDS, SampledController, Status, status_columns
+Each law is a `Policy` (its math, with its per-run memory handed back, never kept) and
+a controller system that is that policy in one `PolicyController`; `make_controller`
+builds any of them by name from an offline plan.
+"""
+
+from cofc_drake.controllers.analytic import AnalyticStiffnessLaw, AnalyticStiffnessPolicy
+from cofc_drake.controllers.base import (
+    STATUS_FIELDS,
+    Decision,
+    Policy,
+    PolicyController,
+    SchedulePolicy,
+    Status,
+    status_columns,
+)
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
+    ConstrainedFeedbackPolicy,
     FeedforwardController,
+    FeedforwardPolicy,
     GatedLinearFeedbackController,
+    GatedLinearFeedbackPolicy,
     SaturatedLinearFeedbackController,
+    SaturatedLinearFeedbackPolicy,
 )
 from cofc_drake.controllers.registry import (
     CONTROLLERS,
@@ -23,34 +40,46 @@ from cofc_drake.controllers.riccati import (
 )
 from cofc_drake.controllers.rti import (
     RealTimeIterationController,
+    RealTimeIterationPolicy,
     ScheduledRealTimeIterationController,
 )
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
+    UpdatedConstrainedFeedbackPolicy,
 )
 
 __all__ = [
     "CONTROLLERS",
-    "ControllerOptions",
-    "Plan",
-    "make_controller",
-    "make_plan",
     "STATUS_FIELDS",
-    "Status",
-    "status_columns",
     "AnalyticStiffnessLaw",
+    "AnalyticStiffnessPolicy",
     "ConstrainedFeedbackController",
+    "ConstrainedFeedbackPolicy",
+    "ControllerOptions",
+    "Decision",
     "FeedforwardController",
+    "FeedforwardPolicy",
     "GatedLinearFeedbackController",
+    "GatedLinearFeedbackPolicy",
+    "Plan",
+    "Policy",
+    "PolicyController",
     "RealTimeIterationController",
+    "RealTimeIterationPolicy",
     "RiccatiCoefficients",
     "RiccatiConstrainedFeedbackController",
-    "SampledController",
     "SaturatedLinearFeedbackController",
+    "SaturatedLinearFeedbackPolicy",
     "ScheduledRealTimeIterationController",
     "ScheduledUpdatedController",
+    "SchedulePolicy",
+    "Status",
     "UpdatedConstrainedFeedbackController",
+    "UpdatedConstrainedFeedbackPolicy",
     "lqr_gains",
+    "make_controller",
+    "make_plan",
     "riccati_coefficients",
+    "status_columns",
 ]

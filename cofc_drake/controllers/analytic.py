@@ -2,19 +2,35 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from cofc_drake.box_qp import QPStatus
-from cofc_drake.controllers.base import SampledController
+from cofc_drake.controllers.base import Decision, Policy, PolicyController
 
 
-class AnalyticStiffnessLaw(SampledController):
+class AnalyticStiffnessPolicy(Policy):
     """u = u_max if q qdot > 0 (moving away from q = 0: stiffen), else u_min (eq. (24)).
 
-    We read the flattened "x1 xdot2" of (24) as q * qdot.
+    We read the flattened "x1 xdot2" of (24) as q * qdot. It has no plan: it runs for
+    ever (one knot, held), and its fallback is u_min.
+    """
+
+    def __init__(self, *, time_step: float, u_min: float = 0.0, u_max: float = 1.0):
+        super().__init__(num_states=4, u_min=[u_min], u_max=[u_max], time_step=time_step, num_knots=1)
+
+    def control(self, k, x, memory):
+        moving_away = x[0] * x[1] > 0.0
+        return Decision(np.array(self.u_max if moving_away else self.u_min), QPStatus.SOLVED)
+
+
+class AnalyticStiffnessLaw(PolicyController):
+    """The analytic law (24) as a controller (`AnalyticStiffnessPolicy`).
+
     Non-finite state input gives u_min with fallback = 1.
 
     Args:
-        u_min, u_max: The actuator bounds (default [0, 1]).
         time_step: Control period [s].
+        u_min, u_max: The actuator bounds (default [0, 1]).
 
     .. pydrake_system::
 
@@ -27,8 +43,4 @@ class AnalyticStiffnessLaw(SampledController):
     """
 
     def __init__(self, *, time_step: float, u_min: float = 0.0, u_max: float = 1.0):
-        super().__init__(num_states=4, u_min=[u_min], u_max=[u_max], time_step=time_step)
-
-    def _control(self, context, state, t, x):
-        moving_away = x[0] * x[1] > 0.0
-        return (self._u_max if moving_away else self._u_min).copy(), QPStatus.SOLVED
+        super().__init__(AnalyticStiffnessPolicy(time_step=time_step, u_min=u_min, u_max=u_max))

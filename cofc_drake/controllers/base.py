@@ -1,23 +1,46 @@
-"""What every controller of cofc-drake shares: ports, the periodic update, and its safety net."""
+"""What every controller of cofc-drake shares: a policy (the law's math) in one LeafSystem.
+
+A `Policy` is a plain object with the math of one law: its feedback at knot k,
+its fallback input and, for CII and RTI-MPC, the preparation of the next step.
+Whatever changes during a run (warm starts, the plan being followed, a prepared
+window) is the policy's *memory*, which the policy returns and never keeps: the
+`PolicyController` that wraps it stores the memory in its Context, so one
+controller serves any number of contexts and simulators.
+
+`PolicyController` declares two periodic events at the control period:
+``feedback`` (reads ``estimated_state``, applies the policy's law, stores u_k on
+``actuation``) and, for a policy that prepares, ``preparation`` (from the state
+and the input of t_k, prepares what the feedback at t_{k+1} uses). In
+deterministic mode the preparation runs inline; in real-time mode it starts on the
+controller's worker thread and the feedback at t_{k+1} collects it, waiting at most
+until its deadline. `SchedulePolicy` plays the policies of several sub-problems one
+after another (a composite task).
+"""
 
 from __future__ import annotations
 
+import abc
+import concurrent.futures
 import time
+import typing
+import weakref
 
 import numpy as np
 from pydrake.common.containers import namedview
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.box_qp import QPStatus
 
-STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses")
+STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "preparation_time")
 """Entries of every controller's ``status`` output, in order.
 
-qp_status is a `QPStatus` code of the last update (SOLVED when no QP was
-needed), fallback is 1 when the last output is the clamped feed-forward because
-the input or the QP was unusable, solve_time [s] is the wall time of the last
-update, and deadline_misses counts missed preparations (CII in real-time mode).
+qp_status is a `QPStatus` code of the last feedback (SOLVED when no QP was needed),
+fallback is 1 when the last output is the clamped feed-forward because the input or
+the QP was unusable, solve_time [s] is the wall time of the last feedback event,
+deadline_misses counts missed preparations (real-time mode), and preparation_time
+[s] is the wall time of the preparation finished in the last step (0 when none did).
 """
 
 Status = namedview("Status", STATUS_FIELDS)
@@ -25,23 +48,127 @@ Status = namedview("Status", STATUS_FIELDS)
 
 
 def status_columns(log) -> Status:
-    """The fields of a logged ``status`` signal (K, 4), each a (K,) column:
+    """The fields of a logged ``status`` signal (K, 5), each a (K,) column:
     ``status_columns(log).solve_time[1:]``."""
     return Status(np.asarray(log, dtype=float).T)
 
 
-class SampledController(LeafSystem):
-    """Base of the controllers: a periodic update at the control period, ZOH output.
+class Decision(typing.NamedTuple):
+    """What a policy's feedback returns: the input, the QP status, its next memory."""
 
-    At every t_k = k h the update reads ``estimated_state`` and stores u_k, which
-    ``actuation`` holds over [t_k, t_{k+1}). Subclasses implement `_control`;
-    whatever it returns is checked, and a non-finite value or exception becomes
-    the clamped feed-forward with fallback = 1. The output is always inside
-    [u_min, u_max]. Past the horizon the controllers hold their last knot.
+    u: np.ndarray
+    status: QPStatus
+    memory: object = None
+
+
+class Policy(abc.ABC):
+    """The math of one control law, on the knots t_k = k h of a plan of `num_knots` knots.
+
+    Subclasses implement `control` and may override `fallback`, `initial_memory`,
+    `enter` and (setting ``prepares = True``) `prepare`. Memory objects are treated as
+    immutable: return a new one instead of changing the one given.
+
+    Args:
+        num_states: Size of the measured state.
+        u_min, u_max: Input bounds; every output is clamped into them.
+        time_step: Control period h [s].
+        num_knots: Knots of the plan; past the last one it is held.
+        initial_input: The output before the first update (default u_min).
+    """
+
+    prepares: typing.ClassVar[bool] = False
+
+    def __init__(self, *, num_states: int, u_min, u_max, time_step: float, num_knots: int,
+                 initial_input=None):
+        self.u_min = as_vector("u_min", u_min)
+        self.u_max = as_vector("u_max", u_max, len(self.u_min))
+        if np.any(self.u_min > self.u_max):
+            raise ValueError(f"u_min={self.u_min.tolist()} exceeds u_max={self.u_max.tolist()}")
+        self.num_states = int(num_states)
+        self.num_inputs = len(self.u_min)
+        self.time_step = require_positive("time_step", time_step)
+        if int(num_knots) < 1:
+            raise ValueError(f"num_knots must be >= 1, got num_knots={num_knots!r}")
+        self.num_knots = int(num_knots)
+        self.initial_input = (self.u_min.copy() if initial_input is None
+                              else np.clip(as_vector("initial_input", initial_input, self.num_inputs),
+                                           self.u_min, self.u_max))
+
+    def knot_index(self, t: float) -> int:
+        """The knot k with t_k <= t < t_{k+1}, held at N-1 past the horizon (and at 0 before
+        it or for a non-finite t)."""
+        if not np.isfinite(t):
+            return 0 if t != np.inf else self.num_knots - 1
+        k = int(np.floor(t / self.time_step + 1e-6))
+        return min(max(k, 0), self.num_knots - 1)
+
+    def initial_memory(self):
+        """The memory at t_0 (None for a law without one)."""
+        return None
+
+    def enter(self, k: int, x: np.ndarray):
+        """The memory when the law takes over at knot k with state x (a schedule's switch)."""
+        return self.initial_memory()
+
+    @abc.abstractmethod
+    def control(self, k: int, x: np.ndarray, memory) -> Decision:
+        """The feedback at knot k for the measured state x (finite)."""
+
+    def fallback(self, k: int, memory) -> np.ndarray:
+        """The input when `control` cannot be trusted (default u_min)."""
+        return self.u_min.copy()
+
+    def prepare(self, k: int, x: np.ndarray, u: np.ndarray, memory):
+        """The memory the feedback at k + 1 uses, prepared from the state x measured and the
+        input u applied at t_k (only called when ``prepares``)."""
+        return memory
+
+
+class _Pending:
+    """A preparation running on the worker thread, with its wall-clock deadline.
+
+    Contexts are copied by deepcopy; a copy shares the running preparation.
+    """
+
+    def __init__(self, future: concurrent.futures.Future, deadline: float):
+        self.future = future
+        self.deadline = deadline
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+def _timed_prepare(policy: Policy, k, x, u, memory):
+    start = time.perf_counter()
+    prepared = policy.prepare(k, x, u, memory)
+    return prepared, time.perf_counter() - start
+
+
+class PolicyController(LeafSystem):
+    """Runs a `Policy` at its control period: ``estimated_state`` -> ``actuation``, ``status``.
+
+    At every t_k the ``feedback`` event reads ``estimated_state`` and stores u_k, which
+    ``actuation`` holds over [t_k, t_{k+1}). A non-finite state, a non-finite input or
+    an exception of the policy's arithmetic gives the clamped fallback with fallback =
+    1 on ``status``; the output is always inside [u_min, u_max]. A policy that prepares
+    gets a second event, ``preparation``, at the same times, after the feedback.
+
+    The policy's memory, the pending preparation and the last request are abstract
+    state in the Context. This system holds a QP solver and is float-only.
+
+    Args:
+        policy: The law.
+        mode: "deterministic" (the preparation inline, repeatable) or "realtime" (the
+            preparation on this controller's worker thread; pair it with a Simulator
+            paced at real time).
+        deadline: Wall-clock budget of one preparation in real-time mode [s] (default:
+            one control period). On a miss the feedback keeps the previous memory, adds
+            one to ``deadline_misses`` and lets the late preparation finish (none other
+            starts meanwhile; the first feedback after it finishes uses it).
 
     .. pydrake_system::
 
-        name: SampledController
+        name: PolicyController
         input_ports:
         - estimated_state
         output_ports:
@@ -49,23 +176,60 @@ class SampledController(LeafSystem):
         - status
     """
 
-    def __init__(self, *, num_states: int, u_min, u_max, time_step: float, initial_input=None):
+    def __init__(self, policy: Policy, *, mode: str = "deterministic", deadline: float | None = None):
         super().__init__()
-        self._u_min = as_vector("u_min", u_min)
-        self._u_max = as_vector("u_max", u_max, len(self._u_min))
-        if np.any(self._u_min > self._u_max):
-            raise ValueError(f"u_min={self._u_min.tolist()} exceeds u_max={self._u_max.tolist()}")
-        self._time_step = require_positive("time_step", time_step)
-        m = len(self._u_min)
-        self._num_inputs = m
-        initial = self._u_min if initial_input is None else np.clip(initial_input, self._u_min, self._u_max)
-        self._estimated_state = self.DeclareVectorInputPort("estimated_state", int(num_states))
-        self._actuation_index = self.DeclareDiscreteState(BasicVector(np.asarray(initial, float)))
-        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0])
+        if not isinstance(policy, Policy):
+            raise ValueError(f"policy must be a cofc_drake Policy, got {type(policy).__name__}")
+        if mode not in ("deterministic", "realtime"):
+            raise ValueError(f"mode must be 'deterministic' or 'realtime', got mode={mode!r}")
+        if deadline is not None and not (isinstance(deadline, (int, float)) and np.isfinite(deadline)
+                                         and deadline > 0):
+            raise ValueError(f"deadline must be a positive number of seconds, got deadline={deadline!r}")
+        self._policy = policy
+        self._mode = mode
+        self._deadline = float(deadline) if deadline is not None else policy.time_step
+        h = policy.time_step
+        self._estimated_state = self.DeclareVectorInputPort("estimated_state", policy.num_states)
+        self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
+        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0])
         self._status_index = self.DeclareDiscreteState(BasicVector(status0))
+        self._memory_index = self.DeclareAbstractState(AbstractValue.Make(policy.initial_memory()))
         self._actuation = self.DeclareStateOutputPort("actuation", self._actuation_index)
         self._status = self.DeclareStateOutputPort("status", self._status_index)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._time_step, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._feedback)
+        self._executor = None
+        if policy.prepares:
+            # (k, x, u) of an accepted feedback, for the preparation event that follows it
+            self._request_index = self.DeclareAbstractState(AbstractValue.Make(None))
+            self._pending_index = self.DeclareAbstractState(AbstractValue.Make(None))
+            self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._preparation)
+            if mode == "realtime":
+                self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
+                self._finalizer = weakref.finalize(self, self._executor.shutdown, wait=False,
+                                                   cancel_futures=True)
+
+    def close(self) -> None:
+        """Shuts the worker thread down (real-time mode); the controller runs no preparation
+        on a worker afterwards."""
+        if self._executor is not None:
+            self._finalizer()
+
+    @property
+    def policy(self) -> Policy:
+        return self._policy
+
+    @property
+    def events(self) -> tuple[str, ...]:
+        """The periodic events this system declared, in the order they run at each t_k."""
+        return ("feedback", "preparation") if self._policy.prepares else ("feedback",)
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @property
+    def time_step(self) -> float:
+        return self._policy.time_step
 
     def get_estimated_state_input_port(self):
         return self._estimated_state
@@ -76,60 +240,101 @@ class SampledController(LeafSystem):
     def get_status_output_port(self):
         return self._status
 
-    @property
-    def time_step(self) -> float:
-        return self._time_step
+    def memory(self, context):
+        """The policy's memory in `context` (e.g. the plan CII follows)."""
+        return context.get_abstract_state(self._memory_index).get_value()
 
-    def knot_index(self, t: float, num_knots: int) -> int:
-        """The knot k with t_k <= t < t_{k+1}, held at N-1 past the horizon."""
-        k = int(np.floor(t / self._time_step + 1e-6))
-        return min(max(k, 0), num_knots - 1)
+    def pending(self, context) -> _Pending | None:
+        """The preparation running on the worker in `context`, if any."""
+        return context.get_abstract_state(self._pending_index).get_value() if self._policy.prepares else None
 
-    def _control(self, context, state, t: float, x: np.ndarray):
-        """Returns (u, qp_status) or (u, qp_status, deadline_misses_to_add); override it."""
-        raise NotImplementedError
-
-    def _fallback(self, context, state, t: float) -> np.ndarray:
-        """The input used when `_control` cannot be trusted; override if needed."""
-        return self._u_min.copy()
-
-    def _update(self, context, state):
+    def _feedback(self, context, state):
         start = time.perf_counter()
-        t = context.get_time()
+        policy = self._policy
+        k = policy.knot_index(context.get_time())
         x = self._estimated_state.Eval(context)
-        fallback = 0.0
-        status = QPStatus.SOLVED
-        u = None
-        new_misses = 0
+        memory = context.get_abstract_state(self._memory_index).get_value()
+        misses, prepared_seconds = 0, 0.0
+        if policy.prepares:
+            pending = context.get_abstract_state(self._pending_index).get_value()
+            if pending is not None:
+                memory, pending, misses, prepared_seconds = self._collect(pending, memory)
+                state.get_mutable_abstract_state(self._pending_index).set_value(pending)
+        fallback, status, u = 0.0, QPStatus.SOLVED, None
         if np.all(np.isfinite(x)):
             try:
-                u, status, *extra = self._control(context, state, t, x)
-                new_misses = extra[0] if extra else 0
+                u, status, next_memory = policy.control(k, x, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
-        if u is None or not np.all(np.isfinite(u)) or status not in (QPStatus.SOLVED,):
-            u = self._fallback(context, state, t)
+        if u is None or not np.all(np.isfinite(u)) or status != QPStatus.SOLVED:
+            u = policy.fallback(k, memory)
             fallback = 1.0
-            if status == QPStatus.SOLVED:
-                status = QPStatus.FAILED
-        u = np.clip(u, self._u_min, self._u_max)
-        misses = context.get_discrete_state(self._status_index).get_value()[3] + new_misses
-        state.get_mutable_discrete_state().get_mutable_vector(self._actuation_index).set_value(u)
-        state.get_mutable_discrete_state().get_mutable_vector(self._status_index).set_value(
-            np.array([float(status), fallback, time.perf_counter() - start, misses]))
+            status = QPStatus.FAILED if status == QPStatus.SOLVED else status
+            next_memory = memory
+        u = np.clip(u, policy.u_min, policy.u_max)
+        state.get_mutable_abstract_state(self._memory_index).set_value(next_memory)
+        if policy.prepares:
+            request = (k, x.copy(), u.copy()) if fallback == 0.0 else None
+            state.get_mutable_abstract_state(self._request_index).set_value(request)
+        total_misses = context.get_discrete_state(self._status_index).get_value()[3] + misses
+        discrete = state.get_mutable_discrete_state()
+        discrete.get_mutable_vector(self._actuation_index).set_value(u)
+        discrete.get_mutable_vector(self._status_index).set_value(np.array(
+            [float(status), fallback, time.perf_counter() - start, total_misses, prepared_seconds]))
+        return EventStatus.Succeeded()
+
+    def _collect(self, pending: _Pending, memory):
+        """(memory, pending, misses, seconds) after waiting for a pending preparation until its
+        deadline; a failed preparation is dropped (the previous memory stays)."""
+        try:
+            remaining = max(pending.deadline - time.perf_counter(), 0.0)
+            prepared, seconds = pending.future.result(timeout=remaining)
+        except concurrent.futures.TimeoutError:
+            pending.deadline = time.perf_counter() + self._deadline
+            return memory, pending, 1, 0.0
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+            return memory, None, 0, 0.0
+        return prepared, None, 0, seconds
+
+    def _preparation(self, context, state):
+        # runs after `_feedback` at the same time: it reads what the feedback wrote into `state`
+        request = state.get_abstract_state().get_value(self._request_index).get_value()
+        if request is None:
+            return EventStatus.DidNothing()
+        memory = state.get_abstract_state().get_value(self._memory_index).get_value()
+        if self._executor is None:
+            try:
+                prepared, seconds = _timed_prepare(self._policy, *request, memory)
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+                return EventStatus.DidNothing()  # the next feedback uses the previous memory
+            state.get_mutable_abstract_state(self._memory_index).set_value(prepared)
+            status = state.get_mutable_discrete_state().get_mutable_vector(self._status_index)
+            status.SetAtIndex(4, seconds)
+            return EventStatus.Succeeded()
+        if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
+            return EventStatus.DidNothing()  # a late preparation is still running
+        try:
+            future = self._executor.submit(_timed_prepare, self._policy, *request, memory)
+        except RuntimeError:  # the worker was shut down (`close`): prepare inline from now on
+            self._executor = None
+            return self._preparation(context, state)
+        state.get_mutable_abstract_state(self._pending_index).set_value(
+            _Pending(future, time.perf_counter() + self._deadline))
         return EventStatus.Succeeded()
 
 
-class SegmentTable:
-    """The sub-problems of a composite task, one after another, with one helper each.
+class SchedulePolicy(Policy):
+    """The policies of a composite task's sub-problems, one after another.
 
     `segments` lists (problem, solution) in the order they run; segment i starts at
-    the knot where segment i-1 ends. `make_helper(problem, solution)` builds the
-    per-problem controller logic once per distinct problem (by fingerprint).
-    Checks that every segment has the first one's time step and bounds.
+    the knot where segment i-1 ends. `make_policy(problem, solution)` builds one policy
+    per distinct problem (by fingerprint). At a boundary the next segment's policy
+    takes over through its `enter` (from its offline plan; RTI prepares its first
+    window from the measured state). Checks that every segment has the first one's
+    time step and bounds. The memory is (segment, that segment's memory).
     """
 
-    def __init__(self, segments, make_helper):
+    def __init__(self, segments, *, make_policy):
         segments = list(segments)
         if not segments:
             raise ValueError("segments must list at least one (problem, solution)")
@@ -141,21 +346,48 @@ class SegmentTable:
             if not (np.array_equal(problem.u_min, first.u_min)
                     and np.array_equal(problem.u_max, first.u_max)):
                 raise ValueError(f"segment {i} has other input bounds than segment 0")
-        helpers = {}
-        self.entries = []  # (first knot, helper) per segment
+        policies = {}
+        self.entries: list[tuple[int, Policy]] = []  # (first knot, policy) per segment
         offset = 0
         for problem, solution in segments:
             key = problem.fingerprint()
-            if key not in helpers:
-                helpers[key] = make_helper(problem, solution)
-            self.entries.append((offset, helpers[key]))
+            if key not in policies:
+                policies[key] = make_policy(problem, solution)
+            self.entries.append((offset, policies[key]))
             offset += problem.num_knots
-        self.total_knots = offset
-        self.first_problem, self.first_solution = segments[0]
+        head = self.entries[0][1]
+        super().__init__(num_states=head.num_states, u_min=head.u_min, u_max=head.u_max,
+                         time_step=head.time_step, num_knots=offset, initial_input=head.initial_input)
+        self.prepares = any(p.prepares for _, p in self.entries)
 
-    def index(self, k: int) -> int:
+    def segment(self, k: int) -> int:
         """The segment that knot k (of the whole task) belongs to."""
         for i in range(len(self.entries) - 1, -1, -1):
             if k >= self.entries[i][0]:
                 return i
         return 0
+
+    def initial_memory(self):
+        return 0, self.entries[0][1].initial_memory()
+
+    def control(self, k, x, memory) -> Decision:
+        segment = self.segment(k)
+        offset, policy = self.entries[segment]
+        index, inner = memory
+        if index != segment:  # a new sub-task: its own plan takes over
+            inner = policy.enter(k - offset, x)
+        u, status, inner = policy.control(k - offset, x, inner)
+        return Decision(u, status, (segment, inner))
+
+    def fallback(self, k, memory) -> np.ndarray:
+        segment = self.segment(k)
+        offset, policy = self.entries[segment]
+        index, inner = memory
+        return policy.fallback(k - offset, inner if index == segment else policy.initial_memory())
+
+    def prepare(self, k, x, u, memory):
+        index, inner = memory
+        offset, policy = self.entries[index]
+        if not policy.prepares or k - offset + 1 >= policy.num_knots:
+            return memory  # the next knot starts another segment (or none): nothing to prepare
+        return index, policy.prepare(k - offset, x, u, inner)

@@ -1,61 +1,147 @@
-"""Controllers around an offline `Solution`: feed-forward, CI (17)-(18), and the gated law of [6]."""
+"""Laws around an offline `Solution`: feed-forward, CI (17)-(18), the gated law of [6] and (28).
+
+Each law is a `Policy` (the math) and a controller system of the same name without
+"Policy" (the policy in a `PolicyController`).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import SampledController
+from cofc_drake.controllers.base import Decision, Policy, PolicyController
 from cofc_drake.solution import Solution
 
 
-class _SolutionController(SampledController):
+def checked_solution(solution) -> Solution:
+    """`solution` if it is a `Solution` with finite plan and cQP coefficients."""
+    if not isinstance(solution, Solution):
+        raise ValueError(f"solution must be a cofc_drake Solution, got {type(solution).__name__}")
+    for name in ("u", "x", "hessian", "feedback_gain", "gradient"):
+        if not np.all(np.isfinite(getattr(solution, name))):
+            raise ValueError(f"solution.{name} has non-finite entries")
+    return solution
+
+
+class SolutionPolicy(Policy):
+    """Base of the laws that follow one offline solution; falls back to its u_opt(t_k)."""
+
     def __init__(self, solution: Solution):
-        if not isinstance(solution, Solution):
-            raise ValueError(f"solution must be a cofc_drake Solution, got {type(solution).__name__}")
-        for name in ("u", "x", "hessian", "feedback_gain", "gradient"):
-            if not np.all(np.isfinite(getattr(solution, name))):
-                raise ValueError(f"solution.{name} has non-finite entries")
-        super().__init__(num_states=solution.x.shape[1], u_min=solution.u_min,
-                         u_max=solution.u_max, time_step=solution.time_step,
-                         initial_input=solution.u[0])
-        self._solution = solution
-        self._num_knots = solution.num_knots
+        s = checked_solution(solution)
+        super().__init__(num_states=s.x.shape[1], u_min=s.u_min, u_max=s.u_max, time_step=s.time_step,
+                         num_knots=s.num_knots, initial_input=s.u[0])
+        self.solution = s
+
+    def fallback(self, k, memory):
+        return self.solution.u[k].copy()
+
+
+class FeedforwardPolicy(SolutionPolicy):
+    """u = u_opt(t_k), whatever the state (Fig. 2 responses 1 and 6)."""
+
+    def control(self, k, x, memory):
+        return Decision(self.solution.u[k], QPStatus.SOLVED)
+
+
+class ConstrainedFeedbackPolicy(SolutionPolicy):
+    """CI, eqs. (16)-(18): u = u_opt(t_k) + du, with dx = x - x_opt(t_k) and
+
+        du = argmin_{u_min - u_k <= du <= u_max - u_k} 1/2 du' H_k du + du' (G_k dx + g_k).
+
+    The memory is the QP's active set, the next solve's warm start.
+    """
+
+    def __init__(self, solution: Solution):
+        super().__init__(solution)
+        self._qp = BoxQP(self.num_inputs)
+        s = self.solution
+        self._lower = s.u_min - s.u
+        self._upper = s.u_max - s.u
 
     @property
-    def solution(self) -> Solution:
-        return self._solution
+    def num_qp_variables(self) -> int:
+        """Size of the online QP: m, whatever the horizon (Table I's O(1))."""
+        return self._qp.num_variables
 
-    def _fallback(self, context, state, t):
-        return self._solution.u[self.knot_index(t, self._num_knots)].copy()
+    def initial_memory(self):
+        return np.zeros(self.num_inputs, dtype=int)
+
+    def control(self, k, x, working):
+        s = self.solution
+        b = s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k]
+        result = self._qp.solve(s.hessian[k], b, self._lower[k], self._upper[k], working_set=working)
+        solved = result.status == QPStatus.SOLVED
+        return Decision(s.u[k] + result.x, result.status, self._qp.working_set if solved else working)
 
 
-class FeedforwardController(_SolutionController):
-    """Plays u_opt(t) of a `Solution`, ignoring the measured state (Fig. 2 responses 1, 6).
+class GatedLinearFeedbackPolicy(SolutionPolicy):
+    """The offline feedback of [6] (Fig. 2 response 2): where u_opt(t_k) lies inside the bounds
+    by more than `tolerance`, du = -H_k^-1 (G_k dx + g_k), the unconstrained minimiser of
+    (18); where it sits at a bound, du = 0. The output is clamped into the bounds."""
+
+    def __init__(self, solution: Solution, *, tolerance: float = 1e-6):
+        super().__init__(solution)
+        s = self.solution
+        self.interior = np.all((s.u > s.u_min + tolerance) & (s.u < s.u_max - tolerance), axis=1)
+        self._inverse_hessian = np.linalg.inv(s.hessian)
+
+    def control(self, k, x, memory):
+        s = self.solution
+        if not self.interior[k]:
+            return Decision(s.u[k], QPStatus.SOLVED)
+        du = -self._inverse_hessian[k] @ (s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k])
+        return Decision(s.u[k] + du, QPStatus.SOLVED)
+
+
+class SaturatedLinearFeedbackPolicy(SolutionPolicy):
+    """The saturated linear feedback (28): u = clamp(u_opt(t_k) + K_k dx, u_min, u_max), with
+    gains K_k (N, m, n) from an unconstrained Riccati recursion (e.g. `lqr_gains`)."""
+
+    def __init__(self, solution: Solution, *, gains):
+        super().__init__(solution)
+        gains = np.asarray(gains, dtype=float)
+        expected = (solution.num_knots, solution.u.shape[1], solution.x.shape[1])
+        if gains.shape != expected:
+            raise ValueError(f"gains must have shape {expected}, got {gains.shape}")
+        if not np.all(np.isfinite(gains)):
+            raise ValueError("gains has non-finite entries")
+        self.gains = gains
+
+    def control(self, k, x, memory):
+        s = self.solution
+        return Decision(s.u[k] + self.gains[k] @ (x - s.x[k]), QPStatus.SOLVED)
+
+
+class FeedforwardController(PolicyController):
+    """Plays u_opt(t) of a `Solution`, ignoring the measured state (`FeedforwardPolicy`); it
+    reads ``estimated_state`` only to report a non-finite one.
+
+    Args:
+        solution: The offline plan (its knots, bounds and period [s]).
 
     .. pydrake_system::
 
         name: FeedforwardController
         input_ports:
-        - estimated_state (read only to detect non-finite input)
+        - estimated_state
         output_ports:
         - actuation
         - status
     """
 
-    def _control(self, context, state, t, x):
-        return self._solution.u[self.knot_index(t, self._num_knots)], QPStatus.SOLVED
+    def __init__(self, solution: Solution):
+        super().__init__(FeedforwardPolicy(solution))
 
 
-class ConstrainedFeedbackController(_SolutionController):
-    """CI, eqs. (16)-(18): u = u_opt(t) + du, du the box cQP along the offline optimum.
+class ConstrainedFeedbackController(PolicyController):
+    """CI: offline optimal feed-forward plus the online box cQP (18) (`ConstrainedFeedbackPolicy`).
 
-    At knot k, with dx = x_measured - x_opt(t_k)::
+    The QP is built once and warm-started from the active set kept in the Context; its
+    online cost does not depend on the horizon. Past T the last knot's feed-forward and
+    coefficients are held.
 
-        du = argmin_{u_min - u_k <= du <= u_max - u_k} 1/2 du' H_k du + du' (G_k dx + g_k)
-
-    The QP is built once and warm-started; its online cost does not depend on the
-    horizon. Past T the last knot's feed-forward and coefficients are held.
+    Args:
+        solution: The offline plan with its cQP coefficients H, G, g per knot.
 
     .. pydrake_system::
 
@@ -68,26 +154,15 @@ class ConstrainedFeedbackController(_SolutionController):
     """
 
     def __init__(self, solution: Solution):
-        super().__init__(solution)
-        self._qp = BoxQP(self._num_inputs)
-        s = solution
-        self._lower = s.u_min - s.u
-        self._upper = s.u_max - s.u
-
-    def _control(self, context, state, t, x):
-        s = self._solution
-        k = self.knot_index(t, self._num_knots)
-        b = s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k]
-        result = self._qp.solve(s.hessian[k], b, self._lower[k], self._upper[k])
-        return s.u[k] + result.x, result.status
+        super().__init__(ConstrainedFeedbackPolicy(solution))
 
 
-class GatedLinearFeedbackController(_SolutionController):
-    """The offline feedback of [6] (Fig. 2 response 2).
+class GatedLinearFeedbackController(PolicyController):
+    """The gated offline feedback of [6] (`GatedLinearFeedbackPolicy`).
 
-    Where u_opt(t_k) lies strictly inside the bounds (by more than `tolerance`),
-    du is the unconstrained minimiser of (18), -H_k^-1 (G_k dx + g_k); where
-    u_opt(t_k) sits at a bound, du = 0. The sum is clamped into the bounds.
+    Args:
+        solution: The offline plan with its cQP coefficients.
+        tolerance: How far inside a bound u_opt must be for the gate to open [input units].
 
     .. pydrake_system::
 
@@ -100,31 +175,20 @@ class GatedLinearFeedbackController(_SolutionController):
     """
 
     def __init__(self, solution: Solution, *, tolerance: float = 1e-6):
-        super().__init__(solution)
-        s = solution
-        interior = np.all((s.u > s.u_min + tolerance) & (s.u < s.u_max - tolerance), axis=1)
-        self._interior = interior
-        self._inverse_hessian = np.linalg.inv(s.hessian)
+        super().__init__(GatedLinearFeedbackPolicy(solution, tolerance=tolerance))
 
     @property
     def interior_fraction(self) -> float:
         """Fraction of knots where the gate lets feedback through."""
-        return float(np.mean(self._interior))
-
-    def _control(self, context, state, t, x):
-        s = self._solution
-        k = self.knot_index(t, self._num_knots)
-        if not self._interior[k]:
-            return s.u[k], QPStatus.SOLVED
-        du = -self._inverse_hessian[k] @ (s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k])
-        return s.u[k] + du, QPStatus.SOLVED
+        return float(np.mean(self.policy.interior))
 
 
-class SaturatedLinearFeedbackController(_SolutionController):
-    """The saturated linear feedback (28): u = clamp(u_opt(t_k) + K_k dx, u_min, u_max).
+class SaturatedLinearFeedbackController(PolicyController):
+    """The saturated linear feedback (28) (`SaturatedLinearFeedbackPolicy`).
 
-    The cDDP-style law the paper compares with: the gains K_k (N, m, n) come from
-    an unconstrained Riccati recursion (e.g. `lqr_gains`), the bounds only clip.
+    Args:
+        solution: The offline plan.
+        gains: K_k (N, m, n) [input units per state unit], e.g. from `lqr_gains`.
 
     .. pydrake_system::
 
@@ -136,17 +200,5 @@ class SaturatedLinearFeedbackController(_SolutionController):
         - status
     """
 
-    def __init__(self, solution: Solution, gains):
-        super().__init__(solution)
-        gains = np.asarray(gains, dtype=float)
-        expected = (solution.num_knots, solution.u.shape[1], solution.x.shape[1])
-        if gains.shape != expected:
-            raise ValueError(f"gains must have shape {expected}, got {gains.shape}")
-        if not np.all(np.isfinite(gains)):
-            raise ValueError("gains has non-finite entries")
-        self._gains = gains
-
-    def _control(self, context, state, t, x):
-        s = self._solution
-        k = self.knot_index(t, self._num_knots)
-        return s.u[k] + self._gains[k] @ (x - s.x[k]), QPStatus.SOLVED
+    def __init__(self, solution: Solution, *, gains):
+        super().__init__(SaturatedLinearFeedbackPolicy(solution, gains=gains))

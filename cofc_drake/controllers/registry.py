@@ -133,21 +133,21 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
     if name == "ci":
         return ConstrainedFeedbackController(solution)
     if name == "saturated_lqr":
-        return SaturatedLinearFeedbackController(solution, plan.riccati.gains)
+        return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains)
     if name == "riccati_cqp":
-        return RiccatiConstrainedFeedbackController(solution, plan.riccati)
+        return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati)
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=solver,
                       max_horizon_knots=options.cii_horizon_knots or None, mode=options.cii_mode)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]
-        return UpdatedConstrainedFeedbackController(problem, solution, **kwargs)
+        return UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
     if name == "rti":
         kwargs = dict(horizon_knots=options.rti_horizon_knots or None,
                       regularization=options.rti_regularization)
         if scheduled:
             return ScheduledRealTimeIterationController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]
-        return RealTimeIterationController(problem, solution, **kwargs)
+        return RealTimeIterationController(problem, solution=solution, **kwargs)
     raise ValueError(f"controller must be one of {CONTROLLERS}, got controller={name!r}")

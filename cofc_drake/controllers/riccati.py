@@ -25,7 +25,8 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import raise_smallest_eigenvalue
-from cofc_drake.controllers.offline import ConstrainedFeedbackController
+from cofc_drake.controllers.base import PolicyController
+from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy
 from cofc_drake.linearization import linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -79,10 +80,25 @@ def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
     return RiccatiCoefficients(r_big, r_small, hessian, coupling, gradient, gains)
 
 
-class RiccatiConstrainedFeedbackController(ConstrainedFeedbackController):
-    """The cQP (37): CI's controller with the Riccati coefficients (35)-(36) in place of (11)-(12).
+def riccati_solution(solution: Solution, coefficients: RiccatiCoefficients) -> Solution:
+    """`solution` with the cQP coefficients (37) and (35)-(36) in place of (18) and (11)-(12)."""
+    expected = (solution.num_knots, solution.u.shape[1])
+    if coefficients.hessian.shape[:2] != expected:
+        raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
+                         f"the solution has {expected}")
+    return dataclasses.replace(
+        solution, hessian=coefficients.hessian, feedback_gain=coefficients.feedback_gain,
+        gradient=coefficients.gradient, R=coefficients.R_hat, r=coefficients.r_hat)
 
-    du = argmin_{du in dU} 1/2 du' Q_uu du + du' (Q_ux dx + Q_u), u = u_opt + du.
+
+class RiccatiConstrainedFeedbackController(PolicyController):
+    """The cQP (37): CI's law with the Riccati coefficients (35)-(36) in place of (11)-(12),
+
+        du = argmin_{du in dU} 1/2 du' Q_uu du + du' (Q_ux dx + Q_u),  u = u_opt + du.
+
+    Args:
+        solution: The offline plan.
+        coefficients: `riccati_coefficients` along it.
 
     .. pydrake_system::
 
@@ -94,15 +110,8 @@ class RiccatiConstrainedFeedbackController(ConstrainedFeedbackController):
         - status
     """
 
-    def __init__(self, solution: Solution, coefficients: RiccatiCoefficients):
-        expected = (solution.num_knots, solution.u.shape[1])
-        if coefficients.hessian.shape[:2] != expected:
-            raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
-                             f"the solution has {expected}")
-        riccati = dataclasses.replace(
-            solution, hessian=coefficients.hessian, feedback_gain=coefficients.feedback_gain,
-            gradient=coefficients.gradient, R=coefficients.R_hat, r=coefficients.r_hat)
-        super().__init__(riccati)
+    def __init__(self, solution: Solution, *, coefficients: RiccatiCoefficients):
+        super().__init__(ConstrainedFeedbackPolicy(riccati_solution(solution, coefficients)))
 
 
 def lqr_gains(problem: OptimalControlProblem, solution: Solution, *,

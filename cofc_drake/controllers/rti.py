@@ -27,15 +27,14 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import SampledController, SegmentTable
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.offline import checked_solution
 from cofc_drake.costs import QuadraticCostToGo
-from cofc_drake.linearization import condense
+from cofc_drake.linearization import condense, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
-from cofc_drake.solver import SuccessiveApproximationSolver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,15 +50,145 @@ class CondensedWindow:
     working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
 
 
-class RealTimeIterationController(SampledController):
-    """RTI-MPC (29) as a Drake system (same ports and status as CI and CII).
+@dataclasses.dataclass(frozen=True)
+class RtiMemory:
+    """RTI's per-run memory: the window prepared for the next feedback and, after a
+    feedback, that feedback's step dU and active set (what the preparation shifts)."""
+
+    window: CondensedWindow
+    step: np.ndarray | None = None  # (T, m)
+    working_set: np.ndarray | None = None
+
+
+def check_problem_and_solution(problem: OptimalControlProblem, solution: Solution) -> Solution:
+    """`solution` if it belongs to `problem` (ValueError otherwise)."""
+    checked_solution(solution)
+    if not isinstance(problem, OptimalControlProblem):
+        raise ValueError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
+    if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
+        raise ValueError("solution was computed for a different problem "
+                         f"({solution.problem_fingerprint} != {problem.fingerprint()})")
+    if solution.num_knots != problem.num_knots:
+        raise ValueError(f"solution has {solution.num_knots} knots, the problem {problem.num_knots}")
+    return solution
+
+
+class RealTimeIterationPolicy(Policy):
+    """RTI-MPC (29): the feedback phase on the prepared window, then its preparation.
 
     Args:
         problem: The problem (its system is the model).
         solution: The offline solution, the first nominal.
         horizon_knots: Window length nT (default: the remaining horizon, shrinking to T).
-        regularization: Added to the condensed Hessian's diagonal (default: the solver's
-            `min_eigenvalue`, footnote 1), keeping it positive definite when l_uu = 0.
+        regularization: Added to the condensed Hessian's diagonal (footnote 1), keeping it
+            positive definite when l_uu = 0.
+    """
+
+    prepares = True
+
+    def __init__(self, problem: OptimalControlProblem, *, solution: Solution,
+                 horizon_knots: int | None = None, regularization: float = 1e-9):
+        check_problem_and_solution(problem, solution)
+        if horizon_knots is not None and int(horizon_knots) < 1:
+            raise ValueError(f"horizon_knots must be >= 1, got horizon_knots={horizon_knots!r}")
+        if not (np.isfinite(regularization) and regularization >= 0):
+            raise ValueError(f"regularization must be finite and >= 0, got regularization={regularization!r}")
+        super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
+                         time_step=problem.time_step, num_knots=problem.num_knots,
+                         initial_input=solution.u[0])
+        self.problem = problem
+        self.solution = solution
+        self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
+        self.regularization = float(regularization)
+        self._qps: dict[int, BoxQP] = {}
+        self._first = self.window(0, solution.u, solution.x[0])
+
+    def _window_length(self, start: int) -> int:
+        remaining = self.problem.num_knots - start
+        return remaining if self.horizon_knots is None else min(self.horizon_knots, remaining)
+
+    def window(self, start: int, u_nominal: np.ndarray, x_start: np.ndarray) -> CondensedWindow:
+        """Preparation phase: roll out, linearise and condense the window starting at `start`."""
+        p = self.problem
+        length = self._window_length(start)
+        u = p.clip(np.asarray(u_nominal)[:length])
+        if len(u) < length:  # extend by the offline plan
+            u = np.vstack([u, self.solution.u[start + len(u):start + length]])
+        end = start + length
+        terminal = None
+        if end < p.num_knots:
+            s = self.solution
+            terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
+        x = p.dynamics.rollout(x_start, u, t0=start * p.time_step)
+        model = linearize(p, x, u, start_knot=start, terminal_cost=terminal)
+        hessian, gradient, state_gain = condense(model, floor=self.regularization)
+        return CondensedWindow(start, u, x, hessian, gradient, state_gain)
+
+    def qp(self, size: int) -> BoxQP:
+        """The (reused) QP solver of `size` variables."""
+        if size not in self._qps:
+            self._qps[size] = BoxQP(size)
+        return self._qps[size]
+
+    def initial_memory(self):
+        return RtiMemory(self._first)
+
+    def enter(self, k, x):
+        return RtiMemory(self.window(k, self.solution.u[k:], x))
+
+    def fallback(self, k, memory):
+        """The current window's nominal input at knot k, or the offline plan's outside it."""
+        window = memory.window
+        if 0 <= k - window.start < len(window.u):
+            return window.u[k - window.start].copy()
+        return self.solution.u[k].copy()
+
+    def control(self, k, x, memory):
+        window = memory.window
+        if k != window.start:  # no window for this knot (after a fallback): prepare one from x now
+            window = self.window(k, self.solution.u[k:], x)
+        p = self.problem
+        m = p.num_inputs
+        lower = (p.u_min - window.u).ravel()
+        upper = (p.u_max - window.u).ravel()
+        linear = window.gradient + window.state_gain @ (x - window.x[0])
+        size = len(linear)
+        working = window.working_set if window.working_set is not None else np.zeros(size, dtype=int)
+        qp = self.qp(size)
+        result = qp.solve(window.hessian, linear, lower, upper, initial_guess=np.zeros(size),
+                          working_set=working)
+        if result.status != QPStatus.SOLVED:
+            return Decision(None, result.status, memory)
+        d_u = result.x.reshape(-1, m)
+        return Decision(p.clip(window.u[0] + d_u[0]), result.status,
+                        RtiMemory(window, d_u, qp.working_set))
+
+    def prepare(self, k, x, u, memory):
+        """The window for k + 1: the shifted solution u* + dU (the offline plan appended at the
+        far end) rolled out from the model's prediction of x_{k+1}, warm-started by the
+        shifted active set."""
+        p = self.problem
+        if memory.step is None or k + 1 >= p.num_knots or memory.window.start != k:
+            return memory
+        x_next = p.dynamics.step(x, u, k * p.time_step)
+        window = self.window(k + 1, p.clip(memory.window.u + memory.step)[1:], x_next)
+        m = p.num_inputs
+        active = memory.working_set.reshape(-1, m)[1:]  # the shifted solution's bounds, one knot on
+        shifted = np.concatenate([active, np.zeros((len(window.u) - len(active), m), int)])
+        return RtiMemory(dataclasses.replace(window, working_set=shifted.ravel()))
+
+
+class RealTimeIterationController(PolicyController):
+    """RTI-MPC (29) as a Drake system (`RealTimeIterationPolicy`; same ports and status as CI).
+
+    Its preparation (the next window) is the ``preparation`` event after each feedback.
+
+    Args:
+        problem: The problem (its system is the model).
+        solution: The offline solution, the first nominal.
+        horizon_knots: Window length nT [knots] (default: the remaining horizon).
+        regularization: Added to the condensed Hessian's diagonal [cost units per input unit
+            squared] (footnote 1).
 
     .. pydrake_system::
 
@@ -71,105 +200,26 @@ class RealTimeIterationController(SampledController):
         - status
     """
 
-    def __init__(self, problem: OptimalControlProblem, solution: Solution, *,
-                 horizon_knots: int | None = None, regularization: float | None = None):
-        if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
-            raise ValueError("solution was computed for a different problem "
-                             f"({solution.problem_fingerprint} != {problem.fingerprint()})")
-        if horizon_knots is not None and int(horizon_knots) < 1:
-            raise ValueError(f"horizon_knots must be >= 1, got horizon_knots={horizon_knots!r}")
-        super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
-                         time_step=problem.time_step, initial_input=solution.u[0])
-        self._problem = problem
-        self._solution = solution
-        self._solver = SuccessiveApproximationSolver(problem)
-        self._cap = None if horizon_knots is None else int(horizon_knots)
-        self._floor = (self._solver.options.min_eigenvalue if regularization is None
-                       else float(regularization))
-        self._qps: dict[int, BoxQP] = {}
-        first = self.prepare(0, solution.u[:self._window_length(0)], solution.x[0])
-        self._window_index = self.DeclareAbstractState(AbstractValue.Make(first))
+    def __init__(self, problem: OptimalControlProblem, *, solution: Solution,
+                 horizon_knots: int | None = None, regularization: float = 1e-9):
+        super().__init__(RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
+                                                 regularization=regularization))
 
     @property
     def horizon_knots(self) -> int | None:
-        return self._cap
-
-    def _window_length(self, start: int) -> int:
-        remaining = self._problem.num_knots - start
-        return remaining if self._cap is None else min(self._cap, remaining)
-
-    def prepare(self, start: int, u_nominal: np.ndarray, x_start: np.ndarray) -> CondensedWindow:
-        """Preparation phase: roll out, linearise and condense the window starting at `start`."""
-        p = self._problem
-        length = self._window_length(start)
-        u = p.clip(np.asarray(u_nominal)[:length])
-        if len(u) < length:  # extend by the offline plan
-            u = np.vstack([u, self._solution.u[start + len(u):start + length]])
-        end = start + length
-        terminal = None
-        if end < p.num_knots:
-            s = self._solution
-            terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
-        x = p.dynamics.rollout(x_start, u, t0=start * p.time_step)
-        plan = self._solver.linearize(start, x, u, terminal)
-        hessian, gradient, state_gain = condense(plan.model, floor=self._floor)
-        return CondensedWindow(start, u, x, hessian, gradient, state_gain)
-
-    def _qp(self, size: int) -> BoxQP:
-        if size not in self._qps:
-            self._qps[size] = BoxQP(size)
-        return self._qps[size]
-
-    def _fallback(self, context, state, t):
-        """The current window's nominal input at t, or the offline plan's outside the window."""
-        window = context.get_abstract_state(self._window_index).get_value()
-        k = self.knot_index(t, self._problem.num_knots)
-        if 0 <= k - window.start < len(window.u):
-            return window.u[k - window.start].copy()
-        return self._solution.u[k].copy()
-
-    def feedback_and_prepare(self, window: CondensedWindow, k: int, x: np.ndarray):
-        """Feedback phase at knot k, then the preparation for k + 1.
-
-        Returns (u, qp_status, next window or None)."""
-        p = self._problem
-        m = p.num_inputs
-        lower = (p.u_min - window.u).ravel()
-        upper = (p.u_max - window.u).ravel()
-        linear = window.gradient + window.state_gain @ (x - window.x[0])
-        qp = self._qp(len(linear))
-        guess = working = None
-        if window.working_set is not None and len(window.working_set) == len(linear):
-            guess, working = np.zeros(len(linear)), window.working_set
-        result = qp.solve(window.hessian, linear, lower, upper, initial_guess=guess, working_set=working)
-        if result.status != QPStatus.SOLVED:
-            return None, result.status, None
-        d_u = result.x.reshape(-1, m)
-        u = p.clip(window.u[0] + d_u[0])
-        if k + 1 >= p.num_knots:
-            return u, result.status, None
-        x_next = p.dynamics.step(x, u, k * p.time_step)
-        next_window = self.prepare(k + 1, p.clip(window.u + d_u)[1:], x_next)
-        active = qp.working_set.reshape(-1, m)[1:]  # the shifted solution's bounds, one knot on
-        shifted = np.concatenate([active, np.zeros((len(next_window.u) - len(active), m), int)])
-        return u, result.status, dataclasses.replace(next_window, working_set=shifted.ravel())
-
-    def _control(self, context, state, t, x):
-        window = context.get_abstract_state(self._window_index).get_value()
-        k = self.knot_index(t, self._problem.num_knots)
-        if k != window.start:  # not the knot the window was prepared for (e.g. past T): plan input
-            return self._fallback(context, state, t), QPStatus.SOLVED
-        u, status, next_window = self.feedback_and_prepare(window, k, x)
-        if next_window is not None:
-            state.get_mutable_abstract_state(self._window_index).set_value(next_window)
-        return u, status
+        return self.policy.horizon_knots
 
 
-class ScheduledRealTimeIterationController(SampledController):
-    """RTI-MPC (29) over a composite task, one sub-problem after another (as CII's schedule).
+class ScheduledRealTimeIterationController(PolicyController):
+    """RTI-MPC (29) over a composite task, one sub-problem after another (`SchedulePolicy`).
 
-    Within segment i it is `RealTimeIterationController` on that segment's problem; at a
+    Within segment i it is `RealTimeIterationPolicy` on that segment's problem; at a
     boundary it starts from the next segment's offline plan, prepared from the measured state.
+
+    Args:
+        segments: (problem, solution) per sub-task, in the order they run.
+        horizon_knots: Window length nT [knots].
+        regularization: As for `RealTimeIterationController`.
 
     .. pydrake_system::
 
@@ -181,33 +231,9 @@ class ScheduledRealTimeIterationController(SampledController):
         - status
     """
 
-    def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float | None = None):
-        table = SegmentTable(segments, lambda problem, solution: RealTimeIterationController(
-            problem, solution, horizon_knots=horizon_knots, regularization=regularization))
-        first, first_solution = table.first_problem, table.first_solution
-        super().__init__(num_states=first.num_states, u_min=first.u_min, u_max=first.u_max,
-                         time_step=first.time_step, initial_input=first_solution.u[0])
-        self._segments = table.entries
-        self._total_knots = table.total_knots
-        self._segment = table.index
-        helper = self._segments[0][1]
-        self._state_index = self.DeclareAbstractState(
-            AbstractValue.Make((0, helper.prepare(0, first_solution.u, first_solution.x[0]))))
+    def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float = 1e-9):
+        def make_policy(problem, solution):
+            return RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
+                                           regularization=regularization)
 
-    def _fallback(self, context, state, t):
-        k = self.knot_index(t, self._total_knots)
-        offset, helper = self._segments[self._segment(k)]
-        return helper._solution.u[min(k - offset, helper._problem.num_knots - 1)].copy()
-
-    def _control(self, context, state, t, x):
-        k = self.knot_index(t, self._total_knots)
-        segment = self._segment(k)
-        offset, helper = self._segments[segment]
-        index, window = context.get_abstract_state(self._state_index).get_value()
-        local = k - offset
-        if index != segment or window.start != local:  # a new segment: prepare from x now
-            window = helper.prepare(local, helper._solution.u[local:], x)
-        u, status, next_window = helper.feedback_and_prepare(window, local, x)
-        state.get_mutable_abstract_state(self._state_index).set_value(
-            (segment, next_window if next_window is not None else window))
-        return u, status
+        super().__init__(SchedulePolicy(segments, make_policy=make_policy))

@@ -3,10 +3,10 @@
 Each controller runs alone for a few steps from the start of an offline plan with
 the measured state held slightly off the plan (so that every QP has work to do
 and CII / RTI prepare a new window every step); the cost of a step is the
-``solve_time`` its update reports on the ``status`` port (the whole update:
-feedback and preparation). The log-log slope of the median cost against nT is
-fitted per controller; the paper's Table I says O(1) for CI, O(nT) for CII and
-O(nT^3) for RTI.
+``solve_time`` plus the ``preparation_time`` its controller reports on the
+``status`` port (the feedback event and the preparation event). The log-log
+slope of the median cost against nT is fitted per controller; the paper's Table I
+says O(1) for CI, O(nT) for CII and O(nT^3) for RTI.
 """
 
 from __future__ import annotations
@@ -37,7 +37,8 @@ def make(name: str, plan, horizon: int, *, options: ControllerOptions, solver: S
 
 
 def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
-    """`solve_time` of `steps` consecutive updates from t = 0 at a fixed measured state [s]."""
+    """Feedback plus preparation time of `steps` consecutive steps from t = 0 at a fixed
+    measured state [s]."""
     context = controller.CreateDefaultContext()
     controller.get_estimated_state_input_port().FixValue(context, x_measured)
     simulator = Simulator(controller, context)
@@ -45,7 +46,8 @@ def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
     h = controller.time_step
     for k in range(steps):
         simulator.AdvanceTo((k + 0.5) * h)
-        times.append(Status(controller.get_status_output_port().Eval(context)).solve_time)
+        status = Status(controller.get_status_output_port().Eval(context))
+        times.append(status.solve_time + status.preparation_time)  # the feedback and the preparation
     return np.array(times)
 
 
@@ -129,7 +131,7 @@ def closed_loop(experiment: Experiment, *, slow: bool = True, progress: bool = F
         log = experiment.simulate(name, progress=progress)
         summary = experiment.summary(log)
         out[name] = {"cost": summary["cost"], "normalized": summary["normalized"],
-                     "update_seconds_median": float(np.median(log.update_seconds)),
+                     "update_seconds_median": float(np.median(log.step_seconds)),
                      "fallbacks": summary["fallbacks"]}
         if "terminal_errors" in summary:
             out[name]["terminal_errors"] = summary["terminal_errors"]
