@@ -1,6 +1,7 @@
 """The iterative constrained optimal-control method of Section II, eqs. (5), (10)-(14).
 
-Two ways to compute each iteration's update du around the nominal, and a multi-start:
+Two ways to compute each iteration's update du around the nominal (the strategy classes
+of `cofc_drake.strategies`, behind this one solver front), and a multi-start:
 
 - ``subproblem="proximal"`` (the default, `cofc_drake.proximal`): the linear-quadratic
   subproblem (5) solved exactly over the whole horizon as one box QP, with a
@@ -57,7 +58,6 @@ from tqdm.auto import tqdm
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.linearization import Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.proximal import ProximalSubproblem, proximal_step
 from cofc_drake.solution import Solution
 from cofc_drake.starts import (
     STARTS,
@@ -69,6 +69,7 @@ from cofc_drake.starts import (
     inputs_for,
     solve_starts,
 )
+from cofc_drake.strategies import STRATEGIES
 
 
 @dataclasses.dataclass
@@ -303,69 +304,36 @@ class SuccessiveApproximationSolver:
         cost = p.trajectory_cost(x, u)
         history = [cost]
         mu = opts.initial_regularization
-        omega = 2.0
         status = "max_iterations"
         iterations = 0
         bar = tqdm(total=opts.max_iterations, desc=f"solve on {p.num_knots} knots", disable=not progress,
                    leave=False)
-        multiplier = None
+        strategy = STRATEGIES[opts.subproblem](self)
         plan = None
-        proximal = opts.subproblem in ("proximal", "condensed")
         try:
             for iterations in range(1, opts.max_iterations + 1):
-                if proximal:
-                    plan = self.linearize(0, x, u)
-                    subproblem = ProximalSubproblem(plan.model, p.u_min - plan.u, p.u_max - plan.u,
-                                                    multiplier=multiplier)
-                    outcome = proximal_step(self, plan, mu, subproblem)
-                    multiplier = subproblem.multiplier
-                    if outcome is not None:
-                        x_next, u_next, cost_next, mu, step = outcome
-                        decrease = cost - cost_next
-                else:
-                    plan = self.linearize(0, x, u)
-                    outcome = self.improve(plan, mu)
-                    if outcome is not None:
-                        new_plan, mu, step = outcome
-                        decrease = cost - new_plan.cost
-                        x_next, u_next, cost_next = self._extrapolate(u, new_plan, omega)
-                        if cost_next < new_plan.cost:
-                            omega = min(1.5 * omega, opts.max_extrapolation)
-                        elif opts.extrapolation:
-                            omega = max(1.5, 0.5 * omega)
-                if outcome is None:
+                plan = self.linearize(0, x, u)
+                accepted = strategy.iterate(plan, mu)
+                if accepted is None:
                     stationary = self.stationarity(plan) <= opts.input_tolerance ** 0.5
                     status = "converged" if stationary else "no_descent"
                     break
-                x, u, cost = x_next, u_next, cost_next
+                x, u, cost, mu = accepted.x, accepted.u, accepted.cost, accepted.regularization
                 history.append(cost)
                 bar.update(1)
                 bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")
                 if callback is not None:
                     callback(iterations, cost)
-                if (decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
-                        or step <= opts.input_tolerance):
+                if (accepted.decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
+                        or accepted.step <= opts.input_tolerance):
                     status = "converged"
                     break
         finally:
             bar.close()
-        # the sweep's cQP carries its mu; the proximal method's mu is a trust-region
-        # weight of its own subproblem, not part of the cQP (13)
-        shift = 0.0 if proximal else mu
+        shift = mu if strategy.regularization_in_cqp else 0.0
         return self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                          status=status, regularization=shift,
                                          seconds=time.perf_counter() - start)
-
-    def _extrapolate(self, u, new_plan, omega):
-        """The accepted step of (14), or u + omega du (clipped) when that costs less."""
-        if self.options.extrapolation:
-            p = self.problem
-            u_far = p.clip(u + omega * (new_plan.u - u))
-            x_far = p.dynamics.rollout(p.x0, u_far)
-            cost_far = p.trajectory_cost(x_far, u_far)
-            if cost_far < new_plan.cost:
-                return x_far, u_far, cost_far
-        return new_plan.x, new_plan.u, new_plan.cost
 
     def solution_from_inputs(self, u: np.ndarray, *, cost_history=(), iterations: int = 0,
                              status: str = "max_iterations", regularization: float = 0.0,

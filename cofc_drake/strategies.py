@@ -1,0 +1,101 @@
+"""The two ways one solver iteration computes its step, as classes behind `SuccessiveApproximationSolver`.
+
+- `ProximalStrategy` (``subproblem="proximal"``, the default): the subproblem (5)
+  solved exactly over the horizon with a trust-region weight mu (`cofc_drake.proximal`).
+- `SweepStrategy` (``subproblem="sweep"``): the paper's (11)-(14), one backward
+  recursion and one forward pass of small box QPs per iteration, with an optional
+  extrapolation of the accepted step (the project's, not the paper's).
+
+A strategy is made per solve (it keeps what carries from one iteration to the next,
+the proximal dual multipliers or the sweep's extrapolation factor) and asks the
+solver for the shared pieces: `linearize`, `improve` (the sweep's forward passes) and
+the clock of the phases.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cofc_drake.proximal import ProximalSubproblem, proximal_step
+
+
+@dataclasses.dataclass
+class Step:
+    """One accepted iteration: the new trajectory and its cost, the next mu, the largest
+    input change and the cost decrease that the stopping rule tests."""
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: float
+    regularization: float
+    step: float
+    decrease: float
+
+
+class ProximalStrategy:
+    """(5) solved exactly at every iteration (`ProximalSubproblem`), the dual multipliers of
+    the condensed branch warm-starting the next iteration."""
+
+    name = "proximal"
+    regularization_in_cqp = False  # mu is the subproblem's trust-region weight, not part of (13)
+
+    def __init__(self, solver):
+        self._solver = solver
+        self._multiplier = None
+
+    def iterate(self, plan, mu: float) -> Step | None:
+        """The accepted step from `plan` (the linearisation at the current inputs), or None
+        when no mu up to the options' `max_regularization` lowers the cost."""
+        p = self._solver.problem
+        subproblem = ProximalSubproblem(plan.model, p.u_min - plan.u, p.u_max - plan.u,
+                                        multiplier=self._multiplier)
+        outcome = proximal_step(self._solver, plan, mu, subproblem)
+        self._multiplier = subproblem.multiplier
+        if outcome is None:
+            return None
+        x, u, cost, mu, step = outcome
+        return Step(x, u, cost, mu, step, plan.cost - cost)
+
+
+class SweepStrategy:
+    """The paper's sweep (11)-(14): mu raised until the forward pass lowers the cost, then
+    (with ``extrapolation``) u + omega du tried, omega adapted between 1.5 and
+    ``max_extrapolation``."""
+
+    name = "sweep"
+    regularization_in_cqp = True  # the final mu stays in the cQP Hessian of (13)
+
+    def __init__(self, solver):
+        self._solver = solver
+        self._omega = 2.0
+
+    def iterate(self, plan, mu: float) -> Step | None:
+        solver, opts = self._solver, self._solver.options
+        outcome = solver.improve(plan, mu)
+        if outcome is None:
+            return None
+        new_plan, mu, step = outcome
+        x, u, cost = self._extrapolate(plan.u, new_plan)
+        if cost < new_plan.cost:
+            self._omega = min(1.5 * self._omega, opts.max_extrapolation)
+        elif opts.extrapolation:
+            self._omega = max(1.5, 0.5 * self._omega)
+        return Step(x, u, cost, mu, step, plan.cost - new_plan.cost)
+
+    def _extrapolate(self, u, new_plan):
+        """The accepted step of (14), or u + omega du (clipped) when that costs less."""
+        if self._solver.options.extrapolation:
+            p = self._solver.problem
+            u_far = p.clip(u + self._omega * (new_plan.u - u))
+            x_far = p.dynamics.rollout(p.x0, u_far)
+            cost_far = p.trajectory_cost(x_far, u_far)
+            if cost_far < new_plan.cost:
+                return x_far, u_far, cost_far
+        return new_plan.x, new_plan.u, new_plan.cost
+
+
+STRATEGIES = {"proximal": ProximalStrategy, "condensed": ProximalStrategy, "sweep": SweepStrategy}
+"""The strategy of each ``SolverOptions.subproblem`` name ("condensed" is the proximal
+method's former name)."""
