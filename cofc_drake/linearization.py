@@ -43,6 +43,37 @@ class Linearization:
         return self.b.shape[0]
 
 
+@dataclasses.dataclass(frozen=True)
+class CQPCoefficients:
+    """The per-knot box cQP of (13) and (18), (37) with the Riccati coefficients::
+
+        du_k = argmin_{lo_k <= du <= hi_k} 1/2 du' H_k du + du' (G_k dx_k + g_k)
+
+    Attributes:
+        hessian: H_k (K, m, m), positive definite.
+        feedback_gain: G_k (K, m, n).
+        gradient: g_k (K, m).
+    """
+
+    hessian: np.ndarray
+    feedback_gain: np.ndarray
+    gradient: np.ndarray
+
+    def __post_init__(self):
+        num_knots, m = self.gradient.shape
+        if self.hessian.shape != (num_knots, m, m) or self.feedback_gain.shape[:2] != (num_knots, m):
+            raise ValueError(f"cQP coefficients of inconsistent shapes: hessian {self.hessian.shape}, "
+                             f"feedback_gain {self.feedback_gain.shape}, gradient {self.gradient.shape}")
+
+    @property
+    def num_knots(self) -> int:
+        return self.gradient.shape[0]
+
+    def linear_term(self, k: int, dx: np.ndarray) -> np.ndarray:
+        """G_k dx + g_k."""
+        return self.feedback_gain[k] @ dx + self.gradient[k]
+
+
 def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, start_knot: int = 0,
               terminal_cost=None) -> Linearization:
     """The model (5) along states x (K+1, n) and inputs u (K, m) from knot `start_knot`.

@@ -10,6 +10,8 @@ import zipfile
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from cofc_drake.linearization import CQPCoefficients
+
 FORMAT_VERSION = 1
 
 _ARRAYS = ("t", "u", "x", "hessian", "feedback_gain", "gradient", "R", "r", "cost_history")
@@ -66,6 +68,11 @@ class Solution:
     seconds: float = 0.0
     problem_fingerprint: str = ""
     diagnostics: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def cqp(self) -> CQPCoefficients:
+        """The cQP (18) along the plan, the coefficients CI uses."""
+        return CQPCoefficients(self.hessian, self.feedback_gain, self.gradient)
 
     @property
     def time_step(self) -> float:

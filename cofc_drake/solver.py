@@ -56,7 +56,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
-from cofc_drake.linearization import Linearization, linearize
+from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.starts import (
@@ -193,6 +193,11 @@ class Plan:
     cost: float
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
     model: Linearization | None = None  # the model (5) the coefficients were computed from
+
+    @property
+    def cqp(self) -> CQPCoefficients:
+        """The cQP (13) along the plan (CII's (19)-(21))."""
+        return CQPCoefficients(self.hessian, self.feedback_gain, self.gradient)
 
 
 class SuccessiveApproximationSolver:

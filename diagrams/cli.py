@@ -17,7 +17,7 @@ import sys
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, default_cache
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
-from cofc_drake.experiment import load_scenario
+from cofc_drake.experiment import load_scenario, save_scenario
 from cofc_drake.jobs import appendix, report, sweep, table1
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
@@ -114,6 +114,8 @@ def _appendix(args) -> int:
             experiment = Ur10Experiment()
             experiment.solve(progress=not args.quiet)
             cases[name] = appendix.experiment_case(experiment, Ur10Experiment.appendix_knots)
+            pathlib.Path(args.out).mkdir(parents=True, exist_ok=True)
+            save_scenario(experiment.scenario, pathlib.Path(args.out) / f"scenario_{name}.yaml")
     appendix.run(pathlib.Path(args.out), cases, progress=not args.quiet)
     return 0
 

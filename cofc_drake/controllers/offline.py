@@ -10,6 +10,7 @@ import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, Policy, PolicyController
+from cofc_drake.linearization import CQPCoefficients
 from cofc_drake.solution import Solution
 
 
@@ -49,10 +50,20 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
         du = argmin_{u_min - u_k <= du <= u_max - u_k} 1/2 du' H_k du + du' (G_k dx + g_k).
 
     The memory is the QP's active set, the next solve's warm start.
+
+    Args:
+        solution: The offline plan.
+        coefficients: The cQP per knot (default: the solution's own, (18); the Riccati
+            law (37) passes `RiccatiCoefficients.cqp`).
     """
 
-    def __init__(self, solution: Solution):
+    def __init__(self, solution: Solution, *, coefficients: CQPCoefficients | None = None):
         super().__init__(solution)
+        cqp = self.solution.cqp if coefficients is None else coefficients
+        if cqp.num_knots != self.num_knots or not all(
+                np.all(np.isfinite(a)) for a in (cqp.hessian, cqp.feedback_gain, cqp.gradient)):
+            raise ValueError(f"coefficients must be finite and have {self.num_knots} knots")
+        self.cqp = cqp
         self._qp = BoxQP(self.num_inputs)
         s = self.solution
         self._lower = s.u_min - s.u
@@ -68,8 +79,8 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
 
     def control(self, k, x, working):
         s = self.solution
-        b = s.feedback_gain[k] @ (x - s.x[k]) + s.gradient[k]
-        result = self._qp.solve(s.hessian[k], b, self._lower[k], self._upper[k], working_set=working)
+        result = self._qp.solve(self.cqp.hessian[k], self.cqp.linear_term(k, x - s.x[k]), self._lower[k],
+                                self._upper[k], working_set=working)
         solved = result.status == QPStatus.SOLVED
         return Decision(s.u[k] + result.x, result.status, self._qp.working_set if solved else working)
 

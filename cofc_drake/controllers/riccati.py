@@ -27,7 +27,7 @@ import numpy as np
 from cofc_drake.box_qp import raise_smallest_eigenvalue
 from cofc_drake.controllers.base import PolicyController
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy
-from cofc_drake.linearization import linearize
+from cofc_drake.linearization import CQPCoefficients, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
@@ -42,6 +42,11 @@ class RiccatiCoefficients:
     feedback_gain: np.ndarray  # Q_ux (N, m, n)
     gradient: np.ndarray  # Q_u (N, m)
     gains: np.ndarray  # K = -Q_uu^-1 Q_ux (N, m, n)
+
+    @property
+    def cqp(self) -> CQPCoefficients:
+        """The cQP (37): H = Q_uu, G = Q_ux, g = Q_u."""
+        return CQPCoefficients(self.hessian, self.feedback_gain, self.gradient)
 
 
 def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
@@ -80,17 +85,6 @@ def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
     return RiccatiCoefficients(r_big, r_small, hessian, coupling, gradient, gains)
 
 
-def riccati_solution(solution: Solution, coefficients: RiccatiCoefficients) -> Solution:
-    """`solution` with the cQP coefficients (37) and (35)-(36) in place of (18) and (11)-(12)."""
-    expected = (solution.num_knots, solution.u.shape[1])
-    if coefficients.hessian.shape[:2] != expected:
-        raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
-                         f"the solution has {expected}")
-    return dataclasses.replace(
-        solution, hessian=coefficients.hessian, feedback_gain=coefficients.feedback_gain,
-        gradient=coefficients.gradient, R=coefficients.R_hat, r=coefficients.r_hat)
-
-
 class RiccatiConstrainedFeedbackController(PolicyController):
     """The cQP (37): CI's law with the Riccati coefficients (35)-(36) in place of (11)-(12),
 
@@ -111,7 +105,10 @@ class RiccatiConstrainedFeedbackController(PolicyController):
     """
 
     def __init__(self, solution: Solution, *, coefficients: RiccatiCoefficients):
-        super().__init__(ConstrainedFeedbackPolicy(riccati_solution(solution, coefficients)))
+        if coefficients.hessian.shape[:2] != solution.u.shape:
+            raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
+                             f"the solution has {solution.u.shape}")
+        super().__init__(ConstrainedFeedbackPolicy(solution, coefficients=coefficients.cqp))
 
 
 def lqr_gains(problem: OptimalControlProblem, solution: Solution, *,

@@ -85,9 +85,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     def control(self, k, x, memory):
         plan = memory.plan
         i = self._local(plan, k)
-        b = plan.feedback_gain[i] @ (x - plan.x[i]) + plan.gradient[i]
-        result = self._qp.solve(plan.hessian[i], b, self.u_min - plan.u[i], self.u_max - plan.u[i],
-                                working_set=memory.working_set)
+        cqp = plan.cqp
+        result = self._qp.solve(cqp.hessian[i], cqp.linear_term(i, x - plan.x[i]), self.u_min - plan.u[i],
+                                self.u_max - plan.u[i], working_set=memory.working_set)
         if result.status != QPStatus.SOLVED:
             return Decision(None, result.status, memory)
         return Decision(np.clip(plan.u[i] + result.x, self.u_min, self.u_max), result.status,
