@@ -32,7 +32,7 @@ from cofc_drake.solver import SuccessiveApproximationSolver
 
 def bench_ours(config: Ur10Scenario, name: str = "AB") -> dict:
     problem = subtask_problem(name, config)
-    solver = SuccessiveApproximationSolver(problem, config.solver)
+    solver = SuccessiveApproximationSolver(problem, options=config.solver)
     trace = []
     start = time.perf_counter()
     # From u = 0 like the peer (with coarsening, u = 0 seeds the coarse solve).

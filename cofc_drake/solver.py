@@ -208,7 +208,7 @@ class SuccessiveApproximationSolver:
         options: Stopping rules and convergence control.
     """
 
-    def __init__(self, problem: OptimalControlProblem, options: SolverOptions | None = None):
+    def __init__(self, problem: OptimalControlProblem, *, options: SolverOptions | None = None):
         self.problem = problem
         self.options = options or SolverOptions()
         self._qp = BoxQP(problem.num_inputs)
@@ -257,7 +257,7 @@ class SuccessiveApproximationSolver:
             coarsening=1,
             # the sweep's floor stands for h * Luu, so it scales with the step
             min_eigenvalue=opts.min_eigenvalue * factor)
-        target_solver = SuccessiveApproximationSolver(target, target_options)
+        target_solver = SuccessiveApproximationSolver(target, options=target_options)
         results = solve_starts(target_solver, starts, workers=opts.start_workers, progress=progress)
         records = [record for record, _ in results]
         best = int(np.argmin([r["cost"] for r in records]))
@@ -461,5 +461,5 @@ class SuccessiveApproximationSolver:
 
 def solve(problem: OptimalControlProblem, initial_guess=None, *,
           options: SolverOptions | None = None, progress: bool = False) -> Solution:
-    """Convenience wrapper: `SuccessiveApproximationSolver(problem, options).solve(...)`."""
-    return SuccessiveApproximationSolver(problem, options).solve(initial_guess, progress=progress)
+    """Convenience wrapper: `SuccessiveApproximationSolver(problem, options=options).solve(...)`."""
+    return SuccessiveApproximationSolver(problem, options=options).solve(initial_guess, progress=progress)

@@ -304,7 +304,7 @@ class Ur10Experiment(Experiment):
         cache = default_cache() if cache is None else cache
         solutions, figures = {}, {}
         for name, problem in self.problems().items():
-            solver = SuccessiveApproximationSolver(problem, self.scenario.solver)
+            solver = SuccessiveApproximationSolver(problem, options=self.scenario.solver)
             solution, cached = cache.get_or_solve(f"ur10_{name}", solver, progress=progress)
             solutions[name] = solution
             figures[name] = {"iterations": int(solution.iterations), "seconds": float(solution.seconds),

@@ -141,7 +141,8 @@ class VsaExperiment(Experiment):
         """Solves the problem (multi-start by default); with `check`, SNOPT on the same
         discrete problem started from our plan (a local-optimality check; the multi-start
         comparison is benchmarks/bench_solver.py)."""
-        solution = SuccessiveApproximationSolver(self.problem, self.scenario.solver).solve(progress=progress)
+        solver = SuccessiveApproximationSolver(self.problem, options=self.scenario.solver)
+        solution = solver.solve(progress=progress)
         self._solutions, self._built, self._baseline = {"vsa": solution}, {"problems": self.problems()}, None
         reference_cost = reference_seconds = None
         if check:

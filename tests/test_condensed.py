@@ -132,8 +132,8 @@ def test_condensed_solver_reaches_the_unconstrained_optimum_of_a_linear_problem(
     """Linear dynamics, cost in u and x_N only: the optimum is one linear solve away."""
     problem = double_integrator_problem()
     solution = SuccessiveApproximationSolver(
-        problem, SolverOptions(coarsening=1, max_iterations=20,
-                               initial_regularization=0.0, min_regularization=0.0)).solve(0.0)
+        problem, options=SolverOptions(coarsening=1, max_iterations=20,
+                                       initial_regularization=0.0, min_regularization=0.0)).solve(0.0)
     a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
     s = terminal_sensitivities(a, b)
     columns = s[:, :, 0].T  # (n, N)
@@ -156,8 +156,8 @@ def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares
     monkeypatch.setattr(cofc_drake.proximal, "DENSE_LIMIT", dense_limit)
     problem = double_integrator_problem(state_weight=np.diag([4.0, 1.0]), bound=2.0)
     solution = SuccessiveApproximationSolver(
-        problem, SolverOptions(coarsening=1, max_iterations=30, relative_tolerance=1e-14,
-                               input_tolerance=1e-11)).solve(0.0)
+        problem, options=SolverOptions(coarsening=1, max_iterations=30, relative_tolerance=1e-14,
+                                       input_tolerance=1e-11)).solve(0.0)
     h, num_knots = problem.time_step, problem.num_knots
     a, b = problem.dynamics.jacobians(solution.x, solution.u, t0=0.0)
     # x_k = a^k x0 + sum_{j<k} a^(k-1-j) b u_j, stacked for k = 1..N

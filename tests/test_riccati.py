@@ -91,7 +91,7 @@ def test_riccati_coefficients_are_finite_when_luu_is_zero():
     from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
 
     _, problem = make_variable_stiffness_problem(horizon=1.0)
-    solver = SuccessiveApproximationSolver(problem, SolverOptions(min_eigenvalue=3e-5))
+    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(min_eigenvalue=3e-5))
     solution = solver.solution_from_inputs(np.full((problem.num_knots, 1), 0.5))
     riccati = riccati_coefficients(problem, solution, min_eigenvalue=3e-5)
     for name in ("R_hat", "r_hat", "hessian", "feedback_gain", "gradient", "gains"):
@@ -139,7 +139,7 @@ def test_rti_on_an_unconstrained_lq_problem_is_the_lqr_policy(solved):
 
 def test_rti_respects_the_bounds_at_every_step():
     problem = lq_problem(bound=0.8)  # the unconstrained optimum needs more than 0.8 early on
-    solution = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=300)).solve(0.0)
+    solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=300)).solve(0.0)
     assert np.any(np.isclose(np.abs(solution.u), 0.8))
     _, us, status = run_rti_loop(problem, solution, np.array([2.0, 1.0]), horizon_knots=15)
     assert np.all(np.abs(us) <= 0.8) and np.any(np.isclose(np.abs(us), 0.8))
@@ -150,7 +150,7 @@ def test_rti_warm_start_is_the_previous_solution_shifted_by_one_knot():
     from cofc_drake.controllers import RealTimeIterationController
 
     problem = lq_problem(bound=0.8)
-    solution = SuccessiveApproximationSolver(problem, SolverOptions(max_iterations=300)).solve(0.0)
+    solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=300)).solve(0.0)
     policy = RealTimeIterationController(problem, solution=solution, horizon_knots=15).policy
     x0 = np.array([2.0, 1.0])  # far off: bounds become active
     u, _, memory = policy.control(0, x0, policy.enter(0, x0))

@@ -53,7 +53,7 @@ def test_linear_quadratic_solution_matches_bounded_least_squares(u_max, extrapol
     # test asks for tight stopping rules rather than few iterations.
     options = SolverOptions(subproblem="sweep", max_iterations=20000, relative_tolerance=1e-14,
                             input_tolerance=1e-10, extrapolation=extrapolation)
-    solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
+    solution = SuccessiveApproximationSolver(problem, options=options).solve(0.0)
     u_ref, cost_ref = lq_reference(u_max)
     assert solution.converged, solution.status
     np.testing.assert_allclose(solution.u[:, 0], u_ref, atol=2e-5)
@@ -69,7 +69,7 @@ def test_proximal_subproblem_solves_linear_quadratic_problems_in_a_few_iteration
     above needs thousands."""
     options = SolverOptions(max_iterations=10, relative_tolerance=1e-14, input_tolerance=1e-10,
                             coarsening=1)
-    solution = SuccessiveApproximationSolver(lq_problem(u_max), options).solve(0.0)
+    solution = SuccessiveApproximationSolver(lq_problem(u_max), options=options).solve(0.0)
     u_ref, cost_ref = lq_reference(u_max)
     assert solution.converged and solution.iterations <= 4
     np.testing.assert_allclose(solution.u[:, 0], u_ref, atol=1e-6)
@@ -179,7 +179,7 @@ def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_scenario)
     for extrapolation in (False, True):
         options = SolverOptions(subproblem="sweep", max_iterations=150, min_eigenvalue=3e-5,
                                 extrapolation=extrapolation)
-        costs[extrapolation] = SuccessiveApproximationSolver(problem, options).solve(0.0).cost
+        costs[extrapolation] = SuccessiveApproximationSolver(problem, options=options).solve(0.0).cost
     assert costs[True] < costs[False]
 
 
@@ -214,7 +214,7 @@ def test_starts_in_a_process_pool_give_the_serial_result():
     pickle); every start's record and the refined plan equal a serial run's."""
     problem = make_pendulum_swing_up_problem(horizon=2.0)
     serial = SuccessiveApproximationSolver(problem).solve()
-    pooled = SuccessiveApproximationSolver(problem, SolverOptions(start_workers=2)).solve()
+    pooled = SuccessiveApproximationSolver(problem, options=SolverOptions(start_workers=2)).solve()
     strip = [{k: v for k, v in r.items() if k != "seconds"} for r in serial.diagnostics["starts"]]
     assert strip == [{k: v for k, v in r.items() if k != "seconds"}
                      for r in pooled.diagnostics["starts"]]

@@ -54,8 +54,8 @@ def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(exp
     for name, problem in experiment.problems().items():
         solution = experiment.solutions[name]
         assert solution.problem_fingerprint == problem.fingerprint()
-        once_more = SuccessiveApproximationSolver(
-            problem, dataclasses.replace(experiment.solver_options, max_iterations=1)).solve(solution.u)
+        one_iteration = dataclasses.replace(experiment.solver_options, max_iterations=1)
+        once_more = SuccessiveApproximationSolver(problem, options=one_iteration).solve(solution.u)
         assert (solution.cost - once_more.cost) <= 1e-8 * solution.cost
         assert np.max(np.abs(once_more.u - solution.u)) < 1e-3  # Nm, against bounds of 5-40 Nm
 
@@ -74,7 +74,7 @@ def coarse_ab():
     """A -> B on a 50 ms grid (30 knots): small enough for SNOPT in a test."""
     problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
     options = dataclasses.replace(Ur10Scenario().solver, coarsening=1, max_iterations=300)
-    return problem, SuccessiveApproximationSolver(problem, options).solve()
+    return problem, SuccessiveApproximationSolver(problem, options=options).solve()
 
 
 def test_offline_solution_against_snopt_on_the_same_discrete_problem(coarse_ab):

@@ -83,7 +83,7 @@ def main(out_dir: pathlib.Path, horizon: float) -> dict:
     #    problem is nonconvex, so the default solve tries several starts (zero, the bounds'
     #    midpoint and ends, random inputs) on a coarser grid and refines the cheapest.
     #    min_eigenvalue is the floor of footnote 1 on the cQP Hessian CI uses (Luu = 0 here).
-    solver = SuccessiveApproximationSolver(problem, SolverOptions(min_eigenvalue=3e-5))
+    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(min_eigenvalue=3e-5))
     solution = solver.solve(progress=True)
     costs = {s["name"]: f"{s['cost']:.3g}" for s in solution.diagnostics["starts"]}
     print(f"starts on the coarse grid: {costs}")

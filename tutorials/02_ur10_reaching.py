@@ -62,7 +62,7 @@ def solve_reach(time_step: float, horizon: float = 1.5):
     # as crocoddyl, and every further start costs another coarse solve.
     options = SolverOptions(max_iterations=100, initial_regularization=1e-3, relative_tolerance=1e-10,
                             starts=("zero",), random_starts=0)
-    solution = SuccessiveApproximationSolver(problem, options).solve(progress=True)
+    solution = SuccessiveApproximationSolver(problem, options=options).solve(progress=True)
     print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.6g}, "
           f"{solution.seconds:.1f} s")
     return problem, solution

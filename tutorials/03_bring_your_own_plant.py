@@ -103,7 +103,7 @@ def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
     # The default solve: the starts of SolverOptions.starts and three random input
     # sequences on a 10x coarser grid, the cheapest refined on this grid by the exact
     # (proximal) subproblem. The progress bar says which start is running.
-    solver = SuccessiveApproximationSolver(problem, SolverOptions(
+    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
         max_iterations=200, initial_regularization=1e-3, relative_tolerance=1e-10))
     solution = solver.solve(progress=True)
     saturated = float(np.mean(np.abs(solution.u) >= FORCE_LIMIT * (1 - 1e-9)))

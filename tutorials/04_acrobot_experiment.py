@@ -79,7 +79,8 @@ class AcrobotExperiment(Experiment):
             running_cost=QuadraticRunningCost(input_weight=[s.torque_weight]))})
 
     def solve(self, *, progress=False, check=True, cache=None) -> dict:
-        solution = SuccessiveApproximationSolver(self.problem, self.scenario.solver).solve(progress=progress)
+        solver = SuccessiveApproximationSolver(self.problem, options=self.scenario.solver)
+        solution = solver.solve(progress=progress)
         self._solutions, self._baseline = {"swing_up": solution}, None
         return {"cost": solution.cost, "iterations": solution.iterations, "status": solution.status,
                 "seconds": solution.seconds}

@@ -67,7 +67,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.solution = solution
         self.iterations = int(iterations)
         self.max_horizon_knots = None if max_horizon_knots is None else int(max_horizon_knots)
-        self._solver = SuccessiveApproximationSolver(problem, options)
+        self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
 
     def initial_memory(self) -> CiiMemory:

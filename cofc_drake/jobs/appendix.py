@@ -46,7 +46,7 @@ def corrections(problem, solution, riccati, k: int, dx: np.ndarray) -> dict[str,
 def true_correction(problem, solution, k: int, dx: np.ndarray, options) -> tuple[np.ndarray, str]:
     """Re-solves the tail from x_k + dx (warm-started by the plan's tail); (du_0, status)."""
     tail = problem.tail(k, solution.x[k] + dx)
-    solved = SuccessiveApproximationSolver(tail, options).solve(solution.u[k:])
+    solved = SuccessiveApproximationSolver(tail, options=options).solve(solution.u[k:])
     return solved.u[0] - solution.u[k], solved.status
 
 
@@ -124,7 +124,7 @@ def lq_case():
                                           input_weight=[[0.5]]))
     options = SolverOptions(max_iterations=50, coarsening=1, relative_tolerance=1e-14,
                             absolute_tolerance=1e-15, input_tolerance=1e-12)
-    solution = SuccessiveApproximationSolver(problem, options).solve(0.0)
+    solution = SuccessiveApproximationSolver(problem, options=options).solve(0.0)
     return problem, solution, options
 
 
