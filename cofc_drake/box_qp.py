@@ -124,8 +124,8 @@ class BoxQP:
                 initial_guess = np.clip(at_bounds, lower, upper)
         start = time.perf_counter()
         if self._closed_form:
-            x = np.clip(-gradient / hessian.reshape(1), lower, upper)
-            ok = bool(np.all(np.isfinite(x)))
+            x = np.minimum(np.maximum(-gradient / hessian.reshape(1), lower), upper)
+            ok = bool(np.isfinite(x).all())
             return BoxQPResult(x, QPStatus.SOLVED if ok else QPStatus.FAILED, 0,
                                time.perf_counter() - start)
         if self._active_set:

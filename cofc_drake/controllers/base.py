@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import abc
 import concurrent.futures
+import math
 import time
 import typing
 import weakref
@@ -97,8 +98,8 @@ class Policy(abc.ABC):
     def knot_index(self, t: float) -> int:
         """The knot k with t_k <= t < t_{k+1}, held at N-1 past the horizon (and at 0 before
         it or for a non-finite t)."""
-        if not np.isfinite(t):
-            return 0 if t != np.inf else self.num_knots - 1
+        if not math.isfinite(t):
+            return 0 if t != math.inf else self.num_knots - 1
         k = int(np.floor(t / self.time_step + 1e-6))
         return min(max(k, 0), self.num_knots - 1)
 
@@ -193,7 +194,18 @@ class PolicyController(LeafSystem):
         self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
         status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0])
         self._status_index = self.DeclareDiscreteState(BasicVector(status0))
-        self._memory_index = self.DeclareAbstractState(AbstractValue.Make(policy.initial_memory()))
+        # The memory in the cheapest state that holds it: none, a numeric vector (discrete
+        # state, copied without Python), or any object (abstract state, deep-copied per event).
+        initial = policy.initial_memory()
+        self._memory_kind = ("none" if initial is None else
+                             "vector" if isinstance(initial, np.ndarray) and initial.ndim == 1 else "object")
+        if policy.prepares and self._memory_kind != "object":
+            raise ValueError("a policy that prepares keeps its memory in an object, not "
+                             f"{type(initial).__name__}")
+        if self._memory_kind == "vector":
+            self._memory_index = self.DeclareDiscreteState(BasicVector(initial.astype(float)))
+        elif self._memory_kind == "object":
+            self._memory_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self._actuation = self.DeclareStateOutputPort("actuation", self._actuation_index)
         self._status = self.DeclareStateOutputPort("status", self._status_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._feedback)
@@ -241,8 +253,18 @@ class PolicyController(LeafSystem):
         return self._status
 
     def memory(self, context):
-        """The policy's memory in `context` (e.g. the plan CII follows)."""
-        return context.get_abstract_state(self._memory_index).get_value()
+        """The policy's memory in `context` (e.g. the plan CII follows; None for a law without)."""
+        if self._memory_kind == "vector":
+            return context.get_discrete_state(self._memory_index).get_value()
+        if self._memory_kind == "object":
+            return context.get_abstract_state(self._memory_index).get_value()
+        return None
+
+    def _set_memory(self, state, memory) -> None:
+        if self._memory_kind == "vector":
+            state.get_mutable_discrete_state().get_mutable_vector(self._memory_index).set_value(memory)
+        elif self._memory_kind == "object":
+            state.get_mutable_abstract_state(self._memory_index).set_value(memory)
 
     def pending(self, context) -> _Pending | None:
         """The preparation running on the worker in `context`, if any."""
@@ -253,7 +275,7 @@ class PolicyController(LeafSystem):
         policy = self._policy
         k = policy.knot_index(context.get_time())
         x = self._estimated_state.Eval(context)
-        memory = context.get_abstract_state(self._memory_index).get_value()
+        memory = stored = self.memory(context)
         misses, prepared_seconds = 0, 0.0
         if policy.prepares:
             pending = context.get_abstract_state(self._pending_index).get_value()
@@ -261,18 +283,19 @@ class PolicyController(LeafSystem):
                 memory, pending, misses, prepared_seconds = self._collect(pending, memory)
                 state.get_mutable_abstract_state(self._pending_index).set_value(pending)
         fallback, status, u = 0.0, QPStatus.SOLVED, None
-        if np.all(np.isfinite(x)):
+        if np.isfinite(x).all():
             try:
                 u, status, next_memory = policy.control(k, x, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
-        if u is None or not np.all(np.isfinite(u)) or status != QPStatus.SOLVED:
+        if u is None or status != QPStatus.SOLVED or not np.isfinite(u).all():
             u = policy.fallback(k, memory)
             fallback = 1.0
             status = QPStatus.FAILED if status == QPStatus.SOLVED else status
             next_memory = memory
         u = np.clip(u, policy.u_min, policy.u_max)
-        state.get_mutable_abstract_state(self._memory_index).set_value(next_memory)
+        if next_memory is not stored:
+            self._set_memory(state, next_memory)
         if policy.prepares:
             request = (k, x.copy(), u.copy()) if fallback == 0.0 else None
             state.get_mutable_abstract_state(self._request_index).set_value(request)

@@ -75,14 +75,16 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
         return self._qp.num_variables
 
     def initial_memory(self):
-        return np.zeros(self.num_inputs, dtype=int)
+        # one input: the closed form needs no warm start, so there is nothing to keep
+        return None if self.num_inputs == 1 else np.zeros(self.num_inputs, dtype=int)
 
     def control(self, k, x, working):
         s = self.solution
         result = self._qp.solve(self.cqp.hessian[k], self.cqp.linear_term(k, x - s.x[k]), self._lower[k],
                                 self._upper[k], working_set=working)
-        solved = result.status == QPStatus.SOLVED
-        return Decision(s.u[k] + result.x, result.status, self._qp.working_set if solved else working)
+        if working is None or result.status != QPStatus.SOLVED:
+            return Decision(s.u[k] + result.x, result.status, working)
+        return Decision(s.u[k] + result.x, result.status, self._qp.working_set)
 
 
 class GatedLinearFeedbackPolicy(SolutionPolicy):
