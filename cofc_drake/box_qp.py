@@ -24,10 +24,14 @@ class QPStatus(enum.IntEnum):
 
 @dataclasses.dataclass
 class BoxQPResult:
+    """x, the status, the iterations of the last attempt and its wall time [s]; `retried`
+    when the warm-started attempt failed and the solve was repeated from scratch."""
+
     x: np.ndarray
     status: QPStatus
     iterations: int
     solve_time: float
+    retried: bool = False
 
 
 def raise_smallest_eigenvalue(hessians: np.ndarray, min_eigenvalue: float) -> np.ndarray:
@@ -88,18 +92,22 @@ class BoxQP:
         self._active_set = self.num_variables <= active_set_limit
         self._working = np.zeros(self.num_variables, dtype=int)
         self._qp = None
+        self._eps_abs, self._max_iterations = eps_abs, max_iterations
         if not self._closed_form:
-            qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
-            qp.settings.eps_abs = eps_abs
-            qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = max_iterations
-            qp.settings.check_duality_gap = True
-            qp.settings.eps_duality_gap_abs = eps_abs
-            qp.settings.eps_duality_gap_rel = 0.0
-            qp.settings.verbose = False
-            self._qp = qp
-            self._initialized = False
+            self._qp = self._new_proxsuite_qp()
             _LIVE_SOLVERS.add(self)
+
+    def _new_proxsuite_qp(self):
+        qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
+        qp.settings.eps_abs = self._eps_abs
+        qp.settings.eps_rel = 0.0
+        qp.settings.max_iter = self._max_iterations
+        qp.settings.check_duality_gap = True
+        qp.settings.eps_duality_gap_abs = self._eps_abs
+        qp.settings.eps_duality_gap_rel = 0.0
+        qp.settings.verbose = False
+        self._initialized = False
+        return qp
 
     @property
     def working_set(self) -> np.ndarray:
@@ -159,7 +167,8 @@ class BoxQP:
         else:
             qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
-        if status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x)):
+        retried = status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x))
+        if retried:
             # A warm start from a very different QP can fail: retry once from scratch.
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             qp.init(h_s, g_s, None, None, None, None, None, lo_s, hi_s)
@@ -167,6 +176,11 @@ class BoxQP:
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
             status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
         y = np.clip(qp.results.x, lo_s, hi_s)
+        if status != QPStatus.SOLVED:
+            # a failed solve leaves proxsuite's results (the duals the next warm start
+            # reads) far out: measured, the next normal RTI update after one extreme state
+            # took 7 s. The next solve gets a fresh solver.
+            self._qp = self._new_proxsuite_qp()
         if status == QPStatus.SOLVED:
             y = _polish(h_s, g_s, lo_s, hi_s, y)
         # unscale; variables at a scaled bound sit exactly at the original bound
@@ -174,7 +188,7 @@ class BoxQP:
         self._working = np.where(y <= lo_s, -1, np.where(y >= hi_s, 1, 0))
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
-        return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start)
+        return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start, retried)
 
 
 def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None, *, max_iterations: int = 6):
