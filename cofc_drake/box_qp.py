@@ -125,12 +125,17 @@ class BoxQP:
         given alone also sets the guess (its bounds, zero elsewhere), so that the result
         depends on the arguments only.
         """
+        start = time.perf_counter()
+        if not (np.isfinite(gradient).all() and np.isfinite(hessian).all()):
+            # checked before any work: a non-finite gradient (an extreme state) would keep
+            # the solver at its iteration cap
+            return BoxQPResult(np.clip(np.zeros(len(gradient)), lower, upper), QPStatus.FAILED, 0,
+                               time.perf_counter() - start)
         if working_set is not None:
             self._working = np.array(working_set, dtype=int)
             if initial_guess is None and not self._closed_form:
                 at_bounds = np.where(self._working < 0, lower, np.where(self._working > 0, upper, 0.0))
                 initial_guess = np.clip(at_bounds, lower, upper)
-        start = time.perf_counter()
         if self._closed_form:
             x = np.minimum(np.maximum(-gradient / hessian.reshape(1), lower), upper)
             ok = bool(np.isfinite(x).all())
@@ -143,6 +148,10 @@ class BoxQP:
             if solved is not None:
                 x, self._working, iterations = solved
                 return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start)
+        vertex = _dominated_vertex(hessian, gradient, lower, upper)
+        if vertex is not None:  # exact, and in O(m^2) whatever the size of the gradient
+            self._working = np.where(gradient > 0.0, -1, 1)
+            return BoxQPResult(vertex, QPStatus.SOLVED, 0, time.perf_counter() - start)
         # Jacobi scaling, so that the absolute tolerance means the same thing for
         # a Hessian of unit diagonal whatever the problem's units (the UR10 cQP has
         # diagonals from 1e-1 to 1e4).
@@ -189,6 +198,21 @@ class BoxQP:
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
         return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start, retried)
+
+
+def _dominated_vertex(hessian, gradient, lower, upper):
+    """The solution when the gradient dominates: the vertex x_i = lower_i where g_i > 0 and
+    upper_i where g_i < 0, if the KKT conditions hold there (the objective's gradient
+    H x + g keeps g's signs, so every bound is active with a multiplier of the right
+    sign); else None. proxsuite needs its whole iteration cap on such QPs (measured: 205 s
+    for 50 variables and |g| ~ 1e30), which an extreme measured state gives."""
+    if not np.all(gradient != 0.0):
+        return None
+    x = np.where(gradient > 0.0, lower, upper)
+    grad = hessian @ x + gradient
+    if np.all(np.where(gradient > 0.0, grad > 0.0, grad < 0.0)) and np.all(np.isfinite(x)):
+        return x
+    return None
 
 
 def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None, *, max_iterations: int = 6):

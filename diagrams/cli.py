@@ -190,8 +190,15 @@ def main(argv=None) -> int:
     sweep_job.add_argument("--out", default="out/sweep")
     sweep_job.add_argument("--quiet", action="store_true")
     sweep_job.set_defaults(func=_sweep)
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except (ValueError, OSError, RuntimeError) as error:
+        if args.debug:
+            raise
+        print(f"cofc-drake {args.command}: error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -110,3 +110,44 @@ def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
         np.testing.assert_allclose(result[0], exact, atol=1e-9 * (1 + np.abs(exact).max()))
     # well-conditioned: it answers nearly all (measured 58 of 60); at 1e8 few (5 of 60)
     assert answered >= (45 if condition < 1e4 else 1)
+
+
+def test_a_failed_solve_does_not_warm_start_the_next(rng):
+    """After a QP that fails (a linear term of 1e299, as an extreme measured state gives
+    RTI-MPC), the next, ordinary QP is solved at the first attempt, as by a fresh solver
+    (before: the failed solve's duals warm-started it, it ran to its iteration cap and was
+    repeated from scratch; measured 7 s instead of 3 ms in the joint's RTI)."""
+    m = 30
+    root = rng.normal(size=(m, m))
+    hessian = root @ root.T + np.eye(m)
+    lower, upper = -np.ones(m), np.ones(m)
+    dut = BoxQP(m, active_set_limit=0, max_iterations=30)
+    extreme = 1e299 * rng.normal(size=m)
+    extreme[0] = 0.0  # not the dominated vertex, so proxsuite gets it
+    assert dut.solve(hessian, extreme, lower, upper).status != QPStatus.SOLVED
+    gradient = rng.normal(size=m)
+    after = dut.solve(hessian, gradient, lower, upper, initial_guess=np.zeros(m))
+    fresh = BoxQP(m, active_set_limit=0, max_iterations=30).solve(hessian, gradient, lower, upper,
+                                                                  initial_guess=np.zeros(m))
+    assert after.status == fresh.status == QPStatus.SOLVED
+    assert not after.retried and not fresh.retried
+    np.testing.assert_allclose(after.x, fresh.x, atol=1e-9)
+
+
+def test_non_finite_data_fail_at_once():
+    result = BoxQP(3).solve(np.eye(3), np.array([0.0, np.inf, 1.0]), -np.ones(3), np.ones(3))
+    assert result.status == QPStatus.FAILED and result.iterations == 0
+    assert np.all(np.isfinite(result.x))
+
+
+def test_a_dominating_gradient_gives_its_vertex_at_once(rng):
+    """|g| far above |H| x the box: the solution is the vertex against g's signs, exactly
+    (proxsuite needed 205 s for 50 variables at |g| ~ 1e30)."""
+    m = 6
+    root = rng.normal(size=(m, m))
+    hessian = root @ root.T + np.eye(m)
+    gradient = 1e30 * rng.normal(size=m)
+    result = BoxQP(m, active_set_limit=0).solve(hessian, gradient, -np.ones(m), np.ones(m))
+    assert result.status == QPStatus.SOLVED and result.iterations == 0
+    expected = solve_box_qp_by_enumeration(hessian, gradient, -np.ones(m), np.ones(m))
+    np.testing.assert_array_equal(result.x, expected)

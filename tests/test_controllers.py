@@ -366,19 +366,3 @@ def test_the_realtime_worker_is_owned_shut_down_and_a_failed_preparation_dropped
     simulator.AdvanceTo(8.5 * solution.time_step)  # closed: preparations run inline
     assert dut.memory(context).plan.start_knot == 9
 
-
-def test_an_extreme_state_leaves_the_next_rti_update_as_a_fresh_controllers(vsa_experiment):
-    """RTI's QP after one extreme (finite) measured state: the next normal update's first,
-    warm-started attempt succeeds, as a fresh controller's does (before: the failed solve's
-    duals warm-started it, it ran to its iteration cap and was repeated from scratch,
-    7 s instead of 3 ms)."""
-    solution = vsa_experiment.solution
-    policy = vsa_experiment.make_controller("rti").policy
-    results = []
-    solve = policy.qp(50).solve
-    policy.qp(50).solve = lambda *args, **kwargs: results.append(solve(*args, **kwargs)) or results[-1]
-    memory = policy.enter(5, solution.x[5])
-    _, status, memory = policy.control(5, np.array([-8e29, -9.7e299, -6.2e299, -9.7e29]), memory)
-    assert status != QPStatus.SOLVED
-    _, status, _ = policy.control(6, solution.x[6], memory)
-    assert status == QPStatus.SOLVED and not results[-1].retried

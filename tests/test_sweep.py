@@ -146,7 +146,7 @@ def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
     assert summary["ci"]["runs"] == 2
 
 
-def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path):
+def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path, capsys):
     scenario = Ur10Scenario(sweep=PulseDistribution(count=1, start=[0.5, 3.0], duration=[0.1, 0.2],
                                                     amplitude=[-5.0, 5.0], scale=[1, 1, 1, 0.2, 0.2, 0.2]))
     scenario = dataclasses.replace(scenario, model_error=dataclasses.replace(scenario.model_error,
@@ -157,10 +157,12 @@ def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path
     assert drawn.scenario.model_error.seed == draws["model_error_seed"]
     bad = tmp_path / "bad.yaml"
     bad.write_text("sweep:\n  count: 1\n  noise: 3\n")
-    with pytest.raises(ValueError, match="bad.yaml: not a VsaScenario scenario"):
-        main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
+    assert main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    message = capsys.readouterr().err
+    assert "bad.yaml: not a VsaScenario scenario" in message and "Traceback" not in message
+    assert len(message.strip().splitlines()) == 1
     bad.write_text("sweep:\n  start: [5.0, 1.0]\n")
     with pytest.raises(ValueError, match=r"start must be \[low, high\]"):
-        main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
+        main(["--debug", "sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
     save_scenario(scenario, tmp_path / "ur10.yaml")  # a saved scenario is a valid --scenario
     assert "mass_spread: 0.1" in (tmp_path / "ur10.yaml").read_text()

@@ -19,7 +19,7 @@ class AnalyticStiffnessPolicy(Policy):
         super().__init__(num_states=4, u_min=[u_min], u_max=[u_max], time_step=time_step, num_knots=1)
 
     def control(self, k, x, memory):
-        moving_away = x[0] * x[1] > 0.0
+        moving_away = np.sign(x[0]) * np.sign(x[1]) > 0.0  # q qdot > 0, without overflow
         return Decision(np.array(self.u_max if moving_away else self.u_min), QPStatus.SOLVED)
 
 
@@ -31,6 +31,7 @@ class AnalyticStiffnessLaw(PolicyController):
     Args:
         time_step: Control period [s].
         u_min, u_max: The actuator bounds (default [0, 1]).
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -42,5 +43,7 @@ class AnalyticStiffnessLaw(PolicyController):
         - status
     """
 
-    def __init__(self, *, time_step: float, u_min: float = 0.0, u_max: float = 1.0):
-        super().__init__(AnalyticStiffnessPolicy(time_step=time_step, u_min=u_min, u_max=u_max))
+    def __init__(self, *, time_step: float, u_min: float = 0.0, u_max: float = 1.0,
+                 budget: float | None = None):
+        super().__init__(AnalyticStiffnessPolicy(time_step=time_step, u_min=u_min, u_max=u_max),
+                         budget=budget)

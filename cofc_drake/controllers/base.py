@@ -34,15 +34,27 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.box_qp import QPStatus
 
-STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "preparation_time")
+STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "preparation_time",
+                 "budget_overruns")
 """Entries of every controller's ``status`` output, in order.
 
 qp_status is a `QPStatus` code of the last feedback (SOLVED when no QP was needed),
 fallback is 1 when the last output is the clamped feed-forward because the input or
-the QP was unusable, solve_time [s] is the wall time of the last feedback event,
-deadline_misses counts missed preparations (real-time mode), and preparation_time
-[s] is the wall time of the preparation finished in the last step (0 when none did).
+the QP was unusable or the feedback overran its budget, solve_time [s] is the wall
+time of the last feedback event, deadline_misses counts missed preparations
+(real-time mode), preparation_time [s] is the wall time of the preparation finished
+in the last step (0 when none did), and budget_overruns counts feedback and
+preparation events that took longer than the controller's time budget.
 """
+
+DETERMINISTIC_BUDGET_PERIODS = 100.0
+"""The default time budget of an update in deterministic mode, in control periods (one
+period in real-time mode)."""
+
+TRUST_FACTOR = 100.0
+"""A measured state further from the plan than this many times the plan's own scale
+(per state: the largest |x| along it plus its range, plus 1) is not used: the update
+gives the fallback without running a QP."""
 
 Status = namedview("Status", STATUS_FIELDS)
 """Named access to a ``status`` vector: ``Status(vector).fallback``."""
@@ -119,6 +131,11 @@ class Policy(abc.ABC):
         """The input when `control` cannot be trusted (default u_min)."""
         return self.u_min.copy()
 
+    def admissible(self, k: int, x: np.ndarray) -> bool:
+        """Whether the (finite) measured state x at knot k is one the law can use; a law
+        around a plan refuses states implausibly far from it (`within_trust`)."""
+        return True
+
     def prepare(self, k: int, x: np.ndarray, u: np.ndarray, memory):
         """The memory the feedback at k + 1 uses, prepared from the state x measured and the
         input u applied at t_k (only called when ``prepares``)."""
@@ -137,6 +154,18 @@ class _Pending:
 
     def __deepcopy__(self, memo):
         return self
+
+
+def trust_scale(x_plan: np.ndarray) -> np.ndarray:
+    """Per state, the scale of a plan's states x (K, n): max |x| + range + 1."""
+    x_plan = np.asarray(x_plan, dtype=float)
+    return np.abs(x_plan).max(axis=0) + np.ptp(x_plan, axis=0) + 1.0
+
+
+def within_trust(x: np.ndarray, x_plan_k: np.ndarray, scale: np.ndarray,
+                 factor: float = TRUST_FACTOR) -> bool:
+    """Whether every |x_i - x_plan_k,i| is at most `factor` times scale_i."""
+    return bool(np.all(np.abs(x - x_plan_k) <= factor * scale))
 
 
 def _timed_prepare(policy: Policy, k, x, u, memory):
@@ -166,6 +195,12 @@ class PolicyController(LeafSystem):
             one control period). On a miss the feedback keeps the previous memory, adds
             one to ``deadline_misses`` and lets the late preparation finish (none other
             starts meanwhile; the first feedback after it finishes uses it).
+        budget: Wall-clock budget of one feedback event, and of one inline preparation
+            [s] (default: one control period in real-time mode,
+            `DETERMINISTIC_BUDGET_PERIODS` periods in deterministic mode). A feedback over
+            it outputs the fallback (fallback = 1); a preparation over it is discarded;
+            both add one to ``budget_overruns``. Before any QP the measured state is
+            checked (finite, and within the policy's trust region around its plan).
 
     .. pydrake_system::
 
@@ -177,7 +212,8 @@ class PolicyController(LeafSystem):
         - status
     """
 
-    def __init__(self, policy: Policy, *, mode: str = "deterministic", deadline: float | None = None):
+    def __init__(self, policy: Policy, *, mode: str = "deterministic", deadline: float | None = None,
+                 budget: float | None = None):
         super().__init__()
         if not isinstance(policy, Policy):
             raise ValueError(f"policy must be a cofc_drake Policy, got {type(policy).__name__}")
@@ -188,11 +224,16 @@ class PolicyController(LeafSystem):
             raise ValueError(f"deadline must be a positive number of seconds, got deadline={deadline!r}")
         self._policy = policy
         self._mode = mode
+        if budget is not None and not (isinstance(budget, (int, float)) and np.isfinite(budget)
+                                       and budget > 0):
+            raise ValueError(f"budget must be a positive number of seconds, got budget={budget!r}")
         self._deadline = float(deadline) if deadline is not None else policy.time_step
+        periods = 1.0 if mode == "realtime" else DETERMINISTIC_BUDGET_PERIODS
+        self._budget = float(budget) if budget is not None else periods * policy.time_step
         h = policy.time_step
         self._estimated_state = self.DeclareVectorInputPort("estimated_state", policy.num_states)
         self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
-        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0])
+        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0, 0.0])
         self._status_index = self.DeclareDiscreteState(BasicVector(status0))
         # The memory in the cheapest state that holds it: none, a numeric vector (discrete
         # state, copied without Python), or any object (abstract state, deep-copied per event).
@@ -243,6 +284,11 @@ class PolicyController(LeafSystem):
     def time_step(self) -> float:
         return self._policy.time_step
 
+    @property
+    def budget(self) -> float:
+        """Wall-clock budget of one feedback event (and of one inline preparation) [s]."""
+        return self._budget
+
     def get_estimated_state_input_port(self):
         return self._estimated_state
 
@@ -282,12 +328,15 @@ class PolicyController(LeafSystem):
             if pending is not None:
                 memory, pending, misses, prepared_seconds = self._collect(pending, memory)
                 state.get_mutable_abstract_state(self._pending_index).set_value(pending)
-        fallback, status, u = 0.0, QPStatus.SOLVED, None
-        if np.isfinite(x).all():
+        fallback, status, u, overruns = 0.0, QPStatus.SOLVED, None, 0
+        if np.isfinite(x).all() and policy.admissible(k, x):
+            begin = time.perf_counter()  # the wait for a preparation above has its own deadline
             try:
                 u, status, next_memory = policy.control(k, x, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
+            if time.perf_counter() - begin > self._budget:  # too late to be used
+                u, overruns = None, 1
         if u is None or status != QPStatus.SOLVED or not np.isfinite(u).all():
             u = policy.fallback(k, memory)
             fallback = 1.0
@@ -299,11 +348,12 @@ class PolicyController(LeafSystem):
         if policy.prepares:
             request = (k, x.copy(), u.copy()) if fallback == 0.0 else None
             state.get_mutable_abstract_state(self._request_index).set_value(request)
-        total_misses = context.get_discrete_state(self._status_index).get_value()[3] + misses
+        previous = context.get_discrete_state(self._status_index).get_value()
         discrete = state.get_mutable_discrete_state()
         discrete.get_mutable_vector(self._actuation_index).set_value(u)
         discrete.get_mutable_vector(self._status_index).set_value(np.array(
-            [float(status), fallback, time.perf_counter() - start, total_misses, prepared_seconds]))
+            [float(status), fallback, time.perf_counter() - start, previous[3] + misses, prepared_seconds,
+             previous[5] + overruns]))
         return EventStatus.Succeeded()
 
     def _collect(self, pending: _Pending, memory):
@@ -315,8 +365,8 @@ class PolicyController(LeafSystem):
         except concurrent.futures.TimeoutError:
             pending.deadline = time.perf_counter() + self._deadline
             return memory, pending, 1, 0.0
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError):
-            return memory, None, 0, 0.0
+        except (ArithmeticError, ValueError, np.linalg.LinAlgError, concurrent.futures.CancelledError):
+            return memory, None, 0, 0.0  # failed, or cancelled by `close`
         return prepared, None, 0, seconds
 
     def _preparation(self, context, state):
@@ -330,9 +380,12 @@ class PolicyController(LeafSystem):
                 prepared, seconds = _timed_prepare(self._policy, *request, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 return EventStatus.DidNothing()  # the next feedback uses the previous memory
-            state.get_mutable_abstract_state(self._memory_index).set_value(prepared)
             status = state.get_mutable_discrete_state().get_mutable_vector(self._status_index)
             status.SetAtIndex(4, seconds)
+            if seconds > self._budget:  # discarded: the next feedback keeps the previous memory
+                status.SetAtIndex(5, status.GetAtIndex(5) + 1)
+                return EventStatus.Succeeded()
+            state.get_mutable_abstract_state(self._memory_index).set_value(prepared)
             return EventStatus.Succeeded()
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
             return EventStatus.DidNothing()  # a late preparation is still running
@@ -401,6 +454,10 @@ class SchedulePolicy(Policy):
             inner = policy.enter(k - offset, x)
         u, status, inner = policy.control(k - offset, x, inner)
         return Decision(u, status, (segment, inner))
+
+    def admissible(self, k, x) -> bool:
+        offset, policy = self.entries[self.segment(k)]
+        return policy.admissible(k - offset, x)
 
     def fallback(self, k, memory) -> np.ndarray:
         segment = self.segment(k)

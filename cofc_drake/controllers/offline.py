@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, trust_scale, within_trust
 from cofc_drake.linearization import CQPCoefficients
 from cofc_drake.solution import Solution
 
@@ -32,9 +32,13 @@ class SolutionPolicy(Policy):
         super().__init__(num_states=s.x.shape[1], u_min=s.u_min, u_max=s.u_max, time_step=s.time_step,
                          num_knots=s.num_knots, initial_input=s.u[0])
         self.solution = s
+        self._scale = trust_scale(s.x)
 
     def fallback(self, k, memory):
         return self.solution.u[k].copy()
+
+    def admissible(self, k, x):
+        return within_trust(x, self.solution.x[k], self._scale)
 
 
 class FeedforwardPolicy(SolutionPolicy):
@@ -131,6 +135,7 @@ class FeedforwardController(PolicyController):
 
     Args:
         solution: The offline plan (its knots, bounds and period [s]).
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -142,8 +147,8 @@ class FeedforwardController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution):
-        super().__init__(FeedforwardPolicy(solution))
+    def __init__(self, solution: Solution, *, budget: float | None = None):
+        super().__init__(FeedforwardPolicy(solution), budget=budget)
 
 
 class ConstrainedFeedbackController(PolicyController):
@@ -155,6 +160,7 @@ class ConstrainedFeedbackController(PolicyController):
 
     Args:
         solution: The offline plan with its cQP coefficients H, G, g per knot.
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -166,8 +172,8 @@ class ConstrainedFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution):
-        super().__init__(ConstrainedFeedbackPolicy(solution))
+    def __init__(self, solution: Solution, *, budget: float | None = None):
+        super().__init__(ConstrainedFeedbackPolicy(solution), budget=budget)
 
 
 class GatedLinearFeedbackController(PolicyController):
@@ -176,6 +182,7 @@ class GatedLinearFeedbackController(PolicyController):
     Args:
         solution: The offline plan with its cQP coefficients.
         tolerance: How far inside a bound u_opt must be for the gate to open [input units].
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -187,8 +194,8 @@ class GatedLinearFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, tolerance: float = 1e-6):
-        super().__init__(GatedLinearFeedbackPolicy(solution, tolerance=tolerance))
+    def __init__(self, solution: Solution, *, tolerance: float = 1e-6, budget: float | None = None):
+        super().__init__(GatedLinearFeedbackPolicy(solution, tolerance=tolerance), budget=budget)
 
     @property
     def interior_fraction(self) -> float:
@@ -202,6 +209,7 @@ class SaturatedLinearFeedbackController(PolicyController):
     Args:
         solution: The offline plan.
         gains: K_k (N, m, n) [input units per state unit], e.g. from `lqr_gains`.
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -213,5 +221,5 @@ class SaturatedLinearFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, gains):
-        super().__init__(SaturatedLinearFeedbackPolicy(solution, gains=gains))
+    def __init__(self, solution: Solution, *, gains, budget: float | None = None):
+        super().__init__(SaturatedLinearFeedbackPolicy(solution, gains=gains), budget=budget)

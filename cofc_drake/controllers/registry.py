@@ -52,6 +52,8 @@ class ControllerOptions:
         rti_regularization: Added to RTI's condensed Hessian's diagonal (footnote 1).
         gate_tolerance: How far inside a bound an input counts as free for the gated
             offline feedback [input units].
+        budget_periods: Time budget of one update in deterministic mode, in control
+            periods (real-time CII: one period); see `PolicyController`.
     """
 
     cii_iterations: int = 1
@@ -60,6 +62,7 @@ class ControllerOptions:
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
+    budget_periods: float = 100.0
 
     def __post_init__(self):
         if self.cii_mode not in ("deterministic", "realtime"):
@@ -73,6 +76,12 @@ class ControllerOptions:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
+        if not (np.isfinite(self.budget_periods) and self.budget_periods > 0):
+            raise ValueError(f"budget_periods must be finite and > 0, got {self.budget_periods!r}")
+
+    def budget(self, time_step: float) -> float:
+        """The deterministic-mode budget of one update [s] for a control period [s]."""
+        return self.budget_periods * time_step
 
 
 @dataclasses.dataclass
@@ -126,26 +135,28 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
         ValueError: for an unknown name.
     """
     solution, scheduled = plan.solution, len(plan.segments) > 1
+    budget = options.budget(solution.time_step)
     if name == "feedforward":
-        return FeedforwardController(solution)
+        return FeedforwardController(solution, budget=budget)
     if name == "offline_gated_feedback":
-        return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance)
+        return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance, budget=budget)
     if name == "ci":
-        return ConstrainedFeedbackController(solution)
+        return ConstrainedFeedbackController(solution, budget=budget)
     if name == "saturated_lqr":
-        return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains)
+        return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains, budget=budget)
     if name == "riccati_cqp":
-        return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati)
+        return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati, budget=budget)
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=solver,
-                      max_horizon_knots=options.cii_horizon_knots or None, mode=options.cii_mode)
+                      max_horizon_knots=options.cii_horizon_knots or None, mode=options.cii_mode,
+                      budget=None if options.cii_mode == "realtime" else budget)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]
         return UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
     if name == "rti":
         kwargs = dict(horizon_knots=options.rti_horizon_knots or None,
-                      regularization=options.rti_regularization)
+                      regularization=options.rti_regularization, budget=budget)
         if scheduled:
             return ScheduledRealTimeIterationController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]

@@ -93,6 +93,7 @@ class RiccatiConstrainedFeedbackController(PolicyController):
     Args:
         solution: The offline plan.
         coefficients: `riccati_coefficients` along it.
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -104,11 +105,12 @@ class RiccatiConstrainedFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, coefficients: RiccatiCoefficients):
+    def __init__(self, solution: Solution, *, coefficients: RiccatiCoefficients,
+                 budget: float | None = None):
         if coefficients.hessian.shape[:2] != solution.u.shape:
             raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
                              f"the solution has {solution.u.shape}")
-        super().__init__(ConstrainedFeedbackPolicy(solution, coefficients=coefficients.cqp))
+        super().__init__(ConstrainedFeedbackPolicy(solution, coefficients=coefficients.cqp), budget=budget)
 
 
 def lqr_gains(problem: OptimalControlProblem, solution: Solution, *,

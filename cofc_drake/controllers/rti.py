@@ -29,7 +29,14 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.base import (
+    Decision,
+    Policy,
+    PolicyController,
+    SchedulePolicy,
+    trust_scale,
+    within_trust,
+)
 from cofc_drake.controllers.offline import checked_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import condense, linearize
@@ -101,6 +108,7 @@ class RealTimeIterationPolicy(Policy):
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)
         self._qps: dict[int, BoxQP] = {}
+        self._scale = trust_scale(solution.x)
         self._first = self.window(0, solution.u, solution.x[0])
 
     def _window_length(self, start: int) -> int:
@@ -135,6 +143,9 @@ class RealTimeIterationPolicy(Policy):
 
     def enter(self, k, x):
         return RtiMemory(self.window(k, self.solution.u[k:], x))
+
+    def admissible(self, k, x):
+        return within_trust(x, self.solution.x[k], self._scale)
 
     def fallback(self, k, memory):
         """The current window's nominal input at knot k, or the offline plan's outside it."""
@@ -189,6 +200,7 @@ class RealTimeIterationController(PolicyController):
         horizon_knots: Window length nT [knots] (default: the remaining horizon).
         regularization: Added to the condensed Hessian's diagonal [cost units per input unit
             squared] (footnote 1).
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -201,9 +213,10 @@ class RealTimeIterationController(PolicyController):
     """
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution,
-                 horizon_knots: int | None = None, regularization: float = 1e-9):
+                 horizon_knots: int | None = None, regularization: float = 1e-9,
+                 budget: float | None = None):
         super().__init__(RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
-                                                 regularization=regularization))
+                                                 regularization=regularization), budget=budget)
 
     @property
     def horizon_knots(self) -> int | None:
@@ -220,6 +233,7 @@ class ScheduledRealTimeIterationController(PolicyController):
         segments: (problem, solution) per sub-task, in the order they run.
         horizon_knots: Window length nT [knots].
         regularization: As for `RealTimeIterationController`.
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -231,9 +245,10 @@ class ScheduledRealTimeIterationController(PolicyController):
         - status
     """
 
-    def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float = 1e-9):
+    def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float = 1e-9,
+                 budget: float | None = None):
         def make_policy(problem, solution):
             return RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
                                            regularization=regularization)
 
-        super().__init__(SchedulePolicy(segments, make_policy=make_policy))
+        super().__init__(SchedulePolicy(segments, make_policy=make_policy), budget=budget)

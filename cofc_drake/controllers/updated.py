@@ -7,7 +7,14 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.base import (
+    Decision,
+    Policy,
+    PolicyController,
+    SchedulePolicy,
+    trust_scale,
+    within_trust,
+)
 from cofc_drake.controllers.rti import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.problem import OptimalControlProblem
@@ -69,6 +76,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.max_horizon_knots = None if max_horizon_knots is None else int(max_horizon_knots)
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
+        self._scale = trust_scale(solution.x)
 
     def initial_memory(self) -> CiiMemory:
         """The plan at t_0: the offline solution."""
@@ -78,6 +86,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
 
     def _local(self, plan: Plan, k: int) -> int:
         return min(max(k - plan.start_knot, 0), len(plan.u) - 1)
+
+    def admissible(self, k, x):
+        return within_trust(x, self.solution.x[k], self._scale)
 
     def fallback(self, k, memory):
         return memory.plan.u[self._local(memory.plan, k)].copy()
@@ -145,6 +156,7 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
+        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
 
     .. pydrake_system::
 
@@ -158,10 +170,10 @@ class UpdatedConstrainedFeedbackController(PolicyController):
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 mode: str = "deterministic", deadline: float | None = None):
+                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None):
         super().__init__(UpdatedConstrainedFeedbackPolicy(
             problem, solution=solution, iterations=iterations, options=options,
-            max_horizon_knots=max_horizon_knots), mode=mode, deadline=deadline)
+            max_horizon_knots=max_horizon_knots), mode=mode, deadline=deadline, budget=budget)
 
     @property
     def max_horizon_knots(self) -> int | None:
@@ -177,7 +189,7 @@ class ScheduledUpdatedController(PolicyController):
 
     Args:
         segments: (problem, solution) per sub-task, in the order they run.
-        iterations, options, max_horizon_knots, mode, deadline: As for
+        iterations, options, max_horizon_knots, mode, deadline, budget: As for
             `UpdatedConstrainedFeedbackController`.
 
     .. pydrake_system::
@@ -192,10 +204,11 @@ class ScheduledUpdatedController(PolicyController):
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
                  max_horizon_knots: int | None = None, mode: str = "deterministic",
-                 deadline: float | None = None):
+                 deadline: float | None = None, budget: float | None = None):
         def make_policy(problem, solution):
             return UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=iterations,
                                                     options=options,
                                                     max_horizon_knots=max_horizon_knots)
 
-        super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline)
+        super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline,
+                         budget=budget)

@@ -1,0 +1,147 @@
+"""Real-time guarantees: every update bounded in time, and feedback resumes after bad input.
+
+The fuzz drives every controller of the registry through sequences of measured states
+mixing states near the plan with extremes (1e300, 1e30, NaN, +-inf) and checks, at
+every step: a finite output inside the bounds, a feedback event within the
+controller's budget (plus a margin for this shared machine) as reported on the status
+port, and, at the first good state after a bad one, feedback again (no fallback).
+"""
+
+import time
+
+import numpy as np
+import pytest
+from conftest import vsa_experiment_for
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydrake.systems.analysis import Simulator
+
+from cofc_drake.controllers import CONTROLLERS, ControllerOptions, Status, make_controller, make_plan
+
+BUDGET_PERIODS = 2.0  # the fuzz's budget: two control periods (20 ms on the joint)
+MARGIN = 0.05  # [s] for the noise of a shared 2-core machine
+NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
+BAD = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30]
+
+
+@pytest.fixture(scope="module")
+def short(vsa_scenario):
+    return vsa_experiment_for(vsa_scenario, horizon=1.0, max_iterations=60)
+
+
+@pytest.fixture(scope="module")
+def plans(short):
+    floor = short.solver_options.min_eigenvalue
+    single = make_plan([(short.problem, short.solution)], min_eigenvalue=floor)
+    double = make_plan([(short.problem, short.solution)] * 2, min_eigenvalue=floor)
+    return single, double
+
+
+def build(name, short, plans):
+    options = ControllerOptions(cii_horizon_knots=30, rti_horizon_knots=20, budget_periods=BUDGET_PERIODS)
+    if name == "analytic_law":
+        return short.replace(controllers=options).make_controller("analytic_law")
+    single, double = plans
+    if name.startswith("scheduled_"):
+        return make_controller(name.removeprefix("scheduled_"), double, options=options,
+                               solver=short.solver_options)
+    return make_controller(name, single, options=options, solver=short.solver_options)
+
+
+step = st.one_of(
+    st.tuples(st.just("good"), st.lists(st.floats(-0.05, 0.05), min_size=4, max_size=4)),
+    st.tuples(st.just("bad"), st.lists(st.sampled_from(BAD), min_size=1, max_size=4),
+              st.integers(0, 3)),
+)
+
+
+@pytest.mark.parametrize("name", NAMES)
+@given(steps=st.lists(step, min_size=8, max_size=25), start=st.integers(0, 60))
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_fuzz_bounded_finite_timely_and_recovering(short, plans, name, steps, start):
+    dut = build(name, short, plans)
+    solution = short.solution
+    h = solution.time_step
+    context = dut.CreateDefaultContext()
+    context.SetTime(start * h)  # also a late start
+    port = dut.get_estimated_state_input_port()
+    simulator = Simulator(dut, context)
+    after_bad = False
+    for i, entry in enumerate(steps):
+        k = min(start + i, solution.num_knots - 1)
+        x = solution.x[k].copy()
+        if entry[0] == "good":
+            x += np.asarray(entry[1])
+        else:
+            values, first = entry[1], entry[2]
+            for j, value in enumerate(values):
+                x[(first + j) % 4] = value
+        port.FixValue(context, x)
+        simulator.AdvanceTo((start + i + 0.5) * h)  # exactly the update at t_{start+i}
+        u = dut.get_actuation_output_port().Eval(context)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.0), (name, i, x)
+        assert status.solve_time <= dut.budget + MARGIN, (name, i, x, status.solve_time)
+        if entry[0] == "good" and after_bad:
+            assert status.fallback == 0.0, f"{name}: no feedback at the first good state after a bad one"
+        after_bad = entry[0] == "bad"
+
+
+@pytest.mark.parametrize("name", ["rti", "cii", "scheduled_rti", "scheduled_cii"])
+def test_rti_and_cii_resume_feedback_after_nan_an_extreme_and_a_late_start(short, plans, name):
+    """After NaN at knot 5 and 1e300 at knot 6, knot 7 is feedback again and so is every
+    later knot; started at t = 0.5 s, the first update is feedback (RTI: on a window
+    prepared for that knot, not the plan played open loop)."""
+    solution = short.solution
+    h = solution.time_step
+    dut = build(name, short, plans)
+    context = dut.CreateDefaultContext()
+    port = dut.get_estimated_state_input_port()
+    simulator = Simulator(dut, context)
+    fallbacks = []
+    for k in range(12):
+        x = solution.x[k] + 0.01
+        if k == 5:
+            x[1] = np.nan
+        if k == 6:
+            x[0] = 1e300
+        port.FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        fallbacks.append(Status(dut.get_status_output_port().Eval(context)).fallback)
+    assert fallbacks == [0.0] * 5 + [1.0, 1.0] + [0.0] * 5
+    late = build(name, short, plans)
+    context = late.CreateDefaultContext()
+    context.SetTime(0.5)
+    late.get_estimated_state_input_port().FixValue(context, solution.x[50] + 0.01)
+    Simulator(late, context).AdvanceTo(0.5 + 0.5 * h)
+    assert Status(late.get_status_output_port().Eval(context)).fallback == 0.0
+    if name == "rti":
+        assert late.memory(context).window.start == 51  # prepared for the next knot
+
+
+def test_an_overrun_gives_the_fallback_and_is_counted(short, plans):
+    """A feedback slower than its budget is not used: the clamped feed-forward, fallback = 1,
+    budget_overruns + 1; the next update within budget is feedback again."""
+    solution = short.solution
+    h = solution.time_step
+    dut = build("ci", short, plans)
+    control = dut.policy.control
+    slow = {"on": True}
+
+    def late_control(k, x, memory):
+        if slow["on"]:
+            time.sleep(dut.budget * 1.5)
+        return control(k, x, memory)
+
+    dut.policy.control = late_control
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.5 * h)
+    status = Status(dut.get_status_output_port().Eval(context))
+    assert status.fallback == 1.0 and status.budget_overruns == 1.0
+    np.testing.assert_array_equal(dut.get_actuation_output_port().Eval(context), solution.u[0])
+    slow["on"] = False
+    simulator.AdvanceTo(1.5 * h)
+    status = Status(dut.get_status_output_port().Eval(context))
+    assert status.fallback == 0.0 and status.budget_overruns == 1.0
