@@ -60,10 +60,23 @@ def as_weight_matrix(name: str, value, size: int) -> np.ndarray:
 
 
 def require_positive(name: str, value: float) -> float:
-    value = float(value)
+    """`value` as a float; ValueError naming `name` unless it is a positive finite number."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a positive finite number, got {name}={value!r}")
+    try:
+        value = float(value)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a positive finite number, got {name}={value!r}") from error
     if not np.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a positive finite number, got {name}={value!r}")
     return value
+
+
+def require_count(name: str, value, *, least: int = 0) -> int:
+    """`value` as an int; ValueError naming `name` unless it is an integer >= `least`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise ValueError(f"{name} must be an integer >= {least}, got {name}={value!r}")
+    return int(value)
 
 
 def _show(value) -> str:

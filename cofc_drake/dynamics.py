@@ -34,6 +34,8 @@ def control_input_port(system: System, input_port: str | InputPort | None = None
     """
     if isinstance(input_port, InputPort):
         port = input_port
+    elif input_port is not None and not isinstance(input_port, str):
+        raise ValueError(f"input_port must be a port name or an InputPort, got input_port={input_port!r}")
     elif input_port is not None:
         if not system.HasInputPort(input_port):
             names = [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]
@@ -93,6 +95,12 @@ class DiscreteDynamics:
         self.system = system
         port = control_input_port(system, input_port)
         self.input_port_name = port.get_name()
+        if context is not None:
+            try:
+                system.ValidateContext(context)
+            except RuntimeError as error:
+                raise ValueError("context must be a Context of the problem's system (made by its "
+                                 f"CreateDefaultContext), got one of another system: {error}") from error
         self._context = context.Clone() if context is not None else system.CreateDefaultContext()
         if self._context.num_discrete_state_groups() or self._context.num_abstract_states():
             raise ValueError(

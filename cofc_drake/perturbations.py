@@ -85,7 +85,11 @@ def pulse_trajectory(pulses, size: int) -> PiecewisePolynomial:
     breaks.append(breaks[-1] + 1.0)
     values = np.zeros((size, len(breaks)))
     for p in pulses:
-        amplitude = np.broadcast_to(as_vector("amplitude", p.amplitude), (size,))
+        amplitude = as_vector("amplitude", p.amplitude)
+        if amplitude.size not in (1, size):
+            raise ValueError(f"pulse amplitude={list(p.amplitude)!r} has {amplitude.size} entries, "
+                             f"the perturbation port {size}")
+        amplitude = np.broadcast_to(amplitude, (size,))
         for j, t in enumerate(breaks):
             if p.start <= t < p.stop:
                 values[:, j] += amplitude

@@ -22,6 +22,8 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
 CACHE_FORMAT_VERSION = 1
+MAX_ENTRY_BYTES = 256 * 2**20
+"""The most a cache entry may inflate to (the UR10's 1500-knot entries are about 70 kB)."""
 
 
 class StaleCacheWarning(UserWarning):
@@ -64,16 +66,27 @@ def read_entry(path) -> CacheEntry:
     """Reads an entry; ValueError names the file when it is unreadable."""
     path = pathlib.Path(path)
     try:
+        with zipfile.ZipFile(path) as archive:
+            inflated = sum(info.file_size for info in archive.infolist())
+        if inflated > MAX_ENTRY_BYTES:
+            raise ValueError(f"it would inflate to {inflated / 2**20:.0f} MiB, "
+                             f"above {MAX_ENTRY_BYTES // 2**20} MiB")
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            u, history = np.array(data["u"]), np.array(data["cost_history"])
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            u, history = np.array(data["u"], dtype=float), np.array(data["cost_history"], dtype=float)
+        if not isinstance(meta, dict):
+            raise ValueError(f"its metadata is a {type(meta).__name__}, not a mapping")
+        if meta.get("format_version") != CACHE_FORMAT_VERSION:
+            raise ValueError(f"format_version={meta.get('format_version')!r}; this cofc-drake reads "
+                             f"{CACHE_FORMAT_VERSION}")
+        entry = CacheEntry(u, str(meta["fingerprint"]), float(meta["cost"]), int(meta["iterations"]),
+                           str(meta["status"]), float(meta["regularization"]), float(meta["seconds"]),
+                           history)
+        if u.ndim != 2 or not np.all(np.isfinite(u)):
+            raise ValueError("its inputs u are not a finite (N, m) array")
+    except (OSError, KeyError, TypeError, ValueError, zipfile.BadZipFile, EOFError) as error:
         raise ValueError(f"{path} is not a readable cofc-drake cache entry: {error}") from error
-    if meta.get("format_version") != CACHE_FORMAT_VERSION:
-        raise ValueError(f"{path} has format_version={meta.get('format_version')!r}; "
-                         f"this cofc-drake reads {CACHE_FORMAT_VERSION}")
-    return CacheEntry(u, meta["fingerprint"], meta["cost"], meta["iterations"], meta["status"],
-                      meta["regularization"], meta["seconds"], history)
+    return entry
 
 
 class PlanCache:
@@ -117,9 +130,14 @@ class PlanCache:
                               StaleCacheWarning, stacklevel=2)
                 self.stale.append(path)
                 continue
-            return solver.solution_from_inputs(
-                entry.u, cost_history=entry.cost_history, iterations=entry.iterations,
-                status=entry.status, regularization=entry.regularization, seconds=entry.seconds)
+            try:
+                return solver.solution_from_inputs(
+                    entry.u, cost_history=entry.cost_history, iterations=entry.iterations,
+                    status=entry.status, regularization=entry.regularization, seconds=entry.seconds)
+            except ValueError as error:  # e.g. inputs of the wrong shape for this problem
+                warnings.warn(f"{path} does not fit the problem ({error}); solving again",
+                              StaleCacheWarning, stacklevel=2)
+                self.stale.append(path)
         return None
 
     def store(self, name: str, solver, solution: Solution) -> pathlib.Path:

@@ -11,6 +11,9 @@ from pydrake.systems.framework import System
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.dynamics import DiscreteDynamics
 
+MAX_KNOTS = 10**7
+"""The most knots a problem may have (each knot holds n x n matrices in a solve)."""
+
 
 class OptimalControlProblem:
     """min phi(x_N) + sum_k h L(x_k, u_k, t_k)  s.t.  x_{k+1} = F(x_k, u_k), u_min <= u_k <= u_max.
@@ -50,6 +53,9 @@ class OptimalControlProblem:
                 f"horizon must be a whole number of time steps, got horizon={horizon!r} "
                 f"with time_step={time_step!r}"
             )
+        if steps > MAX_KNOTS:
+            raise ValueError(f"horizon={horizon!r} with time_step={time_step!r} is {steps:.3g} knots; "
+                             f"at most {MAX_KNOTS:.0e} are supported")
         self.num_knots = int(round(steps))
         self.dynamics = DiscreteDynamics(system, time_step=self.time_step, input_port=input_port,
                                          context=context, integrator=integrator)

@@ -13,6 +13,8 @@ from pydrake.trajectories import PiecewisePolynomial
 from cofc_drake.linearization import CQPCoefficients
 
 FORMAT_VERSION = 1
+MAX_FILE_BYTES = 2**30
+"""The most a solution file may inflate to (1 GiB; a 1500-knot UR10 plan needs about 5 MB)."""
 
 _ARRAYS = ("t", "u", "x", "hessian", "feedback_gain", "gradient", "R", "r", "cost_history")
 
@@ -121,6 +123,13 @@ class Solution:
                 `expected_fingerprint`) was made for a different problem.
         """
         path = pathlib.Path(path)
+        if not zipfile.is_zipfile(path):
+            raise ValueError(f"{path} is not a readable cofc-drake solution file (not a NumPy .npz archive)")
+        with zipfile.ZipFile(path) as archive:
+            inflated = sum(info.file_size for info in archive.infolist())
+        if inflated > MAX_FILE_BYTES:
+            raise ValueError(f"{path} would inflate to {inflated / 2**30:.2f} GiB, above the "
+                             f"{MAX_FILE_BYTES / 2**30:.0f} GiB a solution file may hold")
         try:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))

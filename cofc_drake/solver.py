@@ -55,6 +55,7 @@ from collections.abc import Callable
 import numpy as np
 from tqdm.auto import tqdm
 
+from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
@@ -142,6 +143,9 @@ class SolverOptions:
     min_step: float = 1e-3
 
     def __post_init__(self):
+        for name, least in (("max_iterations", 0), ("coarsening", 1), ("coarse_iterations", 0),
+                            ("random_starts", 0), ("random_seed", 0), ("start_workers", 1)):
+            require_count(name, getattr(self, name), least=least)
         if not self.max_extrapolation >= 1:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
@@ -168,6 +172,13 @@ class SolverOptions:
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
+        if not self.min_eigenvalue > 0:
+            raise ValueError(f"min_eigenvalue must be > 0 (the cQP Hessians must stay positive definite), "
+                             f"got min_eigenvalue={self.min_eigenvalue!r}")
+        for name in ("initial_regularization", "min_regularization"):
+            if getattr(self, name) > self.max_regularization:
+                raise ValueError(f"{name}={getattr(self, name)!r} exceeds "
+                                 f"max_regularization={self.max_regularization!r}")
         if not self.regularization_factor > 1:
             raise ValueError(
                 f"regularization_factor must be > 1, got {self.regularization_factor!r}")

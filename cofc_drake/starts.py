@@ -127,7 +127,11 @@ def rollout_policy(problem: OptimalControlProblem, policy: Callable) -> np.ndarr
     u = np.empty((problem.num_knots, m))
     x = problem.x0.copy()
     for k in range(problem.num_knots):
-        value = np.asarray(policy(k * problem.time_step, x), dtype=float).reshape(m)
+        value = np.asarray(policy(k * problem.time_step, x), dtype=float)
+        if value.size != m:
+            raise ValueError(f"the initial-guess policy returned {value.size} values at knot {k}, "
+                             f"the problem has {m} inputs: {value.tolist()}")
+        value = value.reshape(m)
         if not np.all(np.isfinite(value)):
             raise ValueError(f"the initial-guess policy returned {value.tolist()} at knot {k}")
         u[k] = problem.clip(value)

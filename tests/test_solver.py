@@ -219,7 +219,7 @@ def test_starts_in_a_process_pool_give_the_serial_result():
     assert strip == [{k: v for k, v in r.items() if k != "seconds"}
                      for r in pooled.diagnostics["starts"]]
     np.testing.assert_array_equal(pooled.u, serial.u)
-    with pytest.raises(ValueError, match="start_workers must be >= 1, got 0"):
+    with pytest.raises(ValueError, match="start_workers must be an integer >= 1, got start_workers=0"):
         SolverOptions(start_workers=0)
 
 

@@ -21,6 +21,11 @@ def checked_solution(solution) -> Solution:
     for name in ("u", "x", "hessian", "feedback_gain", "gradient"):
         if not np.all(np.isfinite(getattr(solution, name))):
             raise ValueError(f"solution.{name} has non-finite entries")
+    smallest = np.linalg.eigvalsh(0.5 * (solution.hessian + np.swapaxes(solution.hessian, 1, 2)))[:, 0]
+    if np.any(smallest <= 0):
+        k = int(np.argmin(smallest))
+        raise ValueError(f"solution.hessian[{k}] is not positive definite "
+                         f"(smallest eigenvalue {smallest[k]:.3g})")
     return solution
 
 
@@ -98,6 +103,8 @@ class GatedLinearFeedbackPolicy(SolutionPolicy):
 
     def __init__(self, solution: Solution, *, tolerance: float = 1e-6):
         super().__init__(solution)
+        if not (np.isfinite(tolerance) and tolerance >= 0):
+            raise ValueError(f"tolerance must be finite and >= 0, got tolerance={tolerance!r}")
         s = self.solution
         self.interior = np.all((s.u > s.u_min + tolerance) & (s.u < s.u_max - tolerance), axis=1)
         self._inverse_hessian = np.linalg.inv(s.hessian)

@@ -77,6 +77,11 @@ def check_problem_and_solution(problem: OptimalControlProblem, solution: Solutio
                          f"({solution.problem_fingerprint} != {problem.fingerprint()})")
     if solution.num_knots != problem.num_knots:
         raise ValueError(f"solution has {solution.num_knots} knots, the problem {problem.num_knots}")
+    if not np.isclose(solution.time_step, problem.time_step, rtol=1e-9, atol=0):
+        raise ValueError(f"solution has time step {solution.time_step!r}, the problem {problem.time_step!r}")
+    if solution.u.shape[1] != problem.num_inputs or solution.x.shape[1] != problem.num_states:
+        raise ValueError(f"solution has {solution.x.shape[1]} states and {solution.u.shape[1]} inputs, "
+                         f"the problem {problem.num_states} and {problem.num_inputs}")
     return solution
 
 

@@ -1,0 +1,127 @@
+"""Bad arguments and bad files: a clear error that names the value, or a reported re-solve."""
+
+import dataclasses
+import json
+import warnings
+
+import numpy as np
+import pytest
+from pydrake.examples import PendulumPlant
+
+from cofc_drake import plan_cache
+from cofc_drake import solution as solution_module
+from cofc_drake.controllers import (
+    ConstrainedFeedbackController,
+    GatedLinearFeedbackController,
+    RealTimeIterationController,
+    UpdatedConstrainedFeedbackController,
+)
+from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
+from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solution import Solution
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.starts import inputs_for
+
+
+@pytest.fixture(scope="module")
+def solved():
+    plant, problem = make_variable_stiffness_problem(horizon=0.5)
+    options = SolverOptions(max_iterations=20, min_eigenvalue=3e-5, starts=["zero"], random_starts=0)
+    return plant, problem, SuccessiveApproximationSolver(problem, options=options).solve()
+
+
+BAD_OPTIONS = [
+    ({"min_eigenvalue": 0.0}, "min_eigenvalue"),
+    ({"max_iterations": 2.5}, "max_iterations=2.5"),
+    ({"coarse_iterations": True}, "coarse_iterations=True"),
+    ({"initial_regularization": 1e13}, "initial_regularization=10000000000000.0 exceeds"),
+    ({"min_regularization": 1e13}, "min_regularization=10000000000000.0 exceeds"),
+    ({"start_workers": 0}, "start_workers=0"),
+]
+
+
+@pytest.mark.parametrize("changes, named", BAD_OPTIONS)
+def test_bad_solver_options_name_the_value(changes, named):
+    with pytest.raises(ValueError, match=named):
+        SolverOptions(**changes)
+
+
+def test_bad_problem_arguments_name_the_value(solved):
+    plant, problem, _ = solved
+    with pytest.raises(ValueError, match="time_step='abc'"):
+        make_variable_stiffness_problem(time_step="abc")
+    with pytest.raises(ValueError, match=r"horizon=1000000000.0 .* 1e\+11 knots"):
+        make_variable_stiffness_problem(horizon=1e9)
+    common = dict(x0=problem.x0, horizon=0.5, time_step=0.01, u_min=[0.0], u_max=[1.0])
+    with pytest.raises(ValueError, match="input_port=3"):
+        OptimalControlProblem(plant, input_port=3, **common)
+    with pytest.raises(ValueError, match="context must be a Context of the problem's system"):
+        OptimalControlProblem(plant, input_port="actuator_position",
+                              context=PendulumPlant().CreateDefaultContext(), **common)
+    with pytest.raises(ValueError, match="returned 2 values at knot 0, the problem has 1 inputs"):
+        inputs_for(problem, lambda t, x: [0.0, 1.0])
+    with pytest.raises(ValueError, match=r"amplitude=\[1.0, 2.0\] has 2 entries, the perturbation port 3"):
+        make_pulse_source([Pulse(0.0, 1.0, [1.0, 2.0])], 3)
+
+
+def test_controllers_refuse_a_solution_that_does_not_fit(solved):
+    _, problem, solution = solved
+    with pytest.raises(ValueError, match=r"hessian\[\d+\] is not positive definite"):
+        ConstrainedFeedbackController(dataclasses.replace(solution, hessian=-solution.hessian))
+    with pytest.raises(ValueError, match="tolerance=nan"):
+        GatedLinearFeedbackController(solution, tolerance=float("nan"))
+    _, other_grid = make_variable_stiffness_problem(horizon=1.0, time_step=0.02)
+    unmarked = dataclasses.replace(solution, problem_fingerprint="")
+    with pytest.raises(ValueError, match="time step 0.01, the problem 0.02"):
+        RealTimeIterationController(other_grid, solution=unmarked)
+    _, longer = make_variable_stiffness_problem(horizon=1.0)
+    with pytest.raises(ValueError, match="50 knots, the problem 100"):
+        UpdatedConstrainedFeedbackController(longer, solution=unmarked)
+    with pytest.raises(ValueError, match="regularization=-1"):
+        RealTimeIterationController(problem, solution=solution, regularization=-1.0)
+
+
+def test_a_file_that_is_no_solution_is_named(tmp_path, solved, monkeypatch):
+    text = tmp_path / "notes.npz"
+    text.write_text("hello")
+    with pytest.raises(ValueError, match="notes.npz is not a readable cofc-drake solution file"):
+        Solution.load(text)
+    _, _, solution = solved
+    path = solution.save(tmp_path / "plan.npz")
+    monkeypatch.setattr(solution_module, "MAX_FILE_BYTES", 1000)
+    with pytest.raises(ValueError, match="would inflate to"):
+        Solution.load(path)
+
+
+def _entry(path, meta, u):
+    np.savez_compressed(path, meta=np.array(json.dumps(meta)), u=u, cost_history=np.zeros(1))
+
+
+@pytest.mark.parametrize("spoil", ["nan_inputs", "missing_key", "list_metadata", "wrong_shape", "inflating"])
+def test_a_spoiled_cache_entry_is_reported_and_solved_again(tmp_path, solved, spoil, monkeypatch):
+    _, problem, solution = solved
+    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
+        max_iterations=5, min_eigenvalue=3e-5, starts=["zero"], random_starts=0))
+    cache = PlanCache(tmp_path)
+    meta = {"format_version": 1, "fingerprint": problem.fingerprint(), "cost": 1.0, "iterations": 1,
+            "status": "converged", "regularization": 0.0, "seconds": 0.0}
+    u = solution.u.copy()
+    if spoil == "nan_inputs":
+        u[3] = np.nan
+    if spoil == "missing_key":
+        del meta["cost"]
+    if spoil == "list_metadata":
+        meta = [1, 2]
+    if spoil == "wrong_shape":
+        u = np.zeros((7, 3))
+    if spoil == "inflating":
+        monkeypatch.setattr(plan_cache, "MAX_ENTRY_BYTES", 100)
+    _entry(tmp_path / "plan.npz", meta, u)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result, cached = cache.get_or_solve("plan", solver)
+    assert not cached and np.all(np.isfinite(result.u))
+    assert any(issubclass(w.category, StaleCacheWarning) and "plan.npz" in str(w.message) for w in caught)
+    assert cache.stale == [tmp_path / "plan.npz"]
