@@ -30,6 +30,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from tqdm.auto import tqdm
 
 from cofc_drake.controllers import Status, status_columns
+from cofc_drake.files import write_text_atomically
 from cofc_drake.perturbations import PulseDistribution
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -69,9 +70,7 @@ def load_scenario(schema: type, filename) -> object:
 
 def save_scenario(scenario, path) -> pathlib.Path:
     """Writes `scenario` as YAML (every field, so the file reproduces the run alone)."""
-    path = pathlib.Path(path)
-    path.write_text(yaml_dump_typed(scenario))
-    return path
+    return write_text_atomically(path, yaml_dump_typed(scenario))
 
 
 def scenario_dict(scenario) -> dict:

@@ -11,6 +11,7 @@ current problem is *stale*, reported as such and never used.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import pathlib
 import warnings
@@ -18,6 +19,7 @@ import zipfile
 
 import numpy as np
 
+from cofc_drake.files import write_bytes_atomically
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
@@ -54,12 +56,10 @@ def write_entry(path, problem: OptimalControlProblem, solution: Solution) -> pat
     meta = {"format_version": CACHE_FORMAT_VERSION, "fingerprint": solution.problem_fingerprint,
             "cost": solution.cost, "iterations": solution.iterations, "status": solution.status,
             "regularization": solution.regularization, "seconds": solution.seconds}
-    temporary = path.with_suffix(".tmp.npz")
-    with temporary.open("wb") as stream:
-        np.savez_compressed(stream, meta=np.array(json.dumps(meta)), u=solution.u,
-                            cost_history=solution.cost_history)
-    temporary.replace(path)  # never leave a half-written entry behind
-    return path
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, meta=np.array(json.dumps(meta)), u=solution.u,
+                        cost_history=solution.cost_history)
+    return write_bytes_atomically(path, buffer.getvalue())  # never half an entry, never via a link
 
 
 def read_entry(path) -> CacheEntry:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import pathlib
 import zipfile
@@ -10,6 +11,7 @@ import zipfile
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from cofc_drake.files import write_bytes_atomically
 from cofc_drake.linearization import CQPCoefficients
 
 FORMAT_VERSION = 1
@@ -109,10 +111,10 @@ class Solution:
             "diagnostics": self.diagnostics,
         }
         arrays = {name: getattr(self, name) for name in _ARRAYS}
-        with path.open("wb") as stream:
-            np.savez_compressed(stream, meta=np.array(json.dumps(meta)), u_min=self.u_min,
-                                u_max=self.u_max, **arrays)
-        return path
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, meta=np.array(json.dumps(meta)), u_min=self.u_min,
+                            u_max=self.u_max, **arrays)
+        return write_bytes_atomically(path, buffer.getvalue())
 
     @classmethod
     def load(cls, path, *, expected_fingerprint: str | None = None) -> Solution:

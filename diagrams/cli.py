@@ -87,7 +87,8 @@ def _report(args) -> int:
     results = report.run_and_report(
         experiment, out_dir=pathlib.Path(args.out), controllers=args.controller, check=args.reference,
         cache=default_cache(args.cache) if args.command == "ur10" else None,
-        replay=not args.no_replay, meshcat=meshcat, progress=not args.quiet, realtime=args.realtime)
+        replay=not args.no_replay, meshcat=meshcat, progress=not args.quiet, realtime=args.realtime,
+        overwrite=args.overwrite)
     if args.meshcat:
         try:
             input("the replay is in the Meshcat tab; press Enter to close it ")
@@ -125,7 +126,8 @@ def _sweep(args) -> int:
     scenario = _scenario(cls, args.scenario)
     controllers = None if args.controllers is None else tuple(args.controllers.split(","))
     sweep.run(pathlib.Path(args.out), cls(scenario), runs=args.runs, seed=args.seed, controllers=controllers,
-              scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+              scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
+              force_new=args.force_new)
     return 0
 
 
@@ -151,6 +153,8 @@ def main(argv=None) -> int:
         job.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
         job.add_argument("--realtime", action="store_true",
                          help="also run CII paced to wall-clock time, its preparation on a worker thread")
+        job.add_argument("--overwrite", action="store_true",
+                         help="replace the results of another configuration in --out")
         job.add_argument("--quiet", action="store_true", help="no progress bars")
         job.set_defaults(func=_report)
 
@@ -188,10 +192,14 @@ def main(argv=None) -> int:
     sweep_job.add_argument("--workers", type=_positive_int, default=2,
                            help="local worker processes (default 2)")
     sweep_job.add_argument("--out", default="out/sweep")
+    sweep_job.add_argument("--force-new", action="store_true",
+                           help="start afresh in an --out that holds a sweep of another configuration")
     sweep_job.add_argument("--quiet", action="store_true")
     sweep_job.set_defaults(func=_sweep)
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)
+    if hasattr(args, "out") and not str(args.out).strip():
+        parser.error(f"--out must name a directory, got --out={args.out!r}")
     try:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as error:

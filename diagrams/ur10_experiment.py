@@ -27,6 +27,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource
 from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.files import save_figure
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plan_cache import PlanCache
 from cofc_drake.plants.ur10 import (
@@ -484,7 +485,7 @@ class Ur10Experiment(Experiment):
         axes[0, 1].set_title("computed-torque control u (dashed: bounds)")
         axes[-1, 0].set_xlabel("t [s]")
         axes[-1, 1].set_xlabel("t [s]")
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         plt.close(fig)
         return path
 

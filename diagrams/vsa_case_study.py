@@ -17,6 +17,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions, make_controller, make_plan
 from cofc_drake.dynamics import simulator_config_for
 from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.files import save_figure
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plants.variable_stiffness_joint import (
     VariableStiffnessJoint,
@@ -280,6 +281,6 @@ class VsaExperiment(Experiment):
         ax_q.set_ylabel("q [rad]")
         ax_q.set_xlabel("t [s]")
         ax_q.set_title("(c) joint angle")
-        fig.savefig(path, dpi=120)
+        save_figure(fig, path, dpi=120)
         plt.close(fig)
         return path

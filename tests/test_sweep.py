@@ -166,3 +166,85 @@ def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path
         main(["--debug", "sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
     save_scenario(scenario, tmp_path / "ur10.yaml")  # a saved scenario is a valid --scenario
     assert "mass_spread: 0.1" in (tmp_path / "ur10.yaml").read_text()
+
+
+def test_a_sweep_directory_knows_its_configuration_and_one_writer(tmp_path, vsa_scenario, capsys):
+    distribution = PulseDistribution(count=1, start=[0.3, 1.2], duration=[0.1, 0.3])
+    experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60, sweep=distribution)
+    out = tmp_path / "s"
+    sweep.run(out, experiment, runs=2, seed=3, controllers=["feedforward"], workers=1, progress=False)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["runs"] == 2 and manifest["controllers"] == ["feedforward"]
+    # resuming with other controllers, seed or pulses is refused and names what differs
+    with pytest.raises(ValueError, match="controllers, seed differ"):
+        sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
+    other = experiment.replace(sweep=PulseDistribution(count=2))
+    with pytest.raises(ValueError, match=r"scenario\.sweep\.count"):
+        sweep.run(out, other, runs=2, seed=3, controllers=["feedforward"], workers=1, progress=False)
+    # unless asked to start afresh: the old records are kept aside
+    sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False, force_new=True)
+    assert (out / "runs.jsonl.replaced").exists()
+    assert {json.loads(line)["seed"] for line in (out / "runs.jsonl").read_text().splitlines()} == {
+        sweep.run_seed(4, 0), sweep.run_seed(4, 1)}
+    # a second writer is refused while the first holds the lock; a dead owner's lock is taken over
+    with sweep.SweepLock(out):
+        with pytest.raises(ValueError, match="another sweep"):
+            sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
+    (out / ".lock").write_text("999999999")
+    sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
+    assert not (out / ".lock").exists()
+
+
+@pytest.mark.parametrize("line, message", [
+    ('{"run": 9, "seed": 1, "controllers": {}}', r"has run 9, outside this sweep's range\(0, 2\)"),
+    ('{"run": -1, "seed": 1, "controllers": {}}', "has run -1"),
+    ('{"run": "1", "seed": 1, "controllers": {}}', "run and seed must be integers"),
+])
+def test_records_outside_the_sweep_are_found_before_any_solve(tmp_path, line, message):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "runs.jsonl").write_text(line + "\n")
+    experiment = sweep_experiment_that_must_not_solve()
+    with pytest.raises(ValueError, match=message):
+        sweep.run(out, experiment, runs=2, seed=0, controllers=["feedforward"], workers=1, progress=False)
+
+
+def sweep_experiment_that_must_not_solve():
+    from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+
+    class NoSolve(VsaExperiment):
+        def solve(self, **kwargs):
+            raise AssertionError("the records file is checked before any solve")
+
+    return NoSolve()
+
+
+def test_pool_workers_die_with_the_sweep(tmp_path):
+    """The sweep's process killed (SIGKILL): its pool workers end too."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import concurrent.futures, os, sys, time\n"
+        "from cofc_drake.jobs.sweep import _die_with_parent\n"
+        "pool = concurrent.futures.ProcessPoolExecutor(1, initializer=_die_with_parent)\n"
+        "print(pool.submit(os.getpid).result(), flush=True)\n"
+        "pool.submit(time.sleep, 600)\n"
+        "time.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(timeout=30)
+    for _ in range(100):
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail(f"worker {worker} outlived its sweep")

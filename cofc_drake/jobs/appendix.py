@@ -25,6 +25,7 @@ from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers import riccati_coefficients
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment
+from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
@@ -107,7 +108,7 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
         ax.set_title(f"{case}: solid = input at a bound, dotted = free")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -154,7 +155,7 @@ def run(out_dir: pathlib.Path, cases: dict[str, dict], *, progress: bool = True)
         results["cases"][name] = measure(case["problem"], case["solution"], case["options"],
                                          knots=case["knots"], epsilons=case["epsilons"],
                                          progress=progress, label=name)
-    (out_dir / "appendix.json").write_text(json.dumps(results, indent=2))
+    write_text_atomically(out_dir / "appendix.json", json.dumps(results, indent=2))
     plot(results, out_dir / "appendix.png")
     for case, entry in results["cases"].items():
         for knot in entry["knots"]:

@@ -16,6 +16,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
+from cofc_drake.files import write_text_atomically
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 
@@ -41,7 +42,7 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, controller: str 
     experiment.simulate(controller, meshcat=meshcat)
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    path.write_text(meshcat.StaticHtml())
+    write_text_atomically(path, meshcat.StaticHtml())
     return path
 
 
@@ -62,9 +63,22 @@ def realtime_cii(experiment: Experiment, deterministic: dict | None, *, progress
             "deterministic": deterministic}
 
 
+def _differences(path: pathlib.Path, name: str, problem: dict) -> list[str]:
+    """The top-level scenario keys in which the results at `path` differ from `problem`
+    (["results.json"] when the file is not a report of experiment `name`)."""
+    try:
+        old = json.loads(path.read_text())
+        old_problem = old["problem"] if old.get("experiment") == name else None
+    except (OSError, ValueError, KeyError, AttributeError):
+        old_problem = None
+    if not isinstance(old_problem, dict):
+        return [path.name]
+    return sorted(key for key in set(old_problem) | set(problem) if old_problem.get(key) != problem.get(key))
+
+
 def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers=None,
                    check: bool = True, cache=None, replay: bool = True, meshcat=None,
-                   progress: bool = True, realtime: bool = False) -> dict:
+                   progress: bool = True, realtime: bool = False, overwrite: bool = False) -> dict:
     """Solves (or loads), runs `controllers` (default: the experiment's), prints the table and
     writes DIR/results.json, the figure, scenario.yaml and the replay.
 
@@ -77,9 +91,12 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
         replay: Write ``ci_replay.html``.
         meshcat: Replay in this live Meshcat instead of a fresh one.
         realtime: Also run CII paced to wall-clock time (``"realtime"`` in the results).
+        overwrite: Replace the results of another configuration in `out_dir` (default:
+            refuse, naming the scenario keys that differ).
 
     Raises:
-        ValueError: naming an unknown controller, before any work.
+        ValueError: naming an unknown controller or another configuration's results, before
+            any work; OSError naming the path when `out_dir` cannot be written.
     """
     controllers = tuple(experiment.default_controllers if controllers is None else controllers)
     for name in controllers:
@@ -87,21 +104,29 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
             raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    problem = {**scenario_dict(experiment.scenario),
+               "fingerprints": {name: p.fingerprint() for name, p in experiment.problems().items()}}
+    previous = out_dir / "results.json"
+    if previous.exists():
+        differing = _differences(previous, experiment.name, problem)
+        if differing and not overwrite:
+            raise ValueError(f"{out_dir} holds the results of another configuration ({', '.join(differing)} "
+                             "differ); use another --out, or --overwrite")
+        previous.unlink()  # an interrupted run must not leave old results beside new files
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
     solver = experiment.solve(progress=progress, check=check, cache=cache)
     written = ["scenario.yaml", *experiment.save_offline(out_dir)]
     logs = {name: experiment.simulate(name, progress=progress)
             for name in tqdm(controllers, desc="responses", disable=not progress, leave=False)}
     logs.update(experiment.extra_responses(progress=progress))
-    results = {"experiment": experiment.name, "problem": scenario_dict(experiment.scenario),
+    results = {"experiment": experiment.name, "problem": problem,
                "solver": solver, "plan": experiment.plan_summary(),
                "responses": {name: {**experiment.summary(log), "wall_seconds": log.wall_seconds}
                              for name, log in logs.items()}}
-    results["problem"]["fingerprints"] = {name: p.fingerprint() for name, p in experiment.problems().items()}
     if realtime:
         results["realtime"] = {"cii": realtime_cii(experiment, results["responses"].get("cii"),
                                                    progress=progress)}
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2))
+    write_text_atomically(out_dir / "results.json", json.dumps(results, indent=2))
     experiment.plot(logs, out_dir / experiment.figure_name)
     written += ["results.json", experiment.figure_name]
     if meshcat is not None or replay:

@@ -17,14 +17,19 @@ executor: a local process pool by default, or a Dask cluster's
 from __future__ import annotations
 
 import concurrent.futures
+import ctypes
 import json
+import os
 import pathlib
+import signal
+import sys
 import time
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from cofc_drake.experiment import Experiment, save_scenario
+from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
+from cofc_drake.files import save_figure, write_text_atomically
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -71,8 +76,9 @@ def run_task(task: dict) -> dict:
             "wall_seconds": time.perf_counter() - start}
 
 
-def read_records(path: pathlib.Path) -> dict[int, dict]:
-    """The records of `path` by run; ValueError naming the line for a corrupt one."""
+def read_records(path: pathlib.Path, *, runs: int | None = None) -> dict[int, dict]:
+    """The records of `path` by run; ValueError naming the line for a corrupt one, a repeated
+    run or (with `runs`) a run outside range(runs)."""
     records: dict[int, dict] = {}
     if not path.exists():
         return records
@@ -82,15 +88,101 @@ def read_records(path: pathlib.Path) -> dict[int, dict]:
                 continue
             try:
                 record = json.loads(line)
-                run = int(record["run"])
-                int(record["seed"])
+                run, seed = record["run"], record["seed"]
+                if not (isinstance(run, int) and isinstance(seed, int)) or isinstance(run, bool):
+                    raise TypeError(f"run and seed must be integers, got run={run!r}, seed={seed!r}")
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
                 raise ValueError(f"{path}:{number} is not a sweep record ({error}); "
                                  "remove or repair that line to resume") from error
+            if runs is not None and not 0 <= run < runs:
+                raise ValueError(f"{path}:{number} has run {run}, outside this sweep's range(0, {runs})")
             if run in records:
                 raise ValueError(f"{path}:{number} repeats run {run}")
             records[run] = record
     return records
+
+
+def _die_with_parent() -> None:
+    """A pool worker's initializer: on Linux the kernel ends the worker when the sweep's process
+    dies (else the workers of a killed sweep live on)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class SweepLock:
+    """``DIR/.lock`` holding this process's id while a sweep writes DIR; a second sweep on the
+    same directory is refused (a lock left by a dead process is taken over)."""
+
+    def __init__(self, out_dir: pathlib.Path):
+        self.path = pathlib.Path(out_dir) / ".lock"
+
+    def __enter__(self):
+        flags = os.O_CREAT | os.O_EXCL | os.O_WRONLY | getattr(os, "O_NOFOLLOW", 0)
+        for _ in range(2):
+            try:
+                descriptor = os.open(self.path, flags, 0o644)
+            except FileExistsError:
+                try:
+                    owner = int(self.path.read_text().strip() or "0")
+                except (OSError, ValueError):
+                    owner = 0
+                if owner and _alive(owner):
+                    raise ValueError(f"{self.path.parent}: another sweep (process {owner}) is writing "
+                                     "there; wait for it or choose another --out") from None
+                self.path.unlink(missing_ok=True)  # left behind by a process that died
+                continue
+            with os.fdopen(descriptor, "w") as stream:
+                stream.write(str(os.getpid()))
+            return self
+        raise ValueError(f"{self.path}: could not take the sweep's lock")
+
+    def __exit__(self, *exc):
+        self.path.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def manifest_of(experiment: Experiment, *, runs: int, seed: int, controllers) -> dict:
+    """What defines a sweep: the experiment, its scenario and problems, runs, seed, controllers."""
+    return {"experiment": experiment.name, "scenario": scenario_dict(experiment.scenario),
+            "fingerprints": {name: p.fingerprint() for name, p in experiment.problems().items()},
+            "runs": int(runs), "seed": int(seed), "controllers": list(controllers)}
+
+
+def _differences(old, new, prefix: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = sorted(set(old) | set(new))
+        return [d for key in keys for d in _differences(old.get(key), new.get(key), f"{prefix}{key}.")]
+    return [] if old == new else [prefix.rstrip(".")]
+
+
+def check_manifest(out_dir: pathlib.Path, manifest: dict, *, force_new: bool = False) -> None:
+    """Writes ``DIR/manifest.json``, or checks the one there: resuming with another
+    configuration is a ValueError naming the keys that differ, unless `force_new`, which
+    moves the old records aside (``runs.jsonl.replaced``) and starts afresh."""
+    path = out_dir / "manifest.json"
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a sweep manifest ({error})") from error
+        differing = _differences(old, manifest)
+        if differing and not force_new:
+            raise ValueError(f"{out_dir} holds a sweep of another configuration ({', '.join(differing)} "
+                             "differ); use another --out, or --force-new to start it afresh")
+        if differing:
+            records = out_dir / "runs.jsonl"
+            if records.exists():
+                records.replace(out_dir / "runs.jsonl.replaced")
+    write_text_atomically(path, json.dumps(manifest, indent=2))
 
 
 def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, workers: int = 1,
@@ -104,7 +196,7 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "runs.jsonl"
-    done = read_records(path)
+    done = read_records(path, runs=max((task["run"] for task in tasks), default=-1) + 1)
     for task in tasks:
         if task["run"] in done and done[task["run"]]["seed"] != task["seed"]:
             raise ValueError(f"{path} has run {task['run']} with seed {done[task['run']]['seed']}, "
@@ -112,7 +204,7 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
     todo = [task for task in tasks if task["run"] not in done]
     own = executor is None
     if own:
-        executor = concurrent.futures.ProcessPoolExecutor(max_workers=workers)
+        executor = concurrent.futures.ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep", disable=not progress)
     try:
         futures = {executor.submit(function, task): task["run"] for task in todo}
@@ -169,13 +261,14 @@ def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normali
     ax.set_yscale("log")
     ax.set_ylabel(ylabel)
     ax.set_title(f"{len(records)} runs, the same draws for every controller")
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
 
 def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: int = 0, controllers=None,
-        scheduler: str | None = None, workers: int = 2, progress: bool = True) -> dict:
+        scheduler: str | None = None, workers: int = 2, progress: bool = True,
+        force_new: bool = False) -> dict:
     """The ``cofc-drake sweep`` job: solve, tasks, execution (process pool or Dask), summary, plot.
 
     Args:
@@ -186,6 +279,10 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         controllers: Registry names (default: the experiment's `sweep_controllers`).
         scheduler: A Dask scheduler address (default: a local process pool of `workers`;
             one worker runs the tasks in this process).
+        force_new: Start afresh in a directory that holds a sweep of another configuration
+            (its records are kept as ``runs.jsonl.replaced``).
+
+    The directory's lock, manifest and records are checked before any solve.
     """
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
         raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
@@ -194,7 +291,16 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     controllers = tuple(controllers)
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_scenario(experiment.scenario, out_dir / "scenario.yaml")
+    with SweepLock(out_dir):
+        check_manifest(out_dir, manifest_of(experiment, runs=runs, seed=seed, controllers=controllers),
+                       force_new=force_new)
+        read_records(out_dir / "runs.jsonl", runs=runs)  # a corrupt file stops the sweep now
+        save_scenario(experiment.scenario, out_dir / "scenario.yaml")
+        return _run_locked(out_dir, experiment, runs=runs, seed=seed, controllers=controllers,
+                           scheduler=scheduler, workers=workers, progress=progress)
+
+
+def _run_locked(out_dir, experiment, *, runs, seed, controllers, scheduler, workers, progress) -> dict:
     if not experiment.solved:
         experiment.solve(progress=progress, check=False)
     tasks = make_tasks(experiment, runs, seed, controllers)
@@ -205,7 +311,7 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         executor = Client(scheduler).get_executor()
     records = run_sweep(tasks, out_dir, executor=executor, workers=workers, progress=progress)
     summary = summarize(records, success_threshold=experiment.success_threshold)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_text_atomically(out_dir / "summary.json", json.dumps(summary, indent=2))
     plot(records, out_dir / "sweep.png", ylabel=experiment.cost_name)
     for name, entry in summary.items():
         print(f"{name:<24} median {entry['normalized_median']:.3g}, p90 {entry['normalized_p90']:.3g}, "

@@ -21,6 +21,7 @@ from tqdm.auto import tqdm
 
 from cofc_drake.controllers import ControllerOptions, Status, make_controller, make_plan
 from cofc_drake.experiment import Experiment, save_scenario
+from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
@@ -116,7 +117,7 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
         ax.set_title(f"{case} (n = {entry['num_states']}, m = {entry['num_inputs']})")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -164,7 +165,7 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
             progress=progress, label=case)
         results["closed_loop"][case] = closed_loop(experiment, slow=slow, progress=progress)
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
-    (out_dir / "table1.json").write_text(json.dumps(results, indent=2))
+    write_text_atomically(out_dir / "table1.json", json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
     for case, entry in results["cases"].items():
         slopes = ", ".join(f"{name.upper()} {value:.2f} (paper {PAPER_EXPONENTS[name]:.0f})"

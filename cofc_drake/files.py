@@ -1,0 +1,45 @@
+"""Output files written safely: through a temporary file in the same directory and a rename.
+
+A reader never sees half a file, an interrupted job leaves the previous file whole, and a
+symlink at the target is replaced rather than followed (so a planted link cannot make a
+job overwrite another file). Every OSError names the path it concerns.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import tempfile
+
+
+def write_text_atomically(path, text: str) -> pathlib.Path:
+    """Writes `text` to `path` through a fresh temporary file in the same directory and a
+    rename: a reader never sees half a file, and an existing symlink at `path` is replaced,
+    not followed. OSError names the path."""
+    return write_bytes_atomically(path, text.encode())
+
+
+def save_figure(figure, path, *, dpi: int = 110) -> pathlib.Path:
+    """Saves a matplotlib figure as PNG the way `write_text_atomically` writes text."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=dpi)
+    return write_bytes_atomically(path, buffer.getvalue())
+
+
+def write_bytes_atomically(path, data: bytes) -> pathlib.Path:
+    """`write_text_atomically` for bytes."""
+    path = pathlib.Path(path)
+    try:
+        descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            os.fchmod(descriptor, 0o644)  # mkstemp's 0600 would hide results from other users
+            with os.fdopen(descriptor, "wb") as stream:
+                stream.write(data)
+            os.replace(temporary, path)
+        except BaseException:
+            pathlib.Path(temporary).unlink(missing_ok=True)
+            raise
+    except OSError as error:
+        raise OSError(f"cannot write {path}: {error.strerror or error}") from error
+    return path

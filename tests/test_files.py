@@ -1,0 +1,53 @@
+"""Output files: atomic, never through a symlink, named in errors; a results directory of
+another configuration is not overwritten silently."""
+
+import json
+
+import pytest
+from cofc_drake.diagrams.cli import main
+
+from cofc_drake.files import write_text_atomically
+
+
+def test_a_planted_symlink_is_replaced_not_followed(tmp_path):
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    link = tmp_path / "results.json"
+    link.symlink_to(victim)
+    write_text_atomically(link, "{}")
+    assert victim.read_text() == "precious"
+    assert not link.is_symlink() and link.read_text() == "{}"
+    assert oct(link.stat().st_mode & 0o777) == oct(0o644)
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_an_unwritable_place_is_named(tmp_path):
+    with pytest.raises(OSError, match=f"cannot write {tmp_path / 'missing' / 'x.json'}"):
+        write_text_atomically(tmp_path / "missing" / "x.json", "{}")
+
+
+def test_the_report_refuses_another_configurations_results_and_an_empty_out(tmp_path, capsys):
+    out = tmp_path / "vsa"
+    quick = ["vsa", "--out", str(out), "--horizon", "1", "--max-iterations", "10", "--no-reference",
+             "--no-replay", "--quiet", "--controller", "feedforward"]
+    assert main(quick) == 0
+    assert main(quick) == 0  # the same configuration again: fine
+    first = json.loads((out / "results.json").read_text())
+    other = [*quick[:4], "2", *quick[5:]]
+    assert main(other) == 2
+    error = capsys.readouterr().err
+    assert "another configuration (fingerprints, horizon differ)" in error and "--overwrite" in error
+    assert json.loads((out / "results.json").read_text()) == first  # untouched
+    assert main([*other, "--overwrite"]) == 0
+    assert json.loads((out / "results.json").read_text())["problem"]["horizon"] == 2.0
+    with pytest.raises(SystemExit) as exit_info:
+        main(["vsa", "--out", "", "--quiet"])
+    assert exit_info.value.code == 2 and "--out=''" in capsys.readouterr().err
+
+
+def test_an_unwritable_out_is_found_before_the_solve(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    assert main(["vsa", "--out", str(blocker / "out"), "--quiet", "--no-reference"]) == 2
+    error = capsys.readouterr().err
+    assert str(blocker / "out") in error and len(error.strip().splitlines()) == 1
