@@ -125,9 +125,24 @@ def _sweep(args) -> int:
     cls = EXPERIMENTS[args.case]
     scenario = _scenario(cls, args.scenario)
     controllers = None if args.controllers is None else tuple(args.controllers.split(","))
-    sweep.run(pathlib.Path(args.out), cls(scenario), runs=args.runs, seed=args.seed, controllers=controllers,
-              scheduler=args.scheduler, workers=args.workers, progress=not args.quiet,
-              force_new=args.force_new)
+    if args.local_cluster and args.scheduler:
+        raise ValueError("give --scheduler or --local-cluster, not both")
+    if not args.local_cluster:
+        return _sweep_on(args, cls(scenario), controllers, args.scheduler)
+    import distributed  # optional: the "cluster" extra
+
+    # scheduler, workers and dashboard on the loopback interface only: a Dask scheduler runs
+    # whatever pickled task it is sent, so it must not be reachable from other hosts
+    with distributed.LocalCluster(n_workers=args.local_cluster, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
+        print(f"local Dask cluster: scheduler {cluster.scheduler_address}, "
+              f"dashboard {cluster.dashboard_link}")
+        return _sweep_on(args, cls(scenario), controllers, cluster.scheduler_address)
+
+
+def _sweep_on(args, experiment, controllers, scheduler) -> int:
+    sweep.run(pathlib.Path(args.out), experiment, runs=args.runs, seed=args.seed, controllers=controllers,
+              scheduler=scheduler, workers=args.workers, progress=not args.quiet, force_new=args.force_new)
     return 0
 
 
@@ -189,6 +204,8 @@ def main(argv=None) -> int:
     sweep_job.add_argument("--seed", type=int, default=0)
     sweep_job.add_argument("--scheduler", default=None,
                            help="a Dask scheduler address (default: local processes)")
+    sweep_job.add_argument("--local-cluster", type=_positive_int, default=None, metavar="N",
+                           help="run on a Dask LocalCluster of N worker processes bound to 127.0.0.1")
     sweep_job.add_argument("--workers", type=_positive_int, default=2,
                            help="local worker processes (default 2)")
     sweep_job.add_argument("--out", default="out/sweep")

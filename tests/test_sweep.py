@@ -248,3 +248,14 @@ def test_pool_workers_die_with_the_sweep(tmp_path):
     else:
         os.kill(worker, signal.SIGKILL)
         pytest.fail(f"worker {worker} outlived its sweep")
+
+
+def test_the_cli_starts_a_loopback_dask_cluster(tmp_path, capsys):
+    scenario = tmp_path / "quick.yaml"
+    scenario.write_text("horizon: 1.0\nsolver:\n  max_iterations: 10\n  starts: [zero]\n  random_starts: 0\n"
+                        "sweep:\n  count: 1\n  start: [0.2, 0.6]\n")
+    assert main(["sweep", "--scenario", str(scenario), "--local-cluster", "2", "--runs", "2",
+                 "--controllers", "feedforward,ci", "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "scheduler tcp://127.0.0.1:" in printed and "dashboard http://127.0.0.1:" in printed
+    assert len((tmp_path / "s" / "runs.jsonl").read_text().splitlines()) == 2
