@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from typing import ClassVar
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
@@ -64,8 +65,9 @@ def load_scenario(schema: type, filename) -> object:
     try:
         loaded = yaml_load_typed(schema=schema, filename=str(path), defaults=schema())
         return revalidated(loaded)
-    except (RuntimeError, TypeError, ValueError, KeyError) as error:
-        raise ValueError(f"{path}: not a {schema.__name__} scenario: {error}") from error
+    except (RuntimeError, TypeError, ValueError, KeyError, yaml.YAMLError) as error:
+        reason = " ".join(str(error).split())  # the YAML parser's messages span lines
+        raise ValueError(f"{path}: not a {schema.__name__} scenario: {reason}") from error
 
 
 def save_scenario(scenario, path) -> pathlib.Path:

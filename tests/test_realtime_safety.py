@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
 from cofc_drake.controllers import CONTROLLERS, ControllerOptions, Status, make_controller, make_plan
+from cofc_drake.solver import SolverOptions
 
 BUDGET_PERIODS = 2.0  # the fuzz's budget: two control periods (20 ms on the joint)
 MARGIN = 0.05  # [s] for the noise of a shared 2-core machine
@@ -145,3 +146,9 @@ def test_an_overrun_gives_the_fallback_and_is_counted(short, plans):
     simulator.AdvanceTo(1.5 * h)
     status = Status(dut.get_status_output_port().Eval(context))
     assert status.fallback == 0.0 and status.budget_overruns == 1.0
+
+
+def test_non_finite_times_map_to_the_plans_ends(plans):
+    policy = make_controller("ci", plans[0], options=ControllerOptions(), solver=SolverOptions()).policy
+    assert policy.knot_index(float("nan")) == 0 and policy.knot_index(-float("inf")) == 0
+    assert policy.knot_index(float("inf")) == policy.num_knots - 1

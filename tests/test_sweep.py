@@ -161,6 +161,10 @@ def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path
     message = capsys.readouterr().err
     assert "bad.yaml: not a VsaScenario scenario" in message and "Traceback" not in message
     assert len(message.strip().splitlines()) == 1
+    bad.write_text("{{{")
+    assert main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    message = capsys.readouterr().err
+    assert "bad.yaml: not a VsaScenario scenario" in message and len(message.strip().splitlines()) == 1
     bad.write_text("sweep:\n  start: [5.0, 1.0]\n")
     with pytest.raises(ValueError, match=r"start must be \[low, high\]"):
         main(["--debug", "sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
