@@ -125,3 +125,14 @@ def test_a_spoiled_cache_entry_is_reported_and_solved_again(tmp_path, solved, sp
     assert not cached and np.all(np.isfinite(result.u))
     assert any(issubclass(w.category, StaleCacheWarning) and "plan.npz" in str(w.message) for w in caught)
     assert cache.stale == [tmp_path / "plan.npz"]
+
+
+def test_scenario_values_are_checked_where_they_are_made():
+    from cofc_drake.diagrams.ur10_experiment import ModelErrorDistribution, Ur10Scenario
+
+    with pytest.raises(ValueError, match="seed=-1"):
+        ModelErrorDistribution(seed=-1)
+    with pytest.raises(ValueError, match="cycles=0"):
+        Ur10Scenario(cycles=0)
+    with pytest.raises(ValueError, match="cii_mode='fast'"):
+        dataclasses.replace(Ur10Scenario().controllers, cii_mode="fast")
