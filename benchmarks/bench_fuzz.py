@@ -76,17 +76,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=40)
     parser.add_argument("--steps", type=int, default=50)
-    parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "fuzz.json"))
+    parser.add_argument("--budget-periods", type=float, default=None,
+                        help="every controller's budget in control periods (default: the scenario's, "
+                             "100 in deterministic mode; 1 is the real-time budget)")
+    parser.add_argument("--out", default=None, help="JSON (default results/fuzz.json, or "
+                                                  "fuzz_budget_<periods>.json with --budget-periods)")
     args = parser.parse_args()
     rng = np.random.default_rng(20261213)
     vsa = VsaExperiment(dataclasses.replace(VsaExperiment.scenario_type(), horizon=3.0))
     vsa.solve(check=False)
     ur10 = Ur10Experiment()
     ur10.solve()
+    if args.budget_periods is not None:
+        vsa, ur10 = (e.replace(controllers=dataclasses.replace(e.scenario.controllers,
+                                                               budget_periods=args.budget_periods))
+                     for e in (vsa, ur10))
+    out = args.out or str(pathlib.Path(__file__).parent / "results" / (
+        "fuzz.json" if args.budget_periods is None else f"fuzz_budget_{args.budget_periods:g}.json"))
     cases = [(vsa, name) for name in (*CONTROLLERS, "analytic_law")]
     cases += [(ur10, name) for name in ("feedforward", "ci", "saturated_lqr")]
     results = {"machine": machine(), "sequences": args.sequences, "steps_per_sequence": args.steps,
-               "controllers": {}}
+               "budget_periods": args.budget_periods, "controllers": {}}
     for experiment, name in cases:
         solution = experiment.plan.solution if experiment is ur10 else experiment.solution
         entry = fuzz(experiment.make_controller(name), solution, rng, sequences=args.sequences,
@@ -98,7 +108,12 @@ def main() -> None:
               f"({entry['updates_over_one_period']} over one period), "
               f"{entry['missed_recoveries']} missed recoveries; feedback median {1e6 * t['median']:.0f} us, "
               f"p99 {1e6 * t['p99']:.0f} us, max {1e3 * t['max']:.2f} ms", flush=True)
-    write(results, args.out)
+    totals = {key: sum(e[key] for e in results["controllers"].values())
+              for key in ("steps", "bad_outputs", "updates_over_budget", "budget_overruns",
+                          "missed_recoveries")}
+    results["totals"] = totals
+    print("totals:", totals)
+    write(results, out)
 
 
 if __name__ == "__main__":

@@ -420,8 +420,11 @@ class Experiment(abc.ABC):
         """The report's ``plan`` entry: figures of the offline plan."""
         return {}
 
+    offline_files: ClassVar[tuple[str, ...]] = ()
+    """The files `save_offline` writes."""
+
     def save_offline(self, out_dir: pathlib.Path) -> list[str]:
-        """Writes the offline solutions the report keeps; returns the file names."""
+        """Writes the offline solutions the report keeps (`offline_files`); returns their names."""
         return []
 
     @abc.abstractmethod

@@ -77,6 +77,8 @@ def pulse_trajectory(pulses, size: int) -> PiecewisePolynomial:
     Raises:
         ValueError: for stop <= start, a negative start, or a wrong amplitude size.
     """
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+        raise ValueError(f"size must be an integer >= 1, got size={size!r}")
     pulses = [p if isinstance(p, Pulse) else Pulse(*p) for p in pulses]
     for p in pulses:
         if not (np.isfinite(p.start) and np.isfinite(p.stop)) or p.start < 0 or p.stop <= p.start:

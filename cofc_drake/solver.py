@@ -220,6 +220,10 @@ class SuccessiveApproximationSolver:
     """
 
     def __init__(self, problem: OptimalControlProblem, *, options: SolverOptions | None = None):
+        if not isinstance(problem, OptimalControlProblem):
+            raise ValueError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
+        if options is not None and not isinstance(options, SolverOptions):
+            raise ValueError(f"options must be SolverOptions, got options={options!r}")
         self.problem = problem
         self.options = options or SolverOptions()
         self._qp = BoxQP(problem.num_inputs)

@@ -172,6 +172,8 @@ class VsaExperiment(Experiment):
     def plan_summary(self) -> dict:
         return plan_shape(self.solution, self.scenario.u_min, self.scenario.u_max)
 
+    offline_files = ("solution.npz",)
+
     def save_offline(self, out_dir: pathlib.Path) -> list[str]:
         self.solution.save(out_dir / "solution.npz")
         return ["solution.npz"]

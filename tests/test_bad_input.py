@@ -136,3 +136,19 @@ def test_scenario_values_are_checked_where_they_are_made():
         Ur10Scenario(cycles=0)
     with pytest.raises(ValueError, match="cii_mode='fast'"):
         dataclasses.replace(Ur10Scenario().controllers, cii_mode="fast")
+
+
+def test_the_jobs_and_the_solver_front_name_bad_arguments(solved):
+    from cofc_drake.jobs import appendix, table1
+
+    _, problem, solution = solved
+    with pytest.raises(ValueError, match="problem must be an OptimalControlProblem, got str"):
+        SuccessiveApproximationSolver("problem")
+    with pytest.raises(ValueError, match="options must be SolverOptions"):
+        SuccessiveApproximationSolver(problem, options={"max_iterations": 3})
+    with pytest.raises(ValueError, match="size=0"):
+        make_pulse_source([], 0)
+    with pytest.raises(ValueError, match=r"horizons=\[0, 5\]"):
+        table1.measure(problem, solution, [0, 5])
+    with pytest.raises(ValueError, match=r"knots must lie in \[0, 50\), got \[70\]"):
+        appendix.measure(problem, solution, SolverOptions(), knots=(3, 70))

@@ -51,3 +51,24 @@ def test_an_unwritable_out_is_found_before_the_solve(tmp_path, capsys):
     assert main(["vsa", "--out", str(blocker / "out"), "--quiet", "--no-reference"]) == 2
     error = capsys.readouterr().err
     assert str(blocker / "out") in error and len(error.strip().splitlines()) == 1
+
+
+def test_an_interrupted_report_leaves_only_its_own_files(tmp_path, monkeypatch):
+    from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+
+    out = tmp_path / "vsa"
+    quick = ["vsa", "--out", str(out), "--horizon", "1", "--max-iterations", "10", "--no-reference",
+             "--no-replay", "--quiet", "--controller", "feedforward"]
+    assert main(quick) == 0
+    assert {"results.json", "fig2.png", "solution.npz", "scenario.yaml"} <= {p.name for p in out.iterdir()}
+    started = (out / "results.json").stat().st_mtime
+
+    def interrupted(self, logs, path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(VsaExperiment, "plot", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        main(quick)
+    left = {p.name: p.stat().st_mtime for p in out.iterdir()}
+    assert "solution.npz" not in left and "fig2.png" not in left  # the old ones went first
+    assert all(mtime >= started for mtime in left.values())  # whatever is there is the new run's

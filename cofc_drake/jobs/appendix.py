@@ -54,6 +54,11 @@ def true_correction(problem, solution, k: int, dx: np.ndarray, options) -> tuple
 def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e-3, 1e-3),
             seed: int = 0, progress: bool = False, label: str = "") -> dict:
     """Errors of each law against the re-solved truth, per knot and eps, with fitted orders."""
+    bad = [k for k in knots if not 0 <= int(k) < solution.num_knots]
+    if bad:
+        raise ValueError(f"knots must lie in [0, {solution.num_knots}), got {bad}")
+    if not epsilons or not all(np.isfinite(e) and e > 0 for e in epsilons):
+        raise ValueError(f"epsilons must be positive, got epsilons={tuple(epsilons)!r}")
     riccati = riccati_coefficients(problem, solution, min_eigenvalue=options.min_eigenvalue)
     rng = np.random.default_rng(seed)
     direction = rng.normal(size=problem.num_states)

@@ -112,10 +112,12 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
         if differing and not overwrite:
             raise ValueError(f"{out_dir} holds the results of another configuration ({', '.join(differing)} "
                              "differ); use another --out, or --overwrite")
-        previous.unlink()  # an interrupted run must not leave old results beside new files
+    # a run interrupted at any point leaves only its own files: the previous run's go first
+    for name in ("results.json", experiment.figure_name, "ci_replay.html", *experiment.offline_files):
+        (out_dir / name).unlink(missing_ok=True)
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
     solver = experiment.solve(progress=progress, check=check, cache=cache)
-    written = ["scenario.yaml", *experiment.save_offline(out_dir)]
+    written = ["scenario.yaml"]
     logs = {name: experiment.simulate(name, progress=progress)
             for name in tqdm(controllers, desc="responses", disable=not progress, leave=False)}
     logs.update(experiment.extra_responses(progress=progress))
@@ -128,7 +130,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
                                                    progress=progress)}
     write_text_atomically(out_dir / "results.json", json.dumps(results, indent=2))
     experiment.plot(logs, out_dir / experiment.figure_name)
-    written += ["results.json", experiment.figure_name]
+    written += ["results.json", experiment.figure_name, *experiment.save_offline(out_dir)]
     if meshcat is not None or replay:
         if meshcat is not None:
             print(f"Meshcat: {meshcat.web_url()} (replaying the CI run there)")

@@ -70,6 +70,11 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
         options, solver: The experiment's controller and solver options (defaults: the
             classes' defaults); the windows are replaced by each nT.
     """
+    horizons = [int(h) for h in horizons]
+    if not horizons or min(horizons) < 1:
+        raise ValueError(f"horizons must be knot counts >= 1, got horizons={horizons!r}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got steps={steps!r}")
     options = ControllerOptions() if options is None else options
     solver = SolverOptions() if solver is None else solver
     plan = make_plan([(problem, solution)], min_eigenvalue=solver.min_eigenvalue)
