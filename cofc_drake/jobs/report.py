@@ -3,7 +3,10 @@
 In the output directory: ``results.json`` (``problem``: the scenario; ``solver``;
 ``plan``; ``responses``: every run's summary; ``realtime`` when asked), the
 experiment's figure, ``scenario.yaml`` (the scenario that ran, loadable with
-``--scenario``) and ``ci_replay.html`` (a Meshcat recording of the CI run).
+``--scenario``), the experiment's offline files (the joint's ``solution.npz``) and
+``ci_replay.html`` (a Meshcat recording of the CI run). Every file is written atomically
+(`cofc_drake.files`); the previous run's files go first, so an interrupted run leaves
+only its own, and the results of another configuration are kept unless ``overwrite``.
 """
 
 from __future__ import annotations

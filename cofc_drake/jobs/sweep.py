@@ -9,9 +9,14 @@ with its solutions, to the workers with each task.
 Records are appended to ``DIR/runs.jsonl`` as runs finish, one JSON object a line with
 ``run`` and ``seed`` first. Starting the same sweep again reads the file, keeps what is
 there and runs only the missing runs; a line that is not a valid record is an error
-that names the file and line. Execution goes through any ``concurrent.futures``-style
-executor: a local process pool by default, or a Dask cluster's
+that names the file and line, and so is a run outside the sweep's range. Execution goes
+through any ``concurrent.futures``-style executor: a local process pool by default (its
+workers end with the sweep's process), one worker in this process, or a Dask cluster's
 (``distributed.Client(address).get_executor()``).
+
+``DIR/manifest.json`` records what defines the sweep (`manifest_of`); resuming with
+another configuration is refused unless started afresh, and ``DIR/.lock`` keeps a second
+sweep out of the same directory (`SweepLock`).
 """
 
 from __future__ import annotations
