@@ -102,7 +102,7 @@ def _report(args) -> int:
 def _table1(args) -> int:
     experiments = [EXPERIMENTS[name]() for name in args.case]
     table1.run(pathlib.Path(args.out), experiments, steps=args.steps, progress=not args.quiet,
-               slow=not args.skip_slow)
+               slow=args.full)
     return 0
 
 
@@ -178,8 +178,8 @@ def main(argv=None) -> int:
     table.add_argument("--case", nargs="+", choices=tuple(EXPERIMENTS), default=list(EXPERIMENTS),
                        help="experiments to measure (default: all)")
     table.add_argument("--steps", type=_positive_int, default=5, help="updates timed per point (default 5)")
-    table.add_argument("--skip-slow", action="store_true",
-                       help="leave each experiment's slow controllers (the UR10's CII and RTI) out of "
+    table.add_argument("--full", action="store_true",
+                       help="also run each experiment's slow controllers (the UR10's CII and RTI) in "
                             "the closed loops")
     table.add_argument("--quiet", action="store_true", help="no progress bars")
     table.set_defaults(func=_table1)

@@ -127,7 +127,7 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def closed_loop(experiment: Experiment, *, slow: bool = True, progress: bool = False) -> dict:
+def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = False) -> dict:
     """The experiment's perturbed run with each of its `closed_loop_controllers` (without its
     `slow_controllers` unless `slow`): cost and normalised cost, the median update time
     and the fallbacks, so that speed and quality show together."""
@@ -138,7 +138,7 @@ def closed_loop(experiment: Experiment, *, slow: bool = True, progress: bool = F
         summary = experiment.summary(log)
         out[name] = {"cost": summary["cost"], "normalized": summary["normalized"],
                      "update_seconds_median": float(np.median(log.step_seconds)),
-                     "fallbacks": summary["fallbacks"]}
+                     "fallbacks": summary["fallbacks"], "wall_seconds": float(log.wall_seconds)}
         if "terminal_errors" in summary:
             out[name]["terminal_errors"] = summary["terminal_errors"]
     if "rti" in out:
@@ -146,9 +146,26 @@ def closed_loop(experiment: Experiment, *, slow: bool = True, progress: bool = F
     return out
 
 
+def estimated_seconds(experiment: Experiment, name: str, measured: dict, loops: dict) -> float:
+    """The wall time a closed loop of the slow controller `name` would take [s]: its step cost
+    at its window (the nearest measured nT) times the steps of the run, plus the measured
+    closed loop of the fastest controller (the simulation around the controller)."""
+    options = experiment.scenario.controllers
+    window = options.cii_horizon_knots if name == "cii" else options.rti_horizon_knots
+    window = window or max(measured["horizons"])
+    nearest = int(np.argmin([abs(h - window) for h in measured["horizons"]]))
+    steps = experiment.duration / experiment.problem.time_step
+    simulation = min((loop["wall_seconds"] for loop in loops.values()), default=0.0)
+    return float(steps * measured["seconds_per_step"][name][nearest] + simulation)
+
+
 def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = True,
-        horizons: dict | None = None, slow: bool = True) -> dict:
+        horizons: dict | None = None, slow: bool = False) -> dict:
     """Measures each experiment, writes DIR/table1.json and table1.png, prints the slopes.
+
+    By default the closed loops leave out each experiment's `slow_controllers` (the UR10's
+    CII and RTI, some 20x slower than real time), and their estimated time is reported in
+    ``"skipped"``; `slow` runs them too (``cofc-drake table1 --full``).
 
     Args:
         experiments: `Experiment` objects (solved here).
@@ -158,7 +175,7 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
     horizons = horizons or {}
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = {"cases": {}, "closed_loop": {}}
+    results = {"cases": {}, "closed_loop": {}, "skipped": {}}
     for experiment in experiments:
         if not experiment.solved:
             experiment.solve(progress=progress, check=False)
@@ -168,7 +185,12 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
             experiment.problem, experiment.solution, horizons.get(case, experiment.table1_horizons),
             steps=steps, options=experiment.scenario.controllers, solver=experiment.solver_options,
             progress=progress, label=case)
-        results["closed_loop"][case] = closed_loop(experiment, slow=slow, progress=progress)
+        results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress)
+        if not slow and experiment.slow_controllers:
+            results["skipped"][case] = {
+                name: estimated_seconds(experiment, name, results["cases"][case], loops)
+                for name in experiment.slow_controllers
+                if name in experiment.closed_loop_controllers and name in CONTROLLERS}
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     write_text_atomically(out_dir / "table1.json", json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
@@ -182,5 +204,10 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
         for name, loop in results["closed_loop"][case].items():
             print(f"  closed loop {name:<14} cost / baseline {loop['normalized']:.4g}; update median "
                   f"{1e6 * loop['update_seconds_median']:.0f} us")
+    for case, skipped in results["skipped"].items():
+        if skipped:
+            listed = ", ".join(f"{name} (about {seconds / 60:.0f} min)" for name, seconds in skipped.items())
+            print(f"left out of the {case} closed loop: {listed}; `--full` runs them, about "
+                  f"{sum(skipped.values()) / 60:.0f} min more")
     print(f"wrote {out_dir}/table1.json, table1.png")
     return results
