@@ -94,31 +94,29 @@ class _SimulatorConfigState(dict):
     """A `SimulatorConfig` while pickled (the pybind class does not pickle)."""
 
 
-def _picklable(value):
-    """`value` (a scenario) with every nested `SimulatorConfig` replaced by its fields."""
-    if isinstance(value, SimulatorConfig):
-        return _SimulatorConfigState(scenario_dict(value))
+def _with_leaves(value, convert):
+    """A copy of `value` (a scenario) with `convert` applied to each value that is not a
+    dataclass or a list; `convert` returns its argument for the values it leaves alone."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         clone = copy.copy(value)
         for field in dataclasses.fields(value):
-            setattr(clone, field.name, _picklable(getattr(value, field.name)))
+            setattr(clone, field.name, _with_leaves(getattr(value, field.name), convert))
         return clone
     if isinstance(value, list):
-        return [_picklable(item) for item in value]
-    return value
+        return [_with_leaves(item, convert) for item in value]
+    return convert(value)
+
+
+def _picklable(value):
+    """`value` (a scenario) with every nested `SimulatorConfig` replaced by its fields."""
+    return _with_leaves(value, lambda leaf: _SimulatorConfigState(scenario_dict(leaf))
+                        if isinstance(leaf, SimulatorConfig) else leaf)
 
 
 def _unpickled(value):
     """The inverse of `_picklable`."""
-    if isinstance(value, _SimulatorConfigState):
-        return SimulatorConfig(**value)
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        for field in dataclasses.fields(value):
-            setattr(value, field.name, _unpickled(getattr(value, field.name)))
-        return value
-    if isinstance(value, list):
-        return [_unpickled(item) for item in value]
-    return value
+    return _with_leaves(value, lambda leaf: SimulatorConfig(**leaf)
+                        if isinstance(leaf, _SimulatorConfigState) else leaf)
 
 
 # --- one closed-loop run ------------------------------------------------------------------------

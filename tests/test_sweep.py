@@ -1,6 +1,5 @@
 """Monte Carlo sweeps: seeded draws, resume, corrupt records."""
 
-import concurrent.futures
 import dataclasses
 import json
 
@@ -13,15 +12,6 @@ from conftest import vsa_experiment_for
 from cofc_drake.experiment import save_scenario
 from cofc_drake.jobs import sweep
 from cofc_drake.perturbations import PulseDistribution
-
-
-class _InProcess(concurrent.futures.Executor):
-    """Runs each task at submit time, in this process: the serial reference."""
-
-    def submit(self, fn, *args, **kwargs):
-        future = concurrent.futures.Future()
-        future.set_result(fn(*args, **kwargs))
-        return future
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +28,7 @@ def strip(records):
 
 def test_process_pool_equals_the_serial_run_and_every_run_sees_one_draw(tasks, tmp_path):
     pooled = sweep.run_sweep(tasks, tmp_path / "pool", workers=2, progress=False)
-    serial = sweep.run_sweep(tasks, tmp_path / "serial", executor=_InProcess(), progress=False)
+    serial = sweep.run_sweep(tasks, tmp_path / "serial", executor=sweep.SerialExecutor(), progress=False)
     assert strip(pooled) == strip(serial)
     assert sorted(pooled) == [0, 1, 2, 3]
     draws = {json.dumps(r["draws"]) for r in pooled.values()}
@@ -50,14 +40,14 @@ def test_process_pool_equals_the_serial_run_and_every_run_sees_one_draw(tasks, t
 
 def test_interrupted_sweep_resumes_without_recomputing_or_duplicating(tasks, tmp_path):
     out = tmp_path / "resume"
-    sweep.run_sweep(tasks[:2], out, executor=_InProcess(), progress=False)  # "interrupted"
+    sweep.run_sweep(tasks[:2], out, executor=sweep.SerialExecutor(), progress=False)  # "interrupted"
     calls = []
 
     def counting(task):
         calls.append(task["run"])
         return sweep.run_task(task)
 
-    records = sweep.run_sweep(tasks, out, executor=_InProcess(), progress=False, function=counting)
+    records = sweep.run_sweep(tasks, out, executor=sweep.SerialExecutor(), progress=False, function=counting)
     assert sorted(calls) == [2, 3]  # only the missing runs
     lines = (out / "runs.jsonl").read_text().splitlines()
     assert sorted(json.loads(line)["run"] for line in lines) == [0, 1, 2, 3]
@@ -66,23 +56,23 @@ def test_interrupted_sweep_resumes_without_recomputing_or_duplicating(tasks, tmp
 
 def test_a_corrupt_record_is_an_error_naming_the_line(tasks, tmp_path):
     out = tmp_path / "corrupt"
-    sweep.run_sweep(tasks[:1], out, executor=_InProcess(), progress=False)
+    sweep.run_sweep(tasks[:1], out, executor=sweep.SerialExecutor(), progress=False)
     with (out / "runs.jsonl").open("a") as stream:
         stream.write('{"run": 1, "seed": \n')
     with pytest.raises(ValueError, match=r"runs.jsonl:2 is not a sweep record"):
-        sweep.run_sweep(tasks, out, executor=_InProcess(), progress=False)
+        sweep.run_sweep(tasks, out, executor=sweep.SerialExecutor(), progress=False)
 
 
 def test_another_sweeps_file_is_refused(tasks, tmp_path):
     out = tmp_path / "other"
-    sweep.run_sweep(tasks[:1], out, executor=_InProcess(), progress=False)
+    sweep.run_sweep(tasks[:1], out, executor=sweep.SerialExecutor(), progress=False)
     changed = [dict(tasks[0], seed=tasks[0]["seed"] + 1)]
     with pytest.raises(ValueError, match="another sweep's file"):
-        sweep.run_sweep(changed, out, executor=_InProcess(), progress=False)
+        sweep.run_sweep(changed, out, executor=sweep.SerialExecutor(), progress=False)
 
 
 def test_summary_and_plot(tasks, tmp_path):
-    records = sweep.run_sweep(tasks, tmp_path / "s", executor=_InProcess(), progress=False)
+    records = sweep.run_sweep(tasks, tmp_path / "s", executor=sweep.SerialExecutor(), progress=False)
     summary = sweep.summarize(records, success_threshold=5.0)
     assert set(summary) == {"feedforward", "ci"}
     for entry in summary.values():
@@ -133,7 +123,7 @@ def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
     experiment = Ur10Experiment(Ur10Scenario(cycles=1))
     experiment.solve()
     tasks = sweep.make_tasks(experiment, 2, 4, ["feedforward", "ci"])
-    records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=_InProcess(), progress=False)
+    records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=sweep.SerialExecutor(), progress=False)
     seeds = {r["draws"]["model_error_seed"] for r in records.values()}
     assert len(seeds) == 2  # each run its own robot
     for record in records.values():

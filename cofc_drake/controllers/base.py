@@ -131,10 +131,17 @@ class Policy(abc.ABC):
         """The input when `control` cannot be trusted (default u_min)."""
         return self.u_min.copy()
 
+    def trust_plan(self, x_plan: np.ndarray, factor: float = TRUST_FACTOR) -> None:
+        """Makes `admissible` refuse states further from x_plan[k] than `factor` times the
+        plan's own scale (`trust_scale`); called once by the laws that follow a plan."""
+        self._trust_states = np.asarray(x_plan, dtype=float)
+        self._trust_bound = factor * trust_scale(self._trust_states)
+
     def admissible(self, k: int, x: np.ndarray) -> bool:
-        """Whether the (finite) measured state x at knot k is one the law can use; a law
-        around a plan refuses states implausibly far from it (`within_trust`)."""
-        return True
+        """Whether the (finite) measured state x at knot k is one the law can use: any state,
+        or, after `trust_plan`, one inside the plan's trust region."""
+        states = getattr(self, "_trust_states", None)
+        return states is None or bool(np.all(np.abs(x - states[k]) <= self._trust_bound))
 
     def prepare(self, k: int, x: np.ndarray, u: np.ndarray, memory):
         """The memory the feedback at k + 1 uses, prepared from the state x measured and the
@@ -160,12 +167,6 @@ def trust_scale(x_plan: np.ndarray) -> np.ndarray:
     """Per state, the scale of a plan's states x (K, n): max |x| + range + 1."""
     x_plan = np.asarray(x_plan, dtype=float)
     return np.abs(x_plan).max(axis=0) + np.ptp(x_plan, axis=0) + 1.0
-
-
-def within_trust(x: np.ndarray, x_plan_k: np.ndarray, scale: np.ndarray,
-                 factor: float = TRUST_FACTOR) -> bool:
-    """Whether every |x_i - x_plan_k,i| is at most `factor` times scale_i."""
-    return bool(np.all(np.abs(x - x_plan_k) <= factor * scale))
 
 
 def _timed_prepare(policy: Policy, k, x, u, memory):

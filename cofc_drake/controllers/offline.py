@@ -9,8 +9,9 @@ from __future__ import annotations
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController, trust_scale, within_trust
+from cofc_drake.controllers.base import Decision, Policy, PolicyController
 from cofc_drake.linearization import CQPCoefficients
+from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
 
@@ -29,6 +30,24 @@ def checked_solution(solution) -> Solution:
     return solution
 
 
+def check_problem_and_solution(problem: OptimalControlProblem, solution: Solution) -> Solution:
+    """`solution` if it is a checked solution of `problem` (ValueError otherwise)."""
+    checked_solution(solution)
+    if not isinstance(problem, OptimalControlProblem):
+        raise ValueError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
+    if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
+        raise ValueError("solution was computed for a different problem "
+                         f"({solution.problem_fingerprint} != {problem.fingerprint()})")
+    if solution.num_knots != problem.num_knots:
+        raise ValueError(f"solution has {solution.num_knots} knots, the problem {problem.num_knots}")
+    if not np.isclose(solution.time_step, problem.time_step, rtol=1e-9, atol=0):
+        raise ValueError(f"solution has time step {solution.time_step!r}, the problem {problem.time_step!r}")
+    if solution.u.shape[1] != problem.num_inputs or solution.x.shape[1] != problem.num_states:
+        raise ValueError(f"solution has {solution.x.shape[1]} states and {solution.u.shape[1]} inputs, "
+                         f"the problem {problem.num_states} and {problem.num_inputs}")
+    return solution
+
+
 class SolutionPolicy(Policy):
     """Base of the laws that follow one offline solution; falls back to its u_opt(t_k)."""
 
@@ -37,13 +56,10 @@ class SolutionPolicy(Policy):
         super().__init__(num_states=s.x.shape[1], u_min=s.u_min, u_max=s.u_max, time_step=s.time_step,
                          num_knots=s.num_knots, initial_input=s.u[0])
         self.solution = s
-        self._scale = trust_scale(s.x)
+        self.trust_plan(s.x)
 
     def fallback(self, k, memory):
         return self.solution.u[k].copy()
-
-    def admissible(self, k, x):
-        return within_trust(x, self.solution.x[k], self._scale)
 
 
 class FeedforwardPolicy(SolutionPolicy):

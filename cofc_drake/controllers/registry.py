@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from cofc_drake.controllers.base import DETERMINISTIC_BUDGET_PERIODS
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
     FeedforwardController,
@@ -62,7 +63,7 @@ class ControllerOptions:
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
-    budget_periods: float = 100.0
+    budget_periods: float = DETERMINISTIC_BUDGET_PERIODS
 
     def __post_init__(self):
         if self.cii_mode not in ("deterministic", "realtime"):

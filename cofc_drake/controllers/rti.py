@@ -29,15 +29,8 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import (
-    Decision,
-    Policy,
-    PolicyController,
-    SchedulePolicy,
-    trust_scale,
-    within_trust,
-)
-from cofc_drake.controllers.offline import checked_solution
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import condense, linearize
 from cofc_drake.problem import OptimalControlProblem
@@ -65,24 +58,6 @@ class RtiMemory:
     window: CondensedWindow
     step: np.ndarray | None = None  # (T, m)
     working_set: np.ndarray | None = None
-
-
-def check_problem_and_solution(problem: OptimalControlProblem, solution: Solution) -> Solution:
-    """`solution` if it belongs to `problem` (ValueError otherwise)."""
-    checked_solution(solution)
-    if not isinstance(problem, OptimalControlProblem):
-        raise ValueError(f"problem must be an OptimalControlProblem, got {type(problem).__name__}")
-    if solution.problem_fingerprint and solution.problem_fingerprint != problem.fingerprint():
-        raise ValueError("solution was computed for a different problem "
-                         f"({solution.problem_fingerprint} != {problem.fingerprint()})")
-    if solution.num_knots != problem.num_knots:
-        raise ValueError(f"solution has {solution.num_knots} knots, the problem {problem.num_knots}")
-    if not np.isclose(solution.time_step, problem.time_step, rtol=1e-9, atol=0):
-        raise ValueError(f"solution has time step {solution.time_step!r}, the problem {problem.time_step!r}")
-    if solution.u.shape[1] != problem.num_inputs or solution.x.shape[1] != problem.num_states:
-        raise ValueError(f"solution has {solution.x.shape[1]} states and {solution.u.shape[1]} inputs, "
-                         f"the problem {problem.num_states} and {problem.num_inputs}")
-    return solution
 
 
 class RealTimeIterationPolicy(Policy):
@@ -113,7 +88,7 @@ class RealTimeIterationPolicy(Policy):
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)
         self._qps: dict[int, BoxQP] = {}
-        self._scale = trust_scale(solution.x)
+        self.trust_plan(solution.x)
         self._first = self.window(0, solution.u, solution.x[0])
 
     def _window_length(self, start: int) -> int:
@@ -148,9 +123,6 @@ class RealTimeIterationPolicy(Policy):
 
     def enter(self, k, x):
         return RtiMemory(self.window(k, self.solution.u[k:], x))
-
-    def admissible(self, k, x):
-        return within_trust(x, self.solution.x[k], self._scale)
 
     def fallback(self, k, memory):
         """The current window's nominal input at knot k, or the offline plan's outside it."""

@@ -7,15 +7,8 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import (
-    Decision,
-    Policy,
-    PolicyController,
-    SchedulePolicy,
-    trust_scale,
-    within_trust,
-)
-from cofc_drake.controllers.rti import check_problem_and_solution
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -76,7 +69,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.max_horizon_knots = None if max_horizon_knots is None else int(max_horizon_knots)
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
-        self._scale = trust_scale(solution.x)
+        self.trust_plan(solution.x)
 
     def initial_memory(self) -> CiiMemory:
         """The plan at t_0: the offline solution."""
@@ -86,9 +79,6 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
 
     def _local(self, plan: Plan, k: int) -> int:
         return min(max(k - plan.start_knot, 0), len(plan.u) - 1)
-
-    def admissible(self, k, x):
-        return within_trust(x, self.solution.x[k], self._scale)
 
     def fallback(self, k, memory):
         return memory.plan.u[self._local(memory.plan, k)].copy()
