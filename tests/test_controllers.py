@@ -228,14 +228,16 @@ def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
     """With a deadline no preparation can meet, every update after the first misses it
     and the controller keeps playing the previous plan; a generous deadline misses none."""
     problem, solution = short_solved
-    strict = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=1e-9)
+    strict = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=1e-9,
+                                                  budget=60.0)  # the feedback never over budget here
     context = strict.CreateDefaultContext()
     strict.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(strict, context).AdvanceTo(5.5 * solution.time_step)
     status = strict.get_status_output_port().Eval(context)
     assert Status(status).deadline_misses >= 4  # updates at t_1..t_5 found their preparation unfinished
     assert status[1] == 0.0
-    patient = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0)
+    patient = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0,
+                                                   budget=60.0)
     context = patient.CreateDefaultContext()
     patient.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(patient, context).AdvanceTo(5.5 * solution.time_step)
@@ -342,7 +344,10 @@ def test_per_run_state_lives_in_the_context(short_solved, name):
 
 def test_the_realtime_worker_is_owned_shut_down_and_a_failed_preparation_dropped(short_solved):
     problem, solution = short_solved
-    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0)
+    # a generous budget: on a loaded machine an inline preparation may take longer than one
+    # period, and would then (rightly) be discarded
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0,
+                                               budget=60.0)
     calls = []
     prepare = dut.policy.prepare
 
