@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 
 
 class CondensingError(ValueError):
@@ -175,6 +176,12 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
 def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
     """Feedback gains K (N, m, n) of the subproblem with the non-free inputs held fixed.
 
+    The Riccati recursion of the free inputs f: with Q_ux = l_ux + B' V A and
+    Q_uu = B' V B + D, K_f = -Q_uu,ff^-1 Q_ux,f, K = 0 on the other inputs, and
+    V <- l_xx + A' V A + Q_ux,f' K_f. The loop runs from Python, so each knot is a
+    handful of small matrix products and one Cholesky solve through scipy's LAPACK
+    wrapper (numpy.linalg.solve's per-call checks cost more than the solve here).
+
     Args:
         a, b: The linearised map (N, n, n), (N, n, m).
         d: The input Hessian l_uu + mu I: its diagonals (N, m) or matrices (N, m, m).
@@ -185,25 +192,48 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
     num_knots, n, m = b.shape
     d = np.asarray(d, dtype=float)
     diagonal = d.ndim == 2
+    free = np.asarray(free, dtype=bool)
+    all_free, any_free = free.all(axis=1), free.any(axis=1)
     gains = np.zeros((num_knots, m, n))
     value = 0.5 * (phi_xx + phi_xx.T)
     for k in range(num_knots - 1, -1, -1):
-        bv = b[k].T @ value
-        cross = bv @ a[k] if lux is None else lux[k] + bv @ a[k]
-        f = free[k]
-        if f.any():
-            if diagonal:
-                quu = bv[f] @ b[k][:, f]
-                quu[np.diag_indices_from(quu)] += d[k, f]
-            else:
-                quu = (bv @ b[k])[np.ix_(f, f)] + d[k][np.ix_(f, f)]
-            gains[k, f] = -np.linalg.solve(quu, cross[f])
-        closed = a[k] + b[k] @ gains[k]
-        weighted = gains[k].T * d[k] if diagonal else gains[k].T @ d[k]
-        value = closed.T @ value @ closed + weighted @ gains[k]
+        ak, bk = a[k], b[k]
+        va, vb = value @ ak, value @ bk
+        cross = vb.T @ ak  # B' V A (V symmetric)
         if lux is not None:
-            value += gains[k].T @ lux[k] + lux[k].T @ gains[k]
+            cross = cross + lux[k]
+        value = ak.T @ va
+        if any_free[k]:
+            if all_free[k]:
+                quu = bk.T @ vb
+                if diagonal:
+                    quu.flat[:: m + 1] += d[k]
+                else:
+                    quu += d[k]
+                gain = _spd_solve(quu, cross)
+                gains[k] = -gain
+                value -= cross.T @ gain
+            else:
+                f = free[k]
+                quu = (bk.T @ vb)[np.ix_(f, f)]
+                if diagonal:
+                    quu.flat[:: quu.shape[0] + 1] += d[k, f]
+                else:
+                    quu += d[k][np.ix_(f, f)]
+                gain = _spd_solve(quu, cross[f])
+                gains[k, f] = -gain
+                value -= cross[f].T @ gain
         if lxx is not None:
             value += lxx[k]
         value = 0.5 * (value + value.T)
     return gains
+
+
+def _spd_solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """matrix^-1 rhs for a symmetric positive definite matrix (LAPACK posv); a general
+    solve when the Cholesky factorisation fails (a matrix positive definite only to
+    round-off)."""
+    _, solution, info = _posv(matrix, rhs, lower=False, overwrite_a=False, overwrite_b=False)
+    if info == 0:
+        return solution
+    return np.linalg.solve(matrix, rhs)

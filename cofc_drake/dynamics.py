@@ -6,19 +6,23 @@ Closed-loop runs integrate the plant independently with Drake's error-controlled
 ``runge_kutta5`` (``simulator_config_for``); the two agree to the RK4 truncation
 error, about 1e-9 per step for the case study at h = 10 ms.
 
-Jacobians come from the system itself: the AutoDiffXd copy of the system is
-evaluated at every Runge-Kutta stage and the stage Jacobians are chained, so
-A = dF/dx and B = dF/du are the exact derivatives of the discrete map.
+Jacobians are exact: the Jacobian of f at every Runge-Kutta stage, chained, so
+A = dF/dx and B = dF/du are the exact derivatives of the discrete map. f's Jacobian
+comes from the system's AutoDiffXd form, or from a faster source giving the same
+values (see `DiscreteDynamics`, ``derivatives``), each stage evaluated for all knots
+at once.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
+from cofc_drake.pinocchio_bridge import MultibodyPlantField
 from cofc_drake.symbolic_field import SymbolicVectorField
 
 # Classical RK4 as (weight in the sum, time offset of the stage, scale of the next stage point).
@@ -75,7 +79,9 @@ class DiscreteDynamics:
             faster, same values to rounding), "system" (the system's own batch
             methods ``batch_time_derivatives(x, u, t)`` and ``batch_jacobians(x, u, t)``,
             as `ComputedTorqueModel` has: the same values without the systems
-            framework's per-call cost) or "auto" (system, else symbolic, else autodiff).
+            framework's per-call cost), "pinocchio" (a MultibodyPlant rebuilt in
+            pinocchio, its analytic ABA derivatives; see `MultibodyPlantField`) or
+            "auto" (system, else pinocchio, else symbolic, else autodiff).
         integrator: "rk4" (classical Runge-Kutta, 4 evaluations a step) or
             "semi_implicit_euler" (v+ = v + h a(q, v, u), q+ = q + h v+; one
             evaluation a step) for systems whose state is [q, v] with qdot = v,
@@ -84,9 +90,9 @@ class DiscreteDynamics:
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
                  derivatives: str = "auto", integrator: str = "rk4"):
-        if derivatives not in ("auto", "autodiff", "symbolic", "system"):
-            raise ValueError(
-                f"derivatives must be 'auto', 'autodiff', 'symbolic' or 'system', got {derivatives!r}")
+        if derivatives not in ("auto", "autodiff", "symbolic", "system", "pinocchio"):
+            raise ValueError("derivatives must be 'auto', 'autodiff', 'symbolic', 'system' or "
+                             f"'pinocchio', got {derivatives!r}")
         if integrator not in ("rk4", "semi_implicit_euler"):
             raise ValueError(
                 f"integrator must be 'rk4' or 'semi_implicit_euler', got integrator={integrator!r}")
@@ -131,16 +137,42 @@ class DiscreteDynamics:
         if derivatives == "system" and not has_batch:
             raise ValueError(f"{type(system).__name__} has no batch_time_derivatives/batch_jacobians")
         self._batch = system if (has_batch and derivatives in ("auto", "system")) else None
-        if self._batch is None and derivatives not in ("autodiff", "system"):
+        self.derivatives = "system" if self._batch is not None else None
+        if self._batch is None and derivatives in ("auto", "pinocchio"):
+            try:
+                if not isinstance(system, MultibodyPlant):
+                    raise ValueError(f"the system is a {type(system).__name__}, not a MultibodyPlant")
+                field = MultibodyPlantField(system, port, self._context)
+                self._check_batch(field)
+                self._batch, self.derivatives = field, "pinocchio"
+            except ValueError as error:
+                if derivatives == "pinocchio":
+                    raise ValueError(f"derivatives='pinocchio' is not possible here: {error}") from error
+        if self._batch is None and derivatives not in ("autodiff", "system", "pinocchio"):
             try:
                 self._field = SymbolicVectorField(system, port_index, self._context)
             except ValueError:
                 if derivatives == "symbolic":
                     raise
-        self.derivatives = ("system" if self._batch is not None
-                            else "symbolic" if self._field is not None else "autodiff")
+        if self.derivatives is None:
+            self.derivatives = "symbolic" if self._field is not None else "autodiff"
         if integrator == "semi_implicit_euler":
             self._check_second_order()
+
+    def _check_batch(self, field) -> None:
+        """A batch source of f must equal the system's own EvalTimeDerivatives (1e-9, relative)."""
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            x = rng.uniform(-1.0, 1.0, self.num_states)
+            u = rng.uniform(-1.0, 1.0, self.num_inputs)
+            self._context.SetContinuousState(x)
+            self._input.GetMutableData().get_mutable_value().SetFromVector(u)
+            drake = self.system.EvalTimeDerivatives(self._context).CopyToVector()
+            ours = field.batch_time_derivatives(x[None], u[None], np.zeros(1))[0]
+            error = np.abs(ours - drake).max() / max(np.abs(drake).max(), 1.0)
+            if not error <= 1e-9:
+                raise ValueError(f"its xdot differs from the system's by {error:.3g} (relative) "
+                                 f"at x={x.tolist()}")
 
     def _check_second_order(self) -> None:
         """Semi-implicit Euler needs x = [q, v] with qdot = v; checked at a random state."""
@@ -238,33 +270,37 @@ class DiscreteDynamics:
 
     def steps_and_jacobians(self, x: np.ndarray, u: np.ndarray, t: np.ndarray):
         """F(x_k, u_k) (K, n) with A_k (K, n, n) and B_k (K, n, m) for K independent pairs
-        of states x (K, n) and inputs u (K, m) at times t (K,), vectorised when the
-        system's own batch methods or its compiled symbolic form are available."""
+        of states x (K, n) and inputs u (K, m) at times t (K,), vectorised over the K
+        points when the system's own batch methods, its pinocchio form or its compiled
+        symbolic form are available (each Runge-Kutta stage one call for all points)."""
         h, n = self.time_step, self.num_states
-        if self.integrator == "semi_implicit_euler" and (self._batch is not None or self._field is not None):
-            if self._batch is not None:
-                xdot, jac = self._batch.batch_jacobians(x, u, t)
-            else:
-                xdot, jac = self._field.f_many(x, u, t), self._field.jacobian_many(x, u, t)
-            d_next = self._semi_implicit_chain(jac)
-            nq = n // 2
-            v_next = x[:, nq:] + h * xdot[:, nq:]
-            x_next = np.concatenate([x[:, :nq] + h * v_next, v_next], axis=1)
-            return x_next, d_next[:, :, :n], d_next[:, :, n:]
-        if self._field is None:
+        if self._batch is not None:
+            many = self._batch.batch_jacobians
+        elif self._field is not None:
+            field = self._field
+
+            def many(points, inputs, times):
+                return field.f_many(points, inputs, times), field.jacobian_many(points, inputs, times)
+        else:
             x_next = np.empty_like(x)
             a = np.empty((len(u), n, n))
             b = np.empty((len(u), n, self.num_inputs))
             for k in range(len(u)):
                 x_next[k], a[k], b[k] = self.step_jacobian(x[k], u[k], t[k])
             return x_next, a, b
+        if self.integrator == "semi_implicit_euler":
+            xdot, jac = many(x, u, t)
+            d_next = self._semi_implicit_chain(jac)
+            nq = n // 2
+            v_next = x[:, nq:] + h * xdot[:, nq:]
+            x_next = np.concatenate([x[:, :nq] + h * v_next, v_next], axis=1)
+            return x_next, d_next[:, :, :n], d_next[:, :, n:]
         d_point = np.hstack([np.eye(n), np.zeros((n, self.num_inputs))])
         d_u = np.hstack([np.zeros((self.num_inputs, n)), np.eye(self.num_inputs)])
         k_sum, dk_sum = 0.0, 0.0
         point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
         for weight, offset, next_scale in _RK4_STAGES:
-            k = self._field.f_many(point, u, t + offset * h)
-            jac = self._field.jacobian_many(point, u, t + offset * h)
+            k, jac = many(point, u, t + offset * h)
             dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u
             k_sum = k_sum + weight * k
             dk_sum = dk_sum + weight * dk

@@ -88,6 +88,49 @@ def test_free_set_gains_are_the_lqr_of_the_free_inputs(rng):
     np.testing.assert_allclose(gains[5], -np.linalg.solve(quu, b[5].T @ phi_xx @ a[5]), rtol=1e-12)
 
 
+def joseph_form_gains(a, b, d, phi_xx, free, lxx, lux):
+    """An independent reference: the free-input LQR with the value propagated in Joseph
+    form, V <- l_xx + (A + B K)' V (A + B K) + K' D K + K' l_ux + l_ux' K."""
+    num_knots, n, m = b.shape
+    gains = np.zeros((num_knots, m, n))
+    value = phi_xx
+    for k in range(num_knots - 1, -1, -1):
+        f = free[k]
+        d_k = np.diag(d[k]) if d.ndim == 2 else d[k]
+        if f.any():
+            quu = (b[k].T @ value @ b[k] + d_k)[np.ix_(f, f)]
+            gains[k, f] = -np.linalg.solve(quu, (lux[k] + b[k].T @ value @ a[k])[f])
+        closed = a[k] + b[k] @ gains[k]
+        value = (lxx[k] + closed.T @ value @ closed + gains[k].T @ d_k @ gains[k]
+                 + gains[k].T @ lux[k] + lux[k].T @ gains[k])
+    return gains
+
+
+@pytest.mark.parametrize("diagonal", [True, False])
+@pytest.mark.parametrize("state_terms", [False, True])
+def test_free_set_gains_match_a_joseph_form_reference(rng, diagonal, state_terms):
+    num_knots, n, m = 40, 4, 3
+    a, b = random_model(rng, num_knots=num_knots, n=n, m=m)
+    d = rng.uniform(0.1, 2.0, (num_knots, m))
+    if not diagonal:
+        root = rng.normal(size=(num_knots, m, m))
+        d = np.einsum("kij,klj->kil", root, root) + 0.1 * np.eye(m)
+    free = rng.uniform(size=(num_knots, m)) < 0.7
+    free[:5] = True
+    free[5:8] = False
+    root = rng.normal(size=(n, n))
+    phi_xx = root @ root.T
+    lxx = np.zeros((num_knots, n, n))
+    lux = np.zeros((num_knots, m, n))
+    if state_terms:
+        lxx += 0.5 * np.eye(n)
+        lux = 0.05 * rng.normal(size=(num_knots, m, n))
+    got = free_set_gains(a, b, d, phi_xx, free, **({"lxx": lxx, "lux": lux} if state_terms else {}))
+    want = joseph_form_gains(a, b, d, phi_xx, free, lxx, lux)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-11 * np.abs(want).max())
+    assert np.all(got[~free] == 0.0)
+
+
 def test_structure_checks_name_what_is_wrong():
     z = np.zeros((3, 2, 2))
     with pytest.raises(CondensingError, match="state terms"):

@@ -27,6 +27,7 @@ from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from cofc_drake._validation import as_vector
+from cofc_drake.pinocchio_bridge import PinocchioModel
 
 NUM_JOINTS = 6
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
@@ -156,6 +157,16 @@ def ComputedTorqueModel_(T):
         no useful symbolic form. Scratch contexts are kept on the system, so one
         instance must not be evaluated from two threads at once.
 
+        The batch methods the solver uses (`batch_time_derivatives`, `batch_jacobians`)
+        take M^-1 u and its derivatives from pinocchio's analytic ABA derivatives on
+        the same plant (`PinocchioModel` without gravity at v = 0, about 20x faster here, equal to the
+        AutoDiffXd path to rounding, tested) unless ``derivatives="autodiff"``.
+
+        Args:
+            model_error: The model's parameters (None: the nominal URDF).
+            derivatives: "pinocchio" (default) or "autodiff" (Drake's AutoDiffXd
+                mass matrix, in the batch methods too).
+
         .. pydrake_system::
 
             name: ComputedTorqueModel
@@ -165,9 +176,13 @@ def ComputedTorqueModel_(T):
             - state
         """
 
-        def _construct(self, converter=None, model_error=None):
+        def _construct(self, converter=None, model_error=None, derivatives="pinocchio"):
             LeafSystem_[T].__init__(self, converter)
+            if derivatives not in ("pinocchio", "autodiff"):
+                raise ValueError("derivatives must be 'pinocchio' or 'autodiff', "
+                                 f"got derivatives={derivatives!r}")
             self._model_error = model_error
+            self._derivatives = derivatives
             self._plant = make_ur10_plant(model_error=model_error)
             self._plant_context = self._plant.CreateDefaultContext()
             self._plant_ad = self._plant.ToAutoDiffXd() if T is AutoDiffXd else None
@@ -175,16 +190,28 @@ def ComputedTorqueModel_(T):
                                       if self._plant_ad is not None else None)
             self._plant_ad_batch = None  # built on first use by batch_jacobians
             self._plant_ad_batch_context = None
+            # M^-1 u is pinocchio's forward dynamics at v = 0 without gravity
+            self._pinocchio = (PinocchioModel(self._plant, self._plant_context, gravity=False)
+                               if derivatives == "pinocchio" and T is float else None)
+            self._zero_velocity = np.zeros((1, NUM_JOINTS))
             self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)
             index = self.DeclareContinuousState(NUM_JOINTS, NUM_JOINTS, 0)
             self._state = self.DeclareStateOutputPort("state", index)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, converter, model_error=other._model_error)
+            Impl._construct(self, converter, model_error=other._model_error, derivatives=other._derivatives)
+
+        @property
+        def derivatives(self) -> str:
+            """Where the batch methods' M^-1 u and its derivatives come from."""
+            return self._derivatives
 
         def batch_time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
             """xdot for K states and controls at once (K, 12), (K, 6) -> (K, 12), without
             the systems framework; equal to EvalTimeDerivatives (tested)."""
+            if self._pinocchio is not None:
+                qddot = self._pinocchio.forward_dynamics(x[:, :NUM_JOINTS], self._zero(len(x)), u)
+                return np.concatenate([x[:, NUM_JOINTS:], qddot], axis=1)
             plant, context = self._plant, self._plant_context
             out = np.empty((len(x), 2 * NUM_JOINTS))
             out[:, :NUM_JOINTS] = x[:, NUM_JOINTS:]
@@ -195,13 +222,22 @@ def ComputedTorqueModel_(T):
 
         def batch_jacobians(self, x: np.ndarray, u: np.ndarray, t=None):
             """(xdot (K, 12), d xdot / d(x, u) (K, 12, 18)) for K points, exact: dM/dq from
-            the AutoDiffXd plant (six seeds), then d(M^-1 u) = M^-1 (du - dM M^-1 u)."""
+            pinocchio's ABA derivatives, or (``derivatives="autodiff"``) dM/dq from the
+            AutoDiffXd plant (six seeds), then d(M^-1 u) = M^-1 (du - dM M^-1 u)."""
+            n = NUM_JOINTS
+            if self._pinocchio is not None:
+                qddot, d_q, _, inverse = self._pinocchio.forward_dynamics_derivatives(
+                    x[:, :n], self._zero(len(x)), u)
+                jac = np.zeros((len(x), 2 * n, 3 * n))
+                jac[:, :n, n:2 * n] = np.eye(n)
+                jac[:, n:, :n] = d_q
+                jac[:, n:, 2 * n:] = inverse
+                return np.concatenate([x[:, n:], qddot], axis=1), jac
             if self._plant_ad_batch is None:
                 self._plant_ad_batch = make_ur10_plant(model_error=self._model_error).ToAutoDiffXd()
                 self._plant_ad_batch_context = self._plant_ad_batch.CreateDefaultContext()
             plant, context = self._plant_ad_batch, self._plant_ad_batch_context
             num = len(x)
-            n = NUM_JOINTS
             mass = np.empty((num, n, n))
             d_mass = np.empty((num, n, n, n))  # (row, col, q_i)
             for k in range(num):
@@ -216,6 +252,11 @@ def ComputedTorqueModel_(T):
             jac[:, n:, :n] = -np.einsum("kij,kjl->kil", inverse, np.einsum("kjmi,km->kji", d_mass, qddot))
             jac[:, n:, 2 * n:] = inverse
             return np.concatenate([x[:, n:], qddot], axis=1), jac
+
+        def _zero(self, num: int) -> np.ndarray:
+            if len(self._zero_velocity) != num:
+                self._zero_velocity = np.zeros((num, NUM_JOINTS))
+            return self._zero_velocity
 
         def describe(self) -> dict:
             """What identifies this model, for `OptimalControlProblem.fingerprint`."""
