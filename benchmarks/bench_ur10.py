@@ -9,9 +9,15 @@
    `crocoddyl_ur10.py`), in the same run, on the 1500-knot grid and on the 150-knot
    / 10 ms grid: both costs, and the ratio of our time to reach crocoddyl's
    converged cost to crocoddyl's time.
-3. CI update time per step at m = 6 (median, p99), measured inside the update and
+3. The Jacobian of the model (25) per knot, in the same run: ours (pinocchio's ABA
+   derivatives on the plant rebuilt by `cofc_drake.pinocchio_bridge`, through the
+   model's batch method), Drake's AutoDiffXd mass matrix (``derivatives="autodiff"``),
+   and pinocchio called directly on the URDF (crocoddyl's model), median of the repeats.
+4. CI update time per step at m = 6 (median, p99), measured inside the update and
    reported on the ``status`` port, over the three-cycle run.
-4. Real-time factor of the three-cycle run with CI at 1 kHz (median of the repeats).
+5. Real-time factor of the three-cycle run with CI at 1 kHz (median of the repeats).
+
+Every solve runs in one thread (crocoddyl's ``ShootingProblem.nthreads = 1``).
 """
 
 from __future__ import annotations
@@ -24,9 +30,11 @@ import sys
 import time
 
 import numpy as np
+import pinocchio
 from _results import machine, write  # benchmarks/_results.py
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
 
+from cofc_drake.plants.ur10 import ComputedTorqueModel
 from cofc_drake.solver import SuccessiveApproximationSolver
 
 
@@ -80,6 +88,37 @@ def bench_peer(config: Ur10Scenario, ours: dict, name: str = "AB") -> dict:
     return out
 
 
+def bench_jacobians(repeats: int, knots: int = 1500) -> dict:
+    """Microseconds per knot of d xdot / d(x, u) of the model (25), three sources."""
+    sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from crocoddyl_ur10 import pinocchio_model  # needs crocoddyl
+
+    rng = np.random.default_rng(0)
+    x = np.hstack([rng.uniform(-np.pi, np.pi, (knots, 6)), rng.uniform(-1, 1, (knots, 6))])
+    u = rng.uniform(-100, 100, (knots, 6))
+    ours, drake = ComputedTorqueModel(), ComputedTorqueModel(derivatives="autodiff")
+    model = pinocchio_model()
+    data, zero = model.createData(), np.zeros(6)
+
+    def direct(x, u):
+        for k in range(len(x)):
+            pinocchio.computeABADerivatives(model, data, x[k, :6], zero, u[k])
+
+    def per_knot(function, num):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            function(x[:num], u[:num])
+            times.append((time.perf_counter() - start) / num * 1e6)
+        return statistics.median(times)
+
+    out = {"ours_pinocchio_bridge_us": per_knot(ours.batch_jacobians, knots),
+           "drake_autodiff_us": per_knot(drake.batch_jacobians, min(knots, 300)),
+           "pinocchio_direct_us": per_knot(direct, knots)}
+    out["autodiff_over_ours"] = out["drake_autodiff_us"] / out["ours_pinocchio_bridge_us"]
+    return out
+
+
 def bench_closed_loop(config: Ur10Scenario, repeats: int) -> dict:
     experiment = Ur10Experiment(config)
     experiment.solve()
@@ -106,6 +145,10 @@ def main() -> int:
     coarse = dataclasses.replace(config, time_step=0.01, solver=dataclasses.replace(
         config.solver, coarsening=1, max_iterations=300))
     results = {"machine": machine()}
+    results["jacobian_per_knot"] = jac = bench_jacobians(args.repeats)
+    print(f"Jacobian per knot: ours {jac['ours_pinocchio_bridge_us']:.1f} us, Drake AutoDiffXd "
+          f"{jac['drake_autodiff_us']:.1f} us ({jac['autodiff_over_ours']:.0f}x), pinocchio directly "
+          f"{jac['pinocchio_direct_us']:.1f} us", flush=True)
     for label, grid in (("1ms_1500_knots", config), ("10ms_150_knots", coarse)):
         ours = bench_ours(grid)
         entry = {"ours": {k: v for k, v in ours.items() if k not in ("u", "trace")}}

@@ -77,7 +77,8 @@ class DiscreteDynamics:
         derivatives: "autodiff" (always possible), "symbolic" (the system's
             Expression form compiled to numpy, see `SymbolicVectorField`; much
             faster, same values to rounding), "system" (the system's own batch
-            methods ``batch_time_derivatives(x, u, t)`` and ``batch_jacobians(x, u, t)``,
+            methods ``batch_time_derivatives(x, u, t)`` and ``batch_jacobians(x, u, t)``
+            (optionally ``time_derivatives(x, u, t)`` for one point),
             as `ComputedTorqueModel` has: the same values without the systems
             framework's per-call cost), "pinocchio" (a MultibodyPlant rebuilt in
             pinocchio, its analytic ABA derivatives; see `MultibodyPlantField`) or
@@ -156,6 +157,8 @@ class DiscreteDynamics:
                     raise
         if self.derivatives is None:
             self.derivatives = "symbolic" if self._field is not None else "autodiff"
+        # a batch source may also evaluate one point without the batch's overhead
+        self._point = getattr(self._batch, "time_derivatives", None)
         if integrator == "semi_implicit_euler":
             self._check_second_order()
 
@@ -188,6 +191,8 @@ class DiscreteDynamics:
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Time derivative of the state, from the float system."""
+        if self._point is not None:
+            return self._point(x, u, t)
         if self._batch is not None:
             return self._batch.batch_time_derivatives(x[None], u[None], np.array([t]))[0]
         if self._field is not None:
@@ -259,8 +264,16 @@ class DiscreteDynamics:
         """States x_0..x_N under the input sequence u (N, m), starting at x0."""
         x = np.empty((len(u) + 1, self.num_states))
         x[0] = x0
+        h = self.time_step
+        if self.integrator == "semi_implicit_euler" and self._point is not None:
+            nq, point = self.num_states // 2, self._point  # `step`, inlined
+            for k in range(len(u)):
+                v_next = x[k, nq:] + h * point(x[k], u[k], t0 + k * h)[nq:]
+                x[k + 1, nq:] = v_next
+                x[k + 1, :nq] = x[k, :nq] + h * v_next
+            return x
         for k in range(len(u)):
-            x[k + 1] = self.step(x[k], u[k], t0 + k * self.time_step)
+            x[k + 1] = self.step(x[k], u[k], t0 + k * h)
         return x
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, t0: float = 0.0):

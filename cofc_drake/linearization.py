@@ -75,7 +75,7 @@ class CQPCoefficients:
 
 
 def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, start_knot: int = 0,
-              terminal_cost=None) -> Linearization:
+              terminal_cost=None, jacobians=None) -> Linearization:
     """The model (5) along states x (K+1, n) and inputs u (K, m) from knot `start_knot`.
 
     Args:
@@ -83,12 +83,22 @@ def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, s
         x, u: The trajectory.
         start_knot: Knot of x[0] (the costs and the map may depend on time).
         terminal_cost: Replaces the problem's phi at x[-1] (a capped horizon's cost-to-go).
+        jacobians: (A (J, n, n), B (J, n, m)) to use for the first J <= K knots instead of
+            the map's own along (x, u) (CII's Jacobian reuse); the rest are evaluated.
     """
     p = problem
     h = p.time_step
     num_knots, n, m = len(u), p.num_states, p.num_inputs
     t = h * (start_knot + np.arange(num_knots))
-    a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
+    if jacobians is None:
+        a, b = p.dynamics.jacobians(x, u, t0=start_knot * h)
+    else:
+        reused = min(len(jacobians[0]), num_knots)
+        a, b = np.empty((num_knots, n, n)), np.empty((num_knots, n, m))
+        a[:reused], b[:reused] = jacobians[0][:reused], jacobians[1][:reused]
+        if reused < num_knots:
+            a[reused:], b[reused:] = p.dynamics.jacobians(x[reused:], u[reused:],
+                                                          t0=(start_knot + reused) * h)
     if p.running_cost is not None:
         d = p.running_cost.derivatives(x[:-1], u, t)
         lx, lu, lxx, lux, luu = h * d.lx, h * d.lu, h * d.lxx, h * d.lux, h * d.luu

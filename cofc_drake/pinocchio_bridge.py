@@ -89,6 +89,7 @@ class PinocchioModel:
         self._inverse_order = np.argsort(order)  # Drake index -> pinocchio index
         self._identity = bool(np.array_equal(order, np.arange(model.nv)))
         self._damping = damping[order]  # in pinocchio's order
+        self._any_damping = bool(np.any(damping))
         self._model, self._data = model, model.createData()
         self._gravity = gravity
         self._check(plant, context)
@@ -194,6 +195,14 @@ class PinocchioModel:
                         for k in range(len(q))])
         return self._to_drake(out)
 
+    def forward_dynamics_at(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """vdot (n,) at one point (q, v, tau) (n,); `forward_dynamics` for one point, cheaper."""
+        if self._identity:
+            if self._any_damping:
+                tau = tau - self._damping * v
+            return pinocchio.aba(self._model, self._data, q, v, tau)
+        return self.forward_dynamics(q[None], v[None], tau[None])[0]
+
     def forward_dynamics(self, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """vdot (K, n) = M^-1 (tau - D v - C v + tau_g) for K points (D: joint damping)."""
         model, data, damping = self._model, self._data, self._damping
@@ -231,6 +240,7 @@ class MultibodyPlantField:
 
     u enters through the plant's ``actuation`` port (tau = B u, B its actuation matrix)
     or its ``applied_generalized_force`` port (tau = u); every other input reads zero.
+    `time_derivatives(x, u, t)` is the one-point form of ``batch_time_derivatives``.
 
     Raises:
         ValueError: if the plant is not supported (see `PinocchioModel`), has collision
@@ -255,6 +265,11 @@ class MultibodyPlantField:
                              "applied generalized force")
         self.model = PinocchioModel(plant, context)
         self._n = plant.num_velocities()
+
+    def time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
+        """xdot (2n,) at one point."""
+        n = self._n
+        return np.concatenate([x[n:], self.model.forward_dynamics_at(x[:n], x[n:], self._actuation @ u)])
 
     def batch_time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
         n = self._n

@@ -49,6 +49,7 @@ iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when L
 """
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 
@@ -377,13 +378,15 @@ class SuccessiveApproximationSolver:
             problem_fingerprint=p.fingerprint(),
         )
 
-    def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None) -> Plan:
+    def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
+                  jacobians=None) -> Plan:
         """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
-        backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons)."""
+        backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons);
+        `jacobians` are used for the first knots instead of the map's (see `linearize`)."""
         p, opts = self.problem, self.options
         num_knots, n = len(u), p.num_states
         clock = time.perf_counter()
-        model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost)
+        model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost, jacobians=jacobians)
         a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
         phi_x, phi_xx = model.phi_x, model.phi_xx
         clock = self._clock("derivatives", clock)
@@ -391,9 +394,14 @@ class SuccessiveApproximationSolver:
         r = np.empty((num_knots + 1, n))
         R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
         a_t = np.swapaxes(a, 1, 2).copy()
-        for k in range(num_knots - 1, -1, -1):  # the sequential part: (11) and (12)
-            R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
-            r[k] = lx[k] + a_t[k] @ r[k + 1]
+        if np.any(lxx) or np.any(lx):
+            for k in range(num_knots - 1, -1, -1):  # the sequential part: (11) and (12)
+                R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
+                r[k] = lx[k] + a_t[k] @ r[k + 1]
+        else:  # no running state terms (both case studies): the same recursion, fewer calls
+            for k in range(num_knots - 1, -1, -1):
+                R[k] = a_t[k] @ R[k + 1] @ a[k]
+                r[k] = a_t[k] @ r[k + 1]
         R = 0.5 * (R + np.swapaxes(R, 1, 2))
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once.
         rb = np.einsum("kij,kjl->kil", R[1:], b)
@@ -406,7 +414,13 @@ class SuccessiveApproximationSolver:
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
 
     def forward(self, plan: Plan, mu: float):
-        """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|)."""
+        """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).
+
+        Each knot's cQP min 1/2 du' (H + mu I) du + du' (G dx + g) over the box is solved
+        exactly. Its unconstrained minimiser du = -(H + mu I)^-1 (G dx + g) is affine in dx,
+        so its two terms are computed for all knots at once before the sequential loop;
+        the box QP runs only at the knots where that minimiser leaves the box.
+        """
         p = self.problem
         m = p.num_inputs
         num_knots = len(plan.u)
@@ -417,22 +431,42 @@ class SuccessiveApproximationSolver:
         x_new[0] = plan.x[0]
         lower = p.u_min - plan.u
         upper = p.u_max - plan.u
-        shift = mu * np.eye(m)
         step = 0.0
-        for k in range(num_knots):
-            dx = x_new[k] - plan.x[k]
-            b = plan.feedback_gain[k] @ dx + plan.gradient[k]
-            if m == 1:  # closed form of the one-input box QP, on floats
-                du0 = min(max(-b[0] / (plan.hessian[k, 0, 0] + mu), lower[k, 0]), upper[k, 0])
-                u_new[k, 0] = min(max(plan.u[k, 0] + du0, p.u_min[0]), p.u_max[0])
+        if m == 1:  # closed form of the one-input box QP, on floats
+            gain, gradient = plan.feedback_gain[:, 0, :], plan.gradient[:, 0].tolist()
+            curvature = (plan.hessian[:, 0, 0] + mu).tolist()
+            low, high, nominal = lower[:, 0].tolist(), upper[:, 0].tolist(), plan.u[:, 0].tolist()
+            u_low, u_high, step_of, h = float(p.u_min[0]), float(p.u_max[0]), p.dynamics.step, p.time_step
+            for k in range(num_knots):
+                b = float(gain[k] @ (x_new[k] - plan.x[k])) + gradient[k]
+                du0 = min(max(-b / curvature[k], low[k]), high[k])
+                u_new[k, 0] = min(max(nominal[k] + du0, u_low), u_high)
                 step = max(step, abs(du0))
-            else:
-                du = self._qp.solve(plan.hessian[k] + shift, b, lower[k], upper[k]).x
-                u_new[k] = p.clip(plan.u[k] + du)
-                step = max(step, float(np.max(np.abs(du))))
-            if not np.all(np.isfinite(u_new[k])):
+                if not math.isfinite(du0):
+                    return x_new, u_new, np.inf, np.inf
+                x_new[k + 1] = step_of(x_new[k], u_new[k], h0 + k * h)
+        else:
+            shifted = plan.hessian + mu * np.eye(m)
+            try:
+                inverse = np.linalg.inv(shifted)
+            except np.linalg.LinAlgError:
                 return x_new, u_new, np.inf, np.inf
-            x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], h0 + k * p.time_step)
+            open_loop = -np.einsum("kij,kj->ki", inverse, plan.gradient)
+            closed_loop = -inverse @ plan.feedback_gain
+            du_all = np.empty_like(plan.u)
+            u_min, u_max, step_of = p.u_min, p.u_max, p.dynamics.step
+            for k in range(num_knots):  # a NaN passes through to the check after the loop
+                dx = x_new[k] - plan.x[k]
+                du = open_loop[k] + closed_loop[k] @ dx
+                if (du < lower[k]).any() or (du > upper[k]).any():
+                    du = self._qp.solve(shifted[k], plan.feedback_gain[k] @ dx + plan.gradient[k],
+                                        lower[k], upper[k]).x
+                du_all[k] = du
+                u_new[k] = np.minimum(np.maximum(plan.u[k] + du, u_min), u_max)
+                x_new[k + 1] = step_of(x_new[k], u_new[k], h0 + k * p.time_step)
+            if not (np.isfinite(u_new).all() and np.isfinite(x_new).all()):
+                return x_new, u_new, np.inf, np.inf
+            step = float(np.abs(du_all).max()) if num_knots else 0.0
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
         self._clock("forward", clock)
         return x_new, u_new, cost, step

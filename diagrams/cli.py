@@ -40,6 +40,8 @@ def _add_shorthands(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--max-iterations", type=int, default=None, help="offline solver iteration cap")
     parser.add_argument("--cii-horizon-knots", type=_positive_int, default=None,
                         help="cap CII's re-optimised horizon [knots]")
+    parser.add_argument("--cii-jacobian-reuse", type=_positive_int, default=None,
+                        help="CII evaluates the Jacobians every this many steps (beyond the paper; 1: CII)")
     if name == "vsa":
         parser.add_argument("--horizon", type=float, default=None,
                             help="override T [s] (default 10; shorter for a quick look)")
@@ -63,9 +65,11 @@ def scenario_from_args(name: str, args) -> object:
     changes = {}
     if args.max_iterations is not None:
         changes["solver"] = dataclasses.replace(scenario.solver, max_iterations=args.max_iterations)
-    if args.cii_horizon_knots is not None:
-        changes["controllers"] = dataclasses.replace(scenario.controllers,
-                                                     cii_horizon_knots=args.cii_horizon_knots)
+    controllers = {key: value for key, value in (("cii_horizon_knots", args.cii_horizon_knots),
+                                                 ("cii_jacobian_reuse", args.cii_jacobian_reuse))
+                   if value is not None}
+    if controllers:
+        changes["controllers"] = dataclasses.replace(scenario.controllers, **controllers)
     if getattr(args, "horizon", None) is not None:
         changes["horizon"] = args.horizon
     if getattr(args, "cycles", None) is not None:

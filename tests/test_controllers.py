@@ -307,6 +307,38 @@ def test_cii_capped_horizon(short_experiment, short_solved):
         UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=0)
 
 
+def test_cii_jacobian_reuse_evaluates_the_map_every_kth_step_and_shifts_the_previous_plans(short_solved):
+    """jacobian_reuse=3: of six preparations, the first and the fourth evaluate the map's
+    Jacobians; the others use the previous plan's, shifted by one knot, bit for bit.
+    jacobian_reuse=1 (CII) evaluates them at every step."""
+    problem, solution = short_solved
+    for reuse, fresh_steps in ((3, [0, 3]), (1, [0, 1, 2, 3, 4, 5])):
+        policy = UpdatedConstrainedFeedbackController(problem, solution=solution,
+                                                      jacobian_reuse=reuse).policy
+        evaluated = []
+        jacobians = problem.dynamics.jacobians
+        memory = policy.initial_memory()
+        try:
+            for k in range(6):
+                calls = []
+                problem.dynamics.jacobians = lambda *args, _calls=calls, **kwargs: (
+                    _calls.append(1), jacobians(*args, **kwargs))[1]
+                previous = memory.plan
+                memory = policy.prepare(k, solution.x[k] + 0.01, solution.u[k], memory)
+                if calls:
+                    evaluated.append(k)
+                else:
+                    np.testing.assert_array_equal(memory.plan.model.a, previous.model.a[1:])
+                    np.testing.assert_array_equal(memory.plan.model.b, previous.model.b[1:])
+        finally:
+            problem.dynamics.jacobians = jacobians
+        assert evaluated == fresh_steps, reuse
+        assert memory.plan.start_knot == 6
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match=f"jacobian_reuse={bad!r}"):
+            UpdatedConstrainedFeedbackController(problem, solution=solution, jacobian_reuse=bad)
+
+
 def test_cii_and_rti_declare_their_preparation_apart_from_the_feedback(short_solved):
     problem, solution = short_solved
     controllers = all_controllers(problem, solution)

@@ -47,6 +47,8 @@ class ControllerOptions:
         cii_iterations: CII's solver iterations per step (the paper's sweep (14)).
         cii_horizon_knots: CII's cap on the re-optimised horizon [knots]; 0 for the
             whole remaining horizon. The cap's end is costed by the cost-to-go (10).
+        cii_jacobian_reuse: CII evaluates the map's Jacobians at every this many steps and
+            reuses the previous plan's in between (beyond the paper); 1 is CII.
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
         rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).
@@ -59,6 +61,7 @@ class ControllerOptions:
 
     cii_iterations: int = 1
     cii_horizon_knots: int = 0
+    cii_jacobian_reuse: int = 1
     cii_mode: str = "deterministic"
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
@@ -69,7 +72,8 @@ class ControllerOptions:
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")
-        for name, least in (("cii_iterations", 1), ("cii_horizon_knots", 0), ("rti_horizon_knots", 0)):
+        for name, least in (("cii_iterations", 1), ("cii_horizon_knots", 0), ("cii_jacobian_reuse", 1),
+                            ("rti_horizon_knots", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise ValueError(f"{name} must be an integer >= {least}, got {name}={value!r}")
@@ -149,7 +153,8 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
         return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati, budget=budget)
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=solver,
-                      max_horizon_knots=options.cii_horizon_knots or None, mode=options.cii_mode,
+                      max_horizon_knots=options.cii_horizon_knots or None,
+                      jacobian_reuse=options.cii_jacobian_reuse, mode=options.cii_mode,
                       budget=None if options.cii_mode == "realtime" else budget)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)

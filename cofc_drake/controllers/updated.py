@@ -18,11 +18,13 @@ from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
 @dataclasses.dataclass(frozen=True)
 class CiiMemory:
     """CII's per-run memory: the plan on knots [plan.start_knot, N) to use from
-    t_{plan.start_knot}, the solver's mu, and the cQP's active set (its warm start)."""
+    t_{plan.start_knot}, the solver's mu, the cQP's active set (its warm start), and how
+    many preparations ago the plan's Jacobians were evaluated (Jacobian reuse)."""
 
     plan: Plan
     regularization: float
     working_set: np.ndarray
+    jacobian_age: int = 0
 
 
 class UpdatedConstrainedFeedbackPolicy(Policy):
@@ -42,6 +44,13 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     cost-to-go that (10) implies around the offline plan, r' dx + 1/2 dx' R dx
     (`QuadraticCostToGo`). Past T the last knot's plan is held.
 
+    Jacobian reuse (``jacobian_reuse=k > 1``; beyond the paper, a multi-level update in
+    the sense of Bock's multi-level real-time iterations): the Jacobians A_j, B_j of the
+    map are evaluated at every k-th preparation only; in between, the previous plan's
+    are used, shifted to the new window (knots a capped window gains are evaluated).
+    Everything else (the roll-out from the measured state, the costs' derivatives, the
+    backward pass, the cQPs) is exact at every step. k = 1, the default, is CII.
+
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
         solution: The offline solution, the plan at t_0.
@@ -49,14 +58,19 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         options: Solver options (default: those of a fresh solver); mu starts at the
             offline solution's final value.
         max_horizon_knots: Cap on the re-optimised horizon [knots] (default: none, to T).
+        jacobian_reuse: Evaluate the map's Jacobians at every this many preparations (1: all).
     """
 
     prepares = True
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
-                 options: SolverOptions | None = None, max_horizon_knots: int | None = None):
+                 options: SolverOptions | None = None, max_horizon_knots: int | None = None,
+                 jacobian_reuse: int = 1):
         if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
             raise ValueError(f"iterations must be an integer >= 1, got iterations={iterations!r}")
+        if (isinstance(jacobian_reuse, bool) or not isinstance(jacobian_reuse, (int, np.integer))
+                or jacobian_reuse < 1):
+            raise ValueError(f"jacobian_reuse must be an integer >= 1, got jacobian_reuse={jacobian_reuse!r}")
         if max_horizon_knots is not None and int(max_horizon_knots) < 1:
             raise ValueError(f"max_horizon_knots must be >= 1, got max_horizon_knots={max_horizon_knots!r}")
         check_problem_and_solution(problem, solution)
@@ -67,6 +81,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.solution = solution
         self.iterations = int(iterations)
         self.max_horizon_knots = None if max_horizon_knots is None else int(max_horizon_knots)
+        self.jacobian_reuse = int(jacobian_reuse)
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
         self.trust_plan(solution.x)
@@ -113,16 +128,24 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
         x_plan = p.dynamics.rollout(x_next, u_plan, t0=start * p.time_step)
         mu = memory.regularization
+        age = memory.jacobian_age + 1
+        if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
+            age = 0
         new_plan = None
         for _ in range(self.iterations):
-            linear = solver.linearize(start, x_plan, u_plan, terminal)
+            jacobians = None
+            if age:  # the previous plan's A, B from knot `start` on
+                shift = start - plan.start_knot
+                jacobians = (plan.model.a[shift:], plan.model.b[shift:])
+            linear = solver.linearize(start, x_plan, u_plan, terminal, jacobians=jacobians)
             outcome = solver.improve(linear, mu)
             if outcome is None:
                 new_plan = linear  # no descent: keep the re-linearised plan as it is
                 break
             new_plan, mu, _ = outcome
             x_plan, u_plan = new_plan.x, new_plan.u
-        return CiiMemory(new_plan, mu, memory.working_set)
+            plan = new_plan
+        return CiiMemory(new_plan, mu, memory.working_set, age)
 
 
 class UpdatedConstrainedFeedbackController(PolicyController):
@@ -143,6 +166,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         iterations: Solver iterations per step.
         options: Solver options of the re-optimisation.
         max_horizon_knots: Cap on the re-optimised horizon [knots] (default: to T).
+        jacobian_reuse: Evaluate the Jacobians at every this many preparations (see
+            `UpdatedConstrainedFeedbackPolicy`; 1, the default, is the paper's CII).
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
@@ -160,10 +185,12 @@ class UpdatedConstrainedFeedbackController(PolicyController):
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None):
+                 jacobian_reuse: int = 1, mode: str = "deterministic", deadline: float | None = None,
+                 budget: float | None = None):
         super().__init__(UpdatedConstrainedFeedbackPolicy(
             problem, solution=solution, iterations=iterations, options=options,
-            max_horizon_knots=max_horizon_knots), mode=mode, deadline=deadline, budget=budget)
+            max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse),
+            mode=mode, deadline=deadline, budget=budget)
 
     @property
     def max_horizon_knots(self) -> int | None:
@@ -179,8 +206,8 @@ class ScheduledUpdatedController(PolicyController):
 
     Args:
         segments: (problem, solution) per sub-task, in the order they run.
-        iterations, options, max_horizon_knots, mode, deadline, budget: As for
-            `UpdatedConstrainedFeedbackController`.
+        iterations, options, max_horizon_knots, jacobian_reuse, mode, deadline, budget: As
+            for `UpdatedConstrainedFeedbackController`.
 
     .. pydrake_system::
 
@@ -193,12 +220,12 @@ class ScheduledUpdatedController(PolicyController):
     """
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
-                 max_horizon_knots: int | None = None, mode: str = "deterministic",
-                 deadline: float | None = None, budget: float | None = None):
+                 max_horizon_knots: int | None = None, jacobian_reuse: int = 1,
+                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None):
         def make_policy(problem, solution):
             return UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=iterations,
-                                                    options=options,
-                                                    max_horizon_knots=max_horizon_knots)
+                                                    options=options, max_horizon_knots=max_horizon_knots,
+                                                    jacobian_reuse=jacobian_reuse)
 
         super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline,
                          budget=budget)

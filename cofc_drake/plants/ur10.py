@@ -206,6 +206,13 @@ def ComputedTorqueModel_(T):
             """Where the batch methods' M^-1 u and its derivatives come from."""
             return self._derivatives
 
+        def time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
+            """xdot (12,) for one state and control, without the systems framework."""
+            if self._pinocchio is not None:
+                qddot = self._pinocchio.forward_dynamics_at(x[:NUM_JOINTS], self._zero(1)[0], u)
+                return np.concatenate([x[NUM_JOINTS:], qddot])
+            return self.batch_time_derivatives(x[None], u[None])[0]
+
         def batch_time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:
             """xdot for K states and controls at once (K, 12), (K, 6) -> (K, 12), without
             the systems framework; equal to EvalTimeDerivatives (tested)."""

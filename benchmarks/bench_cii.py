@@ -1,0 +1,121 @@
+"""CII in real time: how long a window keeps up with the control period. Prints and writes
+JSON; not a test.
+
+    python benchmarks/bench_cii.py [--out benchmarks/results/cii.json] [--quick]
+
+Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
+is paced to the wall clock, the preparation runs on the controller's worker thread and
+must finish within one control period, else the update uses the previous plan and
+counts a deadline miss. Measured here:
+
+1. The case study (Fig. 2, 10 ms, 1000 knots) at the full horizon and at capped windows:
+   deadline misses, update and preparation p50/p99, and the run's cost beside the
+   deterministic CII's (the cost of being late).
+2. The UR10 (Fig. 3, 1 ms) A -> B -> A once, windows of growing length: the same figures,
+   and the largest window with no miss.
+3. Both with Jacobian reuse (``jacobian_reuse=k``, beyond the paper) beside exact CII:
+   the preparation time it saves and its closed-loop cost against exact CII's in
+   deterministic mode (the same run without a clock, so only the method differs).
+
+Preparation times are also measured offline (the policy's `prepare` alone, median of
+40 steps), which is what the window can afford before the thread and the simulation
+share the interpreter.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import time
+
+import numpy as np
+from _results import machine, write  # benchmarks/_results.py
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
+
+from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
+
+
+def preparation_ms(problem, solution, window, reuse, steps=40) -> float:
+    """Median wall time of one preparation [ms], the policy alone, off the plan by 1e-3."""
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=window,
+                                              jacobian_reuse=reuse)
+    memory, times = policy.initial_memory(), []
+    for k in range(steps):
+        local = k - memory.plan.start_knot
+        start = time.perf_counter()
+        memory = policy.prepare(k, memory.plan.x[local] + 1e-3, memory.plan.u[local], memory)
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def run(experiment, window, reuse, *, realtime: bool) -> dict:
+    options = dataclasses.replace(experiment.scenario.controllers, cii_horizon_knots=window or 0,
+                                  cii_jacobian_reuse=reuse,
+                                  cii_mode="realtime" if realtime else "deterministic")
+    paced = experiment.replace(controllers=options)
+    log = paced.simulate("cii", realtime=realtime)
+    out = {"cost": float(paced.summary(log)["cost"]), "fallbacks": int(log.fallbacks)}
+    if realtime:
+        updates = log.update_seconds * 1e3
+        preparations = log.preparation_seconds[log.preparation_seconds > 0] * 1e3
+        out.update({"deadline_misses": int(log.fields.deadline_misses[-1]), "updates": int(len(updates)),
+                    "update_ms_p50": float(np.median(updates)), "update_ms_p99": float(np.percentile(updates, 99)),
+                    "preparation_ms_p50": float(np.median(preparations)) if preparations.size else None,
+                    "preparation_ms_p99": float(np.percentile(preparations, 99)) if preparations.size else None,
+                    "real_time_factor": paced.duration / log.wall_seconds})
+    return out
+
+
+def sweep(label, experiment, windows, reuses, period_ms) -> dict:
+    problem, solution = experiment.problem, experiment.solution
+    rows, largest = [], {}
+    for reuse in reuses:
+        misses_in_a_row = 0
+        for window in windows:
+            row = {"window_knots": window or problem.num_knots, "jacobian_reuse": reuse,
+                   "preparation_ms_alone": preparation_ms(problem, solution, window, reuse)}
+            row["realtime"] = run(experiment, window, reuse, realtime=True)
+            row["deterministic"] = run(experiment, window, reuse, realtime=False)
+            rows.append(row)
+            rt = row["realtime"]
+            print(f"[{label}] window {row['window_knots']:5d}, reuse {reuse}: preparation alone "
+                  f"{row['preparation_ms_alone']:.2f} ms (period {period_ms:g} ms); real time: "
+                  f"{rt['deadline_misses']} misses of {rt['updates']}, update p99 {rt['update_ms_p99']:.2f} ms, "
+                  f"cost {rt['cost']:.6g} (deterministic {row['deterministic']['cost']:.6g})", flush=True)
+            if rt["deadline_misses"] == 0:
+                largest[reuse] = max(largest.get(reuse, 0), row["window_knots"])
+                misses_in_a_row = 0
+            else:
+                misses_in_a_row += 1
+                if misses_in_a_row >= 2:
+                    break
+    return {"period_ms": period_ms, "rows": rows,
+            "largest_window_without_misses": {str(k): v for k, v in largest.items()}}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="benchmarks/results/cii.json")
+    parser.add_argument("--quick", action="store_true", help="fewer windows (a smoke run)")
+    args = parser.parse_args()
+    results = {"machine": machine()}
+    vsa = VsaExperiment(VsaScenario())
+    vsa.solve()
+    windows = [None, 400, 200, 100] if not args.quick else [None, 100]
+    results["vsa"] = sweep("vsa", vsa, windows, [1, 5], 1e3 * vsa.problem.time_step)
+    scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
+    ur10 = Ur10Experiment(scenario)
+    ur10.solve()
+    windows = [5, 10, 15, 20, 30, 40, 50, 75] if not args.quick else [5, 20]
+    results["ur10"] = sweep("ur10", ur10, windows, [1, 5], 1e3 * scenario.time_step)
+    for label in ("vsa", "ur10"):
+        print(f"[{label}] largest window without misses: {results[label]['largest_window_without_misses']}")
+    write(results, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
