@@ -13,9 +13,10 @@ counts a deadline miss. Measured here:
    deterministic CII's (the cost of being late).
 2. The UR10 (Fig. 3, 1 ms) A -> B -> A once, windows of growing length: the same figures,
    and the largest window with no miss.
-3. Both with Jacobian reuse (``jacobian_reuse=k``, beyond the paper) beside exact CII:
+3. Both with Jacobian reuse (``jacobian_reuse=5``, beyond the paper) beside exact CII:
    the preparation time it saves and its closed-loop cost against exact CII's in
    deterministic mode (the same run without a clock, so only the method differs).
+4. Both preparation workers, a thread and a forked process (``cii_worker``).
 
 Preparation times are also measured offline (the policy's `prepare` alone, median of
 40 steps), which is what the window can afford before the thread and the simulation
@@ -51,9 +52,9 @@ def preparation_ms(problem, solution, window, reuse, steps=40) -> float:
     return 1e3 * statistics.median(times)
 
 
-def run(experiment, window, reuse, *, realtime: bool) -> dict:
+def run(experiment, window, reuse, *, realtime: bool, worker: str = "thread") -> dict:
     options = dataclasses.replace(experiment.scenario.controllers, cii_horizon_knots=window or 0,
-                                  cii_jacobian_reuse=reuse,
+                                  cii_jacobian_reuse=reuse, cii_worker=worker,
                                   cii_mode="realtime" if realtime else "deterministic")
     paced = experiment.replace(controllers=options)
     log = paced.simulate("cii", realtime=realtime)
@@ -61,39 +62,51 @@ def run(experiment, window, reuse, *, realtime: bool) -> dict:
     if realtime:
         updates = log.update_seconds * 1e3
         preparations = log.preparation_seconds[log.preparation_seconds > 0] * 1e3
+        some = preparations.size > 0
         out.update({"deadline_misses": int(log.fields.deadline_misses[-1]), "updates": int(len(updates)),
-                    "update_ms_p50": float(np.median(updates)), "update_ms_p99": float(np.percentile(updates, 99)),
-                    "preparation_ms_p50": float(np.median(preparations)) if preparations.size else None,
-                    "preparation_ms_p99": float(np.percentile(preparations, 99)) if preparations.size else None,
+                    "update_ms_p50": float(np.median(updates)),
+                    "update_ms_p99": float(np.percentile(updates, 99)),
+                    "preparation_ms_p50": float(np.median(preparations)) if some else None,
+                    "preparation_ms_p99": float(np.percentile(preparations, 99)) if some else None,
                     "real_time_factor": paced.duration / log.wall_seconds})
     return out
 
 
-def sweep(label, experiment, windows, reuses, period_ms) -> dict:
+def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thread", "process")) -> dict:
+    """Windows in increasing length; a (reuse, worker) pair stops after two windows in a
+    row with misses."""
     problem, solution = experiment.problem, experiment.solution
-    rows, largest = [], {}
-    for reuse in reuses:
-        misses_in_a_row = 0
-        for window in windows:
-            row = {"window_knots": window or problem.num_knots, "jacobian_reuse": reuse,
-                   "preparation_ms_alone": preparation_ms(problem, solution, window, reuse)}
-            row["realtime"] = run(experiment, window, reuse, realtime=True)
-            row["deterministic"] = run(experiment, window, reuse, realtime=False)
+    rows, largest, stopped = [], {}, set()
+    for window in windows:
+        knots = window or problem.num_knots
+        for reuse in reuses:
+            active = [w for w in workers if (reuse, w) not in stopped]
+            if not active:
+                continue
+            row = {"window_knots": knots, "jacobian_reuse": reuse,
+                   "preparation_ms_alone": preparation_ms(problem, solution, window, reuse),
+                   "deterministic": run(experiment, window, reuse, realtime=False), "realtime": {}}
+            for worker in active:
+                rt = row["realtime"][worker] = run(experiment, window, reuse, realtime=True, worker=worker)
+                print(f"[{label}] window {knots:5d}, reuse {reuse}, {worker:7s}: preparation alone "
+                      f"{row['preparation_ms_alone']:.2f} ms (period {period_ms:g} ms); real time: "
+                      f"{rt['deadline_misses']} misses of {rt['updates']}, "
+                      f"update p99 {rt['update_ms_p99']:.2f} ms, {rt['real_time_factor']:.2f}x real time, "
+                      f"cost {rt['cost']:.6g} (deterministic {row['deterministic']['cost']:.6g})", flush=True)
+                key = f"reuse {reuse}, {worker}"
+                if rt["deadline_misses"] == 0:
+                    largest[key] = knots
+                    rt["misses_in_a_row"] = 0
+                else:
+                    previous = [r["realtime"].get(worker) for r in rows if r["jacobian_reuse"] == reuse]
+                    before = previous[-1]["misses_in_a_row"] if previous and previous[-1] else 0
+                    rt["misses_in_a_row"] = before + 1
+                    if rt["misses_in_a_row"] >= 2:
+                        stopped.add((reuse, worker))
             rows.append(row)
-            rt = row["realtime"]
-            print(f"[{label}] window {row['window_knots']:5d}, reuse {reuse}: preparation alone "
-                  f"{row['preparation_ms_alone']:.2f} ms (period {period_ms:g} ms); real time: "
-                  f"{rt['deadline_misses']} misses of {rt['updates']}, update p99 {rt['update_ms_p99']:.2f} ms, "
-                  f"cost {rt['cost']:.6g} (deterministic {row['deterministic']['cost']:.6g})", flush=True)
-            if rt["deadline_misses"] == 0:
-                largest[reuse] = max(largest.get(reuse, 0), row["window_knots"])
-                misses_in_a_row = 0
-            else:
-                misses_in_a_row += 1
-                if misses_in_a_row >= 2:
-                    break
     return {"period_ms": period_ms, "rows": rows,
-            "largest_window_without_misses": {str(k): v for k, v in largest.items()}}
+            "largest_window_without_misses": {k: largest.get(k, 0) for k in
+                                              (f"reuse {r}, {w}" for r in reuses for w in workers)}}
 
 
 def main() -> int:
@@ -104,13 +117,13 @@ def main() -> int:
     results = {"machine": machine()}
     vsa = VsaExperiment(VsaScenario())
     vsa.solve()
-    windows = [None, 400, 200, 100] if not args.quick else [None, 100]
-    results["vsa"] = sweep("vsa", vsa, windows, [1, 5], 1e3 * vsa.problem.time_step)
+    windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
+    results["vsa"] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
     scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
     ur10 = Ur10Experiment(scenario)
     ur10.solve()
-    windows = [5, 10, 15, 20, 30, 40, 50, 75] if not args.quick else [5, 20]
-    results["ur10"] = sweep("ur10", ur10, windows, [1, 5], 1e3 * scenario.time_step)
+    windows = [2, 5, 10, 20, 30, 50] if not args.quick else [5, 20]
+    results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
     for label in ("vsa", "ur10"):
         print(f"[{label}] largest window without misses: {results[label]['largest_window_without_misses']}")
     write(results, args.out)

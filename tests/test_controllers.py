@@ -274,6 +274,51 @@ def test_cii_realtime_mode_lets_a_late_preparation_finish_instead_of_queueing_mo
     assert dut.memory(context).plan.start_knot >= 1
 
 
+def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_back_to_a_thread(
+        short_solved):
+    """A forked process prepares the same plans, bit for bit, as deterministic mode (with a
+    deadline it always meets); a memory that cannot travel to it moves the preparation to a
+    thread with a warning, and the run goes on without a fallback; `close` ends the process."""
+    problem, solution = short_solved
+    outputs = []
+    for kwargs in ({"mode": "realtime", "deadline": 60.0, "budget": 60.0, "worker": "process"}, {}):
+        dut = UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
+        context = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+        simulator, actuation = Simulator(dut, context), []
+        for k in range(6):
+            simulator.AdvanceTo((k + 0.5) * solution.time_step)
+            actuation.append(dut.get_actuation_output_port().Eval(context).copy())
+        outputs.append((np.array(actuation), Status(dut.get_status_output_port().Eval(context))))
+        if kwargs:
+            assert dut.worker == "process"
+            processes = list(dut._executor._processes.values())
+            dut.close()
+            for process in processes:
+                process.join(timeout=30)
+                assert not process.is_alive()
+    np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
+    assert np.any(outputs[0][0] != solution.u[:6])  # feedback on prepared plans, not the offline one
+    assert outputs[0][1].deadline_misses == 0 and outputs[0][1].fallback == 0
+    # a memory that does not pickle (a lambda in it) cannot reach the process
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0,
+                                               budget=60.0, worker="process")
+    context = dut.CreateDefaultContext()
+    memory = dut.memory(context)
+    context.SetAbstractState(dut._memory_index, dataclasses.replace(
+        memory, plan=dataclasses.replace(memory.plan, terminal_cost=lambda x: 0.0)))
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+    simulator = Simulator(dut, context)
+    with pytest.warns(RuntimeWarning, match="preparing on a thread from now on"):
+        simulator.AdvanceTo(1.5 * solution.time_step)
+    simulator.AdvanceTo(4.5 * solution.time_step)
+    assert dut.worker == "thread" and dut.memory(context).plan.start_knot >= 2
+    assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
+    dut.close()
+    with pytest.raises(ValueError, match="worker='gpu'"):
+        UpdatedConstrainedFeedbackController(problem, solution=solution, worker="gpu")
+
+
 def test_cii_capped_horizon(short_experiment, short_solved):
     problem, solution = short_solved
     capped = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=50)
@@ -321,8 +366,8 @@ def test_cii_jacobian_reuse_evaluates_the_map_every_kth_step_and_shifts_the_prev
         try:
             for k in range(6):
                 calls = []
-                problem.dynamics.jacobians = lambda *args, _calls=calls, **kwargs: (
-                    _calls.append(1), jacobians(*args, **kwargs))[1]
+                problem.dynamics.jacobians = lambda *args, _calls=calls, _real=jacobians, **kwargs: (
+                    _calls.append(1), _real(*args, **kwargs))[1]
                 previous = memory.plan
                 memory = policy.prepare(k, solution.x[k] + 0.01, solution.u[k], memory)
                 if calls:
@@ -379,7 +424,8 @@ def test_the_realtime_worker_is_owned_shut_down_and_a_failed_preparation_dropped
     # a generous budget: on a loaded machine an inline preparation may take longer than one
     # period, and would then (rightly) be discarded
     dut = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0,
-                                               budget=60.0)
+                                               budget=60.0, worker="thread")
+    assert dut.worker == "thread"
     calls = []
     prepare = dut.policy.prepare
 

@@ -22,8 +22,10 @@ from __future__ import annotations
 import abc
 import concurrent.futures
 import math
+import multiprocessing
 import time
 import typing
+import warnings
 import weakref
 
 import numpy as np
@@ -175,6 +177,30 @@ def _timed_prepare(policy: Policy, k, x, u, memory):
     return prepared, time.perf_counter() - start
 
 
+_CHILD_POLICY = None  # the policy a forked preparation process inherited (`_adopt`)
+
+
+def _adopt(policy: Policy) -> None:
+    global _CHILD_POLICY
+    _CHILD_POLICY = policy
+
+
+def _prepare_in_child(k, x, u, memory):
+    return _timed_prepare(_CHILD_POLICY, k, x, u, memory)
+
+
+def _ready() -> bool:
+    return _CHILD_POLICY is not None
+
+
+def process_worker_available() -> bool:
+    """Whether a preparation can run in a forked process here (Linux, macOS)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+_WORKER_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError, concurrent.futures.CancelledError)
+
+
 class PolicyController(LeafSystem):
     """Runs a `Policy` at its control period: ``estimated_state`` -> ``actuation``, ``status``.
 
@@ -190,8 +216,16 @@ class PolicyController(LeafSystem):
     Args:
         policy: The law.
         mode: "deterministic" (the preparation inline, repeatable) or "realtime" (the
-            preparation on this controller's worker thread; pair it with a Simulator
-            paced at real time).
+            preparation on this controller's worker; pair it with a Simulator paced at
+            real time).
+        worker: Where a real-time preparation runs: "thread" (the default: a thread of
+            this process, sharing the interpreter with the simulation) or "process" (a
+            forked process, Linux and macOS, that inherits the policy and has its own
+            interpreter and core; the memory travels pickled both ways, which costs a
+            few tenths of a millisecond per step: it pays off when the preparation is
+            long against that, not at the UR10's 1 ms, see benchmarks/bench_cii.py).
+            A process that cannot take the memory (it does not pickle) or dies is
+            replaced by a thread, with a warning.
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default:
             one control period). On a miss the feedback keeps the previous memory, adds
             one to ``deadline_misses`` and lets the late preparation finish (none other
@@ -214,12 +248,17 @@ class PolicyController(LeafSystem):
     """
 
     def __init__(self, policy: Policy, *, mode: str = "deterministic", deadline: float | None = None,
+                 worker: str = "thread",
                  budget: float | None = None):
         super().__init__()
         if not isinstance(policy, Policy):
             raise ValueError(f"policy must be a cofc_drake Policy, got {type(policy).__name__}")
         if mode not in ("deterministic", "realtime"):
             raise ValueError(f"mode must be 'deterministic' or 'realtime', got mode={mode!r}")
+        if worker not in ("process", "thread"):
+            raise ValueError(f"worker must be 'thread' or 'process', got worker={worker!r}")
+        if worker == "process" and not process_worker_available():
+            raise ValueError("worker='process' needs a platform that forks (Linux, macOS)")
         if deadline is not None and not (isinstance(deadline, (int, float)) and np.isfinite(deadline)
                                          and deadline > 0):
             raise ValueError(f"deadline must be a positive number of seconds, got deadline={deadline!r}")
@@ -251,20 +290,40 @@ class PolicyController(LeafSystem):
         self._actuation = self.DeclareStateOutputPort("actuation", self._actuation_index)
         self._status = self.DeclareStateOutputPort("status", self._status_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._feedback)
-        self._executor = None
+        self._executor, self._worker = None, None
         if policy.prepares:
             # (k, x, u) of an accepted feedback, for the preparation event that follows it
             self._request_index = self.DeclareAbstractState(AbstractValue.Make(None))
             self._pending_index = self.DeclareAbstractState(AbstractValue.Make(None))
             self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._preparation)
             if mode == "realtime":
-                self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
-                self._finalizer = weakref.finalize(self, self._executor.shutdown, wait=False,
-                                                   cancel_futures=True)
+                self._start_worker(worker)
+
+    def _start_worker(self, worker: str) -> None:
+        if worker == "process":
+            context = multiprocessing.get_context("fork")
+            self._executor = concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=context, initializer=_adopt, initargs=(self._policy,))
+            self._executor.submit(_ready).result()  # fork now, not at the first deadline
+        else:
+            self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
+        self._worker = worker
+        self._finalizer = weakref.finalize(self, self._executor.shutdown, wait=False, cancel_futures=True)
+
+    def _replace_process_worker(self, error: BaseException) -> None:
+        warnings.warn(f"the preparation process failed ({type(error).__name__}: {error}); "
+                      "preparing on a thread from now on", RuntimeWarning, stacklevel=2)
+        self._finalizer()
+        self._start_worker("thread")
+
+    @property
+    def worker(self) -> str | None:
+        """Where real-time preparations run ("process" or "thread"; None when inline)."""
+        return self._worker if self._executor is not None else None
 
     def close(self) -> None:
-        """Shuts the worker thread down (real-time mode); the controller runs no preparation
-        on a worker afterwards."""
+        """Shuts the worker down (real-time mode); the controller runs no preparation on a
+        worker afterwards."""
         if self._executor is not None:
             self._finalizer()
 
@@ -366,8 +425,13 @@ class PolicyController(LeafSystem):
         except concurrent.futures.TimeoutError:
             pending.deadline = time.perf_counter() + self._deadline
             return memory, pending, 1, 0.0
-        except (ArithmeticError, ValueError, np.linalg.LinAlgError, concurrent.futures.CancelledError):
+        except _WORKER_FAILURES:
             return memory, None, 0, 0.0  # failed, or cancelled by `close`
+        except Exception as error:  # the process died, or the memory did not pickle
+            if self._executor is None or self._worker != "process":
+                raise
+            self._replace_process_worker(error)
+            return memory, None, 0, 0.0
         return prepared, None, 0, seconds
 
     def _preparation(self, context, state):
@@ -391,7 +455,13 @@ class PolicyController(LeafSystem):
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
             return EventStatus.DidNothing()  # a late preparation is still running
         try:
-            future = self._executor.submit(_timed_prepare, self._policy, *request, memory)
+            if self._worker == "process":
+                future = self._executor.submit(_prepare_in_child, *request, memory)
+            else:
+                future = self._executor.submit(_timed_prepare, self._policy, *request, memory)
+        except concurrent.futures.BrokenExecutor as error:  # the process died
+            self._replace_process_worker(error)
+            return self._preparation(context, state)
         except RuntimeError:  # the worker was shut down (`close`): prepare inline from now on
             self._executor = None
             return self._preparation(context, state)

@@ -49,6 +49,8 @@ class ControllerOptions:
             whole remaining horizon. The cap's end is costed by the cost-to-go (10).
         cii_jacobian_reuse: CII evaluates the map's Jacobians at every this many steps and
             reuses the previous plan's in between (beyond the paper); 1 is CII.
+        cii_worker: Where real-time CII prepares: "thread" or "process" (a forked
+            process; see `PolicyController`).
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
         rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).
@@ -63,6 +65,7 @@ class ControllerOptions:
     cii_horizon_knots: int = 0
     cii_jacobian_reuse: int = 1
     cii_mode: str = "deterministic"
+    cii_worker: str = "thread"
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
@@ -72,6 +75,9 @@ class ControllerOptions:
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")
+        if self.cii_worker not in ("thread", "process"):
+            raise ValueError("cii_worker must be 'thread' or 'process', "
+                             f"got cii_worker={self.cii_worker!r}")
         for name, least in (("cii_iterations", 1), ("cii_horizon_knots", 0), ("cii_jacobian_reuse", 1),
                             ("rti_horizon_knots", 0)):
             value = getattr(self, name)
@@ -155,6 +161,7 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
         kwargs = dict(iterations=options.cii_iterations, options=solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
                       jacobian_reuse=options.cii_jacobian_reuse, mode=options.cii_mode,
+                      worker=options.cii_worker,
                       budget=None if options.cii_mode == "realtime" else budget)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)

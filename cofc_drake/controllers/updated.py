@@ -172,6 +172,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
         budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        worker: Where a real-time preparation runs ("thread" or "process"; see
+            `PolicyController`).
 
     .. pydrake_system::
 
@@ -186,11 +188,11 @@ class UpdatedConstrainedFeedbackController(PolicyController):
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
                  jacobian_reuse: int = 1, mode: str = "deterministic", deadline: float | None = None,
-                 budget: float | None = None):
+                 budget: float | None = None, worker: str = "thread"):
         super().__init__(UpdatedConstrainedFeedbackPolicy(
             problem, solution=solution, iterations=iterations, options=options,
             max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse),
-            mode=mode, deadline=deadline, budget=budget)
+            mode=mode, deadline=deadline, budget=budget, worker=worker)
 
     @property
     def max_horizon_knots(self) -> int | None:
@@ -206,8 +208,8 @@ class ScheduledUpdatedController(PolicyController):
 
     Args:
         segments: (problem, solution) per sub-task, in the order they run.
-        iterations, options, max_horizon_knots, jacobian_reuse, mode, deadline, budget: As
-            for `UpdatedConstrainedFeedbackController`.
+        iterations, options, max_horizon_knots, jacobian_reuse, mode, deadline, budget, worker:
+            As for `UpdatedConstrainedFeedbackController`.
 
     .. pydrake_system::
 
@@ -221,11 +223,12 @@ class ScheduledUpdatedController(PolicyController):
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
                  max_horizon_knots: int | None = None, jacobian_reuse: int = 1,
-                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None):
+                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None,
+                 worker: str = "thread"):
         def make_policy(problem, solution):
             return UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=iterations,
                                                     options=options, max_horizon_knots=max_horizon_knots,
                                                     jacobian_reuse=jacobian_reuse)
 
         super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline,
-                         budget=budget)
+                         budget=budget, worker=worker)
