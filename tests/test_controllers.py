@@ -319,6 +319,37 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
         UpdatedConstrainedFeedbackController(problem, solution=solution, worker="gpu")
 
 
+def test_cii_outrun_by_its_preparations_follows_the_offline_plan_and_catches_up(short_solved):
+    """A capped window of 2 knots whose preparations stop (as after missed deadlines in
+    real time): from the knot the plan no longer covers, the feedback is CI's on the
+    offline plan, not the plan's last input held open loop; once preparations resume,
+    the next plan starts at the next knot."""
+    problem, solution = short_solved
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=2)
+    ci = ConstrainedFeedbackController(solution)
+    policy, prepare = dut.policy, dut.policy.prepare
+    context, ci_context = dut.CreateDefaultContext(), ci.CreateDefaultContext()
+    simulator, ci_simulator = Simulator(dut, context), Simulator(ci, ci_context)
+    offsets = np.array([0.05, -0.3, 0.02, 0.1])
+    for k in range(12):
+        if k == 1:
+            policy.prepare = lambda k, x, u, memory: memory  # every preparation late from t_1 on
+        if k == 8:
+            policy.prepare = prepare
+        x = solution.x[k] + offsets
+        dut.get_estimated_state_input_port().FixValue(context, x)
+        ci.get_estimated_state_input_port().FixValue(ci_context, x)
+        simulator.AdvanceTo((k + 0.5) * solution.time_step)
+        ci_simulator.AdvanceTo((k + 0.5) * solution.time_step)
+        plan = dut.memory(context).plan
+        assert plan.start_knot == (1 if k < 8 else k + 1)
+        if 3 <= k <= 8:  # the plan made at t_0 covers knots 1 and 2 only
+            np.testing.assert_allclose(dut.get_actuation_output_port().Eval(context),
+                                       ci.get_actuation_output_port().Eval(ci_context), rtol=0, atol=1e-12)
+        assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
+    assert dut.memory(context).plan.start_knot == 12  # prepared again at t_8 .. t_11
+
+
 def test_cii_capped_horizon(short_experiment, short_solved):
     problem, solution = short_solved
     capped = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=50)

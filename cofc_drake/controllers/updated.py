@@ -10,6 +10,7 @@ from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
+from cofc_drake.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
@@ -42,7 +43,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     paper's one-step latency). The horizon shrinks to T; with `max_horizon_knots` it
     is capped at that many knots and the cap's end is costed by the quadratic
     cost-to-go that (10) implies around the offline plan, r' dx + 1/2 dx' R dx
-    (`QuadraticCostToGo`). Past T the last knot's plan is held.
+    (`QuadraticCostToGo`). Past T the last knot's plan is held. Where the prepared plan
+    does not reach (a capped window outrun by missed preparations in real time), the
+    feedback is CI's, on the offline plan, until a preparation catches up.
 
     Jacobian reuse (``jacobian_reuse=k > 1``; beyond the paper, a multi-level update in
     the sense of Bock's multi-level real-time iterations): the Jacobians A_j, B_j of the
@@ -84,6 +87,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.jacobian_reuse = int(jacobian_reuse)
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
+        self._offline_cqp = CQPCoefficients(solution.hessian, solution.feedback_gain, solution.gradient)
         self.trust_plan(solution.x)
 
     def initial_memory(self) -> CiiMemory:
@@ -92,28 +96,36 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         return CiiMemory(Plan(0, s.u, s.x, s.hessian, s.feedback_gain, s.gradient, s.R, s.r, s.cost),
                          s.regularization, np.zeros(self.num_inputs, dtype=int))
 
-    def _local(self, plan: Plan, k: int) -> int:
-        return min(max(k - plan.start_knot, 0), len(plan.u) - 1)
+    def _source(self, memory: CiiMemory, k: int):
+        """(u, x, cQP, index) CII follows at knot k: the prepared plan where it covers k, else
+        (a capped window outrun by missed preparations in real time) the offline solution,
+        whose cQP is CI's; past T the last knot."""
+        plan, s = memory.plan, self.solution
+        k = min(max(k, 0), len(s.u) - 1)
+        i = k - plan.start_knot
+        if 0 <= i < len(plan.u):
+            return plan.u, plan.x, plan.cqp, i
+        return s.u, s.x, self._offline_cqp, k
 
     def fallback(self, k, memory):
-        return memory.plan.u[self._local(memory.plan, k)].copy()
+        u, _, _, i = self._source(memory, k)
+        return u[i].copy()
 
     def control(self, k, x, memory):
-        plan = memory.plan
-        i = self._local(plan, k)
-        cqp = plan.cqp
-        result = self._qp.solve(cqp.hessian[i], cqp.linear_term(i, x - plan.x[i]), self.u_min - plan.u[i],
-                                self.u_max - plan.u[i], working_set=memory.working_set)
+        u_plan, x_plan, cqp, i = self._source(memory, k)
+        result = self._qp.solve(cqp.hessian[i], cqp.linear_term(i, x - x_plan[i]), self.u_min - u_plan[i],
+                                self.u_max - u_plan[i], working_set=memory.working_set)
         if result.status != QPStatus.SOLVED:
             return Decision(None, result.status, memory)
-        return Decision(np.clip(plan.u[i] + result.x, self.u_min, self.u_max), result.status,
+        return Decision(np.clip(u_plan[i] + result.x, self.u_min, self.u_max), result.status,
                         dataclasses.replace(memory, working_set=self._qp.working_set))
 
     def prepare(self, k, x, u, memory):
         """Step (P): the plan for knots k+1..N-1 from the state x measured at t_k and the input u
-        applied there (nothing to do at the last knot or off the plan's knots)."""
+        applied there (nothing to do at the last knot). Where the plan does not reach
+        (outrun after missed preparations), the offline plan's inputs fill the window."""
         p, solver, plan = self.problem, self._solver, memory.plan
-        if k + 1 >= p.num_knots or not 0 <= k - plan.start_knot < len(plan.u):
+        if k + 1 >= p.num_knots or k < plan.start_knot - 1:
             return memory
         x_next = p.dynamics.step(x, u, k * p.time_step)
         start = k + 1
