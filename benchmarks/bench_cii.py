@@ -74,7 +74,7 @@ def run(experiment, window, reuse, *, realtime: bool, worker: str = "thread") ->
 
 def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thread", "process")) -> dict:
     """Windows in increasing length; a (reuse, worker) pair stops after two windows in a
-    row with misses."""
+    row with misses that follow one without."""
     problem, solution = experiment.problem, experiment.solution
     rows, largest, stopped = [], {}, set()
     for window in windows:
@@ -101,7 +101,7 @@ def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thr
                     previous = [r["realtime"].get(worker) for r in rows if r["jacobian_reuse"] == reuse]
                     before = previous[-1]["misses_in_a_row"] if previous and previous[-1] else 0
                     rt["misses_in_a_row"] = before + 1
-                    if rt["misses_in_a_row"] >= 2:
+                    if rt["misses_in_a_row"] >= 2 and key in largest:
                         stopped.add((reuse, worker))
             rows.append(row)
     return {"period_ms": period_ms, "rows": rows,

@@ -22,6 +22,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
+from cofc_drake.compiled import load_kernels
 from cofc_drake.pinocchio_bridge import MultibodyPlantField
 from cofc_drake.symbolic_field import SymbolicVectorField
 
@@ -87,10 +88,13 @@ class DiscreteDynamics:
             "semi_implicit_euler" (v+ = v + h a(q, v, u), q+ = q + h v+; one
             evaluation a step) for systems whose state is [q, v] with qdot = v,
             as crocoddyl's Euler integration of a MultibodyPlant.
+        compiled: With the symbolic form, run the sequential loops (a step, a roll-out,
+            the solvers' forward passes) as numba-compiled code (`cofc_drake.compiled`;
+            20-40x faster, the same arithmetic); False keeps them in Python.
     """
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
-                 derivatives: str = "auto", integrator: str = "rk4"):
+                 derivatives: str = "auto", integrator: str = "rk4", compiled: bool = True):
         if derivatives not in ("auto", "autodiff", "symbolic", "system", "pinocchio"):
             raise ValueError("derivatives must be 'auto', 'autodiff', 'symbolic', 'system' or "
                              f"'pinocchio', got {derivatives!r}")
@@ -98,6 +102,8 @@ class DiscreteDynamics:
             raise ValueError(
                 f"integrator must be 'rk4' or 'semi_implicit_euler', got integrator={integrator!r}")
         self.integrator = integrator
+        self._compiled = bool(compiled)
+        self._kernel_module = None
         self.time_step = require_positive("time_step", time_step)
         self.system = system
         port = control_input_port(system, input_port)
@@ -188,6 +194,17 @@ class DiscreteDynamics:
             raise ValueError("semi_implicit_euler needs qdot = v (the first half of xdot equal "
                              "to the second half of x); use integrator='rk4'")
 
+    @property
+    def kernels(self):
+        """The compiled loops of this map (`cofc_drake.compiled`), or None (no symbolic
+        form, ``compiled=False``, or numba could not compile them)."""
+        if self._kernel_module is None:
+            module = False
+            if self._compiled and self._field is not None:
+                module = load_kernels(self._field.f_texts, self.integrator, self.num_inputs) or False
+            self._kernel_module = module
+        return self._kernel_module or None
+
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Time derivative of the state, from the float system."""
@@ -222,11 +239,14 @@ class DiscreteDynamics:
     def step(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """One step of length h with u held constant."""
         h = self.time_step
+        kernels = self.kernels
+        if kernels is not None:
+            return kernels.step(x, u, t, h)
         if self.integrator == "semi_implicit_euler":
             nq = self.num_states // 2
             v_next = x[nq:] + h * self.f(x, u, t)[nq:]
             return np.concatenate([x[:nq] + h * v_next, v_next])
-        if self._field is not None:  # the same arithmetic on Python floats: ~3x faster
+        if self._field is not None:  # the same arithmetic on Python floats: ~3x faster than numpy
             return np.array(self._field.rk4_step(x.tolist(), u.tolist(), float(t), h))
         k1 = self.f(x, u, t)
         k2 = self.f(x + 0.5 * h * k1, u, t + 0.5 * h)
@@ -262,9 +282,12 @@ class DiscreteDynamics:
 
     def rollout(self, x0: np.ndarray, u: np.ndarray, t0: float = 0.0) -> np.ndarray:
         """States x_0..x_N under the input sequence u (N, m), starting at x0."""
+        h = self.time_step
+        kernels = self.kernels
+        if kernels is not None:
+            return kernels.rollout(x0, u, t0, h)
         x = np.empty((len(u) + 1, self.num_states))
         x[0] = x0
-        h = self.time_step
         if self.integrator == "semi_implicit_euler" and self._point is not None:
             nq, point = self.num_states // 2, self._point  # `step`, inlined
             for k in range(len(u)):

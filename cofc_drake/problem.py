@@ -36,6 +36,8 @@ class OptimalControlProblem:
             `DiscreteDynamics`).
         initial_policy: Optional ``policy(t, x) -> u`` that the default multi-start
             solve adds to its starts (the analytic law (24) for the case study).
+        compiled: Let the map's loops run compiled where the system has a symbolic
+            form (see `DiscreteDynamics`).
 
     Raises:
         ValueError: naming the bad value for wrong shapes, non-finite entries,
@@ -44,7 +46,7 @@ class OptimalControlProblem:
 
     def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
                  terminal_cost=None, running_cost=None, input_port=None, context=None,
-                 integrator: str = "rk4", initial_policy=None):
+                 integrator: str = "rk4", initial_policy=None, compiled: bool = True):
         self.horizon = require_positive("horizon", horizon)
         self.time_step = require_positive("time_step", time_step)
         steps = self.horizon / self.time_step
@@ -58,7 +60,7 @@ class OptimalControlProblem:
                              f"at most {MAX_KNOTS:.0e} are supported")
         self.num_knots = int(round(steps))
         self.dynamics = DiscreteDynamics(system, time_step=self.time_step, input_port=input_port,
-                                         context=context, integrator=integrator)
+                                         context=context, integrator=integrator, compiled=compiled)
         n, m = self.dynamics.num_states, self.dynamics.num_inputs
         self.x0 = as_vector("x0", x0, n)
         self.u_min = as_vector("u_min", u_min, m)

@@ -149,16 +149,21 @@ def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
             continue
         du, _, gains, model_change = outcome
         alpha = 1.0
+        kernels = p.dynamics.kernels
         while True:
-            x_new = np.empty_like(plan.x)
-            u_new = np.empty_like(plan.u)
-            x_new[0] = plan.x[0]
-            predicted = np.zeros(p.num_states)
-            for k in range(len(plan.u)):
-                u_new[k] = p.clip(plan.u[k] + alpha * du[k]
-                                  + gains[k] @ (x_new[k] - plan.x[k] - predicted))
-                x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
-                predicted = a[k] @ predicted + alpha * (b[k] @ du[k])
+            if kernels is not None:  # the loop below, compiled
+                x_new, u_new = kernels.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
+                                                     p.u_min, p.u_max, 0.0, h)
+            else:
+                x_new = np.empty_like(plan.x)
+                u_new = np.empty_like(plan.u)
+                x_new[0] = plan.x[0]
+                predicted = np.zeros(p.num_states)
+                for k in range(len(plan.u)):
+                    u_new[k] = p.clip(plan.u[k] + alpha * du[k]
+                                      + gains[k] @ (x_new[k] - plan.x[k] - predicted))
+                    x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
+                    predicted = a[k] @ predicted + alpha * (b[k] @ du[k])
             cost = p.trajectory_cost(x_new, u_new)
             if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
                 break

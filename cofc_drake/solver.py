@@ -384,25 +384,16 @@ class SuccessiveApproximationSolver:
         backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons);
         `jacobians` are used for the first knots instead of the map's (see `linearize`)."""
         p, opts = self.problem, self.options
-        num_knots, n = len(u), p.num_states
         clock = time.perf_counter()
         model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost, jacobians=jacobians)
         a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
         phi_x, phi_xx = model.phi_x, model.phi_xx
         clock = self._clock("derivatives", clock)
-        R = np.empty((num_knots + 1, n, n))
-        r = np.empty((num_knots + 1, n))
-        R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
-        a_t = np.swapaxes(a, 1, 2).copy()
-        if np.any(lxx) or np.any(lx):
-            for k in range(num_knots - 1, -1, -1):  # the sequential part: (11) and (12)
-                R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
-                r[k] = lx[k] + a_t[k] @ r[k + 1]
-        else:  # no running state terms (both case studies): the same recursion, fewer calls
-            for k in range(num_knots - 1, -1, -1):
-                R[k] = a_t[k] @ R[k + 1] @ a[k]
-                r[k] = a_t[k] @ r[k + 1]
-        R = 0.5 * (R + np.swapaxes(R, 1, 2))
+        kernels = p.dynamics.kernels
+        if kernels is not None:  # the recursion below, compiled
+            R, r = kernels.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
+        else:
+            R, r = self._value_recursion(a, lxx, lx, phi_x, phi_xx)
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once.
         rb = np.einsum("kij,kjl->kil", R[1:], b)
         hess = luu + np.einsum("kji,kjl->kil", b, rb)
@@ -412,6 +403,24 @@ class SuccessiveApproximationSolver:
         self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
+
+    @staticmethod
+    def _value_recursion(a, lxx, lx, phi_x, phi_xx):
+        """The sequential part of the backward pass: (11) and (12), R symmetrised."""
+        num_knots, n = len(a), a.shape[1]
+        R = np.empty((num_knots + 1, n, n))
+        r = np.empty((num_knots + 1, n))
+        R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
+        a_t = np.swapaxes(a, 1, 2).copy()
+        if np.any(lxx) or np.any(lx):
+            for k in range(num_knots - 1, -1, -1):
+                R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
+                r[k] = lx[k] + a_t[k] @ r[k + 1]
+        else:  # no running state terms (both case studies): the same recursion, fewer calls
+            for k in range(num_knots - 1, -1, -1):
+                R[k] = a_t[k] @ R[k + 1] @ a[k]
+                r[k] = a_t[k] @ r[k + 1]
+        return 0.5 * (R + np.swapaxes(R, 1, 2)), r
 
     def forward(self, plan: Plan, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).
@@ -432,7 +441,14 @@ class SuccessiveApproximationSolver:
         lower = p.u_min - plan.u
         upper = p.u_max - plan.u
         step = 0.0
-        if m == 1:  # closed form of the one-input box QP, on floats
+        kernels = p.dynamics.kernels
+        if m == 1 and kernels is not None:  # the loop below, compiled
+            x_new, u_new, step, finite = kernels.sweep_forward_single_input(
+                plan.x, plan.u, plan.feedback_gain[:, 0, :], plan.gradient[:, 0], plan.hessian[:, 0, 0] + mu,
+                lower[:, 0], upper[:, 0], p.u_min[0], p.u_max[0], h0, p.time_step)
+            if not finite:
+                return x_new, u_new, np.inf, np.inf
+        elif m == 1:  # closed form of the one-input box QP, on floats
             gain, gradient = plan.feedback_gain[:, 0, :], plan.gradient[:, 0].tolist()
             curvature = (plan.hessian[:, 0, 0] + mu).tolist()
             low, high, nominal = lower[:, 0].tolist(), upper[:, 0].tolist(), plan.u[:, 0].tolist()
