@@ -103,7 +103,8 @@ def solve_box_fddp(name: str, time_step: float, horizon: float, *, initial_input
     """crocoddyl's SolverBoxFDDP with its default settings on `threads` threads (the
     shooting problem's calc/calcDiff over the knots); returns cost, time and trace."""
     problem, num_knots = shooting_problem(name, time_step, horizon)
-    problem.nthreads = threads
+    if threads != 1:  # the PyPI wheel is built without multithreading (and says so when set)
+        problem.nthreads = threads
     us = [np.zeros(6)] * num_knots if initial_inputs is None else [np.array(u) for u in initial_inputs]
     xs = list(problem.rollout(us)) if (feasible_start or initial_inputs is not None) \
         else [problem.x0.copy()] * (num_knots + 1)

@@ -183,8 +183,8 @@ def main(argv=None) -> int:
                        help="experiments to measure (default: all)")
     table.add_argument("--steps", type=_positive_int, default=5, help="updates timed per point (default 5)")
     table.add_argument("--full", action="store_true",
-                       help="also run each experiment's slow controllers (the UR10's CII and RTI) in "
-                            "the closed loops")
+                       help="run every slow closed loop (the UR10's CII and RTI) whatever its estimated "
+                            "time (by default: those that keep the job within about 5 minutes)")
     table.add_argument("--quiet", action="store_true", help="no progress bars")
     table.set_defaults(func=_table1)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -127,11 +128,15 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = False) -> dict:
-    """The experiment's perturbed run with each of its `closed_loop_controllers` (without its
-    `slow_controllers` unless `slow`): cost and normalised cost, the median update time
-    and the fallbacks, so that speed and quality show together."""
-    names = [n for n in experiment.closed_loop_controllers if slow or n not in experiment.slow_controllers]
+def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = False,
+                names=None) -> dict:
+    """The experiment's perturbed run with each of `names` (default: its
+    `closed_loop_controllers`, without its `slow_controllers` unless `slow`): cost and
+    normalised cost, the median update time and the fallbacks, so that speed and quality
+    show together."""
+    if names is None:
+        names = [n for n in experiment.closed_loop_controllers
+                 if slow or n not in experiment.slow_controllers]
     out = {}
     for name in tqdm(names, desc=f"closed loop {experiment.name}", disable=not progress, leave=False):
         log = experiment.simulate(name, progress=progress)
@@ -159,19 +164,27 @@ def estimated_seconds(experiment: Experiment, name: str, measured: dict, loops: 
     return float(steps * measured["seconds_per_step"][name][nearest] + simulation)
 
 
+DEFAULT_BUDGET_SECONDS = 300.0
+"""What `run` may spend by default: a slow closed loop runs when the job fits in it."""
+
+
 def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = True,
-        horizons: dict | None = None, slow: bool = False) -> dict:
+        horizons: dict | None = None, slow: bool = False,
+        budget_seconds: float = DEFAULT_BUDGET_SECONDS) -> dict:
     """Measures each experiment, writes DIR/table1.json and table1.png, prints the slopes.
 
-    By default the closed loops leave out each experiment's `slow_controllers` (the UR10's
-    CII and RTI, some 20x slower than real time), and their estimated time is reported in
-    ``"skipped"``; `slow` runs them too (``cofc-drake table1 --full``).
+    Each experiment's `slow_controllers` (the UR10's CII and RTI) run in the closed loop
+    when their estimated time (from the grid's step cost) keeps the job within
+    `budget_seconds`; the others' estimated times are reported in ``"skipped"``. `slow`
+    runs them all (``cofc-drake table1 --full``).
 
     Args:
         experiments: `Experiment` objects (solved here).
         horizons: nT per experiment name (default: each experiment's `table1_horizons`).
-        slow: Include the experiments' slow controllers in the closed loops.
+        slow: Include all the experiments' slow controllers in the closed loops.
+        budget_seconds: The job's time budget for the slow closed loops [s].
     """
+    started = time.perf_counter()
     horizons = horizons or {}
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -187,10 +200,16 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
             progress=progress, label=case)
         results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress)
         if not slow and experiment.slow_controllers:
-            results["skipped"][case] = {
-                name: estimated_seconds(experiment, name, results["cases"][case], loops)
-                for name in experiment.slow_controllers
-                if name in experiment.closed_loop_controllers and name in CONTROLLERS}
+            estimates = {name: estimated_seconds(experiment, name, results["cases"][case], loops)
+                         for name in experiment.slow_controllers
+                         if name in experiment.closed_loop_controllers and name in CONTROLLERS}
+            fitting = []
+            for name, seconds in estimates.items():  # within the budget left, in the listed order
+                planned = time.perf_counter() - started + sum(estimates[n] for n in fitting)
+                if planned + seconds <= budget_seconds:
+                    fitting.append(name)
+            loops.update(closed_loop(experiment, names=fitting, progress=progress))
+            results["skipped"][case] = {name: s for name, s in estimates.items() if name not in fitting}
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     write_text_atomically(out_dir / "table1.json", json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
