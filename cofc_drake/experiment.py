@@ -181,6 +181,32 @@ class RunLog:
         times = self.fields.preparation_time
         return times[times > 0]
 
+    @property
+    def applied_inputs(self) -> np.ndarray:
+        """The input held over [t_k, t_{k+1}) for every knot but the last (K - 1, m): the
+        logged ``u`` shifted by one sample (the loggers sample before the update)."""
+        return self.u[1:]
+
+    def knot_trajectory(self, num_knots: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x (N + 1, n), u (N, m)) of the run on the knots t_0 .. t_N, u_k the input held
+        over [t_k, t_{k+1}), aligned as a plan's; N = `num_knots`.
+
+        Raises:
+            ValueError: if the run is shorter than N steps.
+        """
+        if len(self.x) < num_knots + 1:
+            raise ValueError(f"the run has {len(self.x)} samples; {num_knots} knots need {num_knots + 1}")
+        x = self.x[:num_knots + 1].copy()
+        if len(self.x) == num_knots + 1 and self.final_state is not None:
+            x[-1] = self.final_state  # the state at t_N itself, not a sample just before
+        return x, self.applied_inputs[:num_knots]
+
+    def cost(self, problem, *, start_knot: int = 0) -> float:
+        """The discrete cost of `problem` along the run, from its knot `start_knot`
+        (`OptimalControlProblem.trajectory_cost` of `knot_trajectory`)."""
+        x, u = self.knot_trajectory(problem.num_knots - start_knot)
+        return float(problem.trajectory_cost(x, u, start_knot))
+
     def bound_violations(self, u_min, u_max, *, tolerance: float = 1e-12) -> int:
         """Samples with an input outside [u_min - tol, u_max + tol]."""
         return int(np.sum(np.any((self.u < np.asarray(u_min) - tolerance)
@@ -260,6 +286,7 @@ class Experiment(abc.ABC):
         success_threshold: A sweep run succeeds when its ``task_error`` is at most this.
         table1_horizons: Windows nT [knots] at which Table I times the controllers.
         closed_loop_controllers: Those Table I runs in the perturbed closed loop.
+        replay_controllers: The runs a replay shows side by side (those the report ran).
         problem_fields: Scenario fields that define the problem(s).
         closed_loop_fields: Scenario fields that change only the closed loop (the problems,
             the plan and the baseline stay).
@@ -276,6 +303,7 @@ class Experiment(abc.ABC):
     cost_name: ClassVar[str] = "cost"
     success_threshold: ClassVar[float] = 5.0
     table1_horizons: ClassVar[tuple[int, ...]] = (5, 10, 20, 50, 100, 200)
+    replay_controllers: ClassVar[tuple[str, ...]] = ("ci", "saturated_lqr", "feedforward")
     closed_loop_controllers: ClassVar[tuple[str, ...]] = ("feedforward", "ci", "cii", "rti",
                                                           "riccati_cqp", "saturated_lqr")
     problem_fields: ClassVar[tuple[str, ...]] = ()
@@ -434,7 +462,15 @@ class Experiment(abc.ABC):
         """The report's figure of the runs."""
 
     def replay_camera(self) -> tuple | None:
-        """(camera position, target) of the replay, or None for Meshcat's default."""
+        """(camera position, target) of a replay without `make_playback`, or None for
+        Meshcat's default."""
+        return None
+
+    def make_playback(self, meshcat, logs: dict[str, RunLog]):
+        """The `cofc_drake.visualization.playback.Playback` of `logs` (by controller name)
+        in `meshcat`: the runs side by side, the plan as a ghost on each, the perturbation
+        windows marked. None (the default) makes a replay re-run `replay_controllers[0]`
+        with the diagram's own Meshcat drawing instead."""
         return None
 
     @property

@@ -168,7 +168,7 @@ def main(argv=None) -> int:
         job.add_argument("--cache", default=None,
                          help="plan cache directory (UR10; default ~/.cache/cofc-drake/plans)")
         job.add_argument("--meshcat", action="store_true",
-                         help="replay the CI run in a live Meshcat session on 127.0.0.1 (prints its URL)")
+                         help="replay the runs in a live Meshcat session on 127.0.0.1 (prints its URL)")
         job.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
         job.add_argument("--realtime", action="store_true",
                          help="also run CII paced to wall-clock time, its preparation on a worker thread")

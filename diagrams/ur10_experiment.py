@@ -19,10 +19,14 @@ import importlib.resources
 import pathlib
 
 import numpy as np
-from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Rgba, SceneGraph, Sphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
@@ -38,9 +42,19 @@ from cofc_drake.plants.ur10 import (
     JointFrictionForce,
     ModelError,
     make_ur10_plant,
+    ur10_urdf_text,
 )
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.visualization.playback import (
+    GHOST_ALPHA,
+    MARKER_COLOR,
+    PLAN_COLOR,
+    RUN_COLORS,
+    Playback,
+    PulseMarkers,
+    trajectory_source,
+)
 
 PI = np.pi
 X_A = np.array([0.0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0.0, *[0.0] * 6])
@@ -491,3 +505,56 @@ class Ur10Experiment(Experiment):
 
     def replay_camera(self):
         return [2.0, -2.4, 1.4], [0.0, 0.0, 0.5]
+
+    def make_playback(self, meshcat, logs: dict[str, RunLog]) -> Playback:
+        """The robots side by side along -y (the first in the URDF's colours, the others
+        tinted), each with the plan as an orange ghost on the same base, and a red
+        sphere on every link a pulse pushes while it pushes."""
+        builder = DiagramBuilder()
+        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+        plant = MultibodyPlant(0.0)  # kinematics only: it is not in the diagram, nothing integrates it
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+        spacing, legend, windows, columns = 1.8, [], [], []
+        plan = self.plan.solution
+        for i, (name, log) in enumerate(logs.items()):
+            base = RigidTransform([0.0, -i * spacing, 0.0])
+            tint = None if i == 0 else RUN_COLORS[i % len(RUN_COLORS)]
+            for model_name, color, alpha, times, states in (
+                    (name, tint, 1.0, log.t, log.x),
+                    (f"{name}_plan", PLAN_COLOR, GHOST_ALPHA, plan.t, plan.x)):
+                (model,) = Parser(plant).AddModelsFromString(
+                    ur10_urdf_text(model_name=model_name, tint=color, alpha=alpha), "urdf")
+                plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", model), base)
+                columns.append((model, times, states[:, :NUM_JOINTS]))
+            for pulse in self.scenario.perturbations:
+                for joint, amplitude in enumerate(pulse.amplitude):
+                    if amplitude != 0.0:
+                        path = f"/drake/visualizer/{name}/{JOINT_NAMES[joint]}_link/push"
+                        windows.append((path, pulse.start, pulse.stop))
+            legend.append((self.labels.get(name, name), (0.1, 0.45, 0.75) if tint is None else tint, 1.0))
+        plant.Finalize()
+        # one position trajectory for the whole plant, on the runs' knots
+        times = logs[next(iter(logs))].t
+        positions = np.zeros((len(times), plant.num_positions()))
+        for model, t, q in columns:
+            index = np.zeros(plant.num_positions())
+            plant.SetPositionsInArray(model, np.arange(1, NUM_JOINTS + 1, dtype=float), index)
+            slots = np.argsort(index)[-NUM_JOINTS:]  # the model's slots, in its own order
+            for j in range(NUM_JOINTS):
+                positions[:, slots[j]] = np.interp(times, t, q[:, j])
+        source = builder.AddSystem(trajectory_source(times, positions))
+        to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant))
+        builder.Connect(source.get_output_port(), to_pose.get_input_port())
+        builder.Connect(to_pose.get_output_port(), scene_graph.get_source_pose_port(plant.get_source_id()))
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(
+            publish_period=1 / 32, delete_on_initialization_event=False))
+        for path in {path for path, _, _ in windows}:
+            meshcat.SetObject(path, Sphere(0.09), Rgba(*MARKER_COLOR, 0.9))
+            meshcat.SetProperty(path, "visible", False)
+        builder.AddSystem(PulseMarkers(meshcat, windows))
+        legend += [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA),
+                   ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+        middle = -0.5 * (len(logs) - 1) * spacing
+        extent = max(len(logs) * spacing, 2.0)
+        camera = ([0.9 + 0.45 * extent, middle - 0.15 * extent, 0.6 + 0.3 * extent], [0.0, middle, 0.6])
+        return Playback(builder.Build(), self.duration, legend, camera, keep=[plant])

@@ -11,6 +11,8 @@ import pathlib
 import time
 
 import numpy as np
+from pydrake.geometry import Cylinder, Rgba
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
@@ -27,7 +29,16 @@ from cofc_drake.plants.variable_stiffness_joint import (
 )
 from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer
+from cofc_drake.visualization.playback import (
+    GHOST_ALPHA,
+    MARKER_COLOR,
+    PLAN_COLOR,
+    RUN_COLORS,
+    Playback,
+    PulseMarkers,
+    trajectory_source,
+)
+from cofc_drake.visualization.vsa_meshcat import LINK_LENGTH, VariableStiffnessJointVisualizer
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
              "baseline_unperturbed")
@@ -125,6 +136,7 @@ class VsaExperiment(Experiment):
               "analytic_law": "3 analytic law (24)", "ci": "4 CI (17)-(18)", "cii": "5 CII (19)-(21)",
               "baseline_unperturbed": "6 unperturbed FF", "saturated_lqr": "saturated LQR (28)",
               "riccati_cqp": "Riccati cQP (37)", "rti": "RTI-MPC (29)"}
+    replay_controllers = ("ci", "cii", "feedforward")
     figure_name = "fig2.png"
     cost_name = "cost (23) / unperturbed baseline"
     success_threshold = 5.0
@@ -245,6 +257,37 @@ class VsaExperiment(Experiment):
             label = self.labels.get(name, name)
             rows.append(f"{label:<26}{entry['cost']:>14.6g}{entry['normalized']:>12.3f}")
         return "\n".join(rows)
+
+    def make_playback(self, meshcat, logs: dict[str, RunLog]) -> Playback:
+        """The joints side by side along -y, each with the plan's joint as an orange ghost
+        and a red arrow at the link's tip while a pulse pushes it; seen from above."""
+        builder = DiagramBuilder()
+        spacing, legend, windows = 2.6, [], []
+        plan = self.solution
+        for i, (name, log) in enumerate(logs.items()):
+            origin = (0.0, -i * spacing, 0.0)
+            tint = None if i == 0 else RUN_COLORS[i % len(RUN_COLORS)]
+            for prefix, states, times, color, alpha in (
+                    (f"vsa/{name}", log.x, log.t, tint, 1.0),
+                    (f"vsa/{name}_plan", plan.x, plan.t, PLAN_COLOR, GHOST_ALPHA)):
+                viz = builder.AddSystem(VariableStiffnessJointVisualizer(
+                    meshcat=meshcat, prefix=prefix, origin=origin, tint=color, alpha=alpha))
+                source = builder.AddSystem(trajectory_source(times, states))
+                builder.Connect(source.get_output_port(), viz.get_state_input_port())
+            arrow = f"/vsa/{name}/link/push"  # tangential at the tip: the pulse's torque
+            meshcat.SetObject(arrow, Cylinder(0.035, 0.5), Rgba(*MARKER_COLOR, 1.0))
+            meshcat.SetTransform(arrow, RigidTransform(RotationMatrix.MakeXRotation(np.pi / 2),
+                                                       [LINK_LENGTH, 0.3, 0.1]))
+            meshcat.SetProperty(arrow, "visible", False)
+            windows += [(arrow, pulse.start, pulse.stop) for pulse in self.scenario.perturbations]
+            legend.append((self.labels.get(name, name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
+        legend += [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA),
+                   ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+        builder.AddSystem(PulseMarkers(meshcat, windows))
+        middle = -0.5 * (len(logs) - 1) * spacing
+        extent = max(len(logs) * spacing, 3.0)
+        camera = ([0.5 + 0.25 * extent, middle, 0.7 * extent], [0.5, middle, 0.0])
+        return Playback(builder.Build(), self.duration, legend, camera)
 
     def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
         """A Fig. 2-style figure: bar chart of normalised costs, u(t) and q(t) of every response."""

@@ -1,6 +1,13 @@
-"""Shared fixtures: the case study solved once per test session, and its Fig. 2 runs."""
+"""Shared fixtures: the case study solved once per test session, and its Fig. 2 runs.
+
+Tests marked ``browser`` need a headless Chromium. Without one they are skipped with a
+one-line reason, unless ``COFC_DRAKE_REQUIRE_BROWSER`` is set (``.ci/run`` sets it after
+installing Chromium), in which case they fail.
+"""
 
 import dataclasses
+import os
+import shutil
 
 import numpy as np
 import pytest
@@ -52,3 +59,16 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True, deadline=None)
 if __import__("os").environ.get("CI") == "true":
     settings.load_profile("ci")
+
+
+REQUIRE_BROWSER = "COFC_DRAKE_REQUIRE_BROWSER"
+
+
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("browser") is None:
+        return
+    if any(shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome")):
+        return
+    if os.environ.get(REQUIRE_BROWSER):
+        pytest.fail(f"no Chromium on PATH, and {REQUIRE_BROWSER} is set (CI must run the browser tests)")
+    pytest.skip("no Chromium on PATH (apt-get install chromium); .ci/run installs it and requires it")

@@ -41,13 +41,18 @@ def test_vsa_job_writes_results_figure_and_replay(tmp_path, capsys):
     assert "4 CI (17)-(18)" in printed and "normalised" in printed
     png = (out / "fig2.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
-    html = (out / "ci_replay.html").read_text()
+    html = (out / "replay.html").read_text()
     assert "meshcat" in html.lower() and len(html) > 100_000
     commands = [base64.b64decode(blob) for blob in
                 re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
     animations = [c for c in commands if b"set_animation" in c[:40]]
-    assert len(animations) == 1 and b"/vsa/link" in animations[0]  # the recorded joint motion
-    assert any(b"/vsa/link/spring" in c for c in commands)
+    assert len(animations) == 1
+    for name in ("ci", "cii", "feedforward"):  # each run, its ghost, and its pulse marker
+        assert b"/vsa/" + name.encode() + b"/link" in animations[0]
+        assert b"/vsa/" + name.encode() + b"_plan/link" in animations[0]
+        assert b"/vsa/" + name.encode() + b"/link/push" in animations[0]
+    assert any(b"/vsa/ci/link/spring" in c for c in commands)
+    assert 'id="cofc-legend"' in html and "the plan (ghost)" in html
 
 
 def test_vsa_realtime_runs_cii_paced_to_the_wall_clock(tmp_path):

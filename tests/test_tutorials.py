@@ -82,8 +82,19 @@ def test_tutorial_04_a_third_experiment_runs_through_the_projects_own_jobs(tmp_p
     assert responses["ci"]["normalized"] < 0.01 * responses["feedforward"]["normalized"]
     assert all(entry["bound_violations"] == 0 for entry in responses.values())
     assert result["sweep"]["ci"]["runs"] == 2
-    for name in ("report/results.json", "report/acrobot.png", "report/ci_replay.html",
+    for name in ("report/results.json", "report/acrobot.png", "report/replay.html",
                  "sweep/runs.jsonl", "sweep/sweep.png"):
         assert (tmp_path / name).stat().st_size > 1000, name
     again = load_scenario(module["AcrobotScenario"], tmp_path / "report" / "scenario.yaml")
     assert scenario_dict(again) == scenario_dict(quick)  # the written scenario is the run's
+
+
+@pytest.mark.parametrize("path", sorted(TUTORIALS.glob("0*.py")), ids=lambda p: p.name)
+def test_tutorials_are_notebooks_in_percent_format(path):
+    """Jupyter (jupytext) and VS Code open a script whose cells are marked `# %%` as a
+    notebook: every tutorial has its imports, its steps and its entry point as cells."""
+    lines = path.read_text().splitlines()
+    cells = [i for i, line in enumerate(lines) if line.startswith("# %%")]
+    assert len(cells) >= 3
+    assert any(line.startswith(("import ", "from ")) for line in lines[cells[0]:cells[1]])
+    assert any(line.startswith("if __name__") for line in lines[cells[-1]:])

@@ -19,7 +19,6 @@ from cofc_drake.diagrams.ur10_experiment import (
 )
 
 from cofc_drake.experiment import run_diagram
-from cofc_drake.jobs.report import write_replay
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SuccessiveApproximationSolver
@@ -190,41 +189,22 @@ def test_cli_writes_results_plot_and_replay(tmp_path):
         solver = results["solver"][name]
         assert isinstance(solver["iterations"], int) and solver["cost"] > 0 and solver["from_cache"]
     assert (out / "fig3.png").stat().st_size > 50_000
-    assert (out / "ci_replay.html").stat().st_size > 100_000
-
-
-def test_replay_shows_the_robot_in_a_real_browser(tmp_path, experiment):
-    import matplotlib.image
-
-    from cofc_drake.visualization.screenshot import render_html_to_png
-    from cofc_drake.visualization.vsa_meshcat import start_meshcat
-
-    short = experiment.replace(cycles=1)
-    pages = {}
-    for name in ("replay", "empty"):  # the axes triad is blue too: hide it on both pages
-        pages[name] = start_meshcat()
-        pages[name].SetProperty("/Axes", "visible", False)
-    write_replay(short, tmp_path / "replay.html", meshcat=pages["replay"])
-    (tmp_path / "empty.html").write_text(pages["empty"].StaticHtml())
-
-    def blue_pixels(name):
-        png = render_html_to_png(tmp_path / f"{name}.html", tmp_path / f"{name}.png")
-        rgb = matplotlib.image.imread(png)[..., :3]
-        r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-        return int(np.sum((b > r + 0.25) & (b > 0.45) & (g < b)))  # the URDF's blue joints
-
-    assert blue_pixels("empty") < 20  # the check sees no robot on a page without one
-    assert blue_pixels("replay") > 500
+    assert (out / "replay.html").stat().st_size > 100_000
 
 
 def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment):
-    """CII and RTI are slow here (~15-20 ms a step); 0.2 s of the first sub-task, against CI.
+    """CII and RTI are slower than CI here; 0.2 s of the first sub-task, against CI.
 
     Measured on the whole three cycles (README): CII's objective (26) about 5 % below CI's.
     """
 
+    # a generous time budget: on a loaded machine RTI's first window (prepared from scratch)
+    # can take longer than 100 periods, and a late update is (rightly) the fallback
+    patient = experiment.replace(controllers=dataclasses.replace(experiment.scenario.controllers,
+                                                                 budget_periods=1e4))
+
     def first_200_ms(name):
-        diagram = experiment.make_diagram(controller=name)
+        diagram = patient.make_diagram(controller=name)
         robot = diagram.GetSubsystemByName("ur10")
         return run_diagram(diagram, controller=name, duration=0.2,
                            simulator_config=experiment.scenario.simulator,

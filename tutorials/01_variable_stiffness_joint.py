@@ -6,6 +6,7 @@ simulates CI with and without the perturbation, plots, and writes a Meshcat
 replay. ``COFC_TUTORIAL_HORIZON`` shortens the run (the test suite uses 2 s).
 """
 
+# %%
 from __future__ import annotations
 
 import argparse
@@ -38,6 +39,7 @@ from cofc_drake.visualization.vsa_meshcat import (  # noqa: E402
 )
 
 
+# %%
 def build_loop(plant_params, solution, pulses, meshcat=None):
     """Plant, CI controller, perturbation source and loggers, wired by name."""
     builder = DiagramBuilder()
@@ -56,6 +58,7 @@ def build_loop(plant_params, solution, pulses, meshcat=None):
     return builder.Build(), state_log, input_log
 
 
+# %%
 def simulate(diagram, state_log, input_log, x0, horizon, time_step):
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config_for(time_step), simulator)
@@ -68,6 +71,7 @@ def simulate(diagram, state_log, input_log, x0, horizon, time_step):
     return states.sample_times(), states.data().T, inputs.data().T
 
 
+# %%
 def main(out_dir: pathlib.Path, horizon: float) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     # 1. The plant (22) and the problem (23): damp the joint's energy by time T.
@@ -123,6 +127,7 @@ def main(out_dir: pathlib.Path, horizon: float) -> dict:
     return {"solution": solution, "energies": energies}
 
 
+# %%
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/tutorial01")

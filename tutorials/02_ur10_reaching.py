@@ -8,6 +8,7 @@ simulates with and without feedback, plots, and writes a Meshcat replay. The
 default grid is 5 ms; the test suite runs it at 10 ms.
 """
 
+# %%
 from __future__ import annotations
 
 import argparse
@@ -45,6 +46,7 @@ X_B = np.array([1 / 4 * PI, -7 / 36 * PI, 2 / 9 * PI, 1 / 3 * PI, 1 / 9 * PI, 1 
 U_MAX = np.array([40.0, 35.0, 15.0, 5.0, 10.0, 5.0])  # bounds on the computed-torque control [Nm]
 
 
+# %%
 def solve_reach(time_step: float, horizon: float = 1.5):
     """Step 1: the optimal-control problem (26) on the controller's model, and its solution."""
     # The controller's model (25): x = [q, qdot], xdot = [qdot; M(q)^-1 u], from the nominal URDF.
@@ -68,6 +70,7 @@ def solve_reach(time_step: float, horizon: float = 1.5):
     return problem, solution
 
 
+# %%
 def build(controller, *, model_error: ModelError, pulse: Pulse, meshcat=None):
     """Step 2: robot, friction, perturbation, compensation and controller in one diagram."""
     builder = DiagramBuilder()
@@ -95,6 +98,7 @@ def build(controller, *, model_error: ModelError, pulse: Pulse, meshcat=None):
     return builder.Build(), robot, state_log, u_log
 
 
+# %%
 def simulate(diagram, robot, state_log, u_log, duration: float, time_step: float):
     """Step 3: integrate (RK3 with error control, steps no longer than the control period)."""
     simulator = Simulator(diagram)
@@ -107,6 +111,7 @@ def simulate(diagram, robot, state_log, u_log, duration: float, time_step: float
     return states.sample_times(), states.data().T, inputs.data().T
 
 
+# %%
 def main(out_dir: pathlib.Path, time_step: float = 0.005) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     problem, solution = solve_reach(time_step)
@@ -155,6 +160,7 @@ def main(out_dir: pathlib.Path, time_step: float = 0.005) -> dict:
             "model_error": dataclasses.asdict(model_error)}
 
 
+# %%
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/tutorial02")

@@ -9,6 +9,7 @@ pushes the pole during the swing, and compares CI with the saturated LQR (28) an
 feed-forward alone. It ends with the errors a plant that cannot be used gives.
 """
 
+# %%
 from __future__ import annotations
 
 import argparse
@@ -43,6 +44,7 @@ FORCE_LIMIT = 40.0  # [N] on the cart
 UPRIGHT = np.array([0.0, np.pi, 0.0, 0.0])  # [cart x, pole angle (0 = hanging), their rates]
 
 
+# %%
 def cart_pole(time_step: float = 0.0) -> MultibodyPlant:
     """Step 1: your plant. Here Drake's own cart-pole model; any URDF/SDF works the same way."""
     plant = MultibodyPlant(time_step)
@@ -51,6 +53,7 @@ def cart_pole(time_step: float = 0.0) -> MultibodyPlant:
     return plant
 
 
+# %%
 def swing_up_problem(plant, *, time_step: float, horizon: float = 3.0) -> OptimalControlProblem:
     """Step 2: the optimal-control problem: reach the upright at T with little force."""
     return OptimalControlProblem(
@@ -62,6 +65,7 @@ def swing_up_problem(plant, *, time_step: float, horizon: float = 3.0) -> Optima
         integrator="semi_implicit_euler")  # its state is [q, v] with qdot = v
 
 
+# %%
 def simulate(plant, controller, problem, pulse: Pulse):
     """Step 3: the closed loop, with a push on the pole through the applied-force port."""
     builder = DiagramBuilder()
@@ -82,6 +86,7 @@ def simulate(plant, controller, problem, pulse: Pulse):
             u_log.FindLog(context).data().T)
 
 
+# %%
 def unusable_plants() -> dict[str, str]:
     """Step 5: what a plant that cannot be used says."""
     messages = {}
@@ -96,6 +101,7 @@ def unusable_plants() -> dict[str, str]:
     return messages
 
 
+# %%
 def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     plant = cart_pole()
@@ -147,6 +153,7 @@ def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
             "saturated_fraction": saturated, "messages": messages}
 
 
+# %%
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/tutorial03")

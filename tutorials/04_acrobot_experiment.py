@@ -10,10 +10,11 @@ new plant needs:
    closed-loop diagram, and what a run's summary says.
 
 Then the jobs run it: ``python tutorials/04_acrobot_experiment.py --out out/acrobot``
-writes the report (results.json, acrobot.png, scenario.yaml, ci_replay.html) and a
+writes the report (results.json, acrobot.png, scenario.yaml, replay.html) and a
 small sweep (runs.jsonl, summary.json, sweep.png).
 """
 
+# %%
 import argparse
 import dataclasses
 import pathlib
@@ -36,6 +37,7 @@ from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 UPRIGHT = np.array([np.pi, 0.0, 0.0, 0.0])
 
 
+# %%
 @dataclasses.dataclass
 class AcrobotScenario:
     """The acrobot's swing-up from hanging to upright at T, |elbow torque| <= torque_limit [N m]."""
@@ -54,6 +56,7 @@ class AcrobotScenario:
         count=1, start=[0.5, 3.0], duration=[0.1, 0.3], amplitude=[-2.0, 2.0]))
 
 
+# %%
 class AcrobotExperiment(Experiment):
     """Drake's `AcrobotPlant` with a perturbation torque added at the elbow."""
 
@@ -158,6 +161,7 @@ class AcrobotExperiment(Experiment):
         return path
 
 
+# %%
 def main(out_dir: pathlib.Path, scenario: AcrobotScenario | None = None, *, runs: int = 4,
          progress: bool = True) -> dict:
     """The report and a `runs`-run sweep of the acrobot, with the project's jobs."""
@@ -167,6 +171,7 @@ def main(out_dir: pathlib.Path, scenario: AcrobotScenario | None = None, *, runs
     return {"experiment": experiment, "results": results, "sweep": summary}
 
 
+# %%
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/acrobot")

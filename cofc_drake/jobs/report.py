@@ -4,9 +4,10 @@ In the output directory: ``results.json`` (``problem``: the scenario; ``solver``
 ``plan``; ``responses``: every run's summary; ``realtime`` when asked), the
 experiment's figure, ``scenario.yaml`` (the scenario that ran, loadable with
 ``--scenario``), the experiment's offline files (the joint's ``solution.npz``) and
-``ci_replay.html`` (a Meshcat recording of the CI run). Every file is written atomically
-(`cofc_drake.files`); the previous run's files go first, so an interrupted run leaves
-only its own, and the results of another configuration are kept unless ``overwrite``.
+``replay.html`` (a Meshcat recording of the runs side by side, the plan as a ghost).
+Every file is written atomically (`cofc_drake.files`); the previous run's files go
+first, so an interrupted run leaves only its own, and the results of another
+configuration are kept unless ``overwrite``.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import pathlib
 import numpy as np
 from tqdm.auto import tqdm
 
-from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
+from cofc_drake.experiment import Experiment, RunLog, save_scenario, scenario_dict
 from cofc_drake.files import write_text_atomically
+from cofc_drake.visualization.playback import FRAMES_PER_SECOND, page_with_legend, record_playback
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 
@@ -33,19 +35,32 @@ def distribution(seconds) -> dict:
             "max": float(values.max())}
 
 
-def write_replay(experiment: Experiment, path: pathlib.Path, *, controller: str = "ci",
+def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, RunLog] | None = None,
                  meshcat=None) -> pathlib.Path:
-    """Runs `controller` with a Meshcat visualiser and saves the recording as static HTML."""
+    """Writes a self-contained Meshcat replay of the experiment's `replay_controllers` (those
+    in `logs`, or simulated here when `logs` is None) side by side, with the plan as a
+    ghost, the perturbations marked and a legend (`Experiment.make_playback`); a fresh
+    Meshcat on 127.0.0.1 unless `meshcat` (e.g. a live one) is given."""
+    names = [n for n in experiment.replay_controllers if logs is None or n in logs] or (
+        [next(iter(logs))] if logs else [experiment.replay_controllers[0]])
     if meshcat is None:
         meshcat = start_meshcat()
+    if logs is None:
+        logs = {name: experiment.simulate(name) for name in names}
+    playback = experiment.make_playback(meshcat, {name: logs[name] for name in names})
+    if playback is None:  # an experiment without one: re-run the first with its own drawing
         camera = experiment.replay_camera()
         if camera is not None:
             meshcat.SetCameraPose(*camera)
-    meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=False)
-    experiment.simulate(controller, meshcat=meshcat)
-    meshcat.StopRecording()
-    meshcat.PublishRecording()
-    write_text_atomically(path, meshcat.StaticHtml())
+        meshcat.StartRecording(frames_per_second=FRAMES_PER_SECOND, set_visualizations_while_recording=False)
+        experiment.simulate(names[0], meshcat=meshcat)
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        page = meshcat.StaticHtml()
+    else:
+        record_playback(meshcat, playback)
+        page = page_with_legend(meshcat.StaticHtml(), playback.legend)
+    write_text_atomically(path, page)
     return path
 
 
@@ -91,7 +106,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
         controllers: Registry names of the responses (default `default_controllers`).
         check: Ask the experiment for its independent check of the offline solve.
         cache: A `PlanCache` for experiments that keep their plans in one.
-        replay: Write ``ci_replay.html``.
+        replay: Write ``replay.html`` (`write_replay`).
         meshcat: Replay in this live Meshcat instead of a fresh one.
         realtime: Also run CII paced to wall-clock time (``"realtime"`` in the results).
         overwrite: Replace the results of another configuration in `out_dir` (default:
@@ -116,7 +131,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
             raise ValueError(f"{out_dir} holds the results of another configuration ({', '.join(differing)} "
                              "differ); use another --out, or --overwrite")
     # a run interrupted at any point leaves only its own files: the previous run's go first
-    for name in ("results.json", experiment.figure_name, "ci_replay.html", *experiment.offline_files):
+    for name in ("results.json", experiment.figure_name, "replay.html", *experiment.offline_files):
         (out_dir / name).unlink(missing_ok=True)
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
     solver = experiment.solve(progress=progress, check=check, cache=cache)
@@ -136,9 +151,9 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     written += ["results.json", experiment.figure_name, *experiment.save_offline(out_dir)]
     if meshcat is not None or replay:
         if meshcat is not None:
-            print(f"Meshcat: {meshcat.web_url()} (replaying the CI run there)")
-        write_replay(experiment, out_dir / "ci_replay.html", meshcat=meshcat)
-        written.append("ci_replay.html")
+            print(f"Meshcat: {meshcat.web_url()} (replaying the runs there)")
+        write_replay(experiment, out_dir / "replay.html", logs=logs, meshcat=meshcat)
+        written.append("replay.html")
     print(experiment.format_table(results))
     if realtime:
         rt = results["realtime"]["cii"]

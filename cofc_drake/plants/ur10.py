@@ -99,9 +99,23 @@ class ModelError:
         return self.friction.scaled(self.known_friction_fraction)
 
 
-def ur10_urdf_text(link_scales=None) -> str:
-    """The URDF, with each link's mass and rotational inertia scaled by `link_scales` (6,)."""
+def ur10_urdf_text(link_scales=None, *, model_name: str | None = None, tint=None,
+                   alpha: float = 1.0) -> str:
+    """The URDF, with each link's mass and rotational inertia scaled by `link_scales` (6,);
+    for drawing several robots in one scene, renamed to `model_name` and with every
+    visual colour pulled towards `tint` (rgb) and given opacity `alpha`."""
     text = pathlib.Path(ur10_urdf_path()).read_text()
+    if model_name is not None or tint is not None or alpha != 1.0:
+        ET.register_namespace("drake", "http://drake.mit.edu")
+        root = ET.fromstring(text)
+        if model_name is not None:
+            root.set("name", model_name)
+        for color in root.iter("color"):
+            rgb = [float(v) for v in color.get("rgba").split()[:3]]
+            if tint is not None:
+                rgb = [0.35 * a + 0.65 * b for a, b in zip(rgb, tint, strict=True)]
+            color.set("rgba", " ".join(repr(float(v)) for v in (*rgb, alpha)))
+        text = ET.tostring(root, encoding="unicode")
     if link_scales is None:
         return text
     scales = as_vector("link_scales", link_scales, NUM_JOINTS)

@@ -25,6 +25,14 @@ class VariableStiffnessJointVisualizer(LeafSystem):
     publish is also written to the Meshcat recording at the simulation time,
     so `Meshcat.StartRecording` / `PublishRecording` replay the run.
 
+    Args:
+        meshcat: Where to draw.
+        publish_period: How often the pose is written [s].
+        prefix: The drawing's Meshcat path.
+        origin: Where the joint's base stands [m] (several joints side by side).
+        tint: A colour (rgb) the drawing is pulled towards (None: the model's own).
+        alpha: Opacity (a translucent ghost of the plan: 0.3).
+
     .. pydrake_system::
 
         name: VariableStiffnessJointVisualizer
@@ -32,7 +40,8 @@ class VariableStiffnessJointVisualizer(LeafSystem):
         - state
     """
 
-    def __init__(self, *, meshcat: Meshcat, publish_period: float = 1 / 32, prefix: str = "vsa"):
+    def __init__(self, *, meshcat: Meshcat, publish_period: float = 1 / 32, prefix: str = "vsa",
+                 origin=(0.0, 0.0, 0.0), tint=None, alpha: float = 1.0):
         super().__init__()
         self._meshcat = meshcat
         self._prefix = f"/{prefix}"
@@ -40,14 +49,26 @@ class VariableStiffnessJointVisualizer(LeafSystem):
         self.DeclarePeriodicPublishEvent(publish_period, 0.0, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
         p = self._prefix
-        meshcat.SetObject(f"{p}/base", Cylinder(0.12, 0.3), Rgba(0.3, 0.3, 0.3, 1))
+
+        def color(rgb):
+            mixed = rgb if tint is None else tuple(0.35 * a + 0.65 * b
+                                                   for a, b in zip(rgb, tint, strict=True))
+            return Rgba(*mixed, alpha)
+
+        meshcat.SetTransform(p, RigidTransform(np.asarray(origin, dtype=float)))
+        meshcat.SetObject(f"{p}/base", Cylinder(0.12, 0.3), color((0.3, 0.3, 0.3)))
         meshcat.SetTransform(f"{p}/base", RigidTransform([0, 0, -0.15]))
-        meshcat.SetObject(f"{p}/link/bar", Box(LINK_LENGTH, 0.08, 0.08), Rgba(0.75, 0.75, 0.78, 1))
+        meshcat.SetObject(f"{p}/link/bar", Box(LINK_LENGTH, 0.08, 0.08), color((0.75, 0.75, 0.78)))
         meshcat.SetTransform(f"{p}/link/bar", RigidTransform([LINK_LENGTH / 2, 0, 0.1]))
-        meshcat.SetObject(f"{p}/link/tip", Sphere(0.07), Rgba(0.2, 0.2, 0.2, 1))
+        meshcat.SetObject(f"{p}/link/tip", Sphere(0.07), color((0.2, 0.2, 0.2)))
         meshcat.SetTransform(f"{p}/link/tip", RigidTransform([LINK_LENGTH, 0, 0.1]))
-        meshcat.SetObject(f"{p}/link/spring", Box(1.0, 0.02, 0.05), Rgba(0.1, 0.35, 0.9, 1))
-        meshcat.SetObject(f"{p}/link/clamp", Box(0.06, 0.12, 0.12), Rgba(0.85, 0.15, 0.1, 1))
+        meshcat.SetObject(f"{p}/link/spring", Box(1.0, 0.02, 0.05), color((0.1, 0.35, 0.9)))
+        meshcat.SetObject(f"{p}/link/clamp", Box(0.06, 0.12, 0.12), color((0.85, 0.15, 0.1)))
+
+    @property
+    def prefix(self) -> str:
+        """The Meshcat path of this joint's drawing (its link is ``prefix + "/link"``)."""
+        return self._prefix
 
     def get_state_input_port(self):
         return self._state
