@@ -84,29 +84,42 @@ def scenario_from_args(name: str, args) -> object:
 
 def _report(args) -> int:
     experiment = EXPERIMENTS[args.command](scenario_from_args(args.command, args))
-    meshcat = None
-    if args.meshcat:
-        meshcat = start_meshcat()
-        print(f"Meshcat listening at {meshcat.web_url()}")
+    meshcat = _live_meshcat(args)
     results = report.run_and_report(
         experiment, out_dir=pathlib.Path(args.out), controllers=args.controller, check=args.reference,
         cache=default_cache(args.cache) if args.command == "ur10" else None,
         replay=not args.no_replay, meshcat=meshcat, progress=not args.quiet, realtime=args.realtime,
         overwrite=args.overwrite)
-    if args.meshcat:
-        try:
-            input("the replay is in the Meshcat tab; press Enter to close it ")
-        except EOFError:  # not interactive: nothing to wait for
-            pass
+    _wait_for_the_viewer(meshcat)
     if args.command == "vsa" and not args.quiet:
         print(json.dumps({k: v for k, v in results["solver"].items() if k != "starts"}, indent=2))
     return 0
 
 
+def _live_meshcat(args):
+    """A Meshcat on 127.0.0.1 when the job was asked for one (its URL printed), else None."""
+    if not getattr(args, "meshcat", False):
+        return None
+    meshcat = start_meshcat()
+    print(f"Meshcat listening at {meshcat.web_url()}")
+    return meshcat
+
+
+def _wait_for_the_viewer(meshcat) -> None:
+    if meshcat is None:
+        return
+    try:
+        input("the replay is in the Meshcat tab; press Enter to close it ")
+    except (EOFError, OSError):  # not interactive: nothing to wait for
+        pass
+
+
 def _table1(args) -> int:
     experiments = [EXPERIMENTS[name]() for name in args.case]
+    meshcat = _live_meshcat(args)
     table1.run(pathlib.Path(args.out), experiments, steps=args.steps, progress=not args.quiet,
-               slow=args.full)
+               slow=args.full, meshcat=meshcat)
+    _wait_for_the_viewer(meshcat)
     return 0
 
 
@@ -145,8 +158,11 @@ def _sweep(args) -> int:
 
 
 def _sweep_on(args, experiment, controllers, scheduler) -> int:
+    meshcat = _live_meshcat(args)
     sweep.run(pathlib.Path(args.out), experiment, runs=args.runs, seed=args.seed, controllers=controllers,
-              scheduler=scheduler, workers=args.workers, progress=not args.quiet, force_new=args.force_new)
+              scheduler=scheduler, workers=args.workers, progress=not args.quiet, force_new=args.force_new,
+              meshcat=meshcat)
+    _wait_for_the_viewer(meshcat)
     return 0
 
 
@@ -186,6 +202,8 @@ def main(argv=None) -> int:
                        help="run every slow closed loop (the UR10's CII and RTI) whatever its estimated "
                             "time (by default: those that keep the job within about 5 minutes)")
     table.add_argument("--quiet", action="store_true", help="no progress bars")
+    table.add_argument("--meshcat", action="store_true",
+                       help="replay the closed loops in a live Meshcat on 127.0.0.1 (prints its URL)")
     table.set_defaults(func=_table1)
 
     appendix_job = sub.add_parser("appendix", help="first corrections of (18), (37), (28) against a re-solve")
@@ -216,6 +234,9 @@ def main(argv=None) -> int:
     sweep_job.add_argument("--force-new", action="store_true",
                            help="start afresh in an --out that holds a sweep of another configuration")
     sweep_job.add_argument("--quiet", action="store_true")
+    sweep_job.add_argument("--meshcat", action="store_true",
+                           help="after the sweep, replay run 0 in a live Meshcat on 127.0.0.1 "
+                                "(prints its URL)")
     sweep_job.set_defaults(func=_sweep)
     parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     args = parser.parse_args(argv)

@@ -10,8 +10,9 @@ from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from conftest import vsa_experiment_for
 
 from cofc_drake.experiment import save_scenario
-from cofc_drake.jobs import sweep
+from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution
+from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 
 @pytest.fixture(scope="module")
@@ -253,3 +254,18 @@ def test_the_cli_starts_a_loopback_dask_cluster(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "scheduler tcp://127.0.0.1:" in printed and "dashboard http://127.0.0.1:" in printed
     assert len((tmp_path / "s" / "runs.jsonl").read_text().splitlines()) == 2
+
+
+def test_a_sweep_and_table1_replay_their_runs_in_a_live_meshcat(tmp_path, vsa_scenario):
+    """With a Meshcat, the sweep replays run 0 (its draw) and Table I its closed loops there,
+    and each writes the page: the runs and their plan ghosts are in the recording."""
+    distribution = PulseDistribution(count=1, start=[0.3, 1.2], duration=[0.1, 0.3])
+    experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60, sweep=distribution)
+    sweep.run(tmp_path / "s", experiment, runs=1, seed=3, controllers=["feedforward", "ci"], workers=1,
+              progress=False, meshcat=start_meshcat())
+    page = (tmp_path / "s" / "replay_run0.html").read_text()
+    assert 'id="cofc-legend"' in page and "4 CI (17)-(18)" in page and "1 feed-forward" in page
+    table1.run(tmp_path / "t", [experiment], steps=1, progress=False, horizons={"vsa": [5]},
+               meshcat=start_meshcat())
+    page = (tmp_path / "t" / "replay_vsa.html").read_text()
+    assert "5 CII (19)-(21)" in page and "the plan (ghost)" in page

@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
 from cofc_drake.files import save_figure, write_text_atomically
+from cofc_drake.jobs.report import write_replay
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -273,7 +274,7 @@ def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normali
 
 def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: int = 0, controllers=None,
         scheduler: str | None = None, workers: int = 2, progress: bool = True,
-        force_new: bool = False) -> dict:
+        force_new: bool = False, meshcat=None) -> dict:
     """The ``cofc-drake sweep`` job: solve, tasks, execution (process pool or Dask), summary, plot.
 
     Args:
@@ -286,6 +287,8 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
             one worker runs the tasks in this process).
         force_new: Start afresh in a directory that holds a sweep of another configuration
             (its records are kept as ``runs.jsonl.replaced``).
+        meshcat: After the sweep, replay run 0 (its draw, the sweep's controllers) there,
+            and write it as ``replay_run0.html``.
 
     The directory's lock, manifest and records are checked before any solve.
     """
@@ -301,8 +304,13 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
                        force_new=force_new)
         read_records(out_dir / "runs.jsonl", runs=runs)  # a corrupt file stops the sweep now
         save_scenario(experiment.scenario, out_dir / "scenario.yaml")
-        return _run_locked(out_dir, experiment, runs=runs, seed=seed, controllers=controllers,
-                           scheduler=scheduler, workers=workers, progress=progress)
+        summary = _run_locked(out_dir, experiment, runs=runs, seed=seed, controllers=controllers,
+                              scheduler=scheduler, workers=workers, progress=progress)
+        if meshcat is not None:
+            drawn, _ = experiment.drawn(np.random.default_rng(run_seed(seed, 0)))
+            logs = {name: drawn.simulate(name) for name in controllers}
+            write_replay(drawn, out_dir / "replay_run0.html", logs=logs, meshcat=meshcat)
+        return summary
 
 
 def _run_locked(out_dir, experiment, *, runs, seed, controllers, scheduler, workers, progress) -> dict:

@@ -23,6 +23,7 @@ from tqdm.auto import tqdm
 from cofc_drake.controllers import ControllerOptions, Status, make_controller, make_plan
 from cofc_drake.experiment import Experiment, save_scenario
 from cofc_drake.files import save_figure, write_text_atomically
+from cofc_drake.jobs.report import write_replay
 from cofc_drake.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
@@ -129,17 +130,19 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
 
 
 def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = False,
-                names=None) -> dict:
+                names=None, logs: dict | None = None) -> dict:
     """The experiment's perturbed run with each of `names` (default: its
     `closed_loop_controllers`, without its `slow_controllers` unless `slow`): cost and
     normalised cost, the median update time and the fallbacks, so that speed and quality
-    show together."""
+    show together. The runs' `RunLog`s go into `logs` when it is given."""
     if names is None:
         names = [n for n in experiment.closed_loop_controllers
                  if slow or n not in experiment.slow_controllers]
     out = {}
     for name in tqdm(names, desc=f"closed loop {experiment.name}", disable=not progress, leave=False):
         log = experiment.simulate(name, progress=progress)
+        if logs is not None:
+            logs[name] = log
         summary = experiment.summary(log)
         out[name] = {"cost": summary["cost"], "normalized": summary["normalized"],
                      "update_seconds_median": float(np.median(log.step_seconds)),
@@ -170,7 +173,7 @@ DEFAULT_BUDGET_SECONDS = 300.0
 
 def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = True,
         horizons: dict | None = None, slow: bool = False,
-        budget_seconds: float = DEFAULT_BUDGET_SECONDS) -> dict:
+        budget_seconds: float = DEFAULT_BUDGET_SECONDS, meshcat=None) -> dict:
     """Measures each experiment, writes DIR/table1.json and table1.png, prints the slopes.
 
     Each experiment's `slow_controllers` (the UR10's CII and RTI) run in the closed loop
@@ -183,6 +186,8 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
         horizons: nT per experiment name (default: each experiment's `table1_horizons`).
         slow: Include all the experiments' slow controllers in the closed loops.
         budget_seconds: The job's time budget for the slow closed loops [s].
+        meshcat: Also replay each experiment's closed loops (its `replay_controllers`)
+            there, and write them as ``replay_<name>.html``.
     """
     started = time.perf_counter()
     horizons = horizons or {}
@@ -198,7 +203,9 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
             experiment.problem, experiment.solution, horizons.get(case, experiment.table1_horizons),
             steps=steps, options=experiment.scenario.controllers, solver=experiment.solver_options,
             progress=progress, label=case)
-        results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress)
+        logs = {} if meshcat is not None else None
+        results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress,
+                                                           logs=logs)
         if not slow and experiment.slow_controllers:
             estimates = {name: estimated_seconds(experiment, name, results["cases"][case], loops)
                          for name in experiment.slow_controllers
@@ -208,8 +215,10 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
                 planned = time.perf_counter() - started + sum(estimates[n] for n in fitting)
                 if planned + seconds <= budget_seconds:
                     fitting.append(name)
-            loops.update(closed_loop(experiment, names=fitting, progress=progress))
+            loops.update(closed_loop(experiment, names=fitting, progress=progress, logs=logs))
             results["skipped"][case] = {name: s for name, s in estimates.items() if name not in fitting}
+        if meshcat is not None:
+            write_replay(experiment, out_dir / f"replay_{case}.html", logs=logs, meshcat=meshcat)
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
     write_text_atomically(out_dir / "table1.json", json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
