@@ -205,6 +205,11 @@ class DiscreteDynamics:
             self._kernel_module = module
         return self._kernel_module or None
 
+    def compile(self) -> bool:
+        """Compiles (or loads from the cache) the loops now, e.g. before a real-time run;
+        True when they are compiled (see `kernels`)."""
+        return self.kernels is not None
+
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """Time derivative of the state, from the float system."""

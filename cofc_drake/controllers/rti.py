@@ -84,6 +84,7 @@ class RealTimeIterationPolicy(Policy):
                          time_step=problem.time_step, num_knots=problem.num_knots,
                          initial_input=solution.u[0])
         self.problem = problem
+        problem.dynamics.compile()  # now, not in the first real-time step
         self.solution = solution
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)

@@ -87,6 +87,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self.jacobian_reuse = int(jacobian_reuse)
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
+        problem.dynamics.compile()  # now, not in the first real-time step
         self._offline_cqp = CQPCoefficients(solution.hessian, solution.feedback_gain, solution.gradient)
         self.trust_plan(solution.x)
 
