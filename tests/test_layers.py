@@ -17,7 +17,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RANK = {"core": 0, "controllers": 1, "plants": 1, "visualization": 1, "experiment": 2, "jobs": 3,
-        "diagrams": 4}
+        "testing": 3, "pytest_plugin": 3, "diagrams": 4}
 
 
 def layer(module: str) -> str:

@@ -98,3 +98,15 @@ def test_tutorials_are_notebooks_in_percent_format(path):
     assert len(cells) >= 3
     assert any(line.startswith(("import ", "from ")) for line in lines[cells[0]:cells[1]])
     assert any(line.startswith("if __name__") for line in lines[cells[-1]:])
+
+
+def test_tutorial_05_a_golden_catches_a_gain_10_percent_off(tmp_path):
+    module = runpy.run_path(str(TUTORIALS / "05_regression_tests.py"))
+    result = module["main"](tmp_path)
+    assert result["again"].passed and result["invariants"] == []
+    broken = result["broken"]
+    assert not broken.passed
+    # before the push at t = 1 s the pendulum is on its plan, where a gain changes nothing
+    assert 1.0 <= broken.first.first_time < 1.2
+    assert "the run leaves its golden first at t = 1" in broken.report()
+    assert result["plot"].stat().st_size > 10_000

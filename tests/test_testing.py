@@ -1,0 +1,132 @@
+"""Golden runs, invariant checks and the pytest plugin (`cofc_drake.testing`)."""
+
+import dataclasses
+import json
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram
+from conftest import vsa_experiment_for
+
+from cofc_drake import testing
+from cofc_drake.controllers import ConstrainedFeedbackController
+from cofc_drake.experiment import run_diagram
+
+
+@pytest.fixture(scope="module")
+def short(vsa_scenario):
+    return vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60)
+
+
+def ci_run(experiment, gain_scale: float = 1.0):
+    """CI on the perturbed joint, its feedback gain G scaled by `gain_scale`."""
+    solution = experiment.solution
+    if gain_scale != 1.0:
+        solution = dataclasses.replace(solution, feedback_gain=gain_scale * solution.feedback_gain)
+    if gain_scale == 1.0:
+        return experiment.simulate("ci")
+    diagram = make_vsa_diagram(experiment.scenario, controller=ConstrainedFeedbackController(solution))
+    plant = diagram.GetSubsystemByName("plant")
+    return run_diagram(diagram, controller="ci", duration=experiment.duration,
+                       simulator_config=experiment.scenario.simulator,
+                       set_initial_state=lambda context: plant.GetMyMutableContextFromRoot(context)
+                       .SetContinuousState(experiment.problem.x0))
+
+
+def test_a_changed_gain_is_caught_and_the_report_names_signal_and_time(short, tmp_path):
+    path = testing.record_golden(ci_run(short), tmp_path / "ci.npz", scenario_yaml="horizon: 2.0\n")
+    same = testing.compare_with_golden(ci_run(short), path)
+    assert same.passed, same.report()
+    changed = ci_run(short, gain_scale=1.05)
+    result = testing.compare_with_golden(changed, path)
+    assert not result.passed
+    first = result.first
+    # the gain acts only where the state is off the plan: not at t = 0
+    assert first.signal in ("u", "x") and 0.0 < first.first_time <= short.duration
+    report = result.report()
+    assert f"first at t = {first.first_time:.6g} s" in report and f"{first.signal}[{first.element}]" in report
+    # a window that ends before that time sees no difference
+    h = short.problem.time_step
+    assert testing.compare_with_golden(changed, path, window=(0.0, first.first_time - 0.5 * h)).passed
+    plot = testing.plot_comparison(changed, path, tmp_path / "cmp.png", result)
+    assert plot.stat().st_size > 10_000
+    assert testing.load_golden(path).scenario == "horizon: 2.0\n"
+
+
+def test_a_golden_of_other_versions_warns(short, tmp_path):
+    log = ci_run(short)
+    path = testing.record_golden(log, tmp_path / "ci.npz")
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files}
+    meta = json.loads(str(arrays["meta"]))
+    meta["versions"]["drake"] = "0.0.1"
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez_compressed(path, **arrays)
+    with pytest.warns(testing.VersionMismatchWarning, match=r"drake 0\.0\.1 ->"):
+        result = testing.compare_with_golden(log, path)
+    assert result.passed and "drake" in result.version_changes
+    with pytest.raises(ValueError, match="is not a cofc-drake golden run"):
+        testing.load_golden(tmp_path / "missing.npz")
+
+
+def test_the_same_scenario_gives_a_bit_identical_run_in_another_process(short, tmp_path):
+    """Determinism: deterministic mode, same scenario and seed -> the same bits, in one
+    process and in a fresh one (real-time mode is not deterministic: wall-clock deadlines)."""
+    first, second = ci_run(short), ci_run(short)
+    np.testing.assert_array_equal(first.x, second.x)
+    path = testing.record_golden(first, tmp_path / "ci.npz")
+    script = (
+        "import sys, numpy as np; sys.path.insert(0, sys.argv[2]);"
+        "from conftest import vsa_experiment_for; from cofc_drake.diagrams.vsa_case_study import VsaScenario;"
+        "from cofc_drake import testing;"
+        "e = vsa_experiment_for(VsaScenario(), horizon=2.0, max_iterations=60);"
+        "g = testing.load_golden(sys.argv[1]); log = e.simulate('ci');"
+        "print(int(np.array_equal(log.x, g.signals['x']) and np.array_equal(log.u, g.signals['u'])))")
+    tests = str(pathlib.Path(__file__).parent)
+    out = subprocess.run([sys.executable, "-c", script, str(path), tests], capture_output=True, text=True,
+                         timeout=300)
+    assert out.stdout.strip().endswith("1"), out.stderr[-2000:]
+
+
+def test_invariants_name_what_fails(short):
+    log = ci_run(short)
+    p = short.problem
+    assert testing.check_invariants(log, u_min=p.u_min, u_max=p.u_max, max_fallbacks=0, max_deadline_misses=0,
+                                    problem=p, plan_cost=short.solution.cost, max_cost_factor=100.0) == []
+    failures = testing.check_invariants(log, u_min=p.u_min, u_max=0.5 * p.u_max, problem=p,
+                                        plan_cost=short.solution.cost, max_cost_factor=1.0,
+                                        terminal_target=np.zeros(4), max_terminal_error=1e-9)
+    assert any("outside their bounds" in f for f in failures)
+    assert any("x the plan's" in f for f in failures) and any("terminal error" in f for f in failures)
+
+
+def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
+    help_text = subprocess.run([sys.executable, "-m", "pytest", "--help"], capture_output=True, text=True,
+                               timeout=120).stdout
+    assert "--update-goldens" in help_text
+    (tmp_path / "test_user.py").write_text(
+        "import numpy as np\n"
+        "from cofc_drake.experiment import RunLog\n"
+        "def make(offset):\n"
+        "    t = np.arange(5) * 0.1\n"
+        "    return RunLog('ci', t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 6)),"
+        " wall_seconds=0.0)\n"
+        "def test_run(golden, request):\n"
+        "    golden(make(float(request.config.getoption('--offset'))), 'g.npz')\n")
+    (tmp_path / "conftest.py").write_text(
+        "def pytest_addoption(parser):\n    parser.addoption('--offset', default='0')\n")
+
+    def pytest(*args):
+        return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=120)
+
+    missing = pytest()
+    assert missing.returncode != 0 and "record it deliberately with --update-goldens" in missing.stdout
+    recorded = pytest("--update-goldens", "-rs")
+    assert recorded.returncode == 0 and "recorded the golden" in recorded.stdout
+    assert pytest().returncode == 0
+    moved = pytest("--offset", "0.5")
+    assert moved.returncode != 0 and "the run leaves its golden first at t = 0 s, in x[0]" in moved.stdout
