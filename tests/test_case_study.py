@@ -5,11 +5,16 @@ the ordering asserted here is the one we measured with the project defaults, and
 docs/comparisons.md and the README say which paper claims it does and does not match.
 """
 
+import pathlib
+
 import numpy as np
 import pytest
 from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
 
+from cofc_drake import testing
 from cofc_drake.reference import solve_by_transcription
+
+GOLDENS = pathlib.Path(__file__).parent / "goldens"
 
 
 @pytest.fixture(scope="module")
@@ -17,12 +22,22 @@ def costs(vsa_experiment, vsa_responses):
     return {name: vsa_experiment.summary(log)["normalized"] for name, log in vsa_responses.items()}
 
 
-def test_all_six_responses_ran_without_fallback(vsa_responses):
+def test_all_six_responses_hold_their_invariants(vsa_experiment, vsa_responses):
     assert list(vsa_responses) == list(RESPONSES)
+    problem = vsa_experiment.problem
     for name, log in vsa_responses.items():
-        assert np.all(log.fields.fallback[1:] == 0), name
-        assert np.all((log.u >= 0) & (log.u <= 1)), name
+        assert testing.check_invariants(log, u_min=problem.u_min, u_max=problem.u_max, max_fallbacks=0,
+                                        max_deadline_misses=0) == [], name
         assert log.t[-1] == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("name", RESPONSES)
+def test_each_response_matches_its_golden_run(vsa_responses, golden, name):
+    """The six runs of Fig. 2 against the goldens recorded with the project's defaults
+    (``pytest --update-goldens`` re-records them, deliberately); any change of the solver,
+    a controller or the plant that moves a run by more than 1e-6 shows here, with the
+    time and signal where it starts."""
+    golden(vsa_responses[name], GOLDENS / f"vsa_fig2_{name}.npz")
 
 
 def test_unperturbed_baseline_is_the_lowest_cost(costs):
