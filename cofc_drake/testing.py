@@ -222,6 +222,12 @@ def check_invariants(log: RunLog, *, u_min=None, u_max=None, max_fallbacks: int 
     (max |x_end - terminal_target|) and the cost (`RunLog.cost` of `problem` against
     `plan_cost` times `max_cost_factor`) when given.
     """
+    if max_terminal_error is not None and terminal_target is None:
+        raise ValueError("max_terminal_error needs terminal_target (the state the run should end at)")
+    if max_cost_factor is not None and (problem is None or plan_cost is None):
+        raise ValueError(f"max_cost_factor={max_cost_factor!r} needs problem and plan_cost")
+    if (u_min is None) != (u_max is None):
+        raise ValueError("give both u_min and u_max, or neither")
     failures = []
     if not np.isfinite(log.u).all():
         first = np.flatnonzero(~np.isfinite(log.u).all(axis=1))[0]

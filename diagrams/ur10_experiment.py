@@ -48,11 +48,12 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
+    LEGEND_TAIL,
     MARKER_COLOR,
     PLAN_COLOR,
-    RUN_COLORS,
     Playback,
     PulseMarkers,
+    run_tint,
     trajectory_source,
 )
 
@@ -518,7 +519,7 @@ class Ur10Experiment(Experiment):
         plan = self.plan.solution
         for i, (name, log) in enumerate(logs.items()):
             base = RigidTransform([0.0, -i * spacing, 0.0])
-            tint = None if i == 0 else RUN_COLORS[i % len(RUN_COLORS)]
+            tint = run_tint(i)
             for model_name, color, alpha, times, states in (
                     (name, tint, 1.0, log.t, log.x),
                     (f"{name}_plan", PLAN_COLOR, GHOST_ALPHA, plan.t, plan.x)):
@@ -552,8 +553,7 @@ class Ur10Experiment(Experiment):
             meshcat.SetObject(path, Sphere(0.09), Rgba(*MARKER_COLOR, 0.9))
             meshcat.SetProperty(path, "visible", False)
         builder.AddSystem(PulseMarkers(meshcat, windows))
-        legend += [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA),
-                   ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+        legend += LEGEND_TAIL
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 2.0)
         camera = ([0.9 + 0.45 * extent, middle - 0.15 * extent, 0.6 + 0.3 * extent], [0.0, middle, 0.6])

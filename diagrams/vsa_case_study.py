@@ -31,11 +31,12 @@ from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
+    LEGEND_TAIL,
     MARKER_COLOR,
     PLAN_COLOR,
-    RUN_COLORS,
     Playback,
     PulseMarkers,
+    run_tint,
     trajectory_source,
 )
 from cofc_drake.visualization.vsa_meshcat import LINK_LENGTH, VariableStiffnessJointVisualizer
@@ -266,7 +267,7 @@ class VsaExperiment(Experiment):
         plan = self.solution
         for i, (name, log) in enumerate(logs.items()):
             origin = (0.0, -i * spacing, 0.0)
-            tint = None if i == 0 else RUN_COLORS[i % len(RUN_COLORS)]
+            tint = run_tint(i)
             for prefix, states, times, color, alpha in (
                     (f"vsa/{name}", log.x, log.t, tint, 1.0),
                     (f"vsa/{name}_plan", plan.x, plan.t, PLAN_COLOR, GHOST_ALPHA)):
@@ -281,8 +282,7 @@ class VsaExperiment(Experiment):
             meshcat.SetProperty(arrow, "visible", False)
             windows += [(arrow, pulse.start, pulse.stop) for pulse in self.scenario.perturbations]
             legend.append((self.labels.get(name, name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
-        legend += [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA),
-                   ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+        legend += LEGEND_TAIL
         builder.AddSystem(PulseMarkers(meshcat, windows))
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 3.0)

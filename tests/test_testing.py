@@ -101,6 +101,10 @@ def test_invariants_name_what_fails(short):
                                         terminal_target=np.zeros(4), max_terminal_error=1e-9)
     assert any("outside their bounds" in f for f in failures)
     assert any("x the plan's" in f for f in failures) and any("terminal error" in f for f in failures)
+    with pytest.raises(ValueError, match="max_terminal_error needs terminal_target"):
+        testing.check_invariants(log, max_terminal_error=0.1)
+    with pytest.raises(ValueError, match="max_cost_factor=2.0 needs problem and plan_cost"):
+        testing.check_invariants(log, max_cost_factor=2.0)
 
 
 def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):

@@ -66,6 +66,15 @@ def tinted(rgb, tint, weight: float = 0.65) -> tuple[float, float, float]:
     return tuple(float((1 - weight) * a + weight * b) for a, b in zip(rgb, tint, strict=True))
 
 
+def run_tint(index: int):
+    """The tint of the `index`-th run laid out: None (the model's own colours) for the first."""
+    return None if index == 0 else RUN_COLORS[index % len(RUN_COLORS)]
+
+
+LEGEND_TAIL = [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA), ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+"""The legend entries every playback ends with."""
+
+
 class PulseMarkers(LeafSystem):
     """Shows Meshcat paths while their pulses act, hides them otherwise.
 

@@ -7,6 +7,8 @@ from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from cofc_drake.visualization.playback import tinted
+
 LINK_LENGTH = 1.0  # [m], drawing only
 SPRING_LENGTH = 0.8  # [m], drawing only: the spring's full length at z = 0
 
@@ -51,9 +53,7 @@ class VariableStiffnessJointVisualizer(LeafSystem):
         p = self._prefix
 
         def color(rgb):
-            mixed = rgb if tint is None else tuple(0.35 * a + 0.65 * b
-                                                   for a, b in zip(rgb, tint, strict=True))
-            return Rgba(*mixed, alpha)
+            return Rgba(*(rgb if tint is None else tinted(rgb, tint)), alpha)
 
         meshcat.SetTransform(p, RigidTransform(np.asarray(origin, dtype=float)))
         meshcat.SetObject(f"{p}/base", Cylinder(0.12, 0.3), color((0.3, 0.3, 0.3)))
