@@ -1,6 +1,7 @@
 """Controllers as Drake systems: structure, the unperturbed optimum, safety under bad input."""
 
 import dataclasses
+import time
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ from cofc_drake.controllers import (
     riccati_coefficients,
     status_columns,
 )
+from cofc_drake.controllers.base import Decision, Policy, PolicyController
 
 
 @pytest.fixture(scope="module")
@@ -294,9 +296,7 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
             assert dut.worker == "process"
             processes = list(dut._executor._processes.values())
             dut.close()
-            for process in processes:
-                process.join(timeout=30)
-                assert not process.is_alive()
+            assert not any(process.is_alive() for process in processes)
     np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
     assert np.any(outputs[0][0] != solution.u[:6])  # feedback on prepared plans, not the offline one
     assert outputs[0][1].deadline_misses == 0 and outputs[0][1].fallback == 0
@@ -317,6 +317,46 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
     dut.close()
     with pytest.raises(ValueError, match="worker='gpu'"):
         UpdatedConstrainedFeedbackController(problem, solution=solution, worker="gpu")
+
+
+class _StuckPreparation(Policy):
+    """A law whose preparation never returns (as a child deadlocked after fork would)."""
+
+    prepares = True
+    stuck = True
+
+    def initial_memory(self):
+        return {"prepared": 0}
+
+    def control(self, k, x, memory):
+        return Decision(np.zeros(1), QPStatus.SOLVED, memory)
+
+    def prepare(self, k, x, u, memory):
+        if self.stuck:
+            time.sleep(1e4)
+        return {"prepared": memory["prepared"] + 1}
+
+
+def test_close_ends_a_process_worker_stuck_in_a_preparation():
+    """`close` does not wait for a preparation in flight: the stuck process is gone within a
+    few seconds, its preparation is dropped, and the controller prepares inline afterwards."""
+    policy = _StuckPreparation(num_states=2, u_min=[-1.0], u_max=[1.0], time_step=0.01, num_knots=10)
+    dut = PolicyController(policy, mode="realtime", worker="process", deadline=0.005)
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, np.zeros(2))
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.035)
+    assert Status(dut.get_status_output_port().Eval(context)).deadline_misses >= 1
+    processes = list(dut._executor._processes.values())
+    start = time.perf_counter()
+    dut.close()
+    assert time.perf_counter() - start < 10.0
+    assert processes and not any(process.is_alive() for process in processes)
+    assert dut.worker is None
+    policy.stuck = False  # the parent's copy of the law; the child that was stuck is gone
+    simulator.AdvanceTo(0.075)
+    assert dut.memory(context)["prepared"] >= 3
+    assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
 
 
 def test_cii_outrun_by_its_preparations_follows_the_offline_plan_and_catches_up(short_solved):

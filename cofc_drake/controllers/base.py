@@ -193,6 +193,23 @@ def _ready() -> bool:
     return _CHILD_POLICY is not None
 
 
+def _shut_down(executor: concurrent.futures.Executor, grace: float = 2.0) -> None:
+    """Stops `executor` without waiting for a preparation in flight. A forked worker gets
+    `grace` seconds to leave, then is terminated: a child forked while another thread of the
+    parent held a lock (a stream's, say) can hang on its way out, and a controller that has
+    been closed must not leave a process behind."""
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.join(timeout=grace)
+        if process.is_alive():
+            process.terminate()
+            process.join(timeout=grace)
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=grace)
+
+
 def process_worker_available() -> bool:
     """Whether a preparation can run in a forked process here (Linux, macOS)."""
     return "fork" in multiprocessing.get_all_start_methods()
@@ -308,12 +325,13 @@ class PolicyController(LeafSystem):
         else:
             self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
         self._worker = worker
-        self._finalizer = weakref.finalize(self, self._executor.shutdown, wait=False, cancel_futures=True)
+        self._finalizer = weakref.finalize(self, _shut_down, self._executor)
 
     def _replace_process_worker(self, error: BaseException) -> None:
         warnings.warn(f"the preparation process failed ({type(error).__name__}: {error}); "
                       "preparing on a thread from now on", RuntimeWarning, stacklevel=2)
-        self._finalizer()
+        self._finalizer.detach()
+        _shut_down(self._executor, grace=0.0)  # inside an update: no waiting for the old process
         self._start_worker("thread")
 
     @property
@@ -322,10 +340,12 @@ class PolicyController(LeafSystem):
         return self._worker if self._executor is not None else None
 
     def close(self) -> None:
-        """Shuts the worker down (real-time mode); the controller runs no preparation on a
-        worker afterwards."""
+        """Shuts the worker down (real-time mode): a worker process has ended when this
+        returns (within a few seconds, however it was left). The controller runs no
+        preparation on a worker afterwards."""
         if self._executor is not None:
             self._finalizer()
+            self._executor = None  # a pending preparation is dropped at the next feedback
 
     @property
     def policy(self) -> Policy:
@@ -428,7 +448,9 @@ class PolicyController(LeafSystem):
         except _WORKER_FAILURES:
             return memory, None, 0, 0.0  # failed, or cancelled by `close`
         except Exception as error:  # the process died, or the memory did not pickle
-            if self._executor is None or self._worker != "process":
+            if self._executor is None:
+                return memory, None, 0, 0.0  # the worker was closed under it
+            if self._worker != "process":
                 raise
             self._replace_process_worker(error)
             return memory, None, 0, 0.0
