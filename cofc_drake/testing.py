@@ -13,7 +13,8 @@ as the ``golden`` fixture with ``--update-goldens``.
 
 Invariant checks (`check_invariants`) are assertions over one run that need no golden:
 inputs finite and inside their bounds, at most k fallbacks or deadline misses, a
-terminal error at most e, a cost within a factor of the plan's.
+terminal error at most e, a cost within a factor of the plan's, no safety-limit trip
+before a time.
 """
 
 from __future__ import annotations
@@ -62,11 +63,31 @@ def _signal(log: RunLog, name: str) -> np.ndarray:
     return values[:, list(_STATUS_COMPARED)] if name == "status" else values
 
 
-def record_golden(log: RunLog, path, *, scenario_yaml: str | None = None) -> pathlib.Path:
-    """Writes `log` as a golden at `path` (``.npz``), atomically."""
-    meta = {"controller": log.controller, "versions": versions(), "scenario": scenario_yaml}
+def _kept_samples(num_samples: int, every: int) -> np.ndarray:
+    """Every `every`-th sample index, and always the last."""
+    kept = np.arange(0, num_samples, every)
+    return kept if kept[-1] == num_samples - 1 else np.append(kept, num_samples - 1)
+
+
+def record_golden(log: RunLog, path, *, scenario_yaml: str | None = None, every: int = 1) -> pathlib.Path:
+    """Writes `log` as a golden at `path` (``.npz``), atomically.
+
+    Args:
+        scenario_yaml: The scenario that produced the run, kept as text in the golden.
+        every: Keep every `every`-th sample (and the last): a long 1 kHz run at
+            ``every=10`` takes a tenth of the space; a comparison checks the kept samples
+            and so places a divergence to within `every` samples.
+    """
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise ValueError(f"every must be a positive integer, got every={every!r}")
+    if len(log.t) == 0:
+        raise ValueError("the run has no samples to record")
+    kept = _kept_samples(len(log.t), int(every))
+    meta = {"controller": log.controller, "versions": versions(), "scenario": scenario_yaml,
+            "every": int(every), "samples": len(log.t)}
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, t=np.asarray(log.t, float), **{name: _signal(log, name) for name in SIGNALS},
+    np.savez_compressed(buffer, t=np.asarray(log.t, float)[kept],
+                        **{name: _signal(log, name)[kept] for name in SIGNALS},
                         meta=np.array(json.dumps(meta)))
     return write_bytes_atomically(pathlib.Path(path), buffer.getvalue())
 
@@ -80,6 +101,8 @@ class Golden:
     controller: str
     versions: dict[str, str]
     scenario: str | None
+    every: int = 1
+    samples: int | None = None  # of the recorded run (None: as many as kept)
 
 
 def load_golden(path) -> Golden:
@@ -88,8 +111,10 @@ def load_golden(path) -> Golden:
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            return Golden(np.array(data["t"]), {name: np.array(data[name]) for name in SIGNALS},
-                          meta["controller"], meta["versions"], meta.get("scenario"))
+            t = np.array(data["t"])
+            return Golden(t, {name: np.array(data[name]) for name in SIGNALS}, meta["controller"],
+                          meta["versions"], meta.get("scenario"), int(meta.get("every", 1)),
+                          int(meta.get("samples", len(t))))
     except (OSError, KeyError, ValueError) as error:
         raise ValueError(f"{path} is not a cofc-drake golden run: {error}") from error
 
@@ -144,7 +169,8 @@ class Comparison:
 
 def compare_with_golden(log: RunLog, golden, *, tolerances: dict | None = None,
                         window: tuple[float, float] | None = None) -> Comparison:
-    """Compares `log` with `golden` (a `Golden` or a path) on the golden's samples.
+    """Compares `log` with `golden` (a `Golden` or a path) on the golden's samples (all of
+    the run's, or every n-th of a golden recorded with ``every=n``).
 
     Args:
         tolerances: (absolute, relative) per signal name; missing names keep
@@ -159,15 +185,20 @@ def compare_with_golden(log: RunLog, golden, *, tolerances: dict | None = None,
     """
     golden = load_golden(golden) if not isinstance(golden, Golden) else golden
     tolerances = {**DEFAULT_TOLERANCES, **(tolerances or {})}
-    t = np.asarray(log.t, dtype=float)
-    if t.shape != golden.t.shape or not np.allclose(t, golden.t, rtol=0, atol=1e-9):
-        raise ValueError(f"the run has {len(t)} samples on [{t[0]:g}, {t[-1]:g}] s, the golden "
-                         f"{len(golden.t)} on [{golden.t[0]:g}, {golden.t[-1]:g}] s: not the same run")
+    t_run = np.asarray(log.t, dtype=float)
+    samples = golden.samples if golden.samples is not None else len(golden.t)
+    kept = _kept_samples(len(t_run), golden.every) if len(t_run) else np.zeros(0, int)
+    if (len(t_run) != samples or len(kept) != len(golden.t)
+            or not np.allclose(t_run[kept], golden.t, rtol=0, atol=1e-9)):
+        span = f"[{t_run[0]:g}, {t_run[-1]:g}]" if len(t_run) else "[]"
+        raise ValueError(f"the run has {len(t_run)} samples on {span} s, the golden's run {samples} on "
+                         f"[{golden.t[0]:g}, {golden.t[-1]:g}] s: not the same run")
+    t = golden.t
     start, stop = window if window is not None else (float(t[0]), float(t[-1]))
     inside = (t >= start) & (t <= stop)
     divergences = []
     for name in SIGNALS:
-        new, old = _signal(log, name), golden.signals[name]
+        new, old = _signal(log, name)[kept], golden.signals[name]
         if new.shape != old.shape:
             raise ValueError(f"{name} has shape {new.shape} in the run and {old.shape} in the golden")
         absolute, relative = tolerances[name]
@@ -215,12 +246,17 @@ def plot_comparison(log: RunLog, golden, path, comparison: Comparison | None = N
 def check_invariants(log: RunLog, *, u_min=None, u_max=None, max_fallbacks: int | None = None,
                      max_deadline_misses: int | None = None, terminal_target=None,
                      max_terminal_error: float | None = None, problem=None, plan_cost: float | None = None,
-                     max_cost_factor: float | None = None) -> list[str]:
+                     max_cost_factor: float | None = None, x_min=None, x_max=None,
+                     limits_until: float | None = None) -> list[str]:
     """The invariants of one run that fail, each as a sentence (an empty list: all hold).
 
     Inputs are always checked finite; the bounds, the counts, the terminal error
-    (max |x_end - terminal_target|) and the cost (`RunLog.cost` of `problem` against
-    `plan_cost` times `max_cost_factor`) when given.
+    (max |x_end - terminal_target| over the target's entries that are not NaN), the
+    cost (`RunLog.cost` of `problem` against `plan_cost` times `max_cost_factor`) and
+    the safety limits when given. The limits
+    are [x_min, x_max] on the state (use -inf/inf for a free entry, e.g. a velocity limit
+    v_max as x_min = -v_max, x_max = v_max); they must hold at every sample with
+    t < `limits_until` (default: the whole run); a non-finite state trips them.
     """
     if max_terminal_error is not None and terminal_target is None:
         raise ValueError("max_terminal_error needs terminal_target (the state the run should end at)")
@@ -228,6 +264,10 @@ def check_invariants(log: RunLog, *, u_min=None, u_max=None, max_fallbacks: int 
         raise ValueError(f"max_cost_factor={max_cost_factor!r} needs problem and plan_cost")
     if (u_min is None) != (u_max is None):
         raise ValueError("give both u_min and u_max, or neither")
+    if (x_min is None) != (x_max is None):
+        raise ValueError("give both x_min and x_max, or neither")
+    if limits_until is not None and x_min is None:
+        raise ValueError(f"limits_until={limits_until!r} needs x_min and x_max (the safety limits)")
     failures = []
     if not np.isfinite(log.u).all():
         first = np.flatnonzero(~np.isfinite(log.u).all(axis=1))[0]
@@ -243,11 +283,36 @@ def check_invariants(log: RunLog, *, u_min=None, u_max=None, max_fallbacks: int 
         failures.append(f"{misses} deadline misses, more than {max_deadline_misses}")
     if max_terminal_error is not None:
         end = log.final_state if log.final_state is not None else log.x[-1]
-        error = float(np.max(np.abs(np.asarray(end) - np.asarray(terminal_target))))
+        target = np.asarray(terminal_target, dtype=float)
+        checked = ~np.isnan(target)  # NaN: an entry the target leaves free
+        if not checked.any():
+            raise ValueError("terminal_target has no entry to check (all NaN)")
+        error = float(np.max(np.abs(np.asarray(end, dtype=float) - target)[checked], initial=0.0))
+        error = error if np.all(np.isfinite(np.asarray(end)[checked])) else np.inf
         if error > max_terminal_error:
             failures.append(f"terminal error {error:.3g}, more than {max_terminal_error:g}")
+    if x_min is not None:
+        failures += _limit_trips(log, x_min, x_max, limits_until)
     if max_cost_factor is not None:
         cost = log.cost(problem)
         if cost > max_cost_factor * plan_cost:
             failures.append(f"cost {cost:.6g}, more than {max_cost_factor:g} x the plan's {plan_cost:.6g}")
     return failures
+
+
+def _limit_trips(log: RunLog, x_min, x_max, until: float | None) -> list[str]:
+    x = np.asarray(log.x, dtype=float)
+    lower = np.broadcast_to(np.asarray(x_min, dtype=float), x.shape[1:])
+    upper = np.broadcast_to(np.asarray(x_max, dtype=float), x.shape[1:])
+    if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower > upper):
+        raise ValueError(f"x_min={lower.tolist()} and x_max={upper.tolist()} are not limits (NaN, or "
+                         "x_min above x_max)")
+    checked = np.asarray(log.t) < until if until is not None else np.ones(len(x), dtype=bool)
+    tripped = ~((x >= lower) & (x <= upper)) & checked[:, None]
+    if not tripped.any():
+        return []
+    k, i = np.argwhere(tripped)[0]
+    samples = int(np.count_nonzero(tripped.any(axis=1)))
+    return [f"safety limit tripped first at t = {log.t[k]:g} s: x[{i}] = {x[k, i]:.6g} outside "
+            f"[{lower[i]:g}, {upper[i]:g}] ({samples} samples tripped"
+            + (f" before t = {until:g} s)" if until is not None else ")")]

@@ -217,6 +217,14 @@ def joint_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             plant.GetVelocityUpperLimits())
 
 
+def state_limits() -> tuple[np.ndarray, np.ndarray]:
+    """The emulated safety limits as bounds on the state (12,): joint positions inside the
+    URDF's limits, velocities inside +- its velocity limits (`testing.check_invariants`'s
+    x_min, x_max)."""
+    lower, upper, velocity = joint_limits()
+    return np.concatenate([lower, -velocity]), np.concatenate([upper, velocity])
+
+
 def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "velocity")) -> dict | None:
     """When and where the UR10's emulated safety limits (the URDF's joint position and
     velocity limits, or only the `kinds` named) are first exceeded along states x (K, 12)

@@ -101,10 +101,57 @@ def test_invariants_name_what_fails(short):
                                         terminal_target=np.zeros(4), max_terminal_error=1e-9)
     assert any("outside their bounds" in f for f in failures)
     assert any("x the plan's" in f for f in failures) and any("terminal error" in f for f in failures)
+    # NaN entries of the target are free: only the first state is held to its end value
+    end = log.final_state if log.final_state is not None else log.x[-1]
+    loose = np.r_[end[0], np.full(len(end) - 1, np.nan)]
+    assert testing.check_invariants(log, terminal_target=loose, max_terminal_error=1e-12) == []
+    assert testing.check_invariants(log, terminal_target=loose + 1.0, max_terminal_error=0.5) != []
+    with pytest.raises(ValueError, match="all NaN"):
+        testing.check_invariants(log, terminal_target=np.full(len(end), np.nan), max_terminal_error=0.1)
     with pytest.raises(ValueError, match="max_terminal_error needs terminal_target"):
         testing.check_invariants(log, max_terminal_error=0.1)
     with pytest.raises(ValueError, match="max_cost_factor=2.0 needs problem and plan_cost"):
         testing.check_invariants(log, max_cost_factor=2.0)
+
+
+def test_a_decimated_golden_is_smaller_and_still_catches_the_change(short, tmp_path):
+    """``every=10`` keeps every tenth sample and the last; the comparison checks those, so
+    the changed gain is still caught, placed within ten samples of where the full golden
+    places it; a run of another length is refused by name."""
+    log = ci_run(short)
+    full = testing.record_golden(log, tmp_path / "full.npz")
+    sparse = testing.record_golden(log, tmp_path / "sparse.npz", every=10)
+    golden = testing.load_golden(sparse)
+    assert golden.every == 10 and golden.samples == len(log.t) and golden.t[-1] == log.t[-1]
+    assert len(golden.t) == len(range(0, len(log.t), 10)) + (0 if (len(log.t) - 1) % 10 == 0 else 1)
+    assert sparse.stat().st_size < 0.3 * full.stat().st_size
+    assert testing.compare_with_golden(log, sparse).passed
+    changed = ci_run(short, gain_scale=1.05)
+    exact = testing.compare_with_golden(changed, full).first.first_time
+    coarse = testing.compare_with_golden(changed, sparse).first.first_time
+    assert exact <= coarse <= exact + 10 * short.problem.time_step + 1e-9
+    shorter = dataclasses.replace(log, t=log.t[:-1], x=log.x[:-1], u=log.u[:-1], status=log.status[:-1])
+    with pytest.raises(ValueError, match="not the same run"):
+        testing.compare_with_golden(shorter, sparse)
+    with pytest.raises(ValueError, match="every=0"):
+        testing.record_golden(log, tmp_path / "bad.npz", every=0)
+
+
+def test_safety_limits_hold_until_a_time_or_name_the_first_trip(short):
+    log = ci_run(short)
+    reach = np.max(np.abs(log.x), axis=0)
+    assert testing.check_invariants(log, x_min=-2 * reach, x_max=2 * reach) == []
+    tight = reach.copy()
+    tight[1] = 0.5 * reach[1]
+    k = int(np.argmax(np.abs(log.x[:, 1]) > tight[1]))
+    failures = testing.check_invariants(log, x_min=-tight, x_max=tight)
+    assert len(failures) == 1 and f"first at t = {log.t[k]:g} s: x[1]" in failures[0]
+    # the same limits, required only before the first trip, hold
+    assert testing.check_invariants(log, x_min=-tight, x_max=tight, limits_until=log.t[k]) == []
+    with pytest.raises(ValueError, match="limits_until=1.0 needs x_min and x_max"):
+        testing.check_invariants(log, limits_until=1.0)
+    with pytest.raises(ValueError, match="not limits"):
+        testing.check_invariants(log, x_min=tight, x_max=-tight)
 
 
 def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
@@ -129,7 +176,7 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
 
     missing = pytest()
     assert missing.returncode != 0 and "record it deliberately with --update-goldens" in missing.stdout
-    recorded = pytest("--update-goldens", "-rs")
+    recorded = pytest("--update-goldens")
     assert recorded.returncode == 0 and "recorded the golden" in recorded.stdout
     assert pytest().returncode == 0
     moved = pytest("--offset", "0.5")

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -15,13 +16,18 @@ from cofc_drake.diagrams.ur10_experiment import (
     Ur10Scenario,
     first_limit_trip,
     shipped_plans_directory,
+    state_limits,
     subtask_problem,
 )
+from pydrake.common.yaml import yaml_dump_typed
 
+from cofc_drake import testing
 from cofc_drake.experiment import run_diagram
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 from cofc_drake.reference import solve_by_transcription
 from cofc_drake.solver import SuccessiveApproximationSolver
+
+GOLDENS = pathlib.Path(__file__).parent / "goldens"
 
 
 @pytest.fixture(scope="module")
@@ -133,34 +139,46 @@ def three_cycles(experiment):
     return runs, {name: experiment.summary(run) for name, run in runs.items()}
 
 
-def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(experiment, three_cycles):
-    """Regression on our measured run (perturbation and the default model error, seed 0).
+@pytest.mark.parametrize("name", ["feedforward", "ci"])
+def test_each_three_cycle_response_matches_its_golden_run(experiment, three_cycles, golden, name):
+    """The two Fig. 3 runs (the perturbation and the default model error, seed 0) against
+    goldens recorded with the project's defaults, every 10th of the 1 kHz samples
+    (``pytest --update-goldens`` re-records them, deliberately)."""
+    runs, _ = three_cycles
+    golden(runs[name], GOLDENS / f"ur10_fig3_{name}.npz", every=10,
+           scenario_yaml=yaml_dump_typed(experiment.scenario))
 
-    Measured: CI terminal errors 0.027, 0.053, 0.088, 0.053, 0.011, 0.053 rad;
-    feed-forward 2.7, 3.5, 5.6, 8.6, 9.9, 8.3 rad.
-    """
+
+def test_both_responses_hold_their_invariants(experiment, three_cycles):
+    """Inside the torque bounds, finite, no fallback; CI also keeps the joints inside their
+    position limits throughout and ends the three cycles within 0.1 rad of A. (Both exceed
+    the URDF's velocity limits of the wrist for part of the task: the plans do too.)"""
+    runs, summary = three_cycles
+    lower, upper = state_limits()
+    positions_only = np.r_[np.zeros(6), np.full(6, np.inf)]
+    joints_at_a = np.r_[X_A[:6], np.full(6, np.nan)]
+    for name, run in runs.items():
+        assert testing.check_invariants(run, u_min=-U_MAX, u_max=U_MAX, max_fallbacks=0) == [], name
+    ci = runs["ci"]
+    assert testing.check_invariants(ci, x_min=np.minimum(lower, -positions_only),
+                                    x_max=np.maximum(upper, positions_only),
+                                    terminal_target=joints_at_a, max_terminal_error=0.1) == []
+    assert testing.check_invariants(ci, x_min=lower, x_max=upper) != []  # the velocity limits
+    assert summary["ci"]["saturated_fraction"] > 0  # the bounds matter to CI here
+
+
+def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(experiment, three_cycles):
+    """Fig. 3's claim: CI's joint errors at the sub-task ends stay bounded from cycle to
+    cycle and an order of magnitude below feed-forward's, which drifts."""
     _, summary = three_cycles
     ci, ff = summary["ci"], summary["feedforward"]
     assert len(ci["terminal_errors"]) == 2 * experiment.scenario.cycles
-    measured_ci = np.array([0.027, 0.053, 0.088, 0.053, 0.011, 0.053])
-    assert np.all(np.array(ci["terminal_errors"]) < 1.5 * measured_ci + 0.005)
     # bounded from cycle to cycle: the last cycle no worse than twice the first
     first, last = np.array(ci["terminal_errors"][:2]), np.array(ci["terminal_errors"][-2:])
     assert np.all(last < 2 * first + 0.01)
     # smaller than feed-forward's at every sub-task end, by an order of magnitude
     assert np.all(10 * np.array(ci["terminal_errors"]) < np.array(ff["terminal_errors"]))
-    assert ff["terminal_errors"][-1] > 2.0  # feed-forward drifts
     assert sum(ci["objective"]) < 1e-3 * sum(ff["objective"])
-
-
-def test_no_response_leaves_its_bounds(three_cycles):
-    runs, summary = three_cycles
-    for name, run in runs.items():
-        assert np.all(np.isfinite(run.u)), name
-        assert np.all(np.abs(run.u) <= U_MAX * (1 + 1e-12)), name
-        assert summary[name]["max_abs_u_over_bound"] <= 1.0
-        assert summary[name]["fallbacks"] == 0
-    assert summary["ci"]["saturated_fraction"] > 0  # the bounds matter to CI here
 
 
 def test_limit_trips_are_reported_where_they_happen():
@@ -192,7 +210,7 @@ def test_cli_writes_results_plot_and_replay(tmp_path):
     assert (out / "replay.html").stat().st_size > 100_000
 
 
-def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment):
+def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment, golden):
     """CII and RTI are slower than CI here; 0.2 s of the first sub-task, against CI.
 
     Measured on the whole three cycles (README): CII's objective (26) about 5 % below CI's.
@@ -214,11 +232,11 @@ def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment):
     runs = {name: first_200_ms(name) for name in ("cii", "rti", "ci")}
     plan = experiment.plan.solution.x[:len(runs["ci"].x)]
     for name, run in runs.items():
-        assert np.all(np.isfinite(run.u)) and np.all(np.abs(run.u) <= U_MAX), name
-        assert run.fallbacks == 0, name
+        assert testing.check_invariants(run, u_min=-U_MAX, u_max=U_MAX, max_fallbacks=0) == [], name
     deviation = {name: np.max(np.abs(run.x[:, :6] - plan[:, :6])) for name, run in runs.items()}
     assert deviation["cii"] < 2 * deviation["ci"] + 1e-3
     # RTI's correction is the small, re-optimised one (see docs/comparisons.md): with the model
-    # error it lets the state drift from the plan mid-task (measured 0.071 rad after 0.2 s,
-    # against CI's 0.005; 0.003 for both with a perfect model)
-    assert deviation["rti"] < 0.15
+    # error it lets the state drift from the plan mid-task (0.071 rad after 0.2 s against
+    # CI's 0.005; 0.003 for both with a perfect model). The goldens hold both runs.
+    for name in ("cii", "rti"):
+        golden(runs[name], GOLDENS / f"ur10_first_200ms_{name}.npz")
