@@ -92,15 +92,18 @@ def solve_by_direct_collocation(problem: OptimalControlProblem, *, num_samples: 
         dircol.AddConstraintToAllKnotPoints(u_vars[i] >= p.u_min[i])
         dircol.AddConstraintToAllKnotPoints(u_vars[i] <= p.u_max[i])
     prog.AddBoundingBoxConstraint(p.x0, p.x0, dircol.initial_state())
-    if p.terminal_cost is not None:
-        xf = dircol.final_state()
-        e = xf - p.terminal_cost.target
-        dircol.AddFinalCost(0.5 * e.dot(p.terminal_cost.weight @ e))
-    if p.running_cost is not None:
-        rc = p.running_cost
-        ex = dircol.state() - rc.state_reference
-        eu = u_vars - rc.input_reference
-        dircol.AddRunningCost(0.5 * ex.dot(rc.state_weight @ ex) + 0.5 * eu.dot(rc.input_weight @ eu))
+    # numpy's object loops over symbolic expressions report floating-point flags that
+    # Drake's symbolic arithmetic leaves set; they say nothing about these costs
+    with np.errstate(invalid="ignore"):
+        if p.terminal_cost is not None:
+            xf = dircol.final_state()
+            e = xf - p.terminal_cost.target
+            dircol.AddFinalCost(0.5 * e.dot(p.terminal_cost.weight @ e))
+        if p.running_cost is not None:
+            rc = p.running_cost
+            ex = dircol.state() - rc.state_reference
+            eu = u_vars - rc.input_reference
+            dircol.AddRunningCost(0.5 * ex.dot(rc.state_weight @ ex) + 0.5 * eu.dot(rc.input_weight @ eu))
     if initial_inputs is not None:
         u0 = np.asarray(initial_inputs, dtype=float)
         x0 = p.dynamics.rollout(p.x0, u0)

@@ -23,6 +23,7 @@ def short_vsa(vsa_scenario):
 def test_fit_slope_recovers_a_power_law():
     horizons = np.array([5, 10, 50, 200])
     assert table1.fit_slope(horizons, 3e-6 * horizons ** 2.5) == pytest.approx(2.5, abs=1e-12)
+    assert table1.fit_slope([5, 5], [1e-4, 2e-4]) is None  # one horizon: no slope
 
 
 @pytest.mark.parametrize("horizon", [4, 8, 16])

@@ -54,9 +54,17 @@ def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
     return np.array(times)
 
 
-def fit_slope(horizons, seconds) -> float:
-    """The exponent p of seconds ~ c nT^p, least squares in log-log."""
-    return float(np.polyfit(np.log(np.asarray(horizons, float)), np.log(np.asarray(seconds, float)), 1)[0])
+def fit_slope(horizons, seconds) -> float | None:
+    """The exponent p of seconds ~ c nT^p, least squares in log-log (None from fewer than two
+    distinct horizons: no slope to fit)."""
+    horizons = np.asarray(horizons, float)
+    if len(np.unique(horizons)) < 2:
+        return None
+    return float(np.polyfit(np.log(horizons), np.log(np.asarray(seconds, float)), 1)[0])
+
+
+def _slope_text(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
 
 
 def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3,
@@ -117,7 +125,7 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
         for name in CONTROLLERS:
             seconds = np.array(entry["seconds_per_step"][name])
             ax.loglog(horizons, seconds * 1e6, "o-", color=colors[name],
-                      label=f"{name.upper()}: slope {entry['slopes'][name]:.2f} "
+                      label=f"{name.upper()}: slope {_slope_text(entry['slopes'][name])} "
                             f"(paper {PAPER_EXPONENTS[name]:.0f})")
         ax.set_xlabel("horizon nT [knots]")
         ax.set_ylabel("online cost per step [us]")
@@ -223,10 +231,10 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
     write_text_atomically(out_dir / "table1.json", json.dumps(results, indent=2))
     plot(results, out_dir / "table1.png")
     for case, entry in results["cases"].items():
-        slopes = ", ".join(f"{name.upper()} {value:.2f} (paper {PAPER_EXPONENTS[name]:.0f})"
+        slopes = ", ".join(f"{name.upper()} {_slope_text(value)} (paper {PAPER_EXPONENTS[name]:.0f})"
                            for name, value in entry["slopes"].items())
         ratios = ", ".join(f"nT = {nt}: {value:.1f}x" for nt, value in entry["rti_over_cii"].items())
-        tail = ", ".join(f"{name.upper()} {value:.2f}"
+        tail = ", ".join(f"{name.upper()} {_slope_text(value)}"
                          for name, value in entry["slopes_largest_three"].items())
         print(f"{case}: log-log slopes {slopes}; over the three largest nT: {tail}; RTI / CII {ratios}")
         for name, loop in results["closed_loop"][case].items():
