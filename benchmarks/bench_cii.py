@@ -33,10 +33,10 @@ import time
 
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
 
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
 
 
 def preparation_ms(problem, solution, window, reuse, steps=40) -> float:

@@ -20,12 +20,12 @@ import pathlib
 
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from pydrake.systems.analysis import Simulator
 from tqdm.auto import tqdm
 
 from cofc_drake.controllers import CONTROLLERS, Status
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
 BAD = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30])
 

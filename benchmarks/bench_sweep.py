@@ -17,8 +17,8 @@ import tempfile
 import time
 
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from cofc_drake.jobs import sweep
 
 

@@ -32,8 +32,8 @@ import time
 import numpy as np
 import pinocchio
 from _results import machine, write  # benchmarks/_results.py
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
 
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
 from cofc_drake.plants.ur10 import ComputedTorqueModel
 from cofc_drake.solver import SuccessiveApproximationSolver
 

@@ -18,6 +18,7 @@ import statistics
 
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
+
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 
 

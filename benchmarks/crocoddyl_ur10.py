@@ -15,8 +15,8 @@ import time
 import crocoddyl
 import numpy as np
 import pinocchio
-from cofc_drake.diagrams.ur10_experiment import U_MAX, W_U, W_X, X_A, X_B
 
+from cofc_drake.diagrams.ur10_experiment import U_MAX, W_U, W_X, X_A, X_B
 from cofc_drake.plants.ur10 import ur10_urdf_path
 
 ARMATURE = 0.1  # as models/ur10/make_ur10_urdf.py

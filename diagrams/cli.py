@@ -16,7 +16,6 @@ import sys
 
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, default_cache
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment
-
 from cofc_drake.experiment import load_scenario, save_scenario
 from cofc_drake.jobs import appendix, report, sweep, table1
 from cofc_drake.visualization.vsa_meshcat import start_meshcat

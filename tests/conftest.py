@@ -11,6 +11,7 @@ import shutil
 
 import numpy as np
 import pytest
+
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
 
 

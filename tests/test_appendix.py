@@ -10,8 +10,8 @@ import json
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.cli import main
 
+from cofc_drake.diagrams.cli import main
 from cofc_drake.jobs import appendix
 
 

@@ -9,9 +9,9 @@ import pathlib
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
 
 from cofc_drake import testing
+from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
 from cofc_drake.reference import solve_by_transcription
 
 GOLDENS = pathlib.Path(__file__).parent / "goldens"

@@ -11,6 +11,7 @@ import sysconfig
 
 import numpy as np
 import pytest
+
 from cofc_drake.diagrams.cli import main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

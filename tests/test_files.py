@@ -4,8 +4,8 @@ another configuration is not overwritten silently."""
 import json
 
 import pytest
-from cofc_drake.diagrams.cli import main
 
+from cofc_drake.diagrams.cli import main
 from cofc_drake.files import write_text_atomically
 
 

@@ -6,9 +6,9 @@ Marked ``browser`` (see conftest.py): skipped without Chromium, mandatory in CI.
 import matplotlib.image
 import numpy as np
 import pytest
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from conftest import vsa_experiment_for
 
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from cofc_drake.jobs.report import write_replay
 from cofc_drake.visualization.screenshot import render_html_to_png
 from cofc_drake.visualization.vsa_meshcat import start_meshcat

@@ -4,11 +4,11 @@ import dataclasses
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.reference import solve_by_direct_collocation, solve_by_transcription

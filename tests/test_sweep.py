@@ -5,10 +5,10 @@ import json
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.cli import main
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from conftest import vsa_experiment_for
 
+from cofc_drake.diagrams.cli import main
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from cofc_drake.experiment import save_scenario
 from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution

@@ -8,11 +8,11 @@ import sys
 
 import numpy as np
 import pytest
-from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram
 from conftest import vsa_experiment_for
 
 from cofc_drake import testing
 from cofc_drake.controllers import ConstrainedFeedbackController
+from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram
 from cofc_drake.experiment import run_diagram
 
 

@@ -6,6 +6,9 @@ import pathlib
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_dump_typed
+
+from cofc_drake import testing
 from cofc_drake.diagrams.cli import main
 from cofc_drake.diagrams.ur10_experiment import (
     SUBTASKS,
@@ -19,9 +22,6 @@ from cofc_drake.diagrams.ur10_experiment import (
     state_limits,
     subtask_problem,
 )
-from pydrake.common.yaml import yaml_dump_typed
-
-from cofc_drake import testing
 from cofc_drake.experiment import run_diagram
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 from cofc_drake.reference import solve_by_transcription

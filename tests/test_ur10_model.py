@@ -5,10 +5,11 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from cofc_drake.models.ur10 import make_ur10_urdf as source
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint
+
+from cofc_drake.models.ur10 import make_ur10_urdf as source
 
 URDF = importlib.resources.files("cofc_drake.models") / "ur10" / "ur10.urdf"
 
