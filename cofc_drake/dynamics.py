@@ -149,7 +149,7 @@ class DiscreteDynamics:
             try:
                 if not isinstance(system, MultibodyPlant):
                     raise ValueError(f"the system is a {type(system).__name__}, not a MultibodyPlant")
-                field = MultibodyPlantField(system, port, self._context)
+                field = MultibodyPlantField(system, input_port=port, context=self._context)
                 self._check_batch(field)
                 self._batch, self.derivatives = field, "pinocchio"
             except ValueError as error:
@@ -157,7 +157,7 @@ class DiscreteDynamics:
                     raise ValueError(f"derivatives='pinocchio' is not possible here: {error}") from error
         if self._batch is None and derivatives not in ("autodiff", "system", "pinocchio"):
             try:
-                self._field = SymbolicVectorField(system, port_index, self._context)
+                self._field = SymbolicVectorField(system, input_port_index=port_index, context=self._context)
             except ValueError:
                 if derivatives == "symbolic":
                     raise

@@ -73,7 +73,7 @@ class PinocchioModel:
             from Drake's at the check states.
     """
 
-    def __init__(self, plant: MultibodyPlant, context=None, *, gravity: bool = True):
+    def __init__(self, plant: MultibodyPlant, *, context=None, gravity: bool = True):
         if not isinstance(plant, MultibodyPlant) or not plant.is_finalized():
             raise ValueError(f"plant must be a finalized MultibodyPlant, got {plant!r}")
         if plant.time_step() > 0:
@@ -248,7 +248,7 @@ class MultibodyPlantField:
             elements other than gravity, or `input_port` is another port.
     """
 
-    def __init__(self, plant: MultibodyPlant, input_port, context=None):
+    def __init__(self, plant: MultibodyPlant, *, input_port, context=None):
         if plant.num_collision_geometries() > 0:
             raise ValueError("the plant has collision geometry; contact forces are not in the "
                              "pinocchio model")
@@ -263,7 +263,7 @@ class MultibodyPlantField:
         else:
             raise ValueError(f"the control input {name!r} is neither the plant's actuation nor its "
                              "applied generalized force")
-        self.model = PinocchioModel(plant, context)
+        self.model = PinocchioModel(plant, context=context)
         self._n = plant.num_velocities()
 
     def time_derivatives(self, x: np.ndarray, u: np.ndarray, t=None) -> np.ndarray:

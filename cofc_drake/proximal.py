@@ -75,7 +75,7 @@ class ProximalSubproblem:
         lower, upper: Bounds of du (N, m).
     """
 
-    def __init__(self, model: Linearization, lower: np.ndarray, upper: np.ndarray, *,
+    def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,
                  multiplier=None):
         self.model = model
         self.lower, self.upper = lower, upper

@@ -49,7 +49,7 @@ class ProximalStrategy:
         """The accepted step from `plan` (the linearisation at the current inputs), or None
         when no mu up to the options' `max_regularization` lowers the cost."""
         p = self._solver.problem
-        subproblem = ProximalSubproblem(plan.model, p.u_min - plan.u, p.u_max - plan.u,
+        subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
                                         multiplier=self._multiplier)
         outcome = proximal_step(self._solver, plan, mu, subproblem)
         self._multiplier = subproblem.multiplier

@@ -50,7 +50,7 @@ class SymbolicVectorField:
             too large or use a function this compiler does not know.
     """
 
-    def __init__(self, system, input_port_index: int, context):
+    def __init__(self, system, *, input_port_index: int, context):
         try:
             symbolic = system.ToSymbolic()
         except RuntimeError as error:

@@ -560,7 +560,7 @@ class Ur10Experiment(Experiment):
         for path in {path for path, _, _ in windows}:
             meshcat.SetObject(path, Sphere(0.09), Rgba(*MARKER_COLOR, 0.9))
             meshcat.SetProperty(path, "visible", False)
-        builder.AddSystem(PulseMarkers(meshcat, windows))
+        builder.AddSystem(PulseMarkers(meshcat, windows=windows))
         legend += LEGEND_TAIL
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 2.0)

@@ -283,7 +283,7 @@ class VsaExperiment(Experiment):
             windows += [(arrow, pulse.start, pulse.stop) for pulse in self.scenario.perturbations]
             legend.append((self.labels.get(name, name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
         legend += LEGEND_TAIL
-        builder.AddSystem(PulseMarkers(meshcat, windows))
+        builder.AddSystem(PulseMarkers(meshcat, windows=windows))
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 3.0)
         camera = ([0.5 + 0.25 * extent, middle, 0.7 * extent], [0.5, middle, 0.0])

@@ -205,7 +205,7 @@ def ComputedTorqueModel_(T):
             self._plant_ad_batch = None  # built on first use by batch_jacobians
             self._plant_ad_batch_context = None
             # M^-1 u is pinocchio's forward dynamics at v = 0 without gravity
-            self._pinocchio = (PinocchioModel(self._plant, self._plant_context, gravity=False)
+            self._pinocchio = (PinocchioModel(self._plant, context=self._plant_context, gravity=False)
                                if derivatives == "pinocchio" and T is float else None)
             self._zero_velocity = np.zeros((1, NUM_JOINTS))
             self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)

@@ -89,7 +89,7 @@ class PulseMarkers(LeafSystem):
         name: PulseMarkers
     """
 
-    def __init__(self, meshcat: Meshcat, windows, *, publish_period: float = 1 / FRAMES_PER_SECOND):
+    def __init__(self, meshcat: Meshcat, *, windows, publish_period: float = 1 / FRAMES_PER_SECOND):
         super().__init__()
         self._meshcat = meshcat
         self._windows = [(str(path), float(start), float(stop)) for path, start, stop in windows]
