@@ -27,16 +27,28 @@ HELP = {"vsa": "the variable-stiffness case study (paper Fig. 2)",
         "ur10": "the UR10 experiment in simulation (paper Fig. 3)"}
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
-    return value
+def _int_at_least(least: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {least}, got {text!r}") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {least}, got {text!r}")
+        return value
+
+    parse.__name__ = f"integer >= {least}"
+    return parse
+
+
+_positive_int = _int_at_least(1)
+_non_negative_int = _int_at_least(0)
 
 
 def _add_shorthands(parser: argparse.ArgumentParser, name: str) -> None:
     """Per-experiment short-hands for scenario fields (a --scenario file sets any field)."""
-    parser.add_argument("--max-iterations", type=int, default=None, help="offline solver iteration cap")
+    parser.add_argument("--max-iterations", type=_positive_int, default=None,
+                        help="offline solver iteration cap")
     parser.add_argument("--cii-horizon-knots", type=_positive_int, default=None,
                         help="cap CII's re-optimised horizon [knots]")
     parser.add_argument("--cii-jacobian-reuse", type=_positive_int, default=None,
@@ -47,7 +59,7 @@ def _add_shorthands(parser: argparse.ArgumentParser, name: str) -> None:
     if name == "ur10":
         parser.add_argument("--cycles", type=_positive_int, default=None,
                             help="A -> B -> A cycles (default 3)")
-        parser.add_argument("--model-error-seed", type=int, default=None,
+        parser.add_argument("--model-error-seed", type=_non_negative_int, default=None,
                             help="seed of the robot's model error (default 0)")
         parser.add_argument("--perfect-model", action="store_true", help="robot equal to the model")
 
@@ -222,7 +234,7 @@ def main(argv=None) -> int:
     sweep_job.add_argument("--runs", type=_positive_int, default=20)
     sweep_job.add_argument("--controllers", default=None,
                            help="comma-separated (default: the experiment's default responses)")
-    sweep_job.add_argument("--seed", type=int, default=0)
+    sweep_job.add_argument("--seed", type=_non_negative_int, default=0)
     sweep_job.add_argument("--scheduler", default=None,
                            help="a Dask scheduler address (default: local processes)")
     sweep_job.add_argument("--local-cluster", type=_positive_int, default=None, metavar="N",

@@ -74,6 +74,38 @@ def test_bad_arguments_exit_with_usage_error(capsys):
     assert "--horizon" in capsys.readouterr().err
 
 
+BAD_INVOCATIONS = [
+    (["vsa", "--horizon", "-1"], "horizon=-1.0"),
+    (["vsa", "--horizon", "1e9"], "1e+11 knots"),
+    (["vsa", "--max-iterations", "0"], "got '0'"),
+    (["vsa", "--cii-jacobian-reuse", "0"], "got '0'"),
+    (["vsa", "--scenario", "missing.yaml"], "'missing.yaml' does not exist"),
+    (["ur10", "--model-error-seed", "-1"], "got '-1'"),
+    (["ur10", "--cycles", "abc"], "got 'abc'"),
+    (["table1", "--steps", "0"], "got '0'"),
+    (["sweep", "--seed", "-1"], "got '-1'"),
+    (["sweep", "--controllers", "ci,nosuch"], "got 'nosuch'"),
+    (["sweep", "--runs", "0"], "got '0'"),
+    (["sweep", "--local-cluster", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+]
+
+
+@pytest.mark.parametrize("argv, named", BAD_INVOCATIONS, ids=lambda v: " ".join(v) if isinstance(v, list) else "")
+def test_a_bad_invocation_is_one_line_naming_the_value_before_any_work(tmp_path, monkeypatch, capsys,
+                                                                       argv, named):
+    """Exit code 2, one line on stderr that names the bad value, and nothing written to --out."""
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    try:
+        code = main([*argv, "--out", str(out), "--quiet"])
+    except SystemExit as exit_:  # argparse's usage errors
+        code = exit_.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert named in err.splitlines()[-1] and "Traceback" not in err
+    assert not out.exists()
+
+
 def test_wheel_installs_into_a_fresh_venv_and_runs_the_main_job(tmp_path):
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),

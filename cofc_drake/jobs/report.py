@@ -120,10 +120,11 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     for name in controllers:
         if name not in experiment.controllers:
             raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
-    out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # the problems first: a bad scenario value is reported before the directory is made
     problem = {**scenario_dict(experiment.scenario),
                "fingerprints": {name: p.fingerprint() for name, p in experiment.problems().items()}}
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     previous = out_dir / "results.json"
     if previous.exists():
         differing = _differences(previous, experiment.name, problem)

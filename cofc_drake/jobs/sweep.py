@@ -59,11 +59,16 @@ def run_seed(seed: int, run: int) -> int:
 _EXPERIMENTS: dict[str, Experiment] = {}  # per worker process: one unpickled copy per experiment
 
 
-def make_tasks(experiment: Experiment, runs: int, seed: int, controllers) -> list[dict]:
-    """One task per run of a solved `experiment` (ValueError naming an unknown controller)."""
+def check_controllers(experiment: Experiment, controllers) -> None:
+    """ValueError naming the first of `controllers` the experiment does not have."""
     for name in controllers:
         if name not in experiment.controllers:
             raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
+
+
+def make_tasks(experiment: Experiment, runs: int, seed: int, controllers) -> list[dict]:
+    """One task per run of a solved `experiment` (ValueError naming an unknown controller)."""
+    check_controllers(experiment, controllers)
     experiment.baseline_cost()  # computed once here, shipped with the experiment
     return [{"run": i, "seed": run_seed(seed, i), "experiment": experiment, "controllers": list(controllers)}
             for i in range(runs)]
@@ -294,9 +299,12 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     """
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
         raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got seed={seed!r}")
     if controllers is None:
         controllers = experiment.sweep_controllers or experiment.default_controllers
     controllers = tuple(controllers)
+    check_controllers(experiment, controllers)  # before the directory is touched or a plan solved
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with SweepLock(out_dir):
