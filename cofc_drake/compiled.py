@@ -17,6 +17,7 @@ compile leaves the Python loops in use, with a warning.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import os
@@ -31,7 +32,8 @@ from cofc_drake.files import write_text_atomically
 CACHE_ENV = "COFC_DRAKE_CACHE"
 """Environment variable naming the cache directory (default ~/.cache/cofc-drake)."""
 
-_VERSION = "2"  # part of the module's hash: a change of the template recompiles
+_VERSION = "3"  # part of the module's hash: a change of the template recompiles
+_DEPENDENCIES = ("compiled_qp.py", "multibody_kernels.py")  # what compiled modules call
 
 _HEADER = '''"""Compiled by cofc_drake.compiled for one vector field; safe to delete."""
 import math
@@ -42,6 +44,9 @@ from numba import njit
 sin, cos, tan, asin, acos = math.sin, math.cos, math.tan, math.asin, math.acos
 atan, atan2, sinh, cosh, tanh = math.atan, math.atan2, math.sinh, math.cosh, math.tanh
 exp, log, sqrt, ceil, floor = math.exp, math.log, math.sqrt, math.ceil, math.floor
+
+from cofc_drake.compiled_qp import box_qp
+{preamble}
 
 
 @njit(cache=True, nogil=True)
@@ -88,6 +93,50 @@ def sweep_forward_single_input(plan_x, plan_u, gain, gradient, curvature, low, h
         if not math.isfinite(du):
             return x, u, largest, False
         step(x[k], u[k], t0 + k * h, h, x[k + 1])
+    return x, u, largest, True
+
+
+@njit(cache=True, nogil=True)
+def sweep_forward(plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradient, lower, upper,
+                  u_min, u_max, t0, h):
+    """The m > 1 forward pass of `SuccessiveApproximationSolver.forward`: du = open_loop +
+    closed_loop dx unless it leaves the box, else the box QP; returns (x, u, max |du|, ok),
+    ok False when a value is not finite or a QP did not pass its KKT check."""
+    num, n, m = plan_u.shape[0], plan_x.shape[1], plan_u.shape[1]
+    x = np.empty_like(plan_x)
+    u = np.empty_like(plan_u)
+    x[0] = plan_x[0]
+    dx = np.empty(n)
+    du = np.empty(m)
+    linear = np.empty(m)
+    largest = 0.0
+    for k in range(num):
+        for i in range(n):
+            dx[i] = x[k, i] - plan_x[k, i]
+        outside = False
+        for j in range(m):
+            value = open_loop[k, j]
+            for i in range(n):
+                value += closed_loop[k, j, i] * dx[i]
+            du[j] = value
+            outside = outside or value < lower[k, j] or value > upper[k, j]
+        if outside:
+            for j in range(m):
+                value = gradient[k, j]
+                for i in range(n):
+                    value += gain[k, j, i] * dx[i]
+                linear[j] = value
+            if not box_qp(shifted[k], linear, lower[k], upper[k], du):
+                return x, u, largest, False
+        for j in range(m):
+            u[k, j] = min(max(plan_u[k, j] + du[j], u_min[j]), u_max[j])
+            largest = max(largest, abs(du[j]))
+            if not math.isfinite(du[j]):
+                return x, u, largest, False
+        step(x[k], u[k], t0 + k * h, h, x[k + 1])
+    for i in range(n):
+        if not math.isfinite(x[num, i]):
+            return x, u, largest, False
     return x, u, largest, True
 
 
@@ -157,6 +206,7 @@ def gains_rollout(plan_x, plan_u, du, gains, a, b, alpha, u_min, u_max, t0, h):
             following[i] = value
         predicted[:] = following
     return x, u
+{extra}
 '''
 
 _RK4 = '''    n = x.shape[0]
@@ -196,12 +246,64 @@ def cache_directory() -> pathlib.Path:
     return pathlib.Path(root) / "compiled"
 
 
-def module_source(f_texts: list[str], integrator: str) -> str:
-    """The module for f's expressions (in X[i], U[j], T) and `integrator` ("rk4" or
-    "semi_implicit_euler")."""
-    assignments = "\n".join(f"    out[{i}] = {text}" for i, text in enumerate(f_texts))
+@dataclasses.dataclass(frozen=True)
+class FieldSource:
+    """f as Python source for numba: `body` fills ``out`` (n,) from ``X`` (n,), ``U`` (m,),
+    ``T`` in ``field(X, U, T, out)``; `preamble` holds what it needs at module level;
+    `extra` more kernels (``field_jacobian(X, U, T, out, jac)`` enables
+    ``steps_and_jacobians``, the batch derivatives of semi-implicit Euler)."""
+
+    body: str
+    num_states: int
+    preamble: str = ""
+    extra: str = ""
+
+    @classmethod
+    def of_expressions(cls, f_texts: list[str]) -> FieldSource:
+        """f's expressions in X[i], U[j], T (`SymbolicVectorField.f_texts`)."""
+        return cls("\n".join(f"    out[{i}] = {text}" for i, text in enumerate(f_texts)), len(f_texts))
+
+
+STEPS_AND_JACOBIANS = '''
+
+@njit(cache=True, nogil=True)
+def steps_and_jacobians(x, u, t, h):
+    """Semi-implicit Euler for K points: x_next (K, n), A (K, n, n), B (K, n, m), from
+    f's Jacobian [f_x, f_u]: v+ = v + h a, q+ = q + h v+."""
+    num, n, m = x.shape[0], x.shape[1], u.shape[1]
+    nq = n // 2
+    x_next = np.empty((num, n))
+    a = np.empty((num, n, n))
+    b = np.empty((num, n, m))
+    xdot = np.empty(n)
+    jac = np.empty((n, n + m))
+    for k in range(num):
+        field_jacobian(x[k], u[k], t[k], xdot, jac)
+        for i in range(nq, n):
+            x_next[k, i] = x[k, i] + h * xdot[i]
+            for j in range(n):
+                a[k, i, j] = h * jac[i, j] + (1.0 if i == j else 0.0)
+            for j in range(m):
+                b[k, i, j] = h * jac[i, n + j]
+        for i in range(nq):
+            x_next[k, i] = x[k, i] + h * x_next[k, nq + i]
+            for j in range(n):
+                a[k, i, j] = h * a[k, nq + i, j] + (1.0 if i == j else 0.0)
+            for j in range(m):
+                b[k, i, j] = h * b[k, nq + i, j]
+    return x_next, a, b
+'''
+"""Appended to a `FieldSource.extra` that defines ``field_jacobian``."""
+
+
+def module_source(field: FieldSource | list[str], integrator: str) -> str:
+    """The module for f (a `FieldSource`, or f's expressions in X[i], U[j], T) and
+    `integrator` ("rk4" or "semi_implicit_euler")."""
+    if not isinstance(field, FieldSource):
+        field = FieldSource.of_expressions(field)
     step = {"rk4": _RK4, "semi_implicit_euler": _SEMI_IMPLICIT}[integrator]
-    return _HEADER.replace("{assignments}", assignments).replace("{step}", step)
+    return (_HEADER.replace("{preamble}", field.preamble).replace("{assignments}", field.body)
+            .replace("{step}", step).replace("{extra}", field.extra))
 
 
 _LOADED: dict[str, object] = {}
@@ -234,6 +336,21 @@ class CompiledLoops:
             _array(plan_x), _array(plan_u), _array(gain), _array(gradient), _array(curvature),
             _array(low), _array(high), float(u_low), float(u_high), float(t0), float(h))
 
+    def sweep_forward(self, plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradient, lower, upper,
+                      u_min, u_max, t0: float, h: float):
+        return self._module.sweep_forward(
+            _array(plan_x), _array(plan_u), _array(open_loop), _array(closed_loop), _array(shifted),
+            _array(gain), _array(gradient), _array(lower), _array(upper), _array(u_min), _array(u_max),
+            float(t0), float(h))
+
+    @property
+    def has_jacobians(self) -> bool:
+        """Whether `steps_and_jacobians` is compiled (a field with its own Jacobian)."""
+        return hasattr(self._module, "steps_and_jacobians")
+
+    def steps_and_jacobians(self, x, u, t, h: float):
+        return self._module.steps_and_jacobians(_array(x), _array(u), _array(t), float(h))
+
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))
 
@@ -254,13 +371,27 @@ def _warm_up(module, n: int, m: int) -> None:
     module.gains_rollout(x, u, u, np.zeros((2, m, n)), np.zeros((2, n, n)), np.zeros((2, n, m)), 1.0,
                          -np.ones(m), np.ones(m), 0.0, 0.01)
     module.value_recursion(np.zeros((2, n, n)), np.zeros((2, n, n)), np.zeros((2, n)), np.eye(n), np.zeros(n))
+    if m > 1:
+        eye = np.broadcast_to(np.eye(m), (2, m, m)).copy()
+        module.sweep_forward(x, u, np.full((2, m), 2.0), np.zeros((2, m, n)), eye, np.zeros((2, m, n)),
+                             -2.0 * np.ones((2, m)), -np.ones((2, m)), np.ones((2, m)), -np.ones(m),
+                             np.ones(m),
+                             0.0, 0.01)
+    if module.has_jacobians:
+        module.steps_and_jacobians(x[:2] + 0.1, u, np.zeros(2), 0.01)
 
 
-def load_kernels(f_texts: list[str], integrator: str, num_inputs: int) -> CompiledLoops | None:
+def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int) -> CompiledLoops | None:
     """The loops of `module_source`, compiled (or loaded from the cache) and run once on
     zeros here, or None, with a warning, when numba cannot compile them."""
-    source = module_source(f_texts, integrator)
-    digest = hashlib.sha256((_VERSION + source).encode()).hexdigest()[:20]
+    if not isinstance(field, FieldSource):
+        field = FieldSource.of_expressions(field)
+    source = module_source(field, integrator)
+    # numba's cache does not see a change in the functions a module calls: the kernels'
+    # own sources are part of the name, so that a new version compiles afresh
+    here = pathlib.Path(__file__).parent
+    dependencies = "".join((here / name).read_text() for name in _DEPENDENCIES)
+    digest = hashlib.sha256((_VERSION + source + dependencies).encode()).hexdigest()[:20]
     if digest in _LOADED:
         return _LOADED[digest]
     name = f"cofc_drake_compiled_{digest}"
@@ -275,7 +406,7 @@ def load_kernels(f_texts: list[str], integrator: str, num_inputs: int) -> Compil
         sys.modules[name] = module  # numba's cache locates functions through their module
         spec.loader.exec_module(module)
         module = CompiledLoops(module)
-        _warm_up(module, len(f_texts), num_inputs)
+        _warm_up(module, field.num_states, num_inputs)
     except Exception as error:  # no numba, an unwritable cache, an expression numba rejects
         warnings.warn(f"the compiled loops are not available ({type(error).__name__}: {error}); "
                       "using the Python loops", RuntimeWarning, stacklevel=2)

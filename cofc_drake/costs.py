@@ -73,8 +73,8 @@ class QuadraticRunningCost:
     def value(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> np.ndarray:
         ex = x - self.state_reference
         eu = u - self.input_reference
-        return 0.5 * (np.einsum("ki,ij,kj->k", ex, self.state_weight, ex)
-                      + np.einsum("ki,ij,kj->k", eu, self.input_weight, eu))
+        return 0.5 * (np.sum((ex @ self.state_weight) * ex, axis=1)
+                      + np.sum((eu @ self.input_weight) * eu, axis=1))
 
     def derivatives(self, x: np.ndarray, u: np.ndarray, t: np.ndarray) -> RunningCostDerivatives:
         num_knots, n = x.shape

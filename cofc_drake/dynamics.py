@@ -22,7 +22,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
-from cofc_drake.compiled import load_kernels
+from cofc_drake.compiled import FieldSource, load_kernels
 from cofc_drake.pinocchio_bridge import MultibodyPlantField
 from cofc_drake.symbolic_field import SymbolicVectorField
 
@@ -88,9 +88,11 @@ class DiscreteDynamics:
             "semi_implicit_euler" (v+ = v + h a(q, v, u), q+ = q + h v+; one
             evaluation a step) for systems whose state is [q, v] with qdot = v,
             as crocoddyl's Euler integration of a MultibodyPlant.
-        compiled: With the symbolic form, run the sequential loops (a step, a roll-out,
-            the solvers' forward passes) as numba-compiled code (`cofc_drake.compiled`;
-            20-40x faster, the same arithmetic); False keeps them in Python.
+        compiled: With the symbolic form, or a system that gives its f as source
+            (``compiled_field()``, as `ComputedTorqueModel`), run the sequential loops (a
+            step, a roll-out, the solvers' forward passes, and for the latter the
+            Jacobians) as numba-compiled code (`cofc_drake.compiled`; 20-40x faster, equal
+            to rounding); False keeps them in Python.
     """
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
@@ -200,8 +202,13 @@ class DiscreteDynamics:
         form, ``compiled=False``, or numba could not compile them)."""
         if self._kernel_module is None:
             module = False
+            source = None
             if self._compiled and self._field is not None:
-                module = load_kernels(self._field.f_texts, self.integrator, self.num_inputs) or False
+                source = FieldSource.of_expressions(self._field.f_texts)
+            elif self._compiled and hasattr(self._batch, "compiled_field"):
+                source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
+            if source is not None:
+                module = load_kernels(source, self.integrator, self.num_inputs) or False
             self._kernel_module = module
         return self._kernel_module or None
 
@@ -315,6 +322,9 @@ class DiscreteDynamics:
         points when the system's own batch methods, its pinocchio form or its compiled
         symbolic form are available (each Runge-Kutta stage one call for all points)."""
         h, n = self.time_step, self.num_states
+        kernels = self.kernels
+        if kernels is not None and kernels.has_jacobians and self.integrator == "semi_implicit_euler":
+            return kernels.steps_and_jacobians(x, u, t, h)
         if self._batch is not None:
             many = self._batch.batch_jacobians
         elif self._field is not None:
@@ -342,7 +352,7 @@ class DiscreteDynamics:
         point, d_stage = x, np.broadcast_to(d_point, (len(u), *d_point.shape))
         for weight, offset, next_scale in _RK4_STAGES:
             k, jac = many(point, u, t + offset * h)
-            dk = np.einsum("kij,kjl->kil", jac[:, :, :n], d_stage) + jac[:, :, n:] @ d_u
+            dk = jac[:, :, :n] @ d_stage + jac[:, :, n:] @ d_u
             k_sum = k_sum + weight * k
             dk_sum = dk_sum + weight * dk
             if next_scale is not None:

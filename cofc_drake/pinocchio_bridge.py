@@ -169,6 +169,11 @@ class PinocchioModel:
         return self._model
 
     @property
+    def in_drake_order(self) -> bool:
+        """Whether pinocchio's velocity order is Drake's (a serial chain built in order)."""
+        return self._identity
+
+    @property
     def joint_damping(self) -> np.ndarray:
         """Each velocity's joint damping [N m s / rad or N s / m], Drake's order."""
         return self._damping[self._inverse_order]

@@ -394,11 +394,13 @@ class SuccessiveApproximationSolver:
             R, r = kernels.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
         else:
             R, r = self._value_recursion(a, lxx, lx, phi_x, phi_xx)
-        # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once.
-        rb = np.einsum("kij,kjl->kil", R[1:], b)
-        hess = luu + np.einsum("kji,kjl->kil", b, rb)
-        gain = lux + np.einsum("kji,kjl->kil", rb, a)
-        grad = lu + np.einsum("kji,kj->ki", b, r[1:])
+        # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once (stacked
+        # matmul: ten times einsum's speed on these small matrices)
+        b_t = np.swapaxes(b, 1, 2)
+        rb = R[1:] @ b
+        hess = luu + b_t @ rb
+        gain = lux + np.swapaxes(rb, 1, 2) @ a
+        grad = lu + (b_t @ r[1:, :, None])[:, :, 0]
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
@@ -467,8 +469,18 @@ class SuccessiveApproximationSolver:
                 inverse = np.linalg.inv(shifted)
             except np.linalg.LinAlgError:
                 return x_new, u_new, np.inf, np.inf
-            open_loop = -np.einsum("kij,kj->ki", inverse, plan.gradient)
+            open_loop = -(inverse @ plan.gradient[:, :, None])[:, :, 0]
             closed_loop = -inverse @ plan.feedback_gain
+            compiled = False
+            if kernels is not None:  # the loop below, compiled; a QP it cannot settle, or a
+                # value that is not finite, sends the pass to the Python loop
+                x_c, u_c, step_c, compiled = kernels.sweep_forward(
+                    plan.x, plan.u, open_loop, closed_loop, shifted, plan.feedback_gain, plan.gradient,
+                    lower, upper, p.u_min, p.u_max, h0, p.time_step)
+            if compiled:
+                cost = p.trajectory_cost(x_c, u_c, plan.start_knot, plan.terminal_cost)
+                self._clock("forward", clock)
+                return x_c, u_c, cost, step_c
             du_all = np.empty_like(plan.u)
             u_min, u_max, step_of = p.u_min, p.u_max, p.dynamics.step
             for k in range(num_knots):  # a NaN passes through to the check after the loop
@@ -513,8 +525,8 @@ class SuccessiveApproximationSolver:
             x_new, u_new, cost, step = self.forward(plan, mu)
             if np.isfinite(cost) and cost < plan.cost:
                 shifted = (plan.gradient
-                           + np.einsum("kij,kj->ki", plan.feedback_gain, x_new[:-1] - plan.x[:-1])
-                           + np.einsum("kij,kj->ki", plan.hessian + mu * eye, u_new - plan.u))
+                           + (plan.feedback_gain @ (x_new[:-1] - plan.x[:-1])[:, :, None])[:, :, 0]
+                           + ((plan.hessian + mu * eye) @ (u_new - plan.u)[:, :, None])[:, :, 0])
                 new_plan = dataclasses.replace(
                     plan, u=u_new, x=x_new, gradient=shifted, cost=cost,
                     hessian=plan.hessian + mu * eye)

@@ -90,7 +90,8 @@ BAD_INVOCATIONS = [
 ]
 
 
-@pytest.mark.parametrize("argv, named", BAD_INVOCATIONS, ids=lambda v: " ".join(v) if isinstance(v, list) else "")
+@pytest.mark.parametrize("argv, named", BAD_INVOCATIONS,
+                         ids=lambda v: " ".join(v) if isinstance(v, list) else "")
 def test_a_bad_invocation_is_one_line_naming_the_value_before_any_work(tmp_path, monkeypatch, capsys,
                                                                        argv, named):
     """Exit code 2, one line on stderr that names the bad value, and nothing written to --out."""

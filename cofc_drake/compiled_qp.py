@@ -1,0 +1,110 @@
+"""A small box QP for compiled loops: min 1/2 x' H x + g' x over lo <= x <= hi, H SPD.
+
+The primal-dual active-set method of `cofc_drake.box_qp.solve_box_qp_pdas` written for
+numba (``nopython``, ``nogil``), started from the bounds that the unconstrained
+minimiser violates. The result is returned only when it passes the same KKT test
+(feasible, multipliers of the right sign); otherwise the caller solves the QP in Python
+(`BoxQP`, whose primal active-set method always finishes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+MAX_ITERATIONS = 20
+
+
+@njit(cache=True, nogil=True)
+def _free_solve(H, g, x, free, L, rhs):
+    """x[free] = the minimiser over the free variables with the others fixed at x; False
+    if H on the free set is not positive definite."""
+    m = g.shape[0]
+    index = np.empty(m, dtype=np.int64)
+    count = 0
+    for i in range(m):
+        if free[i]:
+            index[count] = i
+            count += 1
+    for a in range(count):
+        i = index[a]
+        value = -g[i]
+        for j in range(m):
+            if not free[j]:
+                value -= H[i, j] * x[j]
+        rhs[a] = value
+    for a in range(count):  # Cholesky of H[free, free]
+        for b in range(a + 1):
+            value = H[index[a], index[b]]
+            for c in range(b):
+                value -= L[a, c] * L[b, c]
+            if a == b:
+                if not value > 0.0:
+                    return False
+                L[a, a] = math.sqrt(value)
+            else:
+                L[a, b] = value / L[b, b]
+    for a in range(count):
+        value = rhs[a]
+        for c in range(a):
+            value -= L[a, c] * rhs[c]
+        rhs[a] = value / L[a, a]
+    for a in range(count - 1, -1, -1):
+        value = rhs[a]
+        for c in range(a + 1, count):
+            value -= L[c, a] * rhs[c]
+        rhs[a] = value / L[a, a]
+    for a in range(count):
+        x[index[a]] = rhs[a]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def box_qp(H, g, lo, hi, x):
+    """Solves the box QP into x, which holds the unconstrained minimiser on entry (its
+    bound violations start the working set); True when the KKT test passes."""
+    m = g.shape[0]
+    state = np.zeros(m, dtype=np.int64)
+    new_state = np.zeros(m, dtype=np.int64)
+    free = np.zeros(m, dtype=np.bool_)
+    grad = np.empty(m)
+    L = np.empty((m, m))
+    rhs = np.empty(m)
+    for i in range(m):
+        state[i] = -1 if (x[i] < lo[i] or lo[i] >= hi[i]) else (1 if x[i] > hi[i] else 0)
+    for iteration in range(MAX_ITERATIONS):
+        for i in range(m):
+            fixed = lo[i] >= hi[i]
+            free[i] = state[i] == 0 and not fixed
+            x[i] = lo[i] if (state[i] < 0 or fixed) else (hi[i] if state[i] > 0 else 0.0)
+        if not _free_solve(H, g, x, free, L, rhs):
+            return False
+        same = True
+        for i in range(m):
+            value = g[i]
+            for j in range(m):
+                value += H[i, j] * x[j]
+            grad[i] = value
+            trial = x[i] - value / H[i, i]
+            new_state[i] = -1 if (trial < lo[i] or lo[i] >= hi[i]) else (1 if trial > hi[i] else 0)
+            same = same and new_state[i] == state[i]
+        if same or iteration == MAX_ITERATIONS - 1:
+            largest = 0.0
+            for i in range(m):
+                largest = max(largest, abs(grad[i]))
+            tol_g = 1e-12 * (1.0 + largest)
+            for i in range(m):
+                tol_x = 1e-12 * (1.0 + abs(x[i]))
+                if not (math.isfinite(x[i]) and lo[i] - tol_x <= x[i] <= hi[i] + tol_x):
+                    return False
+                if state[i] < 0 and lo[i] < hi[i] and grad[i] < -tol_g:
+                    return False
+                if state[i] > 0 and grad[i] > tol_g:
+                    return False
+                x[i] = min(max(x[i], lo[i]), hi[i])
+            return True
+        for i in range(m):
+            state[i] = new_state[i]
+    return False

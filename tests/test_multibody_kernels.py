@@ -1,0 +1,125 @@
+"""The compiled rigid-body kernels and loops against independent references.
+
+M(q), M(q)^-1 u and its q-derivative come from pinocchio's CRBA and analytic ABA
+derivatives (themselves checked against Drake in test_pinocchio_bridge.py); the UR10's
+compiled discrete map, Jacobians and forward pass from the Python loops they replace;
+the compiled box QP from `BoxQP`.
+"""
+
+import numpy as np
+import pinocchio
+import pytest
+from test_pinocchio_bridge import branched_plant
+
+from cofc_drake import multibody_kernels
+from cofc_drake.box_qp import BoxQP
+from cofc_drake.compiled_qp import box_qp
+from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
+from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.linearization import linearize
+from cofc_drake.pinocchio_bridge import PinocchioModel
+from cofc_drake.plants.ur10 import ComputedTorqueModel, ModelError, make_ur10_plant
+from cofc_drake.solver import SuccessiveApproximationSolver
+
+
+@pytest.mark.parametrize("plant", ["ur10_with_payload", "branched"])
+def test_inertia_acceleration_and_its_derivative_equal_pinocchios(plant):
+    """On the UR10 with a payload, and on a tree with branches, a prismatic joint and
+    unaligned axes: M(q) to 1e-13, M^-1 u and d(M^-1 u)/dq to 1e-11 (relative)."""
+    drake_plant = (make_ur10_plant(model_error=ModelError(payload_mass=0.5)) if plant == "ur10_with_payload"
+                   else branched_plant())
+    model = PinocchioModel(drake_plant, gravity=False).model
+    data = model.createData()
+    tree = multibody_kernels.tree_of(model).arrays()
+    n = model.nv
+    rng = np.random.default_rng(4)
+    for _ in range(4):
+        q, u = rng.uniform(-3.0, 3.0, n), rng.uniform(-20.0, 20.0, n)
+        mass = np.empty((n, n))
+        multibody_kernels.mass_matrix(tree, q, mass)
+        reference = pinocchio.crba(model, data, q)
+        reference = np.triu(reference) + np.triu(reference, 1).T
+        assert np.abs(mass - reference).max() <= 1e-13 * np.abs(reference).max()
+        a, d_q, inverse = np.empty(n), np.empty((n, n)), np.empty((n, n))
+        assert multibody_kernels.acceleration_jacobian(tree, q, u, a, d_q, inverse)
+        pinocchio.computeABADerivatives(model, data, q, np.zeros(n), u)
+        np.testing.assert_allclose(a, data.ddq, rtol=0, atol=1e-11 * np.abs(data.ddq).max())
+        np.testing.assert_allclose(d_q, data.ddq_dq, rtol=0, atol=1e-11 * np.abs(data.ddq_dq).max())
+        minv = np.triu(data.Minv) + np.triu(data.Minv, 1).T
+        np.testing.assert_allclose(inverse, minv, rtol=0, atol=1e-11 * np.abs(minv).max())
+        alone = np.empty(n)
+        assert multibody_kernels.acceleration(tree, q, u, alone)
+        np.testing.assert_allclose(alone, a, rtol=0, atol=1e-13 * np.abs(a).max())
+    # a configuration that is not finite gives no acceleration, not a wrong one
+    out = np.empty(n)
+    assert not multibody_kernels.acceleration(tree, np.full(n, np.nan), np.ones(n), out)
+    assert np.isnan(out).all()
+
+
+@pytest.fixture(scope="module")
+def ur10_maps():
+    system = ComputedTorqueModel(model_error=ModelError(payload_mass=0.5))
+    kwargs = dict(time_step=0.001, integrator="semi_implicit_euler")
+    compiled, python = DiscreteDynamics(system, **kwargs), DiscreteDynamics(system, compiled=False, **kwargs)
+    assert compiled.kernels is not None and compiled.kernels.has_jacobians and python.kernels is None
+    return compiled, python
+
+
+def test_the_ur10_maps_compiled_step_rollout_and_jacobians_equal_the_python_ones(ur10_maps):
+    compiled, python = ur10_maps
+    rng = np.random.default_rng(5)
+    x = np.concatenate([rng.uniform(-2, 2, (40, 6)), rng.uniform(-1, 1, (40, 6))], axis=1)
+    u = rng.uniform(-30, 30, (40, 6))
+    t = 0.001 * np.arange(40)
+    np.testing.assert_allclose(compiled.step(x[0], u[0]), python.step(x[0], u[0]), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(compiled.rollout(x[0], u), python.rollout(x[0], u), rtol=1e-11, atol=1e-11)
+    for ours, theirs in zip(compiled.steps_and_jacobians(x, u, t), python.steps_and_jacobians(x, u, t),
+                            strict=True):
+        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12 * max(np.abs(theirs).max(), 1.0))
+
+
+def test_the_compiled_forward_pass_with_box_qps_equals_the_python_one(ur10_maps):
+    """The sweep's forward pass (13)-(14) on a UR10 reach with active torque bounds: the
+    compiled loop (box QPs in numba) and the Python loop (`BoxQP`) give the same inputs."""
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
+    assert problem.dynamics.kernels is not None
+    solver = SuccessiveApproximationSolver(problem)
+    u = np.clip(np.random.default_rng(6).normal(0.0, 30.0, (problem.num_knots, 6)),
+                problem.u_min, problem.u_max)
+    x = problem.dynamics.rollout(problem.x0, u)
+    plan = solver.linearize(0, x, u)
+    results = {}
+    for compiled in (True, False):
+        module = problem.dynamics._kernel_module
+        if not compiled:
+            problem.dynamics._kernel_module = False  # the Python loops
+        try:
+            results[compiled] = solver.forward(plan, 1e-3)
+        finally:
+            problem.dynamics._kernel_module = module
+    (x_c, u_c, cost_c, step_c), (x_p, u_p, cost_p, step_p) = results[True], results[False]
+    at_bounds = np.isclose(u_p, problem.u_min) | np.isclose(u_p, problem.u_max)
+    assert at_bounds.any()  # the QPs matter
+    np.testing.assert_allclose(u_c, u_p, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(x_c, x_p, rtol=0, atol=1e-9)
+    assert cost_c == pytest.approx(cost_p, rel=1e-10) and step_c == pytest.approx(step_p, rel=1e-10)
+    assert linearize(problem, x_c, u_c, start_knot=0).a.shape == (problem.num_knots, 12, 12)
+
+
+def test_the_compiled_box_qp_is_the_exact_solution_or_says_it_is_not():
+    rng = np.random.default_rng(7)
+    reference = BoxQP(6)
+    solved = 0
+    for _ in range(200):
+        root = rng.normal(size=(6, 6))
+        hessian = root @ root.T + 0.1 * np.eye(6)
+        gradient = rng.normal(0.0, 3.0, 6)
+        lower, upper = -rng.uniform(0.1, 1.0, 6), rng.uniform(0.1, 1.0, 6)
+        x = np.linalg.solve(hessian, -gradient)  # the unconstrained minimiser starts it
+        if box_qp(hessian, gradient, lower, upper, x):
+            solved += 1
+            expected = reference.solve(hessian, gradient, lower, upper).x
+            np.testing.assert_allclose(x, expected, rtol=0, atol=1e-10)
+    assert solved >= 190  # the exceptions go to BoxQP in Python
+    indefinite = np.diag([1.0, -1.0, 1.0, 1.0, 1.0, 1.0])
+    assert not box_qp(indefinite, np.ones(6), -np.ones(6), np.ones(6), np.zeros(6))
