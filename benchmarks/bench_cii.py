@@ -1,7 +1,7 @@
 """CII in real time: how long a window keeps up with the control period. Prints and writes
 JSON; not a test.
 
-    python benchmarks/bench_cii.py [--out benchmarks/results/cii.json] [--quick]
+    python benchmarks/bench_cii.py [--out benchmarks/results/cii.json] [--quick] [--case vsa|ur10|both]
 
 Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
 is paced to the wall clock, the preparation runs on the controller's worker thread and
@@ -113,18 +113,23 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="benchmarks/results/cii.json")
     parser.add_argument("--quick", action="store_true", help="fewer windows (a smoke run)")
+    parser.add_argument("--case", choices=("vsa", "ur10", "both"), default="both")
     args = parser.parse_args()
     results = {"machine": machine()}
-    vsa = VsaExperiment(VsaScenario())
-    vsa.solve()
-    windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
-    results["vsa"] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
-    scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
-    ur10 = Ur10Experiment(scenario)
-    ur10.solve()
-    windows = [2, 5, 10, 20, 30, 50] if not args.quick else [5, 20]
-    results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
-    for label in ("vsa", "ur10"):
+    cases = ("vsa", "ur10") if args.case == "both" else (args.case,)
+    if "vsa" in cases:
+        vsa = VsaExperiment(VsaScenario())
+        vsa.solve()
+        windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
+        results["vsa"] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
+    if "ur10" in cases:
+        scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
+        ur10 = Ur10Experiment(scenario)
+        ur10.solve()
+        ur10.problem.dynamics.compile()
+        windows = [2, 5, 10, 20, 30, 50] if not args.quick else [5, 20]
+        results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
+    for label in cases:
         print(f"[{label}] largest window without misses: {results[label]['largest_window_without_misses']}")
     write(results, args.out)
     return 0

@@ -9,10 +9,12 @@
    `crocoddyl_ur10.py`), in the same run, on the 1500-knot grid and on the 150-knot
    / 10 ms grid: both costs, and the ratio of our time to reach crocoddyl's
    converged cost to crocoddyl's time.
-3. The Jacobian of the model (25) per knot, in the same run: ours (pinocchio's ABA
-   derivatives on the plant rebuilt by `cofc_drake.pinocchio_bridge`, through the
-   model's batch method), Drake's AutoDiffXd mass matrix (``derivatives="autodiff"``),
-   and pinocchio called directly on the URDF (crocoddyl's model), median of the repeats.
+3. The Jacobian of the model (25) per knot, in the same run: ours as the solver gets it
+   (the discrete map's A, B from the compiled kernels, `cofc_drake.multibody_kernels`),
+   ours through pinocchio's ABA derivatives on the plant rebuilt by
+   `cofc_drake.pinocchio_bridge` (f's Jacobian only), Drake's AutoDiffXd mass matrix
+   (``derivatives="autodiff"``), and pinocchio called directly on the URDF (crocoddyl's
+   model, f's Jacobian only), median of the repeats.
 4. CI update time per step at m = 6 (median, p99), measured inside the update and
    reported on the ``status`` port, over the three-cycle run.
 5. Real-time factor of the three-cycle run with CI at 1 kHz (median of the repeats).
@@ -34,6 +36,7 @@ import pinocchio
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
+from cofc_drake.dynamics import DiscreteDynamics
 from cofc_drake.plants.ur10 import ComputedTorqueModel
 from cofc_drake.solver import SuccessiveApproximationSolver
 
@@ -112,10 +115,19 @@ def bench_jacobians(repeats: int, knots: int = 1500) -> dict:
             times.append((time.perf_counter() - start) / num * 1e6)
         return statistics.median(times)
 
-    out = {"ours_pinocchio_bridge_us": per_knot(ours.batch_jacobians, knots),
+    # what the solver calls: the discrete map's A, B (semi-implicit Euler chained), compiled
+    compiled = DiscreteDynamics(ours, time_step=0.001, integrator="semi_implicit_euler")
+    times = np.zeros(knots)
+
+    def discrete(x, u):
+        compiled.steps_and_jacobians(x, u, times[:len(x)])
+
+    discrete(x[:2], u[:2])  # loaded before it is timed
+    out = {"ours_compiled_discrete_map_us": per_knot(discrete, knots),
+           "ours_pinocchio_bridge_us": per_knot(ours.batch_jacobians, knots),
            "drake_autodiff_us": per_knot(drake.batch_jacobians, min(knots, 300)),
            "pinocchio_direct_us": per_knot(direct, knots)}
-    out["autodiff_over_ours"] = out["drake_autodiff_us"] / out["ours_pinocchio_bridge_us"]
+    out["autodiff_over_ours"] = out["drake_autodiff_us"] / out["ours_compiled_discrete_map_us"]
     return out
 
 
@@ -146,7 +158,8 @@ def main() -> int:
         config.solver, coarsening=1, max_iterations=300))
     results = {"machine": machine()}
     results["jacobian_per_knot"] = jac = bench_jacobians(args.repeats)
-    print(f"Jacobian per knot: ours {jac['ours_pinocchio_bridge_us']:.1f} us, Drake AutoDiffXd "
+    print(f"Jacobian per knot: ours compiled (A, B) {jac['ours_compiled_discrete_map_us']:.1f} us, "
+          f"ours through pinocchio {jac['ours_pinocchio_bridge_us']:.1f} us, Drake AutoDiffXd "
           f"{jac['drake_autodiff_us']:.1f} us ({jac['autodiff_over_ours']:.0f}x), pinocchio directly "
           f"{jac['pinocchio_direct_us']:.1f} us", flush=True)
     for label, grid in (("1ms_1500_knots", config), ("10ms_150_knots", coarse)):

@@ -12,6 +12,8 @@ import weakref
 import numpy as np
 import proxsuite
 
+from cofc_drake.compiled_qp import box_qp_from
+
 
 class QPStatus(enum.IntEnum):
     """Outcome of a box-QP solve, as reported on the controllers' ``status`` port."""
@@ -221,49 +223,24 @@ def _dominated_vertex(hessian, gradient, lower, upper):
     return None
 
 
-def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None, *, max_iterations: int = 6):
-    """The primal-dual active-set method (a semismooth Newton method) for a box QP.
+def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
+    """The primal-dual active-set method (a semismooth Newton method) for a box QP, in
+    machine code (`cofc_drake.compiled_qp.box_qp_from`).
 
     Every iteration solves the free variables' system with the others at the bound
-    the working set names, then moves every bound at once: a variable is at its lower
-    bound where x - grad / diag(H) falls below it, at its upper where it rises above.
-    It usually ends in two or three iterations; it can cycle when H is far from
-    diagonally dominant, so the result is returned only when it passes the KKT test
-    (feasible, multipliers of the right sign), and None otherwise (the caller then
-    uses the primal active-set method, which always finishes).
-    Returns (x, working, iterations) like `solve_box_qp_active_set`.
+    the working set names, then moves every bound at once. It usually ends in two or
+    three iterations; it can cycle when H is far from diagonally dominant, so the
+    result is returned only when it passes the KKT test (feasible, multipliers of the
+    right sign), and None otherwise (the caller then uses the primal active-set method,
+    which always finishes). Returns (x, working, iterations) like
+    `solve_box_qp_active_set`.
     """
     m = len(gradient)
-    state = np.zeros(m, dtype=int) if working is None else np.array(working, dtype=int)
-    fixed = lower >= upper
-    diagonal = np.diag(hessian)
-    for iteration in range(1, max_iterations + 1):
-        x = np.where(state < 0, lower, np.where(state > 0, upper, 0.0))
-        free = (state == 0) & ~fixed
-        if fixed.any():
-            x[fixed] = lower[fixed]
-        if free.any():
-            bound = ~free
-            rhs = -gradient[free]
-            if bound.any():
-                rhs = rhs - hessian[free][:, bound] @ x[bound]
-            try:
-                x[free] = np.linalg.solve(hessian[free][:, free], rhs)
-            except np.linalg.LinAlgError:
-                return None
-        grad = hessian @ x + gradient
-        trial = x - grad / diagonal
-        new_state = np.where(trial < lower, -1, np.where(trial > upper, 1, 0))
-        new_state[fixed] = -1
-        if np.array_equal(new_state, state) or iteration == max_iterations:
-            tol_x = 1e-12 * (1.0 + np.abs(x))
-            tol_g = 1e-12 * (1.0 + np.abs(grad).max())
-            ok = (np.all(x >= lower - tol_x) and np.all(x <= upper + tol_x)
-                  and np.all(grad[(state < 0) & ~fixed] >= -tol_g)
-                  and np.all(grad[state > 0] <= tol_g) and np.all(np.isfinite(x)))
-            return (np.clip(x, lower, upper), state, iteration) if ok else None
-        state = new_state
-    return None
+    state = np.zeros(m, dtype=np.int64) if working is None else np.array(working, dtype=np.int64)
+    x = np.empty(m)
+    arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
+    iterations = box_qp_from(*arrays, state, x)
+    return (x, state.astype(int), int(iterations)) if iterations else None
 
 
 def solve_box_qp_active_set(hessian, gradient, lower, upper, working=None, *,

@@ -312,6 +312,9 @@ _LOADED: dict[str, object] = {}
 def _array(values) -> np.ndarray:
     """A C-contiguous, writable float64 array: the one layout the loops are compiled for
     (another would make numba compile again, mid-run)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64 and values.flags.c_contiguous \
+            and values.flags.writeable:
+        return values
     return np.require(values, dtype=np.float64, requirements=["C", "W"])
 
 

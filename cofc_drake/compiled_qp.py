@@ -1,10 +1,12 @@
-"""A small box QP for compiled loops: min 1/2 x' H x + g' x over lo <= x <= hi, H SPD.
+"""A small box QP in machine code: min 1/2 x' H x + g' x over lo <= x <= hi, H SPD.
 
-The primal-dual active-set method of `cofc_drake.box_qp.solve_box_qp_pdas` written for
-numba (``nopython``, ``nogil``), started from the bounds that the unconstrained
-minimiser violates. The result is returned only when it passes the same KKT test
-(feasible, multipliers of the right sign); otherwise the caller solves the QP in Python
-(`BoxQP`, whose primal active-set method always finishes).
+The primal-dual active-set method (a semismooth Newton method: solve for the free
+variables with the others at the bound the working set names, then move every bound
+at once) written for numba (``nopython``, ``nogil``), from a given working set
+(`box_qp_from`, `BoxQP`'s warm start) or from the bounds the unconstrained minimiser
+violates (`box_qp`, the compiled forward pass). The result is returned only when it
+passes the KKT test (feasible, multipliers of the right sign); otherwise the caller
+uses `cofc_drake.box_qp.solve_box_qp_active_set`, which always finishes.
 """
 
 from __future__ import annotations
@@ -67,20 +69,28 @@ def box_qp(H, g, lo, hi, x):
     bound violations start the working set); True when the KKT test passes."""
     m = g.shape[0]
     state = np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        state[i] = -1 if (x[i] < lo[i] or lo[i] >= hi[i]) else (1 if x[i] > hi[i] else 0)
+    return box_qp_from(H, g, lo, hi, state, x) > 0
+
+
+@njit(cache=True, nogil=True)
+def box_qp_from(H, g, lo, hi, state, x):
+    """The box QP from the working set `state` (-1 lower, +1 upper, 0 free; updated to the
+    solution's); x gets the solution. Returns the iterations, or 0 when the KKT test fails."""
+    m = g.shape[0]
     new_state = np.zeros(m, dtype=np.int64)
     free = np.zeros(m, dtype=np.bool_)
     grad = np.empty(m)
     L = np.empty((m, m))
     rhs = np.empty(m)
-    for i in range(m):
-        state[i] = -1 if (x[i] < lo[i] or lo[i] >= hi[i]) else (1 if x[i] > hi[i] else 0)
     for iteration in range(MAX_ITERATIONS):
         for i in range(m):
             fixed = lo[i] >= hi[i]
             free[i] = state[i] == 0 and not fixed
             x[i] = lo[i] if (state[i] < 0 or fixed) else (hi[i] if state[i] > 0 else 0.0)
         if not _free_solve(H, g, x, free, L, rhs):
-            return False
+            return 0
         same = True
         for i in range(m):
             value = g[i]
@@ -98,13 +108,13 @@ def box_qp(H, g, lo, hi, x):
             for i in range(m):
                 tol_x = 1e-12 * (1.0 + abs(x[i]))
                 if not (math.isfinite(x[i]) and lo[i] - tol_x <= x[i] <= hi[i] + tol_x):
-                    return False
+                    return 0
                 if state[i] < 0 and lo[i] < hi[i] and grad[i] < -tol_g:
-                    return False
+                    return 0
                 if state[i] > 0 and grad[i] > tol_g:
-                    return False
+                    return 0
                 x[i] = min(max(x[i], lo[i]), hi[i])
-            return True
+            return iteration + 1
         for i in range(m):
             state[i] = new_state[i]
-    return False
+    return 0

@@ -153,6 +153,14 @@ class QuadraticCostToGo:
         self.r = as_vector("r", r, n)
         self.x_bar = as_vector("x_bar", x_bar, n)
 
+    @classmethod
+    def trusted(cls, *, R: np.ndarray, r: np.ndarray, x_bar: np.ndarray) -> QuadraticCostToGo:
+        """The same without the checks, for values already checked (CII checks a solution's
+        R stack once, then builds one of these per step)."""
+        cost = cls.__new__(cls)
+        cost.R, cost.r, cost.x_bar = 0.5 * (R + R.T), r, x_bar
+        return cost
+
     def value(self, x: np.ndarray) -> float:
         e = x - self.x_bar
         return float(self.r @ e + 0.5 * e @ self.R @ e)

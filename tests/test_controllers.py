@@ -423,6 +423,33 @@ def test_cii_capped_horizon(short_experiment, short_solved):
         UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=0)
 
 
+def test_a_copied_context_shares_the_memory_and_runs_on_alike(short_solved):
+    """CII's and RTI's memories are immutable (the Policy contract): a Context copy shares
+    them rather than deep-copying a plan twice a period, and the copy's run is the same."""
+    problem, solution = short_solved
+    for dut in (UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=20),
+                RealTimeIterationController(problem, solution=solution, horizon_knots=10)):
+        context = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+        Simulator(dut, context).AdvanceTo(2.5 * solution.time_step)
+        copy = context.Clone()
+        assert dut.memory(copy) is dut.memory(context)
+        outputs = []
+        for ctx in (context, copy):
+            Simulator(dut, ctx).AdvanceTo(5.5 * solution.time_step)
+            outputs.append(dut.get_actuation_output_port().Eval(ctx).copy())
+        np.testing.assert_array_equal(outputs[0], outputs[1])
+
+
+def test_a_capped_cii_refuses_a_solution_whose_cost_to_go_is_not_convex(short_solved):
+    problem, solution = short_solved
+    R = solution.R.copy()
+    R[7] = -np.eye(R.shape[1])
+    spoiled = dataclasses.replace(solution, R=R)
+    with pytest.raises(ValueError, match="not positive semidefinite at knot 7"):
+        UpdatedConstrainedFeedbackController(problem, solution=spoiled, max_horizon_knots=20)
+
+
 def test_cii_jacobian_reuse_evaluates_the_map_every_kth_step_and_shifts_the_previous_plans(short_solved):
     """jacobian_reuse=3: of six preparations, the first and the fourth evaluate the map's
     Jacobians; the others use the previous plan's, shifted by one knot, bit for bit.

@@ -151,6 +151,20 @@ class Policy(abc.ABC):
         return memory
 
 
+class ImmutableMemory:
+    """A base for memory objects, which the `Policy` contract makes immutable: a copy of a
+    Context shares them instead of copying them. (Drake copies the abstract state at every
+    unrestricted update, by deepcopy for a Python object: 40-100 us for CII's plan on the
+    UR10, twice a period.)"""
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+class _Request(tuple, ImmutableMemory):
+    """(k, x, u) of an accepted feedback, for the preparation that follows it (never changed)."""
+
+
 class _Pending:
     """A preparation running on the worker thread, with its wall-clock deadline.
 
@@ -426,7 +440,7 @@ class PolicyController(LeafSystem):
         if next_memory is not stored:
             self._set_memory(state, next_memory)
         if policy.prepares:
-            request = (k, x.copy(), u.copy()) if fallback == 0.0 else None
+            request = _Request((k, x.copy(), u.copy())) if fallback == 0.0 else None
             state.get_mutable_abstract_state(self._request_index).set_value(request)
         previous = context.get_discrete_state(self._status_index).get_value()
         discrete = state.get_mutable_discrete_state()

@@ -29,7 +29,7 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import condense, linearize
@@ -51,7 +51,7 @@ class CondensedWindow:
 
 
 @dataclasses.dataclass(frozen=True)
-class RtiMemory:
+class RtiMemory(ImmutableMemory):
     """RTI's per-run memory: the window prepared for the next feedback and, after a
     feedback, that feedback's step dU and active set (what the preparation shifts)."""
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.controllers.base import Decision, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import CQPCoefficients
@@ -17,7 +17,7 @@ from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
 
 
 @dataclasses.dataclass(frozen=True)
-class CiiMemory:
+class CiiMemory(ImmutableMemory):
     """CII's per-run memory: the plan on knots [plan.start_knot, N) to use from
     t_{plan.start_knot}, the solver's mu, the cQP's active set (its warm start), and how
     many preparations ago the plan's Jacobians were evaluated (Jacobian reuse)."""
@@ -89,7 +89,21 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self._qp = BoxQP(problem.num_inputs)
         problem.dynamics.compile()  # now, not in the first real-time step
         self._offline_cqp = CQPCoefficients(solution.hessian, solution.feedback_gain, solution.gradient)
+        if self.max_horizon_knots is not None:  # the caps' costs-to-go, checked once for all knots
+            stack = 0.5 * (solution.R + np.swapaxes(solution.R, 1, 2))
+            smallest = np.linalg.eigvalsh(stack)[:, 0]
+            scale = np.maximum(1.0, np.abs(stack).max(axis=(1, 2)))
+            bad = np.flatnonzero(~(smallest >= -1e-10 * scale))
+            if bad.size:
+                raise ValueError(f"the solution's R is not positive semidefinite at knot {int(bad[0])} "
+                                 f"(smallest eigenvalue {smallest[bad[0]]:g}); CII's capped horizon "
+                                 "needs it as a cost-to-go")
         self.trust_plan(solution.x)
+
+    def _cost_to_go(self, knot: int) -> QuadraticCostToGo:
+        """The cost-to-go (10) around the offline plan at `knot` (R checked in __init__)."""
+        s = self.solution
+        return QuadraticCostToGo.trusted(R=s.R[knot], r=s.r[knot], x_bar=s.x[knot])
 
     def initial_memory(self) -> CiiMemory:
         """The plan at t_0: the offline solution."""
@@ -137,8 +151,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             u_plan = np.vstack([u_plan, self.solution.u[start + len(u_plan):end]])
         terminal = None
         if end < p.num_knots:
-            s = self.solution
-            terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
+            terminal = self._cost_to_go(end)
         x_plan = p.dynamics.rollout(x_next, u_plan, t0=start * p.time_step)
         mu = memory.regularization
         age = memory.jacobian_age + 1
