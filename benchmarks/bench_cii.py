@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import pathlib
 import statistics
 import sys
 import time
@@ -129,6 +131,8 @@ def main() -> int:
         ur10.problem.dynamics.compile()
         windows = [2, 5, 10, 20, 30, 50] if not args.quick else [5, 20]
         results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
+    if args.case != "both" and pathlib.Path(args.out).exists():  # keep the other case's figures
+        results = {**json.loads(pathlib.Path(args.out).read_text()), **results}
     for label in cases:
         print(f"[{label}] largest window without misses: {results[label]['largest_window_without_misses']}")
     write(results, args.out)

@@ -292,6 +292,113 @@ def steps_and_jacobians(x, u, t, h):
             for j in range(m):
                 b[k, i, j] = h * b[k, nq + i, j]
     return x_next, a, b
+
+
+@njit(cache=True, nogil=True)
+def _floored(hess, floor):
+    """H symmetrised, + tau I with the least tau >= 0 that makes lambda_min >= floor."""
+    m = hess.shape[0]
+    h = 0.5 * (hess + hess.T)
+    shifted = h - floor * np.eye(m)
+    ok = True
+    for i in range(m):  # Cholesky of H - floor I: the common case needs no eigenvalues
+        for j in range(i + 1):
+            value = shifted[i, j]
+            for k in range(j):
+                value -= shifted[i, k] * shifted[j, k]
+            if i == j:
+                if not value > 0.0:
+                    ok = False
+                    break
+                shifted[i, i] = math.sqrt(value)
+            else:
+                shifted[i, j] = value / shifted[j, j]
+        if not ok:
+            break
+    if ok:
+        return h
+    smallest = np.linalg.eigvalsh(h)[0]
+    return h + max(0.0, floor - smallest) * np.eye(m)
+
+
+@njit(cache=True, nogil=True)
+def _cost(x, u, h, q, x_ref, w, u_ref, big_r, small_r, x_bar):
+    """h sum 1/2 (|x_k - x_ref|_Q^2 + |u_k - u_ref|_W^2) + r'(x_N - x_bar) + 1/2 |x_N - x_bar|_R^2."""
+    total = 0.0
+    for k in range(u.shape[0]):
+        ex = x[k] - x_ref
+        eu = u[k] - u_ref
+        total += h * 0.5 * (ex @ (q @ ex) + eu @ (w @ eu))
+    e = x[x.shape[0] - 1] - x_bar
+    return total + small_r @ e + 0.5 * (e @ (big_r @ e))
+
+
+@njit(cache=True, nogil=True)
+def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
+                    floor, mu, factor, mu_min, mu_max, u_min, u_max):
+    """One iteration of the sweep (11)-(14), CII's preparation, for quadratic costs: the
+    step from the measured state, the roll-out under u_plan, the model (5) along it, the
+    backward pass, the cQPs (13) with the Hessian floor, and forward passes with mu raised
+    until the cost drops. Returns (status, x_lin, x, u, H, G, g, R, r, cost, mu, A, B, l_x,
+    l_u, phi_x), x_lin the roll-out the model is taken along: status 1 a descent (the plan
+    moved, its g shifted, H + mu I, mu lowered), 0 none (the linearised plan), -1 a QP the
+    compiled box QP could not settle (solve it in Python instead)."""
+    num, m = u_plan.shape[0], u_plan.shape[1]
+    n = x_measured.shape[0]
+    x_next = np.empty(n)
+    step(x_measured, u_measured, t0 - h, h, x_next)
+    x = rollout(x_next, u_plan, t0, h)
+    times = t0 + h * np.arange(num)
+    _, a, b = steps_and_jacobians(x[:num], u_plan, times, h)
+    hq, hw = h * q, h * w
+    lx = np.empty((num, n))
+    lu = np.empty((num, m))
+    lxx = np.empty((num, n, n))
+    for k in range(num):
+        lx[k] = hq @ (x[k] - x_ref)
+        lu[k] = hw @ (u_plan[k] - u_ref)
+        lxx[k] = hq
+    phi_xx = 0.5 * (big_r + big_r.T)
+    phi_x = small_r + big_r @ (x[num] - x_bar)
+    R, r = value_recursion(a, lxx, lx, phi_xx, phi_x)
+    hess = np.empty((num, m, m))
+    gain = np.empty((num, m, n))
+    grad = np.empty((num, m))
+    for k in range(num):
+        bt = b[k].T.copy()
+        rb = R[k + 1] @ b[k]
+        hess[k] = _floored(hw + bt @ rb, floor)
+        gain[k] = rb.T.copy() @ a[k]
+        grad[k] = lu[k] + bt @ r[k + 1]
+    cost = _cost(x, u_plan, h, q, x_ref, w, u_ref, big_r, small_r, x_bar)
+    lower = np.empty((num, m))
+    upper = np.empty((num, m))
+    for k in range(num):
+        lower[k] = u_min - u_plan[k]
+        upper[k] = u_max - u_plan[k]
+    eye = np.eye(m)
+    open_loop = np.empty((num, m))
+    closed_loop = np.empty((num, m, n))
+    shifted = np.empty((num, m, m))
+    while mu <= mu_max:
+        for k in range(num):
+            shifted[k] = hess[k] + mu * eye
+            inverse = np.linalg.inv(shifted[k])
+            open_loop[k] = -(inverse @ grad[k])
+            closed_loop[k] = -(inverse @ gain[k])
+        x_new, u_new, _, ok = sweep_forward(x, u_plan, open_loop, closed_loop, shifted, gain, grad, lower,
+                                            upper, u_min, u_max, t0, h)
+        if not ok:
+            return -1, x, x, u_plan, hess, gain, grad, R, r, cost, mu, a, b, lx, lu, phi_x
+        new_cost = _cost(x_new, u_new, h, q, x_ref, w, u_ref, big_r, small_r, x_bar)
+        if math.isfinite(new_cost) and new_cost < cost:
+            moved = np.empty((num, m))
+            for k in range(num):
+                moved[k] = grad[k] + gain[k] @ (x_new[k] - x[k]) + shifted[k] @ (u_new[k] - u_plan[k])
+            return (1, x, x_new, u_new, shifted, gain, moved, R, r, new_cost, max(mu / factor, mu_min), a, b,
+                    lx, lu, phi_x)
+        mu = max(mu * factor, mu_min)
+    return 0, x, x, u_plan, hess, gain, grad, R, r, cost, mu, a, b, lx, lu, phi_x
 '''
 """Appended to a `FieldSource.extra` that defines ``field_jacobian``."""
 
@@ -354,6 +461,15 @@ class CompiledLoops:
     def steps_and_jacobians(self, x, u, t, h: float):
         return self._module.steps_and_jacobians(_array(x), _array(u), _array(t), float(h))
 
+    def sweep_iteration(self, x_measured, u_measured, u_plan, t0: float, h: float, q, x_ref, w, u_ref,
+                        big_r, small_r, x_bar, floor: float, mu: float, factor: float, mu_min: float,
+                        mu_max: float, u_min, u_max):
+        arrays = [_array(v) for v in (x_measured, u_measured, u_plan)]
+        costs = [_array(v) for v in (q, x_ref, w, u_ref, big_r, small_r, x_bar)]
+        return self._module.sweep_iteration(*arrays, float(t0), float(h), *costs, float(floor), float(mu),
+                                            float(factor), float(mu_min), float(mu_max), _array(u_min),
+                                            _array(u_max))
+
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))
 
@@ -382,6 +498,9 @@ def _warm_up(module, n: int, m: int) -> None:
                              0.0, 0.01)
     if module.has_jacobians:
         module.steps_and_jacobians(x[:2] + 0.1, u, np.zeros(2), 0.01)
+        zero_n, zero_m = np.zeros(n), np.zeros(m)
+        module.sweep_iteration(zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n),
+                               zero_n, zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, -np.ones(m), np.ones(m))
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int) -> CompiledLoops | None:

@@ -14,6 +14,7 @@ from test_pinocchio_bridge import branched_plant
 from cofc_drake import multibody_kernels
 from cofc_drake.box_qp import BoxQP
 from cofc_drake.compiled_qp import box_qp
+from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
 from cofc_drake.dynamics import DiscreteDynamics
 from cofc_drake.linearization import linearize
@@ -123,3 +124,33 @@ def test_the_compiled_box_qp_is_the_exact_solution_or_says_it_is_not():
     assert solved >= 190  # the exceptions go to BoxQP in Python
     indefinite = np.diag([1.0, -1.0, 1.0, 1.0, 1.0, 1.0])
     assert not box_qp(indefinite, np.ones(6), -np.ones(6), np.ones(6), np.zeros(6))
+
+
+@pytest.mark.parametrize("cap", [10, None])
+def test_cii_preparation_as_one_compiled_call_equals_the_python_one(cap):
+    """CII's preparation on the UR10 fused into `sweep_iteration` (roll-out, model, backward
+    pass, Hessian floor, forward passes with mu raised until the cost drops) gives the plan,
+    cQP and mu of the step-by-step Python path, over steps off the plan."""
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.01))
+    solution = SuccessiveApproximationSolver(problem).solve()
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=cap)
+    assert policy._fused is not None
+    memory = policy.initial_memory()
+    for k in range(8):
+        local = k - memory.plan.start_knot
+        x = memory.plan.x[local] + 1e-2 * np.sin(k + np.arange(12))
+        fused = policy.prepare(k, x, memory.plan.u[local], memory)
+        policy._fused, kept = None, policy._fused
+        try:
+            python = policy.prepare(k, x, memory.plan.u[local], memory)
+        finally:
+            policy._fused = kept
+        for name in ("u", "x", "hessian", "feedback_gain", "gradient", "R", "r"):
+            ours, theirs = getattr(fused.plan, name), getattr(python.plan, name)
+            # the cQP Hessians' condition numbers near 1e8 make rounding ~1e-8 of the scale
+            np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-6 * max(np.abs(theirs).max(), 1.0),
+                                       err_msg=name)
+        np.testing.assert_allclose(fused.plan.model.a, python.plan.model.a, rtol=0, atol=1e-9)
+        assert fused.plan.cost == pytest.approx(python.plan.cost, rel=1e-9)
+        assert fused.regularization == python.regularization and fused.plan.start_knot == k + 1
+        memory = fused
