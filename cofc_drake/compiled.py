@@ -45,7 +45,7 @@ sin, cos, tan, asin, acos = math.sin, math.cos, math.tan, math.asin, math.acos
 atan, atan2, sinh, cosh, tanh = math.atan, math.atan2, math.sinh, math.cosh, math.tanh
 exp, log, sqrt, ceil, floor = math.exp, math.log, math.sqrt, math.ceil, math.floor
 
-from cofc_drake.compiled_qp import box_qp
+from cofc_drake.compiled_qp import box_qp, cholesky
 {preamble}
 
 
@@ -299,23 +299,7 @@ def _floored(hess, floor):
     """H symmetrised, + tau I with the least tau >= 0 that makes lambda_min >= floor."""
     m = hess.shape[0]
     h = 0.5 * (hess + hess.T)
-    shifted = h - floor * np.eye(m)
-    ok = True
-    for i in range(m):  # Cholesky of H - floor I: the common case needs no eigenvalues
-        for j in range(i + 1):
-            value = shifted[i, j]
-            for k in range(j):
-                value -= shifted[i, k] * shifted[j, k]
-            if i == j:
-                if not value > 0.0:
-                    ok = False
-                    break
-                shifted[i, i] = math.sqrt(value)
-            else:
-                shifted[i, j] = value / shifted[j, j]
-        if not ok:
-            break
-    if ok:
+    if cholesky(h - floor * np.eye(m), np.empty((m, m))):  # the common case: no eigenvalues needed
         return h
     smallest = np.linalg.eigvalsh(h)[0]
     return h + max(0.0, floor - smallest) * np.eye(m)

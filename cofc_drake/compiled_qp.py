@@ -20,7 +20,44 @@ MAX_ITERATIONS = 20
 
 
 @njit(cache=True, nogil=True)
-def _free_solve(H, g, x, free, L, rhs):
+def cholesky(M, L):
+    """L L' = M (L lower triangular, its upper part zeroed); False if M is not positive
+    definite (a pivot that is not > 0, NaN included)."""
+    n = M.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            value = M[i, j]
+            for k in range(j):
+                value -= L[i, k] * L[j, k]
+            if i == j:
+                if not value > 0.0:
+                    return False
+                L[i, i] = math.sqrt(value)
+            else:
+                L[i, j] = value / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def cholesky_solve(L, b, out):
+    """out = M^-1 b from M's Cholesky factor L (`cholesky`)."""
+    n = L.shape[0]
+    for i in range(n):
+        value = b[i]
+        for k in range(i):
+            value -= L[i, k] * out[k]
+        out[i] = value / L[i, i]
+    for i in range(n - 1, -1, -1):
+        value = out[i]
+        for k in range(i + 1, n):
+            value -= L[k, i] * out[k]
+        out[i] = value / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _free_solve(H, g, x, free):
     """x[free] = the minimiser over the free variables with the others fixed at x; False
     if H on the free set is not positive definite."""
     m = g.shape[0]
@@ -30,6 +67,8 @@ def _free_solve(H, g, x, free, L, rhs):
         if free[i]:
             index[count] = i
             count += 1
+    sub = np.empty((count, count))
+    rhs = np.empty(count)
     for a in range(count):
         i = index[a]
         value = -g[i]
@@ -37,29 +76,15 @@ def _free_solve(H, g, x, free, L, rhs):
             if not free[j]:
                 value -= H[i, j] * x[j]
         rhs[a] = value
-    for a in range(count):  # Cholesky of H[free, free]
-        for b in range(a + 1):
-            value = H[index[a], index[b]]
-            for c in range(b):
-                value -= L[a, c] * L[b, c]
-            if a == b:
-                if not value > 0.0:
-                    return False
-                L[a, a] = math.sqrt(value)
-            else:
-                L[a, b] = value / L[b, b]
+        for b in range(count):
+            sub[a, b] = H[i, index[b]]
+    L = np.empty((count, count))
+    if not cholesky(sub, L):
+        return False
+    solution = np.empty(count)
+    cholesky_solve(L, rhs, solution)
     for a in range(count):
-        value = rhs[a]
-        for c in range(a):
-            value -= L[a, c] * rhs[c]
-        rhs[a] = value / L[a, a]
-    for a in range(count - 1, -1, -1):
-        value = rhs[a]
-        for c in range(a + 1, count):
-            value -= L[c, a] * rhs[c]
-        rhs[a] = value / L[a, a]
-    for a in range(count):
-        x[index[a]] = rhs[a]
+        x[index[a]] = solution[a]
     return True
 
 
@@ -82,14 +107,12 @@ def box_qp_from(H, g, lo, hi, state, x):
     new_state = np.zeros(m, dtype=np.int64)
     free = np.zeros(m, dtype=np.bool_)
     grad = np.empty(m)
-    L = np.empty((m, m))
-    rhs = np.empty(m)
     for iteration in range(MAX_ITERATIONS):
         for i in range(m):
             fixed = lo[i] >= hi[i]
             free[i] = state[i] == 0 and not fixed
             x[i] = lo[i] if (state[i] < 0 or fixed) else (hi[i] if state[i] > 0 else 0.0)
-        if not _free_solve(H, g, x, free, L, rhs):
+        if not _free_solve(H, g, x, free):
             return 0
         same = True
         for i in range(m):

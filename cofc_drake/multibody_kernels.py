@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from cofc_drake.compiled import STEPS_AND_JACOBIANS, FieldSource
+from cofc_drake.compiled_qp import cholesky, cholesky_solve
 
 
 @dataclasses.dataclass(frozen=True)
@@ -273,49 +274,15 @@ def mass_matrix(tree, q, M):
 
 
 @njit(cache=True, nogil=True)
-def _cholesky(M, L):
-    n = M.shape[0]
-    for i in range(n):
-        for j in range(i + 1):
-            value = M[i, j]
-            for k in range(j):
-                value -= L[i, k] * L[j, k]
-            if i == j:
-                if not value > 0.0:
-                    return False
-                L[i, i] = math.sqrt(value)
-            else:
-                L[i, j] = value / L[j, j]
-        for j in range(i + 1, n):
-            L[i, j] = 0.0
-    return True
-
-
-@njit(cache=True, nogil=True)
-def _solve(L, b, out):
-    n = L.shape[0]
-    for i in range(n):
-        value = b[i]
-        for k in range(i):
-            value -= L[i, k] * out[k]
-        out[i] = value / L[i, i]
-    for i in range(n - 1, -1, -1):
-        value = out[i]
-        for k in range(i + 1, n):
-            value -= L[k, i] * out[k]
-        out[i] = value / L[i, i]
-
-
-@njit(cache=True, nogil=True)
 def acceleration(tree, q, u, out):
     """out = M(q)^-1 u; False (out NaN) if M is not positive definite (a non-finite q)."""
     n = q.shape[0]
     M, L = np.empty((n, n)), np.empty((n, n))
     mass_matrix(tree, q, M)
-    if not _cholesky(M, L):
+    if not cholesky(M, L):
         out[:] = np.nan
         return False
-    _solve(L, u, out)
+    cholesky_solve(L, u, out)
     return True
 
 
@@ -325,22 +292,22 @@ def acceleration_jacobian(tree, q, u, out, d_q, inverse):
     n = q.shape[0]
     M, L = np.empty((n, n)), np.empty((n, n))
     R, p, work = mass_matrix(tree, q, M)
-    if not _cholesky(M, L):
+    if not cholesky(M, L):
         out[:] = np.nan
         d_q[:] = np.nan
         inverse[:] = np.nan
         return False
-    _solve(L, u, out)
+    cholesky_solve(L, u, out)
     unit, column, dtau = np.zeros(n), np.empty(n), np.empty(n)
     for c in range(n):
         unit[c] = 1.0
-        _solve(L, unit, column)
+        cholesky_solve(L, unit, column)
         unit[c] = 0.0
         for r in range(n):
             inverse[r, c] = column[r]
     for j in range(n):
         _inverse_dynamics(tree, R, p, out, j, dtau, work)
-        _solve(L, dtau, column)
+        cholesky_solve(L, dtau, column)
         for r in range(n):
             d_q[r, j] = -column[r]
     return True

@@ -136,7 +136,8 @@ def PerturbedActuation_(T):
         def _calc_applied(self, context, output):
             value = self._actuation.Eval(context)
             if self._perturbation.HasValue(context):
-                value = value + self._perturbation.Eval(context)
+                with np.errstate(invalid="ignore"):  # numpy's object loop over Expressions
+                    value = value + self._perturbation.Eval(context)
             output.SetFromVector(value)
 
     return Impl

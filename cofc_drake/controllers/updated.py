@@ -54,6 +54,11 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     Everything else (the roll-out from the measured state, the costs' derivatives, the
     backward pass, the cQPs) is exact at every step. k = 1, the default, is CII.
 
+    On a model whose Jacobians are compiled (the UR10's, `cofc_drake.multibody_kernels`)
+    with quadratic costs, a preparation of one iteration without Jacobian reuse runs as
+    one compiled call (`CompiledLoops.sweep_iteration`, the same steps, equal to rounding),
+    which leaves the interpreter to the simulation while it runs.
+
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
         solution: The offline solution, the plan at t_0.
@@ -118,7 +123,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             return None
         return cost.state_weight, cost.state_reference, cost.input_weight, cost.input_reference
 
-    def _fused_prepare(self, k, x, u, u_plan, start, terminal, memory):
+    def _fused_prepare(self, x, u, u_plan, start, terminal, memory):
         """`prepare`'s iteration as one compiled call; None when a QP needs Python."""
         p, opts = self.problem, self._solver.options
         h, n, m = p.time_step, p.num_states, p.num_inputs
@@ -130,7 +135,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             big_r, small_r, x_bar = np.zeros((n, n)), np.zeros(n), np.zeros(n)
         q, x_ref, w, u_ref = self._fused
         mu = memory.regularization
-        (status, x_lin, x_new, u_new, hess, gain, grad, R, r, cost, mu_next, a, b, lx, lu,
+        # the model is taken along the roll-out (returned first), the plan is the moved one
+        (status, _, x_new, u_new, hess, gain, grad, R, r, cost, mu_next, a, b, lx, lu,
          phi_x) = p.dynamics.kernels.sweep_iteration(
             x, u, u_plan, start * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
             opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
@@ -199,7 +205,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
             age = 0
         if self._fused is not None and age == 0:
-            prepared = self._fused_prepare(k, x, u, u_plan, start, terminal, memory)
+            prepared = self._fused_prepare(x, u, u_plan, start, terminal, memory)
             if prepared is not None:
                 return prepared
         x_next = p.dynamics.step(x, u, k * p.time_step)
