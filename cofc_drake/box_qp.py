@@ -104,6 +104,8 @@ class BoxQP:
         if not self._closed_form:
             self._qp = self._new_proxsuite_qp()
             _LIVE_SOLVERS.add(self)
+        if self._active_set and not self._closed_form:
+            _load_compiled_pdas()  # here, not in a controller's first (timed) update
 
     def _new_proxsuite_qp(self):
         qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
@@ -221,6 +223,18 @@ def _dominated_vertex(hessian, gradient, lower, upper):
     if np.all(np.where(gradient > 0.0, grad > 0.0, grad < 0.0)) and np.all(np.isfinite(x)):
         return x
     return None
+
+
+_PDAS_LOADED = False
+
+
+def _load_compiled_pdas() -> None:
+    """Loads the compiled primal-dual active-set method once per process (a few ms from
+    numba's cache: too long for a 1 ms update)."""
+    global _PDAS_LOADED
+    if not _PDAS_LOADED:
+        solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+        _PDAS_LOADED = True
 
 
 def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
