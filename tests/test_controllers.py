@@ -28,7 +28,7 @@ from cofc_drake.controllers import (
     riccati_coefficients,
     status_columns,
 )
-from cofc_drake.controllers.base import Decision, Policy, PolicyController
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, process_has_ended
 
 
 @pytest.fixture(scope="module")
@@ -296,7 +296,7 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
             assert dut.worker == "process"
             processes = list(dut._executor._processes.values())
             dut.close()
-            assert not any(process.is_alive() for process in processes)
+            assert processes and all(process_has_ended(process) for process in processes)
     np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
     assert np.any(outputs[0][0] != solution.u[:6])  # feedback on prepared plans, not the offline one
     assert outputs[0][1].deadline_misses == 0 and outputs[0][1].fallback == 0
@@ -351,7 +351,7 @@ def test_close_ends_a_process_worker_stuck_in_a_preparation():
     start = time.perf_counter()
     dut.close()
     assert time.perf_counter() - start < 10.0
-    assert processes and not any(process.is_alive() for process in processes)
+    assert processes and all(process_has_ended(process) for process in processes)
     assert dut.worker is None
     policy.stuck = False  # the parent's copy of the law; the child that was stuck is gone
     simulator.AdvanceTo(0.075)

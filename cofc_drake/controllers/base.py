@@ -23,6 +23,7 @@ import abc
 import concurrent.futures
 import math
 import multiprocessing
+import multiprocessing.connection
 import time
 import typing
 import warnings
@@ -215,13 +216,23 @@ def _shut_down(executor: concurrent.futures.Executor, grace: float = 2.0) -> Non
     processes = list((getattr(executor, "_processes", None) or {}).values())
     executor.shutdown(wait=False, cancel_futures=True)
     for process in processes:
-        process.join(timeout=grace)
-        if process.is_alive():
-            process.terminate()
-            process.join(timeout=grace)
-        if process.is_alive():
-            process.kill()
-            process.join(timeout=grace)
+        # The end is read from the process's sentinel, not from `is_alive`: the executor's
+        # own thread may reap the child first, and `is_alive` then stays True for good.
+        for signal_it in (None, process.terminate, process.kill):
+            if signal_it is not None and not process_has_ended(process):
+                signal_it()
+            if process_has_ended(process, timeout=grace):
+                break
+
+
+def process_has_ended(process: multiprocessing.Process, timeout: float = 0.0) -> bool:
+    """Whether a child process has exited (waiting up to `timeout` seconds), read from its
+    sentinel, which the operating system closes when the process ends."""
+    try:
+        sentinel = process.sentinel
+    except ValueError:  # closed after a join: it has ended
+        return True
+    return bool(multiprocessing.connection.wait([sentinel], timeout=timeout))
 
 
 def process_worker_available() -> bool:
