@@ -294,7 +294,7 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
         outputs.append((np.array(actuation), Status(dut.get_status_output_port().Eval(context))))
         if kwargs:
             assert dut.worker == "process"
-            processes = list(dut._executor._processes.values())
+            processes = dut.worker_processes
             dut.close()
             assert processes and all(process_has_ended(process) for process in processes)
     np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
@@ -347,7 +347,7 @@ def test_close_ends_a_process_worker_stuck_in_a_preparation():
     simulator = Simulator(dut, context)
     simulator.AdvanceTo(0.035)
     assert Status(dut.get_status_output_port().Eval(context)).deadline_misses >= 1
-    processes = list(dut._executor._processes.values())
+    processes = dut.worker_processes
     start = time.perf_counter()
     dut.close()
     assert time.perf_counter() - start < 10.0

@@ -208,12 +208,11 @@ def _ready() -> bool:
     return _CHILD_POLICY is not None
 
 
-def _shut_down(executor: concurrent.futures.Executor, grace: float = 2.0) -> None:
+def _shut_down(executor: concurrent.futures.Executor, processes=(), grace: float = 2.0) -> None:
     """Stops `executor` without waiting for a preparation in flight. A forked worker gets
     `grace` seconds to leave, then is terminated: a child forked while another thread of the
     parent held a lock (a stream's, say) can hang on its way out, and a controller that has
     been closed must not leave a process behind."""
-    processes = list((getattr(executor, "_processes", None) or {}).values())
     executor.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         # The end is read from the process's sentinel, not from `is_alive`: the executor's
@@ -332,7 +331,7 @@ class PolicyController(LeafSystem):
         self._actuation = self.DeclareStateOutputPort("actuation", self._actuation_index)
         self._status = self.DeclareStateOutputPort("status", self._status_index)
         self.DeclarePeriodicUnrestrictedUpdateEvent(h, 0.0, self._feedback)
-        self._executor, self._worker = None, None
+        self._executor, self._worker, self._processes = None, None, ()
         if policy.prepares:
             # (k, x, u) of an accepted feedback, for the preparation event that follows it
             self._request_index = self.DeclareAbstractState(AbstractValue.Make(None))
@@ -347,17 +346,25 @@ class PolicyController(LeafSystem):
             self._executor = concurrent.futures.ProcessPoolExecutor(
                 1, mp_context=context, initializer=_adopt, initargs=(self._policy,))
             self._executor.submit(_ready).result()  # fork now, not at the first deadline
+            # kept here: the executor forgets its processes when it breaks or shuts down
+            self._processes = tuple(self._executor._processes.values())
         else:
             self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
+            self._processes = ()
         self._worker = worker
-        self._finalizer = weakref.finalize(self, _shut_down, self._executor)
+        self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
 
     def _replace_process_worker(self, error: BaseException) -> None:
         warnings.warn(f"the preparation process failed ({type(error).__name__}: {error}); "
                       "preparing on a thread from now on", RuntimeWarning, stacklevel=2)
         self._finalizer.detach()
-        _shut_down(self._executor, grace=0.0)  # inside an update: no waiting for the old process
+        _shut_down(self._executor, self._processes, grace=0.0)  # in an update: no waiting
         self._start_worker("thread")
+
+    @property
+    def worker_processes(self) -> tuple:
+        """The forked processes of a ``worker="process"`` controller (empty otherwise)."""
+        return self._processes if self._executor is not None else ()
 
     @property
     def worker(self) -> str | None:
