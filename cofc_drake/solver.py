@@ -58,6 +58,7 @@ from tqdm.auto import tqdm
 
 from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -228,6 +229,7 @@ class SuccessiveApproximationSolver:
         self.problem = problem
         self.options = options or SolverOptions()
         self._qp = BoxQP(problem.num_inputs)
+        self._iteration_costs = None  # `_compiled_costs`, found once
         self.timings: dict[str, float] = {}
         """Seconds spent per phase since the last `solve` started: "derivatives" (the
         Jacobians and cost derivatives), "backward" (the recursions (11)-(12) and the
@@ -377,6 +379,60 @@ class SuccessiveApproximationSolver:
             status=status, regularization=regularization, seconds=seconds,
             problem_fingerprint=p.fingerprint(),
         )
+
+    def _compiled_costs(self):
+        """(Q, x_ref, W, u_ref) of the running cost when an iteration can run as one compiled
+        call (compiled Jacobians of semi-implicit Euler, quadratic costs), else None."""
+        if self._iteration_costs is None:
+            p = self.problem
+            kernels = p.dynamics.kernels
+            n, m = p.num_states, p.num_inputs
+            cost = p.running_cost
+            costs = False
+            if (kernels is not None and kernels.has_jacobians
+                    and p.dynamics.integrator == "semi_implicit_euler"
+                    and isinstance(p.terminal_cost, (QuadraticTerminalCost, type(None)))):
+                if cost is None:
+                    costs = np.zeros((n, n)), np.zeros(n), np.zeros((m, m)), np.zeros(m)
+                elif isinstance(cost, QuadraticRunningCost):
+                    costs = cost.state_weight, cost.state_reference, cost.input_weight, cost.input_reference
+            self._iteration_costs = costs
+        return self._iteration_costs or None
+
+    def compiled_iteration(self, start_knot: int, x_measured: np.ndarray, u_measured: np.ndarray,
+                           u: np.ndarray, terminal_cost, mu: float):
+        """One iteration of (14) from a measured state as one compiled call: the step of
+        the map from (x_measured, u_measured) at knot start_knot - 1, the roll-out under u,
+        `linearize` and `improve` (`CompiledLoops.sweep_iteration`, equal to them to
+        rounding). Returns (plan, next mu), the linearised plan and mu itself when no mu
+        gives a descent; None when it cannot run compiled (no compiled Jacobians, costs
+        that are not quadratic, a QP the compiled box QP could not settle)."""
+        costs = self._compiled_costs()
+        if costs is None:
+            return None
+        p, opts = self.problem, self.options
+        h, n, m = p.time_step, p.num_states, p.num_inputs
+        if terminal_cost is not None:  # a QuadraticCostToGo
+            big_r, small_r, x_bar = terminal_cost.R, terminal_cost.r, terminal_cost.x_bar
+        elif p.terminal_cost is not None:
+            big_r, small_r, x_bar = p.terminal_cost.weight, np.zeros(n), p.terminal_cost.target
+        else:
+            big_r, small_r, x_bar = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+        q, x_ref, w, u_ref = costs
+        # the model is taken along the roll-out (returned second), the plan is the moved one
+        (status, _, x_new, u_new, hess, gain, grad, R, r, cost, next_mu, a, b, lx, lu,
+         phi_x) = p.dynamics.kernels.sweep_iteration(
+            x_measured, u_measured, u, start_knot * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
+            opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
+            opts.max_regularization, p.u_min, p.u_max)
+        if status < 0:
+            return None
+        num = len(u)
+        model = Linearization(a, b, lx, lu, np.broadcast_to(h * q, (num, n, n)),
+                              np.broadcast_to(np.zeros((m, n)), (num, m, n)),
+                              np.broadcast_to(h * w, (num, m, m)), phi_x, 0.5 * (big_r + big_r.T))
+        plan = Plan(start_knot, u_new, x_new, hess, gain, grad, R, r, cost, terminal_cost, model)
+        return plan, (next_mu if status == 1 else mu)
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
                   jacobians=None) -> Plan:

@@ -128,23 +128,26 @@ def test_the_compiled_box_qp_is_the_exact_solution_or_says_it_is_not():
 
 @pytest.mark.parametrize("cap", [10, None])
 def test_cii_preparation_as_one_compiled_call_equals_the_python_one(cap):
-    """CII's preparation on the UR10 fused into `sweep_iteration` (roll-out, model, backward
-    pass, Hessian floor, forward passes with mu raised until the cost drops) gives the plan,
-    cQP and mu of the step-by-step Python path, over steps off the plan."""
+    """CII's preparation on the UR10 as one compiled call (`compiled_iteration`: roll-out,
+    model, backward pass, Hessian floor, forward passes with mu raised until the cost drops)
+    gives the plan, cQP and mu of the step-by-step Python path, over steps off the plan."""
     problem = subtask_problem("AB", Ur10Scenario(time_step=0.01))
     solution = SuccessiveApproximationSolver(problem).solve()
     policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=cap)
-    assert policy._fused is not None
+    solver = policy._solver
+    assert solver._compiled_costs() is not None
     memory = policy.initial_memory()
     for k in range(8):
         local = k - memory.plan.start_knot
         x = memory.plan.x[local] + 1e-2 * np.sin(k + np.arange(12))
         fused = policy.prepare(k, x, memory.plan.u[local], memory)
-        policy._fused, kept = None, policy._fused
+        assert solver.compiled_iteration(k + 1, x, memory.plan.u[local], fused.plan.u,
+                                         fused.plan.terminal_cost, memory.regularization) is not None
+        solver._iteration_costs = False  # the step-by-step Python path
         try:
             python = policy.prepare(k, x, memory.plan.u[local], memory)
         finally:
-            policy._fused = kept
+            solver._iteration_costs = None
         for name in ("u", "x", "hessian", "feedback_gain", "gradient", "R", "r"):
             ours, theirs = getattr(fused.plan, name), getattr(python.plan, name)
             # the cQP Hessians' condition numbers near 1e8 make rounding ~1e-8 of the scale

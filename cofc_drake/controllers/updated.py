@@ -9,8 +9,8 @@ import numpy as np
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
-from cofc_drake.costs import QuadraticCostToGo, QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.linearization import CQPCoefficients, Linearization
+from cofc_drake.costs import QuadraticCostToGo
+from cofc_drake.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
@@ -56,8 +56,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
 
     On a model whose Jacobians are compiled (the UR10's, `cofc_drake.multibody_kernels`)
     with quadratic costs, a preparation of one iteration without Jacobian reuse runs as
-    one compiled call (`CompiledLoops.sweep_iteration`, the same steps, equal to rounding),
-    which leaves the interpreter to the simulation while it runs.
+    one compiled call (`SuccessiveApproximationSolver.compiled_iteration`, the same steps,
+    equal to rounding), which leaves the interpreter to the simulation while it runs.
 
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
@@ -93,7 +93,6 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
         problem.dynamics.compile()  # now, not in the first real-time step
-        self._fused = self._fused_costs() if iterations == 1 else None
         self._offline_cqp = CQPCoefficients(solution.hessian, solution.feedback_gain, solution.gradient)
         if self.max_horizon_knots is not None:  # the caps' costs-to-go, checked once for all knots
             stack = 0.5 * (solution.R + np.swapaxes(solution.R, 1, 2))
@@ -105,50 +104,6 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
                                  f"(smallest eigenvalue {smallest[bad[0]]:g}); CII's capped horizon "
                                  "needs it as a cost-to-go")
         self.trust_plan(solution.x)
-
-    def _fused_costs(self):
-        """(Q, x_ref, W, u_ref) of the running cost when the whole preparation can run as
-        one compiled call (`CompiledLoops.sweep_iteration`: compiled Jacobians, quadratic
-        costs), else None."""
-        p = self.problem
-        kernels = p.dynamics.kernels
-        if (kernels is None or not kernels.has_jacobians or p.dynamics.integrator != "semi_implicit_euler"
-                or not isinstance(p.terminal_cost, (QuadraticTerminalCost, type(None)))):
-            return None
-        n, m = p.num_states, p.num_inputs
-        cost = p.running_cost
-        if cost is None:
-            return np.zeros((n, n)), np.zeros(n), np.zeros((m, m)), np.zeros(m)
-        if not isinstance(cost, QuadraticRunningCost):
-            return None
-        return cost.state_weight, cost.state_reference, cost.input_weight, cost.input_reference
-
-    def _fused_prepare(self, x, u, u_plan, start, terminal, memory):
-        """`prepare`'s iteration as one compiled call; None when a QP needs Python."""
-        p, opts = self.problem, self._solver.options
-        h, n, m = p.time_step, p.num_states, p.num_inputs
-        if terminal is not None:
-            big_r, small_r, x_bar = terminal.R, terminal.r, terminal.x_bar
-        elif p.terminal_cost is not None:
-            big_r, small_r, x_bar = p.terminal_cost.weight, np.zeros(n), p.terminal_cost.target
-        else:
-            big_r, small_r, x_bar = np.zeros((n, n)), np.zeros(n), np.zeros(n)
-        q, x_ref, w, u_ref = self._fused
-        mu = memory.regularization
-        # the model is taken along the roll-out (returned first), the plan is the moved one
-        (status, _, x_new, u_new, hess, gain, grad, R, r, cost, mu_next, a, b, lx, lu,
-         phi_x) = p.dynamics.kernels.sweep_iteration(
-            x, u, u_plan, start * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
-            opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
-            opts.max_regularization, p.u_min, p.u_max)
-        if status < 0:
-            return None
-        num = len(u_plan)
-        model = Linearization(a, b, lx, lu, np.broadcast_to(h * q, (num, n, n)),
-                              np.broadcast_to(np.zeros((m, n)), (num, m, n)),
-                              np.broadcast_to(h * w, (num, m, m)), phi_x, 0.5 * (big_r + big_r.T))
-        plan = Plan(start, u_new, x_new, hess, gain, grad, R, r, cost, terminal, model)
-        return CiiMemory(plan, mu_next if status == 1 else mu, memory.working_set, 0)
 
     def _cost_to_go(self, knot: int) -> QuadraticCostToGo:
         """The cost-to-go (10) around the offline plan at `knot` (R checked in __init__)."""
@@ -204,10 +159,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         age = memory.jacobian_age + 1
         if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
             age = 0
-        if self._fused is not None and age == 0:
-            prepared = self._fused_prepare(x, u, u_plan, start, terminal, memory)
-            if prepared is not None:
-                return prepared
+        if self.iterations == 1 and age == 0:  # the whole iteration as one compiled call
+            fused = solver.compiled_iteration(start, x, u, u_plan, terminal, memory.regularization)
+            if fused is not None:
+                return CiiMemory(fused[0], fused[1], memory.working_set, 0)
         x_next = p.dynamics.step(x, u, k * p.time_step)
         x_plan = p.dynamics.rollout(x_next, u_plan, t0=start * p.time_step)
         mu = memory.regularization
