@@ -2,6 +2,7 @@
 JSON; not a test.
 
     python benchmarks/bench_cii.py [--out benchmarks/results/cii.json] [--quick] [--case vsa|ur10|both]
+                                   [--fifo [PRIORITY]]
 
 Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
 is paced to the wall clock, the preparation runs on the controller's worker thread and
@@ -21,6 +22,13 @@ counts a deadline miss. Measured here:
 Preparation times are also measured offline (the policy's `prepare` alone, median of
 40 steps), which is what the window can afford before the thread and the simulation
 share the interpreter.
+
+``--fifo`` runs the whole process under the real-time scheduling policy SCHED_FIFO (what
+a controller on a real robot's computer runs under; it needs the permission to), so
+that the operating system's other work does not delay the preparation's thread; the
+JSON says which policy each case ran under. On a shared machine without it, a few
+preparations in 4500 start late by 1-4 ms whatever the window (measured: 2-12 misses at
+2 to 10 knots), which no window can fix.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import pathlib
 import statistics
 import sys
@@ -116,7 +125,16 @@ def main() -> int:
     parser.add_argument("--out", default="benchmarks/results/cii.json")
     parser.add_argument("--quick", action="store_true", help="fewer windows (a smoke run)")
     parser.add_argument("--case", choices=("vsa", "ur10", "both"), default="both")
+    parser.add_argument("--fifo", type=int, nargs="?", const=50, default=None, metavar="PRIORITY",
+                        help="run under SCHED_FIFO at this priority (default 50)")
     args = parser.parse_args()
+    scheduler = "SCHED_OTHER"
+    if args.fifo is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.fifo))
+        except (OSError, AttributeError) as error:
+            parser.error(f"--fifo {args.fifo}: cannot switch to SCHED_FIFO ({error})")
+        scheduler = f"SCHED_FIFO {args.fifo}"
     results = {"machine": machine()}
     cases = ("vsa", "ur10") if args.case == "both" else (args.case,)
     if "vsa" in cases:
@@ -124,17 +142,20 @@ def main() -> int:
         vsa.solve()
         windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
         results["vsa"] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
+        results["vsa"]["scheduler"] = scheduler
     if "ur10" in cases:
         scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
         ur10 = Ur10Experiment(scenario)
         ur10.solve()
         ur10.problem.dynamics.compile()
-        windows = [2, 5, 10, 20, 30, 50] if not args.quick else [5, 20]
+        windows = [2, 5, 10, 20, 30, 50, 75, 100] if not args.quick else [5, 20]
         results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
+        results["ur10"]["scheduler"] = scheduler
     if args.case != "both" and pathlib.Path(args.out).exists():  # keep the other case's figures
         results = {**json.loads(pathlib.Path(args.out).read_text()), **results}
     for label in cases:
-        print(f"[{label}] largest window without misses: {results[label]['largest_window_without_misses']}")
+        print(f"[{label}] largest window without misses ({scheduler}): "
+              f"{results[label]['largest_window_without_misses']}")
     write(results, args.out)
     return 0
 

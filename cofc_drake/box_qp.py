@@ -12,7 +12,7 @@ import weakref
 import numpy as np
 import proxsuite
 
-from cofc_drake.compiled_qp import box_qp_from
+from cofc_drake.compiled_qp import box_qp_from, primal_active_set
 
 
 class QPStatus(enum.IntEnum):
@@ -73,9 +73,10 @@ class BoxQP:
     `active_set_limit` variables, an exact active-set method started from the
     previous solve's active set: the primal-dual one (`solve_box_qp_pdas`, all
     bounds move at once, usually 1-3 solves) and, should it not pass its KKT
-    check, the primal one (`solve_box_qp_active_set`, one bound per iteration,
-    always finishes); exact to round-off, whatever the conditioning (the UR10 cQP Hessians have condition
-    numbers near 1e8, where proxsuite needed hundreds of iterations). Larger QPs,
+    check, the primal one (`solve_box_qp_primal`, one bound per iteration,
+    always finishes), both in machine code; exact to round-off, whatever the
+    conditioning (the UR10 cQP Hessians have condition numbers near 1e8, where
+    proxsuite needed hundreds of iterations). Larger QPs,
     and any the active-set method does not finish, go to a Jacobi-scaled
     proxsuite dense QP with box constraints; proxsuite's SOLVED can leave x
     slightly inside an active bound unless the duality gap is checked, so
@@ -105,7 +106,7 @@ class BoxQP:
             self._qp = self._new_proxsuite_qp()
             _LIVE_SOLVERS.add(self)
         if self._active_set and not self._closed_form:
-            _load_compiled_pdas()  # here, not in a controller's first (timed) update
+            _load_compiled_active_sets()  # here, not in a controller's first (timed) update
 
     def _new_proxsuite_qp(self):
         qp = proxsuite.proxqp.dense.QP(self.num_variables, 0, 0, True)
@@ -154,7 +155,7 @@ class BoxQP:
         if self._active_set:
             solved = solve_box_qp_pdas(hessian, gradient, lower, upper, self._working)
             if solved is None:
-                solved = solve_box_qp_active_set(hessian, gradient, lower, upper, self._working)
+                solved = solve_box_qp_primal(hessian, gradient, lower, upper, self._working)
             if solved is not None:
                 x, self._working, iterations = solved
                 return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start)
@@ -228,12 +229,13 @@ def _dominated_vertex(hessian, gradient, lower, upper):
 _PDAS_LOADED = False
 
 
-def _load_compiled_pdas() -> None:
-    """Loads the compiled primal-dual active-set method once per process (a few ms from
+def _load_compiled_active_sets() -> None:
+    """Loads the compiled active-set methods once per process (a few ms each from
     numba's cache: too long for a 1 ms update)."""
     global _PDAS_LOADED
     if not _PDAS_LOADED:
         solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+        solve_box_qp_primal(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
         _PDAS_LOADED = True
 
 
@@ -254,6 +256,17 @@ def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
     x = np.empty(m)
     arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
     iterations = box_qp_from(*arrays, state, x)
+    return (x, state.astype(int), int(iterations)) if iterations else None
+
+
+def solve_box_qp_primal(hessian, gradient, lower, upper, working=None):
+    """`solve_box_qp_active_set` in machine code (`cofc_drake.compiled_qp.primal_active_set`),
+    with its cap of 5 m + 10 iterations: (x, working, iterations), or None."""
+    m = len(gradient)
+    state = np.zeros(m, dtype=np.int64) if working is None else np.array(working, dtype=np.int64)
+    x = np.empty(m)
+    arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
+    iterations = primal_active_set(*arrays, state, x, 5 * m + 10)
     return (x, state.astype(int), int(iterations)) if iterations else None
 
 

@@ -45,7 +45,7 @@ sin, cos, tan, asin, acos = math.sin, math.cos, math.tan, math.asin, math.acos
 atan, atan2, sinh, cosh, tanh = math.atan, math.atan2, math.sinh, math.cosh, math.tanh
 exp, log, sqrt, ceil, floor = math.exp, math.log, math.sqrt, math.ceil, math.floor
 
-from cofc_drake.compiled_qp import box_qp, cholesky
+from cofc_drake.compiled_qp import box_qp, cholesky, cholesky_solve
 {preamble}
 
 
@@ -295,52 +295,170 @@ def steps_and_jacobians(x, u, t, h):
 
 
 @njit(cache=True, nogil=True)
-def _floored(hess, floor):
-    """H symmetrised, + tau I with the least tau >= 0 that makes lambda_min >= floor."""
+def rollout_and_jacobians(x0, u, t0, h):
+    """The roll-out of semi-implicit Euler from x0 under u, x (K + 1, n), with A (K, n, n)
+    and B (K, n, m) along it: `steps_and_jacobians` at the points it reaches, in one pass."""
+    num, n, m = u.shape[0], x0.shape[0], u.shape[1]
+    nq = n // 2
+    x = np.empty((num + 1, n))
+    a = np.empty((num, n, n))
+    b = np.empty((num, n, m))
+    x[0] = x0
+    xdot = np.empty(n)
+    jac = np.empty((n, n + m))
+    for k in range(num):
+        field_jacobian(x[k], u[k], t0 + k * h, xdot, jac)
+        for i in range(nq, n):
+            x[k + 1, i] = x[k, i] + h * xdot[i]
+            for j in range(n):
+                a[k, i, j] = h * jac[i, j] + (1.0 if i == j else 0.0)
+            for j in range(m):
+                b[k, i, j] = h * jac[i, n + j]
+        for i in range(nq):
+            x[k + 1, i] = x[k, i] + h * x[k + 1, nq + i]
+            for j in range(n):
+                a[k, i, j] = h * a[k, nq + i, j] + (1.0 if i == j else 0.0)
+            for j in range(m):
+                b[k, i, j] = h * b[k, nq + i, j]
+    return x, a, b
+
+
+@njit(cache=True, nogil=True)
+def _floored(hess, floor, out, scratch):
+    """out = H symmetrised, + tau I with the least tau >= 0 that makes lambda_min >= floor
+    (`scratch` (2, m, m))."""
     m = hess.shape[0]
-    h = 0.5 * (hess + hess.T)
-    if cholesky(h - floor * np.eye(m), np.empty((m, m))):  # the common case: no eigenvalues needed
-        return h
-    smallest = np.linalg.eigvalsh(h)[0]
-    return h + max(0.0, floor - smallest) * np.eye(m)
+    for i in range(m):
+        for j in range(m):
+            out[i, j] = 0.5 * (hess[i, j] + hess[j, i])
+            scratch[0, i, j] = out[i, j] - (floor if i == j else 0.0)
+    if cholesky(scratch[0], scratch[1]):  # the common case: no eigenvalues needed
+        return
+    smallest = np.linalg.eigvalsh(out)[0]
+    for i in range(m):
+        out[i, i] += max(0.0, floor - smallest)
+
+
+@njit(cache=True, nogil=True)
+def _quadratic(weight, e):
+    """e' W e."""
+    total = 0.0
+    for i in range(e.shape[0]):
+        row = 0.0
+        for j in range(e.shape[0]):
+            row += weight[i, j] * e[j]
+        total += e[i] * row
+    return total
 
 
 @njit(cache=True, nogil=True)
 def _cost(x, u, h, q, x_ref, w, u_ref, big_r, small_r, x_bar):
     """h sum 1/2 (|x_k - x_ref|_Q^2 + |u_k - u_ref|_W^2) + r'(x_N - x_bar) + 1/2 |x_N - x_bar|_R^2."""
+    n, m = x.shape[1], u.shape[1]
+    ex, eu = np.empty(n), np.empty(m)
     total = 0.0
     for k in range(u.shape[0]):
-        ex = x[k] - x_ref
-        eu = u[k] - u_ref
-        total += h * 0.5 * (ex @ (q @ ex) + eu @ (w @ eu))
-    e = x[x.shape[0] - 1] - x_bar
-    return total + small_r @ e + 0.5 * (e @ (big_r @ e))
+        for i in range(n):
+            ex[i] = x[k, i] - x_ref[i]
+        for j in range(m):
+            eu[j] = u[k, j] - u_ref[j]
+        total += h * 0.5 * (_quadratic(q, ex) + _quadratic(w, eu))
+    linear = 0.0
+    for i in range(n):
+        ex[i] = x[x.shape[0] - 1, i] - x_bar[i]
+        linear += small_r[i] * ex[i]
+    return total + linear + 0.5 * _quadratic(big_r, ex)
+
+
+@njit(cache=True, nogil=True)
+def _cqp_coefficients(a, b, R, r, hw, lu, floor, hess, gain, grad):
+    """The cQP (13) of every knot: H = floor(h W + B' R+ B), G = B' R+ A, g = l_u + B' r+."""
+    num, n, m = a.shape[0], a.shape[1], b.shape[2]
+    rb = np.empty((n, m))
+    raw = np.empty((m, m))
+    scratch = np.empty((2, m, m))
+    for k in range(num):
+        following = R[k + 1]
+        for i in range(n):
+            for j in range(m):
+                value = 0.0
+                for l in range(n):
+                    value += following[i, l] * b[k, l, j]
+                rb[i, j] = value
+        for i in range(m):
+            for j in range(m):
+                value = hw[i, j]
+                for l in range(n):
+                    value += b[k, l, i] * rb[l, j]
+                raw[i, j] = value
+            for j in range(n):
+                value = 0.0
+                for l in range(n):
+                    value += rb[l, i] * a[k, l, j]
+                gain[k, i, j] = value
+            value = lu[k, i]
+            for l in range(n):
+                value += b[k, l, i] * r[k + 1, l]
+            grad[k, i] = value
+        _floored(raw, floor, hess[k], scratch)
+
+
+@njit(cache=True, nogil=True)
+def _feedforward_and_feedback(hess, gain, grad, mu, shifted, open_loop, closed_loop):
+    """Per knot (H + mu I), and the unconstrained step's parts -(H + mu I)^-1 g and
+    -(H + mu I)^-1 G; False if a shifted H is not positive definite."""
+    num, m, n = gain.shape[0], gain.shape[1], gain.shape[2]
+    factor = np.empty((m, m))
+    column, solved = np.empty(m), np.empty(m)
+    for k in range(num):
+        for i in range(m):
+            for j in range(m):
+                shifted[k, i, j] = hess[k, i, j] + (mu if i == j else 0.0)
+        if not cholesky(shifted[k], factor):
+            return False
+        cholesky_solve(factor, grad[k], solved)
+        for i in range(m):
+            open_loop[k, i] = -solved[i]
+        for j in range(n):
+            for i in range(m):
+                column[i] = gain[k, i, j]
+            cholesky_solve(factor, column, solved)
+            for i in range(m):
+                closed_loop[k, i, j] = -solved[i]
+    return True
 
 
 @njit(cache=True, nogil=True)
 def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
-                    floor, mu, factor, mu_min, mu_max, u_min, u_max):
+                    floor, mu, factor, mu_min, mu_max, rounding, u_min, u_max):
     """One iteration of the sweep (11)-(14), CII's preparation, for quadratic costs: the
-    step from the measured state, the roll-out under u_plan, the model (5) along it, the
-    backward pass, the cQPs (13) with the Hessian floor, and forward passes with mu raised
-    until the cost drops. Returns (status, x_lin, x, u, H, G, g, R, r, cost, mu, A, B, l_x,
-    l_u, phi_x), x_lin the roll-out the model is taken along: status 1 a descent (the plan
-    moved, its g shifted, H + mu I, mu lowered), 0 none (the linearised plan), -1 a QP the
-    compiled box QP could not settle (solve it in Python instead)."""
+    step from the measured state, the roll-out under u_plan with the model (5) along it,
+    the backward pass, the cQPs (13) with the Hessian floor, and forward passes with mu
+    raised until the cost drops (below cost + rounding |cost|). Returns (status, x_lin,
+    x, u, H, G, g, R, r, cost, mu, A, B, l_x, l_u, phi_x), x_lin the roll-out the model
+    is taken along: status 1 a descent (the plan moved, its g shifted, H + mu I, mu
+    lowered), 0 none (the linearised plan), -1 a value that is not finite or a cQP that
+    is not positive definite (the Python path decides instead)."""
     num, m = u_plan.shape[0], u_plan.shape[1]
     n = x_measured.shape[0]
     x_next = np.empty(n)
     step(x_measured, u_measured, t0 - h, h, x_next)
-    x = rollout(x_next, u_plan, t0, h)
-    times = t0 + h * np.arange(num)
-    _, a, b = steps_and_jacobians(x[:num], u_plan, times, h)
+    x, a, b = rollout_and_jacobians(x_next, u_plan, t0, h)
     hq, hw = h * q, h * w
     lx = np.empty((num, n))
     lu = np.empty((num, m))
     lxx = np.empty((num, n, n))
     for k in range(num):
-        lx[k] = hq @ (x[k] - x_ref)
-        lu[k] = hw @ (u_plan[k] - u_ref)
+        for i in range(n):
+            value = 0.0
+            for j in range(n):
+                value += hq[i, j] * (x[k, j] - x_ref[j])
+            lx[k, i] = value
+        for i in range(m):
+            value = 0.0
+            for j in range(m):
+                value += hw[i, j] * (u_plan[k, j] - u_ref[j])
+            lu[k, i] = value
         lxx[k] = hq
     phi_xx = 0.5 * (big_r + big_r.T)
     phi_x = small_r + big_r @ (x[num] - x_bar)
@@ -348,37 +466,36 @@ def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, b
     hess = np.empty((num, m, m))
     gain = np.empty((num, m, n))
     grad = np.empty((num, m))
-    for k in range(num):
-        bt = b[k].T.copy()
-        rb = R[k + 1] @ b[k]
-        hess[k] = _floored(hw + bt @ rb, floor)
-        gain[k] = rb.T.copy() @ a[k]
-        grad[k] = lu[k] + bt @ r[k + 1]
+    _cqp_coefficients(a, b, R, r, hw, lu, floor, hess, gain, grad)
     cost = _cost(x, u_plan, h, q, x_ref, w, u_ref, big_r, small_r, x_bar)
     lower = np.empty((num, m))
     upper = np.empty((num, m))
     for k in range(num):
-        lower[k] = u_min - u_plan[k]
-        upper[k] = u_max - u_plan[k]
-    eye = np.eye(m)
+        for j in range(m):
+            lower[k, j] = u_min[j] - u_plan[k, j]
+            upper[k, j] = u_max[j] - u_plan[k, j]
     open_loop = np.empty((num, m))
     closed_loop = np.empty((num, m, n))
     shifted = np.empty((num, m, m))
+    bound = cost + rounding * abs(cost)
     while mu <= mu_max:
-        for k in range(num):
-            shifted[k] = hess[k] + mu * eye
-            inverse = np.linalg.inv(shifted[k])
-            open_loop[k] = -(inverse @ grad[k])
-            closed_loop[k] = -(inverse @ gain[k])
+        if not _feedforward_and_feedback(hess, gain, grad, mu, shifted, open_loop, closed_loop):
+            return -1, x, x, u_plan, hess, gain, grad, R, r, cost, mu, a, b, lx, lu, phi_x
         x_new, u_new, _, ok = sweep_forward(x, u_plan, open_loop, closed_loop, shifted, gain, grad, lower,
                                             upper, u_min, u_max, t0, h)
         if not ok:
             return -1, x, x, u_plan, hess, gain, grad, R, r, cost, mu, a, b, lx, lu, phi_x
         new_cost = _cost(x_new, u_new, h, q, x_ref, w, u_ref, big_r, small_r, x_bar)
-        if math.isfinite(new_cost) and new_cost < cost:
+        if math.isfinite(new_cost) and new_cost < bound:
             moved = np.empty((num, m))
             for k in range(num):
-                moved[k] = grad[k] + gain[k] @ (x_new[k] - x[k]) + shifted[k] @ (u_new[k] - u_plan[k])
+                for i in range(m):
+                    value = grad[k, i]
+                    for j in range(n):
+                        value += gain[k, i, j] * (x_new[k, j] - x[k, j])
+                    for j in range(m):
+                        value += shifted[k, i, j] * (u_new[k, j] - u_plan[k, j])
+                    moved[k, i] = value
             return (1, x, x_new, u_new, shifted, gain, moved, R, r, new_cost, max(mu / factor, mu_min), a, b,
                     lx, lu, phi_x)
         mu = max(mu * factor, mu_min)
@@ -447,12 +564,12 @@ class CompiledLoops:
 
     def sweep_iteration(self, x_measured, u_measured, u_plan, t0: float, h: float, q, x_ref, w, u_ref,
                         big_r, small_r, x_bar, floor: float, mu: float, factor: float, mu_min: float,
-                        mu_max: float, u_min, u_max):
+                        mu_max: float, rounding: float, u_min, u_max):
         arrays = [_array(v) for v in (x_measured, u_measured, u_plan)]
         costs = [_array(v) for v in (q, x_ref, w, u_ref, big_r, small_r, x_bar)]
         return self._module.sweep_iteration(*arrays, float(t0), float(h), *costs, float(floor), float(mu),
-                                            float(factor), float(mu_min), float(mu_max), _array(u_min),
-                                            _array(u_max))
+                                            float(factor), float(mu_min), float(mu_max), float(rounding),
+                                            _array(u_min), _array(u_max))
 
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))
@@ -467,6 +584,7 @@ class CompiledLoops:
 def _warm_up(module, n: int, m: int) -> None:
     """Compiles (or loads) every kernel for float64 arrays by calling it on zeros."""
     x, u = np.zeros((3, n)), np.zeros((2, m))
+    module.step(x[0], u[0], 0.0, 0.01)  # on its own too, as Python calls it (not only inlined)
     module.rollout(x[0], u, 0.0, 0.01)
     if m == 1:
         module.sweep_forward_single_input(x, u, np.zeros((2, n)), np.zeros(2), np.ones(2), -np.ones(2),
@@ -484,7 +602,7 @@ def _warm_up(module, n: int, m: int) -> None:
         module.steps_and_jacobians(x[:2] + 0.1, u, np.zeros(2), 0.01)
         zero_n, zero_m = np.zeros(n), np.zeros(m)
         module.sweep_iteration(zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n),
-                               zero_n, zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, -np.ones(m), np.ones(m))
+                               zero_n, zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, 1e-12, -np.ones(m), np.ones(m))
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int) -> CompiledLoops | None:

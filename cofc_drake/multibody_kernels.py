@@ -44,8 +44,17 @@ class Tree:
     armature: np.ndarray  # (n,): rotor inertia added to M's diagonal
 
     def arrays(self) -> tuple:
+        """The arrays the kernels take, the last `below` (n, n) int: below[j, i] = 1 when
+        joint i is j or moves with it (a descendant), which the recursions skip by."""
+        n = len(self.parent)
+        below = np.zeros((n, n), dtype=np.int64)
+        for i in range(n):
+            k = i
+            while k >= 0:
+                below[k, i] = 1
+                k = int(self.parent[k])
         return (self.parent, self.rotation, self.translation, self.axis, self.prismatic, self.mass,
-                self.com, self.inertia, self.armature)
+                self.com, self.inertia, self.armature, below)
 
     def field_source(self) -> FieldSource:
         """f = [v; M(q)^-1 u] of the model (25) on this tree, and its Jacobian, as the
@@ -187,90 +196,121 @@ def _inertia_times(mass, com, inertia, alpha, acc, n_out, f_out):
 
 
 @njit(cache=True, nogil=True)
-def _inverse_dynamics(tree, R, p, qdd, derivative_joint, tau, work):
-    """tau = M(q) qdd (v = 0, no gravity) when `derivative_joint` < 0; else d tau / d q_j at
-    fixed qdd for j = `derivative_joint` (forward mode through the same recursion).
-    `work` (8, n, 3) is scratch."""
-    parent, _, _, axis, prismatic, mass, com, inertia, armature = tree
-    n = qdd.shape[0]
-    work[:, :, :] = 0.0
-    w, v, dw, dv = work[0], work[1], work[2], work[3]  # accelerations and their derivatives
-    torque, force, d_torque, d_force = work[4], work[5], work[6], work[7]
-    j = derivative_joint
-    for i in range(n):
-        k = parent[i]
-        if k >= 0:
-            _to_child(R[i], p[i], w[k], v[k], w[i], v[i])
-            if j >= 0:
-                _to_child(R[i], p[i], dw[k], dv[k], dw[i], dv[i])
-        a0, a1, a2 = axis[i, 0], axis[i, 1], axis[i, 2]
-        if j == i:  # d(X_i a_parent)/dq_i = -S_i x (X_i a_parent)
-            t0, t1, t2 = _cross(a0, a1, a2, w[i, 0], w[i, 1], w[i, 2])
-            if prismatic[i]:
-                dv[i, 0] -= t0
-                dv[i, 1] -= t1
-                dv[i, 2] -= t2
-            else:
-                dw[i, 0] -= t0
-                dw[i, 1] -= t1
-                dw[i, 2] -= t2
-                t0, t1, t2 = _cross(a0, a1, a2, v[i, 0], v[i, 1], v[i, 2])
-                dv[i, 0] -= t0
-                dv[i, 1] -= t1
-                dv[i, 2] -= t2
-        target = v[i] if prismatic[i] else w[i]
-        target[0] += a0 * qdd[i]
-        target[1] += a1 * qdd[i]
-        target[2] += a2 * qdd[i]
-        _inertia_times(mass[i], com[i], inertia[i], w[i], v[i], torque[i], force[i])
-        if j >= 0:
-            _inertia_times(mass[i], com[i], inertia[i], dw[i], dv[i], d_torque[i], d_force[i])
-    for i in range(n - 1, -1, -1):
-        nt, ft = (d_torque[i], d_force[i]) if j >= 0 else (torque[i], force[i])
-        side = ft if prismatic[i] else nt
-        tau[i] = (axis[i, 0] * side[0] + axis[i, 1] * side[1] + axis[i, 2] * side[2]
-                  + (armature[i] * qdd[i] if j < 0 else 0.0))
-        k = parent[i]
-        if k < 0:
-            continue
-        # the force on i, children included, goes to the parent (the derivative below needs it)
-        _add_to_parent(R[i], p[i], torque[i, 0], torque[i, 1], torque[i, 2], force[i, 0], force[i, 1],
-                       force[i, 2], torque[k], force[k])
-        if j < 0:
-            continue
-        _add_to_parent(R[i], p[i], d_torque[i, 0], d_torque[i, 1], d_torque[i, 2], d_force[i, 0],
-                       d_force[i, 1], d_force[i, 2], d_torque[k], d_force[k])
-        if j == i:  # d(X_i' f_i)/dq_i = X_i' (S_i x* f_i)
-            a0, a1, a2 = axis[i, 0], axis[i, 1], axis[i, 2]
-            c0, c1, c2 = _cross(a0, a1, a2, force[i, 0], force[i, 1], force[i, 2])
-            if prismatic[i]:
-                _add_to_parent(R[i], p[i], c0, c1, c2, 0.0, 0.0, 0.0, d_torque[k], d_force[k])
-            else:
-                e0, e1, e2 = _cross(a0, a1, a2, torque[i, 0], torque[i, 1], torque[i, 2])
-                _add_to_parent(R[i], p[i], e0, e1, e2, c0, c1, c2, d_torque[k], d_force[k])
+def _set_joint_motion(axis, prismatic, scale, w, v):
+    """[w; v] = S scale, S the joint's motion subspace (its axis, angular or linear)."""
+    w[0] = w[1] = w[2] = 0.0
+    v[0] = v[1] = v[2] = 0.0
+    target = v if prismatic else w
+    target[0], target[1], target[2] = axis[0] * scale, axis[1] * scale, axis[2] * scale
+
+
+@njit(cache=True, nogil=True)
+def _projected(axis, prismatic, torque, force):
+    """S' [n; f]: the joint's share of a force."""
+    side = force if prismatic else torque
+    return axis[0] * side[0] + axis[1] * side[1] + axis[2] * side[2]
 
 
 @njit(cache=True, nogil=True)
 def mass_matrix(tree, q, M):
-    """M(q) (n, n) into M, column by column from the recursion with unit accelerations;
-    returns the poses and the scratch for further passes."""
+    """M(q) (n, n) into M, column c from the recursion (Newton-Euler at v = 0, no gravity)
+    with a unit acceleration of joint c, over the joints that move with c only, and the
+    entries above from symmetry; returns the poses (R, p) for further passes."""
+    parent, rotation, translation, axis, prismatic, mass, com, inertia, armature, below = tree
     n = q.shape[0]
     R, p = np.empty((n, 3, 3)), np.empty((n, 3))
-    work = np.empty((8, n, 3))
-    _poses(q, tree[1], tree[2], tree[3], tree[4], R, p)
-    unit, column = np.zeros(n), np.empty(n)
+    _poses(q, rotation, translation, axis, prismatic, R, p)
+    work = np.empty((4, n, 3))
+    w, v, torque, force = work[0], work[1], work[2], work[3]
+    M[:, :] = 0.0
     for c in range(n):
-        unit[c] = 1.0
-        _inverse_dynamics(tree, R, p, unit, -1, column, work)
-        unit[c] = 0.0
-        for r in range(n):
-            M[r, c] = column[r]
-    for r in range(n):  # exactly symmetric
-        for c in range(r + 1, n):
-            mean = 0.5 * (M[r, c] + M[c, r])
-            M[r, c] = mean
-            M[c, r] = mean
-    return R, p, work
+        for i in range(c, n):  # parents first: what moves with c comes after it
+            if not below[c, i]:
+                continue
+            if i == c:
+                _set_joint_motion(axis[i], prismatic[i], 1.0, w[i], v[i])
+            else:
+                k = parent[i]
+                _to_child(R[i], p[i], w[k], v[k], w[i], v[i])
+            _inertia_times(mass[i], com[i], inertia[i], w[i], v[i], torque[i], force[i])
+        for i in range(n - 1, c - 1, -1):  # children first: each joint's force, then its parent's
+            if not below[c, i]:
+                continue
+            value = _projected(axis[i], prismatic[i], torque[i], force[i])
+            if i == c:
+                M[c, c] = value + armature[c]
+                continue
+            M[i, c] = value
+            M[c, i] = value
+            k = parent[i]
+            _add_to_parent(R[i], p[i], torque[i, 0], torque[i, 1], torque[i, 2], force[i, 0], force[i, 1],
+                           force[i, 2], torque[k], force[k])
+    return R, p
+
+
+@njit(cache=True, nogil=True)
+def _torque_derivatives(tree, R, p, qdd, d_tau):
+    """d_tau (n, n) = d(M(q) qdd)/dq at fixed qdd: Newton-Euler at v = 0 once for the
+    accelerations and forces, then per joint j its forward-mode derivative, over the
+    joints that move with j (forward) and those plus j's ancestors (backward)."""
+    parent, _, _, axis, prismatic, mass, com, inertia, _, below = tree
+    n = qdd.shape[0]
+    work = np.zeros((8, n, 3))
+    w, v, torque, force = work[0], work[1], work[2], work[3]  # accelerations, total forces
+    dw, dv, d_torque, d_force = work[4], work[5], work[6], work[7]  # their derivatives
+    for i in range(n):
+        k = parent[i]
+        if k >= 0:
+            _to_child(R[i], p[i], w[k], v[k], w[i], v[i])
+        target = v[i] if prismatic[i] else w[i]
+        target[0] += axis[i, 0] * qdd[i]
+        target[1] += axis[i, 1] * qdd[i]
+        target[2] += axis[i, 2] * qdd[i]
+        _inertia_times(mass[i], com[i], inertia[i], w[i], v[i], torque[i], force[i])
+    for i in range(n - 1, 0, -1):  # the force on i, children included
+        k = parent[i]
+        if k >= 0:
+            _add_to_parent(R[i], p[i], torque[i, 0], torque[i, 1], torque[i, 2], force[i, 0], force[i, 1],
+                           force[i, 2], torque[k], force[k])
+    for j in range(n):
+        a0, a1, a2 = axis[j, 0], axis[j, 1], axis[j, 2]
+        for i in range(n):
+            if below[i, j] and not below[j, i]:  # an ancestor: its acceleration does not change
+                d_torque[i, 0] = d_torque[i, 1] = d_torque[i, 2] = 0.0
+                d_force[i, 0] = d_force[i, 1] = d_force[i, 2] = 0.0
+        for i in range(j, n):
+            if not below[j, i]:
+                continue
+            if i == j:  # d(X_j a_parent)/dq_j = -S_j x a_j (S_j x S_j = 0)
+                t0, t1, t2 = _cross(a0, a1, a2, w[j, 0], w[j, 1], w[j, 2])
+                if prismatic[j]:
+                    dw[j, 0] = dw[j, 1] = dw[j, 2] = 0.0
+                    dv[j, 0], dv[j, 1], dv[j, 2] = -t0, -t1, -t2
+                else:
+                    dw[j, 0], dw[j, 1], dw[j, 2] = -t0, -t1, -t2
+                    t0, t1, t2 = _cross(a0, a1, a2, v[j, 0], v[j, 1], v[j, 2])
+                    dv[j, 0], dv[j, 1], dv[j, 2] = -t0, -t1, -t2
+            else:
+                k = parent[i]
+                _to_child(R[i], p[i], dw[k], dv[k], dw[i], dv[i])
+            _inertia_times(mass[i], com[i], inertia[i], dw[i], dv[i], d_torque[i], d_force[i])
+        for i in range(n - 1, -1, -1):
+            if not (below[j, i] or below[i, j]):  # neither moves with j nor carries it
+                d_tau[i, j] = 0.0
+                continue
+            d_tau[i, j] = _projected(axis[i], prismatic[i], d_torque[i], d_force[i])
+            k = parent[i]
+            if k < 0:
+                continue
+            _add_to_parent(R[i], p[i], d_torque[i, 0], d_torque[i, 1], d_torque[i, 2], d_force[i, 0],
+                           d_force[i, 1], d_force[i, 2], d_torque[k], d_force[k])
+            if i == j:  # d(X_j' F_j)/dq_j = X_j' (S_j x* F_j)
+                c0, c1, c2 = _cross(a0, a1, a2, force[j, 0], force[j, 1], force[j, 2])
+                if prismatic[j]:
+                    _add_to_parent(R[j], p[j], c0, c1, c2, 0.0, 0.0, 0.0, d_torque[k], d_force[k])
+                else:
+                    e0, e1, e2 = _cross(a0, a1, a2, torque[j, 0], torque[j, 1], torque[j, 2])
+                    _add_to_parent(R[j], p[j], e0, e1, e2, c0, c1, c2, d_torque[k], d_force[k])
 
 
 @njit(cache=True, nogil=True)
@@ -291,23 +331,23 @@ def acceleration_jacobian(tree, q, u, out, d_q, inverse):
     """out = a = M(q)^-1 u, d_q = da/dq (n, n) = -M^-1 d(M(q) a)/dq, inverse = M^-1 (= da/du)."""
     n = q.shape[0]
     M, L = np.empty((n, n)), np.empty((n, n))
-    R, p, work = mass_matrix(tree, q, M)
+    R, p = mass_matrix(tree, q, M)
     if not cholesky(M, L):
         out[:] = np.nan
         d_q[:] = np.nan
         inverse[:] = np.nan
         return False
     cholesky_solve(L, u, out)
-    unit, column, dtau = np.zeros(n), np.empty(n), np.empty(n)
+    unit, column, d_tau = np.zeros(n), np.empty(n), np.empty((n, n))
     for c in range(n):
         unit[c] = 1.0
         cholesky_solve(L, unit, column)
         unit[c] = 0.0
         for r in range(n):
             inverse[r, c] = column[r]
+    _torque_derivatives(tree, R, p, out, d_tau)
     for j in range(n):
-        _inverse_dynamics(tree, R, p, out, j, dtau, work)
-        cholesky_solve(L, dtau, column)
+        cholesky_solve(L, d_tau[:, j].copy(), column)
         for r in range(n):
             d_q[r, j] = -column[r]
     return True

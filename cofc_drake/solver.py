@@ -90,6 +90,13 @@ class SolverOptions:
         min_regularization: mu never drops below this.
         max_regularization: Give up ("no_descent") when mu would exceed this.
         regularization_factor: Multiplier applied to mu on a failed/accepted step.
+        rounding_tolerance: The sweep's forward pass (`improve`) is accepted when its cost
+            is below the nominal's plus this fraction of it. Beyond the paper's strict
+            decrease: at an optimum (CII's first preparation from the plan) the change is
+            at rounding level (measured 1e-16 to 2e-15 of the cost on the UR10), so the
+            strict test accepts or raises mu by the last bits of the arithmetic (twelve
+            raises once, none after a reordering of sums); with 1e-12 such a pass is
+            accepted at the first mu whatever the last bits. 0 gives the strict test.
         extrapolation: After each accepted step du of (14), also try u + omega du
             (clipped into U) and keep it when it costs less; omega grows by 1.5 on
             success and halves (not below 1.5) on failure. An acceleration of our
@@ -133,6 +140,7 @@ class SolverOptions:
     min_regularization: float = 1e-9
     max_regularization: float = 1e12
     regularization_factor: float = 4.0
+    rounding_tolerance: float = 1e-12
     extrapolation: bool = True
     max_extrapolation: float = 50.0
     coarsening: int = 5
@@ -170,7 +178,7 @@ class SolverOptions:
                              f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
         for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
                      "min_eigenvalue", "initial_regularization", "min_regularization",
-                     "max_regularization"):
+                     "max_regularization", "rounding_tolerance"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
@@ -424,7 +432,7 @@ class SuccessiveApproximationSolver:
          phi_x) = p.dynamics.kernels.sweep_iteration(
             x_measured, u_measured, u, start_knot * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
             opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
-            opts.max_regularization, p.u_min, p.u_max)
+            opts.max_regularization, opts.rounding_tolerance, p.u_min, p.u_max)
         if status < 0:
             return None
         num = len(u)
@@ -570,16 +578,18 @@ class SuccessiveApproximationSolver:
         return worst
 
     def improve(self, plan: Plan, mu: float):
-        """Raises mu until the forward pass lowers the cost.
+        """Raises mu until the forward pass lowers the cost (to within the options'
+        `rounding_tolerance` of it).
 
         Returns (new plan with shifted gradient, next mu, max |du|), or None when
         no mu up to `max_regularization` gives a decrease.
         """
         opts = self.options
         eye = np.eye(self.problem.num_inputs)
+        bound = plan.cost + opts.rounding_tolerance * abs(plan.cost)
         while mu <= opts.max_regularization:
             x_new, u_new, cost, step = self.forward(plan, mu)
-            if np.isfinite(cost) and cost < plan.cost:
+            if np.isfinite(cost) and cost < bound:
                 shifted = (plan.gradient
                            + (plan.feedback_gain @ (x_new[:-1] - plan.x[:-1])[:, :, None])[:, :, 0]
                            + ((plan.hessian + mu * eye) @ (u_new - plan.u)[:, :, None])[:, :, 0])

@@ -63,11 +63,14 @@ def test_bad_size_is_named():
         BoxQP(0)
 
 
+@pytest.mark.parametrize("method", ["python", "compiled"])
 @pytest.mark.parametrize("condition", [1e2, 1e6, 1e9])
-def test_active_set_matches_enumeration_on_badly_conditioned_qps(rng, condition):
-    """The UR10 cQP Hessians reach condition numbers near 1e8; start sets are random."""
-    from cofc_drake.box_qp import solve_box_qp_active_set
+def test_active_set_matches_enumeration_on_badly_conditioned_qps(rng, condition, method):
+    """The UR10 cQP Hessians reach condition numbers near 1e8; start sets are random. The
+    primal method in Python (the reference) and in machine code (what `BoxQP` runs)."""
+    from cofc_drake.box_qp import solve_box_qp_active_set, solve_box_qp_primal
 
+    solve = {"python": solve_box_qp_active_set, "compiled": solve_box_qp_primal}[method]
     m = 6
     for _ in range(40):
         basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
@@ -75,7 +78,7 @@ def test_active_set_matches_enumeration_on_badly_conditioned_qps(rng, condition)
         g = rng.normal(scale=condition ** 0.5, size=m)
         lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
         working = rng.integers(-1, 2, m)
-        x, state, _ = solve_box_qp_active_set(h, g, lower, upper, working)
+        x, state, _ = solve(h, g, lower, upper, working)
         exact = solve_box_qp_by_enumeration(h, g, lower, upper)
         np.testing.assert_allclose(x, exact, atol=1e-9 * (1 + np.abs(exact).max()))
         np.testing.assert_array_equal(x[state == -1], lower[state == -1])
@@ -110,6 +113,29 @@ def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
         np.testing.assert_allclose(result[0], exact, atol=1e-9 * (1 + np.abs(exact).max()))
     # well-conditioned: it answers nearly all (measured 58 of 60); at 1e8 few (5 of 60)
     assert answered >= (45 if condition < 1e4 else 1)
+
+
+def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_declines(rng):
+    """`compiled_qp.box_qp` (the compiled forward pass's QP): where PDAS cycles, the
+    compiled primal method finishes, so the forward pass never leaves for Python; its
+    answers equal the enumeration's. Before, each decline sent CII's whole UR10
+    preparation back to Python (0.24 -> 0.85 ms, and 8.5 ms once to load a signature)."""
+    from cofc_drake.compiled_qp import box_qp, box_qp_from
+
+    m, declined = 6, 0
+    for _ in range(60):
+        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        h = basis @ np.diag(np.geomspace(1.0, 1e8, m)) @ basis.T
+        g = rng.normal(scale=1e4, size=m)
+        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+        unconstrained = -np.linalg.solve(h, g)
+        start = np.where(unconstrained < lower, -1, np.where(unconstrained > upper, 1, 0)).astype(np.int64)
+        declined += box_qp_from(h, g, lower, upper, start, np.empty(m)) == 0
+        x = unconstrained.copy()
+        assert box_qp(h, g, lower, upper, x)
+        exact = solve_box_qp_by_enumeration(h, g, lower, upper)
+        np.testing.assert_allclose(x, exact, atol=1e-9 * (1 + np.abs(exact).max()))
+    assert declined >= 5  # the primal method was needed (measured: 30 of 60)
 
 
 def test_a_failed_solve_does_not_warm_start_the_next(rng):

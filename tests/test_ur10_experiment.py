@@ -210,6 +210,29 @@ def test_cli_writes_results_plot_and_replay(tmp_path):
     assert (out / "replay.html").stat().st_size > 100_000
 
 
+def _first(experiment, name, duration):
+    diagram = experiment.make_diagram(controller=name)
+    robot = diagram.GetSubsystemByName("ur10")
+    return run_diagram(diagram, controller=name, duration=duration,
+                       simulator_config=experiment.scenario.simulator,
+                       set_initial_state=lambda context: robot.SetPositionsAndVelocities(
+                           robot.GetMyMutableContextFromRoot(context), X_A))
+
+
+def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(experiment, monkeypatch):
+    """CII's closed loop does not hang on the last bits of the arithmetic: its first
+    preparation starts on the plan, where a forward pass changes the cost by 1e-16 to
+    2e-15 of it. With the strict decrease test the compiled and the Python preparation
+    (the same steps, other rounding) took other mu there and parted by 0.15 Nm (measured);
+    with `SolverOptions.rounding_tolerance` they agree to rounding."""
+    compiled = _first(experiment, "cii", 0.05)
+    monkeypatch.setattr(SuccessiveApproximationSolver, "compiled_iteration", lambda self, *args: None)
+    python = _first(experiment, "cii", 0.05)
+    assert len(compiled.u) == len(python.u) > 40
+    np.testing.assert_allclose(compiled.u, python.u, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(compiled.x, python.x, rtol=0, atol=1e-10)
+
+
 def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment, golden):
     """CII and RTI are slower than CI here; 0.2 s of the first sub-task, against CI.
 
