@@ -19,16 +19,16 @@ counts a deadline miss. Measured here:
    deterministic mode (the same run without a clock, so only the method differs).
 4. Both preparation workers, a thread and a forked process (``cii_worker``).
 
-Preparation times are also measured offline (the policy's `prepare` alone, median of
-40 steps), which is what the window can afford before the thread and the simulation
+Preparation times are also measured offline (the policy's `prepare` alone, median over
+40 steps of the least of 3 runs), which is what the window can afford before the thread and the simulation
 share the interpreter.
 
 ``--fifo`` runs the whole process under the real-time scheduling policy SCHED_FIFO (what
 a controller on a real robot's computer runs under; it needs the permission to), so
 that the operating system's other work does not delay the preparation's thread; the
-JSON says which policy each case ran under. On a shared machine without it, a few
-preparations in 4500 start late by 1-4 ms whatever the window (measured: 2-12 misses at
-2 to 10 knots), which no window can fix.
+JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``). On a
+shared machine without it, a few preparations in 4500 start late by 1-4 ms whatever the
+window (measured: 2-12 misses at 2 to 10 knots), which no window can fix.
 """
 
 from __future__ import annotations
@@ -50,16 +50,23 @@ from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
 
 
-def preparation_ms(problem, solution, window, reuse, steps=40) -> float:
-    """Median wall time of one preparation [ms], the policy alone, off the plan by 1e-3."""
+def preparation_ms(problem, solution, window, reuse, steps=40, repeats=3) -> float:
+    """Wall time of one preparation [ms], the policy alone, off the plan by 1e-3: per step
+    the least of `repeats` runs from the same memory (what the arithmetic costs, without
+    the machine's hiccups), the median over `steps` steps."""
     policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=window,
                                               jacobian_reuse=reuse)
     memory, times = policy.initial_memory(), []
     for k in range(steps):
         local = k - memory.plan.start_knot
-        start = time.perf_counter()
-        memory = policy.prepare(k, memory.plan.x[local] + 1e-3, memory.plan.u[local], memory)
-        times.append(time.perf_counter() - start)
+        state, applied = memory.plan.x[local] + 1e-3, memory.plan.u[local]
+        best = np.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            prepared = policy.prepare(k, state, applied, memory)
+            best = min(best, time.perf_counter() - start)
+        memory = prepared
+        times.append(best)
     return 1e3 * statistics.median(times)
 
 
@@ -85,9 +92,10 @@ def run(experiment, window, reuse, *, realtime: bool, worker: str = "thread") ->
 
 def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thread", "process")) -> dict:
     """Windows in increasing length; a (reuse, worker) pair stops after two windows in a
-    row with misses that follow one without."""
+    row that lose the clock (more than 10 % of the deadlines missed, or below 0.95x real
+    time): longer ones only lose it more."""
     problem, solution = experiment.problem, experiment.solution
-    rows, largest, stopped = [], {}, set()
+    rows, largest, stopped, losing = [], {}, set(), {}
     for window in windows:
         knots = window or problem.num_knots
         for reuse in reuses:
@@ -107,13 +115,10 @@ def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thr
                 key = f"reuse {reuse}, {worker}"
                 if rt["deadline_misses"] == 0:
                     largest[key] = knots
-                    rt["misses_in_a_row"] = 0
-                else:
-                    previous = [r["realtime"].get(worker) for r in rows if r["jacobian_reuse"] == reuse]
-                    before = previous[-1]["misses_in_a_row"] if previous and previous[-1] else 0
-                    rt["misses_in_a_row"] = before + 1
-                    if rt["misses_in_a_row"] >= 2 and key in largest:
-                        stopped.add((reuse, worker))
+                lost = rt["deadline_misses"] > 0.1 * rt["updates"] or rt["real_time_factor"] < 0.95
+                losing[key] = losing.get(key, 0) + 1 if lost else 0
+                if losing[key] >= 2:
+                    stopped.add((reuse, worker))
             rows.append(row)
     return {"period_ms": period_ms, "rows": rows,
             "largest_window_without_misses": {k: largest.get(k, 0) for k in
@@ -136,26 +141,30 @@ def main() -> int:
             parser.error(f"--fifo {args.fifo}: cannot switch to SCHED_FIFO ({error})")
         scheduler = f"SCHED_FIFO {args.fifo}"
     results = {"machine": machine()}
+
+    def key(case: str) -> str:  # a SCHED_FIFO run is kept beside the default one
+        return case if args.fifo is None else f"{case}_fifo"
+
     cases = ("vsa", "ur10") if args.case == "both" else (args.case,)
     if "vsa" in cases:
         vsa = VsaExperiment(VsaScenario())
         vsa.solve()
         windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
-        results["vsa"] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
-        results["vsa"]["scheduler"] = scheduler
+        results[key("vsa")] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
+        results[key("vsa")]["scheduler"] = scheduler
     if "ur10" in cases:
         scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
         ur10 = Ur10Experiment(scenario)
         ur10.solve()
         ur10.problem.dynamics.compile()
         windows = [2, 5, 10, 20, 30, 50, 75, 100] if not args.quick else [5, 20]
-        results["ur10"] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
-        results["ur10"]["scheduler"] = scheduler
+        results[key("ur10")] = sweep("ur10", ur10, windows, 1e3 * scenario.time_step)
+        results[key("ur10")]["scheduler"] = scheduler
     if args.case != "both" and pathlib.Path(args.out).exists():  # keep the other case's figures
         results = {**json.loads(pathlib.Path(args.out).read_text()), **results}
     for label in cases:
         print(f"[{label}] largest window without misses ({scheduler}): "
-              f"{results[label]['largest_window_without_misses']}")
+              f"{results[key(label)]['largest_window_without_misses']}")
     write(results, args.out)
     return 0
 

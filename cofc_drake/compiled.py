@@ -149,6 +149,11 @@ def value_recursion(a, lxx, lx, R_end, r_end):
     R[num] = R_end
     r[num] = r_end
     ra = np.empty((n, n))
+    for i in range(n):  # R_end symmetrised
+        for j in range(i + 1, n):
+            mean = 0.5 * (R[num, i, j] + R[num, j, i])
+            R[num, i, j] = mean
+            R[num, j, i] = mean
     for k in range(num - 1, -1, -1):
         for i in range(n):
             for j in range(n):
@@ -156,22 +161,18 @@ def value_recursion(a, lxx, lx, R_end, r_end):
                 for l in range(n):
                     value += R[k + 1, i, l] * a[k, l, j]
                 ra[i, j] = value
-        for i in range(n):
-            for j in range(n):
+        for i in range(n):  # A' (R A): the upper triangle, mirrored (and l_xx's symmetric part)
+            for j in range(i, n):
                 value = 0.0
                 for l in range(n):
                     value += a[k, l, i] * ra[l, j]
-                R[k, i, j] = lxx[k, i, j] + value
+                value += 0.5 * (lxx[k, i, j] + lxx[k, j, i])
+                R[k, i, j] = value
+                R[k, j, i] = value
             value = 0.0
             for l in range(n):
                 value += a[k, l, i] * r[k + 1, l]
             r[k, i] = lx[k, i] + value
-    for k in range(num + 1):
-        for i in range(n):
-            for j in range(i + 1, n):
-                mean = 0.5 * (R[k, i, j] + R[k, j, i])
-                R[k, i, j] = mean
-                R[k, j, i] = mean
     return R, r
 
 
@@ -406,25 +407,39 @@ def _cqp_coefficients(a, b, R, r, hw, lu, floor, hess, gain, grad):
 @njit(cache=True, nogil=True)
 def _feedforward_and_feedback(hess, gain, grad, mu, shifted, open_loop, closed_loop):
     """Per knot (H + mu I), and the unconstrained step's parts -(H + mu I)^-1 g and
-    -(H + mu I)^-1 G; False if a shifted H is not positive definite."""
+    -(H + mu I)^-1 G (one Cholesky factor, all n + 1 right-hand sides in one sweep); False
+    if a shifted H is not positive definite."""
     num, m, n = gain.shape[0], gain.shape[1], gain.shape[2]
     factor = np.empty((m, m))
-    column, solved = np.empty(m), np.empty(m)
+    rhs = np.empty((m, n + 1))
     for k in range(num):
         for i in range(m):
             for j in range(m):
                 shifted[k, i, j] = hess[k, i, j] + (mu if i == j else 0.0)
         if not cholesky(shifted[k], factor):
             return False
-        cholesky_solve(factor, grad[k], solved)
         for i in range(m):
-            open_loop[k, i] = -solved[i]
-        for j in range(n):
-            for i in range(m):
-                column[i] = gain[k, i, j]
-            cholesky_solve(factor, column, solved)
-            for i in range(m):
-                closed_loop[k, i, j] = -solved[i]
+            for j in range(n):
+                rhs[i, j] = gain[k, i, j]
+            rhs[i, n] = grad[k, i]
+        for i in range(m):  # L y = rhs
+            pivot = factor[i, i]
+            for c in range(n + 1):
+                value = rhs[i, c]
+                for l in range(i):
+                    value -= factor[i, l] * rhs[l, c]
+                rhs[i, c] = value / pivot
+        for i in range(m - 1, -1, -1):  # L' z = y
+            pivot = factor[i, i]
+            for c in range(n + 1):
+                value = rhs[i, c]
+                for l in range(i + 1, m):
+                    value -= factor[l, i] * rhs[l, c]
+                rhs[i, c] = value / pivot
+        for i in range(m):
+            for j in range(n):
+                closed_loop[k, i, j] = -rhs[i, j]
+            open_loop[k, i] = -rhs[i, n]
     return True
 
 

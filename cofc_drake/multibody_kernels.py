@@ -250,7 +250,7 @@ def mass_matrix(tree, q, M):
 
 @njit(cache=True, nogil=True)
 def _torque_derivatives(tree, R, p, qdd, d_tau):
-    """d_tau (n, n) = d(M(q) qdd)/dq at fixed qdd: Newton-Euler at v = 0 once for the
+    """d_tau (n, n), row j = d(M(q) qdd)/dq_j at fixed qdd: Newton-Euler at v = 0 once for the
     accelerations and forces, then per joint j its forward-mode derivative, over the
     joints that move with j (forward) and those plus j's ancestors (backward)."""
     parent, _, _, axis, prismatic, mass, com, inertia, _, below = tree
@@ -296,9 +296,9 @@ def _torque_derivatives(tree, R, p, qdd, d_tau):
             _inertia_times(mass[i], com[i], inertia[i], dw[i], dv[i], d_torque[i], d_force[i])
         for i in range(n - 1, -1, -1):
             if not (below[j, i] or below[i, j]):  # neither moves with j nor carries it
-                d_tau[i, j] = 0.0
+                d_tau[j, i] = 0.0
                 continue
-            d_tau[i, j] = _projected(axis[i], prismatic[i], d_torque[i], d_force[i])
+            d_tau[j, i] = _projected(axis[i], prismatic[i], d_torque[i], d_force[i])
             k = parent[i]
             if k < 0:
                 continue
@@ -347,7 +347,7 @@ def acceleration_jacobian(tree, q, u, out, d_q, inverse):
             inverse[r, c] = column[r]
     _torque_derivatives(tree, R, p, out, d_tau)
     for j in range(n):
-        cholesky_solve(L, d_tau[:, j].copy(), column)
+        cholesky_solve(L, d_tau[j], column)
         for r in range(n):
             d_q[r, j] = -column[r]
     return True
