@@ -62,6 +62,28 @@ def cholesky_solve(L, b, out):
 
 
 @njit(cache=True, nogil=True)
+def cholesky_inverse(L, out):
+    """out = M^-1 = L^-T L^-1 from M's Cholesky factor L (`cholesky`): the triangular
+    inverse once, then one product (cheaper than n solves)."""
+    n = L.shape[0]
+    inverse = np.zeros((n, n))  # L^-1, lower triangular
+    for j in range(n):
+        inverse[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            value = 0.0
+            for k in range(j, i):
+                value -= L[i, k] * inverse[k, j]
+            inverse[i, j] = value / L[i, i]
+    for i in range(n):
+        for j in range(i, n):
+            value = 0.0
+            for k in range(j, n):
+                value += inverse[k, i] * inverse[k, j]
+            out[i, j] = value
+            out[j, i] = value
+
+
+@njit(cache=True, nogil=True)
 def _free_solve(H, g, x, free):
     """x[free] = the minimiser over the free variables with the others fixed at x; False
     if H on the free set is not positive definite."""

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from cofc_drake.compiled import STEPS_AND_JACOBIANS, FieldSource
-from cofc_drake.compiled_qp import cholesky, cholesky_solve
+from cofc_drake.compiled_qp import cholesky, cholesky_inverse, cholesky_solve
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,16 +338,13 @@ def acceleration_jacobian(tree, q, u, out, d_q, inverse):
         inverse[:] = np.nan
         return False
     cholesky_solve(L, u, out)
-    unit, column, d_tau = np.zeros(n), np.empty(n), np.empty((n, n))
-    for c in range(n):
-        unit[c] = 1.0
-        cholesky_solve(L, unit, column)
-        unit[c] = 0.0
-        for r in range(n):
-            inverse[r, c] = column[r]
+    cholesky_inverse(L, inverse)
+    d_tau = np.empty((n, n))
     _torque_derivatives(tree, R, p, out, d_tau)
-    for j in range(n):
-        cholesky_solve(L, d_tau[j], column)
-        for r in range(n):
-            d_q[r, j] = -column[r]
+    for r in range(n):  # -M^-1 d_tau' (row j of d_tau is d tau / dq_j)
+        for j in range(n):
+            value = 0.0
+            for k in range(n):
+                value += inverse[r, k] * d_tau[j, k]
+            d_q[r, j] = -value
     return True

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.controllers.base import DETERMINISTIC_BUDGET_PERIODS
+from cofc_drake.controllers.base import DETERMINISTIC_BUDGET_PERIODS, WORKERS
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
     FeedforwardController,
@@ -49,8 +49,9 @@ class ControllerOptions:
             whole remaining horizon. The cap's end is costed by the cost-to-go (10).
         cii_jacobian_reuse: CII evaluates the map's Jacobians at every this many steps and
             reuses the previous plan's in between (beyond the paper); 1 is CII.
-        cii_worker: Where real-time CII prepares: "thread" or "process" (a forked
-            process; see `PolicyController`).
+        cii_worker: Where real-time CII prepares: "thread", "spinning_thread" (a thread
+            that polls between preparations) or "process" (a forked process); see
+            `PolicyController`.
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
         rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).
@@ -75,9 +76,8 @@ class ControllerOptions:
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")
-        if self.cii_worker not in ("thread", "process"):
-            raise ValueError("cii_worker must be 'thread' or 'process', "
-                             f"got cii_worker={self.cii_worker!r}")
+        if self.cii_worker not in WORKERS:
+            raise ValueError(f"cii_worker must be one of {WORKERS}, got cii_worker={self.cii_worker!r}")
         for name, least in (("cii_iterations", 1), ("cii_horizon_knots", 0), ("cii_jacobian_reuse", 1),
                             ("rti_horizon_knots", 0)):
             value = getattr(self, name)
