@@ -5,7 +5,10 @@ joint-space inertia matters. Its derivative follows from M(q) a = u at fixed u,
 d a / dq = -M^-1 d(M(q) a)/dq, and M(q) a is the recursive Newton-Euler algorithm at
 v = 0 without gravity, whose q-derivative is one forward-mode pass per joint
 (Featherstone, *Rigid Body Dynamics Algorithms*, 2008: X_i(q) = X_J(q_i) X_T,
-dX_i/dq_i = -crm(S_i) X_i). Written for numba (``nopython``, ``nogil``) so that the
+dX_i/dq_i = -crm(S_i) X_i). Each pass visits only the joints it concerns: column c of M
+the joints that move with joint c (the rest from symmetry), the derivative by q_j the
+joints that move with j and, on the way back, j's ancestors, after one pass for the
+accelerations and forces themselves. Written for numba (``nopython``, ``nogil``) so that the
 solver's and CII's sequential loops run as machine code outside the interpreter
 (`cofc_drake.compiled`); checked against pinocchio's CRBA and ABA derivatives to 1e-10
 (``tests/test_multibody_kernels.py``).

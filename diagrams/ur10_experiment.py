@@ -299,8 +299,8 @@ class Ur10Experiment(Experiment):
     controllers = ("feedforward", "ci", "saturated_lqr", "cii", "riccati_cqp", "rti",
                    "offline_gated_feedback")
     default_controllers = ("feedforward", "ci", "saturated_lqr")
-    """CII re-optimises 50 knots every 1 ms step and runs about 20x slower than real time
-    here, so it is asked for by name."""
+    """Fig. 3's responses. CII (50 knots re-optimised every 1 ms step: the three cycles
+    take 11 s here, 1.2x real time) and the others are asked for by name."""
     slow_controllers = ("cii", "rti")
     sweep_controllers = ("feedforward", "ci", "saturated_lqr")
     labels = {"feedforward": "feed-forward", "ci": "CI (17)-(18)", "saturated_lqr": "saturated LQR (28)",
