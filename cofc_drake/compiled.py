@@ -272,7 +272,6 @@ def steps_and_jacobians(x, u, t, h):
     """Semi-implicit Euler for K points: x_next (K, n), A (K, n, n), B (K, n, m), from
     f's Jacobian [f_x, f_u]: v+ = v + h a, q+ = q + h v+."""
     num, n, m = x.shape[0], x.shape[1], u.shape[1]
-    nq = n // 2
     x_next = np.empty((num, n))
     a = np.empty((num, n, n))
     b = np.empty((num, n, m))
@@ -280,19 +279,27 @@ def steps_and_jacobians(x, u, t, h):
     jac = np.empty((n, n + m))
     for k in range(num):
         field_jacobian(x[k], u[k], t[k], xdot, jac)
-        for i in range(nq, n):
-            x_next[k, i] = x[k, i] + h * xdot[i]
-            for j in range(n):
-                a[k, i, j] = h * jac[i, j] + (1.0 if i == j else 0.0)
-            for j in range(m):
-                b[k, i, j] = h * jac[i, n + j]
-        for i in range(nq):
-            x_next[k, i] = x[k, i] + h * x_next[k, nq + i]
-            for j in range(n):
-                a[k, i, j] = h * a[k, nq + i, j] + (1.0 if i == j else 0.0)
-            for j in range(m):
-                b[k, i, j] = h * b[k, nq + i, j]
+        _euler_step_and_jacobian(x[k], xdot, jac, h, x_next[k], a[k], b[k])
     return x_next, a, b
+
+
+@njit(cache=True, nogil=True)
+def _euler_step_and_jacobian(x, xdot, jac, h, x_next, a, b):
+    """Semi-implicit Euler from x with f(x) = xdot and [f_x, f_u] = jac: x_next, A, B."""
+    n, m = x.shape[0], b.shape[1]
+    nq = n // 2
+    for i in range(nq, n):
+        x_next[i] = x[i] + h * xdot[i]
+        for j in range(n):
+            a[i, j] = h * jac[i, j] + (1.0 if i == j else 0.0)
+        for j in range(m):
+            b[i, j] = h * jac[i, n + j]
+    for i in range(nq):
+        x_next[i] = x[i] + h * x_next[nq + i]
+        for j in range(n):
+            a[i, j] = h * a[nq + i, j] + (1.0 if i == j else 0.0)
+        for j in range(m):
+            b[i, j] = h * b[nq + i, j]
 
 
 @njit(cache=True, nogil=True)
@@ -300,7 +307,6 @@ def rollout_and_jacobians(x0, u, t0, h):
     """The roll-out of semi-implicit Euler from x0 under u, x (K + 1, n), with A (K, n, n)
     and B (K, n, m) along it: `steps_and_jacobians` at the points it reaches, in one pass."""
     num, n, m = u.shape[0], x0.shape[0], u.shape[1]
-    nq = n // 2
     x = np.empty((num + 1, n))
     a = np.empty((num, n, n))
     b = np.empty((num, n, m))
@@ -309,18 +315,7 @@ def rollout_and_jacobians(x0, u, t0, h):
     jac = np.empty((n, n + m))
     for k in range(num):
         field_jacobian(x[k], u[k], t0 + k * h, xdot, jac)
-        for i in range(nq, n):
-            x[k + 1, i] = x[k, i] + h * xdot[i]
-            for j in range(n):
-                a[k, i, j] = h * jac[i, j] + (1.0 if i == j else 0.0)
-            for j in range(m):
-                b[k, i, j] = h * jac[i, n + j]
-        for i in range(nq):
-            x[k + 1, i] = x[k, i] + h * x[k + 1, nq + i]
-            for j in range(n):
-                a[k, i, j] = h * a[k, nq + i, j] + (1.0 if i == j else 0.0)
-            for j in range(m):
-                b[k, i, j] = h * b[k, nq + i, j]
+        _euler_step_and_jacobian(x[k], xdot, jac, h, x[k + 1], a[k], b[k])
     return x, a, b
 
 

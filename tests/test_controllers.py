@@ -283,6 +283,17 @@ def test_cii_realtime_mode_lets_a_late_preparation_finish_instead_of_queueing_mo
     assert dut.memory(context).plan.start_knot >= 1
 
 
+def _six_updates(dut, solution):
+    """Six feedback steps 0.01 off the plan: (simulator, context, actuation, status)."""
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
+    simulator, actuation = Simulator(dut, context), []
+    for k in range(6):
+        simulator.AdvanceTo((k + 0.5) * solution.time_step)
+        actuation.append(dut.get_actuation_output_port().Eval(context).copy())
+    return simulator, context, np.array(actuation), Status(dut.get_status_output_port().Eval(context))
+
+
 def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_back_to_a_thread(
         short_solved):
     """A forked process prepares the same plans, bit for bit, as deterministic mode (with a
@@ -292,13 +303,8 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
     outputs = []
     for kwargs in ({"mode": "realtime", "deadline": 60.0, "budget": 60.0, "worker": "process"}, {}):
         dut = UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
-        context = dut.CreateDefaultContext()
-        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
-        simulator, actuation = Simulator(dut, context), []
-        for k in range(6):
-            simulator.AdvanceTo((k + 0.5) * solution.time_step)
-            actuation.append(dut.get_actuation_output_port().Eval(context).copy())
-        outputs.append((np.array(actuation), Status(dut.get_status_output_port().Eval(context))))
+        simulator, context, actuation, status = _six_updates(dut, solution)
+        outputs.append((actuation, status))
         if kwargs:
             assert dut.worker == "process"
             processes = dut.worker_processes
@@ -334,13 +340,8 @@ def test_the_spinning_thread_worker_prepares_what_the_inline_preparation_does(sh
     outputs = []
     for kwargs in ({"mode": "realtime", "deadline": 60.0, "budget": 60.0, "worker": "spinning_thread"}, {}):
         dut = UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
-        context = dut.CreateDefaultContext()
-        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
-        simulator, actuation = Simulator(dut, context), []
-        for k in range(6):
-            simulator.AdvanceTo((k + 0.5) * solution.time_step)
-            actuation.append(dut.get_actuation_output_port().Eval(context).copy())
-        outputs.append((np.array(actuation), Status(dut.get_status_output_port().Eval(context))))
+        simulator, context, actuation, status = _six_updates(dut, solution)
+        outputs.append((actuation, status))
         if kwargs:
             assert dut.worker == "spinning_thread"
             thread = dut._executor._thread
