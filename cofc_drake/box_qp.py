@@ -226,17 +226,17 @@ def _dominated_vertex(hessian, gradient, lower, upper):
     return None
 
 
-_PDAS_LOADED = False
+_ACTIVE_SETS_LOADED = False
 
 
 def _load_compiled_active_sets() -> None:
     """Loads the compiled active-set methods once per process (a few ms each from
     numba's cache: too long for a 1 ms update)."""
-    global _PDAS_LOADED
-    if not _PDAS_LOADED:
+    global _ACTIVE_SETS_LOADED
+    if not _ACTIVE_SETS_LOADED:
         solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
         solve_box_qp_primal(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
-        _PDAS_LOADED = True
+        _ACTIVE_SETS_LOADED = True
 
 
 def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):

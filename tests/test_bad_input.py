@@ -12,6 +12,7 @@ from cofc_drake import plan_cache
 from cofc_drake import solution as solution_module
 from cofc_drake.controllers import (
     ConstrainedFeedbackController,
+    ControllerOptions,
     GatedLinearFeedbackController,
     RealTimeIterationController,
     UpdatedConstrainedFeedbackController,
@@ -39,6 +40,8 @@ BAD_OPTIONS = [
     ({"initial_regularization": 1e13}, "initial_regularization=10000000000000.0 exceeds"),
     ({"min_regularization": 1e13}, "min_regularization=10000000000000.0 exceeds"),
     ({"start_workers": 0}, "start_workers=0"),
+    ({"rounding_tolerance": -1e-12}, "rounding_tolerance=-1e-12"),
+    ({"rounding_tolerance": float("nan")}, "rounding_tolerance=nan"),
 ]
 
 
@@ -152,3 +155,10 @@ def test_the_jobs_and_the_solver_front_name_bad_arguments(solved):
         table1.measure(problem, solution, [0, 5])
     with pytest.raises(ValueError, match=r"knots must lie in \[0, 50\), got \[70\]"):
         appendix.measure(problem, solution, SolverOptions(), knots=(3, 70))
+
+
+@pytest.mark.parametrize("changes, named", [({"cii_worker": "gpu"}, "cii_worker='gpu'"),
+                                            ({"cii_mode": "fast"}, "cii_mode")])
+def test_bad_controller_options_name_the_value(changes, named):
+    with pytest.raises(ValueError, match=named):
+        ControllerOptions(**changes)
