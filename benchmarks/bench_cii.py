@@ -17,8 +17,7 @@ counts a deadline miss. Measured here:
 3. Both with Jacobian reuse (``jacobian_reuse=5``, beyond the paper) beside exact CII:
    the preparation time it saves and its closed-loop cost against exact CII's in
    deterministic mode (the same run without a clock, so only the method differs).
-4. The preparation workers: a thread, a thread that polls between preparations
-   (``spinning_thread``) and a forked process (``cii_worker``).
+4. Both preparation workers, a thread and a forked process (``cii_worker``).
 
 Preparation times are also measured offline (the policy's `prepare` alone, median over
 40 steps of the least of 3 runs), which is what the window can afford before the thread and the simulation
@@ -91,8 +90,7 @@ def run(experiment, window, reuse, *, realtime: bool, worker: str = "thread") ->
     return out
 
 
-def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5),
-          workers=("thread", "spinning_thread", "process")) -> dict:
+def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thread", "process")) -> dict:
     """Windows in increasing length; a (reuse, worker) pair stops after two windows in a
     row that lose the clock (more than 10 % of the deadlines missed, or below 0.95x real
     time): longer ones only lose it more."""

@@ -1,7 +1,6 @@
 """Controllers as Drake systems: structure, the unperturbed optimum, safety under bad input."""
 
 import dataclasses
-import threading
 import time
 
 import numpy as np
@@ -29,13 +28,7 @@ from cofc_drake.controllers import (
     riccati_coefficients,
     status_columns,
 )
-from cofc_drake.controllers.base import (
-    Decision,
-    Policy,
-    PolicyController,
-    SpinningThreadExecutor,
-    process_has_ended,
-)
+from cofc_drake.controllers.base import Decision, Policy, PolicyController, process_has_ended
 
 
 @pytest.fixture(scope="module")
@@ -330,49 +323,6 @@ def test_the_process_worker_prepares_what_the_inline_preparation_does_and_falls_
     dut.close()
     with pytest.raises(ValueError, match="worker='gpu'"):
         UpdatedConstrainedFeedbackController(problem, solution=solution, worker="gpu")
-
-
-def test_the_spinning_thread_worker_prepares_what_the_inline_preparation_does(short_solved):
-    """worker="spinning_thread": the same plans, bit for bit, as deterministic mode (with a
-    deadline it always meets); between preparations its thread polls, then sleeps; `close`
-    ends the thread, and later preparations run inline."""
-    problem, solution = short_solved
-    outputs = []
-    for kwargs in ({"mode": "realtime", "deadline": 60.0, "budget": 60.0, "worker": "spinning_thread"}, {}):
-        dut = UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
-        simulator, context, actuation, status = _six_updates(dut, solution)
-        outputs.append((actuation, status))
-        if kwargs:
-            assert dut.worker == "spinning_thread"
-            thread = dut._executor._thread
-            dut.close()
-            thread.join(timeout=10.0)
-            assert not thread.is_alive()
-            simulator.AdvanceTo(8.5 * solution.time_step)  # closed: inline from now on
-            assert dut.memory(context).plan.start_knot == 9
-    np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
-    assert np.any(outputs[0][0] != solution.u[:6])
-    assert outputs[0][1].deadline_misses == 0 and outputs[0][1].fallback == 0
-
-
-def test_the_spinning_executor_runs_jobs_in_order_and_cancels_the_waiting_ones_at_shutdown():
-    executor = SpinningThreadExecutor(spin=0.01)
-    futures = [executor.submit(lambda i=i: i * i) for i in range(5)]
-    assert [f.result(timeout=10.0) for f in futures] == [0, 1, 4, 9, 16]
-    with pytest.raises(ZeroDivisionError):
-        executor.submit(lambda: 1 / 0).result(timeout=10.0)
-    release = threading.Event()
-    running = executor.submit(release.wait, 10.0)
-    deadline = time.perf_counter() + 10.0
-    while not running.running() and time.perf_counter() < deadline:
-        time.sleep(0.001)
-    waiting = executor.submit(lambda: "never")
-    executor.shutdown(wait=False, cancel_futures=True)
-    assert waiting.cancelled()
-    release.set()
-    assert running.result(timeout=10.0) is True
-    with pytest.raises(RuntimeError, match="after shutdown"):
-        executor.submit(lambda: None)
 
 
 class _StuckPreparation(Policy):

@@ -20,12 +20,10 @@ after another (a composite task).
 from __future__ import annotations
 
 import abc
-import collections
 import concurrent.futures
 import math
 import multiprocessing
 import multiprocessing.connection
-import threading
 import time
 import typing
 import warnings
@@ -210,7 +208,7 @@ def _ready() -> bool:
     return _CHILD_POLICY is not None
 
 
-WORKERS = ("thread", "spinning_thread", "process")
+WORKERS = ("thread", "process")
 """Where a real-time preparation can run (`PolicyController`'s ``worker``)."""
 
 
@@ -228,61 +226,6 @@ def _shut_down(executor: concurrent.futures.Executor, processes=(), grace: float
                 signal_it()
             if process_has_ended(process, timeout=grace):
                 break
-
-
-class SpinningThreadExecutor(concurrent.futures.Executor):
-    """One worker thread that, once a job is done, waits for the next by polling for up to
-    `spin` seconds (`time.sleep(0)`: the interpreter is let go at every poll) before it
-    sleeps on a condition. A thread that sleeps between 1 ms jobs lets its core idle, and
-    the next job then starts on a cold core: measured on this project's 2-core virtual
-    machine, a 50-knot UR10 preparation after a 0.6 ms sleep has a p90 of 0.56-0.70 ms,
-    after 0.6 ms of polling 0.47-0.49 ms (0.42 ms back to back). The price is that core,
-    busy all the time."""
-
-    def __init__(self, spin: float):
-        self._spin = float(spin)
-        self._jobs: collections.deque = collections.deque()
-        self._wake = threading.Condition()
-        self._shutdown = False
-        self._thread = threading.Thread(target=self._work, name="preparation-spinning", daemon=True)
-        self._thread.start()
-
-    def submit(self, fn, /, *args, **kwargs) -> concurrent.futures.Future:
-        future = concurrent.futures.Future()
-        with self._wake:
-            if self._shutdown:
-                raise RuntimeError("cannot schedule new futures after shutdown")
-            self._jobs.append((future, fn, args, kwargs))
-            self._wake.notify()
-        return future
-
-    def _next(self):
-        until = time.perf_counter() + self._spin
-        while not self._jobs and not self._shutdown and time.perf_counter() < until:
-            time.sleep(0)
-        with self._wake:
-            while not self._jobs and not self._shutdown:
-                self._wake.wait()
-            return self._jobs.popleft() if self._jobs else None
-
-    def _work(self) -> None:
-        while (job := self._next()) is not None:
-            future, fn, args, kwargs = job
-            if not future.set_running_or_notify_cancel():
-                continue
-            try:
-                future.set_result(fn(*args, **kwargs))
-            except BaseException as error:  # handed to whoever waits for the future
-                future.set_exception(error)
-
-    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
-        with self._wake:
-            self._shutdown = True
-            while cancel_futures and self._jobs:
-                self._jobs.popleft()[0].cancel()
-            self._wake.notify_all()
-        if wait:
-            self._thread.join()
 
 
 def process_has_ended(process: multiprocessing.Process, timeout: float = 0.0) -> bool:
@@ -321,10 +264,7 @@ class PolicyController(LeafSystem):
             preparation on this controller's worker; pair it with a Simulator paced at
             real time).
         worker: Where a real-time preparation runs: "thread" (the default: a thread of
-            this process, sharing the interpreter with the simulation), "spinning_thread"
-            (the same thread, polling for the next preparation for up to one period
-            instead of sleeping, which keeps its core awake at the price of that core;
-            `SpinningThreadExecutor`) or "process" (a
+            this process, sharing the interpreter with the simulation) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core; the memory travels pickled both ways, which costs a
             few tenths of a millisecond per step: it pays off when the preparation is
@@ -412,9 +352,6 @@ class PolicyController(LeafSystem):
             self._executor.submit(_ready).result()  # fork now, not at the first deadline
             # kept here: the executor forgets its processes when it breaks or shuts down
             self._processes = tuple(self._executor._processes.values())
-        elif worker == "spinning_thread":
-            self._executor = SpinningThreadExecutor(spin=self._policy.time_step)
-            self._processes = ()
         else:
             self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
             self._processes = ()

@@ -49,9 +49,8 @@ class ControllerOptions:
             whole remaining horizon. The cap's end is costed by the cost-to-go (10).
         cii_jacobian_reuse: CII evaluates the map's Jacobians at every this many steps and
             reuses the previous plan's in between (beyond the paper); 1 is CII.
-        cii_worker: Where real-time CII prepares: "thread", "spinning_thread" (a thread
-            that polls between preparations) or "process" (a forked process); see
-            `PolicyController`.
+        cii_worker: Where real-time CII prepares: "thread" or "process" (a forked
+            process); see `PolicyController`.
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
         rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).

@@ -207,8 +207,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
         budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
-        worker: Where a real-time preparation runs ("thread", "spinning_thread" or
-            "process"; see `PolicyController`).
+        worker: Where a real-time preparation runs ("thread" or "process"; see
+            `PolicyController`).
 
     .. pydrake_system::
 
