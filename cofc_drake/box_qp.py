@@ -251,22 +251,24 @@ def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
     which always finishes). Returns (x, working, iterations) like
     `solve_box_qp_active_set`.
     """
-    m = len(gradient)
-    state = np.zeros(m, dtype=np.int64) if working is None else np.array(working, dtype=np.int64)
-    x = np.empty(m)
-    arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
-    iterations = box_qp_from(*arrays, state, x)
-    return (x, state.astype(int), int(iterations)) if iterations else None
+    return _compiled_active_set(box_qp_from, hessian, gradient, lower, upper, working)
 
 
 def solve_box_qp_primal(hessian, gradient, lower, upper, working=None):
     """`solve_box_qp_active_set` in machine code (`cofc_drake.compiled_qp.primal_active_set`),
     with its cap of 5 m + 10 iterations: (x, working, iterations), or None."""
+    return _compiled_active_set(primal_active_set, hessian, gradient, lower, upper, working,
+                                5 * len(gradient) + 10)
+
+
+def _compiled_active_set(method, hessian, gradient, lower, upper, working, *extra):
+    """Runs a compiled active-set `method` (H, g, lo, hi, state, x, *extra) -> iterations from
+    the working set `working` (default: all free): (x, working, iterations), or None."""
     m = len(gradient)
     state = np.zeros(m, dtype=np.int64) if working is None else np.array(working, dtype=np.int64)
     x = np.empty(m)
     arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
-    iterations = primal_active_set(*arrays, state, x, 5 * m + 10)
+    iterations = method(*arrays, state, x, *extra)
     return (x, state.astype(int), int(iterations)) if iterations else None
 
 

@@ -5,7 +5,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cofc_drake.box_qp import BoxQP, QPStatus, raise_smallest_eigenvalue, solve_box_qp_by_enumeration
+from cofc_drake.box_qp import (
+    BoxQP,
+    QPStatus,
+    raise_smallest_eigenvalue,
+    solve_box_qp_active_set,
+    solve_box_qp_by_enumeration,
+    solve_box_qp_pdas,
+    solve_box_qp_primal,
+)
+from cofc_drake.compiled_qp import box_qp, box_qp_from
 
 
 def random_qp(rng, m):
@@ -68,8 +77,6 @@ def test_bad_size_is_named():
 def test_active_set_matches_enumeration_on_badly_conditioned_qps(rng, condition, method):
     """The UR10 cQP Hessians reach condition numbers near 1e8; start sets are random. The
     primal method in Python (the reference) and in machine code (what `BoxQP` runs)."""
-    from cofc_drake.box_qp import solve_box_qp_active_set, solve_box_qp_primal
-
     solve = {"python": solve_box_qp_active_set, "compiled": solve_box_qp_primal}[method]
     m = 6
     for _ in range(40):
@@ -97,8 +104,6 @@ def test_large_qps_still_go_to_proxsuite(rng):
 
 @pytest.mark.parametrize("condition", [1e2, 1e8])
 def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
-    from cofc_drake.box_qp import solve_box_qp_pdas
-
     m, answered = 6, 0
     for _ in range(60):
         basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
@@ -120,8 +125,6 @@ def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_decli
     compiled primal method finishes, so the forward pass never leaves for Python; its
     answers equal the enumeration's. Before, each decline sent CII's whole UR10
     preparation back to Python (0.24 -> 0.85 ms, and 8.5 ms once to load a signature)."""
-    from cofc_drake.compiled_qp import box_qp, box_qp_from
-
     m, declined = 6, 0
     for _ in range(60):
         basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
