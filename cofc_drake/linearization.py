@@ -114,52 +114,67 @@ def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, s
     return Linearization(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
 
 
-def condense(model: Linearization, *, floor: float = 0.0):
+def value_recursion(a: np.ndarray, lxx: np.ndarray, lx: np.ndarray, phi_x: np.ndarray,
+                    phi_xx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(11) and (12) with du = 0: R_k = l_xx,k + A_k' R_{k+1} A_k and r_k = l_x,k + A_k' r_{k+1}
+    from R_K = phi_xx, r_K = phi_x; returns R (K+1, n, n), symmetrised, and r (K+1, n)."""
+    num_knots, n = len(a), a.shape[1]
+    R = np.empty((num_knots + 1, n, n))
+    r = np.empty((num_knots + 1, n))
+    R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
+    a_t = np.swapaxes(a, 1, 2).copy()
+    if np.any(lxx) or np.any(lx):
+        for k in range(num_knots - 1, -1, -1):
+            R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
+            r[k] = lx[k] + a_t[k] @ r[k + 1]
+    else:  # no running state terms (both case studies): the same recursion, fewer calls
+        for k in range(num_knots - 1, -1, -1):
+            R[k] = a_t[k] @ R[k + 1] @ a[k]
+            r[k] = a_t[k] @ r[k + 1]
+    return 0.5 * (R + np.swapaxes(R, 1, 2)), r
+
+
+def condense(model: Linearization, *, floor: float = 0.0, value=None):
     """The subproblem (5) condensed onto dU = [du_0, ..., du_{K-1}], with dx_0 free.
 
     Returns (H, g0, F) of J(dU) = 1/2 dU' H dU + (g0 + F dx_0)' dU + const, the dense
     QP of RTI-MPC (29) and of the proximal subproblem with running state terms. `floor`
-    is added to H's diagonal.
+    is added to H's diagonal; `value` is (R, r) of `value_recursion` along the same
+    model when the caller has it already (`Plan.R`, `Plan.r`).
+
+    With S_{j,i} = d dx_j / d du_i (zero for j <= i) and R, r of (11)-(12), the block of
+    H in the rows of du_i and the columns of du_j, i <= j, is S_{j+1,i}' R_{j+1} B_j
+    (the state cost from j + 1 on), plus S_{j,i}' l_ux,j' for i < j and l_uu,j for
+    i = j; g0_j = l_u,j + B_j' r_{j+1}. So H takes one product per knot, O(K^2 m^2 n),
+    and the sensitivities are carried one knot at a time, never stored for all knots.
     """
-    a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
-    phi_x, phi_xx = model.phi_x, model.phi_xx
+    a, b, lu, lux, luu = model.a, model.b, model.lu, model.lux, model.luu
     num, n, m = b.shape
     size = m * num
-    g = np.zeros((num + 1, n, size))  # dx_j = Phi_j dx_0 + G_j dU
-    phi = np.empty((num + 1, n, n))
-    phi[0] = np.eye(n)
-    for j in range(num):
-        g[j + 1] = a[j] @ g[j]
-        g[j + 1][:, j * m:(j + 1) * m] += b[j]
-        phi[j + 1] = a[j] @ phi[j]
+    R, r = value if value is not None else value_recursion(a, model.lxx, model.lx, model.phi_x, model.phi_xx)
+    rb = R[1:] @ b  # R_{j+1} B_j
+    b_t = np.swapaxes(b, 1, 2)
+    gradient = (lu + (b_t @ r[1:, :, None])[:, :, 0]).ravel()
+    cross_terms = bool(np.any(lux))
     hessian = np.zeros((size, size))
-    gradient = np.zeros(size)
-    state_gain = np.zeros((size, n))
-    index = np.arange(size).reshape(num, m)
-    blocks = np.zeros((num, m, size))  # l_ux G_j, placed in the rows of du_j
+    state_gain = np.empty((num, m, n))
+    sensitivity = np.zeros((n, 0))  # S_{j,i} for i < j, side by side
+    transition = np.eye(n)  # d dx_j / d dx_0
     for j in range(num):
-        blocks[j] = lux[j] @ g[j]
-        rows = index[j]
-        hessian[np.ix_(rows, rows)] += luu[j]
-        gradient[rows] += lu[j]
-        state_gain[rows] += lux[j] @ phi[j]
-    cross = np.zeros((size, size))
-    for j in range(num):
-        cross[index[j]] += blocks[j]
-    hessian += cross + cross.T
-    if np.any(lxx):
-        stacked = g[:num].reshape(num * n, size)
-        weighted = np.einsum("jab,jbs->jas", lxx, g[:num]).reshape(num * n, size)
-        hessian += stacked.T @ weighted
-        gradient += np.einsum("jas,ja->s", g[:num], lx)
-        state_gain += np.einsum("jas,jab,jbc->sc", g[:num], lxx, phi[:num])
-    elif np.any(lx):
-        gradient += np.einsum("jas,ja->s", g[:num], lx)
-    end = g[num]
-    hessian += end.T @ phi_xx @ end
-    gradient += end.T @ phi_x
-    state_gain += end.T @ phi_xx @ phi[num]
-    hessian = 0.5 * (hessian + hessian.T)
+        first, end = j * m, (j + 1) * m
+        following = np.empty((n, end))  # S_{j+1,i} for i <= j
+        following[:, :first] = a[j] @ sensitivity
+        following[:, first:] = b[j]
+        column = following.T @ rb[j]
+        if cross_terms and first:
+            column[:first] += sensitivity.T @ lux[j].T
+        diagonal = column[first:] + luu[j]
+        column[first:] = 0.5 * (diagonal + diagonal.T)
+        hessian[:end, first:end] = column
+        hessian[first:end, :first] = column[:first].T
+        state_gain[j] = lux[j] @ transition + rb[j].T @ (a[j] @ transition)
+        transition = a[j] @ transition
+        sensitivity = following
     if floor > 0:
         hessian[np.diag_indices_from(hessian)] += floor
-    return hessian, gradient, state_gain
+    return hessian, gradient, state_gain.reshape(size, n)

@@ -73,10 +73,12 @@ class ProximalSubproblem:
     Args:
         model: The linearisation (`Plan.model`).
         lower, upper: Bounds of du (N, m).
+        multiplier: Warm start of the condensed dual (`solve_condensed_box_qp`).
+        value: (R, r) of (11)-(12) along `model` (`Plan.R`, `Plan.r`), reused by `condense`.
     """
 
     def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,
-                 multiplier=None):
+                 multiplier=None, value=None):
         self.model = model
         self.lower, self.upper = lower, upper
         psd_factor(model.phi_xx)  # a clear error for an indefinite terminal Hessian
@@ -87,7 +89,9 @@ class ProximalSubproblem:
         self._sensitivities = terminal_sensitivities(model.a, model.b) if self.condensed else None
         self.dense = not self.condensed and model.b.shape[0] * model.b.shape[2] <= DENSE_LIMIT
         self._dense_qp = None
+        self._condensed = None
         self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
+        self._value = value  # (R, r) of (11)-(12) along the model, when known
 
     def smallest_mu(self, mu: float) -> float:
         return max(mu, _SMALLEST_MU) if self.needs_mu else mu
@@ -108,9 +112,11 @@ class ProximalSubproblem:
             gains = free_set_gains(a, b, d, phi_xx, free)
             return du, free, gains, change
         if self.dense:
-            hessian, gradient, _ = condense(model)  # dx_0 = 0: the state gain is not needed
-            if self._dense_qp is None:
-                self._dense_qp = BoxQP(len(gradient))
+            if self._dense_qp is None:  # condensed once per linearisation, for every mu
+                # dx_0 = 0: the state gain is not needed
+                self._condensed = condense(model, value=self._value)[:2]
+                self._dense_qp = BoxQP(len(self._condensed[1]))
+            hessian, gradient = self._condensed
             result = self._dense_qp.solve(hessian + mu * np.eye(len(gradient)), gradient,
                                           self.lower.ravel(), self.upper.ravel())
             if result.status != QPStatus.SOLVED or not np.all(np.isfinite(result.x)):

@@ -51,6 +51,7 @@ iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when L
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -59,17 +60,23 @@ from tqdm.auto import tqdm
 from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
+from cofc_drake.linearization import CQPCoefficients, Linearization, linearize, value_recursion
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.starts import (
     STARTS,
+    SolveWarning,
     Start,
     as_starts,
+    auto_workers,
+    choose_candidates,
     coarse_knots,
     coarse_problem,
     default_starts,
+    first_nonfinite_knot,
     inputs_for,
+    result_warnings,
+    screen,
     solve_starts,
 )
 from cofc_drake.strategies import STRATEGIES
@@ -109,14 +116,30 @@ class SolverOptions:
             on the acrobot a 10x coarser grid (100 ms steps) misrepresents the
             swing-up so badly that its best start refines to twice the optimum.
         coarse_iterations: Iteration cap of each coarse-grid solve.
+        screen_iterations: Every start is first iterated this many times on the coarse
+            grid; then a start costing more than `abandon_ratio` times the cheapest is
+            abandoned, and one within 1e-4 of an earlier start's cost and 1 % of the
+            bounds' range of its inputs is merged into it (`starts.screen`). The others
+            go on to convergence. 0 or >= coarse_iterations screens nothing.
+        abandon_ratio: See `screen_iterations`.
+        refined_starts: How many starts the multi-start refines on the problem's grid:
+            the cheapest on the coarse grid, the cheapest rolled out on the problem's
+            grid, then by coarse cost, skipping starts at the same coarse cost (to 1e-6)
+            as one already chosen; the cheapest refined plan is kept. On several of our
+            plants the coarse grid's ranking alone picks a start whose refinement is far
+            from the best (its ranking of the starts is not the problem's).
         starts: The named starts a solve without an initial guess tries, among
             "zero", "midpoint", "lower bound", "upper bound" (constant inputs) and
             "problem policy" (`OptimalControlProblem.initial_policy`, when set).
         random_starts: Seeded random input sequences added to those starts.
         random_seed: Seed of those sequences.
-        start_workers: Processes that solve the starts at once (forked, so Linux and
-            macOS only; the results equal a serial run's). 1, the default, solves them
-            one after another in this process.
+        start_workers: Processes that solve the starts at once (forked; the results
+            equal a serial run's, to the bit). 0, the default, takes one per core up to
+            the number of starts where that is safe and can pay (`starts.auto_workers`:
+            two cores or more, a platform that forks, no other thread in this process
+            but tqdm's monitor, not itself a daemonic worker), else 1. Measured on 2
+            idle cores: 1.3x (pendulum, case study) to 1.6x (planar quadrotor) faster
+            (benchmarks/results/solver.json); on a busy machine no faster.
         subproblem: "proximal" (the default): the subproblem (5) solved exactly at
             every iteration as one box QP over the horizon with a trust-region term
             mu/2 |du|^2, mu controlled by the ratio of actual to predicted decrease
@@ -145,17 +168,24 @@ class SolverOptions:
     max_extrapolation: float = 50.0
     coarsening: int = 5
     coarse_iterations: int = 300
+    screen_iterations: int = 20
+    abandon_ratio: float = 10.0
+    refined_starts: int = 2
     starts: list[str] = dataclasses.field(default_factory=lambda: list(STARTS))
     random_starts: int = 3
     random_seed: int = 0
-    start_workers: int = 1
+    start_workers: int = 0
     subproblem: str = "proximal"
     min_step: float = 1e-3
 
     def __post_init__(self):
         for name, least in (("max_iterations", 0), ("coarsening", 1), ("coarse_iterations", 0),
-                            ("random_starts", 0), ("random_seed", 0), ("start_workers", 1)):
+                            ("random_starts", 0), ("random_seed", 0), ("start_workers", 0),
+                            ("screen_iterations", 0), ("refined_starts", 1)):
             require_count(name, getattr(self, name), least=least)
+        if not (np.isfinite(self.abandon_ratio) and self.abandon_ratio > 1):
+            raise ValueError("abandon_ratio must be finite and > 1, "
+                             f"got abandon_ratio={self.abandon_ratio!r}")
         if not self.max_extrapolation >= 1:
             raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation!r}")
         if self.max_iterations < 0:
@@ -167,8 +197,6 @@ class SolverOptions:
         if unknown or not (self.starts or self.random_starts):
             raise ValueError(f"starts must be a non-empty selection of {STARTS} (or random_starts > 0), "
                              f"got starts={self.starts!r}")
-        if self.start_workers < 1:
-            raise ValueError(f"start_workers must be >= 1, got {self.start_workers!r}")
         if self.random_starts < 0:
             raise ValueError(f"random_starts must be >= 0, got {self.random_starts!r}")
         if not 0 < self.min_step <= 1:
@@ -254,13 +282,13 @@ class SuccessiveApproximationSolver:
         """The (N, m) inputs an initial guess stands for, clipped into U.
 
         Args:
-            initial_guess: None (the inputs the default multi-start ends its coarse
-                stage with, see `solve`), a constant (m,), an input sequence (K, m)
+            initial_guess: None (the inputs of the first start the default multi-start
+                refines, see `solve`), a constant (m,), an input sequence (K, m)
                 on K equal pieces of the horizon (resampled when K != N), or a policy
                 ``policy(t, x) -> u`` rolled out from x0.
         """
         if initial_guess is None:
-            return self._multi_start(self.default_starts(), progress=False)[0]
+            return self._multi_start(self.default_starts(), progress=False)[0][0][1]
         return inputs_for(self.problem, initial_guess)
 
     def default_starts(self) -> list[Start]:
@@ -271,25 +299,67 @@ class SuccessiveApproximationSolver:
                               random_starts=opts.random_starts, seed=opts.random_seed)
 
     def _multi_start(self, starts: list[Start], *, progress: bool):
-        """Solves every start on the coarse grid; returns (the best one's inputs on the
-        fine grid, diagnostics). Without a coarse grid the starts are solved on the fine
-        grid and the best is returned as it is."""
+        """Screens and solves every start on the coarse grid; returns ([(name, inputs on the
+        problem's grid)] of the starts to refine, best first, diagnostics). Without a coarse
+        grid the starts are solved on the problem's grid and the best is returned as it is.
+
+        Raises:
+            ValueError: when no start survives, naming every start's reason.
+        """
         p, opts = self.problem, self.options
         coarse = coarse_problem(p, opts.coarsening)
         target = coarse if coarse is not None else p
         factor = p.num_knots / target.num_knots
+        full = opts.coarse_iterations if coarse is not None else opts.max_iterations
         target_options = dataclasses.replace(
-            opts, max_iterations=opts.coarse_iterations if coarse is not None else opts.max_iterations,
-            coarsening=1,
+            opts, max_iterations=full, coarsening=1,
             # the sweep's floor stands for h * Luu, so it scales with the step
             min_eigenvalue=opts.min_eigenvalue * factor)
-        target_solver = SuccessiveApproximationSolver(target, options=target_options)
-        results = solve_starts(target_solver, starts, workers=opts.start_workers, progress=progress)
-        records = [record for record, _ in results]
-        best = int(np.argmin([r["cost"] for r in records]))
-        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots,
-                       "starts": records, "refined": records[best]["name"]}
-        return inputs_for(p, results[best][1]), diagnostics
+        screening = min(opts.screen_iterations or full, full) if len(starts) > 1 else full
+        target_solver = SuccessiveApproximationSolver(
+            target, options=dataclasses.replace(target_options, max_iterations=screening))
+        with np.errstate(all="ignore"):  # a policy's roll-out may overflow: checked per start
+            jobs = [(start.name, inputs_for(target, start.guess)) for start in starts]
+        workers = opts.start_workers or auto_workers(len(jobs))
+        results = solve_starts(target_solver, jobs, workers=workers, progress=progress, description="start")
+        records = [record for record, _, _ in results]
+        plans = [u for _, u, _ in results]
+        resumes = [state for _, _, state in results]
+        if screening < full:
+            scale = np.where(np.isfinite(p.u_max - p.u_min), p.u_max - p.u_min, 1.0)
+            screen(records, plans, abandon_ratio=opts.abandon_ratio, iterations=screening, scale=scale)
+            target_solver.options = dataclasses.replace(target_options, max_iterations=full - screening)
+            going = [i for i, u in enumerate(plans)
+                     if u is not None and records[i]["status"] == "max_iterations"]
+            more = solve_starts(target_solver, [(records[i]["name"], plans[i], resumes[i]) for i in going],
+                                workers=min(workers, max(len(going), 1)), progress=progress,
+                                description="survivor")
+            for i, (record, u, _) in zip(going, more, strict=True):
+                records[i].update(cost=record["cost"], status=record["status"],
+                                  iterations=records[i]["iterations"] + record["iterations"],
+                                  seconds=records[i]["seconds"] + record["seconds"])
+                plans[i] = u
+        alive = [i for i, u in enumerate(plans) if u is not None]
+        if not alive:
+            reasons = "; ".join(f"{r['name']!r}: {r['dropped']}" for r in records)
+            raise ValueError(f"no start of the multi-start solve could be used ({reasons}); "
+                             "give an initial_guess whose roll-out from x0 stays finite")
+        fine = {}
+        with np.errstate(all="ignore"):  # an overflow is a non-finite cost, checked here
+            for i in alive:
+                records[i]["coarse_cost"] = records[i]["cost"]
+                fine[i] = inputs_for(p, plans[i])
+                cost = p.cost_of_inputs(fine[i]) if coarse is not None else records[i]["cost"]
+                records[i]["fine_cost"] = float(cost) if np.isfinite(cost) else None
+        count = opts.refined_starts if coarse is not None else 1
+        chosen = choose_candidates(records, plans, count)
+        for rank, i in enumerate(sorted(alive, key=lambda i: records[i]["cost"])):
+            records[i]["rank"] = rank
+            records[i]["ranked_by"] = "coarse_cost" if coarse is not None else "cost"
+        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "starts": records,
+                       "survivors": [records[i]["name"] for i in alive],
+                       "candidates": [records[i]["name"] for i in chosen]}
+        return [(records[i]["name"], fine[i]) for i in chosen], diagnostics
 
     # -- the method -----------------------------------------------------------------------
     def solve(self, initial_guess=None, *, progress: bool = False,
@@ -298,48 +368,88 @@ class SuccessiveApproximationSolver:
 
         Args:
             initial_guess: None (the default multi-start: the starts of
-                `default_starts`, each solved on a grid `options.coarsening` times
-                coarser, the cheapest refined on the problem's grid), a list of guesses
+                `default_starts`, each screened and solved on a grid
+                `options.coarsening` times coarser, the most promising refined on the
+                problem's grid, see `cofc_drake.starts`), a list of guesses
                 (the same with these starts; a Python list always means several
                 starts, give a single constant vector as an array or tuple), or one
                 guess (see `initial_inputs`), iterated on the problem's grid directly.
             progress: Show progress bars (which start is running, then the refinement).
             callback: Called as ``callback(iteration, cost)`` after each iteration of
-                the refinement on the problem's grid.
+                each refinement on the problem's grid.
 
         Returns:
-            The `Solution`; for a multi-start its ``diagnostics["starts"]`` lists every
-            start's coarse-grid cost, and ``seconds`` counts all starts.
+            The `Solution`; for a multi-start its ``diagnostics`` say, per start, its
+            coarse-grid cost, its cost rolled out on the problem's grid and why it was
+            dropped, if it was (``"starts"``), which starts were refined and what each
+            refinement reached (``"refinements"``), the one kept (``"refined"``), and
+            any warning about the result (``"warnings"``, also issued as a
+            `SolveWarning`). ``seconds`` counts all starts.
+
+        Raises:
+            ValueError: when a single initial guess rolls out to a non-finite state, or
+                no start of a multi-start can be used, naming the knot or the reasons.
         """
         start = time.perf_counter()
         diagnostics = {}
-        if initial_guess is None or isinstance(initial_guess, list):
-            starts = self.default_starts() if initial_guess is None else as_starts(initial_guess)
-            u, diagnostics = self._multi_start(starts, progress=progress)
-        else:
-            u = inputs_for(self.problem, initial_guess)
-        guess_seconds = time.perf_counter() - start
-        solution = self._iterate(u, progress=progress, callback=callback)
-        self.timings["initial_guess"] = guess_seconds
+        with np.errstate(all="ignore"):  # non-finite values are checked, not warned about
+            if initial_guess is None or isinstance(initial_guess, list):
+                starts = self.default_starts() if initial_guess is None else as_starts(initial_guess)
+                candidates, diagnostics = self._multi_start(starts, progress=progress)
+            else:
+                u = inputs_for(self.problem, initial_guess)
+                bad = first_nonfinite_knot(self.problem.dynamics.rollout(self.problem.x0, u))
+                if bad is not None:
+                    raise ValueError(f"the initial guess rolls out from x0 to a non-finite state at knot "
+                                     f"{bad} (t = {bad * self.problem.time_step:.6g} s); give one that "
+                                     "keeps the state finite")
+                candidates = [(None, u)]
+            guess_seconds = time.perf_counter() - start
+            solution, refinements, timings = None, [], {}
+            for name, u in candidates:
+                clock = time.perf_counter()
+                refined, _ = self._iterate(u, progress=progress, callback=callback)
+                for phase, seconds in self.timings.items():
+                    timings[phase] = timings.get(phase, 0.0) + seconds
+                refinements.append({"name": name, "initial_cost": float(refined.cost_history[0]),
+                                    "cost": float(refined.cost), "iterations": int(refined.iterations),
+                                    "status": refined.status, "seconds": time.perf_counter() - clock})
+                if solution is None or refined.cost < solution.cost:
+                    solution = refined
+        self.timings = {**timings, "initial_guess": guess_seconds}
         solution.seconds = time.perf_counter() - start
         solution.diagnostics = {**diagnostics, "initial_guess_seconds": guess_seconds}
+        if diagnostics:
+            kept = min(refinements, key=lambda r: r["cost"])
+            solution.diagnostics.update(refinements=refinements, refined=kept["name"])
+            solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
+            for text in solution.diagnostics["warnings"]:
+                if progress:
+                    tqdm.write(f"warning: {text}")
+                warnings.warn(text, SolveWarning, stacklevel=2)
         return solution
 
     def _iterate(self, u: np.ndarray, *, progress: bool = False,
-                 callback: Callable[[int, float], None] | None = None) -> Solution:
-        """Iterates the chosen subproblem from the inputs u (N, m) to convergence."""
+                 callback: Callable[[int, float], None] | None = None, resume=None):
+        """Iterates the chosen subproblem from the inputs u (N, m) to convergence.
+
+        Returns (Solution, resume state): the state (mu and the strategy's) given back as
+        `resume` makes two calls of n and k iterations the same iterates as one of n + k.
+        """
         start = time.perf_counter()
         p, opts = self.problem, self.options
         self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
         x = p.dynamics.rollout(p.x0, u)
         cost = p.trajectory_cost(x, u)
         history = [cost]
-        mu = opts.initial_regularization
+        mu = opts.initial_regularization if resume is None else resume["regularization"]
         status = "max_iterations"
         iterations = 0
         bar = tqdm(total=opts.max_iterations, desc=f"solve on {p.num_knots} knots", disable=not progress,
                    leave=False)
         strategy = STRATEGIES[opts.subproblem](self)
+        if resume is not None:
+            strategy.restore(resume["strategy"])
         plan = None
         try:
             for iterations in range(1, opts.max_iterations + 1):
@@ -362,9 +472,10 @@ class SuccessiveApproximationSolver:
         finally:
             bar.close()
         shift = mu if strategy.regularization_in_cqp else 0.0
-        return self.solution_from_inputs(u, cost_history=history, iterations=iterations,
-                                         status=status, regularization=shift,
-                                         seconds=time.perf_counter() - start)
+        solution = self.solution_from_inputs(u, cost_history=history, iterations=iterations,
+                                             status=status, regularization=shift,
+                                             seconds=time.perf_counter() - start)
+        return solution, {"regularization": mu, "strategy": strategy.state()}
 
     def solution_from_inputs(self, u: np.ndarray, *, cost_history=(), iterations: int = 0,
                              status: str = "max_iterations", regularization: float = 0.0,
@@ -457,7 +568,7 @@ class SuccessiveApproximationSolver:
         if kernels is not None:  # the recursion below, compiled
             R, r = kernels.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
         else:
-            R, r = self._value_recursion(a, lxx, lx, phi_x, phi_xx)
+            R, r = value_recursion(a, lxx, lx, phi_x, phi_xx)
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once (stacked
         # matmul: ten times einsum's speed on these small matrices)
         b_t = np.swapaxes(b, 1, 2)
@@ -469,24 +580,6 @@ class SuccessiveApproximationSolver:
         self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
-
-    @staticmethod
-    def _value_recursion(a, lxx, lx, phi_x, phi_xx):
-        """The sequential part of the backward pass: (11) and (12), R symmetrised."""
-        num_knots, n = len(a), a.shape[1]
-        R = np.empty((num_knots + 1, n, n))
-        r = np.empty((num_knots + 1, n))
-        R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
-        a_t = np.swapaxes(a, 1, 2).copy()
-        if np.any(lxx) or np.any(lx):
-            for k in range(num_knots - 1, -1, -1):
-                R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
-                r[k] = lx[k] + a_t[k] @ r[k + 1]
-        else:  # no running state terms (both case studies): the same recursion, fewer calls
-            for k in range(num_knots - 1, -1, -1):
-                R[k] = a_t[k] @ R[k + 1] @ a[k]
-                r[k] = a_t[k] @ r[k + 1]
-        return 0.5 * (R + np.swapaxes(R, 1, 2)), r
 
     def forward(self, plan: Plan, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).

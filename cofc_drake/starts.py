@@ -2,7 +2,11 @@
 
 A nonconvex problem has several local optima, and a Gauss-Newton method ends in the
 one whose basin it starts in. `SuccessiveApproximationSolver.solve` therefore solves
-a set of starts on a coarse grid and refines the best on the problem's own grid.
+a set of starts on a coarse grid and refines the most promising on the problem's own
+grid: every start is first screened (a few iterations; starts far above the best are
+abandoned, starts on their way to the same optimum merged), the survivors are solved,
+and the cheapest by their coarse-grid cost and by their cost rolled out on the
+problem's grid are refined there; the cheapest refined plan is the solution.
 A start is a constant input (m,), an input sequence (K, m) on any number K of equal
 pieces of [0, T], or a policy ``policy(t, x) -> u`` rolled out from x0.
 """
@@ -12,6 +16,8 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import multiprocessing
+import os
+import threading
 import time
 from collections.abc import Callable
 
@@ -153,55 +159,91 @@ def coarse_problem(problem: OptimalControlProblem, factor: int,
     return None if num_knots is None else problem.with_time_step(problem.horizon / num_knots)
 
 
-def _solve_one(solver, start: Start):
-    """(record, u) of one start solved by `solver` from its own grid's inputs."""
+def first_nonfinite_knot(x: np.ndarray) -> int | None:
+    """The first knot of a trajectory x (K+1, n) with a non-finite entry, or None."""
+    bad = np.flatnonzero(~np.isfinite(x).all(axis=1))
+    return int(bad[0]) if bad.size else None
+
+
+def _solve_one(solver, name: str, inputs: np.ndarray, resume=None):
+    """(record, u, resume state) of one start iterated by `solver` on its own grid from
+    `inputs` (resuming an earlier call's iterations when `resume` is given); u is None
+    when the start is dropped because its roll-out is not finite, and the record says so."""
     clock = time.perf_counter()
-    solution = solver._iterate(inputs_for(solver.problem, start.guess), progress=False)
-    record = {"name": start.name, "initial_cost": float(solution.cost_history[0]),
+    p = solver.problem
+    # every value is checked below: numpy's overflow warnings say nothing more
+    with np.errstate(all="ignore"):
+        bad = first_nonfinite_knot(p.dynamics.rollout(p.x0, inputs))
+        if bad is not None:
+            reason = f"its roll-out from x0 is not finite from knot {bad} (t = {bad * p.time_step:.6g} s) on"
+            return {"name": name, "dropped": reason, "seconds": time.perf_counter() - clock}, None, None
+        solution, state = solver._iterate(inputs, progress=False, resume=resume)
+    record = {"name": name, "initial_cost": float(solution.cost_history[0]),
               "cost": float(solution.cost), "iterations": int(solution.iterations),
               "status": solution.status, "seconds": time.perf_counter() - clock}
-    return record, solution.u
+    return record, solution.u, state
 
 
-_FORKED_JOB = None  # (solver, starts), inherited by the forked workers of `solve_starts`
+def auto_workers(num_jobs: int) -> int:
+    """The processes `SolverOptions(start_workers=0)` solves `num_jobs` starts with: one
+    per core up to num_jobs where forking is safe, else 1.
+
+    Forking copies only the calling thread, so a lock another thread holds stays held
+    in the child: with threads running (a Meshcat server, a controller's preparation
+    worker) the starts run serially. tqdm's monitor thread only wakes every few seconds
+    to check stalled bars and the workers draw none. A daemonic process (a
+    multiprocessing pool's worker) may not have children.
+    """
+    others = [t for t in threading.enumerate()
+              if t is not threading.main_thread() and type(t).__name__ != "TMonitor"]
+    if (num_jobs <= 1 or others or multiprocessing.current_process().daemon
+            or "fork" not in multiprocessing.get_all_start_methods()):
+        return 1
+    return max(1, min(os.cpu_count() or 1, num_jobs))
+
+
+_FORKED_JOB = None  # (solver, jobs), inherited by the forked workers of `solve_starts`
 
 
 def _solve_forked(index: int):
-    solver, starts = _FORKED_JOB
-    return _solve_one(solver, starts[index])
+    solver, jobs = _FORKED_JOB
+    return _solve_one(solver, *jobs[index])
 
 
-def solve_starts(solver, starts: list[Start], *, workers: int = 1, progress: bool = False):
-    """Solves every start with `solver`; returns [(record, u)] in the order of `starts`.
+def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool = False,
+                 description: str = "start"):
+    """Solves every job (name, inputs on the solver's grid[, resume state]) with `solver`;
+    returns [(record, u, resume state)] in the order of `jobs` (see `_solve_one`).
 
-    With workers > 1 the starts run in a pool of forked processes: Drake systems do not
-    pickle, so the workers inherit the solver and the starts (policies included) from
+    With workers > 1 the jobs run in a pool of forked processes: Drake systems do not
+    pickle, so the workers inherit the solver and the jobs (policies included) from
     the parent instead of receiving them. The results are those of a serial run.
     """
-    bar = tqdm(total=len(starts), disable=not progress, leave=False, unit="start")
-    results: list = [None] * len(starts)
+    bar = tqdm(total=len(jobs), disable=not progress, leave=False, unit="start")
+    results: list = [None] * len(jobs)
     best = np.inf
 
     def done(index, result):
         nonlocal best
         results[index] = result
-        best = min(best, result[0]["cost"])
+        if result[1] is not None:
+            best = min(best, result[0]["cost"])
         bar.update(1)
         bar.set_postfix(best=f"{best:.6g}")
 
     try:
-        if workers <= 1 or len(starts) <= 1:
-            for i, start in enumerate(starts):
-                bar.set_description(f"start {i + 1}/{len(starts)} ({start.name})")
-                done(i, _solve_one(solver, start))
+        if workers <= 1 or len(jobs) <= 1:
+            for i, job in enumerate(jobs):
+                bar.set_description(f"{description} {i + 1}/{len(jobs)} ({job[0]})")
+                done(i, _solve_one(solver, *job))
         else:
             global _FORKED_JOB
-            _FORKED_JOB = (solver, starts)
-            bar.set_description(f"{len(starts)} starts on {workers} workers")
+            _FORKED_JOB = (solver, jobs)
+            bar.set_description(f"{len(jobs)} {description}s on {workers} workers")
             try:
                 context = multiprocessing.get_context("fork")
                 with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-                    futures = {pool.submit(_solve_forked, i): i for i in range(len(starts))}
+                    futures = {pool.submit(_solve_forked, i): i for i in range(len(jobs))}
                     for future in concurrent.futures.as_completed(futures):
                         done(futures[future], future.result())
             finally:
@@ -209,3 +251,94 @@ def solve_starts(solver, starts: list[Start], *, workers: int = 1, progress: boo
     finally:
         bar.close()
     return results
+
+
+def screen(records: list[dict], plans: list, *, abandon_ratio: float, iterations: int,
+           same_cost: float = 1e-4, same_inputs: float = 1e-2, scale: np.ndarray | None = None) -> None:
+    """Marks, in place, the screened starts that need not be solved further.
+
+    After `iterations` iterations of every start: a start whose cost is more than
+    `abandon_ratio` times the cheapest start's is abandoned, and one whose cost is within
+    `same_cost` (relative) of an earlier surviving start's and whose inputs are within
+    `same_inputs` of its (as a fraction of `scale`, the bounds' range) is merged into it:
+    it is on its way to the same local optimum. Both get a reason under "dropped" and
+    their plan set to None; the decision depends on the costs alone, never the clock.
+    """
+    alive = [i for i, u in enumerate(plans) if u is not None]
+    if not alive:
+        return
+    best = min(records[i]["cost"] for i in alive)
+    kept: list[int] = []
+    for i in alive:
+        cost = records[i]["cost"]
+        if records[i]["status"] == "max_iterations" and cost > abandon_ratio * best:
+            records[i]["dropped"] = (f"abandoned after {iterations} iterations: cost {cost:.6g}, more than "
+                                     f"{abandon_ratio:g} times the cheapest start's {best:.6g}")
+            plans[i] = None
+            continue
+        for j in kept:
+            close = abs(cost - records[j]["cost"]) <= same_cost * abs(records[j]["cost"])
+            if close and np.all(np.abs(plans[i] - plans[j]) <= same_inputs * scale):
+                records[i]["dropped"] = (f"merged into {records[j]['name']!r} after {iterations} iterations: "
+                                         "the same cost and inputs, on its way to the same optimum")
+                plans[i] = None
+                break
+        else:
+            kept.append(i)
+
+
+def choose_candidates(records: list[dict], plans: list, count: int, *, distinct: float = 1e-6) -> list[int]:
+    """The starts to refine on the problem's grid, best first: the cheapest on the coarse
+    grid, the cheapest rolled out on the problem's grid ("fine_cost"), then by coarse cost,
+    until `count` starts whose coarse costs differ by more than `distinct` (relative)."""
+    alive = [i for i, u in enumerate(plans) if u is not None]
+    by_coarse = sorted(alive, key=lambda i: records[i]["cost"])
+    by_fine = sorted(alive, key=lambda i: (records[i]["fine_cost"] is None, records[i]["fine_cost"] or 0.0))
+    chosen: list[int] = []
+    for i in [*by_coarse[:1], *by_fine[:1], *by_coarse[1:]]:
+        if len(chosen) == count:
+            break
+        cost = records[i]["cost"]
+        if all(abs(cost - records[j]["cost"]) > distinct * abs(records[j]["cost"]) for j in chosen):
+            chosen.append(i)
+    return chosen
+
+
+class SolveWarning(UserWarning):
+    """A multi-start solve whose result a user should look at before using it."""
+
+
+FAR_ABOVE = 2.0
+"""A refined plan costing more than this many times the cheapest coarse-grid plan is
+reported (`result_warnings`)."""
+
+TERMINAL_SHARE = 0.9
+"""A plan whose terminal cost is more than this share of its cost is reported when the
+problem also has a running cost (`result_warnings`)."""
+
+
+def result_warnings(problem: OptimalControlProblem, solution, records: list[dict]) -> list[str]:
+    """What a user should know about a multi-start solve's result, one sentence each:
+    a refined plan far above the cheapest coarse-grid plan (the coarse grid misled the
+    choice or misrepresents the problem), and a terminal cost that dominates the cost
+    (the plan ends far from where the terminal cost wants it)."""
+    texts = []
+    solved = [r for r in records if r.get("coarse_cost") is not None]
+    if solved:
+        best = min(solved, key=lambda r: r["coarse_cost"])
+        ratio = solution.cost / best["coarse_cost"] if best["coarse_cost"] > 0 else np.inf
+        if ratio > FAR_ABOVE:
+            texts.append(
+                f"the refined plan costs {solution.cost:.6g}, {ratio:.3g} times "
+                f"the cheapest coarse-grid plan (start {best['name']!r}: {best['coarse_cost']:.6g}); the "
+                "coarse grid may misrepresent this problem: try SolverOptions(coarsening=1), more starts, "
+                "or an initial_guess")
+    if problem.running_cost is not None and problem.terminal_cost is not None and solution.cost > 0:
+        terminal = float(problem.terminal_cost.value(solution.x[-1]))
+        if terminal > TERMINAL_SHARE * solution.cost:
+            texts.append(
+                f"the terminal cost is {terminal / solution.cost:.0%} of the plan's cost ({terminal:.6g} of "
+                f"{solution.cost:.6g}): the plan ends far from the terminal target; more starts "
+                "(SolverOptions(random_starts=...)), an initial_guess, a longer horizon or wider bounds may "
+                "find a better one")
+    return texts

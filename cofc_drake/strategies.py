@@ -7,7 +7,8 @@
   extrapolation of the accepted step (the project's, not the paper's).
 
 A strategy is made per solve (it keeps what carries from one iteration to the next,
-the proximal dual multipliers or the sweep's extrapolation factor) and asks the
+the proximal dual multipliers or the sweep's extrapolation factor, which `state` and
+`restore` hand over when a solve is resumed) and asks the
 solver for the shared pieces: `linearize`, `improve` (the sweep's forward passes) and
 the clock of the phases.
 """
@@ -45,12 +46,19 @@ class ProximalStrategy:
         self._solver = solver
         self._multiplier = None
 
+    def state(self):
+        """What carries to the next iteration (picklable), for `restore`."""
+        return self._multiplier
+
+    def restore(self, state) -> None:
+        self._multiplier = state
+
     def iterate(self, plan, mu: float) -> Step | None:
         """The accepted step from `plan` (the linearisation at the current inputs), or None
         when no mu up to the options' `max_regularization` lowers the cost."""
         p = self._solver.problem
         subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
-                                        multiplier=self._multiplier)
+                                        multiplier=self._multiplier, value=(plan.R, plan.r))
         outcome = proximal_step(self._solver, plan, mu, subproblem)
         self._multiplier = subproblem.multiplier
         if outcome is None:
@@ -70,6 +78,13 @@ class SweepStrategy:
     def __init__(self, solver):
         self._solver = solver
         self._omega = 2.0
+
+    def state(self):
+        """What carries to the next iteration (picklable), for `restore`."""
+        return self._omega
+
+    def restore(self, state) -> None:
+        self._omega = state
 
     def iterate(self, plan, mu: float) -> Step | None:
         solver, opts = self._solver, self._solver.options

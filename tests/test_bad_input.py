@@ -39,7 +39,11 @@ BAD_OPTIONS = [
     ({"coarse_iterations": True}, "coarse_iterations=True"),
     ({"initial_regularization": 1e13}, "initial_regularization=10000000000000.0 exceeds"),
     ({"min_regularization": 1e13}, "min_regularization=10000000000000.0 exceeds"),
-    ({"start_workers": 0}, "start_workers=0"),
+    ({"start_workers": -1}, "start_workers=-1"),
+    ({"screen_iterations": 1.5}, "screen_iterations=1.5"),
+    ({"refined_starts": 0}, "refined_starts=0"),
+    ({"abandon_ratio": 1.0}, "abandon_ratio=1.0"),
+    ({"abandon_ratio": float("inf")}, "abandon_ratio=inf"),
     ({"rounding_tolerance": -1e-12}, "rounding_tolerance=-1e-12"),
     ({"rounding_tolerance": float("nan")}, "rounding_tolerance=nan"),
 ]

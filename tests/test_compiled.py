@@ -7,6 +7,7 @@ from pydrake.examples import AcrobotPlant
 from cofc_drake import compiled
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.linearization import value_recursion
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
@@ -30,6 +31,8 @@ def test_compiled_step_and_rollout_equal_the_python_loops(integrator):
     np.testing.assert_allclose(fast.step(view, u[0]), slow.step(view, u[0]), rtol=1e-14, atol=1e-14)
 
 
+# a 1 s horizon leaves most of the joint's energy: the solve says so
+@pytest.mark.filterwarnings("ignore::cofc_drake.starts.SolveWarning")
 def test_compiled_backward_recursion_and_forward_passes_equal_the_python_loops():
     system = VariableStiffnessJoint()
     fast, _ = pair(system, input_port="actuator_position")
@@ -40,7 +43,7 @@ def test_compiled_backward_recursion_and_forward_passes_equal_the_python_loops()
     lx = rng.normal(size=(num, n))
     R_end, r_end = np.diag([3.0, 1.0, 0.0, 0.0]), rng.normal(size=n)
     got = fast.kernels.value_recursion(a, lxx, lx, R_end, r_end)
-    want = SuccessiveApproximationSolver._value_recursion(a, lxx, lx, r_end, R_end)
+    want = value_recursion(a, lxx, lx, r_end, R_end)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
     # the two forward passes, through a whole solve: the same iterates to rounding

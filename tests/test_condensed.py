@@ -17,6 +17,7 @@ from cofc_drake.condensed import (
 )
 from cofc_drake.controllers import lqr_gains
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.linearization import Linearization, condense
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
@@ -226,3 +227,36 @@ def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares
     assert np.any(np.isclose(np.abs(fit.x), 2.0))  # a bound is active
     assert solution.cost == pytest.approx(fit.cost + constant, rel=1e-9)
     np.testing.assert_allclose(solution.u[:, 0], fit.x, atol=1e-5)
+
+
+def test_the_dense_condensing_is_the_subproblem_rolled_out(rng):
+    """H, g0, F of `condense` against the subproblem (5) evaluated by rolling the linear
+    model out: J(dU, dx_0) - J(0, dx_0) = 1/2 dU' H dU + (g0 + F dx_0)' dU for random
+    dU and dx_0 (a quadratic in dU matches at that many points only with its own H, g0, F)."""
+    num, n, m = 9, 3, 2
+    a, b = random_model(rng, num, n, m)
+    lx, lu = rng.normal(size=(num, n)), rng.normal(size=(num, m))
+    q = rng.normal(size=(num, n, n))
+    lux = rng.normal(size=(num, m, n))
+    w = rng.normal(size=(num, m, m))
+    terminal = rng.normal(size=(n, n))
+    model = Linearization(a, b, lx, lu, q @ np.swapaxes(q, 1, 2), lux, w @ np.swapaxes(w, 1, 2) + np.eye(m),
+                          rng.normal(size=n), terminal @ terminal.T)
+
+    def objective(du, dx0):
+        dx, total = dx0, 0.0
+        for k in range(num):
+            total += (model.lx[k] @ dx + model.lu[k] @ du[k] + 0.5 * dx @ model.lxx[k] @ dx
+                      + du[k] @ model.lux[k] @ dx + 0.5 * du[k] @ model.luu[k] @ du[k])
+            dx = a[k] @ dx + b[k] @ du[k]
+        return total + model.phi_x @ dx + 0.5 * dx @ model.phi_xx @ dx
+
+    hessian, gradient, state_gain = condense(model)
+    np.testing.assert_array_equal(hessian, hessian.T)
+    for _ in range(20):
+        du, dx0 = rng.normal(size=(num, m)), rng.normal(size=n)
+        flat = du.ravel()
+        predicted = 0.5 * flat @ hessian @ flat + (gradient + state_gain @ dx0) @ flat
+        assert objective(du, dx0) - objective(np.zeros((num, m)), dx0) == pytest.approx(predicted, rel=1e-10)
+    floored, _, _ = condense(model, floor=0.5)
+    np.testing.assert_allclose(floored - hessian, 0.5 * np.eye(num * m), atol=1e-14)

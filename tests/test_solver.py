@@ -209,18 +209,20 @@ def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
     assert costs[3.49] == pytest.approx(costs[3.5], rel=0.05)
 
 
+# 2 s are too short to swing up: the solve says so
+@pytest.mark.filterwarnings("ignore::cofc_drake.starts.SolveWarning")
 def test_starts_in_a_process_pool_give_the_serial_result():
     """start_workers=2 forks two workers that inherit the problem (Drake systems do not
     pickle); every start's record and the refined plan equal a serial run's."""
     problem = make_pendulum_swing_up_problem(horizon=2.0)
-    serial = SuccessiveApproximationSolver(problem).solve()
+    serial = SuccessiveApproximationSolver(problem, options=SolverOptions(start_workers=1)).solve()
     pooled = SuccessiveApproximationSolver(problem, options=SolverOptions(start_workers=2)).solve()
     strip = [{k: v for k, v in r.items() if k != "seconds"} for r in serial.diagnostics["starts"]]
     assert strip == [{k: v for k, v in r.items() if k != "seconds"}
                      for r in pooled.diagnostics["starts"]]
     np.testing.assert_array_equal(pooled.u, serial.u)
-    with pytest.raises(ValueError, match="start_workers must be an integer >= 1, got start_workers=0"):
-        SolverOptions(start_workers=0)
+    with pytest.raises(ValueError, match="start_workers must be an integer >= 0, got start_workers=-1"):
+        SolverOptions(start_workers=-1)
 
 
 def test_a_list_of_guesses_is_a_multi_start(vsa_scenario):

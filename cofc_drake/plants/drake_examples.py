@@ -1,16 +1,18 @@
-"""Swing-up problems on Drake's own example plants, plants cofc-drake does not own.
+"""Problems on Drake's own example plants, plants cofc-drake does not own.
 
-Neither plant is ours: `PendulumPlant` (input ``tau``) and `AcrobotPlant` (input
-``elbow_torque``) come with pydrake. Each problem swings the plant from hanging down
-to upright at T with a torque bound and a small running torque cost, so its optimum
-rides the bound and the problem has several local optima: the test bed for the
-default multi-start solve against SNOPT on the same discrete problem.
+None of the plants is ours: `PendulumPlant` (input ``tau``), `AcrobotPlant` (input
+``elbow_torque``) and `QuadrotorPlant` (four rotor thrusts) come with pydrake. The
+pendulum and acrobot problems swing the plant from hanging down to upright at T with a
+torque bound and a small running torque cost, so their optima ride the bound and the
+problems have several local optima; the quadrotor's moves it with four one-sided
+thrusts and an open-loop unstable attitude. They are test beds for the default
+multi-start solve against SNOPT on the same discrete problem.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.examples import AcrobotPlant, PendulumPlant
+from pydrake.examples import AcrobotPlant, PendulumPlant, QuadrotorPlant
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
@@ -43,3 +45,26 @@ def make_acrobot_swing_up_problem(*, torque_limit: float = 8.0, horizon: float =
         terminal_cost=QuadraticTerminalCost(weight=np.diag(terminal_weight),
                                             target=[np.pi, 0.0, 0.0, 0.0]),
         running_cost=QuadraticRunningCost(input_weight=[torque_weight]))
+
+
+def make_quadrotor_problem(*, horizon: float = 1.5, time_step: float = 0.025,
+                           target=(1.0, 1.0, 0.5), max_thrust_ratio: float = 2.5,
+                           thrust_weight: float = 0.1) -> OptimalControlProblem:
+    """Drake's quadrotor from hovering at the origin to hovering at `target` [m] at T.
+
+    The state is Drake's [x, y, z, roll, pitch, yaw, their rates]; each rotor's thrust
+    lies in [0, `max_thrust_ratio` f_hover], f_hover = m g / 4. Cost:
+    1/2 (x(T) - x_target)' diag(100 (position), 10 (the rest)) (x(T) - x_target)
+    + sum_k h 1/2 w |f_k - f_hover|^2, w = `thrust_weight`. A random thrust sequence
+    tumbles the body into the singularity of its Euler angles (pitch = pi/2), where
+    the roll-out stops being finite.
+    """
+    plant = QuadrotorPlant()
+    hover = plant.m() * plant.g() / 4
+    goal = np.zeros(12)
+    goal[:3] = target
+    return OptimalControlProblem(
+        plant, x0=np.zeros(12), horizon=horizon, time_step=time_step,
+        u_min=[0.0] * 4, u_max=[max_thrust_ratio * hover] * 4,
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0] * 3 + [10.0] * 9), target=goal),
+        running_cost=QuadraticRunningCost(input_weight=[thrust_weight] * 4, input_reference=[hover] * 4))
