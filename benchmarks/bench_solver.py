@@ -28,6 +28,7 @@ from _results import machine, write  # benchmarks/_results.py
 from cofc_drake.costs import QuadraticRunningCost
 from cofc_drake.plants.drake_examples import (
     make_acrobot_swing_up_problem,
+    make_cart_pole_swing_up_problem,
     make_pendulum_swing_up_problem,
     make_quadrotor_problem,
 )
@@ -52,6 +53,7 @@ CASES = {
     "pendulum": make_pendulum_swing_up_problem,
     "pendulum_state_cost": pendulum_with_state_cost,
     "acrobot": make_acrobot_swing_up_problem,
+    "cart_pole": make_cart_pole_swing_up_problem,  # a MultibodyPlant from Drake's SDF, 400 knots
     "planar_quadrotor": make_planar_quadrotor_problem,  # 2 inputs, unstable attitude
     "two_link_arm": make_two_link_arm_problem,  # 2 inputs, both joints actuated
     "quadrotor": make_quadrotor_problem,  # Drake's, 4 inputs
@@ -85,7 +87,7 @@ def bench_case(name: str, solvers) -> dict:
           f"{problem.num_knots}: {refinements}", flush=True)
     for record in d["starts"]:
         print(f"    {record['name']}: " + (f"dropped: {record['dropped']}" if "dropped" in record else
-              f"coarse {record['coarse_cost']:.6g}, rolled out on the problem's grid {record['fine_cost']}, "
+              f"coarse {record['cost']:.6g}, rolled out on the problem's grid {record['fine_cost']}, "
               f"{record['iterations']} iterations"), flush=True)
     references = {}
     for nlp in solvers:

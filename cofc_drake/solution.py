@@ -49,9 +49,10 @@ class Solution:
         regularization: Final value of the shift added to the cQP Hessian.
         seconds: Wall time of the solve.
         problem_fingerprint: `OptimalControlProblem.fingerprint()` of the problem solved.
-        diagnostics: JSON-friendly facts about the solve, e.g. ``"starts"``: per
-            initial guess of a multi-start solve its name, coarse-grid cost,
-            iterations, status and seconds, and which one was refined.
+        diagnostics: JSON-friendly facts about the solve; for a multi-start, per start
+            its name, costs on the coarse and the problem's grid, iterations, status,
+            seconds or why it was dropped (``"starts"``), the refinements and the one
+            kept, and warnings (see `SuccessiveApproximationSolver.solve`).
     """
 
     t: np.ndarray

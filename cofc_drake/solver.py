@@ -74,6 +74,7 @@ from cofc_drake.starts import (
     coarse_problem,
     default_starts,
     first_nonfinite_knot,
+    forked_map,
     inputs_for,
     result_warnings,
     screen,
@@ -347,7 +348,6 @@ class SuccessiveApproximationSolver:
         fine = {}
         with np.errstate(all="ignore"):  # an overflow is a non-finite cost, checked here
             for i in alive:
-                records[i]["coarse_cost"] = records[i]["cost"]
                 fine[i] = inputs_for(p, plans[i])
                 cost = p.cost_of_inputs(fine[i]) if coarse is not None else records[i]["cost"]
                 records[i]["fine_cost"] = float(cost) if np.isfinite(cost) else None
@@ -355,7 +355,7 @@ class SuccessiveApproximationSolver:
         chosen = choose_candidates(records, plans, count)
         for rank, i in enumerate(sorted(alive, key=lambda i: records[i]["cost"])):
             records[i]["rank"] = rank
-            records[i]["ranked_by"] = "coarse_cost" if coarse is not None else "cost"
+            records[i]["ranked_by"] = "cost on the coarse grid" if coarse is not None else "cost"
         diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "starts": records,
                        "survivors": [records[i]["name"] for i in alive],
                        "candidates": [records[i]["name"] for i in chosen]}
@@ -379,12 +379,14 @@ class SuccessiveApproximationSolver:
                 each refinement on the problem's grid.
 
         Returns:
-            The `Solution`; for a multi-start its ``diagnostics`` say, per start, its
-            coarse-grid cost, its cost rolled out on the problem's grid and why it was
-            dropped, if it was (``"starts"``), which starts were refined and what each
-            refinement reached (``"refinements"``), the one kept (``"refined"``), and
-            any warning about the result (``"warnings"``, also issued as a
-            `SolveWarning`). ``seconds`` counts all starts.
+            The `Solution`; for a multi-start its ``diagnostics`` say, per start
+            (``"starts"``), its cost on the grid it was solved on (``"cost"``; the coarse
+            grid's), its plan's cost rolled out on the problem's grid (``"fine_cost"``),
+            its rank by the first and what ranked it (``"rank"``, ``"ranked_by"``), or why
+            it was dropped (``"dropped"``); which starts survived (``"survivors"``) and
+            were refined, with what each refinement reached (``"refinements"``), the one
+            kept (``"refined"``), and any warning about the result (``"warnings"``, also
+            issued as a `SolveWarning`). ``seconds`` counts all starts.
 
         Raises:
             ValueError: when a single initial guess rolls out to a non-finite state, or
@@ -405,29 +407,52 @@ class SuccessiveApproximationSolver:
                                      "keeps the state finite")
                 candidates = [(None, u)]
             guess_seconds = time.perf_counter() - start
-            solution, refinements, timings = None, [], {}
-            for name, u in candidates:
-                clock = time.perf_counter()
-                refined, _ = self._iterate(u, progress=progress, callback=callback)
-                for phase, seconds in self.timings.items():
-                    timings[phase] = timings.get(phase, 0.0) + seconds
-                refinements.append({"name": name, "initial_cost": float(refined.cost_history[0]),
-                                    "cost": float(refined.cost), "iterations": int(refined.iterations),
-                                    "status": refined.status, "seconds": time.perf_counter() - clock})
-                if solution is None or refined.cost < solution.cost:
-                    solution = refined
+            refined, timings = self._refine(candidates, progress=progress, callback=callback)
+        kept = min(range(len(refined)), key=lambda i: refined[i].cost)  # the first of equals
+        refinements = [{"name": name, "initial_cost": float(r.cost_history[0]), "cost": float(r.cost),
+                        "iterations": int(r.iterations), "status": r.status, "seconds": r.seconds}
+                       for (name, _), r in zip(candidates, refined, strict=True)]
+        solution = refined[kept]
         self.timings = {**timings, "initial_guess": guess_seconds}
         solution.seconds = time.perf_counter() - start
         solution.diagnostics = {**diagnostics, "initial_guess_seconds": guess_seconds}
         if diagnostics:
-            kept = min(refinements, key=lambda r: r["cost"])
-            solution.diagnostics.update(refinements=refinements, refined=kept["name"])
+            solution.diagnostics.update(refinements=refinements, refined=candidates[kept][0])
             solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
             for text in solution.diagnostics["warnings"]:
                 if progress:
                     tqdm.write(f"warning: {text}")
                 warnings.warn(text, SolveWarning, stacklevel=2)
         return solution
+
+    def _refine(self, candidates: list[tuple], *, progress: bool, callback):
+        """([Solution] of each candidate (name, inputs) iterated to convergence, the phase
+        timings summed), the candidates in forked processes where `start_workers` allows
+        (the same solutions as one after another; `callback` then hears each refinement's
+        iterations after it ends)."""
+        opts = self.options
+        workers = (opts.start_workers or auto_workers(len(candidates))) if len(candidates) > 1 else 1
+        here = workers <= 1
+
+        def refine(i):
+            solution, _ = self._iterate(candidates[i][1], progress=progress and here,
+                                        callback=callback if here else None)
+            return solution, dict(self.timings)
+
+        bar = tqdm(total=len(candidates), disable=here or not progress, leave=False, unit="start",
+                   desc=f"refining {len(candidates)} starts on {workers} workers")
+        try:
+            results = forked_map(refine, len(candidates), workers=workers, done=lambda i, r: bar.update(1))
+        finally:
+            bar.close()
+        timings: dict[str, float] = {}
+        for solution, phases in results:
+            for phase, seconds in phases.items():
+                timings[phase] = timings.get(phase, 0.0) + seconds
+            if callback is not None and not here:
+                for iteration, cost in enumerate(solution.cost_history[1:], start=1):
+                    callback(iteration, float(cost))
+        return [solution for solution, _ in results], timings
 
     def _iterate(self, u: np.ndarray, *, progress: bool = False,
                  callback: Callable[[int, float], None] | None = None, resume=None):

@@ -202,55 +202,74 @@ def auto_workers(num_jobs: int) -> int:
     return max(1, min(os.cpu_count() or 1, num_jobs))
 
 
-_FORKED_JOB = None  # (solver, jobs), inherited by the forked workers of `solve_starts`
+_FORKED_TASK = None  # the function `forked_map` runs, inherited by its forked workers
 
 
-def _solve_forked(index: int):
-    solver, jobs = _FORKED_JOB
-    return _solve_one(solver, *jobs[index])
+def _run_forked(index: int):
+    return _FORKED_TASK(index)
+
+
+def forked_map(task: Callable[[int], object], count: int, *, workers: int = 1,
+               starting: Callable[[int], None] | None = None,
+               done: Callable[[int, object], None] | None = None) -> list:
+    """[task(0), ..., task(count - 1)], in a pool of `workers` forked processes when
+    workers > 1 (then `done(i, result)` is called as results arrive), else one after
+    another here (`starting(i)` before each, `done` after).
+
+    Drake systems do not pickle, so the workers inherit `task`, with the solver and the
+    inputs it closes over, from the parent instead of receiving them; only the results
+    travel back. The results are those of a serial run.
+    """
+    results: list = [None] * count
+    if workers <= 1 or count <= 1:
+        for i in range(count):
+            if starting is not None:
+                starting(i)
+            results[i] = task(i)
+            if done is not None:
+                done(i, results[i])
+        return results
+    global _FORKED_TASK
+    _FORKED_TASK = task
+    try:
+        context = multiprocessing.get_context("fork")
+        with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
+            futures = {pool.submit(_run_forked, i): i for i in range(count)}
+            for future in concurrent.futures.as_completed(futures):
+                i = futures[future]
+                results[i] = future.result()
+                if done is not None:
+                    done(i, results[i])
+    finally:
+        _FORKED_TASK = None
+    return results
 
 
 def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool = False,
                  description: str = "start"):
     """Solves every job (name, inputs on the solver's grid[, resume state]) with `solver`;
-    returns [(record, u, resume state)] in the order of `jobs` (see `_solve_one`).
-
-    With workers > 1 the jobs run in a pool of forked processes: Drake systems do not
-    pickle, so the workers inherit the solver and the jobs (policies included) from
-    the parent instead of receiving them. The results are those of a serial run.
-    """
+    returns [(record, u, resume state)] in the order of `jobs` (see `_solve_one`), in
+    `workers` forked processes when workers > 1 (`forked_map`)."""
     bar = tqdm(total=len(jobs), disable=not progress, leave=False, unit="start")
-    results: list = [None] * len(jobs)
+    if workers > 1 and len(jobs) > 1:
+        bar.set_description(f"{len(jobs)} {description}s on {min(workers, len(jobs))} workers")
     best = np.inf
+
+    def starting(index):
+        bar.set_description(f"{description} {index + 1}/{len(jobs)} ({jobs[index][0]})")
 
     def done(index, result):
         nonlocal best
-        results[index] = result
         if result[1] is not None:
             best = min(best, result[0]["cost"])
         bar.update(1)
         bar.set_postfix(best=f"{best:.6g}")
 
     try:
-        if workers <= 1 or len(jobs) <= 1:
-            for i, job in enumerate(jobs):
-                bar.set_description(f"{description} {i + 1}/{len(jobs)} ({job[0]})")
-                done(i, _solve_one(solver, *job))
-        else:
-            global _FORKED_JOB
-            _FORKED_JOB = (solver, jobs)
-            bar.set_description(f"{len(jobs)} {description}s on {workers} workers")
-            try:
-                context = multiprocessing.get_context("fork")
-                with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-                    futures = {pool.submit(_solve_forked, i): i for i in range(len(jobs))}
-                    for future in concurrent.futures.as_completed(futures):
-                        done(futures[future], future.result())
-            finally:
-                _FORKED_JOB = None
+        return forked_map(lambda i: _solve_one(solver, *jobs[i]), len(jobs), workers=workers,
+                          starting=starting, done=done)
     finally:
         bar.close()
-    return results
 
 
 def screen(records: list[dict], plans: list, *, abandon_ratio: float, iterations: int,
@@ -323,14 +342,14 @@ def result_warnings(problem: OptimalControlProblem, solution, records: list[dict
     choice or misrepresents the problem), and a terminal cost that dominates the cost
     (the plan ends far from where the terminal cost wants it)."""
     texts = []
-    solved = [r for r in records if r.get("coarse_cost") is not None]
+    solved = [r for r in records if "dropped" not in r and "cost" in r]
     if solved:
-        best = min(solved, key=lambda r: r["coarse_cost"])
-        ratio = solution.cost / best["coarse_cost"] if best["coarse_cost"] > 0 else np.inf
+        best = min(solved, key=lambda r: r["cost"])
+        ratio = solution.cost / best["cost"] if best["cost"] > 0 else np.inf
         if ratio > FAR_ABOVE:
             texts.append(
                 f"the refined plan costs {solution.cost:.6g}, {ratio:.3g} times "
-                f"the cheapest coarse-grid plan (start {best['name']!r}: {best['coarse_cost']:.6g}); the "
+                f"the cheapest coarse-grid plan (start {best['name']!r}: {best['cost']:.6g}); the "
                 "coarse grid may misrepresent this problem: try SolverOptions(coarsening=1), more starts, "
                 "or an initial_guess")
     if problem.running_cost is not None and problem.terminal_cost is not None and solution.cost > 0:

@@ -169,11 +169,15 @@ class VsaExperiment(Experiment):
                 "reference": "SNOPT on the transcription of the same discrete problem, started from our plan",
                 "regularization": float(solution.regularization),
                 "starts": solution.diagnostics.get("starts", []),
-                "refined_start": solution.diagnostics.get("refined")}
+                "refinements": solution.diagnostics.get("refinements", []),
+                "refined_start": solution.diagnostics.get("refined"),
+                "warnings": solution.diagnostics.get("warnings", [])}
 
     def describe_solve(self, solver: dict) -> str:
         d = self.solution.diagnostics
-        text = (f"solver: {len(d.get('starts', []))} starts on {d.get('grid_knots')} knots, best "
+        refined = ", ".join(repr(r["name"]) for r in d.get("refinements", []))
+        text = (f"solver: {len(d.get('starts', []))} starts on {d.get('grid_knots')} knots "
+                f"({len(d.get('survivors', []))} past screening), refined {refined}, kept "
                 f"{d.get('refined')!r}; {solver['status']} after {solver['iterations']} iterations on "
                 f"{self.solution.num_knots} knots, cost {solver['cost']:.6g} in {solver['seconds']:.1f} s")
         if solver["reference_cost"] is not None:

@@ -96,14 +96,14 @@ def test_a_plan_far_above_the_coarse_grid_or_ending_far_from_its_target_is_repor
         x: np.ndarray
 
     upright = np.tile([np.pi, 0.0], (3, 1))
-    texts = result_warnings(problem, Plan(3.0, upright), [record("zero", 1.0, coarse_cost=1.0)])
+    texts = result_warnings(problem, Plan(3.0, upright), [record("zero", 1.0)])
     assert len(texts) == 1 and texts[0].startswith(
         "the refined plan costs 3, 3 times the cheapest coarse-grid plan (start 'zero': 1)")
     hanging = np.zeros((3, 2))  # terminal cost 0.5 * 100 * pi^2 = 493.5
-    texts = result_warnings(problem, Plan(500.0, hanging), [record("zero", 400.0, coarse_cost=400.0)])
+    texts = result_warnings(problem, Plan(500.0, hanging), [record("zero", 400.0)])
     assert len(texts) == 1
     assert texts[0].startswith("the terminal cost is 99% of the plan's cost (493.48 of 500)")
-    assert result_warnings(problem, Plan(1.0, upright), [record("zero", 0.9, coarse_cost=0.9)]) == []
+    assert result_warnings(problem, Plan(1.0, upright), [record("zero", 0.9)]) == []
 
 
 def test_a_swing_up_that_cannot_reach_the_top_says_so():

@@ -85,12 +85,14 @@ def main(out_dir: pathlib.Path, horizon: float) -> dict:
 
     # 2. Solve offline: u_opt, x_opt and the cQP coefficients of (18) at every knot. The
     #    problem is nonconvex, so the default solve tries several starts (zero, the bounds'
-    #    midpoint and ends, random inputs) on a coarser grid and refines the cheapest.
+    #    midpoint and ends, random inputs) on a coarser grid, drops those far above the best
+    #    after 20 iterations, and refines the two most promising on this grid.
     #    min_eigenvalue is the floor of footnote 1 on the cQP Hessian CI uses (Luu = 0 here).
     solver = SuccessiveApproximationSolver(problem, options=SolverOptions(min_eigenvalue=3e-5))
     solution = solver.solve(progress=True)
-    costs = {s["name"]: f"{s['cost']:.3g}" for s in solution.diagnostics["starts"]}
-    print(f"starts on the coarse grid: {costs}")
+    costs = {s["name"]: f"{s['cost']:.3g}" + (" (dropped)" if "dropped" in s else "")
+             for s in solution.diagnostics["starts"] if "cost" in s}
+    print(f"starts on the coarse grid: {costs}; refined: {solution.diagnostics['candidates']}")
     print(f"solved: {solution.status}, {solution.iterations} iterations, cost {solution.cost:.4g}")
 
     # 3. Close the loop with CI, without and with a square-pulse perturbation.

@@ -107,7 +107,8 @@ def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
     plant = cart_pole()
     problem = swing_up_problem(plant, time_step=time_step)
     # The default solve: the starts of SolverOptions.starts and three random input
-    # sequences on a 10x coarser grid, the cheapest refined on this grid by the exact
+    # sequences on a 5x coarser grid, screened after 20 iterations, the cheapest on the
+    # coarse grid and the cheapest rolled out on this grid refined here by the exact
     # (proximal) subproblem. The progress bar says which start is running.
     solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
         max_iterations=200, initial_regularization=1e-3, relative_tolerance=1e-10))

@@ -1,7 +1,8 @@
 """Problems on Drake's own example plants, plants cofc-drake does not own.
 
 None of the plants is ours: `PendulumPlant` (input ``tau``), `AcrobotPlant` (input
-``elbow_torque``) and `QuadrotorPlant` (four rotor thrusts) come with pydrake. The
+``elbow_torque``) and `QuadrotorPlant` (four rotor thrusts) come with pydrake, and the
+cart-pole is Drake's SDF model loaded into a `MultibodyPlant` (input ``actuation``). The
 pendulum and acrobot problems swing the plant from hanging down to upright at T with a
 torque bound and a small running torque cost, so their optima ride the bound and the
 problems have several local optima; the quadrotor's moves it with four one-sided
@@ -12,7 +13,10 @@ multi-start solve against SNOPT on the same discrete problem.
 from __future__ import annotations
 
 import numpy as np
+from pydrake.common import FindResourceOrThrow
 from pydrake.examples import AcrobotPlant, PendulumPlant, QuadrotorPlant
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
@@ -68,3 +72,24 @@ def make_quadrotor_problem(*, horizon: float = 1.5, time_step: float = 0.025,
         u_min=[0.0] * 4, u_max=[max_thrust_ratio * hover] * 4,
         terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0] * 3 + [10.0] * 9), target=goal),
         running_cost=QuadraticRunningCost(input_weight=[thrust_weight] * 4, input_reference=[hover] * 4))
+
+
+def make_cart_pole_swing_up_problem(*, force_limit: float = 40.0, horizon: float = 4.0,
+                                    time_step: float = 0.01,
+                                    force_weight: float = 0.02) -> OptimalControlProblem:
+    """Drake's cart-pole (its SDF in a continuous MultibodyPlant) from hanging to the pole
+    upright over the cart at rest at x = 0, |f| <= `force_limit` [N] on the cart.
+
+    The state is [x, theta, xdot, thetadot] (theta = 0 hanging); the map is semi-implicit
+    Euler. Cost: 1/2 (x(T) - [0, pi, 0, 0])' diag(1e3, 1e4, 1e3, 1e3) (x(T) - ...)
+    + sum_k h 1/2 w f_k^2, w = `force_weight` (the problem of tutorials/03 over 4 s).
+    """
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(FindResourceOrThrow("drake/examples/multibody/cart_pole/cart_pole.sdf"))
+    plant.Finalize()
+    return OptimalControlProblem(
+        plant, x0=np.zeros(4), horizon=horizon, time_step=time_step,
+        u_min=[-force_limit], u_max=[force_limit], input_port="actuation",
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([1e3, 1e4, 1e3, 1e3]),
+                                            target=[0.0, np.pi, 0.0, 0.0]),
+        running_cost=QuadraticRunningCost(input_weight=[force_weight]), integrator="semi_implicit_euler")
