@@ -137,8 +137,8 @@ class SolverOptions:
         start_workers: Processes that solve the starts at once (forked; the results
             equal a serial run's, to the bit). 0, the default, takes one per core up to
             the number of starts where that is safe and can pay (`starts.auto_workers`:
-            two cores or more, a platform that forks, no other thread in this process
-            but tqdm's monitor, not itself a daemonic worker), else 1. Measured on 2
+            Linux, two cores or more, no other thread in this process but tqdm's
+            monitor, not itself a daemonic worker), else 1. Measured on 2
             idle cores: 1.3x (pendulum, case study) to 1.6x (planar quadrotor) faster
             (benchmarks/results/solver.json); on a busy machine no faster.
         subproblem: "proximal" (the default): the subproblem (5) solved exactly at

@@ -17,6 +17,7 @@ import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -192,14 +193,15 @@ def auto_workers(num_jobs: int) -> int:
     in the child: with threads running (a Meshcat server, a controller's preparation
     worker) the starts run serially. tqdm's monitor thread only wakes every few seconds
     to check stalled bars and the workers draw none. A daemonic process (a
-    multiprocessing pool's worker) may not have children.
+    multiprocessing pool's worker) may not have children. Only on Linux: Windows cannot
+    fork, and on macOS a forked child may crash in the system's own libraries.
     """
     others = [t for t in threading.enumerate()
               if t is not threading.main_thread() and type(t).__name__ != "TMonitor"]
     if (num_jobs <= 1 or others or multiprocessing.current_process().daemon
-            or "fork" not in multiprocessing.get_all_start_methods()):
+            or not sys.platform.startswith("linux")):  # macOS's system libraries are not fork-safe
         return 1
-    return max(1, min(os.cpu_count() or 1, num_jobs))
+    return max(1, min(len(os.sched_getaffinity(0)), num_jobs))  # the cores this process may use
 
 
 _FORKED_TASK = None  # the function `forked_map` runs, inherited by its forked workers

@@ -3,6 +3,8 @@ warning, screening abandons and merges starts by their costs, the refinement can
 come from both grids, and a result a user should look at is reported."""
 
 import dataclasses
+import os
+import threading
 import warnings
 
 import numpy as np
@@ -15,6 +17,7 @@ from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 from cofc_drake.starts import (
     SolveWarning,
     Start,
+    auto_workers,
     choose_candidates,
     inputs_for,
     result_warnings,
@@ -138,3 +141,20 @@ def test_a_screened_start_resumes_where_it_stopped(subproblem):
     if subproblem == "proximal":  # without the state mu starts afresh, and the iterates part
         restarted, _ = solver(18)._iterate(first.u)
         assert not np.array_equal(restarted.u, whole.u)
+
+
+def test_starts_run_in_parallel_only_where_forking_is_safe():
+    """One process per core and start by default; serially while another thread runs (a
+    fork copies only the calling thread, and a lock held by another would stay held)."""
+    cores = len(os.sched_getaffinity(0))
+    assert auto_workers(1) == 1
+    if threading.active_count() == 1:
+        assert auto_workers(6) == min(cores, 6)
+    stop = threading.Event()
+    server = threading.Thread(target=stop.wait, name="a server")
+    server.start()
+    try:
+        assert auto_workers(6) == 1
+    finally:
+        stop.set()
+        server.join()
