@@ -78,11 +78,13 @@ def bench_case(name: str, solvers) -> dict:
     first_seconds = time.perf_counter() - clock
     solver, ours, trace = timed_solve(problem)
     _, serial, _ = timed_solve(problem, start_workers=1)
+    _, single, _ = timed_solve(problem, refined_starts=1)  # what refining a second start costs
     d = ours.diagnostics
     refinements = ", ".join(f"{r['name']!r} {r['cost']:.8g} in {r['iterations']} iterations "
                             f"({r['seconds']:.2f} s)" for r in d["refinements"])
-    print(f"{name}: ours {ours.cost:.8g} in {ours.seconds:.2f} s ({serial.seconds:.2f} s serially, first "
-          f"solve {first_seconds:.2f} s); {len(d['starts'])} starts on {d['grid_knots']} knots "
+    print(f"{name}: ours {ours.cost:.8g} in {ours.seconds:.2f} s ({serial.seconds:.2f} s serially, "
+          f"{single.seconds:.2f} s refining one start to {single.cost:.8g}, first solve "
+          f"{first_seconds:.2f} s); {len(d['starts'])} starts on {d['grid_knots']} knots "
           f"({d['initial_guess_seconds']:.2f} s), {len(d['survivors'])} survived screening; refined on "
           f"{problem.num_knots}: {refinements}", flush=True)
     for record in d["starts"]:
@@ -111,6 +113,7 @@ def bench_case(name: str, solvers) -> dict:
     best_ref = min(snopt, key=lambda r: r["cost"]) if snopt else None
     result = {"knots": problem.num_knots, "inputs": problem.num_inputs, "cost": ours.cost,
               "seconds": ours.seconds, "serial_seconds": serial.seconds, "first_solve_seconds": first_seconds,
+              "one_refinement": {"cost": single.cost, "seconds": single.seconds},
               "iterations": ours.iterations, "status": ours.status, "diagnostics": d,
               "references": references}
     if best_ref is not None:

@@ -103,7 +103,8 @@ def _report(args) -> int:
         overwrite=args.overwrite)
     _wait_for_the_viewer(meshcat)
     if args.command == "vsa" and not args.quiet:
-        print(json.dumps({k: v for k, v in results["solver"].items() if k != "starts"}, indent=2))
+        print(json.dumps({k: v for k, v in results["solver"].items() if k not in ("starts", "refinements")},
+                         indent=2))
     return 0
 
 
