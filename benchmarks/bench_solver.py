@@ -5,7 +5,8 @@
 
 For every case: our default solve (multi-start: every start screened and solved on the
 coarse grid, the most promising refined), timed after an untimed first solve that loads
-the compiled kernels, then again serially (``start_workers=1``); then SNOPT (and IPOPT
+the compiled kernels, then again serially (``start_workers=1``) and refining only one
+start (``refined_starts=1``: what the second refinement costs); then SNOPT (and IPOPT
 with --ipopt) on the multiple-shooting transcription of the same discrete map
 (`solve_by_transcription`) from each of the same starts. Printed and written: every
 start's cost and time for both, the best reference optimum, our final cost against it,
