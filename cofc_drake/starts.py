@@ -169,7 +169,8 @@ def first_nonfinite_knot(x: np.ndarray) -> int | None:
 def _solve_one(solver, name: str, inputs: np.ndarray, resume=None):
     """(record, u, resume state) of one start iterated by `solver` on its own grid from
     `inputs` (resuming an earlier call's iterations when `resume` is given); u is None
-    when the start is dropped because its roll-out is not finite, and the record says so."""
+    when the start is dropped because its roll-out is not finite or its solve raised, and
+    the record says so."""
     clock = time.perf_counter()
     p = solver.problem
     # every value is checked below: numpy's overflow warnings say nothing more
@@ -178,7 +179,13 @@ def _solve_one(solver, name: str, inputs: np.ndarray, resume=None):
         if bad is not None:
             reason = f"its roll-out from x0 is not finite from knot {bad} (t = {bad * p.time_step:.6g} s) on"
             return {"name": name, "dropped": reason, "seconds": time.perf_counter() - clock}, None, None
-        solution, state = solver._iterate(inputs, progress=False, resume=resume)
+        try:
+            solution, state = solver._iterate(inputs, progress=False, resume=resume)
+        except (np.linalg.LinAlgError, ArithmeticError, RuntimeError, ValueError) as error:
+            # e.g. a singular system met far from where the plant is meant to be; Drake's
+            # own errors are RuntimeErrors. One start must not end the others.
+            reason = f"its solve failed: {type(error).__name__}: {error}"
+            return {"name": name, "dropped": reason, "seconds": time.perf_counter() - clock}, None, None
     record = {"name": name, "initial_cost": float(solution.cost_history[0]),
               "cost": float(solution.cost), "iterations": int(solution.iterations),
               "status": solution.status, "seconds": time.perf_counter() - clock}

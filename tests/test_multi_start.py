@@ -158,3 +158,21 @@ def test_starts_run_in_parallel_only_where_forking_is_safe():
     finally:
         stop.set()
         server.join()
+
+
+def test_a_start_whose_solve_raises_is_dropped_and_the_others_go_on(monkeypatch):
+    problem = make_pendulum_swing_up_problem(horizon=2.0)
+    iterate = SuccessiveApproximationSolver._iterate
+
+    def failing(self, u, **kwargs):
+        if np.all(u == problem.u_max):
+            raise np.linalg.LinAlgError("Singular matrix")
+        return iterate(self, u, **kwargs)
+
+    monkeypatch.setattr(SuccessiveApproximationSolver, "_iterate", failing)
+    options = SolverOptions(random_starts=1, start_workers=1)
+    with pytest.warns(SolveWarning):  # 2 s are too short to swing up
+        solution = SuccessiveApproximationSolver(problem, options=options).solve()
+    starts = {r["name"]: r for r in solution.diagnostics["starts"]}
+    assert starts["upper bound"]["dropped"] == "its solve failed: LinAlgError: Singular matrix"
+    assert "upper bound" not in solution.diagnostics["survivors"] and np.isfinite(solution.cost)
