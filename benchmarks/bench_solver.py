@@ -118,8 +118,15 @@ def bench_case(name: str, solvers) -> dict:
               "iterations": ours.iterations, "status": ours.status, "diagnostics": d,
               "references": references}
     if best_ref is not None:
-        # "reached": within 1e-6 of SNOPT's best (the final gap is reported on its own)
-        reached = next((t for c, t in trace if c <= best_ref["cost"] * (1 + 1e-6)), None)
+        # "reached": within 1e-6 of SNOPT's best (the final gap is reported on its own). Refinements
+        # in parallel report their iterations only when they end: then it is when the first
+        # refinement that reaches it ends, all of them having started with the multi-start's end
+        target = best_ref["cost"] * (1 + 1e-6)
+        if d.get("refinement_workers", 1) > 1:
+            reached = min((d["initial_guess_seconds"] + r["seconds"] for r in d["refinements"]
+                           if r["cost"] <= target), default=None)
+        else:
+            reached = next((t for c, t in trace if c <= target), None)
         total = sum(r["seconds"] for r in snopt)
         total_own = sum(r["own_seconds"] for r in snopt)
 

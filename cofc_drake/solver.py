@@ -356,7 +356,8 @@ class SuccessiveApproximationSolver:
         for rank, i in enumerate(sorted(alive, key=lambda i: records[i]["cost"])):
             records[i]["rank"] = rank
             records[i]["ranked_by"] = "cost on the coarse grid" if coarse is not None else "cost"
-        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "starts": records,
+        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "workers": workers,
+                       "starts": records,
                        "survivors": [records[i]["name"] for i in alive],
                        "candidates": [records[i]["name"] for i in chosen]}
         return [(records[i]["name"], fine[i]) for i in chosen], diagnostics
@@ -385,7 +386,8 @@ class SuccessiveApproximationSolver:
             its rank by the first and what ranked it (``"rank"``, ``"ranked_by"``), or why
             it was dropped (``"dropped"``); which starts survived (``"survivors"``) and
             were refined, with what each refinement reached (``"refinements"``), the one
-            kept (``"refined"``), and any warning about the result (``"warnings"``, also
+            kept (``"refined"``), the processes the starts and the refinements ran in
+            (``"workers"``, ``"refinement_workers"``), and any warning about the result (``"warnings"``, also
             issued as a `SolveWarning`). ``seconds`` counts all starts.
 
         Raises:
@@ -407,7 +409,7 @@ class SuccessiveApproximationSolver:
                                      "keeps the state finite")
                 candidates = [(None, u)]
             guess_seconds = time.perf_counter() - start
-            refined, timings = self._refine(candidates, progress=progress, callback=callback)
+            refined, timings, workers = self._refine(candidates, progress=progress, callback=callback)
         kept = min(range(len(refined)), key=lambda i: refined[i].cost)  # the first of equals
         refinements = [{"name": name, "initial_cost": float(r.cost_history[0]), "cost": float(r.cost),
                         "iterations": int(r.iterations), "status": r.status, "seconds": r.seconds}
@@ -417,7 +419,8 @@ class SuccessiveApproximationSolver:
         solution.seconds = time.perf_counter() - start
         solution.diagnostics = {**diagnostics, "initial_guess_seconds": guess_seconds}
         if diagnostics:
-            solution.diagnostics.update(refinements=refinements, refined=candidates[kept][0])
+            solution.diagnostics.update(refinements=refinements, refinement_workers=workers,
+                                        refined=candidates[kept][0])
             solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
             for text in solution.diagnostics["warnings"]:
                 if progress:
@@ -427,7 +430,8 @@ class SuccessiveApproximationSolver:
 
     def _refine(self, candidates: list[tuple], *, progress: bool, callback):
         """([Solution] of each candidate (name, inputs) iterated to convergence, the phase
-        timings summed), the candidates in forked processes where `start_workers` allows
+        timings summed, the processes used), the candidates in forked processes where
+        `start_workers` allows
         (the same solutions as one after another; `callback` then hears each refinement's
         iterations after it ends)."""
         opts = self.options
@@ -452,7 +456,7 @@ class SuccessiveApproximationSolver:
             if callback is not None and not here:
                 for iteration, cost in enumerate(solution.cost_history[1:], start=1):
                     callback(iteration, float(cost))
-        return [solution for solution, _ in results], timings
+        return [solution for solution, _ in results], timings, workers
 
     def _iterate(self, u: np.ndarray, *, progress: bool = False,
                  callback: Callable[[int, float], None] | None = None, resume=None):
