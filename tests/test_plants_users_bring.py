@@ -1,4 +1,4 @@
-"""Plants users bring: Drake's pendulum and acrobot, sizes inferred and checked,
+"""Plants users bring: Drake's pendulum, acrobot and cart-pole, sizes inferred and checked,
 and a perturbation input added to a plant that has none."""
 
 import numpy as np
@@ -12,6 +12,7 @@ from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.perturbations import PerturbedActuation_, add_perturbation_input
 from cofc_drake.plants.drake_examples import (
     make_acrobot_swing_up_problem,
+    make_cart_pole_swing_up_problem,
     make_pendulum_swing_up_problem,
 )
 from cofc_drake.problem import OptimalControlProblem
@@ -124,3 +125,16 @@ def test_a_perturbation_input_in_front_of_the_actuation():
     with pytest.raises(ValueError, match="input_port='torque' is not an input"):
         add_perturbation_input(PendulumPlant(), input_port="torque")
     Simulator(dut)  # builds
+
+
+def test_cart_pole_default_solve_matches_the_best_snopt_optimum():
+    """Drake's cart-pole SDF as a MultibodyPlant (derivatives through pinocchio), 3 s on a
+    20 ms grid: the default against SNOPT from three of the same starts."""
+    problem = make_cart_pole_swing_up_problem(horizon=3.0, time_step=0.02)
+    assert problem.dynamics.input_port_name == "actuation"
+    ours, references = gate(problem, starts=lambda s: [x for x in s if x.name in ("zero", "upper bound",
+                                                                                  "random 0")])
+    best = min(r.cost for r in references)
+    assert ours.cost <= 1.005 * best, (ours.cost, [r.cost for r in references])
+    assert np.all(np.abs(ours.u) <= 40.0)
+    np.testing.assert_allclose(ours.x[-1, :2], [0.0, np.pi], atol=0.05)
