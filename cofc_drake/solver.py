@@ -139,7 +139,7 @@ class SolverOptions:
             the number of starts where that is safe and can pay (`starts.auto_workers`:
             Linux, two cores or more, no other thread in this process but tqdm's
             monitor, not itself a daemonic worker), else 1. Measured on 2
-            idle cores: 1.3x (pendulum, case study) to 1.6x (planar quadrotor) faster
+            cores: 1.2x (pendulum) to 1.9x (two-link arm) faster, the cart-pole 1.04x
             (benchmarks/results/solver.json); on a busy machine no faster.
         subproblem: "proximal" (the default): the subproblem (5) solved exactly at
             every iteration as one box QP over the horizon with a trust-region term
