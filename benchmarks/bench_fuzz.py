@@ -7,9 +7,9 @@ saturated LQR on the UR10's composite task), `--sequences` seeded sequences of
 `--steps` measured states: near the plan (|dx| <= 0.05) with probability 0.7, else
 an extreme (NaN, +-inf, +-1e300 or 1e30 in one to four entries). Printed and written
 to ``benchmarks/results/fuzz.json``: steps, bad outputs (non-finite or out of bounds),
-budget overruns, updates over budget and over one control period, missed recoveries (a
-fallback at the first good state after a bad one) and the distribution of the feedback
-time (median, p99, max).
+updates over one control period (the real-time budget; the controllers here run in
+deterministic mode, which has none), missed recoveries (a fallback at the first good
+state after a bad one) and the distribution of the feedback time (median, p99, max).
 """
 
 from __future__ import annotations
@@ -32,8 +32,7 @@ BAD = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30])
 
 def fuzz(dut, solution, rng, *, sequences: int, steps: int, label: str) -> dict:
     h = solution.time_step
-    times, bad_outputs, over_budget, over_period, missed_recoveries, total = [], 0, 0, 0, 0, 0
-    overruns = 0
+    times, bad_outputs, over_period, missed_recoveries, total = [], 0, 0, 0, 0
     for _ in tqdm(range(sequences), desc=label, leave=False):
         start = int(rng.integers(0, max(solution.num_knots - steps, 1)))
         context = dut.CreateDefaultContext()
@@ -58,16 +57,13 @@ def fuzz(dut, solution, rng, *, sequences: int, steps: int, label: str) -> dict:
             times.append(status.solve_time)
             bad_outputs += int(not (np.all(np.isfinite(u)) and np.all(u >= solution.u_min)
                                     and np.all(u <= solution.u_max)))
-            over_budget += int(status.solve_time > dut.budget)
             over_period += int(status.solve_time > h)
             missed_recoveries += int(good and after_bad and status.fallback != 0.0)
             after_bad = not good
-        overruns += int(status.budget_overruns)
     times = np.array(times)
-    return {"steps": total, "bad_outputs": bad_outputs, "updates_over_budget": over_budget,
+    return {"steps": total, "bad_outputs": bad_outputs,
             "updates_over_one_period": over_period, "period_seconds": h,
-            "budget_overruns": overruns, "missed_recoveries": missed_recoveries,
-            "budget_seconds": dut.budget,
+            "missed_recoveries": missed_recoveries,
             "feedback_seconds": {"median": float(np.median(times)), "p99": float(np.percentile(times, 99)),
                                  "max": float(times.max())}}
 
@@ -76,27 +72,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=40)
     parser.add_argument("--steps", type=int, default=50)
-    parser.add_argument("--budget-periods", type=float, default=None,
-                        help="every controller's budget in control periods (default: the scenario's, "
-                             "100 in deterministic mode; 1 is the real-time budget)")
-    parser.add_argument("--out", default=None, help="JSON (default results/fuzz.json, or "
-                                                  "fuzz_budget_<periods>.json with --budget-periods)")
+    parser.add_argument("--out", default=None, help="JSON (default results/fuzz.json)")
     args = parser.parse_args()
     rng = np.random.default_rng(20261213)
     vsa = VsaExperiment(dataclasses.replace(VsaExperiment.scenario_type(), horizon=3.0))
     vsa.solve(check=False)
     ur10 = Ur10Experiment()
     ur10.solve()
-    if args.budget_periods is not None:
-        vsa, ur10 = (e.replace(controllers=dataclasses.replace(e.scenario.controllers,
-                                                               budget_periods=args.budget_periods))
-                     for e in (vsa, ur10))
-    out = args.out or str(pathlib.Path(__file__).parent / "results" / (
-        "fuzz.json" if args.budget_periods is None else f"fuzz_budget_{args.budget_periods:g}.json"))
+    out = args.out or str(pathlib.Path(__file__).parent / "results" / "fuzz.json")
     cases = [(vsa, name) for name in (*CONTROLLERS, "analytic_law")]
     cases += [(ur10, name) for name in ("feedforward", "ci", "saturated_lqr")]
     results = {"machine": machine(), "sequences": args.sequences, "steps_per_sequence": args.steps,
-               "budget_periods": args.budget_periods, "controllers": {}}
+               "controllers": {}}
     for experiment, name in cases:
         solution = experiment.plan.solution if experiment is ur10 else experiment.solution
         entry = fuzz(experiment.make_controller(name), solution, rng, sequences=args.sequences,
@@ -104,13 +91,11 @@ def main() -> None:
         results["controllers"][f"{experiment.name}/{name}"] = entry
         t = entry["feedback_seconds"]
         print(f"{experiment.name}/{name:<24} {entry['steps']} steps: {entry['bad_outputs']} bad outputs, "
-              f"{entry['updates_over_budget']} over the {1e3 * entry['budget_seconds']:g} ms budget "
-              f"({entry['updates_over_one_period']} over one period), "
+              f"{entry['updates_over_one_period']} over one period, "
               f"{entry['missed_recoveries']} missed recoveries; feedback median {1e6 * t['median']:.0f} us, "
               f"p99 {1e6 * t['p99']:.0f} us, max {1e3 * t['max']:.2f} ms", flush=True)
     totals = {key: sum(e[key] for e in results["controllers"].values())
-              for key in ("steps", "bad_outputs", "updates_over_budget", "budget_overruns",
-                          "missed_recoveries")}
+              for key in ("steps", "bad_outputs", "updates_over_one_period", "missed_recoveries")}
     results["totals"] = totals
     print("totals:", totals)
     write(results, out)

@@ -25,14 +25,17 @@ from typing import ClassVar
 import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
-from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
+from pydrake.systems.primitives import Adder, LogVectorOutput
 from tqdm.auto import tqdm
 
-from cofc_drake.controllers import Status, status_columns
+from cofc_drake._validation import as_vector
+from cofc_drake.controllers import PolicyController, Status, status_columns
+from cofc_drake.dynamics import control_input_port, simulator_config_for
 from cofc_drake.files import write_text_atomically
-from cofc_drake.perturbations import PulseDistribution
+from cofc_drake.perturbations import PulseDistribution, make_pulse_source
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SolverOptions
@@ -138,6 +141,8 @@ class RunLog:
         wall_seconds: Wall-clock time of the simulation [s].
         signals: Further logged signals by name, each (K, ...).
         final_state: The plant's state at the end of the run (n,).
+        names: Element names of ``x`` and ``u`` where the plant has them (e.g. a
+            `MultibodyPlant`'s state and actuator names), for reports; {} when unknown.
     """
 
     controller: str
@@ -148,6 +153,7 @@ class RunLog:
     wall_seconds: float
     signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     final_state: np.ndarray | None = None
+    names: dict[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
 
     @property
     def fields(self) -> Status:
@@ -260,6 +266,126 @@ def run_diagram(diagram: Diagram, *, controller: str, duration: float, simulator
                   u=logs["actuation"].data().T, status=logs["status"].data().T, wall_seconds=wall,
                   signals={name: logs[name].data().T for name in signals},
                   final_state=np.array(diagram.GetOutputPort("state").Eval(context)))
+
+
+def _state_output_port(plant: System, state_port: str | None) -> OutputPort:
+    names = [plant.get_output_port(i).get_name() for i in range(plant.num_output_ports())]
+    if state_port is None:
+        if plant.HasOutputPort("state"):
+            return plant.GetOutputPort("state")
+        if len(names) == 1:
+            return plant.get_output_port(0)
+        raise ValueError(f"the plant has the output ports {names}; name its state with state_port=")
+    if not plant.HasOutputPort(state_port):
+        raise ValueError(f"state_port={state_port!r} is not an output of the plant; it has {names}")
+    return plant.GetOutputPort(state_port)
+
+
+def _initial_state_setter(plant: System, x0: np.ndarray) -> Callable:
+    """Sets `plant`'s state to x0 in a root context: a MultibodyPlant's positions and
+    velocities, or the plant's continuous state, or its only discrete state group."""
+    if isinstance(plant, MultibodyPlant):
+        return lambda root: plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(root), x0)
+    context = plant.CreateDefaultContext()
+    if context.num_continuous_states() == len(x0) and context.num_discrete_state_groups() == 0:
+        return lambda root: plant.GetMyMutableContextFromRoot(root).SetContinuousState(x0)
+    if context.num_continuous_states() == 0 and context.num_discrete_state_groups() == 1 \
+            and context.get_discrete_state(0).size() == len(x0):
+        return lambda root: plant.GetMyMutableContextFromRoot(root).SetDiscreteState(x0)
+    raise ValueError(f"x0 has {len(x0)} entries; the plant has {context.num_continuous_states()} continuous "
+                     f"states and {context.num_discrete_state_groups()} discrete state groups, which "
+                     "simulate_closed_loop cannot set from it")
+
+
+def simulate_closed_loop(plant: System, controller, *, x0, duration: float, perturbation=None,
+                         simulator_config: SimulatorConfig | None = None, name: str = "controller",
+                         input_port: str | None = None, state_port: str | None = None,
+                         state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
+                         progress: bool = False) -> RunLog:
+    """One call for a closed loop: `controller` drives `plant` from `x0` over [0, duration].
+
+    The diagram: the plant's state output feeds the controller's ``estimated_state``; the
+    controller's ``actuation``, plus the perturbation when there is one, is the plant's
+    input. The state, the controller's ``actuation`` and its ``status`` are logged at the
+    control period (`add_loggers`) and returned as a `RunLog` (`run_diagram`), ready for
+    `cofc_drake.testing.compare_with_golden` and `check_invariants`. A Drake system
+    belongs to one diagram: pass a fresh plant and controller to every call.
+
+    Args:
+        plant: A Drake system with a vector input of the controller's size (its port named
+            `input_port`; default: a port named "actuation", else its only vector input)
+            and a state output (`state_port`; default: a port named "state", else its only
+            output). A `MultibodyPlant` works as it is.
+        controller: A cofc-drake controller (any `PolicyController`).
+        x0: The plant's initial state (n,), set as a MultibodyPlant's positions and
+            velocities, or as the continuous (or only discrete) state.
+        duration: Simulated time [s].
+        perturbation: Added to the controller's output at the plant's input: a list of
+            `cofc_drake.perturbations.Pulse`, or a Drake system whose one output has the
+            input's size.
+        simulator_config: Drake's integrator settings (default `simulator_config_for` the
+            control period: error-controlled RK5 at accuracy 1e-9).
+        name: The controller's name in the log (and in a golden).
+        state_names, input_names: Element names of x and u for reports (default: a
+            MultibodyPlant's state and actuator names, else none).
+        progress: Show a progress bar.
+
+    Raises:
+        ValueError: naming the port, the size or the value that does not fit.
+    """
+    if not isinstance(controller, PolicyController):
+        raise ValueError(f"controller must be a cofc-drake controller (a PolicyController), got "
+                         f"{type(controller).__name__}")
+    if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got duration={duration!r}")
+    if input_port is None and plant.HasInputPort("actuation"):
+        input_port = "actuation"
+    actuation_port = control_input_port(plant, input_port)
+    state_output = _state_output_port(plant, state_port)
+    n, m = state_output.size(), actuation_port.size()
+    x0 = as_vector("x0", x0, n)
+    if controller.get_estimated_state_input_port().size() != n:
+        raise ValueError(f"the controller reads {controller.get_estimated_state_input_port().size()} states, "
+                         f"the plant's {state_output.get_name()!r} has {n}")
+    if controller.get_actuation_output_port().size() != m:
+        raise ValueError(f"the controller outputs {controller.get_actuation_output_port().size()} inputs, "
+                         f"the plant's {actuation_port.get_name()!r} takes {m}")
+    set_initial_state = _initial_state_setter(plant, x0)
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("plant", plant)
+    builder.AddNamedSystem("controller", controller)
+    builder.Connect(state_output, controller.get_estimated_state_input_port())
+    actuation = controller.get_actuation_output_port()
+    if perturbation is not None:
+        source = (perturbation if isinstance(perturbation, System)
+                  else make_pulse_source(list(perturbation), m))
+        if source.num_output_ports() != 1 or source.get_output_port(0).size() != m:
+            raise ValueError(f"the perturbation must have one output of size {m}, the plant's input")
+        builder.AddNamedSystem("perturbation", source)
+        total = builder.AddNamedSystem("perturbed_actuation", Adder(2, m))
+        builder.Connect(actuation, total.get_input_port(0))
+        builder.Connect(source.get_output_port(0), total.get_input_port(1))
+        actuation = total.get_output_port()
+    builder.Connect(actuation, actuation_port)
+    add_loggers(builder, period=controller.time_step, state=state_output,
+                actuation=controller.get_actuation_output_port(), status=controller.get_status_output_port())
+    diagram = builder.Build()
+    if state_names is None and isinstance(plant, MultibodyPlant):
+        state_names = plant.GetStateNames(add_model_instance_prefix=False)
+    if input_names is None and isinstance(plant, MultibodyPlant):
+        input_names = plant.GetActuatorNames(add_model_instance_prefix=False)
+    names = {}
+    for key, given, size in (("x", state_names, n), ("u", input_names, m)):
+        if given is not None:
+            given = tuple(str(item) for item in given)
+            if len(given) != size:
+                raise ValueError(f"{len(given)} names for {key}, which has {size} entries")
+            names[key] = given
+    log = run_diagram(diagram, controller=name, duration=float(duration),
+                      simulator_config=simulator_config or simulator_config_for(controller.time_step),
+                      set_initial_state=set_initial_state, progress=progress)
+    log.names = names
+    return log
 
 
 # --- the interface ------------------------------------------------------------------------------

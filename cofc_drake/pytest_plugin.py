@@ -1,20 +1,33 @@
-"""The pytest plugin of cofc-drake (registered by ``pip install``: ``pytest --help`` lists
-``--update-goldens``).
+"""The pytest plugin of cofc-drake (registered by ``pip install``: ``pytest --help`` lists its
+options under "cofc-drake").
 
 The ``golden`` fixture compares a run with its golden file and fails with the report of
-`cofc_drake.testing.compare_with_golden` (a plot of the two runs goes beside the test's
-output); with ``--update-goldens`` it (re)records the golden instead of comparing, never
-silently: the end of the session lists every golden written (a test may record several).
-A golden recorded with other versions gives a `VersionMismatchWarning`::
+`cofc_drake.testing.compare_with_golden`, and writes a plot of the two runs and their
+errors (`plot_comparison`) under ``--golden-plots`` (default ``<rootdir>/golden-plots``),
+printing its path. A relative golden path is read from the pytest rootdir. With
+``--update-goldens`` the fixture (re)records the golden instead of comparing; a missing
+golden fails in one line that says so. The session ends with a summary of the goldens
+compared, failed and recorded; ``--list-goldens`` also lists each one and the stale
+files: goldens beside the ones used that no test of the session used. A golden
+recorded with other versions gives a `VersionMismatchWarning` that points at the test::
 
     def test_my_controller(golden):
-        log = my_experiment.simulate("ci")
+        log = simulate_closed_loop(PendulumPlant(), controller, x0=[0, 0], duration=3.0)
         golden(log, "tests/goldens/my_ci.npz")
+
+Tolerances are set per call (``tolerances=``) or for a whole suite in one place by
+overriding the ``golden_tolerances`` fixture in a ``conftest.py``::
+
+    @pytest.fixture
+    def golden_tolerances():
+        return {"x": (1e-5, 1e-6)}  # (absolute, relative) per signal; others keep the defaults
 """
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
+import re
 
 import pytest
 
@@ -25,41 +38,111 @@ def pytest_addoption(parser):
     group = parser.getgroup("cofc-drake")
     group.addoption("--update-goldens", action="store_true", default=False,
                     help="re-record the golden runs of the tests that use the `golden` fixture")
+    group.addoption("--golden-plots", default=None, metavar="DIR",
+                    help="where a failed golden comparison's plot goes (default: <rootdir>/golden-plots)")
+    group.addoption("--list-goldens", action="store_true", default=False,
+                    help="list every golden the session used, and the stale goldens beside them")
 
 
-_RECORDED = pytest.StashKey[list]()
+@dataclasses.dataclass
+class _Use:
+    nodeid: str
+    path: pathlib.Path
+    outcome: str  # "passed", "failed", "recorded", "missing"
+    plot: pathlib.Path | None = None
+
+
+_USES = pytest.StashKey[list]()
 
 
 def pytest_configure(config):
-    config.stash[_RECORDED] = []
+    config.stash[_USES] = []
+
+
+def _stale(uses: list[_Use]) -> list[pathlib.Path]:
+    """Goldens in the folders of the goldens used that no test of the session used."""
+    used = {use.path.resolve() for use in uses}
+    stale = set()
+    for folder in {path.parent for path in used}:
+        for candidate in folder.glob("*.npz"):
+            if candidate.resolve() in used:
+                continue
+            try:
+                testing.load_golden(candidate)
+            except ValueError:
+                continue  # an .npz that is not a golden
+            stale.add(candidate)
+    return sorted(stale)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    recorded = config.stash.get(_RECORDED, [])
-    if recorded:
-        terminalreporter.section("cofc-drake: goldens recorded (--update-goldens)")
-        for nodeid, path in recorded:
-            terminalreporter.line(f"recorded the golden {path}  ({nodeid})")
+    uses = config.stash.get(_USES, [])
+    if not uses:
+        return
+    counts = {outcome: sum(use.outcome == outcome for use in uses)
+              for outcome in ("passed", "failed", "recorded", "missing")}
+    terminalreporter.section("cofc-drake goldens")
+    terminalreporter.line(f"{counts['passed'] + counts['failed']} compared ({counts['failed']} failed), "
+                          f"{counts['recorded']} recorded, {counts['missing']} missing")
+    for use in uses:
+        if use.outcome == "recorded":
+            terminalreporter.line(f"recorded the golden {use.path}  ({use.nodeid})")
+        elif use.outcome == "failed":
+            terminalreporter.line(f"FAILED {use.path}: plot {use.plot}  ({use.nodeid})")
+        elif use.outcome == "missing" or config.getoption("--list-goldens"):
+            terminalreporter.line(f"{use.outcome} {use.path}  ({use.nodeid})")
+    if config.getoption("--list-goldens"):
+        stale = _stale(uses)
+        terminalreporter.line(f"{len(stale)} stale goldens (beside the ones used, used by no test of this "
+                              "session)" + (":" if stale else ""))
+        for path in stale:
+            terminalreporter.line(f"stale {path}")
+
+
+def _plot_path(config, nodeid: str, golden: pathlib.Path) -> pathlib.Path:
+    folder = config.getoption("--golden-plots")
+    folder = pathlib.Path(folder) if folder else config.rootpath / "golden-plots"
+    test = re.sub(r"[^A-Za-z0-9_.-]+", "_", nodeid).strip("_")
+    return folder / f"{test}__{golden.stem}.png"
 
 
 @pytest.fixture
-def golden(request, tmp_path):
+def golden_tolerances() -> dict:
+    """(absolute, relative) per signal for every `golden` comparison of the suite: override
+    this fixture in a conftest.py to set them in one place (default: {} , that is
+    `cofc_drake.testing.DEFAULT_TOLERANCES`)."""
+    return {}
+
+
+@pytest.fixture
+def golden(request, golden_tolerances):
     """``golden(log, path, *, tolerances=None, window=None, scenario_yaml=None, every=1)``:
-    `every` and `scenario_yaml` are what a (re)recording writes (`testing.record_golden`)."""
-    update = request.config.getoption("--update-goldens")
+    compares `log` with the golden at `path` (relative: from the rootdir) and fails with
+    the report; `tolerances` update the suite's `golden_tolerances`; `every` and
+    `scenario_yaml` are what a (re)recording writes (`testing.record_golden`)."""
+    config = request.config
+    update = config.getoption("--update-goldens")
 
     def check(log, path, *, tolerances=None, window=None, scenario_yaml=None, every=1):
         path = pathlib.Path(path)
-        if update or not path.exists():
-            if not update:
-                pytest.fail(f"no golden at {path}; record it deliberately with --update-goldens")
+        path = path if path.is_absolute() else config.rootpath / path
+        uses = config.stash[_USES]
+        if update:
             testing.record_golden(log, path, scenario_yaml=scenario_yaml, every=every)
-            request.config.stash[_RECORDED].append((request.node.nodeid, str(path)))
+            uses.append(_Use(request.node.nodeid, path, "recorded"))
             return None
-        comparison = testing.compare_with_golden(log, path, tolerances=tolerances, window=window)
-        if not comparison.passed:
-            plot = testing.plot_comparison(log, path, tmp_path / f"{path.stem}_comparison.png", comparison)
-            pytest.fail(f"{comparison.report()}\n  plot: {plot}", pytrace=False)
-        return comparison
+        if not path.exists():
+            uses.append(_Use(request.node.nodeid, path, "missing"))
+            pytest.fail(f"no golden at {path}; record it deliberately with pytest --update-goldens",
+                        pytrace=False)
+        merged = {**golden_tolerances, **(tolerances or {})}
+        comparison = testing.compare_with_golden(log, path, tolerances=merged, window=window, stacklevel=2)
+        if comparison.passed:
+            uses.append(_Use(request.node.nodeid, path, "passed"))
+            return comparison
+        plot = testing.plot_comparison(log, path, _plot_path(config, request.node.nodeid, path), comparison,
+                                       tolerances=merged)
+        uses.append(_Use(request.node.nodeid, path, "failed", plot))
+        pytest.fail(f"{comparison.report()}\n  plot: {plot}", pytrace=False)
 
     return check

@@ -130,7 +130,7 @@ def _table1(args) -> int:
     experiments = [EXPERIMENTS[name]() for name in args.case]
     meshcat = _live_meshcat(args)
     table1.run(pathlib.Path(args.out), experiments, steps=args.steps, progress=not args.quiet,
-               slow=args.full, meshcat=meshcat)
+               slow=not args.quick, meshcat=meshcat)
     _wait_for_the_viewer(meshcat)
     return 0
 
@@ -210,9 +210,9 @@ def main(argv=None) -> int:
     table.add_argument("--case", nargs="+", choices=tuple(EXPERIMENTS), default=list(EXPERIMENTS),
                        help="experiments to measure (default: all)")
     table.add_argument("--steps", type=_positive_int, default=5, help="updates timed per point (default 5)")
-    table.add_argument("--full", action="store_true",
-                       help="run every slow closed loop (the UR10's CII and RTI) whatever its estimated "
-                            "time (by default: those that keep the job within about 5 minutes)")
+    table.add_argument("--quick", action="store_true",
+                       help="leave the slow closed loops (the UR10's CII and RTI) out and print their "
+                            "estimated time (by default every closed loop runs)")
     table.add_argument("--quiet", action="store_true", help="no progress bars")
     table.add_argument("--meshcat", action="store_true",
                        help="replay the closed loops in a live Meshcat on 127.0.0.1 (prints its URL)")

@@ -385,9 +385,12 @@ class Ur10Experiment(Experiment):
         def initial(context):
             robot.SetPositionsAndVelocities(robot.GetMyMutableContextFromRoot(context), X_A)
 
-        return run_diagram(diagram, controller=controller, duration=self.scenario.duration,
-                           simulator_config=self.scenario.simulator, set_initial_state=initial,
-                           realtime=realtime, progress=progress, signals=("torque",))
+        log = run_diagram(diagram, controller=controller, duration=self.scenario.duration,
+                          simulator_config=self.scenario.simulator, set_initial_state=initial,
+                          realtime=realtime, progress=progress, signals=("torque",))
+        log.names = {"x": tuple(robot.GetStateNames(add_model_instance_prefix=False)),
+                     "u": tuple(robot.GetActuatorNames(add_model_instance_prefix=False))}
+        return log
 
     @property
     def duration(self) -> float:

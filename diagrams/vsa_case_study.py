@@ -199,8 +199,7 @@ class VsaExperiment(Experiment):
     def make_controller(self, name: str):
         s = self.scenario
         if name == "analytic_law":
-            return AnalyticStiffnessLaw(time_step=s.time_step, u_min=s.u_min, u_max=s.u_max,
-                                        budget=s.controllers.budget(s.time_step))
+            return AnalyticStiffnessLaw(time_step=s.time_step, u_min=s.u_min, u_max=s.u_max)
         if name not in self.controllers:
             raise ValueError(f"controller must be one of {self.controllers}, got controller={name!r}")
         plan = self._memo("plan", lambda: make_plan([(self.problem, self.solution)],

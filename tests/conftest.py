@@ -1,4 +1,5 @@
-"""Shared fixtures: the case study solved once per test session, and its Fig. 2 runs.
+"""Shared fixtures: the case study solved once per test session, its Fig. 2 runs, and the
+UR10 experiment with its committed plans.
 
 Tests marked ``browser`` need a headless Chromium. Without one they are skipped with a
 one-line reason, unless ``COFC_DRAKE_REQUIRE_BROWSER`` is set (``.ci/run`` sets it after
@@ -8,11 +9,14 @@ installing Chromium), in which case they fail.
 import dataclasses
 import os
 import shutil
+import warnings
 
 import numpy as np
 import pytest
 
+from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, shipped_plans_directory
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
+from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 
 
 def vsa_experiment_for(scenario: VsaScenario, **changes) -> VsaExperiment:
@@ -39,6 +43,21 @@ def vsa_experiment(vsa_scenario) -> VsaExperiment:
 def vsa_solved(vsa_experiment):
     """(problem, solution) of the full case study."""
     return vsa_experiment.problem, vsa_experiment.solution
+
+
+@pytest.fixture(scope="session")
+def ur10_experiment(tmp_path_factory):
+    """The default UR10 experiment with the committed plans, through a cache whose own
+    directory is empty: loaded, never solved again, and not stale."""
+    cache = PlanCache(tmp_path_factory.mktemp("cache"), fallbacks=[str(shipped_plans_directory())])
+    experiment = Ur10Experiment()
+    with warnings.catch_warnings(record=True) as records:
+        warnings.simplefilter("always")
+        figures = experiment.solve(cache=cache)
+    stale = [w for w in records if issubclass(w.category, StaleCacheWarning)]
+    assert not stale, f"the committed plans are stale: {stale[0].message}"
+    assert all(entry["from_cache"] for entry in figures.values()), "solved again instead of loaded"
+    return experiment
 
 
 @pytest.fixture(scope="session")

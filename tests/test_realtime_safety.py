@@ -1,13 +1,15 @@
-"""Real-time guarantees: every update bounded in time, and feedback resumes after bad input.
+"""Real-time guarantees: bounded outputs, feedback again after bad input, budgets that hold.
 
 The fuzz drives every controller of the registry through sequences of measured states
 mixing states near the plan with extremes (1e300, 1e30, NaN, +-inf) and checks, at
-every step: a finite output inside the bounds, a feedback event within the
-controller's budget (plus a margin for this shared machine) as reported on the status
-port, and, at the first good state after a bad one, feedback again (no fallback).
+every step: a finite output inside the bounds and, at the first good state after a bad
+one, feedback again (no fallback). How long the updates take is measured by
+``benchmarks/bench_fuzz.py``, not asserted here: this machine is shared. The wall-clock
+budget of real-time mode is tested with an injected clock, and deterministic mode is
+shown deaf to the clock.
 """
 
-import time
+import itertools
 
 import numpy as np
 import pytest
@@ -16,11 +18,19 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
-from cofc_drake.controllers import CONTROLLERS, ControllerOptions, Status, make_controller, make_plan
+from cofc_drake.controllers import (
+    CONTROLLERS,
+    ConstrainedFeedbackController,
+    ConstrainedFeedbackPolicy,
+    ControllerOptions,
+    PolicyController,
+    Status,
+    UpdatedConstrainedFeedbackController,
+    make_controller,
+    make_plan,
+)
 from cofc_drake.solver import SolverOptions
 
-BUDGET_PERIODS = 2.0  # the fuzz's budget: two control periods (20 ms on the joint)
-MARGIN = 0.05  # [s] for the noise of a shared 2-core machine
 NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
 BAD = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30]
 
@@ -39,7 +49,7 @@ def plans(short):
 
 
 def build(name, short, plans):
-    options = ControllerOptions(cii_horizon_knots=30, rti_horizon_knots=20, budget_periods=BUDGET_PERIODS)
+    options = ControllerOptions(cii_horizon_knots=30, rti_horizon_knots=20)
     if name == "analytic_law":
         return short.replace(controllers=options).make_controller("analytic_law")
     single, double = plans
@@ -59,7 +69,7 @@ step = st.one_of(
 @pytest.mark.parametrize("name", NAMES)
 @given(steps=st.lists(step, min_size=8, max_size=25), start=st.integers(0, 60))
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-def test_fuzz_bounded_finite_timely_and_recovering(short, plans, name, steps, start):
+def test_fuzz_bounded_finite_and_recovering(short, plans, name, steps, start):
     dut = build(name, short, plans)
     solution = short.solution
     h = solution.time_step
@@ -82,7 +92,6 @@ def test_fuzz_bounded_finite_timely_and_recovering(short, plans, name, steps, st
         u = dut.get_actuation_output_port().Eval(context)
         status = Status(dut.get_status_output_port().Eval(context))
         assert np.all(np.isfinite(u)) and np.all(u >= 0.0) and np.all(u <= 1.0), (name, i, x)
-        assert status.solve_time <= dut.budget + MARGIN, (name, i, x, status.solve_time)
         if entry[0] == "good" and after_bad:
             assert status.fallback == 0.0, f"{name}: no feedback at the first good state after a bad one"
         after_bad = entry[0] == "bad"
@@ -120,32 +129,92 @@ def test_rti_and_cii_resume_feedback_after_nan_an_extreme_and_a_late_start(short
         assert late.memory(context).window.start == 51  # prepared for the next knot
 
 
-def test_an_overrun_gives_the_fallback_and_is_counted(short, plans):
-    """A feedback slower than its budget is not used: the clamped feed-forward, fallback = 1,
-    budget_overruns + 1; the next update within budget is feedback again."""
-    solution = short.solution
-    h = solution.time_step
-    dut = build("ci", short, plans)
-    control = dut.policy.control
-    slow = {"on": True}
+class FakeClock:
+    """A wall clock a test moves: each reading adds `step` seconds, and `jump` once more."""
+
+    def __init__(self, step: float = 1e-6):
+        self.now, self.step, self.jump = 0.0, step, 0.0
+
+    def __call__(self) -> float:
+        self.now += self.step + self.jump
+        self.jump = 0.0
+        return self.now
+
+
+def _late_on_first_update(dut, clock, seconds):
+    """Makes the first `control` of `dut`'s policy take `seconds` on `clock`."""
+    control, calls = dut.policy.control, itertools.count()
 
     def late_control(k, x, memory):
-        if slow["on"]:
-            time.sleep(dut.budget * 1.5)
+        if next(calls) == 0:
+            clock.jump = seconds
         return control(k, x, memory)
 
     dut.policy.control = late_control
+
+
+def test_a_realtime_overrun_gives_the_fallback_and_is_counted(short):
+    """In real-time mode a feedback slower than its budget is not used: the clamped
+    feed-forward, fallback = 1, budget_overruns + 1; the next update within budget is
+    feedback again. The clock is injected: the update is late without any sleep."""
+    solution = short.solution
+    h = solution.time_step
+    clock = FakeClock()
+    dut = PolicyController(ConstrainedFeedbackPolicy(solution), mode="realtime", clock=clock)
+    assert dut.budget == h
+    _late_on_first_update(dut, clock, 1.5 * h)
     context = dut.CreateDefaultContext()
     dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 0.01)
     simulator = Simulator(dut, context)
     simulator.AdvanceTo(0.5 * h)
     status = Status(dut.get_status_output_port().Eval(context))
     assert status.fallback == 1.0 and status.budget_overruns == 1.0
+    assert status.solve_time >= 1.5 * h  # what the clock said, reported
     np.testing.assert_array_equal(dut.get_actuation_output_port().Eval(context), solution.u[0])
-    slow["on"] = False
     simulator.AdvanceTo(1.5 * h)
     status = Status(dut.get_status_output_port().Eval(context))
     assert status.fallback == 0.0 and status.budget_overruns == 1.0
+
+
+@pytest.mark.parametrize("name", ["ci", "cii", "rti"])
+def test_deterministic_mode_is_deaf_to_the_wall_clock(short, plans, name):
+    """The same controller, once with a clock on which the first update takes an hour and
+    every preparation a minute, gives the same outputs and memory bit for bit as with the
+    real clock; only the reported wall times differ, and no overrun is counted."""
+    solution = short.solution
+    h = solution.time_step
+    outputs = []
+    for slow in (False, True):
+        dut = build(name, short, plans)
+        assert dut.mode == "deterministic" and dut.budget is None and dut.deadline is None
+        if slow:
+            clock = FakeClock(step=60.0)
+            dut = PolicyController(dut.policy, clock=clock)
+            _late_on_first_update(dut, clock, 3600.0)
+        context = dut.CreateDefaultContext()
+        simulator = Simulator(dut, context)
+        trace = []
+        for k in range(6):
+            dut.get_estimated_state_input_port().FixValue(context, solution.x[k] + 0.01)
+            simulator.AdvanceTo((k + 0.5) * h)
+            status = Status(dut.get_status_output_port().Eval(context))
+            trace.append(np.concatenate([dut.get_actuation_output_port().Eval(context),
+                                         [status.qp_status, status.fallback, status.budget_overruns]]))
+            if slow and k == 0:
+                assert status.solve_time >= 3600.0
+        outputs.append(np.array(trace))
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+    assert np.all(outputs[1][:, -2:] == 0.0)  # feedback at every knot, no overrun
+
+
+def test_wall_clock_limits_are_refused_in_deterministic_mode(short):
+    solution = short.solution
+    with pytest.raises(ValueError, match="budget=0.01 is a wall-clock limit"):
+        ConstrainedFeedbackController(solution, budget=0.01)
+    with pytest.raises(ValueError, match="deadline=0.01 is a wall-clock limit"):
+        UpdatedConstrainedFeedbackController(short.problem, solution=solution, deadline=0.01)
+    with pytest.raises(ValueError, match="clock must be a function"):
+        PolicyController(ConstrainedFeedbackPolicy(solution), mode="realtime", clock=0.0)
 
 
 def test_non_finite_times_map_to_the_plans_ends(plans):

@@ -56,13 +56,13 @@ def test_measure_writes_every_controller_and_slope(short_vsa, tmp_path):
     json.dumps(result)  # JSON-ready
 
 
-def test_slow_closed_loops_beyond_the_budget_are_left_out_and_estimated(tmp_path, capsys):
+def test_quick_leaves_the_slow_closed_loops_out_and_estimates_them(tmp_path, capsys):
     from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 
     experiment = Ur10Experiment(Ur10Scenario(cycles=1))
     results = table1.run(tmp_path, [experiment], steps=1, progress=False, horizons={"ur10": [5, 50]},
-                         budget_seconds=0.0)
+                         slow=False)
     assert set(results["closed_loop"]["ur10"]) == {"feedforward", "ci", "riccati_cqp", "saturated_lqr"}
     skipped = results["skipped"]["ur10"]
     assert set(skipped) == {"cii", "rti"} and all(seconds > 0 for seconds in skipped.values())
-    assert "`--full` runs them" in capsys.readouterr().out
+    assert "without --quick they run" in capsys.readouterr().out

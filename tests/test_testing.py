@@ -9,11 +9,21 @@ import sys
 import numpy as np
 import pytest
 from conftest import vsa_experiment_for
+from pydrake.examples import PendulumPlant
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Adder
 
 from cofc_drake import testing
-from cofc_drake.controllers import ConstrainedFeedbackController
+from cofc_drake.box_qp import QPStatus
+from cofc_drake.controllers import ConstrainedFeedbackController, Decision, Policy, PolicyController
 from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram
-from cofc_drake.experiment import run_diagram
+from cofc_drake.dynamics import simulator_config_for
+from cofc_drake.experiment import RunLog, add_loggers, run_diagram
+from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +109,7 @@ def test_invariants_name_what_fails(short):
     failures = testing.check_invariants(log, u_min=p.u_min, u_max=0.5 * p.u_max, problem=p,
                                         plan_cost=short.solution.cost, max_cost_factor=1.0,
                                         terminal_target=np.zeros(4), max_terminal_error=1e-9)
-    assert any("outside their bounds" in f for f in failures)
+    assert any("input outside its bounds first at t = " in f for f in failures)
     assert any("x the plan's" in f for f in failures) and any("terminal error" in f for f in failures)
     # NaN entries of the target are free: only the first state is held to its end value
     end = log.final_state if log.final_state is not None else log.x[-1]
@@ -154,11 +164,140 @@ def test_safety_limits_hold_until_a_time_or_name_the_first_trip(short):
         testing.check_invariants(log, x_min=tight, x_max=-tight)
 
 
+def synthetic(offset: float = 0.0, **names) -> RunLog:
+    """Five samples 0.1 s apart: x = (t, t) + offset, u = 0, status = 0."""
+    t = np.arange(5) * 0.1
+    return RunLog("ci", t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 6)),
+                  wall_seconds=0.0, names=names)
+
+
+def test_a_golden_goes_into_folders_that_do_not_exist_yet(tmp_path):
+    path = testing.record_golden(synthetic(), tmp_path / "tests" / "goldens" / "new.npz")
+    assert path.is_file() and testing.compare_with_golden(synthetic(), path).passed
+
+
+def test_the_report_gives_tolerance_values_and_names_at_the_first_divergence(tmp_path):
+    path = testing.record_golden(synthetic(x=("theta", "theta_dot"), u=("tau",)), tmp_path / "g.npz")
+    moved = synthetic()
+    moved.x[2:, 1] += 0.5  # x[1] leaves at t = 0.2 s, by 0.5 against 1e-6 + 1e-6 * 0.2
+    moved.status[3, 1] = 1.0  # a fallback at t = 0.3 s
+    comparison = testing.compare_with_golden(moved, path)
+    first = comparison.first
+    assert (first.signal, first.element, first.first_time) == ("x", 1, pytest.approx(0.2))
+    assert first.golden_value == pytest.approx(0.2) and first.new_value == pytest.approx(0.7)
+    assert first.allowed == pytest.approx(1e-6 + 1e-6 * 0.2)
+    assert first.exceeded == pytest.approx(0.5 / (1e-6 + 1e-6 * 0.2))
+    report = comparison.report()
+    assert "first at t = 0.2 s, in x[1] (theta_dot)" in report  # the golden's names
+    assert "x (tolerance 1e-06 + 1e-06 |golden|)" in report
+    assert "golden 0.2, this run 0.7" in report and f"({first.exceeded:.3g} x the tolerance)" in report
+    assert "status.fallback: golden 0, this run 1" in report and "any difference (zero tolerance)" in report
+
+
+def test_the_plot_has_an_error_panel_per_signal_with_the_tolerance_and_the_golden_beneath(tmp_path):
+    path = testing.record_golden(synthetic(), tmp_path / "g.npz")
+    moved = synthetic()
+    moved.x[2:, 0] += 1e-3
+    comparison = testing.compare_with_golden(moved, path)
+    fig = testing.comparison_figure(moved, path, comparison)
+    values_x, error_x, values_u, error_u = fig.axes
+    for ax in (error_x, error_u):
+        assert ax.get_yscale() == "log"
+        assert any(np.allclose(line.get_ydata(), 1.0) for line in ax.get_lines())  # the tolerance
+    # x[0]'s error over its tolerance: 1e-3 / (1e-6 + 1e-6 |golden|) from t = 0.2 s on
+    ratio = error_x.get_lines()[0].get_ydata()
+    np.testing.assert_allclose(ratio[2:], 1e-3 / (1e-6 + 1e-6 * np.arange(2, 5) * 0.1), rtol=1e-6)
+    assert ratio[0] == testing.ERROR_FLOOR
+    golden_line, run_line = values_x.get_lines()[:2]  # the golden is drawn first: beneath
+    np.testing.assert_array_equal(golden_line.get_ydata(), synthetic().x[:, 0])
+    np.testing.assert_array_equal(run_line.get_ydata(), moved.x[:, 0])
+    assert golden_line.get_linewidth() > run_line.get_linewidth()
+    plot = testing.plot_comparison(moved, path, tmp_path / "new" / "cmp.png", comparison)
+    assert plot.stat().st_size > 10_000
+
+
+def test_invariants_give_the_first_time_the_element_the_value_and_the_bound():
+    log = RunLog("ci", t=np.arange(5) * 0.1, x=np.zeros((5, 2)), u=np.zeros((5, 2)), status=np.zeros((5, 6)),
+                 wall_seconds=0.0, names={"x": ("q", "v"), "u": ("tau1", "tau2")})
+    log.u[2:, 1] = [1.5, 1.25, 2.0]
+    log.status[3:, 1] = 1.0  # fallbacks from t = 0.3 s
+    log.status[3:, 0] = 2.0  # a failed QP
+    log.status[4:, 3] = 1.0  # a deadline missed by t = 0.4 s
+    log.x[-1] = [0.0, 0.3]
+    failures = testing.check_invariants(log, u_min=[0, 0], u_max=[1, 1], max_fallbacks=0,
+                                        max_deadline_misses=0, terminal_target=[0.0, 0.0],
+                                        max_terminal_error=0.1)
+    text = "\n".join(failures)
+    assert ("input outside its bounds first at t = 0.2 s: u[1] (tau2) = 1.5 outside [0, 1] (3 samples "
+            "outside; the largest excess 1 at t = 0.4 s in u[1] (tau2))") in text
+    assert "2 fallbacks, more than 0: the first at t = 0.3 s (qp_status FAILED)" in text
+    assert "1 deadline misses, more than 0: the first by t = 0.4 s" in text
+    assert "terminal error 0.3, more than 0.1: x[1] (v) ends at 0.3, the target is 0" in text
+    log.u[1, 0] = np.nan
+    assert "non-finite input first at t = 0.1 s: u[0] (tau1) = nan" in testing.check_invariants(log)[0]
+
+
+def test_one_call_runs_a_drake_plant_in_closed_loop_as_the_wired_diagram_does():
+    """`simulate_closed_loop` against the same loop wired by hand, bit for bit; and its errors."""
+    problem = make_pendulum_swing_up_problem(horizon=3.5)
+    solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=100)).solve()
+    push = [Pulse(1.0, 1.2, [0.4])]
+    log = testing.simulate_closed_loop(PendulumPlant(), ConstrainedFeedbackController(solution),
+                                       x0=problem.x0, duration=problem.horizon, perturbation=push,
+                                       state_names=["q", "v"])
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(PendulumPlant())
+    controller = builder.AddNamedSystem("controller", ConstrainedFeedbackController(solution))
+    source = builder.AddSystem(make_pulse_source(push, 1))
+    total = builder.AddSystem(Adder(2, 1))
+    builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
+    builder.Connect(controller.get_actuation_output_port(), total.get_input_port(0))
+    builder.Connect(source.get_output_port(), total.get_input_port(1))
+    builder.Connect(total.get_output_port(), plant.get_input_port())
+    add_loggers(builder, period=problem.time_step, state=plant.get_state_output_port(),
+                actuation=controller.get_actuation_output_port(), status=controller.get_status_output_port())
+    wired = run_diagram(builder.Build(), controller="ci", duration=problem.horizon,
+                        simulator_config=simulator_config_for(problem.time_step),
+                        set_initial_state=lambda context: plant.GetMyMutableContextFromRoot(context)
+                        .SetContinuousState(problem.x0))
+    np.testing.assert_array_equal(log.x, wired.x)
+    np.testing.assert_array_equal(log.u, wired.u)
+    assert log.names == {"x": ("q", "v")} and len(log.t) == problem.num_knots + 1
+    assert log.fallbacks == 0 and np.any(log.u[:, 0] != solution.u[0, 0])
+    with pytest.raises(ValueError, match=r"x0 must have shape \(2,\), got shape \(1,\)"):
+        testing.simulate_closed_loop(PendulumPlant(), ConstrainedFeedbackController(solution), x0=[0.0],
+                                     duration=1.0)
+    with pytest.raises(ValueError, match="duration must be a positive number of seconds, got duration=0"):
+        testing.simulate_closed_loop(PendulumPlant(), ConstrainedFeedbackController(solution), x0=[0, 0],
+                                     duration=0)
+    with pytest.raises(ValueError, match="3 names for x, which has 2 entries"):
+        testing.simulate_closed_loop(PendulumPlant(), ConstrainedFeedbackController(solution), x0=[0, 0],
+                                     duration=0.1, state_names=["a", "b", "c"])
+
+
+def test_a_multibody_plant_runs_as_it_is_and_names_its_elements():
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromUrl("package://drake/examples/pendulum/Pendulum.urdf")
+    plant.Finalize()
+    n, m = plant.num_multibody_states(), plant.num_actuators()
+    policy = _HoldPolicy(num_states=n, u_min=-np.ones(m), u_max=np.ones(m), time_step=0.01, num_knots=10)
+    log = testing.simulate_closed_loop(plant, PolicyController(policy), x0=np.r_[0.1, 0.0], duration=0.1)
+    assert log.names["x"] == tuple(plant.GetStateNames(add_model_instance_prefix=False))
+    assert log.names["u"] == tuple(plant.GetActuatorNames(add_model_instance_prefix=False))
+    assert log.x[0, 0] == 0.1 and np.all(log.u[1:] == 0.25)
+
+
+class _HoldPolicy(Policy):
+    def control(self, k, x, memory):
+        return Decision(np.full(self.num_inputs, 0.25), QPStatus.SOLVED)
+
+
 def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
     help_text = subprocess.run([sys.executable, "-m", "pytest", "--help"], capture_output=True, text=True,
                                timeout=120).stdout
-    assert "--update-goldens" in help_text
-    (tmp_path / "test_user.py").write_text(
+    assert "--update-goldens" in help_text and "--golden-plots" in help_text and "--list-goldens" in help_text
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_user.py").write_text(
         "import numpy as np\n"
         "from cofc_drake.experiment import RunLog\n"
         "def make(offset):\n"
@@ -166,18 +305,48 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
         "    return RunLog('ci', t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 6)),"
         " wall_seconds=0.0)\n"
         "def test_run(golden, request):\n"
-        "    golden(make(float(request.config.getoption('--offset'))), 'g.npz')\n")
+        "    golden(make(float(request.config.getoption('--offset'))), 'tests/goldens/g.npz')\n")
     (tmp_path / "conftest.py").write_text(
-        "def pytest_addoption(parser):\n    parser.addoption('--offset', default='0')\n")
+        "import pytest\n"
+        "def pytest_addoption(parser):\n    parser.addoption('--offset', default='0')\n"
+        "@pytest.fixture\n"
+        "def golden_tolerances(request):\n"
+        "    return {'x': (float(request.config.getoption('--offset')) * 2, 0.0)} "
+        "if request.config.getoption('--offset') == '0.25' else {}\n")
+    (tmp_path / "pytest.ini").write_text("[pytest]\n")
 
-    def pytest(*args):
+    def pytest(*args, cwd=tmp_path):
         return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args],
-                              cwd=tmp_path, capture_output=True, text=True, timeout=120)
+                              cwd=cwd, capture_output=True, text=True, timeout=120)
 
     missing = pytest()
-    assert missing.returncode != 0 and "record it deliberately with --update-goldens" in missing.stdout
-    recorded = pytest("--update-goldens")
+    assert missing.returncode != 0
+    failure = missing.stdout[missing.stdout.index("_ test_run _"):missing.stdout.index("cofc-drake goldens")]
+    assert "no golden at" in failure and "record it deliberately with pytest --update-goldens" in failure
+    assert "Traceback" not in failure and "RunLog(" not in failure and len(failure.strip().splitlines()) <= 3
+    recorded = pytest("--update-goldens")  # the folder tests/goldens does not exist yet
     assert recorded.returncode == 0 and "recorded the golden" in recorded.stdout
-    assert pytest().returncode == 0
+    # relative to the rootdir, not to where pytest runs
+    again = pytest("--list-goldens", str(tmp_path / "tests"), cwd=tmp_path / "tests")
+    assert again.returncode == 0 and "1 compared (0 failed), 0 recorded, 0 missing" in again.stdout
     moved = pytest("--offset", "0.5")
     assert moved.returncode != 0 and "the run leaves its golden first at t = 0 s, in x[0]" in moved.stdout
+    plot = tmp_path / "golden-plots" / "tests_test_user.py_test_run__g.png"
+    assert f"plot: {plot}" in moved.stdout and plot.stat().st_size > 10_000
+    assert "1 compared (1 failed)" in moved.stdout
+    elsewhere = pytest("--offset", "0.5", "--golden-plots", str(tmp_path / "plots"))
+    assert (tmp_path / "plots" / plot.name).is_file() and str(tmp_path / "plots") in elsewhere.stdout
+    # the suite's tolerances in one place: conftest's golden_tolerances (0.5 absolute for x here)
+    assert pytest("--offset", "0.25").returncode == 0
+    # a stale golden beside the used one is listed; an other version's warning points at the test
+    testing.record_golden(synthetic(), tmp_path / "tests" / "goldens" / "old.npz")
+    with np.load(tmp_path / "tests" / "goldens" / "g.npz") as data:
+        arrays = dict(data)
+    meta = json.loads(str(arrays["meta"]))
+    meta["versions"]["drake"] = "0.0.1"
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez_compressed(tmp_path / "tests" / "goldens" / "g.npz", **arrays)
+    listed = pytest("--list-goldens")
+    assert listed.returncode == 0, listed.stdout
+    assert f"stale {tmp_path / 'tests' / 'goldens' / 'old.npz'}" in listed.stdout
+    assert f"{tmp_path / 'tests' / 'test_user.py'}:7: VersionMismatchWarning" in listed.stdout

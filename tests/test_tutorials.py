@@ -1,7 +1,10 @@
 """The tutorials run (shortened) so they cannot rot."""
 
 import pathlib
+import re
 import runpy
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -22,8 +25,6 @@ def test_tutorial_01_runs_and_the_feedback_rejects_the_pulse(tmp_path):
 
 def test_readme_example_runs():
     readme = (TUTORIALS.parent / "README.md").read_text()
-    import re
-
     code = re.findall(r"```python\n(.*?)```", readme, re.S)
     assert code, "README has no Python example"
     namespace = {}
@@ -109,4 +110,28 @@ def test_tutorial_05_a_golden_catches_a_gain_10_percent_off(tmp_path):
     # before the push at t = 1 s the pendulum is on its plan, where a gain changes nothing
     assert 1.0 <= broken.first.first_time < 1.2
     assert "the run leaves its golden first at t = 1" in broken.report()
+    assert "(theta)" in broken.report() or "(theta_dot)" in broken.report() or "(tau)" in broken.report()
     assert result["plot"].stat().st_size > 10_000
+    assert "simulate_closed_loop(" in (TUTORIALS / "05_regression_tests.py").read_text()
+
+
+def test_the_readmes_golden_test_records_then_passes_as_a_users_suite(tmp_path):
+    """The README's golden test of Drake's pendulum, as a user's tests/test_pendulum.py:
+    missing, recorded with --update-goldens (its folder created), then compared."""
+    readme = (TUTORIALS.parent / "README.md").read_text()
+    example = next(block for block in re.findall(r"```python\n(.*?)```", readme, re.S) if "golden(" in block)
+    assert len(example.strip().splitlines()) <= 30
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_pendulum.py").write_text(example)
+    (tmp_path / "pytest.ini").write_text("[pytest]\n")
+
+    def pytest_run(*args):
+        return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+    missing = pytest_run()
+    assert missing.returncode == 1 and "no golden at" in missing.stdout, missing.stdout[-3000:]
+    recorded = pytest_run("--update-goldens")
+    assert recorded.returncode == 0 and (tmp_path / "tests" / "goldens" / "pendulum_ci.npz").is_file()
+    compared = pytest_run()
+    assert compared.returncode == 0 and "1 compared (0 failed), 0 recorded" in compared.stdout

@@ -15,10 +15,8 @@ from cofc_drake.diagrams.ur10_experiment import (
     U_MAX,
     X_A,
     X_B,
-    Ur10Experiment,
     Ur10Scenario,
     first_limit_trip,
-    shipped_plans_directory,
     state_limits,
     subtask_problem,
 )
@@ -31,28 +29,8 @@ GOLDENS = pathlib.Path(__file__).parent / "goldens"
 
 
 @pytest.fixture(scope="module")
-def experiment(tmp_path_factory):
-    """The default experiment with the committed plans, through a cache whose own directory is empty."""
-    cache = PlanCache(tmp_path_factory.mktemp("cache"), fallbacks=[str(shipped_plans_directory())])
-    experiment = Ur10Experiment()
-    with _no_stale_warning():
-        figures = experiment.solve(cache=cache)
-    assert all(entry["from_cache"] for entry in figures.values()), "solved again instead of loaded"
-    return experiment
-
-
-class _no_stale_warning:
-    def __enter__(self):
-        import warnings
-
-        self._catcher = warnings.catch_warnings(record=True)
-        self._records = self._catcher.__enter__()
-        warnings.simplefilter("always")
-
-    def __exit__(self, *exc):
-        self._catcher.__exit__(*exc)
-        stale = [w for w in self._records if issubclass(w.category, StaleCacheWarning)]
-        assert not stale, f"the committed plans are stale: {stale[0].message}"
+def experiment(ur10_experiment):
+    return ur10_experiment
 
 
 def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(experiment):
@@ -239,13 +217,8 @@ def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment, g
     Measured on the whole three cycles (README): CII's objective (26) about 5 % below CI's.
     """
 
-    # a generous time budget: on a loaded machine RTI's first window (prepared from scratch)
-    # can take longer than 100 periods, and a late update is (rightly) the fallback
-    patient = experiment.replace(controllers=dataclasses.replace(experiment.scenario.controllers,
-                                                                 budget_periods=1e4))
-
     def first_200_ms(name):
-        diagram = patient.make_diagram(controller=name)
+        diagram = experiment.make_diagram(controller=name)
         robot = diagram.GetSubsystemByName("ur10")
         return run_diagram(diagram, controller=name, duration=0.2,
                            simulator_config=experiment.scenario.simulator,

@@ -31,7 +31,10 @@ class AnalyticStiffnessLaw(PolicyController):
     Args:
         time_step: Control period [s].
         u_min, u_max: The actuator bounds (default [0, 1]).
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -44,6 +47,6 @@ class AnalyticStiffnessLaw(PolicyController):
     """
 
     def __init__(self, *, time_step: float, u_min: float = 0.0, u_max: float = 1.0,
-                 budget: float | None = None):
+                 mode: str = "deterministic", budget: float | None = None):
         super().__init__(AnalyticStiffnessPolicy(time_step=time_step, u_min=u_min, u_max=u_max),
-                         budget=budget)
+                         mode=mode, budget=budget)

@@ -43,16 +43,20 @@ STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "prep
 
 qp_status is a `QPStatus` code of the last feedback (SOLVED when no QP was needed),
 fallback is 1 when the last output is the clamped feed-forward because the input or
-the QP was unusable or the feedback overran its budget, solve_time [s] is the wall
-time of the last feedback event, deadline_misses counts missed preparations
-(real-time mode), preparation_time [s] is the wall time of the preparation finished
-in the last step (0 when none did), and budget_overruns counts feedback and
-preparation events that took longer than the controller's time budget.
+the QP was unusable or (real-time mode) the feedback overran its budget, solve_time
+[s] is the wall time of the last feedback event, deadline_misses counts missed
+preparations (real-time mode), preparation_time [s] is the wall time of the
+preparation finished in the last step (0 when none did), and budget_overruns counts
+feedback and preparation events that took longer than the controller's wall-clock
+budget (real-time mode; always 0 in deterministic mode). The two wall times are
+reported in both modes; in deterministic mode nothing else depends on them.
 """
 
-DETERMINISTIC_BUDGET_PERIODS = 100.0
-"""The default time budget of an update in deterministic mode, in control periods (one
-period in real-time mode)."""
+MODES = ("deterministic", "realtime")
+"""A controller's modes. Deterministic: no wall clock reaches the output or the state, so a
+run is the same on any machine and under any load; an update's work is bounded by its
+QP's iteration cap and, for a preparation, its fixed number of solver passes. Real time:
+wall-clock budgets and deadlines (`PolicyController`), for a Simulator paced at real time."""
 
 TRUST_FACTOR = 100.0
 """A measured state further from the plan than this many times the plan's own scale
@@ -260,9 +264,11 @@ class PolicyController(LeafSystem):
 
     Args:
         policy: The law.
-        mode: "deterministic" (the preparation inline, repeatable) or "realtime" (the
-            preparation on this controller's worker; pair it with a Simulator paced at
-            real time).
+        mode: One of `MODES`. "deterministic" (the default): the preparation runs
+            inline and no wall-clock budget applies, so the outputs depend on the inputs
+            only. "realtime": the preparation runs on this controller's worker, with a
+            `deadline`, and every feedback has a wall-clock `budget`; pair it with a
+            Simulator paced at real time.
         worker: Where a real-time preparation runs: "thread" (the default: a thread of
             this process, sharing the interpreter with the simulation) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
@@ -275,12 +281,17 @@ class PolicyController(LeafSystem):
             one control period). On a miss the feedback keeps the previous memory, adds
             one to ``deadline_misses`` and lets the late preparation finish (none other
             starts meanwhile; the first feedback after it finishes uses it).
-        budget: Wall-clock budget of one feedback event, and of one inline preparation
-            [s] (default: one control period in real-time mode,
-            `DETERMINISTIC_BUDGET_PERIODS` periods in deterministic mode). A feedback over
-            it outputs the fallback (fallback = 1); a preparation over it is discarded;
-            both add one to ``budget_overruns``. Before any QP the measured state is
+        budget: Wall-clock budget of one feedback event in real-time mode [s] (default:
+            one control period). A feedback over it outputs the fallback (fallback = 1)
+            and adds one to ``budget_overruns``. Before any QP the measured state is
             checked (finite, and within the policy's trust region around its plan).
+        clock: The wall clock of the real-time budget and deadline, a function returning
+            seconds (default `time.perf_counter`); a test passes a fake one to make an
+            update late without sleeping.
+
+    Raises:
+        ValueError: for a `deadline` or `budget` in deterministic mode, where no wall
+            clock may change a result.
 
     .. pydrake_system::
 
@@ -293,28 +304,33 @@ class PolicyController(LeafSystem):
     """
 
     def __init__(self, policy: Policy, *, mode: str = "deterministic", deadline: float | None = None,
-                 worker: str = "thread",
-                 budget: float | None = None):
+                 worker: str = "thread", budget: float | None = None,
+                 clock: typing.Callable[[], float] = time.perf_counter):
         super().__init__()
         if not isinstance(policy, Policy):
             raise ValueError(f"policy must be a cofc_drake Policy, got {type(policy).__name__}")
-        if mode not in ("deterministic", "realtime"):
-            raise ValueError(f"mode must be 'deterministic' or 'realtime', got mode={mode!r}")
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got mode={mode!r}")
         if worker not in WORKERS:
             raise ValueError(f"worker must be one of {WORKERS}, got worker={worker!r}")
         if worker == "process" and not process_worker_available():
             raise ValueError("worker='process' needs a platform that forks (Linux, macOS)")
-        if deadline is not None and not (isinstance(deadline, (int, float)) and np.isfinite(deadline)
-                                         and deadline > 0):
-            raise ValueError(f"deadline must be a positive number of seconds, got deadline={deadline!r}")
+        for name, value in (("deadline", deadline), ("budget", budget)):
+            if value is None:
+                continue
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {name}={value!r}")
+            if mode != "realtime":
+                raise ValueError(f"{name}={value!r} is a wall-clock limit, which only mode='realtime' has: "
+                                 "in deterministic mode no wall clock may change a result")
+        if not callable(clock):
+            raise ValueError(f"clock must be a function returning seconds, got clock={clock!r}")
         self._policy = policy
         self._mode = mode
-        if budget is not None and not (isinstance(budget, (int, float)) and np.isfinite(budget)
-                                       and budget > 0):
-            raise ValueError(f"budget must be a positive number of seconds, got budget={budget!r}")
-        self._deadline = float(deadline) if deadline is not None else policy.time_step
-        periods = 1.0 if mode == "realtime" else DETERMINISTIC_BUDGET_PERIODS
-        self._budget = float(budget) if budget is not None else periods * policy.time_step
+        self._clock = clock
+        realtime = mode == "realtime"
+        self._deadline = (float(deadline) if deadline is not None else policy.time_step) if realtime else None
+        self._budget = (float(budget) if budget is not None else policy.time_step) if realtime else None
         h = policy.time_step
         self._estimated_state = self.DeclareVectorInputPort("estimated_state", policy.num_states)
         self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
@@ -401,9 +417,15 @@ class PolicyController(LeafSystem):
         return self._policy.time_step
 
     @property
-    def budget(self) -> float:
-        """Wall-clock budget of one feedback event (and of one inline preparation) [s]."""
+    def budget(self) -> float | None:
+        """Wall-clock budget of one feedback event in real-time mode [s] (None in
+        deterministic mode, which has none)."""
         return self._budget
+
+    @property
+    def deadline(self) -> float | None:
+        """Wall-clock budget of one real-time preparation [s] (None in deterministic mode)."""
+        return self._deadline
 
     def get_estimated_state_input_port(self):
         return self._estimated_state
@@ -433,7 +455,8 @@ class PolicyController(LeafSystem):
         return context.get_abstract_state(self._pending_index).get_value() if self._policy.prepares else None
 
     def _feedback(self, context, state):
-        start = time.perf_counter()
+        clock = self._clock
+        start = clock()
         policy = self._policy
         k = policy.knot_index(context.get_time())
         x = self._estimated_state.Eval(context)
@@ -446,12 +469,12 @@ class PolicyController(LeafSystem):
                 state.get_mutable_abstract_state(self._pending_index).set_value(pending)
         fallback, status, u, overruns = 0.0, QPStatus.SOLVED, None, 0
         if np.isfinite(x).all() and policy.admissible(k, x):
-            begin = time.perf_counter()  # the wait for a preparation above has its own deadline
+            begin = clock()  # the wait for a preparation above has its own deadline
             try:
                 u, status, next_memory = policy.control(k, x, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
-            if time.perf_counter() - begin > self._budget:  # too late to be used
+            if self._budget is not None and clock() - begin > self._budget:  # too late to be used
                 u, overruns = None, 1
         if u is None or status != QPStatus.SOLVED or not np.isfinite(u).all():
             u = policy.fallback(k, memory)
@@ -468,7 +491,7 @@ class PolicyController(LeafSystem):
         discrete = state.get_mutable_discrete_state()
         discrete.get_mutable_vector(self._actuation_index).set_value(u)
         discrete.get_mutable_vector(self._status_index).set_value(np.array(
-            [float(status), fallback, time.perf_counter() - start, previous[3] + misses, prepared_seconds,
+            [float(status), fallback, clock() - start, previous[3] + misses, prepared_seconds,
              previous[5] + overruns]))
         return EventStatus.Succeeded()
 
@@ -476,10 +499,10 @@ class PolicyController(LeafSystem):
         """(memory, pending, misses, seconds) after waiting for a pending preparation until its
         deadline; a failed preparation is dropped (the previous memory stays)."""
         try:
-            remaining = max(pending.deadline - time.perf_counter(), 0.0)
+            remaining = max(pending.deadline - self._clock(), 0.0)
             prepared, seconds = pending.future.result(timeout=remaining)
         except concurrent.futures.TimeoutError:
-            pending.deadline = time.perf_counter() + self._deadline
+            pending.deadline = self._clock() + self._deadline
             return memory, pending, 1, 0.0
         except _WORKER_FAILURES:
             return memory, None, 0, 0.0  # failed, or cancelled by `close`
@@ -503,11 +526,8 @@ class PolicyController(LeafSystem):
                 prepared, seconds = _timed_prepare(self._policy, *request, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 return EventStatus.DidNothing()  # the next feedback uses the previous memory
-            status = state.get_mutable_discrete_state().get_mutable_vector(self._status_index)
-            status.SetAtIndex(4, seconds)
-            if seconds > self._budget:  # discarded: the next feedback keeps the previous memory
-                status.SetAtIndex(5, status.GetAtIndex(5) + 1)
-                return EventStatus.Succeeded()
+            # reported only: in deterministic mode the prepared memory is used however long it took
+            state.get_mutable_discrete_state().get_mutable_vector(self._status_index).SetAtIndex(4, seconds)
             state.get_mutable_abstract_state(self._memory_index).set_value(prepared)
             return EventStatus.Succeeded()
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
@@ -524,7 +544,7 @@ class PolicyController(LeafSystem):
             self._executor = None
             return self._preparation(context, state)
         state.get_mutable_abstract_state(self._pending_index).set_value(
-            _Pending(future, time.perf_counter() + self._deadline))
+            _Pending(future, self._clock() + self._deadline))
         return EventStatus.Succeeded()
 
 

@@ -158,7 +158,10 @@ class FeedforwardController(PolicyController):
 
     Args:
         solution: The offline plan (its knots, bounds and period [s]).
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -170,8 +173,8 @@ class FeedforwardController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, budget: float | None = None):
-        super().__init__(FeedforwardPolicy(solution), budget=budget)
+    def __init__(self, solution: Solution, *, mode: str = "deterministic", budget: float | None = None):
+        super().__init__(FeedforwardPolicy(solution), mode=mode, budget=budget)
 
 
 class ConstrainedFeedbackController(PolicyController):
@@ -183,7 +186,10 @@ class ConstrainedFeedbackController(PolicyController):
 
     Args:
         solution: The offline plan with its cQP coefficients H, G, g per knot.
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -195,8 +201,8 @@ class ConstrainedFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, budget: float | None = None):
-        super().__init__(ConstrainedFeedbackPolicy(solution), budget=budget)
+    def __init__(self, solution: Solution, *, mode: str = "deterministic", budget: float | None = None):
+        super().__init__(ConstrainedFeedbackPolicy(solution), mode=mode, budget=budget)
 
 
 class GatedLinearFeedbackController(PolicyController):
@@ -205,7 +211,10 @@ class GatedLinearFeedbackController(PolicyController):
     Args:
         solution: The offline plan with its cQP coefficients.
         tolerance: How far inside a bound u_opt must be for the gate to open [input units].
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -217,8 +226,9 @@ class GatedLinearFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, tolerance: float = 1e-6, budget: float | None = None):
-        super().__init__(GatedLinearFeedbackPolicy(solution, tolerance=tolerance), budget=budget)
+    def __init__(self, solution: Solution, *, tolerance: float = 1e-6, mode: str = "deterministic",
+                 budget: float | None = None):
+        super().__init__(GatedLinearFeedbackPolicy(solution, tolerance=tolerance), mode=mode, budget=budget)
 
     @property
     def interior_fraction(self) -> float:
@@ -232,7 +242,10 @@ class SaturatedLinearFeedbackController(PolicyController):
     Args:
         solution: The offline plan.
         gains: K_k (N, m, n) [input units per state unit], e.g. from `lqr_gains`.
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -244,5 +257,6 @@ class SaturatedLinearFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, gains, budget: float | None = None):
-        super().__init__(SaturatedLinearFeedbackPolicy(solution, gains=gains), budget=budget)
+    def __init__(self, solution: Solution, *, gains, mode: str = "deterministic",
+                 budget: float | None = None):
+        super().__init__(SaturatedLinearFeedbackPolicy(solution, gains=gains), mode=mode, budget=budget)

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.controllers.base import DETERMINISTIC_BUDGET_PERIODS, WORKERS
+from cofc_drake.controllers.base import WORKERS
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
     FeedforwardController,
@@ -57,8 +57,10 @@ class ControllerOptions:
         rti_regularization: Added to RTI's condensed Hessian's diagonal (footnote 1).
         gate_tolerance: How far inside a bound an input counts as free for the gated
             offline feedback [input units].
-        budget_periods: Time budget of one update in deterministic mode, in control
-            periods (real-time CII: one period); see `PolicyController`.
+        budget_periods: Wall-clock budget of one update of real-time CII, in control
+            periods; see `PolicyController`. The other controllers, and CII in
+            deterministic mode, have no wall-clock budget: their work is bounded by
+            their QP's iteration cap, so a run gives the same result on any machine.
     """
 
     cii_iterations: int = 1
@@ -69,7 +71,7 @@ class ControllerOptions:
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
-    budget_periods: float = DETERMINISTIC_BUDGET_PERIODS
+    budget_periods: float = 1.0
 
     def __post_init__(self):
         if self.cii_mode not in ("deterministic", "realtime"):
@@ -90,7 +92,7 @@ class ControllerOptions:
             raise ValueError(f"budget_periods must be finite and > 0, got {self.budget_periods!r}")
 
     def budget(self, time_step: float) -> float:
-        """The deterministic-mode budget of one update [s] for a control period [s]."""
+        """The real-time budget of one update [s] for a control period [s]."""
         return self.budget_periods * time_step
 
 
@@ -145,30 +147,29 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
         ValueError: for an unknown name.
     """
     solution, scheduled = plan.solution, len(plan.segments) > 1
-    budget = options.budget(solution.time_step)
     if name == "feedforward":
-        return FeedforwardController(solution, budget=budget)
+        return FeedforwardController(solution)
     if name == "offline_gated_feedback":
-        return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance, budget=budget)
+        return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance)
     if name == "ci":
-        return ConstrainedFeedbackController(solution, budget=budget)
+        return ConstrainedFeedbackController(solution)
     if name == "saturated_lqr":
-        return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains, budget=budget)
+        return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains)
     if name == "riccati_cqp":
-        return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati, budget=budget)
+        return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati)
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
                       jacobian_reuse=options.cii_jacobian_reuse, mode=options.cii_mode,
                       worker=options.cii_worker,
-                      budget=None if options.cii_mode == "realtime" else budget)
+                      budget=options.budget(solution.time_step) if options.cii_mode == "realtime" else None)
         if scheduled:
             return ScheduledUpdatedController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]
         return UpdatedConstrainedFeedbackController(problem, solution=solution, **kwargs)
     if name == "rti":
         kwargs = dict(horizon_knots=options.rti_horizon_knots or None,
-                      regularization=options.rti_regularization, budget=budget)
+                      regularization=options.rti_regularization)
         if scheduled:
             return ScheduledRealTimeIterationController(plan.segments, **kwargs)
         problem, solution = plan.segments[0]

@@ -93,7 +93,10 @@ class RiccatiConstrainedFeedbackController(PolicyController):
     Args:
         solution: The offline plan.
         coefficients: `riccati_coefficients` along it.
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -106,11 +109,12 @@ class RiccatiConstrainedFeedbackController(PolicyController):
     """
 
     def __init__(self, solution: Solution, *, coefficients: RiccatiCoefficients,
-                 budget: float | None = None):
+                 mode: str = "deterministic", budget: float | None = None):
         if coefficients.hessian.shape[:2] != solution.u.shape:
             raise ValueError(f"coefficients are for {coefficients.hessian.shape[:2]} (knots, inputs), "
                              f"the solution has {solution.u.shape}")
-        super().__init__(ConstrainedFeedbackPolicy(solution, coefficients=coefficients.cqp), budget=budget)
+        super().__init__(ConstrainedFeedbackPolicy(solution, coefficients=coefficients.cqp), mode=mode,
+                         budget=budget)
 
 
 def lqr_gains(problem: OptimalControlProblem, solution: Solution, *,

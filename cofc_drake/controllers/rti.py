@@ -178,7 +178,10 @@ class RealTimeIterationController(PolicyController):
         horizon_knots: Window length nT [knots] (default: the remaining horizon).
         regularization: Added to the condensed Hessian's diagonal [cost units per input unit
             squared] (footnote 1).
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -192,9 +195,9 @@ class RealTimeIterationController(PolicyController):
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution,
                  horizon_knots: int | None = None, regularization: float = 1e-9,
-                 budget: float | None = None):
+                 mode: str = "deterministic", budget: float | None = None):
         super().__init__(RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
-                                                 regularization=regularization), budget=budget)
+                                                 regularization=regularization), mode=mode, budget=budget)
 
     @property
     def horizon_knots(self) -> int | None:
@@ -211,7 +214,10 @@ class ScheduledRealTimeIterationController(PolicyController):
         segments: (problem, solution) per sub-task, in the order they run.
         horizon_knots: Window length nT [knots].
         regularization: As for `RealTimeIterationController`.
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
+            (with a wall-clock `budget`); see `PolicyController`.
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one
+            control period).
 
     .. pydrake_system::
 
@@ -224,9 +230,9 @@ class ScheduledRealTimeIterationController(PolicyController):
     """
 
     def __init__(self, segments, *, horizon_knots: int | None = None, regularization: float = 1e-9,
-                 budget: float | None = None):
+                 mode: str = "deterministic", budget: float | None = None):
         def make_policy(problem, solution):
             return RealTimeIterationPolicy(problem, solution=solution, horizon_knots=horizon_knots,
                                            regularization=regularization)
 
-        super().__init__(SchedulePolicy(segments, make_policy=make_policy), budget=budget)
+        super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, budget=budget)

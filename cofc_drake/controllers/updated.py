@@ -206,7 +206,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
-        budget: Wall-clock budget of one update [s] (default: see `PolicyController`).
+        budget: Wall-clock budget of one update in real-time mode [s] (default: one control
+            period).
         worker: Where a real-time preparation runs ("thread" or "process"; see
             `PolicyController`).
 

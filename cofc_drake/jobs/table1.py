@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
-import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -175,29 +174,22 @@ def estimated_seconds(experiment: Experiment, name: str, measured: dict, loops: 
     return float(steps * measured["seconds_per_step"][name][nearest] + simulation)
 
 
-DEFAULT_BUDGET_SECONDS = 300.0
-"""What `run` may spend by default: a slow closed loop runs when the job fits in it."""
-
-
 def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = True,
-        horizons: dict | None = None, slow: bool = False,
-        budget_seconds: float = DEFAULT_BUDGET_SECONDS, meshcat=None) -> dict:
+        horizons: dict | None = None, slow: bool = True, meshcat=None) -> dict:
     """Measures each experiment, writes DIR/table1.json and table1.png, prints the slopes.
 
-    Each experiment's `slow_controllers` (the UR10's CII and RTI) run in the closed loop
-    when their estimated time (from the grid's step cost) keeps the job within
-    `budget_seconds`; the others' estimated times are reported in ``"skipped"``. `slow`
-    runs them all (``cofc-drake table1 --full``).
+    The closed loops are the same on any machine: every experiment's controllers, its
+    `slow_controllers` (the UR10's CII and RTI) included unless `slow` is False
+    (``cofc-drake table1 --quick``); the ones left out get their estimated time (from
+    the grid's step cost) in ``"skipped"``. The step costs themselves are wall times.
 
     Args:
         experiments: `Experiment` objects (solved here).
         horizons: nT per experiment name (default: each experiment's `table1_horizons`).
-        slow: Include all the experiments' slow controllers in the closed loops.
-        budget_seconds: The job's time budget for the slow closed loops [s].
+        slow: Include the experiments' slow controllers in the closed loops.
         meshcat: Also replay each experiment's closed loops (its `replay_controllers`)
             there, and write them as ``replay_<name>.html``.
     """
-    started = time.perf_counter()
     horizons = horizons or {}
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -215,16 +207,10 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
         results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress,
                                                            logs=logs)
         if not slow and experiment.slow_controllers:
-            estimates = {name: estimated_seconds(experiment, name, results["cases"][case], loops)
-                         for name in experiment.slow_controllers
-                         if name in experiment.closed_loop_controllers and name in CONTROLLERS}
-            fitting = []
-            for name, seconds in estimates.items():  # within the budget left, in the listed order
-                planned = time.perf_counter() - started + sum(estimates[n] for n in fitting)
-                if planned + seconds <= budget_seconds:
-                    fitting.append(name)
-            loops.update(closed_loop(experiment, names=fitting, progress=progress, logs=logs))
-            results["skipped"][case] = {name: s for name, s in estimates.items() if name not in fitting}
+            results["skipped"][case] = {
+                name: estimated_seconds(experiment, name, results["cases"][case], loops)
+                for name in experiment.slow_controllers
+                if name in experiment.closed_loop_controllers and name in CONTROLLERS}
         if meshcat is not None:
             write_replay(experiment, out_dir / f"replay_{case}.html", logs=logs, meshcat=meshcat)
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}
@@ -243,7 +229,7 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
     for case, skipped in results["skipped"].items():
         if skipped:
             listed = ", ".join(f"{name} (about {seconds / 60:.0f} min)" for name, seconds in skipped.items())
-            print(f"left out of the {case} closed loop: {listed}; `--full` runs them, about "
+            print(f"left out of the {case} closed loop (--quick): {listed}; without --quick they run, about "
                   f"{sum(skipped.values()) / 60:.0f} min more")
     print(f"wrote {out_dir}/table1.json, table1.png")
     return results
