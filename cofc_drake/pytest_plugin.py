@@ -88,7 +88,8 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         if use.outcome == "recorded":
             terminalreporter.line(f"recorded the golden {use.path}  ({use.nodeid})")
         elif use.outcome == "failed":
-            terminalreporter.line(f"FAILED {use.path}: plot {use.plot}  ({use.nodeid})")
+            plot = f": plot {use.plot}" if use.plot else ""
+            terminalreporter.line(f"FAILED {use.path}{plot}  ({use.nodeid})")
         elif use.outcome == "missing" or config.getoption("--list-goldens"):
             terminalreporter.line(f"{use.outcome} {use.path}  ({use.nodeid})")
     if config.getoption("--list-goldens"):
@@ -136,7 +137,12 @@ def golden(request, golden_tolerances):
             pytest.fail(f"no golden at {path}; record it deliberately with pytest --update-goldens",
                         pytrace=False)
         merged = {**golden_tolerances, **(tolerances or {})}
-        comparison = testing.compare_with_golden(log, path, tolerances=merged, window=window, stacklevel=2)
+        try:
+            comparison = testing.compare_with_golden(log, path, tolerances=merged, window=window,
+                                                     stacklevel=2)
+        except ValueError as error:  # not a golden, another run's length, bad tolerances
+            uses.append(_Use(request.node.nodeid, path, "failed"))
+            pytest.fail(f"cannot compare with the golden {path}: {error}", pytrace=False)
         if comparison.passed:
             uses.append(_Use(request.node.nodeid, path, "passed"))
             return comparison

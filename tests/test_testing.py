@@ -338,6 +338,15 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
     assert (tmp_path / "plots" / plot.name).is_file() and str(tmp_path / "plots") in elsewhere.stdout
     # the suite's tolerances in one place: conftest's golden_tolerances (0.5 absolute for x here)
     assert pytest("--offset", "0.25").returncode == 0
+    # a golden of another run's length fails on one line too
+    (tmp_path / "tests" / "goldens" / "g.npz").rename(tmp_path / "g.npz")
+    testing.record_golden(dataclasses.replace(synthetic(), t=np.arange(4) * 0.1, x=np.zeros((4, 2)),
+                                              u=np.zeros((4, 1)), status=np.zeros((4, 6))),
+                          tmp_path / "tests" / "goldens" / "g.npz")
+    other = pytest()
+    assert other.returncode == 1 and "cannot compare with the golden" in other.stdout
+    assert "not the same run" in other.stdout and "Traceback" not in other.stdout
+    (tmp_path / "g.npz").replace(tmp_path / "tests" / "goldens" / "g.npz")
     # a stale golden beside the used one is listed; an other version's warning points at the test
     testing.record_golden(synthetic(), tmp_path / "tests" / "goldens" / "old.npz")
     with np.load(tmp_path / "tests" / "goldens" / "g.npz") as data:
