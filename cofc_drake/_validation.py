@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+
+
+def pool_size(workers: int, tasks: int) -> int:
+    """How many worker processes `tasks` tasks get when `workers` are asked for: no more
+    than the tasks and than the cores this process may run on (more would only share
+    them), and at least one."""
+    return max(1, min(int(workers), int(tasks), len(os.sched_getaffinity(0))))
 
 
 def require_finite(name: str, value) -> None:

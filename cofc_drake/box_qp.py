@@ -89,13 +89,19 @@ class BoxQP:
         max_iterations: proxsuite's iteration cap.
         closed_form: Use the closed form when m == 1.
         active_set_limit: Largest m solved by the active-set method (0: never).
+        retry: Repeat a failed warm-started proxsuite solve once from scratch (off for a
+            solve whose work must stay within one attempt, as a real-time update's).
     """
 
     def __init__(self, num_variables: int, *, eps_abs: float = 1e-10,
                  max_iterations: int = 1000, closed_form: bool = True,
-                 active_set_limit: int = 12):
+                 active_set_limit: int = 12, retry: bool = True):
         if int(num_variables) < 1:
             raise ValueError(f"num_variables must be >= 1, got num_variables={num_variables!r}")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
+                or max_iterations < 1:
+            raise ValueError(f"max_iterations must be an integer >= 1, got max_iterations={max_iterations!r}")
+        self._retry = bool(retry)
         self.num_variables = int(num_variables)
         self._closed_form = closed_form and self.num_variables == 1
         self._active_set = self.num_variables <= active_set_limit
@@ -187,7 +193,7 @@ class BoxQP:
         else:
             qp.solve()
         status = _STATUS.get(qp.results.info.status, QPStatus.FAILED)
-        retried = status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x))
+        retried = self._retry and (status != QPStatus.SOLVED or not np.all(np.isfinite(qp.results.x)))
         if retried:
             # A warm start from a very different QP can fail: retry once from scratch.
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS

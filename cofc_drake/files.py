@@ -2,7 +2,9 @@
 
 A reader never sees half a file, an interrupted job leaves the previous file whole, and a
 symlink at the target is replaced rather than followed (so a planted link cannot make a
-job overwrite another file). Every OSError names the path it concerns.
+job overwrite another file). A file that grows line by line (a sweep's records) is opened
+by `open_for_appending`, which refuses a symlink instead. Every OSError names the path it
+concerns.
 """
 
 from __future__ import annotations
@@ -18,6 +20,20 @@ def write_text_atomically(path, text: str) -> pathlib.Path:
     rename: a reader never sees half a file, and an existing symlink at `path` is replaced,
     not followed. OSError names the path."""
     return write_bytes_atomically(path, text.encode())
+
+
+def open_for_appending(path):
+    """`path` opened for appending text (created 0644 if missing), never through a symlink:
+    a link there, dangling or not, is an OSError naming the path, and nothing is written."""
+    path = pathlib.Path(path)
+    try:
+        descriptor = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as error:
+        if path.is_symlink():
+            raise OSError(f"cannot append to {path}: it is a symbolic link (to {os.readlink(path)}), "
+                          "which cofc-drake does not write through; remove it") from error
+        raise OSError(f"cannot append to {path}: {error.strerror or error}") from error
+    return os.fdopen(descriptor, "a")
 
 
 def save_figure(figure, path, *, dpi: int = 110) -> pathlib.Path:

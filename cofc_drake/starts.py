@@ -25,6 +25,7 @@ from collections.abc import Callable
 import numpy as np
 from tqdm.auto import tqdm
 
+from cofc_drake._validation import pool_size
 from cofc_drake.problem import OptimalControlProblem
 
 STARTS = ("zero", "midpoint", "lower bound", "upper bound", "problem policy")
@@ -242,7 +243,7 @@ def forked_map(task: Callable[[int], object], count: int, *, workers: int = 1,
     _FORKED_TASK = task
     try:
         context = multiprocessing.get_context("fork")
-        with concurrent.futures.ProcessPoolExecutor(min(workers, count), mp_context=context) as pool:
+        with concurrent.futures.ProcessPoolExecutor(pool_size(workers, count), mp_context=context) as pool:
             futures = {pool.submit(_run_forked, i): i for i in range(count)}
             for future in concurrent.futures.as_completed(futures):
                 i = futures[future]
@@ -261,7 +262,7 @@ def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool 
     `workers` forked processes when workers > 1 (`forked_map`)."""
     bar = tqdm(total=len(jobs), disable=not progress, leave=False, unit="start")
     if workers > 1 and len(jobs) > 1:
-        bar.set_description(f"{len(jobs)} {description}s on {min(workers, len(jobs))} workers")
+        bar.set_description(f"{len(jobs)} {description}s on {pool_size(workers, len(jobs))} workers")
     best = np.inf
 
     def starting(index):

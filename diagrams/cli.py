@@ -160,20 +160,23 @@ def _sweep(args) -> int:
         return _sweep_on(args, cls(scenario), controllers, args.scheduler)
     import distributed  # optional: the "cluster" extra
 
-    # scheduler, workers and dashboard on the loopback interface only: a Dask scheduler runs
-    # whatever pickled task it is sent, so it must not be reachable from other hosts
+    # A Dask scheduler runs whatever pickled task it is sent: scheduler, workers and dashboard
+    # listen on the loopback interface only, and the cluster speaks TLS with credentials made
+    # for this run (security=True), so another local process cannot connect to it either.
     with distributed.LocalCluster(n_workers=args.local_cluster, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address="127.0.0.1:0") as cluster:
-        print(f"local Dask cluster: scheduler {cluster.scheduler_address}, "
+                                  host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                  security=True) as cluster:
+        print(f"local Dask cluster: scheduler {cluster.scheduler_address} (TLS, this run's credentials), "
               f"dashboard {cluster.dashboard_link}")
-        return _sweep_on(args, cls(scenario), controllers, cluster.scheduler_address)
+        return _sweep_on(args, cls(scenario), controllers, cluster.scheduler_address,
+                         security=cluster.security)
 
 
-def _sweep_on(args, experiment, controllers, scheduler) -> int:
+def _sweep_on(args, experiment, controllers, scheduler, *, security=None) -> int:
     meshcat = _live_meshcat(args)
     sweep.run(pathlib.Path(args.out), experiment, runs=args.runs, seed=args.seed, controllers=controllers,
               scheduler=scheduler, workers=args.workers, progress=not args.quiet, force_new=args.force_new,
-              meshcat=meshcat)
+              meshcat=meshcat, security=security)
     _wait_for_the_viewer(meshcat)
     return 0
 

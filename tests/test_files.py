@@ -6,7 +6,8 @@ import json
 import pytest
 
 from cofc_drake.diagrams.cli import main
-from cofc_drake.files import write_text_atomically
+from cofc_drake.files import open_for_appending, write_text_atomically
+from cofc_drake.jobs import sweep
 
 
 def test_a_planted_symlink_is_replaced_not_followed(tmp_path):
@@ -19,6 +20,29 @@ def test_a_planted_symlink_is_replaced_not_followed(tmp_path):
     assert not link.is_symlink() and link.read_text() == "{}"
     assert oct(link.stat().st_mode & 0o777) == oct(0o644)
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+@pytest.mark.parametrize("dangling", [False, True])
+def test_records_are_never_appended_through_a_symlink(tmp_path, dangling):
+    """A sweep's runs.jsonl that is a link (to a file, or dangling) is refused before any run:
+    the target is neither written nor created."""
+    victim = tmp_path / "victim.txt"
+    if not dangling:
+        victim.write_text("precious\n")
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "runs.jsonl").symlink_to(victim)
+    calls = []
+    with pytest.raises(OSError, match=r"runs.jsonl: it is a symbolic link .*victim.txt"):
+        sweep.run_sweep([{"run": 0, "seed": 1}], out, executor=sweep.SerialExecutor(), progress=False,
+                        function=lambda task: calls.append(task) or {"run": 0, "seed": 1})
+    assert calls == []
+    assert victim.exists() != dangling and (dangling or victim.read_text() == "precious\n")
+    with open_for_appending(tmp_path / "plain.jsonl") as stream:  # a plain file is appended to
+        stream.write("a\n")
+    with open_for_appending(tmp_path / "plain.jsonl") as stream:
+        stream.write("b\n")
+    assert (tmp_path / "plain.jsonl").read_text() == "a\nb\n"
 
 
 def test_an_unwritable_place_is_named(tmp_path):

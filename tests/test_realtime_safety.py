@@ -9,6 +9,7 @@ budget of real-time mode is tested with an injected clock, and deterministic mod
 shown deaf to the clock.
 """
 
+import gc
 import itertools
 
 import numpy as np
@@ -18,17 +19,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from cofc_drake import box_qp
+from cofc_drake.box_qp import QPStatus
 from cofc_drake.controllers import (
     CONTROLLERS,
     ConstrainedFeedbackController,
     ConstrainedFeedbackPolicy,
     ControllerOptions,
     PolicyController,
+    RealTimeIterationController,
     Status,
     UpdatedConstrainedFeedbackController,
     make_controller,
     make_plan,
 )
+from cofc_drake.controllers.rti import CONDITION_LIMIT, QP_ITERATIONS, RtiMemory
 from cofc_drake.solver import SolverOptions
 
 NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
@@ -221,3 +226,138 @@ def test_non_finite_times_map_to_the_plans_ends(plans):
     policy = make_controller("ci", plans[0], options=ControllerOptions(), solver=SolverOptions()).policy
     assert policy.knot_index(float("nan")) == 0 and policy.knot_index(-float("inf")) == 0
     assert policy.knot_index(float("inf")) == policy.num_knots - 1
+
+
+@pytest.fixture(scope="module")
+def near_singularity(vsa_scenario):
+    """The case study with T = 2 s and 40 offline iterations, where RTI once spent 127 s in one
+    update: its measured state at t = 1.39 s has z just past the model's singularity 1/eps."""
+    experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=40)
+    plan = make_plan([(experiment.problem, experiment.solution)],
+                     min_eigenvalue=experiment.solver_options.min_eigenvalue)
+    return experiment, plan, np.array([1.382, 0.367, 2.089, -0.261])
+
+
+def _counted(policy):
+    """Wraps an RTI policy so that it records the QP solves (iterations, from inside `control`)
+    and the windows built inside `control`; returns the record."""
+    record = {"iterations": [], "windows_in_control": 0, "in_control": False}
+    make_qp, window, control = policy.qp, policy.window, policy.control
+
+    def qp(size):
+        solver = make_qp(size)
+        if not getattr(solver, "counted", False):
+            solve = solver.solve
+
+            def counted_solve(*args, **kwargs):
+                result = solve(*args, **kwargs)
+                record["iterations"].append(result.iterations)
+                return result
+
+            solver.solve, solver.counted = counted_solve, True
+        return solver
+
+    def counted_window(*args, **kwargs):
+        record["windows_in_control"] += record["in_control"]
+        return window(*args, **kwargs)
+
+    def counted_control(*args):
+        record["in_control"] = True
+        try:
+            return control(*args)
+        finally:
+            record["in_control"] = False
+
+    policy.qp, policy.window, policy.control = qp, counted_window, counted_control
+    return record
+
+
+def test_rti_solves_no_qp_on_a_degenerate_window_and_takes_the_cheap_path(near_singularity):
+    """The window prepared at the state past the singularity has a Hessian that is not
+    positive definite: the feedback on it runs CI's cQP, solves no condensed QP and gives
+    a bounded input."""
+    experiment, plan, x = near_singularity
+    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
+                             solver=experiment.solver_options).policy
+    window = policy.window(139, experiment.solution.u[139:], x)
+    assert window.degenerate and not window.spread <= CONDITION_LIMIT
+    record = _counted(policy)
+    u, status, memory = policy.control(139, x, RtiMemory(window))
+    assert record["iterations"] == [] and status == QPStatus.SOLVED
+    cheap = ConstrainedFeedbackPolicy(experiment.solution).control(139, x, None).u
+    np.testing.assert_array_equal(u, cheap)
+    assert memory.step is None  # the next preparation builds a window from the measured state
+    # the windows of the case study's own run are far from the limit (measured: 8.6e7 at most)
+    assert policy.window(0, experiment.solution.u, experiment.solution.x[0]).spread < 1e-4 * CONDITION_LIMIT
+
+
+def test_rti_near_the_singularity_stays_bounded_in_work_and_recovers(near_singularity):
+    """States around z = 1/eps mixed with states on the plan: every output finite and inside
+    the bounds, every condensed QP one attempt within `QP_ITERATIONS`, no window built inside
+    a feedback, and feedback at every good state (the first after a bad one included)."""
+    experiment, plan, singular = near_singularity
+    solution = experiment.solution
+    h = solution.time_step
+    dut = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
+                          solver=experiment.solver_options)
+    record = _counted(dut.policy)
+    rng = np.random.default_rng(7)
+    context = dut.CreateDefaultContext()
+    start = 120
+    context.SetTime(start * h)
+    simulator = Simulator(dut, context)
+    port = dut.get_estimated_state_input_port()
+    for i in range(40):
+        k = start + i
+        near = i % 3 == 1
+        x = singular + rng.uniform(-0.15, 0.15, 4) if near else solution.x[k] + rng.uniform(-0.01, 0.01, 4)
+        port.FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        u = dut.get_actuation_output_port().Eval(context)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert np.all(np.isfinite(u)) and np.all((u >= 0.0) & (u <= 1.0)), (i, x)
+        if not near:
+            assert status.fallback == 0.0, (i, x)
+    assert record["windows_in_control"] == 0
+    assert record["iterations"] and max(record["iterations"]) <= QP_ITERATIONS
+
+
+def test_rti_leaves_a_fallback_at_the_next_good_state_without_building_a_window_there(short, plans):
+    """After a NaN at knot 5: knot 6 is feedback on the cheap path (no window built in the
+    feedback), its preparation builds the window of knot 7, and from knot 7 on RTI runs on its
+    own windows again."""
+    solution = short.solution
+    h = solution.time_step
+    dut = build("rti", short, plans)
+    record = _counted(dut.policy)
+    context = dut.CreateDefaultContext()
+    simulator = Simulator(dut, context)
+    starts, fallbacks = [], []
+    for k in range(10):
+        x = solution.x[k] + 0.01
+        if k == 5:
+            x[1] = np.nan
+        dut.get_estimated_state_input_port().FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        fallbacks.append(Status(dut.get_status_output_port().Eval(context)).fallback)
+        starts.append(dut.memory(context).window.start)
+    assert fallbacks == [0.0] * 5 + [1.0] + [0.0] * 4
+    assert starts == [k + 1 for k in range(5)] + [5, 7, 8, 9, 10]
+    assert record["windows_in_control"] == 0
+
+
+def test_rti_keeps_one_qp_solver_whatever_the_number_of_window_sizes(short):
+    """With the window to the horizon every step has another QP size; the solvers of the sizes
+    passed are released (once 3.2 GB after 100 steps)."""
+    solution = short.solution
+    h = solution.time_step
+    dut = RealTimeIterationController(short.problem, solution=solution)  # horizon_knots=None
+    gc.collect()
+    before = len(box_qp._LIVE_SOLVERS)
+    context = dut.CreateDefaultContext()
+    simulator = Simulator(dut, context)
+    dut.get_estimated_state_input_port().FixValue(context, solution.x[0])
+    simulator.AdvanceTo(30.5 * h)
+    gc.collect()
+    assert Status(dut.get_status_output_port().Eval(context)).fallback == 0.0
+    assert len(box_qp._LIVE_SOLVERS) - before <= 1

@@ -1,12 +1,15 @@
 """Monte Carlo sweeps: seeded draws, resume, corrupt records."""
 
+import concurrent.futures
 import dataclasses
 import json
+import os
 
 import numpy as np
 import pytest
 from conftest import vsa_experiment_for
 
+from cofc_drake._validation import pool_size
 from cofc_drake.diagrams.cli import main
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
 from cofc_drake.experiment import save_scenario
@@ -251,9 +254,28 @@ def test_the_cli_starts_a_loopback_dask_cluster(tmp_path, capsys):
                         "sweep:\n  count: 1\n  start: [0.2, 0.6]\n")
     assert main(["sweep", "--scenario", str(scenario), "--local-cluster", "2", "--runs", "2",
                  "--controllers", "feedforward,ci", "--out", str(tmp_path / "s"), "--quiet"]) == 0
-    printed = capsys.readouterr().out
-    assert "scheduler tcp://127.0.0.1:" in printed and "dashboard http://127.0.0.1:" in printed
+    captured = capsys.readouterr()
+    printed = captured.out
+    assert "scheduler tls://127.0.0.1:" in printed and "dashboard http://127.0.0.1:" in printed
     assert len((tmp_path / "s" / "runs.jsonl").read_text().splitlines()) == 2
+    assert "ERROR" not in captured.err  # the client is closed before the cluster
+
+
+def test_a_process_without_the_runs_credentials_cannot_use_the_local_cluster():
+    """The local cluster speaks TLS with this run's credentials: a plain client of another
+    local process is refused, one with the credentials runs a task."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1",
+                                  dashboard_address=None, security=True) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tls://")
+        with pytest.raises((OSError, TimeoutError, ValueError)):
+            distributed.Client(address.replace("tls://", "tcp://"), timeout=3)
+        stranger = distributed.security.Security.temporary()  # TLS, but not this run's credentials
+        with pytest.raises((OSError, TimeoutError)):
+            distributed.Client(address, security=stranger, timeout=3)
+        with distributed.Client(address, security=cluster.security) as client:
+            assert client.submit(sum, [1, 2]).result() == 3
 
 
 def test_a_sweep_and_table1_replay_their_runs_in_a_live_meshcat(tmp_path, vsa_scenario):
@@ -269,3 +291,19 @@ def test_a_sweep_and_table1_replay_their_runs_in_a_live_meshcat(tmp_path, vsa_sc
                meshcat=start_meshcat())
     page = (tmp_path / "t" / "replay_vsa.html").read_text()
     assert "5 CII (19)-(21)" in page and "the plan (ghost)" in page
+
+
+def test_a_pool_never_has_more_workers_than_runs_or_cores(tasks, tmp_path, monkeypatch):
+    """`--workers 24` for one run forks one process; 100000 for many runs, one per core."""
+    cores = len(os.sched_getaffinity(0))
+    assert pool_size(24, 1) == 1 and pool_size(100_000, 50) == cores and pool_size(0, 5) == 1
+    sizes = []
+    real = concurrent.futures.ProcessPoolExecutor
+
+    def recording(max_workers=None, **kwargs):
+        sizes.append(max_workers)
+        return real(max_workers=max_workers, **kwargs)
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
+    records = sweep.run_sweep(tasks[:1], tmp_path / "one", workers=24, progress=False)
+    assert sizes == [1] and sorted(records) == [0]

@@ -20,6 +20,14 @@ re-linearised and H, g0, F are condensed. The cost is O(nT^2) for the condensing
 and O((m nT)^3) for the QP, against CI's O(m^3) (Table I). A window shorter than
 the remaining horizon (`horizon_knots`) ends with the cost-to-go (10) of the
 offline plan, as CII's cap does.
+
+As real-time code (beyond the paper): a feedback never builds a window. Where it has no
+window for its knot (a start late in the plan, the first knot after a fallback, a
+sub-task's switch) or the prepared Hessian is degenerate (`CONDITION_LIMIT`), it takes
+the cheap path, CI's cQP (18) on the offline plan, and the preparation that follows
+builds the next window from the measured state. The QP has one attempt of at most
+`QP_ITERATIONS` proxsuite iterations, and one solver is kept, so memory does not grow
+with the steps.
 """
 
 from __future__ import annotations
@@ -30,11 +38,34 @@ import numpy as np
 
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
-from cofc_drake.controllers.offline import check_problem_and_solution
+from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy, check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import condense, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
+
+CONDITION_LIMIT = 1e14
+"""A condensed Hessian whose Cholesky pivots spread by more than this (their ratio is a
+lower bound on its condition number) is degenerate: a QP on it is not solved. Measured
+on the case studies' RTI runs: at most 2e5 (joint) and 5e9 (UR10)."""
+
+QP_ITERATIONS = 500
+"""RTI's cap on proxsuite iterations per update (one attempt, no retry). Measured on the
+case studies' RTI runs: at most 40 (UR10; the joint's windows are solved exactly by the
+active-set method)."""
+
+
+def pivot_spread(hessian: np.ndarray) -> float:
+    """max / min of the Cholesky pivots of a symmetric matrix (inf when it is not positive
+    definite or not finite): a cheap lower bound on its condition number."""
+    if not np.all(np.isfinite(hessian)):
+        return np.inf
+    try:
+        pivots = np.diag(np.linalg.cholesky(hessian)) ** 2
+    except np.linalg.LinAlgError:
+        return np.inf
+    smallest = pivots.min()
+    return float(pivots.max() / smallest) if smallest > 0 else np.inf
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +79,12 @@ class CondensedWindow:
     gradient: np.ndarray  # g0 (m T,)
     state_gain: np.ndarray  # F (m T, n)
     working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
+    spread: float = 1.0  # `pivot_spread` of the Hessian
+
+    @property
+    def degenerate(self) -> bool:
+        """Whether the Hessian is too ill-conditioned to solve a QP on (`CONDITION_LIMIT`)."""
+        return not self.spread <= CONDITION_LIMIT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +125,8 @@ class RealTimeIterationPolicy(Policy):
         self.solution = solution
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)
-        self._qps: dict[int, BoxQP] = {}
+        self._qp: BoxQP | None = None
+        self._offline = ConstrainedFeedbackPolicy(solution)  # the cheap path
         self.trust_plan(solution.x)
         self._first = self.window(0, solution.u, solution.x[0])
 
@@ -111,19 +149,28 @@ class RealTimeIterationPolicy(Policy):
         x = p.dynamics.rollout(x_start, u, t0=start * p.time_step)
         model = linearize(p, x, u, start_knot=start, terminal_cost=terminal)
         hessian, gradient, state_gain = condense(model, floor=self.regularization)
-        return CondensedWindow(start, u, x, hessian, gradient, state_gain)
+        return CondensedWindow(start, u, x, hessian, gradient, state_gain, spread=pivot_spread(hessian))
 
     def qp(self, size: int) -> BoxQP:
-        """The (reused) QP solver of `size` variables."""
-        if size not in self._qps:
-            self._qps[size] = BoxQP(size)
-        return self._qps[size]
+        """The QP solver of `size` variables: the one kept while windows keep that size, a new
+        one (replacing it) when they change size."""
+        if self._qp is None or self._qp.num_variables != size:
+            self._qp = BoxQP(size, max_iterations=QP_ITERATIONS, retry=False)
+        return self._qp
 
     def initial_memory(self):
         return RtiMemory(self._first)
 
     def enter(self, k, x):
-        return RtiMemory(self.window(k, self.solution.u[k:], x))
+        """At a sub-task's switch: the window prepared offline for its first knot (k = 0),
+        else none (the cheap path, then a window prepared from the measured state)."""
+        return RtiMemory(self._first)
+
+    def _cheap_path(self, k, x, memory) -> Decision:
+        """CI's cQP on the offline plan; with no step in the memory, the preparation that
+        follows builds a window for k + 1 from the measured state."""
+        u, status, _ = self._offline.control(k, x, self._offline.initial_memory())
+        return Decision(u, status, RtiMemory(memory.window))
 
     def fallback(self, k, memory):
         """The current window's nominal input at knot k, or the offline plan's outside it."""
@@ -134,8 +181,8 @@ class RealTimeIterationPolicy(Policy):
 
     def control(self, k, x, memory):
         window = memory.window
-        if k != window.start:  # no window for this knot (after a fallback): prepare one from x now
-            window = self.window(k, self.solution.u[k:], x)
+        if k != window.start or window.degenerate:
+            return self._cheap_path(k, x, memory)
         p = self.problem
         m = p.num_inputs
         lower = (p.u_min - window.u).ravel()
@@ -155,11 +202,13 @@ class RealTimeIterationPolicy(Policy):
     def prepare(self, k, x, u, memory):
         """The window for k + 1: the shifted solution u* + dU (the offline plan appended at the
         far end) rolled out from the model's prediction of x_{k+1}, warm-started by the
-        shifted active set."""
+        shifted active set; after the cheap path, the offline plan from that prediction."""
         p = self.problem
-        if memory.step is None or k + 1 >= p.num_knots or memory.window.start != k:
+        if k + 1 >= p.num_knots:
             return memory
         x_next = p.dynamics.step(x, u, k * p.time_step)
+        if memory.step is None or memory.window.start != k:
+            return RtiMemory(self.window(k + 1, self.solution.u[k + 1:], x_next))
         window = self.window(k + 1, p.clip(memory.window.u + memory.step)[1:], x_next)
         m = p.num_inputs
         active = memory.working_set.reshape(-1, m)[1:]  # the shifted solution's bounds, one knot on

@@ -33,8 +33,9 @@ import time
 import numpy as np
 from tqdm.auto import tqdm
 
+from cofc_drake._validation import pool_size
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
-from cofc_drake.files import save_figure, write_text_atomically
+from cofc_drake.files import open_for_appending, save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
 
 
@@ -202,11 +203,13 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
 
     Args:
         tasks: One dict per run with at least ``run`` and ``seed`` (shipped to `function`).
-        executor: A concurrent.futures-style executor; default a process pool of `workers`.
+        executor: A concurrent.futures-style executor; default a process pool of `workers`,
+            no more than the runs to do and the cores (`pool_size`).
         on_record: Called with each record once it is written.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "runs.jsonl"
+    open_for_appending(path).close()  # refuses a symlink before any record is read or any run starts
     done = read_records(path, runs=max((task["run"] for task in tasks), default=-1) + 1)
     for task in tasks:
         if task["run"] in done and done[task["run"]]["seed"] != task["seed"]:
@@ -215,11 +218,12 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
     todo = [task for task in tasks if task["run"] not in done]
     own = executor is None
     if own:
-        executor = concurrent.futures.ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent)
+        executor = concurrent.futures.ProcessPoolExecutor(max_workers=pool_size(workers, len(todo)),
+                                                          initializer=_die_with_parent)
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep", disable=not progress)
     try:
         futures = {executor.submit(function, task): task["run"] for task in todo}
-        with path.open("a") as stream:
+        with open_for_appending(path) as stream:
             for future in concurrent.futures.as_completed(futures):
                 record = future.result()
                 stream.write(json.dumps(record) + "\n")
@@ -279,7 +283,7 @@ def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normali
 
 def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: int = 0, controllers=None,
         scheduler: str | None = None, workers: int = 2, progress: bool = True,
-        force_new: bool = False, meshcat=None) -> dict:
+        force_new: bool = False, meshcat=None, security=None) -> dict:
     """The ``cofc-drake sweep`` job: solve, tasks, execution (process pool or Dask), summary, plot.
 
     Args:
@@ -290,6 +294,8 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         controllers: Registry names (default: the experiment's `sweep_controllers`).
         scheduler: A Dask scheduler address (default: a local process pool of `workers`;
             one worker runs the tasks in this process).
+        security: The Dask `distributed.Security` to connect to `scheduler` with (e.g. a
+            TLS `LocalCluster`'s own ``cluster.security``); the client is closed at the end.
         force_new: Start afresh in a directory that holds a sweep of another configuration
             (its records are kept as ``runs.jsonl.replaced``).
         meshcat: After the sweep, replay run 0 (its draw, the sweep's controllers) there,
@@ -313,7 +319,7 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         read_records(out_dir / "runs.jsonl", runs=runs)  # a corrupt file stops the sweep now
         save_scenario(experiment.scenario, out_dir / "scenario.yaml")
         summary = _run_locked(out_dir, experiment, runs=runs, seed=seed, controllers=controllers,
-                              scheduler=scheduler, workers=workers, progress=progress)
+                              scheduler=scheduler, workers=workers, progress=progress, security=security)
         if meshcat is not None:
             drawn, _ = experiment.drawn(np.random.default_rng(run_seed(seed, 0)))
             logs = {name: drawn.simulate(name) for name in controllers}
@@ -321,16 +327,19 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
         return summary
 
 
-def _run_locked(out_dir, experiment, *, runs, seed, controllers, scheduler, workers, progress) -> dict:
+def _run_locked(out_dir, experiment, *, runs, seed, controllers, scheduler, workers, progress,
+                security=None) -> dict:
     if not experiment.solved:
         experiment.solve(progress=progress, check=False)
     tasks = make_tasks(experiment, runs, seed, controllers)
-    executor = SerialExecutor() if workers == 1 else None
-    if scheduler is not None:
+    if scheduler is None:
+        records = run_sweep(tasks, out_dir, executor=SerialExecutor() if workers == 1 else None,
+                            workers=workers, progress=progress)
+    else:
         from distributed import Client  # optional: the "cluster" extra
 
-        executor = Client(scheduler).get_executor()
-    records = run_sweep(tasks, out_dir, executor=executor, workers=workers, progress=progress)
+        with Client(scheduler, security=security) as client:  # closed with the sweep
+            records = run_sweep(tasks, out_dir, executor=client.get_executor(), progress=progress)
     summary = summarize(records, success_threshold=experiment.success_threshold)
     write_text_atomically(out_dir / "summary.json", json.dumps(summary, indent=2))
     plot(records, out_dir / "sweep.png", ylabel=experiment.cost_name)
