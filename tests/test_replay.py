@@ -33,7 +33,10 @@ def screenshots(tmp_path, experiment, logs=None):
     empty.SetProperty("/Axes", "visible", False)  # the world triad is blue too
     (tmp_path / "empty.html").write_text(empty.StaticHtml())
     write_replay(experiment, tmp_path / "replay.html", logs=logs)
-    return (colour_counts(render_html_to_png(tmp_path / f"{name}.html", tmp_path / f"{name}.png"))
+    # 2 s of page time: Chromium draws every animation frame of it in software, which on a
+    # loaded machine took 35-75 s (and often over 200 s) for the default 8 s
+    return (colour_counts(render_html_to_png(tmp_path / f"{name}.html", tmp_path / f"{name}.png",
+                                             virtual_time_ms=2000, timeout=240.0))
             for name in ("empty", "replay"))
 
 
@@ -42,7 +45,8 @@ def test_the_ur10_replay_shows_the_robots_and_the_plans_ghost(tmp_path):
     experiment.solve()
     empty, replay = screenshots(tmp_path, experiment)
     assert max(empty.values()) < 20  # the check sees nothing on a page without models
-    assert replay["blue"] > 500 and replay["green"] > 500 and replay["orange"] > 500, replay
+    # blue (CI's joints) depends on the pose of the frame shown: 385-800 measured at 2 s
+    assert replay["blue"] > 200 and replay["green"] > 500 and replay["orange"] > 500, replay
 
 
 def test_the_joint_replay_shows_the_joints_and_the_plans_ghost(tmp_path, vsa_scenario):

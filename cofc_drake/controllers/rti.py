@@ -26,8 +26,8 @@ window for its knot (a start late in the plan, the first knot after a fallback, 
 sub-task's switch) or the prepared Hessian is degenerate (`CONDITION_LIMIT`), it takes
 the cheap path, CI's cQP (18) on the offline plan, and the preparation that follows
 builds the next window from the measured state. The QP has one attempt of at most
-`QP_ITERATIONS` proxsuite iterations, and one solver is kept, so memory does not grow
-with the steps.
+`QP_ITERATIONS` proxsuite outer iterations, and one solver is kept, so memory does not
+grow with the steps.
 """
 
 from __future__ import annotations
@@ -47,12 +47,13 @@ from cofc_drake.solution import Solution
 CONDITION_LIMIT = 1e14
 """A condensed Hessian whose Cholesky pivots spread by more than this (their ratio is a
 lower bound on its condition number) is degenerate: a QP on it is not solved. Measured
-on the case studies' RTI runs: at most 2e5 (joint) and 5e9 (UR10)."""
+on the case studies' RTI runs (nT = 50): at most 8.6e7 on the joint and 8.4e3 on the UR10;
+past the joint's singularity z = 1/eps the Hessian is not positive definite at all."""
 
-QP_ITERATIONS = 500
-"""RTI's cap on proxsuite iterations per update (one attempt, no retry). Measured on the
-case studies' RTI runs: at most 40 (UR10; the joint's windows are solved exactly by the
-active-set method)."""
+QP_ITERATIONS = 1000
+"""RTI's cap on proxsuite's outer iterations per update: one attempt, no retry from
+scratch (the cap before, with a retry, allowed twice as many). A QP that reaches it gives
+the fallback; a cap of 200 did so 85 times in the UR10's 13,500 updates."""
 
 
 def pivot_spread(hessian: np.ndarray) -> float:

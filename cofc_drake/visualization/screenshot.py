@@ -28,8 +28,10 @@ def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 7
                        virtual_time_ms: int = 8000, timeout: float = 90.0, retries: int = 2) -> pathlib.Path:
     """Screenshots `html_path` after `virtual_time_ms` of page time (scripts run, WebGL draws).
 
-    Chromium occasionally hangs at start-up; each attempt is killed after `timeout`
-    seconds and retried up to `retries` more times.
+    Chromium draws every animation frame of the page time in software, so the real time an
+    attempt takes grows with `virtual_time_ms` and with the machine's load (the UR10 replay:
+    4-14 s quiet, 35 s to over 200 s with every core busy, for 8 s of page time). Each
+    attempt is killed after `timeout` seconds and retried up to `retries` more times.
 
     Raises:
         RuntimeError: no Chromium, or no screenshot after all attempts (with its stderr).
