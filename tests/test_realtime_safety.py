@@ -230,8 +230,9 @@ def test_non_finite_times_map_to_the_plans_ends(plans):
 
 @pytest.fixture(scope="module")
 def near_singularity(vsa_scenario):
-    """The case study with T = 2 s and 40 offline iterations, where RTI once spent 127 s in one
-    update: its measured state at t = 1.39 s has z just past the model's singularity 1/eps."""
+    """The case study with T = 2 s and 40 offline iterations, and a measured state at t = 1.39 s
+    with z just past the model's singularity 1/eps (where a QP on RTI's window can take
+    minutes)."""
     experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=40)
     plan = make_plan([(experiment.problem, experiment.solution)],
                      min_eigenvalue=experiment.solver_options.min_eigenvalue)
@@ -348,7 +349,7 @@ def test_rti_leaves_a_fallback_at_the_next_good_state_without_building_a_window_
 
 def test_rti_keeps_one_qp_solver_whatever_the_number_of_window_sizes(short):
     """With the window to the horizon every step has another QP size; the solvers of the sizes
-    passed are released (once 3.2 GB after 100 steps)."""
+    passed are released, so memory does not grow with the steps."""
     solution = short.solution
     h = solution.time_step
     dut = RealTimeIterationController(short.problem, solution=solution)  # horizon_knots=None

@@ -52,8 +52,8 @@ past the joint's singularity z = 1/eps the Hessian is not positive definite at a
 
 QP_ITERATIONS = 1000
 """RTI's cap on proxsuite's outer iterations per update: one attempt, no retry from
-scratch (the cap before, with a retry, allowed twice as many). A QP that reaches it gives
-the fallback; a cap of 200 did so 85 times in the UR10's 13,500 updates."""
+scratch. A QP that reaches it gives the fallback. Measured on the UR10's RTI run (13,500
+updates): none reaches it, while a cap of 200 is reached 85 times."""
 
 
 def pivot_spread(hessian: np.ndarray) -> float:
