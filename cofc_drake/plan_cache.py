@@ -15,11 +15,10 @@ import io
 import json
 import pathlib
 import warnings
-import zipfile
 
 import numpy as np
 
-from cofc_drake.files import write_bytes_atomically
+from cofc_drake.files import read_arrays, write_bytes_atomically
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 
@@ -65,15 +64,10 @@ def write_entry(path, problem: OptimalControlProblem, solution: Solution) -> pat
 def read_entry(path) -> CacheEntry:
     """Reads an entry; ValueError names the file when it is unreadable."""
     path = pathlib.Path(path)
+    data = read_arrays(path, limit_bytes=MAX_ENTRY_BYTES, kind="cache entry")
     try:
-        with zipfile.ZipFile(path) as archive:
-            inflated = sum(info.file_size for info in archive.infolist())
-        if inflated > MAX_ENTRY_BYTES:
-            raise ValueError(f"it would inflate to {inflated / 2**20:.0f} MiB, "
-                             f"above {MAX_ENTRY_BYTES // 2**20} MiB")
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            u, history = np.array(data["u"], dtype=float), np.array(data["cost_history"], dtype=float)
+        meta = json.loads(str(data["meta"]))
+        u, history = np.asarray(data["u"], dtype=float), np.asarray(data["cost_history"], dtype=float)
         if not isinstance(meta, dict):
             raise ValueError(f"its metadata is a {type(meta).__name__}, not a mapping")
         if meta.get("format_version") != CACHE_FORMAT_VERSION:
@@ -84,7 +78,7 @@ def read_entry(path) -> CacheEntry:
                            history)
         if u.ndim != 2 or not np.all(np.isfinite(u)):
             raise ValueError("its inputs u are not a finite (N, m) array")
-    except (OSError, KeyError, TypeError, ValueError, zipfile.BadZipFile, EOFError) as error:
+    except (KeyError, TypeError, ValueError) as error:
         raise ValueError(f"{path} is not a readable cofc-drake cache entry: {error}") from error
     return entry
 

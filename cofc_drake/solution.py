@@ -6,12 +6,11 @@ import dataclasses
 import io
 import json
 import pathlib
-import zipfile
 
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from cofc_drake.files import write_bytes_atomically
+from cofc_drake.files import read_arrays, write_bytes_atomically
 from cofc_drake.linearization import CQPCoefficients
 
 FORMAT_VERSION = 1
@@ -126,31 +125,31 @@ class Solution:
                 `expected_fingerprint`) was made for a different problem.
         """
         path = pathlib.Path(path)
-        if not zipfile.is_zipfile(path):
-            raise ValueError(f"{path} is not a readable cofc-drake solution file (not a NumPy .npz archive)")
-        with zipfile.ZipFile(path) as archive:
-            inflated = sum(info.file_size for info in archive.infolist())
-        if inflated > MAX_FILE_BYTES:
-            raise ValueError(f"{path} would inflate to {inflated / 2**30:.2f} GiB, above the "
-                             f"{MAX_FILE_BYTES / 2**30:.0f} GiB a solution file may hold")
+        data = read_arrays(path, limit_bytes=MAX_FILE_BYTES, kind="solution file")
+        unreadable = f"{path} is not a readable cofc-drake solution file"
         try:
-            with np.load(path, allow_pickle=False) as data:
-                meta = json.loads(str(data["meta"]))
-                arrays = {name: np.array(data[name]) for name in (*_ARRAYS, "u_min", "u_max")}
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as error:
-            raise ValueError(f"{path} is not a readable cofc-drake solution file: {error}") from error
+            meta = json.loads(str(data["meta"]))
+        except (KeyError, json.JSONDecodeError) as error:
+            raise ValueError(f"{unreadable}: no JSON metadata ({error})") from error
+        if not isinstance(meta, dict):
+            raise ValueError(f"{unreadable}: its metadata is a {type(meta).__name__}, not a mapping")
         version = meta.get("format_version")
         if version != FORMAT_VERSION:
-            raise ValueError(
-                f"{path} has format_version={version!r}; this cofc-drake reads {FORMAT_VERSION}")
-        if expected_fingerprint is not None and meta["problem_fingerprint"] != expected_fingerprint:
-            raise ValueError(
-                f"{path} was solved for problem {meta['problem_fingerprint']!r}, "
-                f"not the current problem {expected_fingerprint!r}")
-        solution = cls(**arrays, cost=meta["cost"], iterations=meta["iterations"],
-                       status=meta["status"], regularization=meta["regularization"],
-                       seconds=meta["seconds"], problem_fingerprint=meta["problem_fingerprint"],
-                       diagnostics=meta.get("diagnostics", {}))
+            raise ValueError(f"{path} has format_version={version!r}; this cofc-drake reads {FORMAT_VERSION}")
+        if expected_fingerprint is not None and meta.get("problem_fingerprint") != expected_fingerprint:
+            raise ValueError(f"{path} was solved for problem {meta.get('problem_fingerprint')!r}, "
+                             f"not the current problem {expected_fingerprint!r}")
+        try:
+            arrays = {name: np.asarray(data[name], dtype=float) for name in (*_ARRAYS, "u_min", "u_max")}
+            solution = cls(**arrays, cost=float(meta["cost"]), iterations=int(meta["iterations"]),
+                           status=str(meta["status"]), regularization=float(meta["regularization"]),
+                           seconds=float(meta["seconds"]),
+                           problem_fingerprint=str(meta["problem_fingerprint"]),
+                           diagnostics=dict(meta.get("diagnostics") or {}))
+        except KeyError as error:
+            raise ValueError(f"{unreadable}: it has no {error}") from error
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{unreadable}: {error}") from error
         solution._check_shapes(path)
         return solution
 

@@ -1,11 +1,14 @@
 """Bad arguments and bad files: a clear error that names the value, or a reported re-solve."""
 
 import dataclasses
+import io
 import json
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
+from numpy.lib import format as npy_format
 from pydrake.examples import PendulumPlant
 
 from cofc_drake import plan_cache
@@ -102,11 +105,55 @@ def test_a_file_that_is_no_solution_is_named(tmp_path, solved, monkeypatch):
         Solution.load(path)
 
 
+@pytest.mark.parametrize("spoil", ["huge_header", "missing_key", "list_metadata", "text_cost", "no_meta",
+                                   "object_array"])
+def test_a_spoiled_solution_file_is_named_with_its_fault(tmp_path, solved, spoil):
+    _, _, solution = solved
+    path = solution.save(tmp_path / "plan.npz")
+    with np.load(path) as data:
+        arrays = {name: data[name] for name in data.files}
+    meta = json.loads(str(arrays["meta"]))
+    if spoil == "missing_key":
+        del meta["iterations"]
+    if spoil == "list_metadata":
+        meta = [1, 2]
+    if spoil == "text_cost":
+        meta["cost"] = "cheap"
+    arrays["meta"] = np.array(json.dumps(meta))
+    if spoil == "no_meta":
+        del arrays["meta"]
+    if spoil == "object_array":
+        arrays["x"] = np.array([{"a": 1}], dtype=object)
+    np.savez(path, **arrays)
+    if spoil == "huge_header":
+        _claim_a_huge_array(path, "R")
+    expected = {"huge_header": r"shape \(1000000000000, 1\).*above", "missing_key": "no 'iterations'",
+                "list_metadata": "metadata is a list", "text_cost": "cheap", "no_meta": "no JSON metadata",
+                "object_array": "holds Python objects"}[spoil]
+    unreadable = "plan.npz is not a readable cofc-drake solution file"
+    with pytest.raises(ValueError, match=rf"{unreadable}: .*{expected}"):
+        Solution.load(path)
+
+
 def _entry(path, meta, u):
     np.savez_compressed(path, meta=np.array(json.dumps(meta)), u=u, cost_history=np.zeros(1))
 
 
-@pytest.mark.parametrize("spoil", ["nan_inputs", "missing_key", "list_metadata", "wrong_shape", "inflating"])
+def _claim_a_huge_array(path, member: str) -> None:
+    """Rewrites `member` of the archive at `path` as a .npy whose header claims (1e12, 1)
+    float64 (7.3 TiB) while holding a few bytes: the file stays small."""
+    with zipfile.ZipFile(path) as archive:
+        members = {info.filename: archive.read(info) for info in archive.infolist()}
+    header = io.BytesIO()
+    npy_format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (10**12, 1)})
+    members[f"{member}.npy"] = npy_format.magic(1, 0) + header.getvalue()[8:] + bytes(64)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+
+
+@pytest.mark.parametrize("spoil", ["nan_inputs", "missing_key", "list_metadata", "wrong_shape", "inflating",
+                                   "huge_header"])
 def test_a_spoiled_cache_entry_is_reported_and_solved_again(tmp_path, solved, spoil, monkeypatch):
     _, problem, solution = solved
     solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
@@ -126,6 +173,9 @@ def test_a_spoiled_cache_entry_is_reported_and_solved_again(tmp_path, solved, sp
     if spoil == "inflating":
         monkeypatch.setattr(plan_cache, "MAX_ENTRY_BYTES", 100)
     _entry(tmp_path / "plan.npz", meta, u)
+    if spoil == "huge_header":
+        _claim_a_huge_array(tmp_path / "plan.npz", "u")
+        assert (tmp_path / "plan.npz").stat().st_size < 2048
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result, cached = cache.get_or_solve("plan", solver)
