@@ -176,7 +176,7 @@ def _sweep_on(args, experiment, controllers, scheduler, *, security=None) -> int
     meshcat = _live_meshcat(args)
     sweep.run(pathlib.Path(args.out), experiment, runs=args.runs, seed=args.seed, controllers=controllers,
               scheduler=scheduler, workers=args.workers, progress=not args.quiet, force_new=args.force_new,
-              meshcat=meshcat, security=security)
+              adopt_records=args.adopt_records, meshcat=meshcat, security=security)
     _wait_for_the_viewer(meshcat)
     return 0
 
@@ -247,7 +247,11 @@ def main(argv=None) -> int:
                            help="local worker processes (default 2)")
     sweep_job.add_argument("--out", default="out/sweep")
     sweep_job.add_argument("--force-new", action="store_true",
-                           help="start afresh in an --out that holds a sweep of another configuration")
+                           help="start afresh in an --out that holds a sweep of another configuration "
+                                "(its records and manifest are kept as runs.jsonl.replaced.N, "
+                                "manifest.json.replaced.N)")
+    sweep_job.add_argument("--adopt-records", action="store_true",
+                           help="resume from an --out whose runs.jsonl has no manifest.json")
     sweep_job.add_argument("--quiet", action="store_true")
     sweep_job.add_argument("--meshcat", action="store_true",
                            help="after the sweep, replay run 0 in a live Meshcat on 127.0.0.1 "

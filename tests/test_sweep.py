@@ -4,6 +4,8 @@ import concurrent.futures
 import dataclasses
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -63,7 +65,7 @@ def test_a_corrupt_record_is_an_error_naming_the_line(tasks, tmp_path):
     sweep.run_sweep(tasks[:1], out, executor=sweep.SerialExecutor(), progress=False)
     with (out / "runs.jsonl").open("a") as stream:
         stream.write('{"run": 1, "seed": \n')
-    with pytest.raises(ValueError, match=r"runs.jsonl:2 is not a sweep record"):
+    with pytest.raises(ValueError, match=r"runs.jsonl:2 is not a complete sweep record"):
         sweep.run_sweep(tasks, out, executor=sweep.SerialExecutor(), progress=False)
 
 
@@ -179,17 +181,84 @@ def test_a_sweep_directory_knows_its_configuration_and_one_writer(tmp_path, vsa_
     other = experiment.replace(sweep=PulseDistribution(count=2))
     with pytest.raises(ValueError, match=r"scenario\.sweep\.count"):
         sweep.run(out, other, runs=2, seed=3, controllers=["feedforward"], workers=1, progress=False)
-    # unless asked to start afresh: the old records are kept aside
+    # unless asked to start afresh: the old records and manifest are kept as a generation
+    first = (out / "runs.jsonl").read_text()
     sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False, force_new=True)
-    assert (out / "runs.jsonl.replaced").exists()
+    assert (out / "runs.jsonl.replaced.1").read_text() == first
+    assert json.loads((out / "manifest.json.replaced.1").read_text())["seed"] == 3
     assert {json.loads(line)["seed"] for line in (out / "runs.jsonl").read_text().splitlines()} == {
         sweep.run_seed(4, 0), sweep.run_seed(4, 1)}
-    # a second writer is refused while the first holds the lock; a dead owner's lock is taken over
+    # a second --force-new keeps the first kept set whole and adds the next generation
+    second = (out / "runs.jsonl").read_text()
+    sweep.run(out, experiment, runs=2, seed=5, controllers=["ci"], workers=1, progress=False, force_new=True)
+    assert (out / "runs.jsonl.replaced.1").read_text() == first
+    assert (out / "runs.jsonl.replaced.2").read_text() == second
+    # a second writer is refused while the first holds the lock
     with sweep.SweepLock(out):
-        with pytest.raises(ValueError, match="another sweep"):
-            sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
-    (out / ".lock").write_text("999999999")
-    sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
+        with pytest.raises(ValueError, match=f"another sweep \\(process {os.getpid()}\\)"):
+            sweep.run(out, experiment, runs=2, seed=5, controllers=["ci"], workers=1, progress=False)
+    assert not (out / ".lock").exists()
+
+
+def test_records_without_a_manifest_are_refused_unless_adopted(tmp_path, vsa_scenario):
+    distribution = PulseDistribution(count=1, start=[0.3, 1.2], duration=[0.1, 0.3])
+    experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60, sweep=distribution)
+    out = tmp_path / "s"
+    sweep.run(out, experiment, runs=1, seed=3, controllers=["feedforward"], workers=1, progress=False)
+    (out / "manifest.json").unlink()
+    with pytest.raises(ValueError, match="runs.jsonl has records but .* has no manifest.json"):
+        sweep.run(out, experiment, runs=2, seed=3, controllers=["feedforward"], workers=1, progress=False)
+    kept = (out / "runs.jsonl").read_text()
+    records = sweep.run(out, experiment, runs=2, seed=3, controllers=["feedforward"], workers=1,
+                        progress=False, adopt_records=True)
+    lines = (out / "runs.jsonl").read_text().splitlines()
+    assert lines[0] == kept.strip() and len(lines) == 2  # run 0 reused as it was, run 1 made
+    assert records["feedforward"]["runs"] == 2
+    assert (out / "manifest.json").exists()
+    # records without a manifest for other controllers are incomplete for this sweep, adopted or not
+    (out / "manifest.json").unlink()
+    with pytest.raises(ValueError, match=r"runs.jsonl:1 is not a complete sweep record \(controller 'ci'"):
+        sweep.run(out, experiment, runs=2, seed=3, controllers=["ci"], workers=1, progress=False,
+                  adopt_records=True)
+
+
+def _hold_the_lock(out, write_pid: bool):
+    """A separate process that takes ``out/.lock`` as a sweep would (or, with `write_pid`
+    False, stops between taking it and writing its id) and then sleeps."""
+    script = ("import fcntl, os, sys, time\n"
+              f"d = os.open({str(out / '.lock')!r}, os.O_RDWR | os.O_CREAT, 0o644)\n"
+              "fcntl.flock(d, fcntl.LOCK_EX)\n"
+              f"{'os.write(d, str(os.getpid()).encode())' if write_pid else 'pass'}\n"
+              "print('held', flush=True)\n"
+              "time.sleep(600)\n")
+    holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_the_sweep_lock_is_atomic_and_survives_a_reused_process_id(tmp_path):
+    out = tmp_path / "s"
+    out.mkdir()
+    # a holder paused after taking the lock, before writing its id, still keeps others out
+    holder = _hold_the_lock(out, write_pid=False)
+    try:
+        with pytest.raises(ValueError, match=r"another sweep \(process unknown\)"):
+            sweep.SweepLock(out).__enter__()
+    finally:
+        holder.kill()
+        holder.wait()
+    # a killed holder leaves a lock file but holds no lock: the next sweep takes it
+    holder = _hold_the_lock(out, write_pid=True)
+    holder.kill()
+    holder.wait()
+    assert (out / ".lock").read_text() == str(holder.pid)
+    with sweep.SweepLock(out):
+        assert (out / ".lock").read_text() == str(os.getpid())
+    # a left-over id that now belongs to a live, unrelated process (here this test's parent)
+    # does not block a resume
+    (out / ".lock").write_text(str(os.getppid()))
+    with sweep.SweepLock(out):
+        pass
     assert not (out / ".lock").exists()
 
 
@@ -197,14 +266,25 @@ def test_a_sweep_directory_knows_its_configuration_and_one_writer(tmp_path, vsa_
     ('{"run": 9, "seed": 1, "controllers": {}}', r"has run 9, outside this sweep's range\(0, 2\)"),
     ('{"run": -1, "seed": 1, "controllers": {}}', "has run -1"),
     ('{"run": "1", "seed": 1, "controllers": {}}', "run and seed must be integers"),
+    ('{"run": 0, "seed": 1, "controllers": {}}', "controller 'feedforward' is missing"),
+    ('{"run": 0, "seed": 1, "controllers": []}', "controllers is a list, not an object"),
+    ('{"run": 0, "seed": 1, "controllers": {"feedforward": {"cost": 1, "normalized": "low"}}}',
+     "feedforward.normalized is 'low', not a number"),
+    ('{"run": 0, "seed": 1, "controllers": {"feedforward": 3}}', "feedforward.cost is None"),
+    ('[1, 2]', "a list, not an object"),
+    ('{"seed": 1}', "no 'run'"),
 ])
-def test_records_outside_the_sweep_are_found_before_any_solve(tmp_path, line, message):
+def test_records_outside_the_sweep_are_found_before_any_solve(tmp_path, line, message, capsys):
     out = tmp_path / "s"
     out.mkdir()
     (out / "runs.jsonl").write_text(line + "\n")
     experiment = sweep_experiment_that_must_not_solve()
     with pytest.raises(ValueError, match=message):
         sweep.run(out, experiment, runs=2, seed=0, controllers=["feedforward"], workers=1, progress=False)
+    # the command says it on one line, with no traceback
+    assert main(["sweep", "--out", str(out), "--runs", "2", "--controllers", "feedforward", "--quiet"]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "runs.jsonl" in error and "Traceback" not in error
 
 
 def sweep_experiment_that_must_not_solve():

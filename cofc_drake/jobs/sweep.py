@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import ctypes
+import fcntl
 import json
 import os
 import pathlib
@@ -88,9 +89,18 @@ def run_task(task: dict) -> dict:
             "wall_seconds": time.perf_counter() - start}
 
 
-def read_records(path: pathlib.Path, *, runs: int | None = None) -> dict[int, dict]:
-    """The records of `path` by run; ValueError naming the line for a corrupt one, a repeated
-    run or (with `runs`) a run outside range(runs)."""
+RECORD_FIGURES = ("cost", "normalized", "task_error", "bound_violations", "fallbacks")
+"""What each controller's entry in a record holds (`Experiment.summary`)."""
+
+
+def read_records(path: pathlib.Path, *, runs: int | None = None, controllers=None) -> dict[int, dict]:
+    """The records of `path` by run.
+
+    Raises:
+        ValueError: naming the file and line, for a line that is not a record, a repeated
+            run, (with `runs`) a run outside range(runs), or (with `controllers`) a record
+            that lacks one of them or one of its `RECORD_FIGURES`.
+    """
     records: dict[int, dict] = {}
     if not path.exists():
         return records
@@ -98,20 +108,42 @@ def read_records(path: pathlib.Path, *, runs: int | None = None) -> dict[int, di
         for number, line in enumerate(stream, start=1):
             if not line.strip():
                 continue
+            where = f"{path}:{number}"
             try:
                 record = json.loads(line)
+                if not isinstance(record, dict):
+                    raise TypeError(f"a {type(record).__name__}, not an object")
                 run, seed = record["run"], record["seed"]
                 if not (isinstance(run, int) and isinstance(seed, int)) or isinstance(run, bool):
                     raise TypeError(f"run and seed must be integers, got run={run!r}, seed={seed!r}")
+                if runs is not None and not 0 <= run < runs:
+                    raise IndexError(f"{where} has run {run}, outside this sweep's range(0, {runs})")
+                if run in records:
+                    raise IndexError(f"{where} repeats run {run}")
+                if controllers is not None:
+                    _check_complete(record, controllers)
+            except IndexError as error:
+                raise ValueError(str(error)) from None
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
-                raise ValueError(f"{path}:{number} is not a sweep record ({error}); "
+                what = f"no {error}" if isinstance(error, KeyError) else str(error)
+                raise ValueError(f"{where} is not a complete sweep record ({what}); "
                                  "remove or repair that line to resume") from error
-            if runs is not None and not 0 <= run < runs:
-                raise ValueError(f"{path}:{number} has run {run}, outside this sweep's range(0, {runs})")
-            if run in records:
-                raise ValueError(f"{path}:{number} repeats run {run}")
             records[run] = record
     return records
+
+
+def _check_complete(record: dict, controllers) -> None:
+    results = record["controllers"]
+    if not isinstance(results, dict):
+        raise TypeError(f"controllers is a {type(results).__name__}, not an object")
+    for name in controllers:
+        if name not in results:
+            raise ValueError(f"controller {name!r} is missing")
+        entry = results[name]
+        for figure in RECORD_FIGURES:
+            value = entry.get(figure) if isinstance(entry, dict) else None
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{name}.{figure} is {value!r}, not a number")
 
 
 def _die_with_parent() -> None:
@@ -122,44 +154,56 @@ def _die_with_parent() -> None:
 
 
 class SweepLock:
-    """``DIR/.lock`` holding this process's id while a sweep writes DIR; a second sweep on the
-    same directory is refused (a lock left by a dead process is taken over)."""
+    """An exclusive lock on ``DIR/.lock`` while a sweep writes DIR: a second sweep on the same
+    directory is refused, naming the process that holds it.
+
+    The lock is the kernel's (``flock``), taken in one step on the file: a sweep that is
+    paused or killed anywhere cannot leave a half-made lock, a dead process holds none, and a
+    process id written there and since reused by another program cannot block a resume.
+    The holder's id is written into the file only to name it in the refusal.
+    """
 
     def __init__(self, out_dir: pathlib.Path):
         self.path = pathlib.Path(out_dir) / ".lock"
+        self._descriptor: int | None = None
 
     def __enter__(self):
-        flags = os.O_CREAT | os.O_EXCL | os.O_WRONLY | getattr(os, "O_NOFOLLOW", 0)
-        for _ in range(2):
+        for _ in range(8):
+            descriptor = self._open()
             try:
-                descriptor = os.open(self.path, flags, 0o644)
-            except FileExistsError:
-                try:
-                    owner = int(self.path.read_text().strip() or "0")
-                except (OSError, ValueError):
-                    owner = 0
-                if owner and _alive(owner):
-                    raise ValueError(f"{self.path.parent}: another sweep (process {owner}) is writing "
-                                     "there; wait for it or choose another --out") from None
-                self.path.unlink(missing_ok=True)  # left behind by a process that died
+                fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(descriptor, 64, 0).decode(errors="replace").strip() or "unknown"
+                os.close(descriptor)
+                raise ValueError(f"{self.path.parent}: another sweep (process {holder}) is writing "
+                                 "there; wait for it or choose another --out") from None
+            try:
+                same_file = os.fstat(descriptor).st_ino == os.stat(self.path, follow_symlinks=False).st_ino
+            except FileNotFoundError:
+                same_file = False
+            if not same_file:  # the previous holder removed the file after we opened it: again
+                os.close(descriptor)
                 continue
-            with os.fdopen(descriptor, "w") as stream:
-                stream.write(str(os.getpid()))
+            os.ftruncate(descriptor, 0)
+            os.pwrite(descriptor, str(os.getpid()).encode(), 0)
+            self._descriptor = descriptor
             return self
-        raise ValueError(f"{self.path}: could not take the sweep's lock")
+        raise ValueError(f"{self.path}: could not take the sweep's lock (the file keeps being replaced)")
+
+    def _open(self) -> int:
+        try:
+            return os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as error:
+            if self.path.is_symlink():
+                raise ValueError(f"{self.path} is a symbolic link, which a sweep does not lock "
+                                 "through; remove it") from error
+            raise OSError(f"cannot open the sweep's lock {self.path}: {error.strerror or error}") from error
 
     def __exit__(self, *exc):
-        self.path.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        if self._descriptor is not None:
+            self.path.unlink(missing_ok=True)  # while still held: the next sweep opens a new file
+            os.close(self._descriptor)
+            self._descriptor = None
 
 
 def manifest_of(experiment: Experiment, *, runs: int, seed: int, controllers) -> dict:
@@ -176,11 +220,19 @@ def _differences(old, new, prefix: str = "") -> list[str]:
     return [] if old == new else [prefix.rstrip(".")]
 
 
-def check_manifest(out_dir: pathlib.Path, manifest: dict, *, force_new: bool = False) -> None:
-    """Writes ``DIR/manifest.json``, or checks the one there: resuming with another
-    configuration is a ValueError naming the keys that differ, unless `force_new`, which
-    moves the old records aside (``runs.jsonl.replaced``) and starts afresh."""
+def check_manifest(out_dir: pathlib.Path, manifest: dict, *, force_new: bool = False,
+                   adopt: bool = False) -> None:
+    """Writes ``DIR/manifest.json``, or checks the one there.
+
+    Resuming with another configuration is a ValueError naming the keys that differ, and
+    records without a manifest (whose configuration nothing records) are refused too,
+    unless `adopt` says they are this sweep's. `force_new` starts afresh instead: the old
+    records and manifest are kept as the next free generation, ``runs.jsonl.replaced.N`` and
+    ``manifest.json.replaced.N`` (N = 1, 2, ...), so no earlier set is ever overwritten.
+    """
     path = out_dir / "manifest.json"
+    records = out_dir / "runs.jsonl"
+    has_records = records.exists() and records.stat().st_size > 0
     if path.exists():
         try:
             old = json.loads(path.read_text())
@@ -191,10 +243,27 @@ def check_manifest(out_dir: pathlib.Path, manifest: dict, *, force_new: bool = F
             raise ValueError(f"{out_dir} holds a sweep of another configuration ({', '.join(differing)} "
                              "differ); use another --out, or --force-new to start it afresh")
         if differing:
-            records = out_dir / "runs.jsonl"
-            if records.exists():
-                records.replace(out_dir / "runs.jsonl.replaced")
+            keep_generation(out_dir)
+    elif has_records and force_new:
+        keep_generation(out_dir)
+    elif has_records and not adopt:
+        raise ValueError(f"{records} has records but {out_dir} has no manifest.json to say which sweep "
+                         "made them; use another --out, --force-new to start afresh (keeping them), or "
+                         "--adopt-records if they are this sweep's")
     write_text_atomically(path, json.dumps(manifest, indent=2))
+
+
+def keep_generation(out_dir: pathlib.Path) -> int:
+    """Moves ``runs.jsonl`` and ``manifest.json`` of `out_dir` to the first generation N free
+    for both (``*.replaced.N``) and returns N."""
+    names = ("runs.jsonl", "manifest.json")
+    generation = 1
+    while any((out_dir / f"{name}.replaced.{generation}").exists() for name in names):
+        generation += 1
+    for name in names:
+        if (out_dir / name).exists():
+            (out_dir / name).replace(out_dir / f"{name}.replaced.{generation}")
+    return generation
 
 
 def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, workers: int = 1,
@@ -210,7 +279,8 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "runs.jsonl"
     open_for_appending(path).close()  # refuses a symlink before any record is read or any run starts
-    done = read_records(path, runs=max((task["run"] for task in tasks), default=-1) + 1)
+    wanted = tasks[0].get("controllers") if tasks else None
+    done = read_records(path, runs=max((task["run"] for task in tasks), default=-1) + 1, controllers=wanted)
     for task in tasks:
         if task["run"] in done and done[task["run"]]["seed"] != task["seed"]:
             raise ValueError(f"{path} has run {task['run']} with seed {done[task['run']]['seed']}, "
@@ -283,7 +353,7 @@ def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normali
 
 def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: int = 0, controllers=None,
         scheduler: str | None = None, workers: int = 2, progress: bool = True,
-        force_new: bool = False, meshcat=None, security=None) -> dict:
+        force_new: bool = False, adopt_records: bool = False, meshcat=None, security=None) -> dict:
     """The ``cofc-drake sweep`` job: solve, tasks, execution (process pool or Dask), summary, plot.
 
     Args:
@@ -296,8 +366,11 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
             one worker runs the tasks in this process).
         security: The Dask `distributed.Security` to connect to `scheduler` with (e.g. a
             TLS `LocalCluster`'s own ``cluster.security``); the client is closed at the end.
-        force_new: Start afresh in a directory that holds a sweep of another configuration
-            (its records are kept as ``runs.jsonl.replaced``).
+        force_new: Start afresh in a directory that holds a sweep of another configuration,
+            or records without a manifest (they are kept as the next generation,
+            ``runs.jsonl.replaced.N``, see `check_manifest`).
+        adopt_records: Resume from records that have no ``manifest.json`` (they must still be
+            complete and drawn with this sweep's seeds).
         meshcat: After the sweep, replay run 0 (its draw, the sweep's controllers) there,
             and write it as ``replay_run0.html``.
 
@@ -314,9 +387,13 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with SweepLock(out_dir):
-        check_manifest(out_dir, manifest_of(experiment, runs=runs, seed=seed, controllers=controllers),
-                       force_new=force_new)
-        read_records(out_dir / "runs.jsonl", runs=runs)  # a corrupt file stops the sweep now
+        manifest = manifest_of(experiment, runs=runs, seed=seed, controllers=controllers)
+        known = (out_dir / "manifest.json").exists()
+        if known or force_new:  # another configuration is named first (or kept aside)
+            check_manifest(out_dir, manifest, force_new=force_new)
+        read_records(out_dir / "runs.jsonl", runs=runs, controllers=controllers)  # corrupt: stop now
+        if not (known or force_new):  # records nothing describes are refused unless adopted
+            check_manifest(out_dir, manifest, adopt=adopt_records)
         save_scenario(experiment.scenario, out_dir / "scenario.yaml")
         summary = _run_locked(out_dir, experiment, runs=runs, seed=seed, controllers=controllers,
                               scheduler=scheduler, workers=workers, progress=progress, security=security)
