@@ -12,6 +12,7 @@ import weakref
 import numpy as np
 import proxsuite
 
+from cofc_drake.compiled import PACKAGE_CACHE, interrupted_writes_removed
 from cofc_drake.compiled_qp import box_qp_from, primal_active_set
 
 
@@ -240,8 +241,9 @@ def _load_compiled_active_sets() -> None:
     numba's cache: too long for a 1 ms update)."""
     global _ACTIVE_SETS_LOADED
     if not _ACTIVE_SETS_LOADED:
-        solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
-        solve_box_qp_primal(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+        with interrupted_writes_removed(PACKAGE_CACHE):
+            solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+            solve_box_qp_primal(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
         _ACTIVE_SETS_LOADED = True
 
 

@@ -17,11 +17,13 @@ compile leaves the Python loops in use, with a warning.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import importlib.util
 import os
 import pathlib
+import stat
 import sys
 import warnings
 
@@ -31,6 +33,8 @@ from cofc_drake.files import write_text_atomically
 
 CACHE_ENV = "COFC_DRAKE_CACHE"
 """Environment variable naming the cache directory (default ~/.cache/cofc-drake)."""
+PACKAGE_CACHE = pathlib.Path(__file__).parent / "__pycache__"
+"""Where numba keeps the package's own kernels (`compiled_qp`, `multibody_kernels`)."""
 
 _VERSION = "3"  # part of the module's hash: a change of the template recompiles
 _DEPENDENCIES = ("compiled_qp.py", "multibody_kernels.py")  # what compiled modules call
@@ -245,6 +249,49 @@ def cache_directory() -> pathlib.Path:
     """Where compiled modules live: $COFC_DRAKE_CACHE/compiled or ~/.cache/cofc-drake/compiled."""
     root = os.environ.get(CACHE_ENV) or pathlib.Path.home() / ".cache" / "cofc-drake"
     return pathlib.Path(root) / "compiled"
+
+
+def require_private(directory: pathlib.Path) -> None:
+    """PermissionError unless `directory` and what numba keeps in it (``__pycache__``) are
+    owned by this user and writable by no one else.
+
+    numba reads its cache index with pickle, and the compiled modules are Python source
+    that is imported: whoever can write there can run code as the user who loads them.
+    """
+    for path in (directory, directory / "__pycache__"):
+        try:
+            status = path.lstat()
+        except FileNotFoundError:
+            continue
+        problem = None
+        if stat.S_ISLNK(status.st_mode) or not stat.S_ISDIR(status.st_mode):
+            problem = "is not a plain directory"
+        elif status.st_uid != os.getuid():
+            problem = f"belongs to user id {status.st_uid}, not to this user ({os.getuid()})"
+        elif status.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            problem = f"is writable by others (mode {stat.S_IMODE(status.st_mode):o})"
+        if problem:
+            raise PermissionError(
+                f"refusing the compiled-kernel cache {path}: it {problem}, and a file planted there "
+                f"would run as you (numba's cache is read with pickle); `chmod go-w {path}`, or set "
+                f"{CACHE_ENV} to a directory of your own")
+
+
+@contextlib.contextmanager
+def interrupted_writes_removed(*directories: pathlib.Path):
+    """Removes the temporary files numba leaves in `directories` when a compile is
+    interrupted (its writer cleans up after an Exception, not after a KeyboardInterrupt);
+    only files that appeared while the block ran are touched."""
+    def temporaries():
+        return {path for directory in directories if directory.is_dir() for path in directory.glob("*.tmp.*")}
+
+    before = temporaries()
+    try:
+        yield
+    except BaseException:
+        for path in temporaries() - before:
+            path.unlink(missing_ok=True)
+        raise
 
 
 @dataclasses.dataclass(frozen=True)
@@ -629,18 +676,20 @@ def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: in
     if digest in _LOADED:
         return _LOADED[digest]
     name = f"cofc_drake_compiled_{digest}"
+    directory = cache_directory()
     try:
-        directory = cache_directory()
-        directory.mkdir(parents=True, exist_ok=True)
+        require_private(directory)
+        directory.mkdir(mode=0o700, parents=True, exist_ok=True)
         path = directory / f"{name}.py"
         if not path.exists() or path.read_text() != source:
             write_text_atomically(path, source)
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module  # numba's cache locates functions through their module
-        spec.loader.exec_module(module)
-        module = CompiledLoops(module)
-        _warm_up(module, field.num_states, num_inputs)
+        with interrupted_writes_removed(directory / "__pycache__", PACKAGE_CACHE):
+            spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module  # numba's cache locates functions through their module
+            spec.loader.exec_module(module)
+            module = CompiledLoops(module)
+            _warm_up(module, field.num_states, num_inputs)
     except Exception as error:  # no numba, an unwritable cache, an expression numba rejects
         warnings.warn(f"the compiled loops are not available ({type(error).__name__}: {error}); "
                       "using the Python loops", RuntimeWarning, stacklevel=2)

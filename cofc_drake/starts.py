@@ -26,6 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake._validation import pool_size
+from cofc_drake.pools import process_pool
 from cofc_drake.problem import OptimalControlProblem
 
 STARTS = ("zero", "midpoint", "lower bound", "upper bound", "problem policy")
@@ -243,7 +244,7 @@ def forked_map(task: Callable[[int], object], count: int, *, workers: int = 1,
     _FORKED_TASK = task
     try:
         context = multiprocessing.get_context("fork")
-        with concurrent.futures.ProcessPoolExecutor(pool_size(workers, count), mp_context=context) as pool:
+        with process_pool(workers, count, mp_context=context) as pool:
             futures = {pool.submit(_run_forked, i): i for i in range(count)}
             for future in concurrent.futures.as_completed(futures):
                 i = futures[future]

@@ -268,6 +268,12 @@ def main(argv=None) -> int:
             raise
         print(f"cofc-drake {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # pools and files have cleaned up on the way out
+        if args.debug:
+            raise
+        print(f"cofc-drake {args.command}: interrupted; finished records and files are kept, "
+              "the same command resumes where a job can", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """The numba-compiled loops against the Python loops they replace (``compiled=False``)."""
 
+import stat
+
 import numpy as np
 import pytest
 from pydrake.examples import AcrobotPlant
@@ -74,3 +76,35 @@ def test_what_numba_cannot_compile_leaves_the_python_loops_with_a_warning(tmp_pa
     monkeypatch.setenv(compiled.CACHE_ENV, str(blocked))
     with pytest.warns(RuntimeWarning, match="the compiled loops are not available"):
         assert compiled.load_kernels(["-X[0] + 0.5 * U[0]"], "rk4", 1) is None
+
+
+@pytest.mark.parametrize("mode", [0o777, 0o775])
+def test_a_cache_directory_others_can_write_is_refused(tmp_path, monkeypatch, mode):
+    """numba reads its index with pickle: a cache others can write would run their code."""
+    root = tmp_path / "shared"
+    (root / "compiled").mkdir(parents=True)
+    (root / "compiled").chmod(mode)
+    monkeypatch.setenv(compiled.CACHE_ENV, str(root))
+    field = [f"-X[0] + {mode} * U[0]"]  # a field of its own: not loaded before in this process
+    with pytest.warns(RuntimeWarning, match=rf"refusing the compiled-kernel cache .*compiled: it is writable "
+                                            rf"by others \(mode {mode:o}\)"):
+        assert compiled.load_kernels(field, "rk4", 1) is None
+    assert not list((root / "compiled").iterdir())  # nothing written, nothing imported
+    (root / "compiled").chmod(0o700)
+    assert compiled.load_kernels([f"-X[0] + {mode + 1} * U[0]"], "rk4", 1) is not None
+
+
+def test_a_cache_directory_made_here_is_private(tmp_path, monkeypatch):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "fresh"))
+    assert compiled.load_kernels(["-X[0] + 0.25 * U[0]"], "rk4", 1) is not None
+    assert stat.S_IMODE((tmp_path / "fresh" / "compiled").stat().st_mode) & 0o077 == 0
+
+
+def test_an_interrupted_compile_leaves_no_temporary_file(tmp_path):
+    """numba cleans its temporary after an Exception only; a Ctrl-C must not leave one."""
+    (tmp_path / "kept.nbi.tmp.0123456789abcdef").write_text("someone else's")
+    with pytest.raises(KeyboardInterrupt):
+        with compiled.interrupted_writes_removed(tmp_path):
+            (tmp_path / "f-1.py311.1.nbc.tmp.fedcba9876543210").write_bytes(bytes(2048))
+            raise KeyboardInterrupt
+    assert [p.name for p in tmp_path.iterdir()] == ["kept.nbi.tmp.0123456789abcdef"]

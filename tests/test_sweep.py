@@ -4,8 +4,10 @@ import concurrent.futures
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -297,35 +299,71 @@ def sweep_experiment_that_must_not_solve():
     return NoSolve()
 
 
+def _gone(pid: int, seconds: float = 10.0) -> bool:
+    for _ in range(int(seconds / 0.1)):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    os.kill(pid, signal.SIGKILL)
+    return False
+
+
 def test_pool_workers_die_with_the_sweep(tmp_path):
     """The sweep's process killed (SIGKILL): its pool workers end too."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     script = tmp_path / "parent.py"
     script.write_text(
-        "import concurrent.futures, os, sys, time\n"
-        "from cofc_drake.jobs.sweep import _die_with_parent\n"
-        "pool = concurrent.futures.ProcessPoolExecutor(1, initializer=_die_with_parent)\n"
-        "print(pool.submit(os.getpid).result(), flush=True)\n"
-        "pool.submit(time.sleep, 600)\n"
-        "time.sleep(600)\n")
+        "import os, time\n"
+        "from cofc_drake.pools import process_pool\n"
+        "with process_pool(1, 2) as pool:\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(time.sleep, 600)\n"
+        "    time.sleep(600)\n")
     parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
     worker = int(parent.stdout.readline())
     os.kill(parent.pid, signal.SIGKILL)
     parent.wait(timeout=30)
-    for _ in range(100):
-        try:
-            os.kill(worker, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
-        os.kill(worker, signal.SIGKILL)
-        pytest.fail(f"worker {worker} outlived its sweep")
+    assert _gone(worker), f"worker {worker} outlived its sweep"
+
+
+def test_ctrl_c_ends_a_sweep_at_once_on_one_line_and_leaves_nothing_behind(tmp_path):
+    """Ctrl-C, as a terminal sends it (SIGINT to the job's whole process group), while pool
+    workers run tasks: the job ends within seconds, says so on one line, its workers are
+    gone, no temporary file is left, and the records written so far resume."""
+    scenario = tmp_path / "quick.yaml"
+    scenario.write_text("horizon: 1.0\nsolver:\n  max_iterations: 10\n  starts: [zero]\n  random_starts: 0\n"
+                        "sweep:\n  count: 1\n  start: [0.2, 0.6]\n")
+    out = tmp_path / "s"
+    command = [sys.executable, "-m", "cofc_drake.diagrams.cli", "sweep", "--scenario", str(scenario),
+               "--runs", "200", "--workers", "2", "--controllers", "feedforward,ci", "--out", str(out),
+               "--quiet"]
+    job = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    try:
+        for _ in range(1200):  # until the first record is written, with workers busy on the next
+            if (out / "runs.jsonl").exists() and (out / "runs.jsonl").read_text().count("\n") >= 1:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the sweep wrote no record in 120 s")
+        workers = [int(pid) for pid in subprocess.run(["pgrep", "-P", str(job.pid)], capture_output=True,
+                                                      text=True).stdout.split()]
+        assert workers, "the sweep has no pool workers"
+        sent = time.perf_counter()
+        os.killpg(job.pid, signal.SIGINT)
+        _, error = job.communicate(timeout=60)
+        took = time.perf_counter() - sent
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+    assert job.returncode == 130, error
+    assert error.strip().count("\n") == 0 and "interrupted" in error and "Traceback" not in error, error
+    assert took < 30, f"the sweep took {took:.0f} s to stop"
+    assert all(_gone(pid) for pid in workers)
+    assert not [path.name for path in out.iterdir() if path.name.endswith(".tmp") or ".tmp." in path.name]
+    records = sweep.read_records(out / "runs.jsonl", runs=200, controllers=["feedforward", "ci"])
+    assert records  # whole records only, and the same command would resume from them
 
 
 def test_the_cli_starts_a_loopback_dask_cluster(tmp_path, capsys):

@@ -22,22 +22,20 @@ sweep out of the same directory (`SweepLock`).
 from __future__ import annotations
 
 import concurrent.futures
-import ctypes
+import contextlib
 import fcntl
 import json
 import os
 import pathlib
-import signal
-import sys
 import time
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from cofc_drake._validation import pool_size
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
 from cofc_drake.files import open_for_appending, save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
+from cofc_drake.pools import process_pool
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -144,13 +142,6 @@ def _check_complete(record: dict, controllers) -> None:
             value = entry.get(figure) if isinstance(entry, dict) else None
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"{name}.{figure} is {value!r}, not a number")
-
-
-def _die_with_parent() -> None:
-    """A pool worker's initializer: on Linux the kernel ends the worker when the sweep's process
-    dies (else the workers of a killed sweep live on)."""
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class SweepLock:
@@ -272,8 +263,8 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
 
     Args:
         tasks: One dict per run with at least ``run`` and ``seed`` (shipped to `function`).
-        executor: A concurrent.futures-style executor; default a process pool of `workers`,
-            no more than the runs to do and the cores (`pool_size`).
+        executor: A concurrent.futures-style executor; default a `process_pool` of `workers`,
+            no more than the runs to do and the cores, which a Ctrl-C ends at once.
         on_record: Called with each record once it is written.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -286,26 +277,21 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
             raise ValueError(f"{path} has run {task['run']} with seed {done[task['run']]['seed']}, "
                              f"this sweep draws it with seed {task['seed']}: another sweep's file")
     todo = [task for task in tasks if task["run"] not in done]
-    own = executor is None
-    if own:
-        executor = concurrent.futures.ProcessPoolExecutor(max_workers=pool_size(workers, len(todo)),
-                                                          initializer=_die_with_parent)
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep", disable=not progress)
-    try:
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(process_pool(workers, len(todo)))  # ended at once by Ctrl-C
+        bar = stack.enter_context(tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep",
+                                       disable=not progress))
         futures = {executor.submit(function, task): task["run"] for task in todo}
-        with open_for_appending(path) as stream:
-            for future in concurrent.futures.as_completed(futures):
-                record = future.result()
-                stream.write(json.dumps(record) + "\n")
-                stream.flush()
-                done[record["run"]] = record
-                bar.update(1)
-                if on_record is not None:
-                    on_record(record)
-    finally:
-        bar.close()
-        if own:
-            executor.shutdown(cancel_futures=True)
+        stream = stack.enter_context(open_for_appending(path))
+        for future in concurrent.futures.as_completed(futures):
+            record = future.result()
+            stream.write(json.dumps(record) + "\n")
+            stream.flush()
+            done[record["run"]] = record
+            bar.update(1)
+            if on_record is not None:
+                on_record(record)
     return done
 
 
