@@ -11,6 +11,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from cofc_drake._validation import as_vector
 from cofc_drake.dynamics import control_input_port
+from cofc_drake.limits import require_work
 
 
 @dataclasses.dataclass
@@ -47,6 +48,7 @@ class PulseDistribution:
     def __post_init__(self):
         if int(self.count) != self.count or self.count < 0:
             raise ValueError(f"count must be an integer >= 0, got count={self.count!r}")
+        require_work("count", self.count)
         for name in ("start", "duration", "amplitude"):
             low_high = np.asarray(getattr(self, name), dtype=float)
             if low_high.shape != (2,) or not np.all(np.isfinite(low_high)) or low_high[0] > low_high[1]:

@@ -10,9 +10,7 @@ from pydrake.systems.framework import System
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.dynamics import DiscreteDynamics
-
-MAX_KNOTS = 10**7
-"""The most knots a problem may have (each knot holds n x n matrices in a solve)."""
+from cofc_drake.limits import require_memory, solve_bytes
 
 
 class OptimalControlProblem:
@@ -55,13 +53,13 @@ class OptimalControlProblem:
                 f"horizon must be a whole number of time steps, got horizon={horizon!r} "
                 f"with time_step={time_step!r}"
             )
-        if steps > MAX_KNOTS:
-            raise ValueError(f"horizon={horizon!r} with time_step={time_step!r} is {steps:.3g} knots; "
-                             f"at most {MAX_KNOTS:.0e} are supported")
         self.num_knots = int(round(steps))
         self.dynamics = DiscreteDynamics(system, time_step=self.time_step, input_port=input_port,
                                          context=context, integrator=integrator, compiled=compiled)
         n, m = self.dynamics.num_states, self.dynamics.num_inputs
+        require_memory("horizon", horizon, solve_bytes(self.num_knots, n, m),
+                       what=f"a solve over {self.num_knots:,} knots (time_step={time_step!r}) of {n} states "
+                            f"and {m} inputs")
         self.x0 = as_vector("x0", x0, n)
         self.u_min = as_vector("u_min", u_min, m)
         self.u_max = as_vector("u_max", u_max, m)

@@ -60,6 +60,7 @@ from tqdm.auto import tqdm
 from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.limits import require_work
 from cofc_drake.linearization import CQPCoefficients, Linearization, linearize, value_recursion
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
@@ -200,6 +201,7 @@ class SolverOptions:
                              f"got starts={self.starts!r}")
         if self.random_starts < 0:
             raise ValueError(f"random_starts must be >= 0, got {self.random_starts!r}")
+        require_work("random_starts", self.random_starts)
         if not 0 < self.min_step <= 1:
             raise ValueError(f"min_step must be in (0, 1], got {self.min_step!r}")
         if self.coarsening < 1 or self.coarse_iterations < 0:

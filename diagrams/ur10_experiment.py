@@ -32,6 +32,7 @@ from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
 from cofc_drake.files import save_figure
+from cofc_drake.limits import plan_bytes, require_memory
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plan_cache import PlanCache
 from cofc_drake.plants.ur10 import (
@@ -164,6 +165,9 @@ class Ur10Scenario:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {name}={value!r}")
+        knots = round(self.duration / self.time_step)
+        require_memory("cycles", self.cycles, plan_bytes(knots, 12, 6),
+                       what=f"a plan of {knots:,} knots of the UR10 and its runs")
 
     @property
     def sequence(self) -> list[str]:

@@ -62,7 +62,7 @@ def test_bad_problem_arguments_name_the_value(solved):
     plant, problem, _ = solved
     with pytest.raises(ValueError, match="time_step='abc'"):
         make_variable_stiffness_problem(time_step="abc")
-    with pytest.raises(ValueError, match=r"horizon=1000000000.0 .* 1e\+11 knots"):
+    with pytest.raises(ValueError, match=r"horizon=1000000000.0 .* 100,000,000,000 knots"):
         make_variable_stiffness_problem(horizon=1e9)
     common = dict(x0=problem.x0, horizon=0.5, time_step=0.01, u_min=[0.0], u_max=[1.0])
     with pytest.raises(ValueError, match="input_port=3"):

@@ -76,7 +76,7 @@ def test_bad_arguments_exit_with_usage_error(capsys):
 
 BAD_INVOCATIONS = [
     (["vsa", "--horizon", "-1"], "horizon=-1.0"),
-    (["vsa", "--horizon", "1e9"], "1e+11 knots"),
+    (["vsa", "--horizon", "1e9"], "100,000,000,000 knots"),
     (["vsa", "--max-iterations", "0"], "got '0'"),
     (["vsa", "--cii-jacobian-reuse", "0"], "got '0'"),
     (["vsa", "--scenario", "missing.yaml"], "'missing.yaml' does not exist"),

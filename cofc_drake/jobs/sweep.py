@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
 from cofc_drake.files import open_for_appending, save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
+from cofc_drake.limits import require_work
 from cofc_drake.pools import process_pool
 
 
@@ -364,6 +365,7 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     """
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
         raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+    require_work("runs", runs)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got seed={seed!r}")
     if controllers is None:

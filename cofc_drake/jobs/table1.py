@@ -23,6 +23,7 @@ from cofc_drake.controllers import ControllerOptions, Status, make_controller, m
 from cofc_drake.experiment import Experiment, save_scenario
 from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
+from cofc_drake.limits import require_work
 from cofc_drake.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
@@ -84,6 +85,7 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
         raise ValueError(f"horizons must be knot counts >= 1, got horizons={horizons!r}")
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got steps={steps!r}")
+    require_work("steps", steps)
     options = ControllerOptions() if options is None else options
     solver = SolverOptions() if solver is None else solver
     plan = make_plan([(problem, solution)], min_eigenvalue=solver.min_eigenvalue)
@@ -190,6 +192,9 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
         meshcat: Also replay each experiment's closed loops (its `replay_controllers`)
             there, and write them as ``replay_<name>.html``.
     """
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got steps={steps!r}")
+    require_work("steps", steps)  # before any solve
     horizons = horizons or {}
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
