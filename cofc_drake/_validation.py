@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import typing
 
 import numpy as np
 
@@ -91,3 +93,49 @@ def require_count(name: str, value, *, least: int = 0) -> int:
 def _show(value) -> str:
     text = np.array2string(np.asarray(value), threshold=12, precision=6).replace("\n", "")
     return text if len(text) < 300 else text[:300] + "..."
+
+
+def check_field_types(instance) -> None:
+    """ValueError naming the first field of a dataclass `instance` whose value is not of
+    its annotated type: ``float`` a finite real number (not a bool), ``int`` an integer (not
+    a bool), ``bool`` a bool, ``str`` a str, ``list[T]`` a list or tuple of such values, and a
+    class an instance of it. Other annotations are not checked."""
+    hints = typing.get_type_hints(type(instance))
+    for field in dataclasses.fields(instance):
+        expected = hints.get(field.name)
+        value = getattr(instance, field.name)
+        problem = _type_problem(expected, value)
+        if problem:
+            raise ValueError(f"{type(instance).__name__}.{field.name} must be {problem}, "
+                             f"got {field.name}={value!r}")
+
+
+_BOOLS = (bool, np.bool_)
+
+
+def _type_problem(expected, value) -> str | None:
+    """What `value` should be instead, or None when it fits `expected`."""
+    if expected is float:
+        real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, _BOOLS)
+        return None if real and np.isfinite(value) else "a finite number"
+    if expected is int:
+        integral = isinstance(value, (int, np.integer)) and not isinstance(value, _BOOLS)
+        return None if integral else "an integer"
+    if expected is bool:
+        return None if isinstance(value, _BOOLS) else "True or False"
+    if expected is str:
+        return None if isinstance(value, str) else "a string"
+    if typing.get_origin(expected) is list:
+        (item,) = typing.get_args(expected) or (None,)
+        if not isinstance(value, (list, tuple)):
+            return "a list"
+        for entry in value:
+            problem = _type_problem(item, entry)
+            if problem:
+                return f"a list of which each entry is {problem} (one is {entry!r})"
+        return None
+    if isinstance(expected, type) and dataclasses.is_dataclass(expected):
+        return None if isinstance(value, expected) else f"a {expected.__name__}"
+    if isinstance(expected, type) and expected.__module__.startswith("pydrake"):
+        return None if isinstance(value, expected) else f"a {expected.__name__}"
+    return None

@@ -12,6 +12,7 @@ import weakref
 import numpy as np
 import proxsuite
 
+from cofc_drake._validation import require_count
 from cofc_drake.compiled import PACKAGE_CACHE, interrupted_writes_removed
 from cofc_drake.compiled_qp import box_qp_from, primal_active_set
 
@@ -97,11 +98,8 @@ class BoxQP:
     def __init__(self, num_variables: int, *, eps_abs: float = 1e-10,
                  max_iterations: int = 1000, closed_form: bool = True,
                  active_set_limit: int = 12, retry: bool = True):
-        if int(num_variables) < 1:
-            raise ValueError(f"num_variables must be >= 1, got num_variables={num_variables!r}")
-        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-                or max_iterations < 1:
-            raise ValueError(f"max_iterations must be an integer >= 1, got max_iterations={max_iterations!r}")
+        require_count("num_variables", num_variables, least=1)
+        require_count("max_iterations", max_iterations, least=1)
         self._retry = bool(retry)
         self.num_variables = int(num_variables)
         self._closed_form = closed_form and self.num_variables == 1

@@ -9,7 +9,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from cofc_drake._validation import as_vector
+from cofc_drake._validation import as_vector, check_field_types
 from cofc_drake.dynamics import control_input_port
 from cofc_drake.limits import require_work
 
@@ -25,6 +25,9 @@ class Pulse:
     start: float = 0.0
     stop: float = 0.0
     amplitude: list[float] = dataclasses.field(default_factory=list)
+
+    def __post_init__(self):
+        check_field_types(self)
 
 
 @dataclasses.dataclass
@@ -46,6 +49,7 @@ class PulseDistribution:
     scale: list[float] = dataclasses.field(default_factory=list)
 
     def __post_init__(self):
+        check_field_types(self)
         if int(self.count) != self.count or self.count < 0:
             raise ValueError(f"count must be an integer >= 0, got count={self.count!r}")
         require_work("count", self.count)

@@ -36,6 +36,10 @@ class OptimalControlProblem:
             solve adds to its starts (the analytic law (24) for the case study).
         compiled: Let the map's loops run compiled where the system has a symbolic
             form (see `DiscreteDynamics`).
+        state_validity: Optional ``valid(x) -> bool``: whether the model holds at state x
+            (e.g. short of a singularity). The controllers that evaluate the model online
+            (CII, RTI) give their fallback at a measured state it rejects, and RTI does not
+            solve on a window whose prediction leaves it. x0 must be valid.
 
     Raises:
         ValueError: naming the bad value for wrong shapes, non-finite entries,
@@ -44,7 +48,8 @@ class OptimalControlProblem:
 
     def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
                  terminal_cost=None, running_cost=None, input_port=None, context=None,
-                 integrator: str = "rk4", initial_policy=None, compiled: bool = True):
+                 integrator: str = "rk4", initial_policy=None, compiled: bool = True,
+                 state_validity=None):
         self.horizon = require_positive("horizon", horizon)
         self.time_step = require_positive("time_step", time_step)
         steps = self.horizon / self.time_step
@@ -90,7 +95,17 @@ class OptimalControlProblem:
         if initial_policy is not None and not callable(initial_policy):
             raise ValueError(f"initial_policy must be callable as policy(t, x), got {initial_policy!r}")
         self.initial_policy = initial_policy
+        if state_validity is not None and not callable(state_validity):
+            raise ValueError(f"state_validity must be callable as valid(x) -> bool, got {state_validity!r}")
+        self.state_validity = state_validity
+        if not self.valid_state(self.x0):
+            raise ValueError(f"x0={self.x0.tolist()} is a state where the model does not hold "
+                             "(state_validity rejects it)")
         self._context = context
+
+    def valid_state(self, x) -> bool:
+        """Whether the model holds at state x (`state_validity`; any finite state without one)."""
+        return self.state_validity is None or bool(self.state_validity(np.asarray(x, dtype=float)))
 
     def with_time_step(self, time_step: float) -> OptimalControlProblem:
         """The same problem on another grid (e.g. a coarser one for a first solve)."""
@@ -98,7 +113,8 @@ class OptimalControlProblem:
             self.system, x0=self.x0, horizon=self.horizon, time_step=time_step, u_min=self.u_min,
             u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
             input_port=self.dynamics.input_port_name, context=self._context,
-            integrator=self.dynamics.integrator, initial_policy=self.initial_policy)
+            integrator=self.dynamics.integrator, initial_policy=self.initial_policy,
+            state_validity=self.state_validity)
 
     def tail(self, start_knot: int, x_start) -> OptimalControlProblem:
         """The problem from knot `start_knot` on, started at `x_start` (same costs and grid).
@@ -112,7 +128,7 @@ class OptimalControlProblem:
             time_step=self.time_step, u_min=self.u_min, u_max=self.u_max,
             terminal_cost=self.terminal_cost, running_cost=self.running_cost,
             input_port=self.dynamics.input_port_name, context=self._context,
-            integrator=self.dynamics.integrator)
+            integrator=self.dynamics.integrator, state_validity=self.state_validity)
 
     @property
     def system(self) -> System:

@@ -57,7 +57,7 @@ from collections.abc import Callable
 import numpy as np
 from tqdm.auto import tqdm
 
-from cofc_drake._validation import require_count
+from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.limits import require_work
@@ -181,6 +181,7 @@ class SolverOptions:
     min_step: float = 1e-3
 
     def __post_init__(self):
+        check_field_types(self)
         for name, least in (("max_iterations", 0), ("coarsening", 1), ("coarse_iterations", 0),
                             ("random_starts", 0), ("random_seed", 0), ("start_workers", 0),
                             ("screen_iterations", 0), ("refined_starts", 1)):

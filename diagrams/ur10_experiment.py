@@ -28,6 +28,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from cofc_drake._validation import check_field_types
 from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
@@ -107,6 +108,7 @@ class ModelErrorDistribution:
     known_friction_fraction: float = 0.5
 
     def __post_init__(self):
+        check_field_types(self)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"model error seed must be an integer >= 0, got seed={self.seed!r}")
         for name in ("mass_spread", "payload_mass"):
@@ -159,6 +161,7 @@ class Ur10Scenario:
         scale=[1.0, 1.0, 1.0, 0.2, 0.2, 0.2]))
 
     def __post_init__(self):
+        check_field_types(self)
         if isinstance(self.cycles, bool) or int(self.cycles) != self.cycles or self.cycles < 1:
             raise ValueError(f"cycles must be an integer >= 1, got cycles={self.cycles!r}")
         for name in ("time_step", "t_ab", "t_ba"):

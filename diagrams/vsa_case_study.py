@@ -16,6 +16,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+from cofc_drake._validation import check_field_types
 from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions, make_controller, make_plan
 from cofc_drake.dynamics import simulator_config_for
 from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
@@ -82,6 +83,11 @@ class VsaScenario:
     controllers: ControllerOptions = dataclasses.field(
         default_factory=lambda: ControllerOptions(cii_horizon_knots=0, rti_horizon_knots=50))
     sweep: PulseDistribution = dataclasses.field(default_factory=PulseDistribution)
+
+    def __post_init__(self):
+        check_field_types(self)
+        if len(self.x0) != 4:
+            raise ValueError(f"x0 must have the joint's 4 states (q, qdot, z, zdot), got x0={self.x0!r}")
 
 
 def make_vsa_diagram(scenario: VsaScenario, *, controller, perturbed: bool = True,

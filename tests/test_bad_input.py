@@ -13,6 +13,7 @@ from pydrake.examples import PendulumPlant
 
 from cofc_drake import plan_cache
 from cofc_drake import solution as solution_module
+from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     ControllerOptions,
@@ -193,6 +194,60 @@ def test_scenario_values_are_checked_where_they_are_made():
         Ur10Scenario(cycles=0)
     with pytest.raises(ValueError, match="cii_mode='fast'"):
         dataclasses.replace(Ur10Scenario().controllers, cii_mode="fast")
+
+
+def _option_types():
+    from cofc_drake.diagrams.ur10_experiment import ModelErrorDistribution, Ur10Scenario
+    from cofc_drake.diagrams.vsa_case_study import VsaScenario
+    from cofc_drake.perturbations import PulseDistribution
+    from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJointParams
+
+    return [SolverOptions, ControllerOptions, PulseDistribution, Pulse, VariableStiffnessJointParams,
+            ModelErrorDistribution, VsaScenario, Ur10Scenario]
+
+
+def _wrong_values(default):
+    """Values of the wrong kind for a field whose default is `default`."""
+    if isinstance(default, bool):
+        return [1, "yes", None]
+    if isinstance(default, int):
+        return [2.5, True, float("nan"), "3", None]
+    if isinstance(default, float):
+        return [True, float("nan"), float("inf"), "0.1", [1.0], None]
+    if isinstance(default, str):
+        return [3, None]
+    if isinstance(default, list):
+        return [3.0, "abc", None, [object()]]
+    return [3.0, "abc", None]  # a nested section
+
+
+@pytest.mark.parametrize("cls", _option_types(), ids=lambda cls: cls.__name__)
+def test_every_option_field_refuses_a_value_of_the_wrong_kind_by_name(cls):
+    """Options and scenario sections check each field against its annotation: a bool for a
+    number, a NaN, a string, a list for a number or a number for a section is a ValueError
+    naming the field and the value (not accepted, and not a TypeError from deep inside)."""
+    accepted = []
+    for field in dataclasses.fields(cls):
+        for value in _wrong_values(getattr(cls(), field.name)):
+            try:
+                cls(**{field.name: value})
+            except ValueError as error:
+                assert f"{field.name}={value!r}" in str(error), str(error)
+            else:
+                accepted.append(f"{field.name}={value!r}")
+    assert not accepted, f"{cls.__name__} accepted {accepted}"
+
+
+def test_fractional_window_lengths_are_refused_not_truncated(solved):
+    _, problem, solution = solved
+    with pytest.raises(ValueError, match="horizon_knots=2.5"):
+        RealTimeIterationController(problem, solution=solution, horizon_knots=2.5)
+    with pytest.raises(ValueError, match="max_horizon_knots=2.5"):
+        UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=2.5)
+    with pytest.raises(ValueError, match="rti_horizon_knots=2.5"):
+        ControllerOptions(rti_horizon_knots=2.5)
+    with pytest.raises(ValueError, match="num_variables=2.5"):
+        BoxQP(2.5)
 
 
 def test_the_jobs_and_the_solver_front_name_bad_arguments(solved):

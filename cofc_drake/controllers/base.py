@@ -138,17 +138,23 @@ class Policy(abc.ABC):
         """The input when `control` cannot be trusted (default u_min)."""
         return self.u_min.copy()
 
-    def trust_plan(self, x_plan: np.ndarray, factor: float = TRUST_FACTOR) -> None:
+    def trust_plan(self, x_plan: np.ndarray, factor: float = TRUST_FACTOR, *, valid=None) -> None:
         """Makes `admissible` refuse states further from x_plan[k] than `factor` times the
-        plan's own scale (`trust_scale`); called once by the laws that follow a plan."""
+        plan's own scale (`trust_scale`) and, with `valid` (a problem's `valid_state`),
+        states where the model does not hold; called once by the laws that follow a plan."""
         self._trust_states = np.asarray(x_plan, dtype=float)
         self._trust_bound = factor * trust_scale(self._trust_states)
+        self._valid = valid
 
     def admissible(self, k: int, x: np.ndarray) -> bool:
         """Whether the (finite) measured state x at knot k is one the law can use: any state,
-        or, after `trust_plan`, one inside the plan's trust region."""
+        or, after `trust_plan`, one inside the plan's trust region (and the model's)."""
         states = getattr(self, "_trust_states", None)
-        return states is None or bool(np.all(np.abs(x - states[k]) <= self._trust_bound))
+        if states is None:
+            return True
+        if not np.all(np.abs(x - states[k]) <= self._trust_bound):
+            return False
+        return self._valid is None or self._valid(x)
 
     def prepare(self, k: int, x: np.ndarray, u: np.ndarray, memory):
         """The memory the feedback at k + 1 uses, prepared from the state x measured and the

@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 
+from cofc_drake._validation import check_field_types
 from cofc_drake.controllers.base import WORKERS
 from cofc_drake.controllers.offline import (
     ConstrainedFeedbackController,
@@ -74,6 +75,7 @@ class ControllerOptions:
     budget_periods: float = 1.0
 
     def __post_init__(self):
+        check_field_types(self)
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")

@@ -23,9 +23,11 @@ offline plan, as CII's cap does.
 
 As real-time code (beyond the paper): a feedback never builds a window. Where it has no
 window for its knot (a start late in the plan, the first knot after a fallback, a
-sub-task's switch) or the prepared Hessian is degenerate (`CONDITION_LIMIT`), it takes
-the cheap path, CI's cQP (18) on the offline plan, and the preparation that follows
-builds the next window from the measured state. The QP has one attempt of at most
+sub-task's switch), or where the prepared window is degenerate (its prediction leaves the
+states where the model holds, the problem's `state_validity`, or its Hessian is too
+ill-conditioned, `CONDITION_LIMIT`), it takes the cheap path, CI's cQP (18) on the
+offline plan, and the preparation that follows builds the next window from the measured
+state. The QP has one attempt of at most
 `QP_ITERATIONS` proxsuite outer iterations, and one solver is kept, so memory does not
 grow with the steps.
 """
@@ -36,6 +38,7 @@ import dataclasses
 
 import numpy as np
 
+from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy, check_problem_and_solution
@@ -81,11 +84,13 @@ class CondensedWindow:
     state_gain: np.ndarray  # F (m T, n)
     working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
     spread: float = 1.0  # `pivot_spread` of the Hessian
+    modelled: bool = True  # whether the model holds at every predicted state
 
     @property
     def degenerate(self) -> bool:
-        """Whether the Hessian is too ill-conditioned to solve a QP on (`CONDITION_LIMIT`)."""
-        return not self.spread <= CONDITION_LIMIT
+        """Whether no QP is solved on this window: its prediction leaves the states where the
+        model holds, or its Hessian is too ill-conditioned (`CONDITION_LIMIT`)."""
+        return not (self.modelled and self.spread <= CONDITION_LIMIT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,8 +119,8 @@ class RealTimeIterationPolicy(Policy):
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution,
                  horizon_knots: int | None = None, regularization: float = 1e-9):
         check_problem_and_solution(problem, solution)
-        if horizon_knots is not None and int(horizon_knots) < 1:
-            raise ValueError(f"horizon_knots must be >= 1, got horizon_knots={horizon_knots!r}")
+        if horizon_knots is not None:
+            require_count("horizon_knots", horizon_knots, least=1)  # 2.5 is not truncated
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValueError(f"regularization must be finite and >= 0, got regularization={regularization!r}")
         super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
@@ -128,7 +133,7 @@ class RealTimeIterationPolicy(Policy):
         self.regularization = float(regularization)
         self._qp: BoxQP | None = None
         self._offline = ConstrainedFeedbackPolicy(solution)  # the cheap path
-        self.trust_plan(solution.x)
+        self.trust_plan(solution.x, valid=problem.valid_state if problem.state_validity else None)
         self._first = self.window(0, solution.u, solution.x[0])
 
     def _window_length(self, start: int) -> int:
@@ -148,6 +153,11 @@ class RealTimeIterationPolicy(Policy):
             s = self.solution
             terminal = QuadraticCostToGo(R=s.R[end], r=s.r[end], x_bar=s.x[end])
         x = p.dynamics.rollout(x_start, u, t0=start * p.time_step)
+        modelled = p.state_validity is None or all(p.valid_state(state) for state in x)
+        if not (modelled and np.all(np.isfinite(x))):  # nothing to linearise: the cheap path
+            n, size = p.num_states, length * p.num_inputs
+            return CondensedWindow(start, u, x, np.eye(size), np.zeros(size), np.zeros((size, n)),
+                                   spread=np.inf, modelled=modelled)
         model = linearize(p, x, u, start_knot=start, terminal_cost=terminal)
         hessian, gradient, state_gain = condense(model, floor=self.regularization)
         return CondensedWindow(start, u, x, hessian, gradient, state_gain, spread=pivot_spread(hessian))

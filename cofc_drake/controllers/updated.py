@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 
+from cofc_drake._validation import require_count
 from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
@@ -79,8 +80,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         if (isinstance(jacobian_reuse, bool) or not isinstance(jacobian_reuse, (int, np.integer))
                 or jacobian_reuse < 1):
             raise ValueError(f"jacobian_reuse must be an integer >= 1, got jacobian_reuse={jacobian_reuse!r}")
-        if max_horizon_knots is not None and int(max_horizon_knots) < 1:
-            raise ValueError(f"max_horizon_knots must be >= 1, got max_horizon_knots={max_horizon_knots!r}")
+        if max_horizon_knots is not None:
+            require_count("max_horizon_knots", max_horizon_knots, least=1)  # 2.5 is not truncated
         check_problem_and_solution(problem, solution)
         super().__init__(num_states=problem.num_states, u_min=problem.u_min, u_max=problem.u_max,
                          time_step=problem.time_step, num_knots=problem.num_knots,
@@ -103,7 +104,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
                 raise ValueError(f"the solution's R is not positive semidefinite at knot {int(bad[0])} "
                                  f"(smallest eigenvalue {smallest[bad[0]]:g}); CII's capped horizon "
                                  "needs it as a cost-to-go")
-        self.trust_plan(solution.x)
+        self.trust_plan(solution.x, valid=problem.valid_state if problem.state_validity else None)
 
     def _cost_to_go(self, knot: int) -> QuadraticCostToGo:
         """The cost-to-go (10) around the offline plan at `knot` (R checked in __init__)."""

@@ -7,7 +7,7 @@ import pydrake.math as drake_math
 from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from cofc_drake._validation import require_finite
+from cofc_drake._validation import check_field_types, require_finite
 from cofc_drake.costs import QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
 
@@ -30,6 +30,7 @@ class VariableStiffnessJointParams:
     alpha: float = 5.0
 
     def __post_init__(self):
+        check_field_types(self)
         for name in ("beta", "kmin", "eps", "alpha"):
             require_finite(name, getattr(self, name))
         if self.beta < 0:
@@ -43,6 +44,13 @@ class VariableStiffnessJointParams:
 
     def as_vector(self) -> np.ndarray:
         return np.array([self.beta, self.kmin, self.eps, self.alpha])
+
+    def models(self, x) -> bool:
+        """Whether (22) holds at state x = [q, qdot, z, zdot]: the stiffness kmin / (1 - eps z)^3
+        diverges at the singularity z = 1/eps, past the spring's physical range z in [0, 1].
+        A state counts as modelled while 1 - eps z >= (1 - eps) / 2, a stiffness at most 8
+        times its largest over z in [0, 1] (z <= 1.5 for eps = 0.5)."""
+        return bool(1.0 - self.eps * x[2] >= 0.5 * (1.0 - self.eps))
 
 
 @TemplateSystem.define("VariableStiffnessJoint_")
@@ -151,5 +159,6 @@ def make_variable_stiffness_problem(*, params: VariableStiffnessJointParams | No
     cost = QuadraticTerminalCost(weight=np.diag([params.kmin, 1.0, 0.0, 0.0]))
     problem = OptimalControlProblem(
         plant, x0=x0, horizon=horizon, time_step=time_step, u_min=[u_min], u_max=[u_max],
-        terminal_cost=cost, input_port="actuator_position", initial_policy=analytic_law)
+        terminal_cost=cost, input_port="actuator_position", initial_policy=analytic_law,
+        state_validity=params.models)
     return plant, problem
