@@ -29,13 +29,18 @@ class QPStatus(enum.IntEnum):
 @dataclasses.dataclass
 class BoxQPResult:
     """x, the status, the iterations of the last attempt and its wall time [s]; `retried`
-    when the warm-started attempt failed and the solve was repeated from scratch."""
+    when the warm-started attempt failed and the solve was repeated from scratch.
+
+    For proxsuite, `iterations` are its outer iterations (what `BoxQP`'s ``max_iterations``
+    caps) and `inner_iterations` the linear solves of all of them; the active-set methods
+    report their own iterations in both."""
 
     x: np.ndarray
     status: QPStatus
     iterations: int
     solve_time: float
     retried: bool = False
+    inner_iterations: int = 0
 
 
 def raise_smallest_eigenvalue(hessians: np.ndarray, min_eigenvalue: float) -> np.ndarray:
@@ -126,6 +131,11 @@ class BoxQP:
         return qp
 
     @property
+    def max_iterations(self) -> int:
+        """The cap on proxsuite's outer iterations per attempt."""
+        return self._max_iterations
+
+    @property
     def working_set(self) -> np.ndarray:
         """The bounds active at the last solution (-1 lower, +1 upper, 0 free), the next warm start."""
         return self._working.copy()
@@ -163,7 +173,8 @@ class BoxQP:
                 solved = solve_box_qp_primal(hessian, gradient, lower, upper, self._working)
             if solved is not None:
                 x, self._working, iterations = solved
-                return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start)
+                return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start,
+                                   inner_iterations=iterations)
         vertex = _dominated_vertex(hessian, gradient, lower, upper)
         if vertex is not None:  # exact, and in O(m^2) whatever the size of the gradient
             self._working = np.where(gradient > 0.0, -1, 1)
@@ -213,7 +224,9 @@ class BoxQP:
         self._working = np.where(y <= lo_s, -1, np.where(y >= hi_s, 1, 0))
         if not np.all(np.isfinite(x)):
             status = QPStatus.FAILED
-        return BoxQPResult(x, status, int(qp.results.info.iter), time.perf_counter() - start, retried)
+        info = qp.results.info
+        return BoxQPResult(x, status, int(info.iter_ext), time.perf_counter() - start, retried,
+                           inner_iterations=int(info.iter))
 
 
 def _dominated_vertex(hessian, gradient, lower, upper):

@@ -271,3 +271,16 @@ def test_the_jobs_and_the_solver_front_name_bad_arguments(solved):
 def test_bad_controller_options_name_the_value(changes, named):
     with pytest.raises(ValueError, match=named):
         ControllerOptions(**changes)
+
+
+def test_a_state_validity_is_callable_and_holds_at_x0(solved):
+    _, problem, _ = solved
+    with pytest.raises(ValueError, match="state_validity must be callable as valid"):
+        OptimalControlProblem(problem.system, x0=problem.x0, horizon=1.0, time_step=0.01, u_min=[0.0],
+                              u_max=[1.0], terminal_cost=problem.terminal_cost,
+                              input_port="actuator_position", state_validity="z < 1.5")
+    unmodelled = r"x0=\[0.0, 0.0, 2.5, 0.0\] is a state where the model does not hold"
+    with pytest.raises(ValueError, match=unmodelled):
+        make_variable_stiffness_problem(x0=(0.0, 0.0, 2.5, 0.0))
+    assert problem.tail(10, problem.x0).state_validity is problem.state_validity
+    assert problem.with_time_step(0.05).state_validity is problem.state_validity

@@ -292,35 +292,147 @@ def test_rti_solves_no_qp_on_a_degenerate_window_and_takes_the_cheap_path(near_s
     assert policy.window(0, experiment.solution.u, experiment.solution.x[0]).spread < 1e-4 * CONDITION_LIMIT
 
 
-def test_rti_near_the_singularity_stays_bounded_in_work_and_recovers(near_singularity):
-    """States around z = 1/eps mixed with states on the plan: every output finite and inside
-    the bounds, every condensed QP one attempt within `QP_ITERATIONS`, no window built inside
-    a feedback, and feedback at every good state (the first after a bad one included)."""
+@pytest.mark.parametrize("mode", ["deterministic", "realtime"])
+def test_rti_near_the_singularity_stays_bounded_in_work_and_recovers(near_singularity, mode):
+    """States with z across [1.2, 2.3] (short of the model's limit z = 1.5, past it, past the
+    singularity z = 2) mixed with states on the plan: every output finite and inside the
+    bounds, every condensed QP one attempt within `QP_ITERATIONS`, no window built inside a
+    feedback, the fallback at every state where the model does not hold, and feedback at
+    every state on the plan (the first after a bad one included). In real time too, with a
+    budget of 100 periods: no update overruns it (the 10 ms period's figures are
+    ``benchmarks/bench_fuzz.py``'s; this machine is shared)."""
     experiment, plan, singular = near_singularity
     solution = experiment.solution
     h = solution.time_step
-    dut = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
+    rti = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
                           solver=experiment.solver_options)
-    record = _counted(dut.policy)
+    dut = rti if mode == "deterministic" else PolicyController(rti.policy, mode="realtime", budget=100 * h)
+    record = _counted(rti.policy)
     rng = np.random.default_rng(7)
     context = dut.CreateDefaultContext()
     start = 120
     context.SetTime(start * h)
     simulator = Simulator(dut, context)
     port = dut.get_estimated_state_input_port()
-    for i in range(40):
+    kinds = []
+    for i in range(45):
         k = start + i
         near = i % 3 == 1
-        x = singular + rng.uniform(-0.15, 0.15, 4) if near else solution.x[k] + rng.uniform(-0.01, 0.01, 4)
+        if near:
+            x = singular + rng.uniform(-0.15, 0.15, 4)
+            x[2] = rng.uniform(1.2, 2.3)
+        else:
+            x = solution.x[k] + rng.uniform(-0.01, 0.01, 4)
         port.FixValue(context, x)
         simulator.AdvanceTo((k + 0.5) * h)
         u = dut.get_actuation_output_port().Eval(context)
         status = Status(dut.get_status_output_port().Eval(context))
         assert np.all(np.isfinite(u)) and np.all((u >= 0.0) & (u <= 1.0)), (i, x)
+        assert status.budget_overruns == 0.0, (i, x, status.solve_time)
+        modelled = experiment.problem.valid_state(x)
         if not near:
             assert status.fallback == 0.0, (i, x)
+        if not modelled:
+            assert status.fallback == 1.0, (i, x)
+        kinds.append("plan" if not near else "modelled" if modelled else "not modelled")
+    assert {"modelled", "not modelled"} <= set(kinds)  # both kinds of state near the singularity
     assert record["windows_in_control"] == 0
     assert record["iterations"] and max(record["iterations"]) <= QP_ITERATIONS
+
+
+@pytest.mark.parametrize("name", ["rti", "cii"])
+def test_a_state_where_the_model_does_not_hold_gives_the_fallback_then_feedback(near_singularity, name):
+    """z = 2.089 lies inside the plan's trust region but past the joint's singularity: the
+    laws that evaluate the model online do not use it (fallback), and the next state on the
+    plan is feedback again."""
+    experiment, plan, singular = near_singularity
+    solution = experiment.solution
+    h = solution.time_step
+    dut = make_controller(name, plan, options=ControllerOptions(rti_horizon_knots=20, cii_horizon_knots=30),
+                          solver=experiment.solver_options)
+    policy = dut.policy
+    assert np.all(np.abs(singular - solution.x[139]) <= policy._trust_bound)  # the plan's region admits it
+    assert not experiment.problem.valid_state(singular) and not policy.admissible(139, singular)
+    context = dut.CreateDefaultContext()
+    context.SetTime(138 * h)
+    simulator = Simulator(dut, context)
+    fallbacks = []
+    for k, x in ((138, solution.x[138]), (139, singular), (140, solution.x[140]), (141, solution.x[141])):
+        dut.get_estimated_state_input_port().FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        fallbacks.append(Status(dut.get_status_output_port().Eval(context)).fallback)
+    assert fallbacks == [0.0, 1.0, 0.0, 0.0]
+
+
+def test_rti_takes_the_cheap_path_when_its_prediction_leaves_the_model(near_singularity):
+    """A valid state (z = 1.45) whose spring is moving fast towards the singularity: the
+    window's prediction crosses z = 1.5, so no QP is solved on it and CI's cQP answers."""
+    experiment, plan, _ = near_singularity
+    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
+                             solver=experiment.solver_options).policy
+    x = np.array([0.3, 0.0, 1.45, 3.0])
+    assert experiment.problem.valid_state(x)
+    window = policy.window(100, experiment.solution.u[100:], x)
+    assert not window.modelled and window.degenerate
+    assert not all(experiment.problem.valid_state(state) for state in window.x)
+    record = _counted(policy)
+    u, status, _ = policy.control(100, x, RtiMemory(window))
+    assert record["iterations"] == [] and status == QPStatus.SOLVED
+    np.testing.assert_array_equal(u, ConstrainedFeedbackPolicy(experiment.solution).control(100, x, None).u)
+
+
+def _counted_schedule(dut):
+    """`_counted` on every segment's RTI policy of a scheduled controller, one record."""
+    records = [_counted(policy) for _, policy in dut.policy.entries]
+    return records
+
+
+@pytest.mark.parametrize("mode", ["deterministic", "realtime"])
+def test_rti_on_the_ur10_is_bounded_and_recovers(ur10_experiment, mode):
+    """The UR10's scheduled RTI (nT = 50, 1 ms period) fed states on the plan, far from it
+    (0.5 rad, inside the trust region), non-finite and extreme ones, across the first switch
+    of sub-task: outputs finite and inside the torque bounds, no window built inside a
+    feedback, every QP within its cap, and feedback at every state on the plan, the first
+    after a bad one included (a far state may give the fallback: its QP can reach the cap).
+    In real time with a budget of 1000 periods (the period's own figures are
+    ``benchmarks/bench_fuzz.py``'s)."""
+    experiment = ur10_experiment
+    plan = experiment.plan
+    h = plan.solution.time_step
+    rti = experiment.make_controller("rti")
+    dut = rti if mode == "deterministic" else PolicyController(rti.policy, mode="realtime", budget=1000 * h)
+    records = _counted_schedule(rti)
+    u_min, u_max = plan.solution.u_min, plan.solution.u_max
+    rng = np.random.default_rng(3)
+    switch = plan.segments[0][1].num_knots
+    start = switch - 12
+    context = dut.CreateDefaultContext()
+    context.SetTime(start * h)
+    simulator = Simulator(dut, context)
+    port = dut.get_estimated_state_input_port()
+    kinds = ["plan", "far", "plan", "nan", "plan", "huge", "huge", "plan", "plan", "far", "far", "plan"] * 2
+    for i, kind in enumerate(kinds):
+        k = start + i
+        x = plan.solution.x[k] + rng.uniform(-1e-3, 1e-3, 12)
+        if kind == "far":
+            x[:6] += rng.choice([-0.5, 0.5], 6)
+        if kind == "nan":
+            x[rng.integers(12)] = np.nan
+        if kind == "huge":
+            x[rng.integers(12)] = rng.choice([1e300, -1e30, np.inf])
+        port.FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        u = dut.get_actuation_output_port().Eval(context)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert np.all(np.isfinite(u)) and np.all((u >= u_min) & (u <= u_max)), (i, kind)
+        if kind == "plan":
+            assert status.fallback == 0.0, (i, kind, status)
+        if kind in ("nan", "huge"):
+            assert status.fallback == 1.0, (i, kind)
+        assert status.budget_overruns == 0.0, (i, kind, status.solve_time)
+    assert sum(r["windows_in_control"] for r in records) == 0
+    iterations = [n for r in records for n in r["iterations"]]
+    assert iterations and max(iterations) <= QP_ITERATIONS
 
 
 def test_rti_leaves_a_fallback_at_the_next_good_state_without_building_a_window_there(short, plans):
@@ -362,3 +474,33 @@ def test_rti_keeps_one_qp_solver_whatever_the_number_of_window_sizes(short):
     gc.collect()
     assert Status(dut.get_status_output_port().Eval(context)).fallback == 0.0
     assert len(box_qp._LIVE_SOLVERS) - before <= 1
+
+
+def test_rtis_qp_cap_is_sized_to_a_real_time_budget(ur10_experiment):
+    """On the UR10 (300 variables) a real-time budget of one 1 ms period caps the QP below
+    the deterministic `QP_ITERATIONS`, every solve keeps to the cap, and a deterministic
+    controller on the same policy has the deterministic cap again."""
+    experiment = ur10_experiment
+    plan = experiment.plan
+    h = plan.solution.time_step
+    policy = experiment.make_controller("rti").policy
+    inner = [p for _, p in policy.entries]
+    assert all(p.qp_iterations == QP_ITERATIONS for p in inner)
+    dut = PolicyController(policy, mode="realtime")
+    assert dut.budget == h
+    caps = {p.qp_iterations for p in inner}
+    assert all(1 <= cap < QP_ITERATIONS for cap in caps)
+    records = _counted_schedule(dut)
+    context = dut.CreateDefaultContext()
+    simulator = Simulator(dut, context)
+    rng = np.random.default_rng(5)
+    for k in range(8):
+        x = plan.solution.x[k].copy()
+        x[:6] += rng.choice([-0.5, 0.5], 6) if k % 2 else 0.0
+        dut.get_estimated_state_input_port().FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * h)
+        u = dut.get_actuation_output_port().Eval(context)
+        assert np.all(np.isfinite(u)) and np.all((u >= plan.solution.u_min) & (u <= plan.solution.u_max))
+    assert max(n for r in records for n in r["iterations"]) <= max(caps)
+    PolicyController(policy)  # deterministic again
+    assert all(p.qp_iterations == QP_ITERATIONS for p in inner)

@@ -138,6 +138,11 @@ class Policy(abc.ABC):
         """The input when `control` cannot be trusted (default u_min)."""
         return self.u_min.copy()
 
+    def size_to_budget(self, budget: float | None) -> None:
+        """Fits the work of one `control` to `budget` seconds of this machine (a real-time
+        controller's), or restores the deterministic bound (None). Default: nothing to fit."""
+        return None
+
     def trust_plan(self, x_plan: np.ndarray, factor: float = TRUST_FACTOR, *, valid=None) -> None:
         """Makes `admissible` refuse states further from x_plan[k] than `factor` times the
         plan's own scale (`trust_scale`) and, with `valid` (a problem's `valid_state`),
@@ -337,6 +342,7 @@ class PolicyController(LeafSystem):
         realtime = mode == "realtime"
         self._deadline = (float(deadline) if deadline is not None else policy.time_step) if realtime else None
         self._budget = (float(budget) if budget is not None else policy.time_step) if realtime else None
+        policy.size_to_budget(self._budget)
         h = policy.time_step
         self._estimated_state = self.DeclareVectorInputPort("estimated_state", policy.num_states)
         self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
@@ -590,6 +596,10 @@ class SchedulePolicy(Policy):
         super().__init__(num_states=head.num_states, u_min=head.u_min, u_max=head.u_max,
                          time_step=head.time_step, num_knots=offset, initial_input=head.initial_input)
         self.prepares = any(p.prepares for _, p in self.entries)
+
+    def size_to_budget(self, budget):
+        for policy in {id(p): p for _, p in self.entries}.values():
+            policy.size_to_budget(budget)
 
     def segment(self, k: int) -> int:
         """The segment that knot k (of the whole task) belongs to."""

@@ -54,9 +54,14 @@ on the case studies' RTI runs (nT = 50): at most 8.6e7 on the joint and 8.4e3 on
 past the joint's singularity z = 1/eps the Hessian is not positive definite at all."""
 
 QP_ITERATIONS = 1000
-"""RTI's cap on proxsuite's outer iterations per update: one attempt, no retry from
-scratch. A QP that reaches it gives the fallback. Measured on the UR10's RTI run (13,500
-updates): none reaches it, while a cap of 200 is reached 85 times."""
+"""RTI's cap on proxsuite's outer iterations per update in deterministic mode: one attempt,
+no retry from scratch. A QP that reaches it gives the fallback. Measured on the UR10's RTI
+run (13,500 updates): none reaches it, while a cap of 200 is reached 85 times. In real-time
+mode the cap is sized to the budget (`RealTimeIterationPolicy.size_to_budget`)."""
+
+BUDGET_SHARE = 0.5
+"""The share of a real-time update's budget RTI's QP iterations may take (the rest: the
+state error, the clamp, the bookkeeping)."""
 
 
 def pivot_spread(hessian: np.ndarray) -> float:
@@ -132,6 +137,7 @@ class RealTimeIterationPolicy(Policy):
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)
         self._qp: BoxQP | None = None
+        self.qp_iterations = QP_ITERATIONS
         self._offline = ConstrainedFeedbackPolicy(solution)  # the cheap path
         self.trust_plan(solution.x, valid=problem.valid_state if problem.state_validity else None)
         self._first = self.window(0, solution.u, solution.x[0])
@@ -163,11 +169,37 @@ class RealTimeIterationPolicy(Policy):
         return CondensedWindow(start, u, x, hessian, gradient, state_gain, spread=pivot_spread(hessian))
 
     def qp(self, size: int) -> BoxQP:
-        """The QP solver of `size` variables: the one kept while windows keep that size, a new
-        one (replacing it) when they change size."""
-        if self._qp is None or self._qp.num_variables != size:
-            self._qp = BoxQP(size, max_iterations=QP_ITERATIONS, retry=False)
+        """The QP solver of `size` variables and `qp_iterations`: the one kept while windows
+        keep that size and the cap stays, a new one (replacing it) otherwise."""
+        qp = self._qp
+        if qp is None or qp.num_variables != size or qp.max_iterations != self.qp_iterations:
+            self._qp = BoxQP(size, max_iterations=self.qp_iterations, retry=False)
         return self._qp
+
+    def size_to_budget(self, budget):
+        """Real-time mode: caps the QP's outer iterations at what `BUDGET_SHARE` of `budget`
+        allows on this machine, timed on a cold solve of the first window's QP (every
+        proxsuite iteration counted at the cost of that solve's average, its set-up
+        included: the cap errs on the short side), at most `QP_ITERATIONS`; None restores
+        `QP_ITERATIONS`. A window of at most 12 variables is solved by the exact active-set
+        method, whose work the cap does not concern."""
+        if budget is None:
+            self.qp_iterations = QP_ITERATIONS
+            return
+        window = self._first
+        size = window.gradient.size
+        if window.degenerate or size <= 12:
+            return
+        lower = (self.problem.u_min - window.u).ravel()
+        upper = (self.problem.u_max - window.u).ravel()
+        probe = BoxQP(size, max_iterations=QP_ITERATIONS, retry=False)
+        seconds = []
+        for _ in range(3):
+            result = probe.solve(window.hessian, window.gradient, lower, upper,
+                                 initial_guess=np.zeros(size), working_set=np.zeros(size, dtype=int))
+            seconds.append(result.solve_time / max(result.iterations, 1))
+        per_iteration = float(np.median(seconds))
+        self.qp_iterations = int(min(QP_ITERATIONS, max(1, BUDGET_SHARE * budget // per_iteration)))
 
     def initial_memory(self):
         return RtiMemory(self._first)
