@@ -21,9 +21,15 @@ from cofc_drake.controllers import (
     RealTimeIterationController,
     UpdatedConstrainedFeedbackController,
 )
-from cofc_drake.perturbations import Pulse, make_pulse_source
+from cofc_drake.diagrams.ur10_experiment import ModelErrorDistribution, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaScenario
+from cofc_drake.jobs import appendix, table1
+from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
-from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
+from cofc_drake.plants.variable_stiffness_joint import (
+    VariableStiffnessJointParams,
+    make_variable_stiffness_problem,
+)
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
@@ -186,8 +192,6 @@ def test_a_spoiled_cache_entry_is_reported_and_solved_again(tmp_path, solved, sp
 
 
 def test_scenario_values_are_checked_where_they_are_made():
-    from cofc_drake.diagrams.ur10_experiment import ModelErrorDistribution, Ur10Scenario
-
     with pytest.raises(ValueError, match="seed=-1"):
         ModelErrorDistribution(seed=-1)
     with pytest.raises(ValueError, match="cycles=0"):
@@ -196,14 +200,8 @@ def test_scenario_values_are_checked_where_they_are_made():
         dataclasses.replace(Ur10Scenario().controllers, cii_mode="fast")
 
 
-def _option_types():
-    from cofc_drake.diagrams.ur10_experiment import ModelErrorDistribution, Ur10Scenario
-    from cofc_drake.diagrams.vsa_case_study import VsaScenario
-    from cofc_drake.perturbations import PulseDistribution
-    from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJointParams
-
-    return [SolverOptions, ControllerOptions, PulseDistribution, Pulse, VariableStiffnessJointParams,
-            ModelErrorDistribution, VsaScenario, Ur10Scenario]
+OPTION_TYPES = [SolverOptions, ControllerOptions, PulseDistribution, Pulse, VariableStiffnessJointParams,
+                ModelErrorDistribution, VsaScenario, Ur10Scenario]
 
 
 def _wrong_values(default):
@@ -221,7 +219,7 @@ def _wrong_values(default):
     return [3.0, "abc", None]  # a nested section
 
 
-@pytest.mark.parametrize("cls", _option_types(), ids=lambda cls: cls.__name__)
+@pytest.mark.parametrize("cls", OPTION_TYPES, ids=lambda cls: cls.__name__)
 def test_every_option_field_refuses_a_value_of_the_wrong_kind_by_name(cls):
     """Options and scenario sections check each field against its annotation: a bool for a
     number, a NaN, a string, a list for a number or a number for a section is a ValueError
@@ -251,8 +249,6 @@ def test_fractional_window_lengths_are_refused_not_truncated(solved):
 
 
 def test_the_jobs_and_the_solver_front_name_bad_arguments(solved):
-    from cofc_drake.jobs import appendix, table1
-
     _, problem, solution = solved
     with pytest.raises(ValueError, match="problem must be an OptimalControlProblem, got str"):
         SuccessiveApproximationSolver("problem")

@@ -91,8 +91,7 @@ def test_an_interrupted_report_leaves_only_its_own_files(tmp_path, monkeypatch):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(VsaExperiment, "plot", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        main(quick)
+    assert main(quick) == 130  # a Ctrl-C is one line and exit status 130, not a traceback
     left = {p.name: p.stat().st_mtime for p in out.iterdir()}
     assert "solution.npz" not in left and "fig2.png" not in left  # the old ones went first
     assert all(mtime >= started for mtime in left.values())  # whatever is there is the new run's

@@ -16,6 +16,7 @@ from conftest import vsa_experiment_for
 from cofc_drake._validation import pool_size
 from cofc_drake.diagrams.cli import main
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from cofc_drake.experiment import save_scenario
 from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution
@@ -290,8 +291,6 @@ def test_records_outside_the_sweep_are_found_before_any_solve(tmp_path, line, me
 
 
 def sweep_experiment_that_must_not_solve():
-    from cofc_drake.diagrams.vsa_case_study import VsaExperiment
-
     class NoSolve(VsaExperiment):
         def solve(self, **kwargs):
             raise AssertionError("the records file is checked before any solve")
