@@ -93,7 +93,9 @@ class BoxQP:
     Args:
         num_variables: Size m of the QP.
         eps_abs: proxsuite's absolute tolerance.
-        max_iterations: proxsuite's iteration cap.
+        max_iterations: proxsuite's cap on its outer iterations.
+        max_inner_iterations: proxsuite's cap on the inner iterations of each outer one
+            (its own default, 1500, when None); an attempt's work is at most the product.
         closed_form: Use the closed form when m == 1.
         active_set_limit: Largest m solved by the active-set method (0: never).
         retry: Repeat a failed warm-started proxsuite solve once from scratch (off for a
@@ -101,10 +103,14 @@ class BoxQP:
     """
 
     def __init__(self, num_variables: int, *, eps_abs: float = 1e-10,
-                 max_iterations: int = 1000, closed_form: bool = True,
+                 max_iterations: int = 1000, max_inner_iterations: int | None = None,
+                 closed_form: bool = True,
                  active_set_limit: int = 12, retry: bool = True):
         require_count("num_variables", num_variables, least=1)
         require_count("max_iterations", max_iterations, least=1)
+        if max_inner_iterations is not None:
+            require_count("max_inner_iterations", max_inner_iterations, least=1)
+        self._max_inner_iterations = max_inner_iterations
         self._retry = bool(retry)
         self.num_variables = int(num_variables)
         self._closed_form = closed_form and self.num_variables == 1
@@ -123,6 +129,8 @@ class BoxQP:
         qp.settings.eps_abs = self._eps_abs
         qp.settings.eps_rel = 0.0
         qp.settings.max_iter = self._max_iterations
+        if self._max_inner_iterations is not None:
+            qp.settings.max_iter_in = self._max_inner_iterations
         qp.settings.check_duality_gap = True
         qp.settings.eps_duality_gap_abs = self._eps_abs
         qp.settings.eps_duality_gap_rel = 0.0
@@ -134,6 +142,11 @@ class BoxQP:
     def max_iterations(self) -> int:
         """The cap on proxsuite's outer iterations per attempt."""
         return self._max_iterations
+
+    @property
+    def max_inner_iterations(self) -> int | None:
+        """The cap on proxsuite's inner iterations per outer one (None: proxsuite's default)."""
+        return self._max_inner_iterations
 
     @property
     def working_set(self) -> np.ndarray:

@@ -33,7 +33,7 @@ from cofc_drake.controllers import (
     make_controller,
     make_plan,
 )
-from cofc_drake.controllers.rti import CONDITION_LIMIT, QP_ITERATIONS, RtiMemory
+from cofc_drake.controllers.rti import CONDITION_LIMIT, QP_ITERATIONS, REALTIME_OUTER_ITERATIONS, RtiMemory
 from cofc_drake.solver import SolverOptions
 
 NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
@@ -476,20 +476,22 @@ def test_rti_keeps_one_qp_solver_whatever_the_number_of_window_sizes(short):
     assert len(box_qp._LIVE_SOLVERS) - before <= 1
 
 
-def test_rtis_qp_cap_is_sized_to_a_real_time_budget(ur10_experiment):
-    """On the UR10 (300 variables) a real-time budget of one 1 ms period caps the QP below
-    the deterministic `QP_ITERATIONS`, every solve keeps to the cap, and a deterministic
-    controller on the same policy has the deterministic cap again."""
+def test_rtis_qp_is_sized_to_a_real_time_budget(ur10_experiment):
+    """On the UR10 (300 variables), a real-time budget of one 1 ms period leaves RTI at most
+    `REALTIME_OUTER_ITERATIONS` outer iterations, or none at all when a QP's set-up alone
+    does not fit (then no QP is solved and no window built: every feedback is the cheap
+    path, never the fallback at a state on the plan); a budget of one second leaves it a QP;
+    a deterministic controller on the same policy has the deterministic caps again."""
     experiment = ur10_experiment
     plan = experiment.plan
     h = plan.solution.time_step
     policy = experiment.make_controller("rti").policy
     inner = [p for _, p in policy.entries]
-    assert all(p.qp_iterations == QP_ITERATIONS for p in inner)
+    assert all((p.qp_iterations, p.qp_inner_iterations) == (QP_ITERATIONS, None) for p in inner)
     dut = PolicyController(policy, mode="realtime")
     assert dut.budget == h
     caps = {p.qp_iterations for p in inner}
-    assert all(1 <= cap < QP_ITERATIONS for cap in caps)
+    assert all(0 <= cap <= REALTIME_OUTER_ITERATIONS for cap in caps)
     records = _counted_schedule(dut)
     context = dut.CreateDefaultContext()
     simulator = Simulator(dut, context)
@@ -501,6 +503,13 @@ def test_rtis_qp_cap_is_sized_to_a_real_time_budget(ur10_experiment):
         simulator.AdvanceTo((k + 0.5) * h)
         u = dut.get_actuation_output_port().Eval(context)
         assert np.all(np.isfinite(u)) and np.all((u >= plan.solution.u_min) & (u <= plan.solution.u_max))
-    assert max(n for r in records for n in r["iterations"]) <= max(caps)
+    solved = [n for r in records for n in r["iterations"]]
+    assert max(solved, default=0) <= max(caps)
+    if caps == {0}:
+        assert not solved and Status(dut.get_status_output_port().Eval(context)).fallback == 0.0
+    dut.close()
+    generous = PolicyController(policy, mode="realtime", budget=1.0)
+    assert all(p.qp_iterations >= 1 for p in inner)
+    generous.close()
     PolicyController(policy)  # deterministic again
-    assert all(p.qp_iterations == QP_ITERATIONS for p in inner)
+    assert all((p.qp_iterations, p.qp_inner_iterations) == (QP_ITERATIONS, None) for p in inner)

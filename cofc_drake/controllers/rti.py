@@ -27,9 +27,10 @@ sub-task's switch), or where the prepared window is degenerate (its prediction l
 states where the model holds, the problem's `state_validity`, or its Hessian is too
 ill-conditioned, `CONDITION_LIMIT`), it takes the cheap path, CI's cQP (18) on the
 offline plan, and the preparation that follows builds the next window from the measured
-state. The QP has one attempt of at most
-`QP_ITERATIONS` proxsuite outer iterations, and one solver is kept, so memory does not
-grow with the steps.
+state. The QP has one attempt, capped at `QP_ITERATIONS` proxsuite outer iterations in
+deterministic mode and sized to the budget in real-time mode (`size_to_budget`); a QP cut
+at its cap, or failed, gives the cheap path's answer for that step too. One solver is
+kept, so memory does not grow with the steps.
 """
 
 from __future__ import annotations
@@ -60,8 +61,13 @@ run (13,500 updates): none reaches it, while a cap of 200 is reached 85 times. I
 mode the cap is sized to the budget (`RealTimeIterationPolicy.size_to_budget`)."""
 
 BUDGET_SHARE = 0.5
-"""The share of a real-time update's budget RTI's QP iterations may take (the rest: the
-state error, the clamp, the bookkeeping)."""
+"""The share of a real-time update's budget RTI's QP may take (the rest: the state error,
+the clamp, the bookkeeping, and the error of the timing the cap is sized from)."""
+
+REALTIME_OUTER_ITERATIONS = 10
+"""In real-time mode, the outer iterations the QP's inner-iteration allowance is spread
+over (measured near the joint's singularity: at most 13 outer, but up to 815 inner
+iterations in one solve)."""
 
 
 def pivot_spread(hessian: np.ndarray) -> float:
@@ -137,7 +143,7 @@ class RealTimeIterationPolicy(Policy):
         self.horizon_knots = None if horizon_knots is None else int(horizon_knots)
         self.regularization = float(regularization)
         self._qp: BoxQP | None = None
-        self.qp_iterations = QP_ITERATIONS
+        self.qp_iterations, self.qp_inner_iterations = QP_ITERATIONS, None
         self._offline = ConstrainedFeedbackPolicy(solution)  # the cheap path
         self.trust_plan(solution.x, valid=problem.valid_state if problem.state_validity else None)
         self._first = self.window(0, solution.u, solution.x[0])
@@ -172,19 +178,24 @@ class RealTimeIterationPolicy(Policy):
         """The QP solver of `size` variables and `qp_iterations`: the one kept while windows
         keep that size and the cap stays, a new one (replacing it) otherwise."""
         qp = self._qp
-        if qp is None or qp.num_variables != size or qp.max_iterations != self.qp_iterations:
-            self._qp = BoxQP(size, max_iterations=self.qp_iterations, retry=False)
+        caps = (self.qp_iterations, self.qp_inner_iterations)
+        if qp is None or qp.num_variables != size or (qp.max_iterations, qp.max_inner_iterations) != caps:
+            self._qp = BoxQP(size, max_iterations=caps[0], max_inner_iterations=caps[1], retry=False)
         return self._qp
 
     def size_to_budget(self, budget):
-        """Real-time mode: caps the QP's outer iterations at what `BUDGET_SHARE` of `budget`
-        allows on this machine, timed on a cold solve of the first window's QP (every
-        proxsuite iteration counted at the cost of that solve's average, its set-up
-        included: the cap errs on the short side), at most `QP_ITERATIONS`; None restores
-        `QP_ITERATIONS`. A window of at most 12 variables is solved by the exact active-set
-        method, whose work the cap does not concern."""
+        """Real-time mode: sizes the QP to `BUDGET_SHARE` of `budget` on this machine.
+
+        Timed on cold solves of the first window's QP: the time of a solve cut after one
+        iteration (the set-up, which every solve of a new Hessian pays) and the time per
+        inner iteration. What remains of the allowance after the set-up, in inner
+        iterations, is spread over `REALTIME_OUTER_ITERATIONS` outer ones; when the set-up
+        alone exceeds the allowance no QP is attempted (``qp_iterations = 0``), and every
+        feedback takes the cheap path. None restores the deterministic caps. A window of at
+        most 12 variables is solved by the exact active-set method, which is not capped.
+        """
         if budget is None:
-            self.qp_iterations = QP_ITERATIONS
+            self.qp_iterations, self.qp_inner_iterations = QP_ITERATIONS, None
             return
         window = self._first
         size = window.gradient.size
@@ -192,14 +203,24 @@ class RealTimeIterationPolicy(Policy):
             return
         lower = (self.problem.u_min - window.u).ravel()
         upper = (self.problem.u_max - window.u).ravel()
-        probe = BoxQP(size, max_iterations=QP_ITERATIONS, retry=False)
-        seconds = []
-        for _ in range(3):
-            result = probe.solve(window.hessian, window.gradient, lower, upper,
-                                 initial_guess=np.zeros(size), working_set=np.zeros(size, dtype=int))
-            seconds.append(result.solve_time / max(result.iterations, 1))
-        per_iteration = float(np.median(seconds))
-        self.qp_iterations = int(min(QP_ITERATIONS, max(1, BUDGET_SHARE * budget // per_iteration)))
+
+        def timed(**caps):
+            probe = BoxQP(size, retry=False, **caps)
+            zero, free = np.zeros(size), np.zeros(size, dtype=int)
+            results = [probe.solve(window.hessian, window.gradient, lower, upper, initial_guess=zero,
+                                   working_set=free) for _ in range(3)]
+            return (float(np.median([r.solve_time for r in results])),
+                    float(np.median([r.solve_time / max(r.inner_iterations, 1) for r in results])))
+
+        set_up, _ = timed(max_iterations=1, max_inner_iterations=1)
+        _, per_inner = timed(max_iterations=QP_ITERATIONS)
+        allowance = BUDGET_SHARE * budget
+        if set_up > allowance:
+            self.qp_iterations, self.qp_inner_iterations = 0, 1
+            return
+        inner = max(1, int((allowance - set_up) / per_inner))
+        outer = min(REALTIME_OUTER_ITERATIONS, inner)
+        self.qp_iterations, self.qp_inner_iterations = outer, max(1, inner // outer)
 
     def initial_memory(self):
         return RtiMemory(self._first)
@@ -224,7 +245,7 @@ class RealTimeIterationPolicy(Policy):
 
     def control(self, k, x, memory):
         window = memory.window
-        if k != window.start or window.degenerate:
+        if k != window.start or window.degenerate or self.qp_iterations == 0:
             return self._cheap_path(k, x, memory)
         p = self.problem
         m = p.num_inputs
@@ -236,8 +257,8 @@ class RealTimeIterationPolicy(Policy):
         qp = self.qp(size)
         result = qp.solve(window.hessian, linear, lower, upper, initial_guess=np.zeros(size),
                           working_set=working)
-        if result.status != QPStatus.SOLVED:
-            return Decision(None, result.status, memory)
+        if result.status != QPStatus.SOLVED:  # cut at its cap, or failed: CI's answer for this step
+            return self._cheap_path(k, x, memory)
         d_u = result.x.reshape(-1, m)
         return Decision(p.clip(window.u[0] + d_u[0]), result.status,
                         RtiMemory(window, d_u, qp.working_set))
@@ -247,7 +268,7 @@ class RealTimeIterationPolicy(Policy):
         far end) rolled out from the model's prediction of x_{k+1}, warm-started by the
         shifted active set; after the cheap path, the offline plan from that prediction."""
         p = self.problem
-        if k + 1 >= p.num_knots:
+        if k + 1 >= p.num_knots or self.qp_iterations == 0:  # no window to build, or none to solve on
             return memory
         x_next = p.dynamics.step(x, u, k * p.time_step)
         if memory.step is None or memory.window.start != k:
