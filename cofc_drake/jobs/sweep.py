@@ -115,20 +115,25 @@ def read_records(path: pathlib.Path, *, runs: int | None = None, controllers=Non
                 run, seed = record["run"], record["seed"]
                 if not (isinstance(run, int) and isinstance(seed, int)) or isinstance(run, bool):
                     raise TypeError(f"run and seed must be integers, got run={run!r}, seed={seed!r}")
-                if runs is not None and not 0 <= run < runs:
-                    raise IndexError(f"{where} has run {run}, outside this sweep's range(0, {runs})")
-                if run in records:
-                    raise IndexError(f"{where} repeats run {run}")
-                if controllers is not None:
+            except (json.JSONDecodeError, KeyError, TypeError) as error:
+                raise _incomplete(where, error) from error
+            if runs is not None and not 0 <= run < runs:
+                raise ValueError(f"{where} has run {run}, outside this sweep's range(0, {runs})")
+            if run in records:
+                raise ValueError(f"{where} repeats run {run}")
+            if controllers is not None:
+                try:
                     _check_complete(record, controllers)
-            except IndexError as error:
-                raise ValueError(str(error)) from None
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
-                what = f"no {error}" if isinstance(error, KeyError) else str(error)
-                raise ValueError(f"{where} is not a complete sweep record ({what}); "
-                                 "remove or repair that line to resume") from error
+                except (KeyError, TypeError, ValueError) as error:
+                    raise _incomplete(where, error) from error
             records[run] = record
     return records
+
+
+def _incomplete(where: str, error: Exception) -> ValueError:
+    what = f"no {error}" if isinstance(error, KeyError) else str(error)
+    return ValueError(f"{where} is not a complete sweep record ({what}); "
+                      "remove or repair that line to resume")
 
 
 def _check_complete(record: dict, controllers) -> None:
