@@ -20,6 +20,7 @@ from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from cofc_drake.experiment import save_scenario
 from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution
+from cofc_drake.starts import forked_map
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 
@@ -424,3 +425,18 @@ def test_a_pool_never_has_more_workers_than_runs_or_cores(tasks, tmp_path, monke
     monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
     records = sweep.run_sweep(tasks[:1], tmp_path / "one", workers=24, progress=False)
     assert sizes == [1] and sorted(records) == [0]
+
+
+def test_a_multi_start_pool_never_has_more_workers_than_starts_or_cores(monkeypatch):
+    """`start_workers: 24` for 2 starts forks 2 processes (the issue saw 24), whose results
+    are those of the serial run."""
+    sizes = []
+    real = concurrent.futures.ProcessPoolExecutor
+
+    def recording(max_workers=None, **kwargs):
+        sizes.append(max_workers)
+        return real(max_workers=max_workers, **kwargs)
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
+    assert forked_map(lambda i: i * i, 2, workers=24) == [0, 1]
+    assert sizes == [min(2, len(os.sched_getaffinity(0)))]
