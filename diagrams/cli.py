@@ -14,6 +14,7 @@ import json
 import pathlib
 import sys
 
+import cofc_drake
 from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, default_cache
 from cofc_drake.diagrams.vsa_case_study import VsaExperiment
 from cofc_drake.experiment import load_scenario, save_scenario
@@ -183,6 +184,7 @@ def _sweep_on(args, experiment, controllers, scheduler, *, security=None) -> int
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"cofc-drake {cofc_drake.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name, cls in EXPERIMENTS.items():
         job = sub.add_parser(name, help=HELP[name])

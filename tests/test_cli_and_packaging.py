@@ -1,6 +1,7 @@
 """The main job from the command line, and from a wheel installed into a fresh venv."""
 
 import base64
+import importlib.metadata
 import json
 import os
 import pathlib
@@ -8,10 +9,12 @@ import re
 import subprocess
 import sys
 import sysconfig
+import zipfile
 
 import numpy as np
 import pytest
 
+import cofc_drake
 from cofc_drake.diagrams.cli import main
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -67,6 +70,14 @@ def test_vsa_realtime_runs_cii_paced_to_the_wall_clock(tmp_path):
     assert np.isfinite(realtime["summary"]["cost"]) and realtime["deterministic"] is not None
 
 
+def test_the_version_is_the_installed_distributions(capsys):
+    assert cofc_drake.__version__ == importlib.metadata.version("cofc-drake")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"cofc-drake {importlib.metadata.version('cofc-drake')}"
+
+
 def test_bad_arguments_exit_with_usage_error(capsys):
     with pytest.raises(SystemExit) as info:
         main(["vsa", "--horizon", "abc"])
@@ -112,11 +123,9 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_the_main_job(tmp_path):
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels),
                     str(REPO)], check=True, timeout=600)
     wheel = next(wheels.glob("cofc_drake-*.whl"))
-    import zipfile
-
     names = set(zipfile.ZipFile(wheel).namelist())
     for shipped in ("cofc_drake/models/ur10/ur10.urdf", "cofc_drake/diagrams/ur10_plans/ur10_AB.npz",
-                    "cofc_drake/diagrams/ur10_plans/ur10_BA.npz"):
+                    "cofc_drake/diagrams/ur10_plans/ur10_BA.npz", "cofc_drake/py.typed"):
         assert shipped in names, f"the wheel lacks {shipped}"
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
