@@ -500,6 +500,13 @@ class Experiment(abc.ABC):
         report's ``solver`` entry. `check` asks for an independent check where the
         experiment has one; `cache` is a `PlanCache` where the experiment uses one."""
 
+    def use_solutions(self, solutions: dict[str, Solution]) -> None:
+        """Makes `solutions` the offline solutions (what a `solve` ends with): everything built
+        from earlier ones (the plan, the baseline run and cost) is dropped, the problems kept."""
+        self._solutions = dict(solutions)
+        self._baseline = None
+        self._built = {key: value for key, value in self._built.items() if key == "problems"}
+
     @property
     def solved(self) -> bool:
         """Whether the offline solutions are there (from `solve` or the constructor)."""

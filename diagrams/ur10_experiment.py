@@ -343,8 +343,7 @@ class Ur10Experiment(Experiment):
                              "from_cache": bool(cached), "fingerprint": solution.problem_fingerprint}
         for path in cache.stale:
             print(f"note: ignored the stale cache entry {path}")
-        self._solutions, self._baseline = solutions, None
-        self._built = {"problems": self.problems()}
+        self.use_solutions(solutions)
         return figures
 
     def describe_solve(self, solver: dict) -> str:

@@ -163,7 +163,7 @@ class VsaExperiment(Experiment):
         comparison is benchmarks/bench_solver.py)."""
         solver = SuccessiveApproximationSolver(self.problem, options=self.scenario.solver)
         solution = solver.solve(progress=progress)
-        self._solutions, self._built, self._baseline = {"vsa": solution}, {"problems": self.problems()}, None
+        self.use_solutions({"vsa": solution})
         reference_cost = reference_seconds = None
         if check:
             start = time.perf_counter()

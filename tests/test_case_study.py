@@ -9,10 +9,12 @@ import pathlib
 
 import numpy as np
 import pytest
+from conftest import vsa_experiment_for
 
 from cofc_drake import testing
 from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
 from cofc_drake.reference import solve_by_transcription
+from cofc_drake.solver import SuccessiveApproximationSolver
 
 GOLDENS = pathlib.Path(__file__).parent / "goldens"
 
@@ -99,3 +101,20 @@ def test_analytic_law_beats_feedforward_but_not_ci(costs):
     worse than CI (6.4). Around the earlier, 4.5x worse plan it was the other way round."""
     assert costs["analytic_law"] < 0.3 * costs["feedforward"]
     assert costs["analytic_law"] > 20 * costs["ci"]
+
+
+def test_new_solutions_drop_what_was_built_from_the_old_ones(vsa_scenario):
+    """`use_solutions` (what every `solve` ends with) replaces the plan the controllers follow
+    and the baseline, and keeps the problems: a second solve cannot reuse a stale plan."""
+    experiment = vsa_experiment_for(vsa_scenario, horizon=1.0, max_iterations=5)
+    problem = experiment.problem
+    first = experiment.make_controller("ci").policy.solution
+    assert first is experiment.solution
+    baseline = experiment.baseline_cost()
+    solver = SuccessiveApproximationSolver(problem, options=experiment.scenario.solver)
+    other = solver.solution_from_inputs(np.ones_like(first.u))  # another plan of the same problem
+    assert other.cost != first.cost
+    experiment.use_solutions({"vsa": other})
+    assert experiment.make_controller("ci").policy.solution is other
+    assert experiment.problem is problem
+    assert experiment.baseline_cost() != baseline  # the feed-forward of the new plan, run again

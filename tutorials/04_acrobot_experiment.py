@@ -84,7 +84,7 @@ class AcrobotExperiment(Experiment):
     def solve(self, *, progress=False, check=True, cache=None) -> dict:
         solver = SuccessiveApproximationSolver(self.problem, options=self.scenario.solver)
         solution = solver.solve(progress=progress)
-        self._solutions, self._baseline = {"swing_up": solution}, None
+        self.use_solutions({"swing_up": solution})
         return {"cost": solution.cost, "iterations": solution.iterations, "status": solution.status,
                 "seconds": solution.seconds}
 
