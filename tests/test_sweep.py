@@ -411,32 +411,30 @@ def test_a_sweep_and_table1_replay_their_runs_in_a_live_meshcat(tmp_path, vsa_sc
     assert "5 CII (19)-(21)" in page and "the plan (ghost)" in page
 
 
-def test_a_pool_never_has_more_workers_than_runs_or_cores(tasks, tmp_path, monkeypatch):
+@pytest.fixture
+def pool_sizes(monkeypatch):
+    """The sizes of the process pools made while the test runs, in order."""
+    sizes = []
+    real = concurrent.futures.ProcessPoolExecutor
+
+    def recording(max_workers=None, **kwargs):
+        sizes.append(max_workers)
+        return real(max_workers=max_workers, **kwargs)
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
+    return sizes
+
+
+def test_a_pool_never_has_more_workers_than_runs_or_cores(tasks, tmp_path, pool_sizes):
     """`--workers 24` for one run forks one process; 100000 for many runs, one per core."""
     cores = len(os.sched_getaffinity(0))
     assert pool_size(24, 1) == 1 and pool_size(100_000, 50) == cores and pool_size(0, 5) == 1
-    sizes = []
-    real = concurrent.futures.ProcessPoolExecutor
-
-    def recording(max_workers=None, **kwargs):
-        sizes.append(max_workers)
-        return real(max_workers=max_workers, **kwargs)
-
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
     records = sweep.run_sweep(tasks[:1], tmp_path / "one", workers=24, progress=False)
-    assert sizes == [1] and sorted(records) == [0]
+    assert pool_sizes == [1] and sorted(records) == [0]
 
 
-def test_a_multi_start_pool_never_has_more_workers_than_starts_or_cores(monkeypatch):
+def test_a_multi_start_pool_never_has_more_workers_than_starts_or_cores(pool_sizes):
     """`start_workers: 24` for 2 starts forks 2 processes (the issue saw 24), whose results
     are those of the serial run."""
-    sizes = []
-    real = concurrent.futures.ProcessPoolExecutor
-
-    def recording(max_workers=None, **kwargs):
-        sizes.append(max_workers)
-        return real(max_workers=max_workers, **kwargs)
-
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", recording)
     assert forked_map(lambda i: i * i, 2, workers=24) == [0, 1]
-    assert sizes == [min(2, len(os.sched_getaffinity(0)))]
+    assert pool_sizes == [min(2, len(os.sched_getaffinity(0)))]
