@@ -56,7 +56,7 @@ past the joint's singularity z = 1/eps the Hessian is not positive definite at a
 
 QP_ITERATIONS = 1000
 """RTI's cap on proxsuite's outer iterations per update in deterministic mode: one attempt,
-no retry from scratch. A QP that reaches it gives the fallback. Measured on the UR10's RTI
+no retry from scratch. A QP that reaches it gives the cheap path's answer. Measured on the UR10's RTI
 run (13,500 updates): none reaches it, while a cap of 200 is reached 85 times. In real-time
 mode the cap is sized to the budget (`RealTimeIterationPolicy.size_to_budget`)."""
 
