@@ -46,8 +46,9 @@ import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
+from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
+from cofc_drake.experiment import Experiment
 
 
 def preparation_ms(problem, solution, window, reuse, steps=40, repeats=3) -> float:
@@ -71,7 +72,7 @@ def preparation_ms(problem, solution, window, reuse, steps=40, repeats=3) -> flo
 
 
 def run(experiment, window, reuse, *, realtime: bool, worker: str = "thread") -> dict:
-    options = dataclasses.replace(experiment.scenario.controllers, cii_horizon_knots=window or 0,
+    options = dataclasses.replace(experiment.run.controllers, cii_horizon_knots=window or 0,
                                   cii_jacobian_reuse=reuse, cii_worker=worker,
                                   cii_mode="realtime" if realtime else "deterministic")
     paced = experiment.replace(controllers=options)
@@ -147,14 +148,14 @@ def main() -> int:
 
     cases = ("vsa", "ur10") if args.case == "both" else (args.case,)
     if "vsa" in cases:
-        vsa = VsaExperiment(VsaScenario())
+        vsa = Experiment(VsaCase(), VsaScenario())
         vsa.solve()
         windows = [50, 100, 200, 300, 400, None] if not args.quick else [50, None]
         results[key("vsa")] = sweep("vsa", vsa, windows, 1e3 * vsa.problem.time_step)
         results[key("vsa")]["scheduler"] = scheduler
     if "ur10" in cases:
         scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
-        ur10 = Ur10Experiment(scenario)
+        ur10 = Experiment(Ur10Case(), scenario)
         ur10.solve()
         ur10.problem.dynamics.compile()
         windows = [2, 5, 10, 20, 30, 50, 75, 100] if not args.quick else [5, 20]

@@ -29,8 +29,9 @@ from pydrake.systems.analysis import Simulator
 from tqdm.auto import tqdm
 
 from cofc_drake.controllers import CONTROLLERS, PolicyController, Status
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+from cofc_drake.diagrams.ur10_experiment import Ur10Case
+from cofc_drake.diagrams.vsa_case_study import VsaCase
+from cofc_drake.experiment import Experiment
 
 BAD = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30])
 
@@ -103,9 +104,9 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="JSON (default results/fuzz.json)")
     args = parser.parse_args()
     rng = np.random.default_rng(20261213)
-    vsa = VsaExperiment(dataclasses.replace(VsaExperiment.scenario_type(), horizon=3.0))
+    vsa = Experiment(VsaCase(), dataclasses.replace(VsaCase.scenario_type(), horizon=3.0))
     vsa.solve(check=False)
-    ur10 = Ur10Experiment()
+    ur10 = Experiment(Ur10Case())
     ur10.solve()
     out = args.out or str(pathlib.Path(__file__).parent / "results" / "fuzz.json")
     cases = [(vsa, name, "deterministic", None) for name in (*CONTROLLERS, "analytic_law")]

@@ -18,7 +18,8 @@ import time
 
 from _results import machine, write  # benchmarks/_results.py
 
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+from cofc_drake.diagrams.vsa_case_study import VsaCase
+from cofc_drake.experiment import Experiment
 from cofc_drake.jobs import sweep
 
 
@@ -34,9 +35,9 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=24)
     parser.add_argument("--out", default="benchmarks/results/sweep.json")
     args = parser.parse_args()
-    experiment = VsaExperiment()
+    experiment = Experiment(VsaCase())
     experiment.solve(check=False)
-    tasks = sweep.make_tasks(experiment, args.runs, 0, VsaExperiment.sweep_controllers)
+    tasks = sweep.make_tasks(experiment, args.runs, 0, VsaCase.sweep_controllers)
     results = {"machine": machine(),
                "runs": args.runs}
     with tempfile.TemporaryDirectory() as scratch:

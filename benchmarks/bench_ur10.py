@@ -35,8 +35,9 @@ import numpy as np
 import pinocchio
 from _results import machine, write  # benchmarks/_results.py
 
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario, subtask_problem
+from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario, subtask_problem
 from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.experiment import Experiment
 from cofc_drake.plants.ur10 import ComputedTorqueModel
 from cofc_drake.solver import SuccessiveApproximationSolver
 
@@ -132,7 +133,7 @@ def bench_jacobians(repeats: int, knots: int = 1500) -> dict:
 
 
 def bench_closed_loop(config: Ur10Scenario, repeats: int) -> dict:
-    experiment = Ur10Experiment(config)
+    experiment = Experiment(Ur10Case(), config)
     experiment.solve()
     factors, updates = [], []
     for _ in range(repeats):

@@ -19,10 +19,11 @@ import statistics
 import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+from cofc_drake.diagrams.vsa_case_study import VsaCase
+from cofc_drake.experiment import Experiment
 
 
-def bench_solver(experiment: VsaExperiment) -> dict:
+def bench_solver(experiment: VsaCase) -> dict:
     experiment.solve(check=False)
     problem, solution = experiment.problem, experiment.solution
     return {
@@ -36,7 +37,7 @@ def bench_solver(experiment: VsaExperiment) -> dict:
     }
 
 
-def bench_closed_loop(experiment: VsaExperiment, controller: str) -> dict:
+def bench_closed_loop(experiment: VsaCase, controller: str) -> dict:
     log = experiment.simulate(controller)
     update = log.update_seconds  # measured inside every update
     return {
@@ -54,7 +55,7 @@ def main() -> None:
     parser.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "vsa.json"))
     parser.add_argument("--repeats", type=int, default=3, help="closed-loop repeats (median)")
     args = parser.parse_args()
-    experiment = VsaExperiment()
+    experiment = Experiment(VsaCase())
     solver = bench_solver(experiment)
     print(f"solver: {len(solver['starts'])} starts ({solver['multi_start_seconds']:.1f} s), then "
           f"{solver['iterations']} iterations, {solver['seconds']:.1f} s in all, cost {solver['cost']:.6g}; "

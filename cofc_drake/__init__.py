@@ -1,8 +1,179 @@
-"""cofc-drake: constrained optimal feedback control (the paper's CI and CII) as Drake systems."""
+"""cofc-drake: constrained optimal feedback control (the paper's CI and CII) as Drake systems.
 
-from importlib import metadata
+Every public name is importable from here (``from cofc_drake import
+SuccessiveApproximationSolver, ConstrainedFeedbackController``); the subpackages hold
+them by topic: the problem and its solvers, the controllers, the plants, the
+experiments (`Case`, `Experiment`) and their jobs (`cofc_drake.jobs`), and the
+golden-run kit (`cofc_drake.testing`).
+"""
 
-try:
-    __version__ = metadata.version("cofc-drake")
-except metadata.PackageNotFoundError:  # a source tree on sys.path, not installed
-    __version__ = "0+unknown"
+from cofc_drake._version import __version__
+from cofc_drake.box_qp import BoxQP, BoxQPResult, QPStatus
+from cofc_drake.controllers import (
+    CONTROLLERS,
+    STATUS_FIELDS,
+    AnalyticStiffnessLaw,
+    AnalyticStiffnessPolicy,
+    ConstrainedFeedbackController,
+    ConstrainedFeedbackPolicy,
+    ControllerOptions,
+    Decision,
+    FeedbackPlan,
+    FeedforwardController,
+    FeedforwardPolicy,
+    GatedLinearFeedbackController,
+    GatedLinearFeedbackPolicy,
+    Policy,
+    PolicyController,
+    RealTimeIterationController,
+    RealTimeIterationPolicy,
+    RiccatiCoefficients,
+    RiccatiConstrainedFeedbackController,
+    SaturatedLinearFeedbackController,
+    SaturatedLinearFeedbackPolicy,
+    ScheduledRealTimeIterationController,
+    ScheduledUpdatedController,
+    SchedulePolicy,
+    Status,
+    UpdatedConstrainedFeedbackController,
+    UpdatedConstrainedFeedbackPolicy,
+    lqr_gains,
+    make_controller,
+    make_plan,
+    riccati_coefficients,
+    status_columns,
+)
+from cofc_drake.costs import QuadraticCostToGo, QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.dynamics import DiscreteDynamics, control_input_port, simulator_config_for
+from cofc_drake.experiment import (
+    ENTRY_POINT_GROUP,
+    RUN_FIELDS,
+    Case,
+    Experiment,
+    RunLog,
+    RunOptions,
+    Shorthand,
+    add_loggers,
+    case_named,
+    cases,
+    connect_closed_loop,
+    default_plan_cache,
+    load_scenario,
+    override_scenario,
+    register_case,
+    run_diagram,
+    save_scenario,
+    scenario_dict,
+    simulate_closed_loop,
+    unregister_case,
+    with_changes,
+)
+from cofc_drake.perturbations import Pulse, PulseDistribution, add_perturbation_input, make_pulse_source
+from cofc_drake.plan_cache import PlanCache
+from cofc_drake.plants.drake_examples import (
+    make_acrobot_swing_up_problem,
+    make_cart_pole_swing_up_problem,
+    make_pendulum_swing_up_problem,
+    make_quadrotor_problem,
+)
+from cofc_drake.plants.variable_stiffness_joint import (
+    VariableStiffnessJoint,
+    VariableStiffnessJointParams,
+    make_variable_stiffness_problem,
+    mechanical_energy,
+)
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.reference import ReferenceSolution, solve_by_direct_collocation, solve_by_transcription
+from cofc_drake.solution import Solution, concatenate_solutions
+from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver, solve
+from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer, start_meshcat
+
+__all__ = [
+    "AnalyticStiffnessLaw",
+    "AnalyticStiffnessPolicy",
+    "BoxQP",
+    "BoxQPResult",
+    "CONTROLLERS",
+    "Case",
+    "ConstrainedFeedbackController",
+    "ConstrainedFeedbackPolicy",
+    "ControllerOptions",
+    "Decision",
+    "DiscreteDynamics",
+    "ENTRY_POINT_GROUP",
+    "Experiment",
+    "FeedbackPlan",
+    "FeedforwardController",
+    "FeedforwardPolicy",
+    "GatedLinearFeedbackController",
+    "GatedLinearFeedbackPolicy",
+    "OptimalControlProblem",
+    "PlanCache",
+    "Policy",
+    "PolicyController",
+    "Pulse",
+    "PulseDistribution",
+    "QPStatus",
+    "QuadraticCostToGo",
+    "QuadraticRunningCost",
+    "QuadraticTerminalCost",
+    "RUN_FIELDS",
+    "RealTimeIterationController",
+    "RealTimeIterationPolicy",
+    "ReferenceSolution",
+    "RiccatiCoefficients",
+    "RiccatiConstrainedFeedbackController",
+    "RunLog",
+    "RunOptions",
+    "STATUS_FIELDS",
+    "SaturatedLinearFeedbackController",
+    "SaturatedLinearFeedbackPolicy",
+    "SchedulePolicy",
+    "ScheduledRealTimeIterationController",
+    "ScheduledUpdatedController",
+    "Shorthand",
+    "Solution",
+    "SolverOptions",
+    "Status",
+    "SuccessiveApproximationSolver",
+    "UpdatedConstrainedFeedbackController",
+    "UpdatedConstrainedFeedbackPolicy",
+    "VariableStiffnessJoint",
+    "VariableStiffnessJointParams",
+    "VariableStiffnessJointVisualizer",
+    "__version__",
+    "add_loggers",
+    "add_perturbation_input",
+    "case_named",
+    "cases",
+    "concatenate_solutions",
+    "connect_closed_loop",
+    "control_input_port",
+    "default_plan_cache",
+    "load_scenario",
+    "lqr_gains",
+    "make_acrobot_swing_up_problem",
+    "make_cart_pole_swing_up_problem",
+    "make_controller",
+    "make_pendulum_swing_up_problem",
+    "make_plan",
+    "make_pulse_source",
+    "make_quadrotor_problem",
+    "make_variable_stiffness_problem",
+    "mechanical_energy",
+    "override_scenario",
+    "register_case",
+    "riccati_coefficients",
+    "run_diagram",
+    "save_scenario",
+    "scenario_dict",
+    "simulate_closed_loop",
+    "simulator_config_for",
+    "solve",
+    "solve_by_direct_collocation",
+    "solve_by_transcription",
+    "start_meshcat",
+    "status_columns",
+    "unregister_case",
+    "with_changes",
+]

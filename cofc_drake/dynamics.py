@@ -31,7 +31,8 @@ _RK4_STAGES = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, Non
 
 
 def control_input_port(system: System, input_port: str | InputPort | None = None) -> InputPort:
-    """Resolves the control input port of `system` (by name, handle, or the only one).
+    """Resolves the control input port of `system`: by name or handle; else the port named
+    "actuation" when there is one (a `MultibodyPlant`'s), else the only vector input.
 
     Raises:
         ValueError: if the system has no vector input, several and none is named,
@@ -46,6 +47,8 @@ def control_input_port(system: System, input_port: str | InputPort | None = None
             names = [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]
             raise ValueError(f"input_port={input_port!r} is not an input of the system; it has {names}")
         port = system.GetInputPort(input_port)
+    elif system.HasInputPort("actuation"):
+        port = system.GetInputPort("actuation")
     else:
         vector_ports = [
             system.get_input_port(i)

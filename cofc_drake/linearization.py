@@ -140,7 +140,7 @@ def condense(model: Linearization, *, floor: float = 0.0, value=None):
     Returns (H, g0, F) of J(dU) = 1/2 dU' H dU + (g0 + F dx_0)' dU + const, the dense
     QP of RTI-MPC (29) and of the proximal subproblem with running state terms. `floor`
     is added to H's diagonal; `value` is (R, r) of `value_recursion` along the same
-    model when the caller has it already (`Plan.R`, `Plan.r`).
+    model when the caller has it already (`Iterate.R`, `Iterate.r`).
 
     With S_{j,i} = d dx_j / d du_i (zero for j <= i) and R, r of (11)-(12), the block of
     H in the rows of du_i and the columns of du_j, i <= j, is S_{j+1,i}' R_{j+1} B_j

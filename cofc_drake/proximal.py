@@ -71,10 +71,10 @@ class ProximalSubproblem:
     """The exact subproblem of one linearisation, for any mu.
 
     Args:
-        model: The linearisation (`Plan.model`).
+        model: The linearisation (`Iterate.model`).
         lower, upper: Bounds of du (N, m).
         multiplier: Warm start of the condensed dual (`solve_condensed_box_qp`).
-        value: (R, r) of (11)-(12) along `model` (`Plan.R`, `Plan.r`), reused by `condense`.
+        value: (R, r) of (11)-(12) along `model` (`Iterate.R`, `Iterate.r`), reused by `condense`.
     """
 
     def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,

@@ -227,10 +227,10 @@ class SolverOptions:
 
 
 @dataclasses.dataclass
-class Plan:
-    """A nominal trajectory on knots [start_knot, N] with its cQP coefficients.
+class Iterate:
+    """The solver's iterate: a nominal trajectory on knots [start_knot, N] with its cQP coefficients.
 
-    A plan returned by `improve` has its `gradient` moved to the new plan,
+    An iterate returned by `improve` has its `gradient` moved to the new plan,
     g_k + G_k (x_k - x*_k) + (H_k + mu I)(u_k - u*_k), so that the cQP around
     the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r).
     """
@@ -582,11 +582,11 @@ class SuccessiveApproximationSolver:
         model = Linearization(a, b, lx, lu, np.broadcast_to(h * q, (num, n, n)),
                               np.broadcast_to(np.zeros((m, n)), (num, m, n)),
                               np.broadcast_to(h * w, (num, m, m)), phi_x, 0.5 * (big_r + big_r.T))
-        plan = Plan(start_knot, u_new, x_new, hess, gain, grad, R, r, cost, terminal_cost, model)
+        plan = Iterate(start_knot, u_new, x_new, hess, gain, grad, R, r, cost, terminal_cost, model)
         return plan, (next_mu if status == 1 else mu)
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
-                  jacobians=None) -> Plan:
+                  jacobians=None) -> Iterate:
         """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
         backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons);
         `jacobians` are used for the first knots instead of the map's (see `linearize`)."""
@@ -611,9 +611,9 @@ class SuccessiveApproximationSolver:
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         self._clock("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
-        return Plan(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
+        return Iterate(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
 
-    def forward(self, plan: Plan, mu: float):
+    def forward(self, plan: Iterate, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).
 
         Each knot's cQP min 1/2 du' (H + mu I) du + du' (G dx + g) over the box is solved
@@ -688,7 +688,7 @@ class SuccessiveApproximationSolver:
         self._clock("forward", clock)
         return x_new, u_new, cost, step
 
-    def stationarity(self, plan: Plan) -> float:
+    def stationarity(self, plan: Iterate) -> float:
         """max |du| of the cQP (13) at dx = 0 without regularisation: zero at a KKT point."""
         p = self.problem
         m = p.num_inputs
@@ -702,7 +702,7 @@ class SuccessiveApproximationSolver:
             worst = max(worst, float(np.max(np.abs(du))))
         return worst
 
-    def improve(self, plan: Plan, mu: float):
+    def improve(self, plan: Iterate, mu: float):
         """Raises mu until the forward pass lowers the cost (to within the options'
         `rounding_tolerance` of it).
 

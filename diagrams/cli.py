@@ -1,31 +1,33 @@
-"""The ``cofc-drake`` command: every experiment's report, the sweep, Table I and the Appendix.
+"""The ``cofc-drake`` command: a report per registered case, the sweep, Table I and the Appendix.
 
-This is the one module that knows the experiments (`EXPERIMENTS`); the jobs it calls are
-written against `cofc_drake.experiment.Experiment`. Every experiment gets the same
-options (``--scenario FILE.yaml``, ``--controller``, ``--meshcat``, ...) plus its own
-short-hands for scenario fields (``--horizon`` on the joint, ``--cycles`` on the UR10).
+The cases come from the registry (`cofc_drake.experiment.cases`: the project's own and
+any installed package's ``cofc_drake.cases`` entry points); this module knows none by
+name. Every case's report takes the same options (``--scenario FILE.yaml``,
+``--scenario-text YAML``, ``--controllers``, ``--meshcat``, ...) plus the case's own
+short-hands for scenario fields (`cofc_drake.experiment.Shorthand`).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import pathlib
 import sys
 
-import cofc_drake
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, default_cache
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
-from cofc_drake.experiment import load_scenario, save_scenario
+from cofc_drake._version import __version__
+from cofc_drake.experiment import (
+    Case,
+    Experiment,
+    Shorthand,
+    case_named,
+    cases,
+    default_plan_cache,
+    load_scenario,
+    override_scenario,
+    save_scenario,
+)
+from cofc_drake.experiment.scenario import with_field
 from cofc_drake.jobs import appendix, report, sweep, table1
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
-
-EXPERIMENTS = {"vsa": VsaExperiment, "ur10": Ur10Experiment}
-"""The experiments by command name."""
-
-HELP = {"vsa": "the variable-stiffness case study (paper Fig. 2)",
-        "ur10": "the UR10 experiment in simulation (paper Fig. 3)"}
 
 
 def _int_at_least(least: int):
@@ -45,67 +47,76 @@ def _int_at_least(least: int):
 _positive_int = _int_at_least(1)
 _non_negative_int = _int_at_least(0)
 
-
-def _add_shorthands(parser: argparse.ArgumentParser, name: str) -> None:
-    """Per-experiment short-hands for scenario fields (a --scenario file sets any field)."""
-    parser.add_argument("--max-iterations", type=_positive_int, default=None,
-                        help="offline solver iteration cap")
-    parser.add_argument("--cii-horizon-knots", type=_positive_int, default=None,
-                        help="cap CII's re-optimised horizon [knots]")
-    parser.add_argument("--cii-jacobian-reuse", type=_positive_int, default=None,
-                        help="CII evaluates the Jacobians every this many steps (beyond the paper; 1: CII)")
-    if name == "vsa":
-        parser.add_argument("--horizon", type=float, default=None,
-                            help="override T [s] (default 10; shorter for a quick look)")
-    if name == "ur10":
-        parser.add_argument("--cycles", type=_positive_int, default=None,
-                            help="A -> B -> A cycles (default 3)")
-        parser.add_argument("--model-error-seed", type=_non_negative_int, default=None,
-                            help="seed of the robot's model error (default 0)")
-        parser.add_argument("--perfect-model", action="store_true", help="robot equal to the model")
+GENERIC_SHORTHANDS = (
+    Shorthand("max-iterations", "run.solver.max_iterations", _positive_int,
+              "the offline solver's iteration cap"),
+    Shorthand("cii-horizon-knots", "run.controllers.cii_horizon_knots", _non_negative_int,
+              "cap on CII's re-optimised horizon [knots] (0: the whole remaining horizon)"),
+    Shorthand("cii-jacobian-reuse", "run.controllers.cii_jacobian_reuse", _positive_int,
+              "CII evaluates the Jacobians every this many steps (beyond the paper; 1: CII)"),
+)
+"""Short-hands every case has."""
 
 
-def _scenario(cls, path):
-    return cls.scenario_type() if path is None else load_scenario(cls.scenario_type, path)
+def _first_line(text: str | None) -> str:
+    return (text or "").strip().splitlines()[0] if (text or "").strip() else ""
 
 
-def scenario_from_args(name: str, args) -> object:
-    """The scenario of experiment `name`: the --scenario file (or the defaults) with the
-    short-hand options applied."""
-    cls = EXPERIMENTS[name]
-    scenario = _scenario(cls, args.scenario)
-    changes = {}
-    if args.max_iterations is not None:
-        changes["solver"] = dataclasses.replace(scenario.solver, max_iterations=args.max_iterations)
-    controllers = {key: value for key, value in (("cii_horizon_knots", args.cii_horizon_knots),
-                                                 ("cii_jacobian_reuse", args.cii_jacobian_reuse))
-                   if value is not None}
-    if controllers:
-        changes["controllers"] = dataclasses.replace(scenario.controllers, **controllers)
-    if getattr(args, "horizon", None) is not None:
-        changes["horizon"] = args.horizon
-    if getattr(args, "cycles", None) is not None:
-        changes["cycles"] = args.cycles
-    if getattr(args, "perfect_model", False):
-        changes["model_error"] = dataclasses.replace(scenario.model_error, exact_model=True)
-    elif getattr(args, "model_error_seed", None) is not None:
-        changes["model_error"] = dataclasses.replace(scenario.model_error, seed=args.model_error_seed,
-                                                     exact_model=False)
-    return dataclasses.replace(scenario, **changes)
+def _add_scenario_options(parser: argparse.ArgumentParser, case: Case | None) -> None:
+    """--scenario, --scenario-text and the short-hands (the generic ones; the case's own
+    when `case` is given)."""
+    schema = "the case's scenario" if case is None else f"a {case.scenario_type.__name__}"
+    parser.add_argument("--scenario", default=None, metavar="FILE.yaml",
+                        help=f"a YAML file of {schema} (every job writes the one it ran as scenario.yaml)")
+    parser.add_argument("--scenario-text", default=None, metavar="YAML",
+                        help="YAML applied over the scenario, nested fields merged, e.g. "
+                             "'{run: {solver: {max_iterations: 50}}}'")
+    shorthands = parser.add_argument_group("short-hands for scenario fields (applied last)")
+    for shorthand in (*GENERIC_SHORTHANDS, *(() if case is None else case.shorthands)):
+        if shorthand.type is bool:
+            shorthands.add_argument(f"--{shorthand.flag}", dest=f"set:{shorthand.field}",
+                                    action="store_const", const=True, default=None,
+                                    help=f"{shorthand.help} (sets {shorthand.field})")
+        else:
+            shorthands.add_argument(f"--{shorthand.flag}", dest=f"set:{shorthand.field}", type=shorthand.type,
+                                    default=None, help=f"{shorthand.help} (sets {shorthand.field})")
+
+
+def scenario_from_args(case: Case, args) -> object:
+    """The case's scenario: the --scenario file (or the defaults), then --scenario-text,
+    then the short-hands."""
+    scenario = (case.scenario_type() if args.scenario is None
+                else load_scenario(case.scenario_type, args.scenario))
+    if args.scenario_text is not None:
+        scenario = override_scenario(scenario, args.scenario_text)
+    for key, value in sorted(vars(args).items()):
+        if key.startswith("set:") and value is not None:
+            scenario = with_field(scenario, key.removeprefix("set:"), value)
+    return scenario
+
+
+def _add_controllers(parser: argparse.ArgumentParser, choices, default_text: str) -> None:
+    parser.add_argument("--controllers", "--controller", dest="controllers", nargs="+", choices=choices,
+                        default=None, metavar="NAME",
+                        help=f"registry names of the controllers to run (default: {default_text}); "
+                             f"one of: {', '.join(choices)}")
+
+
+def _add_meshcat(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument("--meshcat", action="store_true",
+                        help=f"{what} in a live Meshcat on 127.0.0.1 (prints its URL)")
 
 
 def _report(args) -> int:
-    experiment = EXPERIMENTS[args.command](scenario_from_args(args.command, args))
+    case = case_named(args.command)
+    experiment = Experiment(case, scenario_from_args(case, args))
     meshcat = _live_meshcat(args)
-    results = report.run_and_report(
-        experiment, out_dir=pathlib.Path(args.out), controllers=args.controller, check=args.reference,
-        cache=default_cache(args.cache) if args.command == "ur10" else None,
+    report.run_and_report(
+        experiment, out_dir=pathlib.Path(args.out), controllers=args.controllers, check=args.reference,
+        cache=None if args.cache is None else default_plan_cache(case, args.cache),
         replay=not args.no_replay, meshcat=meshcat, progress=not args.quiet, realtime=args.realtime,
         overwrite=args.overwrite)
     _wait_for_the_viewer(meshcat)
-    if args.command == "vsa" and not args.quiet:
-        print(json.dumps({k: v for k, v in results["solver"].items() if k not in ("starts", "refinements")},
-                         indent=2))
     return 0
 
 
@@ -128,7 +139,8 @@ def _wait_for_the_viewer(meshcat) -> None:
 
 
 def _table1(args) -> int:
-    experiments = [EXPERIMENTS[name]() for name in args.case]
+    names = args.case or [name for name, case in cases().items() if case.in_table1]
+    experiments = [Experiment(case_named(name)) for name in names]
     meshcat = _live_meshcat(args)
     table1.run(pathlib.Path(args.out), experiments, steps=args.steps, progress=not args.quiet,
                slow=not args.quick, meshcat=meshcat)
@@ -137,28 +149,30 @@ def _table1(args) -> int:
 
 
 def _appendix(args) -> int:
-    cases = {}
+    jobs = {}
     for name in args.case:
         if name == "lq":
-            cases[name] = appendix.lq_appendix_case()
-        else:
-            experiment = Ur10Experiment()
-            experiment.solve(progress=not args.quiet)
-            cases[name] = appendix.experiment_case(experiment, Ur10Experiment.appendix_knots)
-            pathlib.Path(args.out).mkdir(parents=True, exist_ok=True)
-            save_scenario(experiment.scenario, pathlib.Path(args.out) / f"scenario_{name}.yaml")
-    appendix.run(pathlib.Path(args.out), cases, progress=not args.quiet)
+            jobs[name] = appendix.lq_appendix_case()
+            continue
+        experiment = Experiment(case_named(name))
+        experiment.solve(progress=not args.quiet, check=False)
+        jobs[name] = appendix.experiment_case(experiment, experiment.case.appendix_knots)
+        pathlib.Path(args.out).mkdir(parents=True, exist_ok=True)
+        save_scenario(experiment.scenario, pathlib.Path(args.out) / f"scenario_{name}.yaml")
+    appendix.run(pathlib.Path(args.out), jobs, progress=not args.quiet)
     return 0
 
 
 def _sweep(args) -> int:
-    cls = EXPERIMENTS[args.case]
-    scenario = _scenario(cls, args.scenario)
-    controllers = None if args.controllers is None else tuple(args.controllers.split(","))
+    case = case_named(args.case)
+    experiment = Experiment(case, scenario_from_args(case, args))
+    controllers = None if args.controllers is None else tuple(args.controllers)
+    if controllers is not None:
+        sweep.check_controllers(experiment, controllers)
     if args.local_cluster and args.scheduler:
         raise ValueError("give --scheduler or --local-cluster, not both")
     if not args.local_cluster:
-        return _sweep_on(args, cls(scenario), controllers, args.scheduler)
+        return _sweep_on(args, experiment, controllers, args.scheduler)
     import distributed  # optional: the "cluster" extra
 
     # A Dask scheduler runs whatever pickled task it is sent: scheduler, workers and dashboard
@@ -169,8 +183,7 @@ def _sweep(args) -> int:
                                   security=True) as cluster:
         print(f"local Dask cluster: scheduler {cluster.scheduler_address} (TLS, this run's credentials), "
               f"dashboard {cluster.dashboard_link}")
-        return _sweep_on(args, cls(scenario), controllers, cluster.scheduler_address,
-                         security=cluster.security)
+        return _sweep_on(args, experiment, controllers, cluster.scheduler_address, security=cluster.security)
 
 
 def _sweep_on(args, experiment, controllers, scheduler, *, security=None) -> int:
@@ -182,84 +195,103 @@ def _sweep_on(args, experiment, controllers, scheduler, *, security=None) -> int
     return 0
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="cofc-drake", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"cofc-drake {cofc_drake.__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, cls in EXPERIMENTS.items():
-        job = sub.add_parser(name, help=HELP[name])
-        job.add_argument("--out", default=f"out/{name}", help=f"output directory (default: out/{name})")
-        job.add_argument("--scenario", default=None,
-                         help=f"a YAML {cls.scenario_type.__name__} (every job writes the one it ran "
-                              "as scenario.yaml); the options below override it")
-        job.add_argument("--controller", nargs="+", choices=cls.controllers, default=None,
-                         help="responses to run (default: " + " ".join(cls.default_controllers) + ")")
-        _add_shorthands(job, name)
-        job.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
-                         help="check the plan with an independent solver where the experiment has one "
-                              "(the joint: SNOPT on the same discrete problem; default: on)")
-        job.add_argument("--cache", default=None,
-                         help="plan cache directory (UR10; default ~/.cache/cofc-drake/plans)")
-        job.add_argument("--meshcat", action="store_true",
-                         help="replay the runs in a live Meshcat session on 127.0.0.1 (prints its URL)")
-        job.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
-        job.add_argument("--realtime", action="store_true",
-                         help="also run CII paced to wall-clock time, its preparation on a worker thread")
-        job.add_argument("--overwrite", action="store_true",
-                         help="replace the results of another configuration in --out")
-        job.add_argument("--quiet", action="store_true", help="no progress bars")
-        job.set_defaults(func=_report)
+def _add_report(sub, name: str, case: Case) -> None:
+    summary = _first_line(type(case).__doc__) or f"the {name} case"
+    job = sub.add_parser(name, help=f"report: {summary}",
+                         description=f"Solve, run and report the {name} case: {summary} Writes results.json, "
+                                     f"{case.figure_name}, scenario.yaml and replay.html to --out.")
+    job.add_argument("--out", default=f"out/{name}", help=f"output directory (default: out/{name})")
+    _add_scenario_options(job, case)
+    controllers = Experiment(case).controllers
+    _add_controllers(job, controllers, " ".join(case.default_controllers))
+    job.add_argument("--reference", action=argparse.BooleanOptionalAction, default=True,
+                     help="check each offline solution with the case's independent solver, where it has "
+                          "one (default: on)")
+    job.add_argument("--cache", default=None, metavar="DIR",
+                     help="plan cache directory (default: ~/.cache/cofc-drake/plans for the cases that keep "
+                          "their plans there, none for the others)")
+    _add_meshcat(job, "replay the runs")
+    job.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
+    job.add_argument("--realtime", action="store_true",
+                     help="also run CII paced to wall-clock time, its preparation on a worker thread")
+    job.add_argument("--overwrite", action="store_true",
+                     help="replace the results of another configuration in --out")
+    job.add_argument("--quiet", action="store_true", help="no progress bars")
+    job.set_defaults(func=_report)
 
-    table = sub.add_parser("table1", help="online cost per step of CI, CII and RTI against nT (Table I)")
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``cofc-drake`` parser: one report per registered case, then the other jobs."""
+    known = cases()
+    parser = argparse.ArgumentParser(prog="cofc-drake", description=_first_line(__doc__))
+    parser.add_argument("--version", action="version", version=f"cofc-drake {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="JOB")
+    for name, case_type in known.items():
+        _add_report(sub, name, case_type())
+
+    paper = [name for name, case in known.items() if case.in_table1]
+    table = sub.add_parser("table1", help="online cost per step of CI, CII and RTI against nT (Table I)",
+                           description="Times CI, CII and RTI against the window nT on each case's main "
+                                       "problem and runs each case's closed loops (Table I).")
     table.add_argument("--out", default="out/table1", help="output directory (default: out/table1)")
-    table.add_argument("--case", nargs="+", choices=tuple(EXPERIMENTS), default=list(EXPERIMENTS),
-                       help="experiments to measure (default: all)")
+    table.add_argument("--case", nargs="+", choices=tuple(known), default=None, metavar="CASE",
+                       help=f"cases to measure (default: the paper's, {' '.join(paper)}); one of: "
+                            f"{', '.join(known)}")
     table.add_argument("--steps", type=_positive_int, default=5, help="updates timed per point (default 5)")
     table.add_argument("--quick", action="store_true",
-                       help="leave the slow closed loops (the UR10's CII and RTI) out and print their "
-                            "estimated time (by default every closed loop runs)")
+                       help="leave each case's slow closed loops out and print their estimated time "
+                            "(by default every closed loop runs)")
     table.add_argument("--quiet", action="store_true", help="no progress bars")
-    table.add_argument("--meshcat", action="store_true",
-                       help="replay the closed loops in a live Meshcat on 127.0.0.1 (prints its URL)")
+    _add_meshcat(table, "replay the closed loops")
     table.set_defaults(func=_table1)
 
-    appendix_job = sub.add_parser("appendix", help="first corrections of (18), (37), (28) against a re-solve")
+    offered = ["lq", *(name for name, case in known.items() if case.appendix_knots)]
+    appendix_job = sub.add_parser(
+        "appendix", help="first corrections of (18), (37), (28) against a re-solve",
+        description="Compares the first corrections of CI (18), the Riccati cQP (37) and the saturated "
+                    "LQR (28) with a re-solve from perturbed states (the paper's Appendix).")
     appendix_job.add_argument("--out", default="out/appendix",
                               help="output directory (default: out/appendix)")
-    appendix_job.add_argument("--case", nargs="+", choices=("lq", "ur10"), default=["lq", "ur10"],
-                              help="problems (default: both; ur10 re-solves 1 ms plans, a few minutes)")
+    appendix_job.add_argument("--case", nargs="+", choices=offered, default=offered, metavar="CASE",
+                              help=f"problems (default: all; one of {', '.join(offered)}; a case re-solves "
+                                   "its plans on the fine grid, minutes for the UR10)")
     appendix_job.add_argument("--quiet", action="store_true", help="no progress bars")
     appendix_job.set_defaults(func=_appendix)
 
     sweep_job = sub.add_parser(
-        "sweep", help="Monte Carlo robustness sweep: seeded perturbations (and UR10 model errors)")
-    sweep_job.add_argument("--case", choices=tuple(EXPERIMENTS), default="vsa")
-    sweep_job.add_argument("--scenario", default=None,
-                           help="a YAML scenario of the experiment; its 'sweep' section is the pulse "
-                                "distribution, the UR10's 'model_error' the model error's spreads")
-    sweep_job.add_argument("--runs", type=_positive_int, default=20)
-    sweep_job.add_argument("--controllers", default=None,
-                           help="comma-separated (default: the experiment's default responses)")
-    sweep_job.add_argument("--seed", type=_non_negative_int, default=0)
+        "sweep", help="Monte Carlo robustness sweep over seeded draws of a case's perturbations",
+        description="Runs the case's controllers under seeded draws of its scenario's run.sweep pulses "
+                    "(and what the case draws besides, e.g. the UR10's model error); resumable.")
+    sweep_job.add_argument("--case", required=True, choices=tuple(known), metavar="CASE",
+                           help=f"the case to sweep; one of: {', '.join(known)}")
+    _add_scenario_options(sweep_job, None)
+    sweep_job.add_argument("--runs", type=_positive_int, default=20, help="runs (default 20)")
+    sweep_job.add_argument("--controllers", "--controller", dest="controllers", nargs="+", default=None,
+                           metavar="NAME", help="registry names (default: the case's sweep controllers)")
+    sweep_job.add_argument("--seed", type=_non_negative_int, default=0,
+                           help="seed of the run seeds (default 0)")
     sweep_job.add_argument("--scheduler", default=None,
                            help="a Dask scheduler address (default: local processes)")
     sweep_job.add_argument("--local-cluster", type=_positive_int, default=None, metavar="N",
                            help="run on a Dask LocalCluster of N worker processes bound to 127.0.0.1")
     sweep_job.add_argument("--workers", type=_positive_int, default=2,
                            help="local worker processes (default 2)")
-    sweep_job.add_argument("--out", default="out/sweep")
+    sweep_job.add_argument("--out", default="out/sweep", help="output directory (default: out/sweep)")
     sweep_job.add_argument("--force-new", action="store_true",
                            help="start afresh in an --out that holds a sweep of another configuration "
                                 "(its records and manifest are kept as runs.jsonl.replaced.N, "
                                 "manifest.json.replaced.N)")
     sweep_job.add_argument("--adopt-records", action="store_true",
                            help="resume from an --out whose runs.jsonl has no manifest.json")
-    sweep_job.add_argument("--quiet", action="store_true")
-    sweep_job.add_argument("--meshcat", action="store_true",
-                           help="after the sweep, replay run 0 in a live Meshcat on 127.0.0.1 "
-                                "(prints its URL)")
+    sweep_job.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_meshcat(sweep_job, "after the sweep, replay run 0")
     sweep_job.set_defaults(func=_sweep)
-    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if hasattr(args, "out") and not str(args.out).strip():
         parser.error(f"--out must name a directory, got --out={args.out!r}")

@@ -1,4 +1,4 @@
-"""The UR10 experiment of Section V (Fig. 3) in simulation, as an `Experiment`.
+"""The UR10 experiment of Section V (Fig. 3) in simulation, as a `Case`.
 
 The simulated robot is a continuous-time MultibodyPlant of ``models/ur10/ur10.urdf``
 with a seeded `ModelError` (link masses and inertias, a tool payload, joint
@@ -19,6 +19,7 @@ import importlib.resources
 import pathlib
 
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Rgba, SceneGraph, Sphere
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
@@ -29,9 +30,17 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from cofc_drake._validation import check_field_types
-from cofc_drake.controllers import ControllerOptions, make_controller, make_plan
+from cofc_drake.controllers import ControllerOptions
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.experiment import (
+    Case,
+    Experiment,
+    RunLog,
+    RunOptions,
+    Shorthand,
+    add_loggers,
+    default_plan_cache,
+)
 from cofc_drake.files import save_figure
 from cofc_drake.limits import plan_bytes, require_memory
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
@@ -47,7 +56,7 @@ from cofc_drake.plants.ur10 import (
     ur10_urdf_text,
 )
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,
@@ -134,14 +143,13 @@ class Ur10Scenario:
         t_ab, t_ba: Sub-task durations T_AB, T_BA.
         cycles: Repetitions of A -> B -> A.
         model_error: The simulated robot's difference from the model.
-        perturbations: Torque pulses on the robot's applied generalized force [Nm].
-        solver: Options of the offline solves (the proximal subproblem from u = 0).
-        simulator: Integration of the robot (error-controlled RK3, steps of at most
-            the period).
-        controllers: Options of the online controllers (CII and RTI over 50 knots,
-            each window's end costed by the cost-to-go (10) around the offline plan).
-        sweep: The pulses a Monte Carlo sweep draws per run (up to the paper's
-            [10, 10, 10, 2, 2, 2] Nm in either direction, anywhere in three cycles).
+        run: The run options: torque pulses on the robot's applied generalized force
+            [Nm]; the offline solves (the proximal subproblem from u = 0); the robot's
+            integration (error-controlled RK3, steps of at most the period); the online
+            controllers (CII and RTI over 50 knots, each window's end costed by the
+            cost-to-go (10) around the offline plan); the pulses a sweep draws per run
+            (up to the paper's [10, 10, 10, 2, 2, 2] Nm in either direction, anywhere in
+            three cycles).
     """
 
     time_step: float = 1e-3
@@ -149,16 +157,14 @@ class Ur10Scenario:
     t_ba: float = 3.0
     cycles: int = 3
     model_error: ModelErrorDistribution = dataclasses.field(default_factory=ModelErrorDistribution)
-    perturbations: list[Pulse] = dataclasses.field(default_factory=_default_perturbations)
-    solver: SolverOptions = dataclasses.field(default_factory=_default_solver)
-    simulator: SimulatorConfig = dataclasses.field(default_factory=lambda: SimulatorConfig(
-        integration_scheme="runge_kutta3", max_step_size=1e-3, accuracy=1e-6, use_error_control=True,
-        target_realtime_rate=0.0, publish_every_time_step=False))
-    controllers: ControllerOptions = dataclasses.field(
-        default_factory=lambda: ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=50))
-    sweep: PulseDistribution = dataclasses.field(default_factory=lambda: PulseDistribution(
-        count=2, start=[0.2, 12.0], duration=[0.1, 0.3], amplitude=[-10.0, 10.0],
-        scale=[1.0, 1.0, 1.0, 0.2, 0.2, 0.2]))
+    run: RunOptions = dataclasses.field(default_factory=lambda: RunOptions(
+        perturbations=_default_perturbations(), solver=_default_solver(),
+        simulator=SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=1e-3, accuracy=1e-6,
+                                  use_error_control=True, target_realtime_rate=0.0,
+                                  publish_every_time_step=False),
+        controllers=ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=50),
+        sweep=PulseDistribution(count=2, start=[0.2, 12.0], duration=[0.1, 0.3], amplitude=[-10.0, 10.0],
+                                scale=[1.0, 1.0, 1.0, 0.2, 0.2, 0.2])))
 
     def __post_init__(self):
         check_field_types(self)
@@ -210,10 +216,8 @@ def shipped_plans_directory() -> pathlib.Path:
 
 
 def default_cache(directory=None) -> PlanCache:
-    """The user's cache (default ``~/.cache/cofc-drake/plans``) with the shipped plans behind it."""
-    directory = (pathlib.Path.home() / ".cache" / "cofc-drake" / "plans" if directory is None
-                 else pathlib.Path(directory))
-    return PlanCache(directory, fallbacks=[shipped_plans_directory()])
+    """The user's plan cache (default ``~/.cache/cofc-drake/plans``) with the shipped plans behind it."""
+    return default_plan_cache(Ur10Case(), directory)
 
 
 @functools.cache
@@ -251,6 +255,27 @@ def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "veloci
             "value": float(np.max(np.abs(x[k, NUM_JOINTS:] if kind == "velocity" else x[k, :NUM_JOINTS])))}
 
 
+def targets(scenario: Ur10Scenario) -> list[np.ndarray]:
+    """The target state of every sub-task in `scenario.sequence`."""
+    return [X_B if name == "AB" else X_A for name in scenario.sequence]
+
+
+def subtask_errors(scenario: Ur10Scenario, log) -> tuple[list[float], list[float]]:
+    """(joint-position error norm at the end of every sub-task [rad], its objective (26))
+    along a run."""
+    terminal, objective = [], []
+    start = 0.0
+    for i, (end, target) in enumerate(zip(scenario.boundaries(), targets(scenario), strict=True)):
+        k_end = int(np.argmin(np.abs(log.t - end)))
+        error = log.x[k_end] - target
+        terminal.append(float(np.linalg.norm(error[:NUM_JOINTS])))
+        knots = (log.t >= start - 1e-9) & (log.t < end - 1e-9)
+        effort = float(scenario.time_step * np.sum(np.einsum("ki,ij,kj->k", log.u[knots], W_U, log.u[knots])))
+        objective.append(float(error @ W_X[scenario.sequence[i]] @ error) + effort)
+        start = end
+    return terminal, objective
+
+
 def make_ur10_diagram(scenario: Ur10Scenario, *, controller, perturbed: bool = True,
                       meshcat=None) -> Diagram:
     """Robot, friction, perturbation, compensation and `controller` (a system), with 1 kHz logs.
@@ -271,7 +296,7 @@ def make_ur10_diagram(scenario: Ur10Scenario, *, controller, perturbed: bool = T
         friction=None if error is None else error.known_friction))
     builder.AddNamedSystem("controller", controller)
     forces = builder.AddNamedSystem("applied_forces", Adder(2, NUM_JOINTS))
-    pulses = scenario.perturbations if perturbed else []
+    pulses = scenario.run.perturbations if perturbed else []
     perturbation = builder.AddNamedSystem("perturbation", make_pulse_source(pulses, NUM_JOINTS))
     builder.Connect(perturbation.get_output_port(), forces.get_input_port(0))
     if error is not None:
@@ -298,7 +323,7 @@ def make_ur10_diagram(scenario: Ur10Scenario, *, controller, perturbed: bool = T
     return diagram
 
 
-class Ur10Experiment(Experiment):
+class Ur10Case(Case):
     """The UR10 experiment of Section V: A -> B -> A (27) on a robot that differs from the model."""
 
     name = "ur10"
@@ -317,117 +342,65 @@ class Ur10Experiment(Experiment):
               "riccati_cqp": "tab:orange", "rti": "tab:purple", "offline_gated_feedback": "tab:brown"}
     figure_name = "fig3.png"
     cost_name = "objective (26), summed / the plan's"
+    task_error_name = "largest |q(T) - q*| [rad]"
     success_threshold = 0.1
     table1_horizons = (5, 10, 20, 50, 100, 200)
+    in_table1 = True
     closed_loop_controllers = ("feedforward", "ci", "riccati_cqp", "saturated_lqr", "cii", "rti")
-    problem_fields = ("time_step", "t_ab", "t_ba")
-    closed_loop_fields = ("perturbations", "controllers", "sweep", "model_error", "simulator")
+    closed_loop_fields = ("model_error",)
+    plant_name = "ur10"
+    signals = ("torque",)
+    plan_cache = True
     appendix_knots = (700, 1300)
+    shorthands = (Shorthand("cycles", "cycles", int, "A -> B -> A cycles (default 3)"),
+                  Shorthand("model-error-seed", "model_error.seed", int,
+                            "seed of the robot's model error (default 0)"),
+                  Shorthand("perfect-model", "model_error.exact_model", bool, "the robot equal to the model"))
 
-    # offline
-    def problems(self):
-        return self._memo("problems", lambda: {name: subtask_problem(name, self.scenario)
-                                                for name in SUBTASKS})
+    # the model
+    def problems(self, scenario: Ur10Scenario):
+        return {name: subtask_problem(name, scenario) for name in SUBTASKS}
 
-    def solve(self, *, progress: bool = False, check: bool = True, cache: PlanCache | None = None) -> dict:
-        """Loads the sub-task plans from `cache` (default: the user's cache with the shipped
-        plans behind it), solving any that is missing or stale."""
-        cache = default_cache() if cache is None else cache
-        solutions, figures = {}, {}
-        for name, problem in self.problems().items():
-            solver = SuccessiveApproximationSolver(problem, options=self.scenario.solver)
-            solution, cached = cache.get_or_solve(f"ur10_{name}", solver, progress=progress)
-            solutions[name] = solution
-            figures[name] = {"iterations": int(solution.iterations), "seconds": float(solution.seconds),
-                             "cost": float(solution.cost), "status": solution.status,
-                             "from_cache": bool(cached), "fingerprint": solution.problem_fingerprint}
-        for path in cache.stale:
-            print(f"note: ignored the stale cache entry {path}")
-        self.use_solutions(solutions)
-        return figures
+    def plan_sequence(self, scenario: Ur10Scenario) -> list[str]:
+        return scenario.sequence
 
-    def describe_solve(self, solver: dict) -> str:
-        return "\n".join(
-            f"solver {name}: {entry['status']}, {entry['iterations']} iterations, cost {entry['cost']:.6g}, "
-            f"{entry['seconds']:.1f} s ({'cache' if entry['from_cache'] else 'solved'})"
-            for name, entry in solver.items())
+    def duration(self, scenario: Ur10Scenario) -> float:
+        return scenario.duration
 
-    @property
-    def plan(self):
-        """The composite plan (27) of `cycles` cycles, with its Riccati coefficients."""
-        problems = self.problems()
-        return self._memo("plan", lambda: make_plan(
-            [(problems[name], self.solutions[name]) for name in self.scenario.sequence],
-            min_eigenvalue=self.scenario.solver.min_eigenvalue))
+    def make_diagram(self, scenario: Ur10Scenario, *, controller, perturbed: bool = True,
+                     meshcat=None) -> Diagram:
+        return make_ur10_diagram(scenario, controller=controller, perturbed=perturbed, meshcat=meshcat)
 
-    @property
-    def targets(self) -> list[np.ndarray]:
-        return [X_B if name == "AB" else X_A for name in self.scenario.sequence]
+    def shipped_plans(self) -> pathlib.Path:
+        return shipped_plans_directory()
 
-    def plan_summary(self) -> dict:
-        plan = self.plan.solution
-        return {"limit_trip": first_limit_trip(plan.t, plan.x),
-                "velocity_limit_exceeded_fraction": float(np.mean(np.any(
-                    np.abs(plan.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
-                "max_abs_velocity": np.abs(plan.x[:, NUM_JOINTS:]).max(axis=0).tolist()}
+    def draw(self, scenario: Ur10Scenario, rng: np.random.Generator):
+        """A drawn model-error seed (the distribution's spreads kept)."""
+        error_seed = int(rng.integers(0, 2**31 - 1))
+        return ({"model_error": dataclasses.replace(scenario.model_error, seed=error_seed)},
+                {"model_error_seed": error_seed})
 
-    # closed loop
-    def make_controller(self, name: str):
-        if name not in self.controllers:
-            raise ValueError(f"controller must be one of {self.controllers}, got controller={name!r}")
-        return make_controller(name, self.plan, options=self.scenario.controllers,
-                               solver=self.scenario.solver)
-
-    def make_diagram(self, *, controller: str, meshcat=None, perturbed: bool = True) -> Diagram:
-        return make_ur10_diagram(self.scenario, controller=self.make_controller(controller),
-                                 perturbed=perturbed, meshcat=meshcat)
-
-    def simulate(self, controller: str, *, meshcat=None, perturbed: bool = True, realtime: bool = False,
-                 progress: bool = False) -> RunLog:
-        """Runs one response over the whole composite task from x_A."""
-        diagram = self.make_diagram(controller=controller, meshcat=meshcat, perturbed=perturbed)
-        robot = diagram.GetSubsystemByName("ur10")
-
-        def initial(context):
-            robot.SetPositionsAndVelocities(robot.GetMyMutableContextFromRoot(context), X_A)
-
-        log = run_diagram(diagram, controller=controller, duration=self.scenario.duration,
-                          simulator_config=self.scenario.simulator, set_initial_state=initial,
-                          realtime=realtime, progress=progress, signals=("torque",))
-        log.names = {"x": tuple(robot.GetStateNames(add_model_instance_prefix=False)),
-                     "u": tuple(robot.GetActuatorNames(add_model_instance_prefix=False))}
-        return log
-
-    @property
-    def duration(self) -> float:
-        return self.scenario.duration
-
-    def baseline_cost(self) -> float:
+    # evaluation
+    def baseline_cost(self, experiment: Experiment) -> float:
         """The plans' own objective (26), summed over the cycles."""
-        if self._baseline is None:
-            self._baseline = float(self.scenario.cycles * sum(s.cost for s in self.solutions.values()))
-        return self._baseline
+        return float(experiment.scenario.cycles * sum(s.cost for s in experiment.solutions.values()))
 
-    def summary(self, log: RunLog) -> dict:
+    def cost(self, experiment: Experiment, log: RunLog) -> float:
+        """The objective (26) of every sub-task, summed."""
+        return float(sum(subtask_errors(experiment.scenario, log)[1]))
+
+    def task_error(self, experiment: Experiment, log: RunLog) -> float:
+        return float(max(subtask_errors(experiment.scenario, log)[0]))
+
+    def figures(self, experiment: Experiment, log: RunLog) -> dict:
         """Per sub-task: the joint error at its end and its objective (26); the time at a
-        bound, the first limit trips, fallbacks and the real-time factor."""
-        s = self.scenario
-        terminal, objective = [], []
-        start = 0.0
-        for i, (end, target) in enumerate(zip(s.boundaries(), self.targets, strict=True)):
-            k_end = int(np.argmin(np.abs(log.t - end)))
-            error = log.x[k_end] - target
-            terminal.append(float(np.linalg.norm(error[:NUM_JOINTS])))
-            knots = (log.t >= start - 1e-9) & (log.t < end - 1e-9)
-            effort = float(s.time_step * np.sum(np.einsum("ki,ij,kj->k", log.u[knots], W_U, log.u[knots])))
-            objective.append(float(error @ W_X[s.sequence[i]] @ error) + effort)
-            start = end
+        bound, the first limit trips and the real-time factor."""
+        s = experiment.scenario
+        terminal, objective = subtask_errors(s, log)
         controlled = log.t < s.duration - 1e-9
         at_bound = np.any(np.abs(log.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
         trip = first_limit_trip(log.t, log.x)
-        cost = float(sum(objective))
         return {
-            "cost": cost, "normalized": cost / self.baseline_cost(), "task_error": float(max(terminal)),
             "terminal_errors": terminal,
             "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
             "objective": objective,
@@ -438,25 +411,22 @@ class Ur10Experiment(Experiment):
             "velocity_limit_exceeded_fraction": float(np.mean(np.any(
                 np.abs(log.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
             "max_abs_u_over_bound": float(np.max(np.abs(log.u) / U_MAX)),
-            "bound_violations": log.bound_violations(-U_MAX, U_MAX, tolerance=1e-12 * U_MAX),
-            "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
             "real_time_factor": s.duration / log.wall_seconds,
         }
 
-    def drawn(self, rng: np.random.Generator):
-        """Drawn pulses and a drawn model-error seed (the distribution's spreads kept)."""
-        pulses = self.scenario.sweep.draw(rng, NUM_JOINTS)
-        error_seed = int(rng.integers(0, 2**31 - 1))
-        error = dataclasses.replace(self.scenario.model_error, seed=error_seed)
-        return (self.replace(perturbations=pulses, model_error=error),
-                {"pulses": [dataclasses.asdict(p) for p in pulses], "model_error_seed": error_seed})
+    def plan_summary(self, experiment: Experiment) -> dict:
+        plan = experiment.plan.solution
+        return {"limit_trip": first_limit_trip(plan.t, plan.x),
+                "velocity_limit_exceeded_fraction": float(np.mean(np.any(
+                    np.abs(plan.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),
+                "max_abs_velocity": np.abs(plan.x[:, NUM_JOINTS:]).max(axis=0).tolist()}
 
     # report
-    def format_table(self, results: dict) -> str:
-        s = self.scenario
+    def format_table(self, experiment: Experiment, results: dict) -> str:
+        s = experiment.scenario
         lines = []
         for name, entry in results["responses"].items():
-            lines.append(f"{self.labels.get(name, name)}:")
+            lines.append(f"{self.label(name)}:")
             lines.append(f"  {'sub-task':<10}{'end [s]':>9}{'|q(T)-q*| [rad]':>18}{'objective (26)':>16}")
             for i, (task, end) in enumerate(zip(s.sequence, s.boundaries(), strict=True)):
                 lines.append(f"  {task:<10}{end:>9.2f}{entry['terminal_errors'][i]:>18.4g}"
@@ -480,23 +450,19 @@ class Ur10Experiment(Experiment):
                          f"{trip['time']:.3f} s (joints {joints}), so every response trips it")
         return "\n".join(lines)
 
-    def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
+    def plot(self, experiment: Experiment, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
         """Fig. 3-style: joint angles (with the plan) and controls u (with bounds) of every response."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        s = self.scenario
-        fig, axes = plt.subplots(6, 2, figsize=(13, 12), sharex=True, constrained_layout=True)
-        plan = self.plan.solution
+        s = experiment.scenario
+        fig = Figure(figsize=(13, 12), constrained_layout=True)
+        axes = fig.subplots(6, 2, sharex=True)
+        plan = experiment.plan.solution
         lower, upper, _ = joint_limits()
         for j in range(NUM_JOINTS):
             ax_q, ax_u = axes[j]
             ax_q.plot(plan.t, plan.x[:, j], color="0.6", lw=2.5, label="plan (offline optimum)")
             for name, log in logs.items():
                 ax_q.plot(log.t, log.x[:, j], color=self.colors.get(name), lw=1.0,
-                          label=self.labels.get(name, name))
+                          label=self.label(name))
                 # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
                 ax_u.step(log.t, log.u[:, j], where="pre", color=self.colors.get(name), lw=0.8)
             ax_u.axhline(U_MAX[j], color="tab:red", ls="--", lw=0.8)
@@ -506,7 +472,7 @@ class Ur10Experiment(Experiment):
             ax_q.set_ylim(max(low, lower[j]), min(high, upper[j]))
             ax_q.set_ylabel(f"q{j + 1} [rad]")
             ax_u.set_ylabel(f"u{j + 1} [Nm]")
-            for pulse in s.perturbations:
+            for pulse in experiment.run.perturbations:
                 for ax in (ax_q, ax_u):
                     ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
             for end in s.boundaries()[:-1]:
@@ -518,13 +484,12 @@ class Ur10Experiment(Experiment):
         axes[-1, 0].set_xlabel("t [s]")
         axes[-1, 1].set_xlabel("t [s]")
         save_figure(fig, path)
-        plt.close(fig)
         return path
 
-    def replay_camera(self):
+    def replay_camera(self, experiment: Experiment):
         return [2.0, -2.4, 1.4], [0.0, 0.0, 0.5]
 
-    def make_playback(self, meshcat, logs: dict[str, RunLog]) -> Playback:
+    def make_playback(self, experiment: Experiment, meshcat, logs: dict[str, RunLog]) -> Playback:
         """The robots side by side along -y (the first in the URDF's colours, the others
         tinted), each with the plan as an orange ghost on the same base, and a red
         sphere on every link a pulse pushes while it pushes."""
@@ -533,7 +498,7 @@ class Ur10Experiment(Experiment):
         plant = MultibodyPlant(0.0)  # kinematics only: it is not in the diagram, nothing integrates it
         plant.RegisterAsSourceForSceneGraph(scene_graph)
         spacing, legend, windows, columns = 1.8, [], [], []
-        plan = self.plan.solution
+        plan = experiment.plan.solution
         for i, (name, log) in enumerate(logs.items()):
             base = RigidTransform([0.0, -i * spacing, 0.0])
             tint = run_tint(i)
@@ -544,12 +509,12 @@ class Ur10Experiment(Experiment):
                     ur10_urdf_text(model_name=model_name, tint=color, alpha=alpha), "urdf")
                 plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", model), base)
                 columns.append((model, times, states[:, :NUM_JOINTS]))
-            for pulse in self.scenario.perturbations:
+            for pulse in experiment.run.perturbations:
                 for joint, amplitude in enumerate(pulse.amplitude):
                     if amplitude != 0.0:
                         path = f"/drake/visualizer/{name}/{JOINT_NAMES[joint]}_link/push"
                         windows.append((path, pulse.start, pulse.stop))
-            legend.append((self.labels.get(name, name), (0.1, 0.45, 0.75) if tint is None else tint, 1.0))
+            legend.append((self.label(name), (0.1, 0.45, 0.75) if tint is None else tint, 1.0))
         plant.Finalize()
         # one position trajectory for the whole plant, on the runs' knots
         times = logs[next(iter(logs))].t
@@ -574,4 +539,4 @@ class Ur10Experiment(Experiment):
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 2.0)
         camera = ([0.9 + 0.45 * extent, middle - 0.15 * extent, 0.6 + 0.3 * extent], [0.0, middle, 0.6])
-        return Playback(builder.Build(), self.duration, legend, camera, keep=[plant])
+        return Playback(builder.Build(), experiment.duration, legend, camera, keep=[plant])

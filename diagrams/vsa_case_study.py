@@ -1,9 +1,10 @@
-"""The case study of Section IV (Fig. 2): the variable-stiffness joint as an `Experiment`.
+"""The case study of Section IV (Fig. 2): the variable-stiffness joint as a `Case`.
 
 `VsaScenario` is everything that defines the runs (a YAML file for
-``cofc-drake vsa --scenario``); `VsaExperiment` solves the problem (22)-(23), builds the
-Fig. 2 loop with any controller of the registry (and the analytic law (24)) and
-summarises a run by the cost (23) over the unperturbed feed-forward baseline.
+``cofc-drake vsa --scenario``); `VsaCase` poses the problem (22)-(23), builds the
+Fig. 2 loop (with the analytic law (24) beside the registry's controllers) and
+measures a run by the cost (23) over the unperturbed feed-forward baseline.
+``Experiment(VsaCase())`` runs it.
 """
 
 import dataclasses
@@ -11,15 +12,15 @@ import pathlib
 import time
 
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.geometry import Cylinder, Rgba
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from cofc_drake._validation import check_field_types
-from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions, make_controller, make_plan
+from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions
 from cofc_drake.dynamics import simulator_config_for
-from cofc_drake.experiment import Experiment, RunLog, add_loggers, run_diagram
+from cofc_drake.experiment import Case, Experiment, RunLog, RunOptions, Shorthand, add_loggers
 from cofc_drake.files import save_figure
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plants.variable_stiffness_joint import (
@@ -29,7 +30,7 @@ from cofc_drake.plants.variable_stiffness_joint import (
     mechanical_energy,
 )
 from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,
@@ -60,13 +61,11 @@ class VsaScenario:
         horizon: T of the problem and of every run.
         time_step: Knot spacing of the problem and the controllers' period.
         u_min, u_max: Bounds of the stiffness actuator's position command.
-        perturbations: Torque pulses on the joint (Fig. 2's two pushes).
-        solver: Options of the offline solve (and of CII's re-optimisation); the
-            Hessian floor 3e-5 is also CI's cQP floor (footnote 1).
-        simulator: Integration of the closed loop (error-controlled RK5, steps of at
-            most the period; keep ``max_step_size`` at most `time_step`).
-        controllers: Options of the online controllers.
-        sweep: The pulses a Monte Carlo sweep draws per run.
+        run: The run options: torque pulses on the joint (Fig. 2's two pushes); the
+            offline solve (its Hessian floor 3e-5 is also CI's cQP floor, footnote 1);
+            error-controlled RK5 with steps of at most the period (keep
+            ``max_step_size`` at most `time_step`); the online controllers; the pulses a
+            sweep draws per run.
     """
 
     plant: VariableStiffnessJointParams = dataclasses.field(default_factory=VariableStiffnessJointParams)
@@ -75,14 +74,12 @@ class VsaScenario:
     time_step: float = 0.01
     u_min: float = 0.0
     u_max: float = 1.0
-    perturbations: list[Pulse] = dataclasses.field(default_factory=lambda: [
-        Pulse(1.0, 1.45, [-0.12]), Pulse(7.0, 7.45, [-0.2])])
-    solver: SolverOptions = dataclasses.field(
-        default_factory=lambda: SolverOptions(max_iterations=300, min_eigenvalue=3e-5))
-    simulator: SimulatorConfig = dataclasses.field(default_factory=lambda: simulator_config_for(0.01))
-    controllers: ControllerOptions = dataclasses.field(
-        default_factory=lambda: ControllerOptions(cii_horizon_knots=0, rti_horizon_knots=50))
-    sweep: PulseDistribution = dataclasses.field(default_factory=PulseDistribution)
+    run: RunOptions = dataclasses.field(default_factory=lambda: RunOptions(
+        perturbations=[Pulse(1.0, 1.45, [-0.12]), Pulse(7.0, 7.45, [-0.2])],
+        solver=SolverOptions(max_iterations=300, min_eigenvalue=3e-5),
+        simulator=simulator_config_for(0.01),
+        controllers=ControllerOptions(cii_horizon_knots=0, rti_horizon_knots=50),
+        sweep=PulseDistribution()))
 
     def __post_init__(self):
         check_field_types(self)
@@ -104,8 +101,8 @@ def make_vsa_diagram(scenario: VsaScenario, *, controller, perturbed: bool = Tru
     builder.AddNamedSystem("controller", controller)
     builder.Connect(plant.get_state_output_port(), controller.get_estimated_state_input_port())
     builder.Connect(controller.get_actuation_output_port(), plant.get_actuator_position_input_port())
-    if perturbed and scenario.perturbations:
-        source = builder.AddNamedSystem("perturbation", make_pulse_source(scenario.perturbations, 1))
+    if perturbed and scenario.run.perturbations:
+        source = builder.AddNamedSystem("perturbation", make_pulse_source(scenario.run.perturbations, 1))
         builder.Connect(source.get_output_port(), plant.get_perturbation_input_port())
     add_loggers(builder, period=scenario.time_step, state=plant.get_state_output_port(),
                 actuation=controller.get_actuation_output_port(),
@@ -130,7 +127,7 @@ def plan_shape(solution, u_min: float, u_max: float, *, tolerance: float = 1e-6)
             "interior_knots": int(np.sum(~(at_lower | at_upper)))}
 
 
-class VsaExperiment(Experiment):
+class VsaCase(Case):
     """The case study of Section IV: problem (22)-(23), Fig. 2's responses, cost (23)."""
 
     name = "vsa"
@@ -146,134 +143,96 @@ class VsaExperiment(Experiment):
     replay_controllers = ("ci", "cii", "feedforward")
     figure_name = "fig2.png"
     cost_name = "cost (23) / unperturbed baseline"
+    task_error_name = "cost (23) / unperturbed baseline"
     success_threshold = 5.0
     table1_horizons = (5, 10, 20, 50, 100, 200, 500)
-    problem_fields = ("plant", "x0", "horizon", "time_step", "u_min", "u_max")
+    in_table1 = True
+    offline_files = ("solution.npz",)
+    shorthands = (Shorthand("horizon", "horizon", float, "T [s] (default 10; shorter for a quick look)"),)
 
-    # offline
-    def problems(self):
-        s = self.scenario
-        return self._memo("problems", lambda: {"vsa": make_variable_stiffness_problem(
-            params=s.plant, x0=s.x0, horizon=s.horizon, time_step=s.time_step,
-            u_min=s.u_min, u_max=s.u_max)[1]})
+    # the model
+    def problems(self, scenario: VsaScenario):
+        return {"vsa": make_variable_stiffness_problem(
+            params=scenario.plant, x0=scenario.x0, horizon=scenario.horizon, time_step=scenario.time_step,
+            u_min=scenario.u_min, u_max=scenario.u_max)[1]}
 
-    def solve(self, *, progress: bool = False, check: bool = True, cache=None) -> dict:
-        """Solves the problem (multi-start by default); with `check`, SNOPT on the same
-        discrete problem started from our plan (a local-optimality check; the multi-start
-        comparison is benchmarks/bench_solver.py)."""
-        solver = SuccessiveApproximationSolver(self.problem, options=self.scenario.solver)
-        solution = solver.solve(progress=progress)
-        self.use_solutions({"vsa": solution})
-        reference_cost = reference_seconds = None
-        if check:
-            start = time.perf_counter()
-            reference_cost = float(solve_by_transcription(self.problem, initial_inputs=solution.u).cost)
-            reference_seconds = time.perf_counter() - start
-        return {"iterations": int(solution.iterations), "cost": float(solution.cost),
-                "seconds": float(solution.seconds), "status": solution.status,
-                "reference_cost": reference_cost, "reference_seconds": reference_seconds,
-                "reference": "SNOPT on the transcription of the same discrete problem, started from our plan",
-                "regularization": float(solution.regularization),
-                "starts": solution.diagnostics.get("starts", []),
-                "refinements": solution.diagnostics.get("refinements", []),
-                "refined_start": solution.diagnostics.get("refined"),
-                "warnings": solution.diagnostics.get("warnings", [])}
+    def extra_controllers(self, scenario: VsaScenario) -> dict:
+        return {"analytic_law": lambda: AnalyticStiffnessLaw(
+            time_step=scenario.time_step, u_min=scenario.u_min, u_max=scenario.u_max)}
 
-    def describe_solve(self, solver: dict) -> str:
-        d = self.solution.diagnostics
+    def make_diagram(self, scenario: VsaScenario, *, controller, perturbed: bool = True,
+                     meshcat=None) -> Diagram:
+        return make_vsa_diagram(scenario, controller=controller, perturbed=perturbed, meshcat=meshcat)
+
+    def set_initial_state(self, scenario: VsaScenario, diagram: Diagram, context) -> None:
+        plant = diagram.GetSubsystemByName("plant")
+        plant_context = diagram.GetMutableSubsystemContext(plant, context)
+        plant_context.SetContinuousState(np.asarray(scenario.x0, dtype=float))
+        plant.SetParams(plant_context, scenario.plant)
+
+    # evaluation
+    def cost(self, experiment: Experiment, log: RunLog) -> float:
+        """Cost (23) of a run: the mechanical energy at T."""
+        return float(mechanical_energy(log.final_state, experiment.scenario.plant.kmin))
+
+    def baseline_run(self, experiment: Experiment) -> RunLog:
+        """Feed-forward without perturbation (Fig. 2's response 6), run once."""
+        return experiment.kept_run("baseline", lambda: experiment.simulate("feedforward", perturbed=False))
+
+    def baseline_cost(self, experiment: Experiment) -> float:
+        return self.cost(experiment, self.baseline_run(experiment))
+
+    def task_error(self, experiment: Experiment, log: RunLog) -> float:
+        return self.cost(experiment, log) / experiment.baseline_cost()
+
+    def figures(self, experiment: Experiment, log: RunLog) -> dict:
+        return {"final_angle_error": float(abs(log.final_state[0]))}
+
+    def check_solution(self, experiment: Experiment, name, problem, solution) -> dict:
+        """SNOPT on the same discrete problem started from our plan (a local-optimality
+        check; the multi-start comparison is benchmarks/bench_solver.py)."""
+        start = time.perf_counter()
+        cost = float(solve_by_transcription(problem, initial_inputs=solution.u).cost)
+        return {"reference_cost": cost, "reference_seconds": time.perf_counter() - start,
+                "reference": "SNOPT on the transcription of the same discrete problem, started from our plan"}
+
+    # report
+    def describe_solve(self, experiment: Experiment, solver: dict) -> str:
+        entry, d = solver["vsa"], experiment.solution.diagnostics
         refined = ", ".join(repr(r["name"]) for r in d.get("refinements", []))
         text = (f"solver: {len(d.get('starts', []))} starts on {d.get('grid_knots')} knots "
                 f"({len(d.get('survivors', []))} past screening), refined {refined}, kept "
-                f"{d.get('refined')!r}; {solver['status']} after {solver['iterations']} iterations on "
-                f"{self.solution.num_knots} knots, cost {solver['cost']:.6g} in {solver['seconds']:.1f} s")
-        if solver["reference_cost"] is not None:
-            text += f"; SNOPT started from our plan: {solver['reference_cost']:.6g}"
-        shape = self.plan_summary()
+                f"{d.get('refined')!r}; {entry['status']} after {entry['iterations']} iterations on "
+                f"{experiment.solution.num_knots} knots, cost {entry['cost']:.6g} in "
+                f"{entry['seconds']:.1f} s")
+        if entry.get("reference_cost") is not None:
+            text += f"; SNOPT started from our plan: {entry['reference_cost']:.6g}"
+        shape = self.plan_summary(experiment)
         return text + (f"\nplan: at a bound at {100 * shape['bound_fraction']:.1f} % of the knots, "
                        f"{shape['switches']} switches")
 
-    def plan_summary(self) -> dict:
-        return plan_shape(self.solution, self.scenario.u_min, self.scenario.u_max)
+    def plan_summary(self, experiment: Experiment) -> dict:
+        return plan_shape(experiment.solution, experiment.scenario.u_min, experiment.scenario.u_max)
 
-    offline_files = ("solution.npz",)
-
-    def save_offline(self, out_dir: pathlib.Path) -> list[str]:
-        self.solution.save(out_dir / "solution.npz")
+    def save_offline(self, experiment: Experiment, out_dir: pathlib.Path) -> list[str]:
+        experiment.solution.save(out_dir / "solution.npz")
         return ["solution.npz"]
 
-    # closed loop
-    def make_controller(self, name: str):
-        s = self.scenario
-        if name == "analytic_law":
-            return AnalyticStiffnessLaw(time_step=s.time_step, u_min=s.u_min, u_max=s.u_max)
-        if name not in self.controllers:
-            raise ValueError(f"controller must be one of {self.controllers}, got controller={name!r}")
-        plan = self._memo("plan", lambda: make_plan([(self.problem, self.solution)],
-                                                    min_eigenvalue=s.solver.min_eigenvalue))
-        return make_controller(name, plan, options=s.controllers, solver=s.solver)
+    def extra_responses(self, experiment: Experiment, *, progress: bool = False) -> dict[str, RunLog]:
+        return {"baseline_unperturbed": self.baseline_run(experiment)}
 
-    def make_diagram(self, *, controller: str, meshcat=None, perturbed: bool = True) -> Diagram:
-        diagram = make_vsa_diagram(self.scenario, controller=self.make_controller(controller),
-                                   perturbed=perturbed, meshcat=meshcat)
-        diagram.set_name(f"vsa_{controller}")
-        return diagram
-
-    def simulate(self, controller: str, *, meshcat=None, perturbed: bool = True, realtime: bool = False,
-                 progress: bool = False) -> RunLog:
-        diagram = self.make_diagram(controller=controller, meshcat=meshcat, perturbed=perturbed)
-        plant = diagram.GetSubsystemByName("plant")
-
-        def initial(context):
-            plant_context = diagram.GetMutableSubsystemContext(plant, context)
-            plant_context.SetContinuousState(np.asarray(self.scenario.x0, dtype=float))
-            plant.SetParams(plant_context, self.scenario.plant)
-
-        return run_diagram(diagram, controller=controller, duration=self.scenario.horizon,
-                           simulator_config=self.scenario.simulator, set_initial_state=initial,
-                           realtime=realtime, progress=progress)
-
-    def cost(self, log: RunLog) -> float:
-        """Cost (23) of a run: the mechanical energy at T."""
-        return float(mechanical_energy(log.final_state, self.scenario.plant.kmin))
-
-    def baseline_run(self) -> RunLog:
-        """Feed-forward without perturbation (Fig. 2's response 6), run once."""
-        return self._memo("baseline", lambda: self.simulate("feedforward", perturbed=False))
-
-    def baseline_cost(self) -> float:
-        if self._baseline is None:
-            self._baseline = self.cost(self.baseline_run())
-        return self._baseline
-
-    def summary(self, log: RunLog) -> dict:
-        cost = self.cost(log)
-        normalized = cost / self.baseline_cost()
-        return {"cost": cost, "normalized": normalized, "task_error": normalized,
-                "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
-                "bound_violations": log.bound_violations([self.scenario.u_min], [self.scenario.u_max]),
-                "final_angle_error": float(abs(log.final_state[0]))}
-
-    def drawn(self, rng: np.random.Generator):
-        pulses = self.scenario.sweep.draw(rng, 1)
-        return self.replace(perturbations=pulses), {"pulses": [dataclasses.asdict(p) for p in pulses]}
-
-    # report
-    def extra_responses(self, *, progress: bool = False) -> dict[str, RunLog]:
-        return {"baseline_unperturbed": self.baseline_run()}
-
-    def format_table(self, results: dict) -> str:
+    def format_table(self, experiment: Experiment, results: dict) -> str:
         rows = [f"{'response':<26}{'cost (23)':>14}{'normalised':>12}"]
         for name, entry in results["responses"].items():
-            label = self.labels.get(name, name)
-            rows.append(f"{label:<26}{entry['cost']:>14.6g}{entry['normalized']:>12.3f}")
+            rows.append(f"{self.label(name):<26}{entry['cost']:>14.6g}{entry['normalized']:>12.3f}")
         return "\n".join(rows)
 
-    def make_playback(self, meshcat, logs: dict[str, RunLog]) -> Playback:
+    def make_playback(self, experiment: Experiment, meshcat, logs: dict[str, RunLog]) -> Playback:
         """The joints side by side along -y, each with the plan's joint as an orange ghost
         and a red arrow at the link's tip while a pulse pushes it; seen from above."""
         builder = DiagramBuilder()
         spacing, legend, windows = 2.6, [], []
-        plan = self.solution
+        plan = experiment.solution
         for i, (name, log) in enumerate(logs.items()):
             origin = (0.0, -i * spacing, 0.0)
             tint = run_tint(i)
@@ -289,33 +248,29 @@ class VsaExperiment(Experiment):
             meshcat.SetTransform(arrow, RigidTransform(RotationMatrix.MakeXRotation(np.pi / 2),
                                                        [LINK_LENGTH, 0.3, 0.1]))
             meshcat.SetProperty(arrow, "visible", False)
-            windows += [(arrow, pulse.start, pulse.stop) for pulse in self.scenario.perturbations]
-            legend.append((self.labels.get(name, name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
+            windows += [(arrow, pulse.start, pulse.stop) for pulse in experiment.run.perturbations]
+            legend.append((self.label(name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
         legend += LEGEND_TAIL
         builder.AddSystem(PulseMarkers(meshcat, windows=windows))
         middle = -0.5 * (len(logs) - 1) * spacing
         extent = max(len(logs) * spacing, 3.0)
         camera = ([0.5 + 0.25 * extent, middle, 0.7 * extent], [0.5, middle, 0.0])
-        return Playback(builder.Build(), self.duration, legend, camera)
+        return Playback(builder.Build(), experiment.duration, legend, camera)
 
-    def plot(self, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
+    def plot(self, experiment: Experiment, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
         """A Fig. 2-style figure: bar chart of normalised costs, u(t) and q(t) of every response."""
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
         names = list(logs)
-        normalized = {name: self.cost(log) / self.baseline_cost() for name, log in logs.items()}
+        normalized = {name: self.cost(experiment, log) / experiment.baseline_cost()
+                      for name, log in logs.items()}
         colors = {"feedforward": "k", "offline_gated_feedback": "tab:green", "analytic_law": "tab:blue",
                   "ci": "0.1", "cii": "tab:red", "baseline_unperturbed": "0.6", "saturated_lqr": "tab:olive",
                   "riccati_cqp": "tab:orange", "rti": "tab:purple"}
         styles = {"feedforward": "--", "analytic_law": "--", "cii": ":"}
-        fig = plt.figure(figsize=(11, 7.5), constrained_layout=True)
+        fig = Figure(figsize=(11, 7.5), constrained_layout=True)
         grid = fig.add_gridspec(2, 2, width_ratios=[1, 2.2])
         ax_bar = fig.add_subplot(grid[:, 0])
         ax_bar.bar(range(len(names)), [normalized[n] for n in names], color=[colors.get(n) for n in names])
-        ax_bar.set_xticks(range(len(names)), [self.labels.get(n, n) for n in names], rotation=60, ha="right")
+        ax_bar.set_xticks(range(len(names)), [self.label(n) for n in names], rotation=60, ha="right")
         ax_bar.set_yscale("log")
         ax_bar.set_ylabel(self.cost_name)
         ax_bar.set_title("(a) normalised cost")
@@ -324,9 +279,9 @@ class VsaExperiment(Experiment):
         for name, log in logs.items():
             # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
             ax_u.step(log.t, log.u[:, 0], where="pre", color=colors.get(name), ls=styles.get(name, "-"),
-                      lw=1.0, label=self.labels.get(name, name))
+                      lw=1.0, label=self.label(name))
             ax_q.plot(log.t, log.x[:, 0], color=colors.get(name), ls=styles.get(name, "-"), lw=1.0)
-        for pulse in self.scenario.perturbations:
+        for pulse in experiment.run.perturbations:
             for ax in (ax_u, ax_q):
                 ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
         ax_u.set_ylabel("u (actuator position)")
@@ -336,5 +291,4 @@ class VsaExperiment(Experiment):
         ax_q.set_xlabel("t [s]")
         ax_q.set_title("(c) joint angle")
         save_figure(fig, path, dpi=120)
-        plt.close(fig)
         return path

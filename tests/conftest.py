@@ -14,16 +14,18 @@ import warnings
 import numpy as np
 import pytest
 
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, shipped_plans_directory
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment, VsaScenario
+from cofc_drake.diagrams.ur10_experiment import Ur10Case, shipped_plans_directory
+from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
+from cofc_drake.experiment import Experiment, with_changes
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 
 
-def vsa_experiment_for(scenario: VsaScenario, **changes) -> VsaExperiment:
+def vsa_experiment_for(scenario: VsaScenario, **changes) -> Experiment:
     """A solved case study with scenario fields changed (``max_iterations`` goes to the solver)."""
     if "max_iterations" in changes:
-        changes["solver"] = dataclasses.replace(scenario.solver, max_iterations=changes.pop("max_iterations"))
-    experiment = VsaExperiment(dataclasses.replace(scenario, **changes))
+        changes["solver"] = dataclasses.replace(scenario.run.solver,
+                                                max_iterations=changes.pop("max_iterations"))
+    experiment = Experiment(VsaCase(), with_changes(scenario, **changes))
     experiment.solve(check=False)
     return experiment
 
@@ -34,7 +36,7 @@ def vsa_scenario() -> VsaScenario:
 
 
 @pytest.fixture(scope="session")
-def vsa_experiment(vsa_scenario) -> VsaExperiment:
+def vsa_experiment(vsa_scenario) -> VsaCase:
     """The full 10 s case study solved with the default solver options."""
     return vsa_experiment_for(vsa_scenario)
 
@@ -50,7 +52,7 @@ def ur10_experiment(tmp_path_factory):
     """The default UR10 experiment with the committed plans, through a cache whose own
     directory is empty: loaded, never solved again, and not stale."""
     cache = PlanCache(tmp_path_factory.mktemp("cache"), fallbacks=[str(shipped_plans_directory())])
-    experiment = Ur10Experiment()
+    experiment = Experiment(Ur10Case())
     with warnings.catch_warnings(record=True) as records:
         warnings.simplefilter("always")
         figures = experiment.solve(cache=cache)
@@ -63,8 +65,8 @@ def ur10_experiment(tmp_path_factory):
 @pytest.fixture(scope="session")
 def vsa_responses(vsa_experiment):
     """All six Fig. 2 responses, run once: {name: RunLog}."""
-    logs = {name: vsa_experiment.simulate(name) for name in vsa_experiment.default_controllers}
-    logs.update(vsa_experiment.extra_responses())
+    logs = {name: vsa_experiment.simulate(name) for name in vsa_experiment.case.default_controllers}
+    logs.update(vsa_experiment.case.extra_responses(vsa_experiment))
     return logs
 
 

@@ -197,7 +197,7 @@ def test_scenario_values_are_checked_where_they_are_made():
     with pytest.raises(ValueError, match="cycles=0"):
         Ur10Scenario(cycles=0)
     with pytest.raises(ValueError, match="cii_mode='fast'"):
-        dataclasses.replace(Ur10Scenario().controllers, cii_mode="fast")
+        dataclasses.replace(Ur10Scenario().run.controllers, cii_mode="fast")
 
 
 OPTION_TYPES = [SolverOptions, ControllerOptions, PulseDistribution, Pulse, VariableStiffnessJointParams,

@@ -111,7 +111,7 @@ def test_new_solutions_drop_what_was_built_from_the_old_ones(vsa_scenario):
     first = experiment.make_controller("ci").policy.solution
     assert first is experiment.solution
     baseline = experiment.baseline_cost()
-    solver = SuccessiveApproximationSolver(problem, options=experiment.scenario.solver)
+    solver = SuccessiveApproximationSolver(problem, options=experiment.run.solver)
     other = solver.solution_from_inputs(np.ones_like(first.u))  # another plan of the same problem
     assert other.cost != first.cost
     experiment.use_solutions({"vsa": other})

@@ -25,10 +25,10 @@ RESPONSE_KEYS = {"feedforward", "offline_gated_feedback", "analytic_law", "ci", 
 def check_results(path: pathlib.Path, *, with_reference: bool):
     results = json.loads(path.read_text())
     assert {"problem", "solver", "responses"} <= set(results)
-    solver = results["solver"]
+    solver = results["solver"]["vsa"]
     assert isinstance(solver["iterations"], int) and solver["iterations"] > 0
     assert isinstance(solver["cost"], float) and isinstance(solver["seconds"], float)
-    assert (solver["reference_cost"] is not None) == with_reference
+    assert (solver.get("reference_cost") is not None) == with_reference
     assert set(results["responses"]) == RESPONSE_KEYS
     for entry in results["responses"].values():
         assert isinstance(entry["cost"], float) and isinstance(entry["normalized"], float)
@@ -91,13 +91,16 @@ BAD_INVOCATIONS = [
     (["vsa", "--max-iterations", "0"], "got '0'"),
     (["vsa", "--cii-jacobian-reuse", "0"], "got '0'"),
     (["vsa", "--scenario", "missing.yaml"], "'missing.yaml' does not exist"),
-    (["ur10", "--model-error-seed", "-1"], "got '-1'"),
-    (["ur10", "--cycles", "abc"], "got 'abc'"),
+    (["ur10", "--model-error-seed", "-1"], "seed=-1"),
+    (["ur10", "--cycles", "abc"], "'abc'"),
     (["table1", "--steps", "0"], "got '0'"),
-    (["sweep", "--seed", "-1"], "got '-1'"),
-    (["sweep", "--controllers", "ci,nosuch"], "got 'nosuch'"),
-    (["sweep", "--runs", "0"], "got '0'"),
-    (["sweep", "--local-cluster", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+    (["sweep", "--case", "vsa", "--seed", "-1"], "got '-1'"),
+    (["sweep", "--case", "vsa", "--controllers", "ci", "nosuch"], "got 'nosuch'"),
+    (["sweep", "--case", "vsa", "--runs", "0"], "got '0'"),
+    (["sweep", "--case", "vsa", "--local-cluster", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+    (["sweep", "--case", "nosuch"], "'nosuch'"),
+    (["vsa", "--scenario-text", "{run: {solver: {max_iterations: -3}}}"], "max_iterations"),
+    (["vsa", "--scenario-text", "{nosuch: 1}"], "nosuch"),
 ]
 
 

@@ -84,7 +84,7 @@ def test_unperturbed_feedforward_reproduces_x_opt(vsa_experiment, vsa_responses)
     np.testing.assert_allclose(log.t, solution.t, atol=1e-12)
     np.testing.assert_allclose(log.x, solution.x, atol=1e-5)
     np.testing.assert_allclose(log.u[1:], solution.u)  # sample k holds u_{k-1}
-    assert vsa_experiment.cost(log) == pytest.approx(solution.cost, rel=1e-4)
+    assert vsa_experiment.case.cost(vsa_experiment, log) == pytest.approx(solution.cost, rel=1e-4)
 
 
 @pytest.mark.parametrize("controller", ["ci", "cii"])
@@ -96,7 +96,7 @@ def test_unperturbed_feedback_stays_near_zero_and_cost_at_optimum(short_experime
     # except where the cQP Hessian is at its floor and u_opt is interior (switch knots).
     assert np.median(np.abs(feedback)) < 1e-9
     assert np.mean(np.abs(feedback) > 1e-3) < 0.01
-    assert short_experiment.cost(log) == pytest.approx(solution.cost, rel=1e-3)
+    assert short_experiment.case.cost(short_experiment, log) == pytest.approx(solution.cost, rel=1e-3)
     assert np.all(status_columns(log.status).fallback[1:] == 0)  # no fallback
 
 
@@ -420,11 +420,11 @@ def test_cii_capped_horizon(short_experiment, short_solved):
     np.testing.assert_array_equal(outputs[0], outputs[1])
     # Closed loop, unperturbed: the capped controller still holds the optimum.
     capped_run = short_experiment.replace(controllers=dataclasses.replace(
-        short_experiment.scenario.controllers, cii_horizon_knots=50))
+        short_experiment.run.controllers, cii_horizon_knots=50))
     diagram = capped_run.make_diagram(controller="cii", perturbed=False)
     assert diagram.GetSubsystemByName("controller").max_horizon_knots == 50
     log = capped_run.simulate("cii", perturbed=False)
-    assert capped_run.cost(log) == pytest.approx(solution.cost, rel=1e-3)
+    assert capped_run.case.cost(capped_run, log) == pytest.approx(solution.cost, rel=1e-3)
     with pytest.raises(ValueError, match="max_horizon_knots=0"):
         UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=0)
 

@@ -58,7 +58,7 @@ def runs(vsa_scenario, ur10_experiment):
     vsa = vsa_experiment_for(vsa_scenario, horizon=1.0, max_iterations=60)
     problem = make_pendulum_swing_up_problem(horizon=3.5)
     solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=100)).solve()
-    pendulum_plan = make_plan([(problem, solution)], min_eigenvalue=SolverOptions().min_eigenvalue)
+    pendulum_plan = make_plan([(problem, solution)], solver=SolverOptions())
     options = ControllerOptions(cii_horizon_knots=50)
 
     def vsa_run(name):
@@ -69,12 +69,12 @@ def runs(vsa_scenario, ur10_experiment):
         robot = diagram.GetSubsystemByName("ur10")
         return fingerprint(run_diagram(
             diagram, controller=name, duration=UR10_SECONDS,
-            simulator_config=ur10_experiment.scenario.simulator,
+            simulator_config=ur10_experiment.run.simulator,
             set_initial_state=lambda context: robot.SetPositionsAndVelocities(
                 robot.GetMyMutableContextFromRoot(context), X_A)))
 
     def pendulum_run(name):
-        controller = make_controller(name, pendulum_plan, options=options, solver=SolverOptions())
+        controller = make_controller(name, pendulum_plan, options=options)
         return fingerprint(simulate_closed_loop(PendulumPlant(), controller, x0=problem.x0,
                                                 duration=problem.horizon, name=name,
                                                 perturbation=[Pulse(1.0, 1.2, [0.4])]))

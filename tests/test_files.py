@@ -78,7 +78,7 @@ def test_an_unwritable_out_is_found_before_the_solve(tmp_path, capsys):
 
 
 def test_an_interrupted_report_leaves_only_its_own_files(tmp_path, monkeypatch):
-    from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+    from cofc_drake.diagrams.vsa_case_study import VsaCase
 
     out = tmp_path / "vsa"
     quick = ["vsa", "--out", str(out), "--horizon", "1", "--max-iterations", "10", "--no-reference",
@@ -87,10 +87,10 @@ def test_an_interrupted_report_leaves_only_its_own_files(tmp_path, monkeypatch):
     assert {"results.json", "fig2.png", "solution.npz", "scenario.yaml"} <= {p.name for p in out.iterdir()}
     started = (out / "results.json").stat().st_mtime
 
-    def interrupted(self, logs, path):
+    def interrupted(self, experiment, logs, path):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(VsaExperiment, "plot", interrupted)
+    monkeypatch.setattr(VsaCase, "plot", interrupted)
     assert main(quick) == 130  # a Ctrl-C is one line and exit status 130, not a traceback
     left = {p.name: p.stat().st_mtime for p in out.iterdir()}
     assert "solution.npz" not in left and "fig2.png" not in left  # the old ones went first

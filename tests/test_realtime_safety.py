@@ -34,7 +34,6 @@ from cofc_drake.controllers import (
     make_plan,
 )
 from cofc_drake.controllers.rti import CONDITION_LIMIT, QP_ITERATIONS, REALTIME_OUTER_ITERATIONS, RtiMemory
-from cofc_drake.solver import SolverOptions
 
 NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
 BAD = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30]
@@ -47,9 +46,8 @@ def short(vsa_scenario):
 
 @pytest.fixture(scope="module")
 def plans(short):
-    floor = short.solver_options.min_eigenvalue
-    single = make_plan([(short.problem, short.solution)], min_eigenvalue=floor)
-    double = make_plan([(short.problem, short.solution)] * 2, min_eigenvalue=floor)
+    single = make_plan([(short.problem, short.solution)], solver=short.run.solver)
+    double = make_plan([(short.problem, short.solution)] * 2, solver=short.run.solver)
     return single, double
 
 
@@ -59,9 +57,8 @@ def build(name, short, plans):
         return short.replace(controllers=options).make_controller("analytic_law")
     single, double = plans
     if name.startswith("scheduled_"):
-        return make_controller(name.removeprefix("scheduled_"), double, options=options,
-                               solver=short.solver_options)
-    return make_controller(name, single, options=options, solver=short.solver_options)
+        return make_controller(name.removeprefix("scheduled_"), double, options=options)
+    return make_controller(name, single, options=options)
 
 
 step = st.one_of(
@@ -223,7 +220,7 @@ def test_wall_clock_limits_are_refused_in_deterministic_mode(short):
 
 
 def test_non_finite_times_map_to_the_plans_ends(plans):
-    policy = make_controller("ci", plans[0], options=ControllerOptions(), solver=SolverOptions()).policy
+    policy = make_controller("ci", plans[0], options=ControllerOptions()).policy
     assert policy.knot_index(float("nan")) == 0 and policy.knot_index(-float("inf")) == 0
     assert policy.knot_index(float("inf")) == policy.num_knots - 1
 
@@ -235,7 +232,7 @@ def near_singularity(vsa_scenario):
     minutes)."""
     experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=40)
     plan = make_plan([(experiment.problem, experiment.solution)],
-                     min_eigenvalue=experiment.solver_options.min_eigenvalue)
+                     solver=experiment.run.solver)
     return experiment, plan, np.array([1.382, 0.367, 2.089, -0.261])
 
 
@@ -278,8 +275,7 @@ def test_rti_solves_no_qp_on_a_degenerate_window_and_takes_the_cheap_path(near_s
     positive definite: the feedback on it runs CI's cQP, solves no condensed QP and gives
     a bounded input."""
     experiment, plan, x = near_singularity
-    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
-                             solver=experiment.solver_options).policy
+    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20)).policy
     window = policy.window(139, experiment.solution.u[139:], x)
     assert window.degenerate and not window.spread <= CONDITION_LIMIT
     record = _counted(policy)
@@ -304,8 +300,7 @@ def test_rti_near_the_singularity_stays_bounded_in_work_and_recovers(near_singul
     experiment, plan, singular = near_singularity
     solution = experiment.solution
     h = solution.time_step
-    rti = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
-                          solver=experiment.solver_options)
+    rti = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20))
     dut = rti if mode == "deterministic" else PolicyController(rti.policy, mode="realtime", budget=100 * h)
     record = _counted(rti.policy)
     rng = np.random.default_rng(7)
@@ -348,8 +343,7 @@ def test_a_state_where_the_model_does_not_hold_gives_the_fallback_then_feedback(
     experiment, plan, singular = near_singularity
     solution = experiment.solution
     h = solution.time_step
-    dut = make_controller(name, plan, options=ControllerOptions(rti_horizon_knots=20, cii_horizon_knots=30),
-                          solver=experiment.solver_options)
+    dut = make_controller(name, plan, options=ControllerOptions(rti_horizon_knots=20, cii_horizon_knots=30))
     policy = dut.policy
     assert np.all(np.abs(singular - solution.x[139]) <= policy._trust_bound)  # the plan's region admits it
     assert not experiment.problem.valid_state(singular) and not policy.admissible(139, singular)
@@ -368,8 +362,7 @@ def test_rti_takes_the_cheap_path_when_its_prediction_leaves_the_model(near_sing
     """A valid state (z = 1.45) whose spring is moving fast towards the singularity: the
     window's prediction crosses z = 1.5, so no QP is solved on it and CI's cQP answers."""
     experiment, plan, _ = near_singularity
-    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20),
-                             solver=experiment.solver_options).policy
+    policy = make_controller("rti", plan, options=ControllerOptions(rti_horizon_knots=20)).policy
     x = np.array([0.3, 0.0, 1.45, 3.0])
     assert experiment.problem.valid_state(x)
     window = policy.window(100, experiment.solution.u[100:], x)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from conftest import vsa_experiment_for
 
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
+from cofc_drake.experiment import Experiment
 from cofc_drake.jobs.report import write_replay
 from cofc_drake.visualization.screenshot import render_html_to_png
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
@@ -41,7 +42,7 @@ def screenshots(tmp_path, experiment, logs=None):
 
 
 def test_the_ur10_replay_shows_the_robots_and_the_plans_ghost(tmp_path):
-    experiment = Ur10Experiment(Ur10Scenario(cycles=1))
+    experiment = Experiment(Ur10Case(), Ur10Scenario(cycles=1))
     experiment.solve()
     empty, replay = screenshots(tmp_path, experiment)
     assert max(empty.values()) < 20  # the check sees nothing on a page without models

@@ -8,7 +8,8 @@ from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
+from cofc_drake.diagrams.vsa_case_study import VsaCase
+from cofc_drake.experiment import Experiment
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.reference import solve_by_direct_collocation, solve_by_transcription
@@ -96,7 +97,7 @@ def test_correctness_gate_against_snopt_on_the_same_discrete_problem(vsa_scenari
     same discrete problem (multiple-shooting transcription of our map) started from each
     of the default starts, plus 0.5 %. A 3 s horizon keeps SNOPT's seven solves short;
     `benchmarks/bench_solver.py` runs the 10 s case study."""
-    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=3.0)).problem
+    problem = Experiment(VsaCase(), dataclasses.replace(vsa_scenario, horizon=3.0)).problem
     solver = SuccessiveApproximationSolver(problem)
     ours = solver.solve()
     references = [solve_by_transcription(problem, initial_inputs=inputs_for(problem, start.guess))
@@ -122,7 +123,7 @@ def test_direct_collocation_solves_a_nearby_problem_not_ours():
 
 
 def test_initial_guesses(vsa_scenario):
-    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=0.5)).problem
+    problem = Experiment(VsaCase(), dataclasses.replace(vsa_scenario, horizon=0.5)).problem
     solver = SuccessiveApproximationSolver(problem)
     np.testing.assert_array_equal(solver.initial_inputs(0.3), np.full((50, 1), 0.3))
     np.testing.assert_array_equal(solver.initial_inputs(5.0), np.ones((50, 1)))  # clipped into U
@@ -174,7 +175,7 @@ def test_solution_file_round_trip_and_errors(tmp_path, vsa_solved):
 
 
 def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_scenario):
-    problem = VsaExperiment(vsa_scenario).problem
+    problem = Experiment(VsaCase(), vsa_scenario).problem
     costs = {}
     for extrapolation in (False, True):
         options = SolverOptions(subproblem="sweep", max_iterations=150, min_eigenvalue=3e-5,
@@ -226,7 +227,7 @@ def test_starts_in_a_process_pool_give_the_serial_result():
 
 
 def test_a_list_of_guesses_is_a_multi_start(vsa_scenario):
-    problem = VsaExperiment(dataclasses.replace(vsa_scenario, horizon=2.0)).problem
+    problem = Experiment(VsaCase(), dataclasses.replace(vsa_scenario, horizon=2.0)).problem
     solver = SuccessiveApproximationSolver(problem)
     several = solver.solve([0.0, 1.0, Start("law", problem.initial_policy)])
     assert [s["name"] for s in several.diagnostics["starts"]] == ["guess 0", "guess 1", "law"]

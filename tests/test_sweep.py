@@ -15,9 +15,9 @@ from conftest import vsa_experiment_for
 
 from cofc_drake._validation import pool_size
 from cofc_drake.diagrams.cli import main
-from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
-from cofc_drake.diagrams.vsa_case_study import VsaExperiment
-from cofc_drake.experiment import save_scenario
+from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
+from cofc_drake.diagrams.vsa_case_study import VsaCase
+from cofc_drake.experiment import Experiment, save_scenario, with_changes
 from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution
 from cofc_drake.starts import forked_map
@@ -130,7 +130,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run_and_repeats_none(tasks, tmp_path
 
 
 def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
-    experiment = Ur10Experiment(Ur10Scenario(cycles=1))
+    experiment = Experiment(Ur10Case(), Ur10Scenario(cycles=1))
     experiment.solve()
     tasks = sweep.make_tasks(experiment, 2, 4, ["feedforward", "ci"])
     records = sweep.run_sweep(tasks, tmp_path / "ur10", executor=sweep.SerialExecutor(), progress=False)
@@ -142,32 +142,36 @@ def test_ur10_runs_draw_a_model_error_and_pulses(tmp_path):
         assert ci["bound_violations"] == 0 and ff["bound_violations"] == 0
         assert len(ci["terminal_errors"]) == 2
         assert ci["task_error"] < ff["task_error"]
-    summary = sweep.summarize(records, success_threshold=Ur10Experiment.success_threshold)
+    summary = sweep.summarize(records, success_threshold=Ur10Case.success_threshold)
     assert summary["ci"]["runs"] == 2
 
 
 def test_the_scenario_sets_the_distributions_and_the_cli_names_mistakes(tmp_path, capsys):
-    scenario = Ur10Scenario(sweep=PulseDistribution(count=1, start=[0.5, 3.0], duration=[0.1, 0.2],
-                                                    amplitude=[-5.0, 5.0], scale=[1, 1, 1, 0.2, 0.2, 0.2]))
+    scenario = with_changes(Ur10Scenario(), sweep=PulseDistribution(
+        count=1, start=[0.5, 3.0], duration=[0.1, 0.2], amplitude=[-5.0, 5.0],
+        scale=[1, 1, 1, 0.2, 0.2, 0.2]))
     scenario = dataclasses.replace(scenario, model_error=dataclasses.replace(scenario.model_error,
                                                                               mass_spread=0.1))
-    drawn, draws = Ur10Experiment(scenario).drawn(np.random.default_rng(0))
+    drawn, draws = Experiment(Ur10Case(), scenario).drawn(np.random.default_rng(0))
     assert len(draws["pulses"]) == 1 and abs(draws["pulses"][0]["amplitude"][4]) <= 1.0  # 0.2 x 5 Nm
     assert drawn.scenario.model_error.mass_spread == 0.1
     assert drawn.scenario.model_error.seed == draws["model_error_seed"]
     bad = tmp_path / "bad.yaml"
-    bad.write_text("sweep:\n  count: 1\n  noise: 3\n")
-    assert main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    bad.write_text("run:\n  sweep:\n    count: 1\n    noise: 3\n")
+    assert main(["sweep", "--case", "vsa", "--scenario", str(bad), "--out", str(tmp_path / "s"),
+                 "--quiet"]) == 2
     message = capsys.readouterr().err
     assert "bad.yaml: not a VsaScenario scenario" in message and "Traceback" not in message
     assert len(message.strip().splitlines()) == 1
     bad.write_text("{{{")
-    assert main(["sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    assert main(["sweep", "--case", "vsa", "--scenario", str(bad), "--out", str(tmp_path / "s"),
+                 "--quiet"]) == 2
     message = capsys.readouterr().err
     assert "bad.yaml: not a VsaScenario scenario" in message and len(message.strip().splitlines()) == 1
-    bad.write_text("sweep:\n  start: [5.0, 1.0]\n")
+    bad.write_text("run:\n  sweep:\n    start: [5.0, 1.0]\n")
     with pytest.raises(ValueError, match=r"start must be \[low, high\]"):
-        main(["--debug", "sweep", "--scenario", str(bad), "--out", str(tmp_path / "s"), "--quiet"])
+        main(["--debug", "sweep", "--case", "vsa", "--scenario", str(bad), "--out", str(tmp_path / "s"),
+              "--quiet"])
     save_scenario(scenario, tmp_path / "ur10.yaml")  # a saved scenario is a valid --scenario
     assert "mass_spread: 0.1" in (tmp_path / "ur10.yaml").read_text()
 
@@ -183,7 +187,7 @@ def test_a_sweep_directory_knows_its_configuration_and_one_writer(tmp_path, vsa_
     with pytest.raises(ValueError, match="controllers, seed differ"):
         sweep.run(out, experiment, runs=2, seed=4, controllers=["ci"], workers=1, progress=False)
     other = experiment.replace(sweep=PulseDistribution(count=2))
-    with pytest.raises(ValueError, match=r"scenario\.sweep\.count"):
+    with pytest.raises(ValueError, match=r"scenario\.run\.sweep\.count"):
         sweep.run(out, other, runs=2, seed=3, controllers=["feedforward"], workers=1, progress=False)
     # unless asked to start afresh: the old records and manifest are kept as a generation
     first = (out / "runs.jsonl").read_text()
@@ -286,17 +290,18 @@ def test_records_outside_the_sweep_are_found_before_any_solve(tmp_path, line, me
     with pytest.raises(ValueError, match=message):
         sweep.run(out, experiment, runs=2, seed=0, controllers=["feedforward"], workers=1, progress=False)
     # the command says it on one line, with no traceback
-    assert main(["sweep", "--out", str(out), "--runs", "2", "--controllers", "feedforward", "--quiet"]) == 2
+    assert main(["sweep", "--case", "vsa", "--out", str(out), "--runs", "2", "--controllers", "feedforward",
+                 "--quiet"]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "runs.jsonl" in error and "Traceback" not in error
 
 
 def sweep_experiment_that_must_not_solve():
-    class NoSolve(VsaExperiment):
+    class NoSolve(Experiment):
         def solve(self, **kwargs):
             raise AssertionError("the records file is checked before any solve")
 
-    return NoSolve()
+    return NoSolve(VsaCase())
 
 
 def _gone(pid: int, seconds: float = 10.0) -> bool:
@@ -332,11 +337,12 @@ def test_ctrl_c_ends_a_sweep_at_once_on_one_line_and_leaves_nothing_behind(tmp_p
     workers run tasks: the job ends within seconds, says so on one line, its workers are
     gone, no temporary file is left, and the records written so far resume."""
     scenario = tmp_path / "quick.yaml"
-    scenario.write_text("horizon: 1.0\nsolver:\n  max_iterations: 10\n  starts: [zero]\n  random_starts: 0\n"
-                        "sweep:\n  count: 1\n  start: [0.2, 0.6]\n")
+    scenario.write_text("horizon: 1.0\nrun:\n  solver:\n    max_iterations: 10\n    starts: [zero]\n"
+                        "    random_starts: 0\n  sweep:\n    count: 1\n    start: [0.2, 0.6]\n")
     out = tmp_path / "s"
-    command = [sys.executable, "-m", "cofc_drake.diagrams.cli", "sweep", "--scenario", str(scenario),
-               "--runs", "200", "--workers", "2", "--controllers", "feedforward,ci", "--out", str(out),
+    command = [sys.executable, "-m", "cofc_drake.diagrams.cli", "sweep", "--case", "vsa", "--scenario",
+               str(scenario),
+               "--runs", "200", "--workers", "2", "--controllers", "feedforward", "ci", "--out", str(out),
                "--quiet"]
     job = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            start_new_session=True)
@@ -368,10 +374,10 @@ def test_ctrl_c_ends_a_sweep_at_once_on_one_line_and_leaves_nothing_behind(tmp_p
 
 def test_the_cli_starts_a_loopback_dask_cluster(tmp_path, capsys):
     scenario = tmp_path / "quick.yaml"
-    scenario.write_text("horizon: 1.0\nsolver:\n  max_iterations: 10\n  starts: [zero]\n  random_starts: 0\n"
-                        "sweep:\n  count: 1\n  start: [0.2, 0.6]\n")
-    assert main(["sweep", "--scenario", str(scenario), "--local-cluster", "2", "--runs", "2",
-                 "--controllers", "feedforward,ci", "--out", str(tmp_path / "s"), "--quiet"]) == 0
+    scenario.write_text("horizon: 1.0\nrun:\n  solver:\n    max_iterations: 10\n    starts: [zero]\n"
+                        "    random_starts: 0\n  sweep:\n    count: 1\n    start: [0.2, 0.6]\n")
+    assert main(["sweep", "--case", "vsa", "--scenario", str(scenario), "--local-cluster", "2", "--runs", "2",
+                 "--controllers", "feedforward", "ci", "--out", str(tmp_path / "s"), "--quiet"]) == 0
     captured = capsys.readouterr()
     printed = captured.out
     assert "scheduler tls://127.0.0.1:" in printed and "dashboard http://127.0.0.1:" in printed

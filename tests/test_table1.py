@@ -11,6 +11,7 @@ from cofc_drake.controllers import (
     RealTimeIterationController,
     UpdatedConstrainedFeedbackController,
 )
+from cofc_drake.experiment import Experiment
 from cofc_drake.jobs import table1
 
 
@@ -57,9 +58,9 @@ def test_measure_writes_every_controller_and_slope(short_vsa, tmp_path):
 
 
 def test_quick_leaves_the_slow_closed_loops_out_and_estimates_them(tmp_path, capsys):
-    from cofc_drake.diagrams.ur10_experiment import Ur10Experiment, Ur10Scenario
+    from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
 
-    experiment = Ur10Experiment(Ur10Scenario(cycles=1))
+    experiment = Experiment(Ur10Case(), Ur10Scenario(cycles=1))
     results = table1.run(tmp_path, [experiment], steps=1, progress=False, horizons={"ur10": [5, 50]},
                          slow=False)
     assert set(results["closed_loop"]["ur10"]) == {"feedforward", "ci", "riccati_cqp", "saturated_lqr"}

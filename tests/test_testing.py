@@ -41,7 +41,7 @@ def ci_run(experiment, gain_scale: float = 1.0):
     diagram = make_vsa_diagram(experiment.scenario, controller=ConstrainedFeedbackController(solution))
     plant = diagram.GetSubsystemByName("plant")
     return run_diagram(diagram, controller="ci", duration=experiment.duration,
-                       simulator_config=experiment.scenario.simulator,
+                       simulator_config=experiment.run.simulator,
                        set_initial_state=lambda context: plant.GetMyMutableContextFromRoot(context)
                        .SetContinuousState(experiment.problem.x0))
 

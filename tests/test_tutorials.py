@@ -9,6 +9,9 @@ import sys
 import numpy as np
 import pytest
 
+from cofc_drake.experiment import load_scenario, scenario_dict, with_changes
+from cofc_drake.solver import SolverOptions
+
 TUTORIALS = pathlib.Path(__file__).resolve().parents[1] / "tutorials"
 
 
@@ -60,17 +63,14 @@ def test_tutorial_03_runs_ci_on_a_plant_it_does_not_know(tmp_path):
         assert np.all(np.abs(u) <= limit)
     messages = result["messages"]
     assert "continuous state" in messages["discrete state"]
-    assert "input_port=" in messages["several inputs"] and "actuation" in messages["several inputs"]
+    assert "input_port='force'" in messages["unknown input"] and "actuation" in messages["unknown input"]
     assert (tmp_path / "tutorial03.png").stat().st_size > 20_000
 
 
 def test_tutorial_04_a_third_experiment_runs_through_the_projects_own_jobs(tmp_path):
-    from cofc_drake.experiment import load_scenario, scenario_dict
-    from cofc_drake.solver import SolverOptions
-
     module = runpy.run_path(str(TUTORIALS / "04_acrobot_experiment.py"))
-    quick = module["AcrobotScenario"](solver=SolverOptions(max_iterations=60, starts=["zero"],
-                                                           random_starts=0))
+    quick = with_changes(module["AcrobotScenario"](), solver=SolverOptions(max_iterations=60, starts=["zero"],
+                                                                             random_starts=0))
     result = module["main"](tmp_path, quick, runs=2, progress=False)
     experiment = result["experiment"]
     # feed-forward on the perfect model reproduces the plan's own cost through the run's summary

@@ -37,7 +37,7 @@ def test_committed_plans_belong_to_the_current_problems_and_are_fixed_points(exp
     for name, problem in experiment.problems().items():
         solution = experiment.solutions[name]
         assert solution.problem_fingerprint == problem.fingerprint()
-        one_iteration = dataclasses.replace(experiment.solver_options, max_iterations=1)
+        one_iteration = dataclasses.replace(experiment.run.solver, max_iterations=1)
         once_more = SuccessiveApproximationSolver(problem, options=one_iteration).solve(solution.u)
         assert (solution.cost - once_more.cost) <= 1e-8 * solution.cost
         assert np.max(np.abs(once_more.u - solution.u)) < 1e-3  # Nm, against bounds of 5-40 Nm
@@ -56,7 +56,7 @@ def test_committed_plans_reach_their_targets_inside_the_bounds(experiment):
 def coarse_ab():
     """A -> B on a 50 ms grid (30 knots): small enough for SNOPT in a test."""
     problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
-    options = dataclasses.replace(Ur10Scenario().solver, coarsening=1, max_iterations=300)
+    options = dataclasses.replace(Ur10Scenario().run.solver, coarsening=1, max_iterations=300)
     return problem, SuccessiveApproximationSolver(problem, options=options).solve()
 
 
@@ -192,7 +192,7 @@ def _first(experiment, name, duration):
     diagram = experiment.make_diagram(controller=name)
     robot = diagram.GetSubsystemByName("ur10")
     return run_diagram(diagram, controller=name, duration=duration,
-                       simulator_config=experiment.scenario.simulator,
+                       simulator_config=experiment.run.simulator,
                        set_initial_state=lambda context: robot.SetPositionsAndVelocities(
                            robot.GetMyMutableContextFromRoot(context), X_A))
 
@@ -221,7 +221,7 @@ def test_cii_and_rti_run_on_the_composite_task_inside_their_bounds(experiment, g
         diagram = experiment.make_diagram(controller=name)
         robot = diagram.GetSubsystemByName("ur10")
         return run_diagram(diagram, controller=name, duration=0.2,
-                           simulator_config=experiment.scenario.simulator,
+                           simulator_config=experiment.run.simulator,
                            set_initial_state=lambda context: robot.SetPositionsAndVelocities(
                                robot.GetMyMutableContextFromRoot(context), X_A))
 

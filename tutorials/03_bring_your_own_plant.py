@@ -61,7 +61,7 @@ def swing_up_problem(plant, *, time_step: float, horizon: float = 3.0) -> Optima
         u_min=[-FORCE_LIMIT], u_max=[FORCE_LIMIT],
         terminal_cost=QuadraticTerminalCost(weight=np.diag([1e3, 1e4, 1e3, 1e3]), target=UPRIGHT),
         running_cost=QuadraticRunningCost(num_states=4, num_inputs=1, input_weight=[[0.02]]),
-        input_port="actuation",  # a MultibodyPlant has several inputs: name the control
+        input_port="actuation",  # the default for a port of that name; another plant names its own
         integrator="semi_implicit_euler")  # its state is [q, v] with qdot = v
 
 
@@ -94,10 +94,10 @@ def unusable_plants() -> dict[str, str]:
         DiscreteDynamics(cart_pole(time_step=0.01), time_step=0.01, input_port="actuation")
     except ValueError as error:
         messages["discrete state"] = str(error)
-    try:  # several inputs and none named
-        DiscreteDynamics(cart_pole(), time_step=0.01)
+    try:  # a control input the plant does not have
+        DiscreteDynamics(cart_pole(), time_step=0.01, input_port="force")
     except ValueError as error:
-        messages["several inputs"] = str(error)
+        messages["unknown input"] = str(error)
     return messages
 
 

@@ -28,7 +28,7 @@ from cofc_drake.controllers.offline import (
 from cofc_drake.controllers.registry import (
     CONTROLLERS,
     ControllerOptions,
-    Plan,
+    FeedbackPlan,
     make_controller,
     make_plan,
 )
@@ -62,7 +62,7 @@ __all__ = [
     "FeedforwardPolicy",
     "GatedLinearFeedbackController",
     "GatedLinearFeedbackPolicy",
-    "Plan",
+    "FeedbackPlan",
     "Policy",
     "PolicyController",
     "RealTimeIterationController",

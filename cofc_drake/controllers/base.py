@@ -68,7 +68,7 @@ Status = namedview("Status", STATUS_FIELDS)
 
 
 def status_columns(log) -> Status:
-    """The fields of a logged ``status`` signal (K, 5), each a (K,) column:
+    """The fields of a logged ``status`` signal (K, 6), each a (K,) column:
     ``status_columns(log).solve_time[1:]``."""
     return Status(np.asarray(log, dtype=float).T)
 

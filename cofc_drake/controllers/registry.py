@@ -99,26 +99,34 @@ class ControllerOptions:
 
 
 @dataclasses.dataclass
-class Plan:
-    """The offline plan a controller follows: its segments, joined.
+class FeedbackPlan:
+    """What the registry's controllers follow: the offline segments, joined, and the solver
+    options they were planned with (the one source of the controllers' solver options).
 
     Attributes:
         segments: (problem, solution) per segment, in the order they run.
         solution: The segments' solutions as one (`concatenate_solutions`), or the only one.
         riccati: The Riccati coefficients (35)-(37) and gains of (28) along `solution`.
+        solver: The solver options: CII re-optimises with them, and their ``min_eigenvalue``
+            floors every QP's Hessian (footnote 1).
     """
 
     segments: list[tuple[OptimalControlProblem, Solution]]
     solution: Solution
     riccati: RiccatiCoefficients
+    solver: SolverOptions
 
 
-def make_plan(segments, *, min_eigenvalue: float) -> Plan:
-    """The `Plan` of `segments` [(problem, solution), ...], with the Riccati coefficients
-    computed once per distinct problem (Q_uu floored at `min_eigenvalue`)."""
+def make_plan(segments, *, solver: SolverOptions) -> FeedbackPlan:
+    """The `FeedbackPlan` of `segments` [(problem, solution), ...], with the Riccati
+    coefficients computed once per distinct problem (Q_uu floored at the solver's
+    ``min_eigenvalue``)."""
     segments = list(segments)
     if not segments:
         raise ValueError("segments must list at least one (problem, solution)")
+    if not isinstance(solver, SolverOptions):
+        raise ValueError(f"solver must be SolverOptions, got solver={solver!r}")
+    min_eigenvalue = solver.min_eigenvalue
     coefficients, parts = {}, []
     for problem, solution in segments:
         key = (problem.fingerprint(), id(solution))
@@ -126,24 +134,23 @@ def make_plan(segments, *, min_eigenvalue: float) -> Plan:
             coefficients[key] = riccati_coefficients(problem, solution, min_eigenvalue=min_eigenvalue)
         parts.append(coefficients[key])
     if len(segments) == 1:
-        return Plan(segments, segments[0][1], parts[0])
+        return FeedbackPlan(segments, segments[0][1], parts[0], solver)
     last = len(parts) - 1
     joined = RiccatiCoefficients(
         R_hat=np.concatenate([c.R_hat[:-1] if i < last else c.R_hat for i, c in enumerate(parts)]),
         r_hat=np.concatenate([c.r_hat[:-1] if i < last else c.r_hat for i, c in enumerate(parts)]),
         **{key: np.concatenate([getattr(c, key) for c in parts])
            for key in ("hessian", "feedback_gain", "gradient", "gains")})
-    return Plan(segments, concatenate_solutions([s for _, s in segments]), joined)
+    return FeedbackPlan(segments, concatenate_solutions([s for _, s in segments]), joined, solver)
 
 
-def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver: SolverOptions):
+def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions):
     """The controller system `name` (one of `CONTROLLERS`) following `plan`.
 
     Args:
         name: The registry name.
-        plan: The offline plan (`make_plan`).
+        plan: The offline plan (`make_plan`); CII re-optimises with its solver options.
         options: The online controllers' options.
-        solver: The solver options CII re-optimises with (and the Hessian floor it uses).
 
     Raises:
         ValueError: for an unknown name.
@@ -160,7 +167,7 @@ def make_controller(name: str, plan: Plan, *, options: ControllerOptions, solver
     if name == "riccati_cqp":
         return RiccatiConstrainedFeedbackController(solution, coefficients=plan.riccati)
     if name == "cii":
-        kwargs = dict(iterations=options.cii_iterations, options=solver,
+        kwargs = dict(iterations=options.cii_iterations, options=plan.solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
                       jacobian_reuse=options.cii_jacobian_reuse, mode=options.cii_mode,
                       worker=options.cii_worker,

@@ -14,7 +14,7 @@ from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
-from cofc_drake.solver import Plan, SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solver import Iterate, SolverOptions, SuccessiveApproximationSolver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,7 +23,7 @@ class CiiMemory(ImmutableMemory):
     t_{plan.start_knot}, the solver's mu, the cQP's active set (its warm start), and how
     many preparations ago the plan's Jacobians were evaluated (Jacobian reuse)."""
 
-    plan: Plan
+    plan: Iterate
     regularization: float
     working_set: np.ndarray
     jacobian_age: int = 0
@@ -114,7 +114,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     def initial_memory(self) -> CiiMemory:
         """The plan at t_0: the offline solution."""
         s = self.solution
-        return CiiMemory(Plan(0, s.u, s.x, s.hessian, s.feedback_gain, s.gradient, s.R, s.r, s.cost),
+        return CiiMemory(Iterate(0, s.u, s.x, s.hessian, s.feedback_gain, s.gradient, s.R, s.r, s.cost),
                          s.regularization, np.zeros(self.num_inputs, dtype=int))
 
     def _source(self, memory: CiiMemory, k: int):

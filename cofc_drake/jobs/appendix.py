@@ -137,7 +137,7 @@ def lq_case():
 def experiment_case(experiment: Experiment, knots, epsilons=(1e-1, 1e-2, 1e-3)) -> dict:
     """A case of `run` from a solved experiment's main problem; the re-solves use its solver
     options on the fine grid, tightened (60 iterations, relative tolerance 1e-13)."""
-    options = dataclasses.replace(experiment.solver_options, coarsening=1, max_iterations=60,
+    options = dataclasses.replace(experiment.run.solver, coarsening=1, max_iterations=60,
                                   relative_tolerance=1e-13)
     return {"problem": experiment.problem, "solution": experiment.solution, "options": options,
             "knots": tuple(knots), "epsilons": tuple(epsilons)}

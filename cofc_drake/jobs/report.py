@@ -41,15 +41,15 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, 
     in `logs`, or simulated here when `logs` is None) side by side, with the plan as a
     ghost, the perturbations marked and a legend (`Experiment.make_playback`); a fresh
     Meshcat on 127.0.0.1 unless `meshcat` (e.g. a live one) is given."""
-    names = [n for n in experiment.replay_controllers if logs is None or n in logs] or (
-        [next(iter(logs))] if logs else [experiment.replay_controllers[0]])
+    names = [n for n in experiment.case.replay_controllers if logs is None or n in logs] or (
+        [next(iter(logs))] if logs else [experiment.case.replay_controllers[0]])
     if meshcat is None:
         meshcat = start_meshcat()
     if logs is None:
         logs = {name: experiment.simulate(name) for name in names}
-    playback = experiment.make_playback(meshcat, {name: logs[name] for name in names})
+    playback = experiment.case.make_playback(experiment, meshcat, {name: logs[name] for name in names})
     if playback is None:  # an experiment without one: re-run the first with its own drawing
-        camera = experiment.replay_camera()
+        camera = experiment.case.replay_camera(experiment)
         if camera is not None:
             meshcat.SetCameraPose(*camera)
         meshcat.StartRecording(frames_per_second=FRAMES_PER_SECOND, set_visualizations_while_recording=False)
@@ -68,7 +68,7 @@ def realtime_cii(experiment: Experiment, deterministic: dict | None, *, progress
     """CII paced to wall-clock time, its preparation on a worker thread with a deadline of
     one control period (a late preparation is a miss; the update then uses the previous
     plan), beside the deterministic CII run when there is one."""
-    options = dataclasses.replace(experiment.scenario.controllers, cii_mode="realtime")
+    options = dataclasses.replace(experiment.run.controllers, cii_mode="realtime")
     paced = experiment.replace(controllers=options)
     log = paced.simulate("cii", realtime=True, progress=progress)
     return {"deadline_seconds": experiment.problem.time_step,
@@ -116,7 +116,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
         ValueError: naming an unknown controller or another configuration's results, before
             any work; OSError naming the path when `out_dir` cannot be written.
     """
-    controllers = tuple(experiment.default_controllers if controllers is None else controllers)
+    controllers = tuple(experiment.case.default_controllers if controllers is None else controllers)
     for name in controllers:
         if name not in experiment.controllers:
             raise ValueError(f"controller must be one of {experiment.controllers}, got {name!r}")
@@ -132,30 +132,31 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
             raise ValueError(f"{out_dir} holds the results of another configuration ({', '.join(differing)} "
                              "differ); use another --out, or --overwrite")
     # a run interrupted at any point leaves only its own files: the previous run's go first
-    for name in ("results.json", experiment.figure_name, "replay.html", *experiment.offline_files):
+    for name in ("results.json", experiment.case.figure_name, "replay.html", *experiment.case.offline_files):
         (out_dir / name).unlink(missing_ok=True)
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
     solver = experiment.solve(progress=progress, check=check, cache=cache)
     written = ["scenario.yaml"]
     logs = {name: experiment.simulate(name, progress=progress)
             for name in tqdm(controllers, desc="responses", disable=not progress, leave=False)}
-    logs.update(experiment.extra_responses(progress=progress))
+    logs.update(experiment.case.extra_responses(experiment, progress=progress))
     results = {"experiment": experiment.name, "problem": problem,
-               "solver": solver, "plan": experiment.plan_summary(),
+               "solver": solver, "plan": experiment.case.plan_summary(experiment),
                "responses": {name: {**experiment.summary(log), "wall_seconds": log.wall_seconds}
                              for name, log in logs.items()}}
     if realtime:
         results["realtime"] = {"cii": realtime_cii(experiment, results["responses"].get("cii"),
                                                    progress=progress)}
     write_text_atomically(out_dir / "results.json", json.dumps(results, indent=2))
-    experiment.plot(logs, out_dir / experiment.figure_name)
-    written += ["results.json", experiment.figure_name, *experiment.save_offline(out_dir)]
+    experiment.case.plot(experiment, logs, out_dir / experiment.case.figure_name)
+    written += ["results.json", experiment.case.figure_name,
+                *experiment.case.save_offline(experiment, out_dir)]
     if meshcat is not None or replay:
         if meshcat is not None:
             print(f"Meshcat: {meshcat.web_url()} (replaying the runs there)")
         write_replay(experiment, out_dir / "replay.html", logs=logs, meshcat=meshcat)
         written.append("replay.html")
-    print(experiment.format_table(results))
+    print(experiment.case.format_table(experiment, results))
     if realtime:
         rt = results["realtime"]["cii"]
         deterministic = rt["deterministic"]
@@ -166,7 +167,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
               f"{rt['summary']['normalized']:.4g}"
               + ("" if deterministic is None else f" (deterministic {deterministic['normalized']:.4g})")
               + f"; {rt['real_time_factor']:.2f}x real time")
-    description = experiment.describe_solve(solver)
+    description = experiment.case.describe_solve(experiment, solver)
     if description:
         print(description)
     print(f"wrote {out_dir}/" + ", ".join(written))

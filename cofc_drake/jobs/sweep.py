@@ -374,7 +374,7 @@ def run(out_dir: pathlib.Path, experiment: Experiment, *, runs: int = 20, seed: 
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got seed={seed!r}")
     if controllers is None:
-        controllers = experiment.sweep_controllers or experiment.default_controllers
+        controllers = experiment.case.sweep_controllers or experiment.case.default_controllers
     controllers = tuple(controllers)
     check_controllers(experiment, controllers)  # before the directory is touched or a plan solved
     out_dir = pathlib.Path(out_dir)
@@ -410,9 +410,9 @@ def _run_locked(out_dir, experiment, *, runs, seed, controllers, scheduler, work
 
         with Client(scheduler, security=security) as client:  # closed with the sweep
             records = run_sweep(tasks, out_dir, executor=client.get_executor(), progress=progress)
-    summary = summarize(records, success_threshold=experiment.success_threshold)
+    summary = summarize(records, success_threshold=experiment.case.success_threshold)
     write_text_atomically(out_dir / "summary.json", json.dumps(summary, indent=2))
-    plot(records, out_dir / "sweep.png", ylabel=experiment.cost_name)
+    plot(records, out_dir / "sweep.png", ylabel=experiment.case.cost_name)
     for name, entry in summary.items():
         print(f"{name:<24} median {entry['normalized_median']:.3g}, p90 {entry['normalized_p90']:.3g}, "
               f"success {100 * entry['success_rate']:.0f} %, bound violations {entry['bound_violations']}")

@@ -30,13 +30,13 @@ PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
 CONTROLLERS = ("ci", "cii", "rti")
 
 
-def make(name: str, plan, horizon: int, *, options: ControllerOptions, solver: SolverOptions):
+def make(name: str, plan, horizon: int, *, options: ControllerOptions):
     """Controller `name` of `CONTROLLERS` from the registry, its window (CII, RTI) `horizon` knots."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, got {name!r}")
     windowed = dataclasses.replace(options, cii_horizon_knots=horizon, rti_horizon_knots=horizon,
                                    cii_mode="deterministic")
-    return make_controller(name, plan, options=windowed, solver=solver)
+    return make_controller(name, plan, options=windowed)
 
 
 def step_times(controller, x_measured: np.ndarray, steps: int) -> np.ndarray:
@@ -88,12 +88,12 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
     require_work("steps", steps)
     options = ControllerOptions() if options is None else options
     solver = SolverOptions() if solver is None else solver
-    plan = make_plan([(problem, solution)], min_eigenvalue=solver.min_eigenvalue)
+    plan = make_plan([(problem, solution)], solver=solver)
     x_measured = solution.x[0] + offset * np.ones(problem.num_states)
     medians = {name: [] for name in CONTROLLERS}
     work = [(name, nt) for nt in horizons for name in CONTROLLERS]
     for name, nt in tqdm(work, desc=f"table1 {label}", disable=not progress, leave=False):
-        controller = make(name, plan, int(nt), options=options, solver=solver)
+        controller = make(name, plan, int(nt), options=options)
         medians[name].append(float(np.median(step_times(controller, x_measured, steps))))
     slopes = {name: fit_slope(horizons, values) for name, values in medians.items()}
     # the fixed per-step overhead (Python, the systems framework) flattens the small horizons:
@@ -145,8 +145,8 @@ def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = 
     normalised cost, the median update time and the fallbacks, so that speed and quality
     show together. The runs' `RunLog`s go into `logs` when it is given."""
     if names is None:
-        names = [n for n in experiment.closed_loop_controllers
-                 if slow or n not in experiment.slow_controllers]
+        names = [n for n in experiment.case.closed_loop_controllers
+                 if slow or n not in experiment.case.slow_controllers]
     out = {}
     for name in tqdm(names, desc=f"closed loop {experiment.name}", disable=not progress, leave=False):
         log = experiment.simulate(name, progress=progress)
@@ -159,7 +159,7 @@ def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = 
         if "terminal_errors" in summary:
             out[name]["terminal_errors"] = summary["terminal_errors"]
     if "rti" in out:
-        out["rti"]["horizon_knots"] = experiment.scenario.controllers.rti_horizon_knots
+        out["rti"]["horizon_knots"] = experiment.run.controllers.rti_horizon_knots
     return out
 
 
@@ -167,7 +167,7 @@ def estimated_seconds(experiment: Experiment, name: str, measured: dict, loops: 
     """The wall time a closed loop of the slow controller `name` would take [s]: its step cost
     at its window (the nearest measured nT) times the steps of the run, plus the measured
     closed loop of the fastest controller (the simulation around the controller)."""
-    options = experiment.scenario.controllers
+    options = experiment.run.controllers
     window = options.cii_horizon_knots if name == "cii" else options.rti_horizon_knots
     window = window or max(measured["horizons"])
     nearest = int(np.argmin([abs(h - window) for h in measured["horizons"]]))
@@ -205,17 +205,17 @@ def run(out_dir: pathlib.Path, experiments, *, steps: int = 5, progress: bool = 
         save_scenario(experiment.scenario, out_dir / f"scenario_{experiment.name}.yaml")
         case = experiment.name
         results["cases"][case] = measure(
-            experiment.problem, experiment.solution, horizons.get(case, experiment.table1_horizons),
-            steps=steps, options=experiment.scenario.controllers, solver=experiment.solver_options,
+            experiment.problem, experiment.solution, horizons.get(case, experiment.case.table1_horizons),
+            steps=steps, options=experiment.run.controllers, solver=experiment.run.solver,
             progress=progress, label=case)
         logs = {} if meshcat is not None else None
         results["closed_loop"][case] = loops = closed_loop(experiment, slow=slow, progress=progress,
                                                            logs=logs)
-        if not slow and experiment.slow_controllers:
+        if not slow and experiment.case.slow_controllers:
             results["skipped"][case] = {
                 name: estimated_seconds(experiment, name, results["cases"][case], loops)
-                for name in experiment.slow_controllers
-                if name in experiment.closed_loop_controllers and name in CONTROLLERS}
+                for name in experiment.case.slow_controllers
+                if name in experiment.case.closed_loop_controllers and name in CONTROLLERS}
         if meshcat is not None:
             write_replay(experiment, out_dir / f"replay_{case}.html", logs=logs, meshcat=meshcat)
     results["slopes"] = {case: entry["slopes"] for case, entry in results["cases"].items()}

@@ -13,13 +13,15 @@ multi-start solve against SNOPT on the same discrete problem.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common import FindResourceOrThrow
 from pydrake.examples import AcrobotPlant, PendulumPlant, QuadrotorPlant
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
+
+CART_POLE_URL = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
+"""Drake's cart-pole model."""
 
 
 def make_pendulum_swing_up_problem(*, torque_limit: float = 1.5, horizon: float = 3.5,
@@ -85,7 +87,7 @@ def make_cart_pole_swing_up_problem(*, force_limit: float = 40.0, horizon: float
     + sum_k h 1/2 w f_k^2, w = `force_weight` (the problem of tutorials/03 over 4 s).
     """
     plant = MultibodyPlant(0.0)
-    Parser(plant).AddModels(FindResourceOrThrow("drake/examples/multibody/cart_pole/cart_pole.sdf"))
+    Parser(plant).AddModelsFromUrl(CART_POLE_URL)
     plant.Finalize()
     return OptimalControlProblem(
         plant, x0=np.zeros(4), horizon=horizon, time_step=time_step,
