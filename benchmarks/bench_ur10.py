@@ -10,7 +10,7 @@
    / 10 ms grid: both costs, and the ratio of our time to reach crocoddyl's
    converged cost to crocoddyl's time.
 3. The Jacobian of the model (25) per knot, in the same run: ours as the solver gets it
-   (the discrete map's A, B from the compiled kernels, `cofc_drake.multibody_kernels`),
+   (the discrete map's A, B from the compiled kernels, `cofc_drake.kernels.multibody`),
    ours through pinocchio's ABA derivatives on the plant rebuilt by
    `cofc_drake.pinocchio_bridge` (f's Jacobian only), Drake's AutoDiffXd mass matrix
    (``derivatives="autodiff"``), and pinocchio called directly on the URDF (crocoddyl's

@@ -13,8 +13,8 @@ import numpy as np
 import proxsuite
 
 from cofc_drake._validation import require_count
-from cofc_drake.compiled import PACKAGE_CACHE, interrupted_writes_removed
-from cofc_drake.compiled_qp import box_qp_from, primal_active_set
+from cofc_drake.kernels.cache import PACKAGE_CACHE, interrupted_writes_removed
+from cofc_drake.kernels.qp import box_qp_from, primal_active_set
 
 
 class QPStatus(enum.IntEnum):
@@ -273,7 +273,7 @@ def _load_compiled_active_sets() -> None:
 
 def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
     """The primal-dual active-set method (a semismooth Newton method) for a box QP, in
-    machine code (`cofc_drake.compiled_qp.box_qp_from`).
+    machine code (`cofc_drake.kernels.qp.box_qp_from`).
 
     Every iteration solves the free variables' system with the others at the bound
     the working set names, then moves every bound at once. It usually ends in two or
@@ -287,7 +287,7 @@ def solve_box_qp_pdas(hessian, gradient, lower, upper, working=None):
 
 
 def solve_box_qp_primal(hessian, gradient, lower, upper, working=None):
-    """`solve_box_qp_active_set` in machine code (`cofc_drake.compiled_qp.primal_active_set`),
+    """`solve_box_qp_active_set` in machine code (`cofc_drake.kernels.qp.primal_active_set`),
     with its cap of 5 m + 10 iterations: (x, working, iterations), or None."""
     return _compiled_active_set(primal_active_set, hessian, gradient, lower, upper, working,
                                 5 * len(gradient) + 10)

@@ -22,7 +22,9 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
-from cofc_drake.compiled import FieldSource, load_kernels
+from cofc_drake.kernels.compiler import load_kernels
+from cofc_drake.kernels.python import PythonLoops
+from cofc_drake.kernels.source import FieldSource
 from cofc_drake.pinocchio_bridge import MultibodyPlantField
 from cofc_drake.symbolic_field import SymbolicVectorField
 
@@ -94,7 +96,7 @@ class DiscreteDynamics:
         compiled: With the symbolic form, or a system that gives its f as source
             (``compiled_field()``, as `ComputedTorqueModel`), run the sequential loops (a
             step, a roll-out, the solvers' forward passes, and for the latter the
-            Jacobians) as numba-compiled code (`cofc_drake.compiled`; 20-40x faster, equal
+            Jacobians) as numba-compiled code (`cofc_drake.kernels`; 20-40x faster, equal
             to rounding); False keeps them in Python.
     """
 
@@ -108,7 +110,7 @@ class DiscreteDynamics:
                 f"integrator must be 'rk4' or 'semi_implicit_euler', got integrator={integrator!r}")
         self.integrator = integrator
         self._compiled = bool(compiled)
-        self._kernel_module = None
+        self._loops = None
         self.time_step = require_positive("time_step", time_step)
         self.system = system
         port = control_input_port(system, input_port)
@@ -200,25 +202,35 @@ class DiscreteDynamics:
                              "to the second half of x); use integrator='rk4'")
 
     @property
-    def kernels(self):
-        """The compiled loops of this map (`cofc_drake.compiled`), or None (no symbolic
-        form, ``compiled=False``, or numba could not compile them)."""
-        if self._kernel_module is None:
-            module = False
+    def loops(self):
+        """The solver's inner loops on this map: compiled (`cofc_drake.kernels.compiler`)
+        where f has a source form (a symbolic form, or the system's ``compiled_field``) and
+        numba compiles it, else in numpy (`cofc_drake.kernels.python`); one interface."""
+        if self._loops is None:
+            python = PythonLoops(step=self._python_step, rollout=self._python_rollout,
+                                 steps_and_jacobians=self._python_steps_and_jacobians)
             source = None
             if self._compiled and self._field is not None:
                 source = FieldSource.of_expressions(self._field.f_texts)
             elif self._compiled and hasattr(self._batch, "compiled_field"):
                 source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
-            if source is not None:
-                module = load_kernels(source, self.integrator, self.num_inputs) or False
-            self._kernel_module = module
-        return self._kernel_module or None
+            compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs)
+            if compiled is not None:  # what it cannot do goes to numpy, on its own step
+                compiled.fallback = PythonLoops(step=compiled.step, rollout=compiled.rollout,
+                                                steps_and_jacobians=self._python_steps_and_jacobians)
+            self._loops = python if compiled is None else compiled
+        return self._loops
+
+    @property
+    def kernels(self):
+        """The compiled loops (`loops` when they are compiled), or None (no source form of f,
+        ``compiled=False``, or numba could not compile them)."""
+        return self.loops if self.loops.compiled else None
 
     def compile(self) -> bool:
         """Compiles (or loads from the cache) the loops now, e.g. before a real-time run;
-        True when they are compiled (see `kernels`)."""
-        return self.kernels is not None
+        True when they are compiled (see `loops`)."""
+        return self.loops.compiled
 
     # -- continuous vector field --------------------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
@@ -253,10 +265,9 @@ class DiscreteDynamics:
     # -- discrete map -------------------------------------------------------------------
     def step(self, x: np.ndarray, u: np.ndarray, t: float = 0.0) -> np.ndarray:
         """One step of length h with u held constant."""
-        h = self.time_step
-        kernels = self.kernels
-        if kernels is not None:
-            return kernels.step(x, u, t, h)
+        return self.loops.step(x, u, t, self.time_step)
+
+    def _python_step(self, x: np.ndarray, u: np.ndarray, t: float, h: float) -> np.ndarray:
         if self.integrator == "semi_implicit_euler":
             nq = self.num_states // 2
             v_next = x[nq:] + h * self.f(x, u, t)[nq:]
@@ -297,10 +308,9 @@ class DiscreteDynamics:
 
     def rollout(self, x0: np.ndarray, u: np.ndarray, t0: float = 0.0) -> np.ndarray:
         """States x_0..x_N under the input sequence u (N, m), starting at x0."""
-        h = self.time_step
-        kernels = self.kernels
-        if kernels is not None:
-            return kernels.rollout(x0, u, t0, h)
+        return self.loops.rollout(x0, u, t0, self.time_step)
+
+    def _python_rollout(self, x0: np.ndarray, u: np.ndarray, t0: float, h: float) -> np.ndarray:
         x = np.empty((len(u) + 1, self.num_states))
         x[0] = x0
         if self.integrator == "semi_implicit_euler" and self._point is not None:
@@ -324,10 +334,10 @@ class DiscreteDynamics:
         of states x (K, n) and inputs u (K, m) at times t (K,), vectorised over the K
         points when the system's own batch methods, its pinocchio form or its compiled
         symbolic form are available (each Runge-Kutta stage one call for all points)."""
-        h, n = self.time_step, self.num_states
-        kernels = self.kernels
-        if kernels is not None and kernels.has_jacobians and self.integrator == "semi_implicit_euler":
-            return kernels.steps_and_jacobians(x, u, t, h)
+        return self.loops.steps_and_jacobians(x, u, t, self.time_step, integrator=self.integrator)
+
+    def _python_steps_and_jacobians(self, x: np.ndarray, u: np.ndarray, t: np.ndarray, h: float):
+        n = self.num_states
         if self._batch is not None:
             many = self._batch.batch_jacobians
         elif self._field is not None:

@@ -13,6 +13,7 @@ import dataclasses
 
 import numpy as np
 
+from cofc_drake.kernels.python import value_recursion
 from cofc_drake.problem import OptimalControlProblem
 
 
@@ -112,26 +113,6 @@ def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, s
     else:
         phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
     return Linearization(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
-
-
-def value_recursion(a: np.ndarray, lxx: np.ndarray, lx: np.ndarray, phi_x: np.ndarray,
-                    phi_xx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(11) and (12) with du = 0: R_k = l_xx,k + A_k' R_{k+1} A_k and r_k = l_x,k + A_k' r_{k+1}
-    from R_K = phi_xx, r_K = phi_x; returns R (K+1, n, n), symmetrised, and r (K+1, n)."""
-    num_knots, n = len(a), a.shape[1]
-    R = np.empty((num_knots + 1, n, n))
-    r = np.empty((num_knots + 1, n))
-    R[-1], r[-1] = 0.5 * (phi_xx + phi_xx.T), phi_x
-    a_t = np.swapaxes(a, 1, 2).copy()
-    if np.any(lxx) or np.any(lx):
-        for k in range(num_knots - 1, -1, -1):
-            R[k] = lxx[k] + a_t[k] @ R[k + 1] @ a[k]
-            r[k] = lx[k] + a_t[k] @ r[k + 1]
-    else:  # no running state terms (both case studies): the same recursion, fewer calls
-        for k in range(num_knots - 1, -1, -1):
-            R[k] = a_t[k] @ R[k + 1] @ a[k]
-            r[k] = a_t[k] @ r[k + 1]
-    return 0.5 * (R + np.swapaxes(R, 1, 2)), r
 
 
 def condense(model: Linearization, *, floor: float = 0.0, value=None):

@@ -149,33 +149,20 @@ def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
     mu = subproblem.smallest_mu(mu)
     while mu <= opts.max_regularization:
         outcome = subproblem.solve(mu)
-        clock = solver._clock("backward", clock)
+        clock = solver.record_time("backward", clock)
         if outcome is None:
             mu = _raised(mu, opts)
             continue
         du, _, gains, model_change = outcome
         alpha = 1.0
-        kernels = p.dynamics.kernels
         while True:
-            if kernels is not None:  # the loop below, compiled
-                x_new, u_new = kernels.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
-                                                     p.u_min, p.u_max, 0.0, h)
-            else:
-                x_new = np.empty_like(plan.x)
-                u_new = np.empty_like(plan.u)
-                x_new[0] = plan.x[0]
-                predicted = np.zeros(p.num_states)
-                for k in range(len(plan.u)):  # minimum(maximum()): np.clip's bits, 3x faster here
-                    u_new[k] = np.minimum(np.maximum(plan.u[k] + alpha * du[k]
-                                                     + gains[k] @ (x_new[k] - plan.x[k] - predicted),
-                                                     p.u_min), p.u_max)
-                    x_new[k + 1] = p.dynamics.step(x_new[k], u_new[k], k * h)
-                    predicted = a[k] @ predicted + alpha * (b[k] @ du[k])
+            x_new, u_new = p.dynamics.loops.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
+                                                          p.u_min, p.u_max, 0.0, h)
             cost = p.trajectory_cost(x_new, u_new)
             if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
                 break
             alpha *= 0.5
-        clock = solver._clock("forward", clock)
+        clock = solver.record_time("forward", clock)
         if np.isfinite(cost) and cost < plan.cost:
             ratio = (cost - plan.cost) / model_change if model_change < 0 else 0.0
             if alpha == 1.0 and ratio > 0.5:

@@ -49,7 +49,6 @@ iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when L
 """
 
 import dataclasses
-import math
 import time
 import warnings
 from collections.abc import Callable
@@ -61,7 +60,7 @@ from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.limits import require_work
-from cofc_drake.linearization import CQPCoefficients, Linearization, linearize, value_recursion
+from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
 from cofc_drake.starts import (
@@ -276,7 +275,9 @@ class SuccessiveApproximationSolver:
         cQP or condensed subproblem), "forward" (rollouts of the forward passes), and
         "initial_guess" (making the initial guess, e.g. the coarse-grid solve)."""
 
-    def _clock(self, phase: str, since: float) -> float:
+    def record_time(self, phase: str, since: float) -> float:
+        """Adds the seconds since `since` (a `time.perf_counter` reading) to `timings[phase]`;
+        returns the reading now (the strategies time their phases with it)."""
         now = time.perf_counter()
         self.timings[phase] = self.timings.get(phase, 0.0) + now - since
         return now
@@ -442,7 +443,7 @@ class SuccessiveApproximationSolver:
         here = workers <= 1
 
         def refine(i):
-            solution, _ = self._iterate(candidates[i][1], progress=progress and here,
+            solution, _ = self.iterate(candidates[i][1], progress=progress and here,
                                         callback=callback if here else None)
             return solution, dict(self.timings)
 
@@ -461,7 +462,7 @@ class SuccessiveApproximationSolver:
                     callback(iteration, float(cost))
         return [solution for solution, _ in results], timings, workers
 
-    def _iterate(self, u: np.ndarray, *, progress: bool = False,
+    def iterate(self, u: np.ndarray, *, progress: bool = False,
                  callback: Callable[[int, float], None] | None = None, resume=None):
         """Iterates the chosen subproblem from the inputs u (N, m) to convergence.
 
@@ -536,12 +537,10 @@ class SuccessiveApproximationSolver:
         call (compiled Jacobians of semi-implicit Euler, quadratic costs), else None."""
         if self._iteration_costs is None:
             p = self.problem
-            kernels = p.dynamics.kernels
             n, m = p.num_states, p.num_inputs
             cost = p.running_cost
             costs = False
-            if (kernels is not None and kernels.has_jacobians
-                    and p.dynamics.integrator == "semi_implicit_euler"
+            if (p.dynamics.loops.has_iteration and p.dynamics.integrator == "semi_implicit_euler"
                     and isinstance(p.terminal_cost, (QuadraticTerminalCost, type(None)))):
                 if cost is None:
                     costs = np.zeros((n, n)), np.zeros(n), np.zeros((m, m)), np.zeros(m)
@@ -572,7 +571,7 @@ class SuccessiveApproximationSolver:
         q, x_ref, w, u_ref = costs
         # the model is taken along the roll-out (returned second), the plan is the moved one
         (status, _, x_new, u_new, hess, gain, grad, R, r, cost, next_mu, a, b, lx, lu,
-         phi_x) = p.dynamics.kernels.sweep_iteration(
+         phi_x) = p.dynamics.loops.sweep_iteration(
             x_measured, u_measured, u, start_knot * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
             opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
             opts.max_regularization, opts.rounding_tolerance, p.u_min, p.u_max)
@@ -595,12 +594,8 @@ class SuccessiveApproximationSolver:
         model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost, jacobians=jacobians)
         a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
         phi_x, phi_xx = model.phi_x, model.phi_xx
-        clock = self._clock("derivatives", clock)
-        kernels = p.dynamics.kernels
-        if kernels is not None:  # the recursion below, compiled
-            R, r = kernels.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
-        else:
-            R, r = value_recursion(a, lxx, lx, phi_x, phi_xx)
+        clock = self.record_time("derivatives", clock)
+        R, r = p.dynamics.loops.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once (stacked
         # matmul: ten times einsum's speed on these small matrices)
         b_t = np.swapaxes(b, 1, 2)
@@ -609,7 +604,7 @@ class SuccessiveApproximationSolver:
         gain = lux + np.swapaxes(rb, 1, 2) @ a
         grad = lu + (b_t @ r[1:, :, None])[:, :, 0]
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
-        self._clock("backward", clock)
+        self.record_time("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         return Iterate(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
 
@@ -623,69 +618,30 @@ class SuccessiveApproximationSolver:
         """
         p = self.problem
         m = p.num_inputs
-        num_knots = len(plan.u)
         h0 = plan.start_knot * p.time_step
         clock = time.perf_counter()
-        x_new = np.empty_like(plan.x)
-        u_new = np.empty_like(plan.u)
-        x_new[0] = plan.x[0]
         lower = p.u_min - plan.u
         upper = p.u_max - plan.u
-        step = 0.0
-        kernels = p.dynamics.kernels
-        if m == 1 and kernels is not None:  # the loop below, compiled
-            x_new, u_new, step, finite = kernels.sweep_forward_single_input(
+        loops = p.dynamics.loops
+        if m == 1:  # the box QP in closed form
+            x_new, u_new, step, finite = loops.sweep_forward_single_input(
                 plan.x, plan.u, plan.feedback_gain[:, 0, :], plan.gradient[:, 0], plan.hessian[:, 0, 0] + mu,
                 lower[:, 0], upper[:, 0], p.u_min[0], p.u_max[0], h0, p.time_step)
-            if not finite:
-                return x_new, u_new, np.inf, np.inf
-        elif m == 1:  # closed form of the one-input box QP, on floats
-            gain, gradient = plan.feedback_gain[:, 0, :], plan.gradient[:, 0].tolist()
-            curvature = (plan.hessian[:, 0, 0] + mu).tolist()
-            low, high, nominal = lower[:, 0].tolist(), upper[:, 0].tolist(), plan.u[:, 0].tolist()
-            u_low, u_high, step_of, h = float(p.u_min[0]), float(p.u_max[0]), p.dynamics.step, p.time_step
-            for k in range(num_knots):
-                b = float(gain[k] @ (x_new[k] - plan.x[k])) + gradient[k]
-                du0 = min(max(-b / curvature[k], low[k]), high[k])
-                u_new[k, 0] = min(max(nominal[k] + du0, u_low), u_high)
-                step = max(step, abs(du0))
-                if not math.isfinite(du0):
-                    return x_new, u_new, np.inf, np.inf
-                x_new[k + 1] = step_of(x_new[k], u_new[k], h0 + k * h)
         else:
             shifted = plan.hessian + mu * np.eye(m)
             try:
                 inverse = np.linalg.inv(shifted)
             except np.linalg.LinAlgError:
-                return x_new, u_new, np.inf, np.inf
+                return plan.x.copy(), plan.u.copy(), np.inf, np.inf
             open_loop = -(inverse @ plan.gradient[:, :, None])[:, :, 0]
             closed_loop = -inverse @ plan.feedback_gain
-            compiled = False
-            if kernels is not None:  # the loop below, compiled; a QP it cannot settle, or a
-                # value that is not finite, sends the pass to the Python loop
-                x_c, u_c, step_c, compiled = kernels.sweep_forward(
-                    plan.x, plan.u, open_loop, closed_loop, shifted, plan.feedback_gain, plan.gradient,
-                    lower, upper, p.u_min, p.u_max, h0, p.time_step)
-            if compiled:
-                cost = p.trajectory_cost(x_c, u_c, plan.start_knot, plan.terminal_cost)
-                self._clock("forward", clock)
-                return x_c, u_c, cost, step_c
-            du_all = np.empty_like(plan.u)
-            u_min, u_max, step_of = p.u_min, p.u_max, p.dynamics.step
-            for k in range(num_knots):  # a NaN passes through to the check after the loop
-                dx = x_new[k] - plan.x[k]
-                du = open_loop[k] + closed_loop[k] @ dx
-                if (du < lower[k]).any() or (du > upper[k]).any():
-                    du = self._qp.solve(shifted[k], plan.feedback_gain[k] @ dx + plan.gradient[k],
-                                        lower[k], upper[k]).x
-                du_all[k] = du
-                u_new[k] = np.minimum(np.maximum(plan.u[k] + du, u_min), u_max)
-                x_new[k + 1] = step_of(x_new[k], u_new[k], h0 + k * p.time_step)
-            if not (np.isfinite(u_new).all() and np.isfinite(x_new).all()):
-                return x_new, u_new, np.inf, np.inf
-            step = float(np.abs(du_all).max()) if num_knots else 0.0
+            x_new, u_new, step, finite = loops.sweep_forward(
+                plan.x, plan.u, open_loop, closed_loop, shifted, plan.feedback_gain, plan.gradient,
+                lower, upper, p.u_min, p.u_max, h0, p.time_step, qp=self._qp)
+        if not finite:
+            return x_new, u_new, np.inf, np.inf
         cost = p.trajectory_cost(x_new, u_new, plan.start_knot, plan.terminal_cost)
-        self._clock("forward", clock)
+        self.record_time("forward", clock)
         return x_new, u_new, cost, step
 
     def stationarity(self, plan: Iterate) -> float:

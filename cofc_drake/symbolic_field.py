@@ -77,7 +77,7 @@ class SymbolicVectorField:
         if sum(map(len, f_text)) + sum(map(len, j_text)) > _MAX_EXPRESSION_CHARS:
             raise ValueError("expressions too large to compile")
         self.num_states, self.num_inputs = n, m
-        self.f_texts = f_text  # f's expressions in X[i], U[j], T (`cofc_drake.compiled`)
+        self.f_texts = f_text  # f's expressions in X[i], U[j], T (`cofc_drake.kernels.compiler`)
         self._f_scalar = self._compile(f_text, _SCALAR_NAMESPACE)
         self._f_vector = self._compile(f_text, _VECTOR_NAMESPACE)
         self._j_vector = self._compile(j_text, _VECTOR_NAMESPACE)

@@ -14,7 +14,7 @@ from cofc_drake.box_qp import (
     solve_box_qp_pdas,
     solve_box_qp_primal,
 )
-from cofc_drake.compiled_qp import box_qp, box_qp_from
+from cofc_drake.kernels.qp import box_qp, box_qp_from
 
 
 def random_qp(rng, m):
@@ -121,7 +121,7 @@ def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
 
 
 def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_declines(rng):
-    """`compiled_qp.box_qp` (the compiled forward pass's QP): where PDAS cycles, the
+    """`cofc_drake.kernels.qp.box_qp` (the compiled forward pass's QP): where PDAS cycles, the
     compiled primal method finishes, so the forward pass never leaves for Python; its
     answers equal the enumeration's. Before, each decline sent CII's whole UR10
     preparation back to Python (0.24 -> 0.85 ms, and 8.5 ms once to load a signature)."""

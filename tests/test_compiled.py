@@ -1,14 +1,16 @@
 """The numba-compiled loops against the Python loops they replace (``compiled=False``)."""
 
+import pathlib
+import re
 import stat
 
 import numpy as np
 import pytest
 from pydrake.examples import AcrobotPlant
 
-from cofc_drake import compiled
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.kernels import cache, compiler, loops, plant
 from cofc_drake.linearization import value_recursion
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 from cofc_drake.problem import OptimalControlProblem
@@ -70,12 +72,12 @@ def test_compiled_backward_recursion_and_forward_passes_equal_the_python_loops()
 
 def test_what_numba_cannot_compile_leaves_the_python_loops_with_a_warning(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="the compiled loops are not available"):
-        assert compiled.load_kernels(["X[0] +* 2"], "rk4", 1) is None
+        assert compiler.load_kernels(["X[0] +* 2"], "rk4", 1) is None
     blocked = tmp_path / "file"
     blocked.write_text("not a directory")
-    monkeypatch.setenv(compiled.CACHE_ENV, str(blocked))
+    monkeypatch.setenv(cache.CACHE_ENV, str(blocked))
     with pytest.warns(RuntimeWarning, match="the compiled loops are not available"):
-        assert compiled.load_kernels(["-X[0] + 0.5 * U[0]"], "rk4", 1) is None
+        assert compiler.load_kernels(["-X[0] + 0.5 * U[0]"], "rk4", 1) is None
 
 
 @pytest.mark.parametrize("mode", [0o777, 0o775])
@@ -84,19 +86,19 @@ def test_a_cache_directory_others_can_write_is_refused(tmp_path, monkeypatch, mo
     root = tmp_path / "shared"
     (root / "compiled").mkdir(parents=True)
     (root / "compiled").chmod(mode)
-    monkeypatch.setenv(compiled.CACHE_ENV, str(root))
+    monkeypatch.setenv(cache.CACHE_ENV, str(root))
     field = [f"-X[0] + {mode} * U[0]"]  # a field of its own: not loaded before in this process
     with pytest.warns(RuntimeWarning, match=rf"refusing the compiled-kernel cache .*compiled: it is writable "
                                             rf"by others \(mode {mode:o}\)"):
-        assert compiled.load_kernels(field, "rk4", 1) is None
+        assert compiler.load_kernels(field, "rk4", 1) is None
     assert not list((root / "compiled").iterdir())  # nothing written, nothing imported
     (root / "compiled").chmod(0o700)
-    assert compiled.load_kernels([f"-X[0] + {mode + 1} * U[0]"], "rk4", 1) is not None
+    assert compiler.load_kernels([f"-X[0] + {mode + 1} * U[0]"], "rk4", 1) is not None
 
 
 def test_a_cache_directory_made_here_is_private(tmp_path, monkeypatch):
-    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "fresh"))
-    assert compiled.load_kernels(["-X[0] + 0.25 * U[0]"], "rk4", 1) is not None
+    monkeypatch.setenv(cache.CACHE_ENV, str(tmp_path / "fresh"))
+    assert compiler.load_kernels(["-X[0] + 0.25 * U[0]"], "rk4", 1) is not None
     assert stat.S_IMODE((tmp_path / "fresh" / "compiled").stat().st_mode) & 0o077 == 0
 
 
@@ -104,7 +106,24 @@ def test_an_interrupted_compile_leaves_no_temporary_file(tmp_path):
     """numba cleans its temporary after an Exception only; a Ctrl-C must not leave one."""
     (tmp_path / "kept.nbi.tmp.0123456789abcdef").write_text("someone else's")
     with pytest.raises(KeyboardInterrupt):
-        with compiled.interrupted_writes_removed(tmp_path):
+        with cache.interrupted_writes_removed(tmp_path):
             (tmp_path / "f-1.py311.1.nbc.tmp.fedcba9876543210").write_bytes(bytes(2048))
             raise KeyboardInterrupt
     assert [p.name for p in tmp_path.iterdir()] == ["kept.nbi.tmp.0123456789abcdef"]
+
+
+def test_each_loop_is_written_once_and_compiled_from_its_file():
+    """A compiled module is the plant's field, then the integrators' and the loops' own
+    files (their stub import left out): no loop is kept as a string anywhere."""
+    source = compiler.module_source(["-X[0] + U[0]"], "rk4")
+    loops_text = pathlib.Path(loops.__file__).read_text()
+    body = "".join(line for line in loops_text.splitlines(keepends=True)
+                   if not line.startswith(compiler.STUB_IMPORT))
+    assert source.endswith(body) and compiler.STUB_IMPORT not in source
+    assert "step = rk4_step" in source
+    names = re.findall(r"^def (\w+)\(", loops_text, re.M)
+    assert {"rollout", "sweep_forward", "value_recursion", "gains_rollout", "sweep_iteration"} <= set(names)
+    for name in names:  # defined once in a compiled module
+        assert len(re.findall(rf"^def {name}\(", source, re.M)) == 1, name
+    with pytest.raises(NotImplementedError, match="stub"):
+        plant.step(np.zeros(1), np.zeros(1), 0.0, 0.01, np.zeros(1))

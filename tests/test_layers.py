@@ -91,7 +91,7 @@ def test_the_layer_test_catches_an_upward_import(tmp_path):
     assert RANK[layer(next(iter(imports(source))))] > RANK[layer("cofc_drake.solver")]
 
 
-@pytest.mark.parametrize("package", ["cofc_drake.controllers", "cofc_drake.experiment"])
+@pytest.mark.parametrize("package", ["cofc_drake.controllers", "cofc_drake.experiment", "cofc_drake.kernels"])
 def test_a_package_has_no_import_cycle(package):
     graph = {name: {m for m in imports(path) if m.startswith(package + ".")}
              for name, path in modules() if name.startswith(package + ".")}

@@ -133,13 +133,13 @@ def test_a_screened_start_resumes_where_it_stopped(subproblem):
         options = SolverOptions(max_iterations=iterations, subproblem=subproblem)
         return SuccessiveApproximationSolver(problem, options=options)
 
-    whole, _ = solver(30)._iterate(u0)
-    first, state = solver(12)._iterate(u0)
-    rest, _ = solver(18)._iterate(first.u, resume=state)
+    whole, _ = solver(30).iterate(u0)
+    first, state = solver(12).iterate(u0)
+    rest, _ = solver(18).iterate(first.u, resume=state)
     assert whole.iterations == 30 and first.iterations + rest.iterations == 30
     np.testing.assert_array_equal(rest.u, whole.u)
     if subproblem == "proximal":  # without the state mu starts afresh, and the iterates part
-        restarted, _ = solver(18)._iterate(first.u)
+        restarted, _ = solver(18).iterate(first.u)
         assert not np.array_equal(restarted.u, whole.u)
 
 
@@ -162,14 +162,14 @@ def test_starts_run_in_parallel_only_where_forking_is_safe():
 
 def test_a_start_whose_solve_raises_is_dropped_and_the_others_go_on(monkeypatch):
     problem = make_pendulum_swing_up_problem(horizon=2.0)
-    iterate = SuccessiveApproximationSolver._iterate
+    iterate = SuccessiveApproximationSolver.iterate
 
     def failing(self, u, **kwargs):
         if np.all(u == problem.u_max):
             raise np.linalg.LinAlgError("Singular matrix")
         return iterate(self, u, **kwargs)
 
-    monkeypatch.setattr(SuccessiveApproximationSolver, "_iterate", failing)
+    monkeypatch.setattr(SuccessiveApproximationSolver, "iterate", failing)
     options = SolverOptions(random_starts=1, start_workers=1)
     with pytest.warns(SolveWarning):  # 2 s are too short to swing up
         solution = SuccessiveApproximationSolver(problem, options=options).solve()

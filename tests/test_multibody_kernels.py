@@ -11,12 +11,12 @@ import pinocchio
 import pytest
 from test_pinocchio_bridge import branched_plant
 
-from cofc_drake import multibody_kernels
 from cofc_drake.box_qp import BoxQP
-from cofc_drake.compiled_qp import box_qp
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
 from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.kernels import multibody as multibody_kernels
+from cofc_drake.kernels.qp import box_qp
 from cofc_drake.linearization import linearize
 from cofc_drake.pinocchio_bridge import PinocchioModel
 from cofc_drake.plants.ur10 import ComputedTorqueModel, ModelError, make_ur10_plant
@@ -79,9 +79,10 @@ def test_the_ur10_maps_compiled_step_rollout_and_jacobians_equal_the_python_ones
         np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12 * max(np.abs(theirs).max(), 1.0))
 
 
-def test_the_compiled_forward_pass_with_box_qps_equals_the_python_one(ur10_maps):
+def test_the_compiled_forward_pass_with_box_qps_equals_the_python_one(ur10_maps, monkeypatch):
     """The sweep's forward pass (13)-(14) on a UR10 reach with active torque bounds: the
-    compiled loop (box QPs in numba) and the Python loop (`BoxQP`) give the same inputs."""
+    compiled loop (box QPs in numba) and the numpy loop it falls back to (`BoxQP`) give
+    the same inputs."""
     problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
     assert problem.dynamics.kernels is not None
     solver = SuccessiveApproximationSolver(problem)
@@ -90,14 +91,11 @@ def test_the_compiled_forward_pass_with_box_qps_equals_the_python_one(ur10_maps)
     x = problem.dynamics.rollout(problem.x0, u)
     plan = solver.linearize(0, x, u)
     results = {}
-    for compiled in (True, False):
-        module = problem.dynamics._kernel_module
-        if not compiled:
-            problem.dynamics._kernel_module = False  # the Python loops
-        try:
-            results[compiled] = solver.forward(plan, 1e-3)
-        finally:
-            problem.dynamics._kernel_module = module
+    loops = problem.dynamics.loops
+    results[True] = solver.forward(plan, 1e-3)
+    with monkeypatch.context() as patch:
+        patch.setattr(loops, "sweep_forward", loops.fallback.sweep_forward)
+        results[False] = solver.forward(plan, 1e-3)
     (x_c, u_c, cost_c, step_c), (x_p, u_p, cost_p, step_p) = results[True], results[False]
     at_bounds = np.isclose(u_p, problem.u_min) | np.isclose(u_p, problem.u_max)
     assert at_bounds.any()  # the QPs matter

@@ -55,7 +55,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     Everything else (the roll-out from the measured state, the costs' derivatives, the
     backward pass, the cQPs) is exact at every step. k = 1, the default, is CII.
 
-    On a model whose Jacobians are compiled (the UR10's, `cofc_drake.multibody_kernels`)
+    On a model whose Jacobians are compiled (the UR10's, `cofc_drake.kernels.multibody`)
     with quadratic costs, a preparation of one iteration without Jacobian reuse runs as
     one compiled call (`SuccessiveApproximationSolver.compiled_iteration`, the same steps,
     equal to rounding), which leaves the interpreter to the simulation while it runs.

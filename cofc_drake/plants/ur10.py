@@ -27,7 +27,7 @@ from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from cofc_drake._validation import as_vector
-from cofc_drake.multibody_kernels import tree_of
+from cofc_drake.kernels.multibody import tree_of
 from cofc_drake.pinocchio_bridge import PinocchioModel
 
 NUM_JOINTS = 6
@@ -218,7 +218,7 @@ def ComputedTorqueModel_(T):
 
         def compiled_field(self):
             """xdot = [v; M(q)^-1 u] and its Jacobian as source for numba
-            (`cofc_drake.multibody_kernels`, the tree read from the pinocchio model), which
+            (`cofc_drake.kernels.multibody`, the tree read from the pinocchio model), which
             `DiscreteDynamics` compiles; None with ``derivatives="autodiff"``."""
             if self._pinocchio is None or not self._pinocchio.in_drake_order:
                 return None

@@ -10,7 +10,7 @@ the joints that move with joint c (the rest from symmetry), the derivative by q_
 joints that move with j and, on the way back, j's ancestors, after one pass for the
 accelerations and forces themselves. Written for numba (``nopython``, ``nogil``) so that the
 solver's and CII's sequential loops run as machine code outside the interpreter
-(`cofc_drake.compiled`); checked against pinocchio's CRBA and ABA derivatives to 1e-10
+(`cofc_drake.kernels.compiler`); checked against pinocchio's CRBA and ABA derivatives to 1e-10
 (``tests/test_multibody_kernels.py``).
 
 A `Tree` is read from a `PinocchioModel` (itself rebuilt from, and checked against, a
@@ -28,8 +28,8 @@ import math
 import numpy as np
 from numba import njit
 
-from cofc_drake.compiled import STEPS_AND_JACOBIANS, FieldSource
-from cofc_drake.compiled_qp import cholesky, cholesky_inverse, cholesky_solve
+from cofc_drake.kernels.qp import cholesky, cholesky_inverse, cholesky_solve
+from cofc_drake.kernels.source import FieldSource
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,9 +61,9 @@ class Tree:
 
     def field_source(self) -> FieldSource:
         """f = [v; M(q)^-1 u] of the model (25) on this tree, and its Jacobian, as the
-        source of `cofc_drake.compiled` (the tree's numbers written exactly, so a change of
+        source of `cofc_drake.kernels.compiler` (the tree's numbers written exactly, so a change of
         the model changes the module and its cache entry)."""
-        lines = ["from cofc_drake.multibody_kernels import acceleration, acceleration_jacobian", ""]
+        lines = ["from cofc_drake.kernels.multibody import acceleration, acceleration_jacobian", ""]
         names = []
         for i, array in enumerate(self.arrays()):
             values = np.asarray(array)
@@ -93,7 +93,7 @@ def field_jacobian(X, U, T, out, jac):
         for j in range(nq):
             jac[nq + i, j] = d_q[i, j]
             jac[nq + i, 2 * nq + j] = inverse[i, j]
-''' + STEPS_AND_JACOBIANS
+'''
         return FieldSource(body, 2 * n, preamble="\n".join(lines), extra=extra)
 
 

@@ -1,0 +1,45 @@
+"""The flat public API: every public name from ``cofc_drake`` itself, as the README and the
+tutorials use it."""
+
+import ast
+import importlib
+import pathlib
+import re
+
+import cofc_drake
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def code_blocks(markdown: str) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", markdown, re.S)
+
+
+def imported_names(source: str) -> list[tuple[str, str]]:
+    """(module, name) of every ``from cofc_drake... import name`` in `source`."""
+    return [(node.module, alias.name) for node in ast.walk(ast.parse(source))
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("cofc_drake")
+            for alias in node.names]
+
+
+def test_every_name_of_all_is_there_and_all_is_sorted_and_unique():
+    assert cofc_drake.__all__ == sorted(set(cofc_drake.__all__))
+    missing = [name for name in cofc_drake.__all__ if not hasattr(cofc_drake, name)]
+    assert not missing
+    assert {"SuccessiveApproximationSolver", "ConstrainedFeedbackController", "Case", "Experiment",
+            "RunOptions", "register_case", "__version__"} <= set(cofc_drake.__all__)
+
+
+def test_the_readme_imports_from_the_package_itself():
+    blocks = code_blocks((REPO / "README.md").read_text())
+    assert blocks
+    for module, name in (pair for block in blocks for pair in imported_names(block)):
+        submodule = module != "cofc_drake"
+        assert not submodule, f"the README imports {name} from {module}; from cofc_drake it is"
+        assert name in cofc_drake.__all__ or importlib.util.find_spec(f"cofc_drake.{name}"), name
+
+
+def test_every_name_a_tutorial_imports_from_the_package_resolves():
+    for path in sorted((REPO / "tutorials").glob("*.py")):
+        for module, name in imported_names(path.read_text()):
+            assert hasattr(importlib.import_module(module), name), f"{path.name}: {module}.{name}"
