@@ -39,7 +39,9 @@ def test_the_readme_imports_from_the_package_itself():
         assert name in cofc_drake.__all__ or importlib.util.find_spec(f"cofc_drake.{name}"), name
 
 
-def test_every_name_a_tutorial_imports_from_the_package_resolves():
+def test_the_tutorials_import_from_the_package_itself_and_its_jobs():
     for path in sorted((REPO / "tutorials").glob("*.py")):
         for module, name in imported_names(path.read_text()):
-            assert hasattr(importlib.import_module(module), name), f"{path.name}: {module}.{name}"
+            assert module in ("cofc_drake", "cofc_drake.jobs"), f"{path.name} imports {name} from {module}"
+            assert (hasattr(importlib.import_module(module), name)
+                    or importlib.util.find_spec(f"{module}.{name}")), f"{path.name}: {module}.{name}"

@@ -22,19 +22,19 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator  # noqa: E4
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
 
-from cofc_drake.controllers import ConstrainedFeedbackController  # noqa: E402
-from cofc_drake.costs import QuadraticTerminalCost  # noqa: E402
-from cofc_drake.dynamics import simulator_config_for  # noqa: E402
-from cofc_drake.perturbations import Pulse, make_pulse_source  # noqa: E402
-from cofc_drake.plants.variable_stiffness_joint import (  # noqa: E402
+from cofc_drake import (  # noqa: E402
+    ConstrainedFeedbackController,
+    OptimalControlProblem,
+    Pulse,
+    QuadraticTerminalCost,
+    SolverOptions,
+    SuccessiveApproximationSolver,
     VariableStiffnessJoint,
     VariableStiffnessJointParams,
-    mechanical_energy,
-)
-from cofc_drake.problem import OptimalControlProblem  # noqa: E402
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver  # noqa: E402
-from cofc_drake.visualization.vsa_meshcat import (  # noqa: E402
     VariableStiffnessJointVisualizer,
+    make_pulse_source,
+    mechanical_energy,
+    simulator_config_for,
     start_meshcat,
 )
 

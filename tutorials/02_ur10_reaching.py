@@ -25,19 +25,23 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import Adder, LogVectorOutput  # noqa: E402
 
-from cofc_drake.controllers import ConstrainedFeedbackController, FeedforwardController  # noqa: E402
-from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost  # noqa: E402
-from cofc_drake.perturbations import Pulse, make_pulse_source  # noqa: E402
-from cofc_drake.plants.ur10 import (  # noqa: E402
+from cofc_drake import (  # noqa: E402
     ComputedTorqueCompensation,
     ComputedTorqueModel,
+    ConstrainedFeedbackController,
+    FeedforwardController,
     JointFrictionForce,
     ModelError,
+    OptimalControlProblem,
+    Pulse,
+    QuadraticRunningCost,
+    QuadraticTerminalCost,
+    SolverOptions,
+    SuccessiveApproximationSolver,
+    make_pulse_source,
     make_ur10_plant,
+    start_meshcat,
 )
-from cofc_drake.problem import OptimalControlProblem  # noqa: E402
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver  # noqa: E402
-from cofc_drake.visualization.vsa_meshcat import start_meshcat  # noqa: E402
 
 PI = np.pi
 # Poses A and B of the paper's Section V, at rest.

@@ -27,17 +27,21 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator  # noqa: E4
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
 
-from cofc_drake.controllers import (  # noqa: E402
+from cofc_drake import (  # noqa: E402
     ConstrainedFeedbackController,
+    DiscreteDynamics,
     FeedforwardController,
+    OptimalControlProblem,
+    Pulse,
+    QuadraticRunningCost,
+    QuadraticTerminalCost,
     SaturatedLinearFeedbackController,
+    SolverOptions,
+    SuccessiveApproximationSolver,
     lqr_gains,
+    make_pulse_source,
+    simulator_config_for,
 )
-from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost  # noqa: E402
-from cofc_drake.dynamics import DiscreteDynamics, simulator_config_for  # noqa: E402
-from cofc_drake.perturbations import Pulse, make_pulse_source  # noqa: E402
-from cofc_drake.problem import OptimalControlProblem  # noqa: E402
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver  # noqa: E402
 
 CART_POLE = "drake/examples/multibody/cart_pole/cart_pole.sdf"
 FORCE_LIMIT = 40.0  # [N] on the cart

@@ -22,12 +22,16 @@ import tempfile
 
 from pydrake.examples import PendulumPlant
 
-from cofc_drake import testing
-from cofc_drake.controllers import ConstrainedFeedbackController
-from cofc_drake.experiment import RunLog, simulate_closed_loop
-from cofc_drake.perturbations import Pulse
-from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake import (
+    ConstrainedFeedbackController,
+    Pulse,
+    RunLog,
+    SolverOptions,
+    SuccessiveApproximationSolver,
+    make_pendulum_swing_up_problem,
+    simulate_closed_loop,
+    testing,
+)
 
 
 # %%
