@@ -35,9 +35,9 @@ from cofc_drake.plants.drake_examples import (
 )
 from cofc_drake.plants.multi_input import make_planar_quadrotor_problem, make_two_link_arm_problem
 from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-from cofc_drake.starts import first_nonfinite_knot, inputs_for
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import first_nonfinite_knot, inputs_for
 
 
 def pendulum_with_state_cost():

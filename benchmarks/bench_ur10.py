@@ -12,7 +12,7 @@
 3. The Jacobian of the model (25) per knot, in the same run: ours as the solver gets it
    (the discrete map's A, B from the compiled kernels, `cofc_drake.kernels.multibody`),
    ours through pinocchio's ABA derivatives on the plant rebuilt by
-   `cofc_drake.pinocchio_bridge` (f's Jacobian only), Drake's AutoDiffXd mass matrix
+   `cofc_drake.dynamics.pinocchio_bridge` (f's Jacobian only), Drake's AutoDiffXd mass matrix
    (``derivatives="autodiff"``), and pinocchio called directly on the URDF (crocoddyl's
    model, f's Jacobian only), median of the repeats.
 4. CI update time per step at m = 6 (median, p99), measured inside the update and
@@ -36,10 +36,10 @@ import pinocchio
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario, subtask_problem
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
 from cofc_drake.experiment import Experiment
 from cofc_drake.plants.ur10 import ComputedTorqueModel
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 
 def bench_ours(config: Ur10Scenario, name: str = "AB") -> dict:

@@ -8,7 +8,6 @@ golden-run kit (`cofc_drake.testing`).
 """
 
 from cofc_drake._version import __version__
-from cofc_drake.box_qp import BoxQP, BoxQPResult, QPStatus
 from cofc_drake.controllers import (
     CONTROLLERS,
     STATUS_FIELDS,
@@ -44,7 +43,7 @@ from cofc_drake.controllers import (
     status_columns,
 )
 from cofc_drake.costs import QuadraticCostToGo, QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.dynamics import DiscreteDynamics, control_input_port, simulator_config_for
+from cofc_drake.dynamics.discrete import DiscreteDynamics, control_input_port, simulator_config_for
 from cofc_drake.experiment import (
     ENTRY_POINT_GROUP,
     RUN_FIELDS,
@@ -98,9 +97,14 @@ from cofc_drake.plants.variable_stiffness_joint import (
     mechanical_energy,
 )
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.reference import ReferenceSolution, solve_by_direct_collocation, solve_by_transcription
+from cofc_drake.qp.box_qp import BoxQP, BoxQPResult, QPStatus
 from cofc_drake.solution import Solution, concatenate_solutions
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver, solve
+from cofc_drake.solvers.reference import (
+    ReferenceSolution,
+    solve_by_direct_collocation,
+    solve_by_transcription,
+)
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver, solve
 from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer, start_meshcat
 
 __all__ = [

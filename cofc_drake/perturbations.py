@@ -10,7 +10,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.trajectories import PiecewisePolynomial
 
 from cofc_drake._validation import as_vector, check_field_types
-from cofc_drake.dynamics import control_input_port
+from cofc_drake.dynamics.discrete import control_input_port
 from cofc_drake.limits import require_work
 
 
@@ -169,7 +169,7 @@ def add_perturbation_input(plant: System, *, input_port=None) -> Diagram:
 
     Raises:
         ValueError: when the actuation port cannot be determined (see
-            `cofc_drake.dynamics.control_input_port`).
+            `cofc_drake.dynamics.discrete.control_input_port`).
     """
     port = control_input_port(plant, input_port)
     builder = DiagramBuilder()

@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.systems.framework import System
 
 from cofc_drake._validation import as_vector, require_positive
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
 from cofc_drake.limits import require_memory, solve_bytes
 
 

@@ -10,8 +10,8 @@ import pathlib
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from cofc_drake.dynamics.linearization import CQPCoefficients
 from cofc_drake.files import read_arrays, write_bytes_atomically
-from cofc_drake.linearization import CQPCoefficients
 
 FORMAT_VERSION = 1
 MAX_FILE_BYTES = 2**30

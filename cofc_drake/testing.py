@@ -33,10 +33,10 @@ import warnings
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cofc_drake.box_qp import QPStatus
 from cofc_drake.controllers import STATUS_FIELDS
 from cofc_drake.experiment import RunLog, simulate_closed_loop
 from cofc_drake.files import save_figure, write_bytes_atomically
+from cofc_drake.qp.box_qp import QPStatus
 
 __all__ = ["SIGNALS", "DEFAULT_TOLERANCES", "VersionMismatchWarning", "Golden", "Divergence", "Comparison",
            "versions", "record_golden", "load_golden", "compare_with_golden", "plot_comparison",

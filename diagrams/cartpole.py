@@ -10,7 +10,7 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 
-from cofc_drake.dynamics import simulator_config_for
+from cofc_drake.dynamics.discrete import simulator_config_for
 from cofc_drake.experiment import Case, RunOptions, Shorthand
 from cofc_drake.perturbations import Pulse, PulseDistribution
 from cofc_drake.plants.drake_examples import CART_POLE_URL, make_cart_pole_swing_up_problem

@@ -254,8 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     appendix_job.add_argument("--out", default="out/appendix",
                               help="output directory (default: out/appendix)")
     appendix_job.add_argument("--case", nargs="+", choices=offered, default=offered, metavar="CASE",
-                              help=f"problems (default: all; one of {', '.join(offered)}; a case re-solves "
-                                   "its plans on the fine grid, minutes for the UR10)")
+                              help=f"problems (default: all; one of {', '.join(offered)}); a case's re-solves "
+                                   "start from its offline plans (the UR10's shipped ones: seconds)")
     appendix_job.add_argument("--quiet", action="store_true", help="no progress bars")
     appendix_job.set_defaults(func=_appendix)
 

@@ -56,7 +56,7 @@ from cofc_drake.plants.ur10 import (
     ur10_urdf_text,
 )
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,

@@ -19,7 +19,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from cofc_drake._validation import check_field_types
 from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions
-from cofc_drake.dynamics import simulator_config_for
+from cofc_drake.dynamics.discrete import simulator_config_for
 from cofc_drake.experiment import Case, Experiment, RunLog, RunOptions, Shorthand, add_loggers
 from cofc_drake.files import save_figure
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
@@ -29,8 +29,8 @@ from cofc_drake.plants.variable_stiffness_joint import (
     make_variable_stiffness_problem,
     mechanical_energy,
 )
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,

@@ -13,7 +13,6 @@ from pydrake.examples import PendulumPlant
 
 from cofc_drake import plan_cache
 from cofc_drake import solution as solution_module
-from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers import (
     ConstrainedFeedbackController,
     ControllerOptions,
@@ -31,9 +30,10 @@ from cofc_drake.plants.variable_stiffness_joint import (
     make_variable_stiffness_problem,
 )
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.box_qp import BoxQP
 from cofc_drake.solution import Solution
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-from cofc_drake.starts import inputs_for
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import inputs_for
 
 
 @pytest.fixture(scope="module")

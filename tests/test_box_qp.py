@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cofc_drake.box_qp import (
+from cofc_drake.kernels.qp import box_qp, box_qp_from
+from cofc_drake.qp.box_qp import (
     BoxQP,
     QPStatus,
     raise_smallest_eigenvalue,
@@ -14,7 +15,6 @@ from cofc_drake.box_qp import (
     solve_box_qp_pdas,
     solve_box_qp_primal,
 )
-from cofc_drake.kernels.qp import box_qp, box_qp_from
 
 
 def random_qp(rng, m):

@@ -13,8 +13,8 @@ from conftest import vsa_experiment_for
 
 from cofc_drake import testing
 from cofc_drake.diagrams.vsa_case_study import RESPONSES, plan_shape
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 GOLDENS = pathlib.Path(__file__).parent / "goldens"
 

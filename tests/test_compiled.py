@@ -9,12 +9,12 @@ import pytest
 from pydrake.examples import AcrobotPlant
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
+from cofc_drake.dynamics.linearization import value_recursion
 from cofc_drake.kernels import cache, compiler, loops, plant
-from cofc_drake.linearization import value_recursion
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 
 def pair(system, integrator="rk4", **kwargs):
@@ -36,7 +36,7 @@ def test_compiled_step_and_rollout_equal_the_python_loops(integrator):
 
 
 # a 1 s horizon leaves most of the joint's energy: the solve says so
-@pytest.mark.filterwarnings("ignore::cofc_drake.starts.SolveWarning")
+@pytest.mark.filterwarnings("ignore::cofc_drake.solvers.starts.SolveWarning")
 def test_compiled_backward_recursion_and_forward_passes_equal_the_python_loops():
     system = VariableStiffnessJoint()
     fast, _ = pair(system, input_port="actuator_position")

@@ -7,19 +7,19 @@ from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
 
-import cofc_drake.proximal
-from cofc_drake.condensed import (
+import cofc_drake.solvers.proximal
+from cofc_drake.controllers import lqr_gains
+from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.dynamics.linearization import Linearization, condense
+from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.condensed import (
     CondensingError,
     check_condensable,
     free_set_gains,
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
-from cofc_drake.controllers import lqr_gains
-from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.linearization import Linearization, condense
-from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 
 def random_model(rng, num_knots=12, n=4, m=2):
@@ -197,7 +197,7 @@ def test_proximal_solver_with_a_running_state_cost_matches_bounded_least_squares
     """A running state cost takes the dense (N m <= DENSE_LIMIT) or the sparse QP branch of
     the proximal subproblem; on a linear problem the optimum is a bounded least-squares
     problem in u (scipy's BVLS)."""
-    monkeypatch.setattr(cofc_drake.proximal, "DENSE_LIMIT", dense_limit)
+    monkeypatch.setattr(cofc_drake.solvers.proximal, "DENSE_LIMIT", dense_limit)
     problem = double_integrator_problem(state_weight=np.diag([4.0, 1.0]), bound=2.0)
     solution = SuccessiveApproximationSolver(
         problem, options=SolverOptions(coarsening=1, max_iterations=30, relative_tolerance=1e-14,

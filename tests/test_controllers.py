@@ -10,7 +10,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
-from cofc_drake.box_qp import BoxQPResult, QPStatus
 from cofc_drake.controllers import (
     STATUS_FIELDS,
     AnalyticStiffnessLaw,
@@ -29,6 +28,7 @@ from cofc_drake.controllers import (
     status_columns,
 )
 from cofc_drake.controllers.base import Decision, Policy, PolicyController, process_has_ended
+from cofc_drake.qp.box_qp import BoxQPResult, QPStatus
 
 
 @pytest.fixture(scope="module")

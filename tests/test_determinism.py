@@ -22,7 +22,7 @@ from cofc_drake.diagrams.ur10_experiment import X_A
 from cofc_drake.experiment import run_diagram, simulate_closed_loop
 from cofc_drake.perturbations import Pulse
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 LOAD_SECONDS = 900.0
 """How long a busy process lives at most, should the test not stop it."""

@@ -6,7 +6,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LinearSystem
 from scipy.integrate import solve_ivp
 
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 
 

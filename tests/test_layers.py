@@ -72,8 +72,9 @@ def imports(path: pathlib.Path) -> set[str]:
 
 def test_the_layer_map_knows_every_module():
     names = {name for name, _ in modules()}
-    assert {"cofc_drake", "cofc_drake.solver", "cofc_drake.controllers.offline", "cofc_drake.plants.ur10",
-            "cofc_drake.experiment.case", "cofc_drake.jobs.report", "cofc_drake.diagrams.cli"} <= names
+    assert {"cofc_drake", "cofc_drake.solvers.solver", "cofc_drake.controllers.offline",
+            "cofc_drake.plants.ur10", "cofc_drake.experiment.case", "cofc_drake.jobs.report",
+            "cofc_drake.diagrams.cli"} <= names
     assert {layer(n) for n in names} == set(RANK)
 
 
@@ -88,7 +89,7 @@ def test_no_module_imports_a_higher_layer(name, path):
 def test_the_layer_test_catches_an_upward_import(tmp_path):
     source = tmp_path / "solver.py"
     source.write_text("def f():\n    from cofc_drake.controllers import lqr_gains\n")
-    assert RANK[layer(next(iter(imports(source))))] > RANK[layer("cofc_drake.solver")]
+    assert RANK[layer(next(iter(imports(source))))] > RANK[layer("cofc_drake.solvers.solver")]
 
 
 @pytest.mark.parametrize("package", ["cofc_drake.controllers", "cofc_drake.experiment", "cofc_drake.kernels"])

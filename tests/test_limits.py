@@ -11,7 +11,7 @@ from cofc_drake.diagrams.cli import main
 from cofc_drake.limits import SizeLimitError
 from cofc_drake.perturbations import PulseDistribution
 from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 
 @pytest.fixture

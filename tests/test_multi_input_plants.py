@@ -14,9 +14,9 @@ from cofc_drake.plants.multi_input import (
     make_planar_quadrotor_problem,
     make_two_link_arm_problem,
 )
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SuccessiveApproximationSolver
-from cofc_drake.starts import inputs_for
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import inputs_for
 
 
 def derivatives(system, x, u):

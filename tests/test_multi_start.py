@@ -12,9 +12,9 @@ import pytest
 
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem, make_quadrotor_problem
 from cofc_drake.plants.multi_input import make_two_link_arm_problem
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-from cofc_drake.starts import (
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import (
     SolveWarning,
     Start,
     auto_workers,

@@ -11,16 +11,16 @@ import pinocchio
 import pytest
 from test_pinocchio_bridge import branched_plant
 
-from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
+from cofc_drake.dynamics.linearization import linearize
+from cofc_drake.dynamics.pinocchio_bridge import PinocchioModel
 from cofc_drake.kernels import multibody as multibody_kernels
 from cofc_drake.kernels.qp import box_qp
-from cofc_drake.linearization import linearize
-from cofc_drake.pinocchio_bridge import PinocchioModel
 from cofc_drake.plants.ur10 import ComputedTorqueModel, ModelError, make_ur10_plant
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.qp.box_qp import BoxQP
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 
 @pytest.mark.parametrize("plant", ["ur10_with_payload", "branched"])

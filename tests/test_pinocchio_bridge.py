@@ -19,8 +19,8 @@ from pydrake.multibody.tree import (
     WeldJoint,
 )
 
-from cofc_drake.dynamics import DiscreteDynamics
-from cofc_drake.pinocchio_bridge import PinocchioModel
+from cofc_drake.dynamics.discrete import DiscreteDynamics
+from cofc_drake.dynamics.pinocchio_bridge import PinocchioModel
 from cofc_drake.plants.ur10 import ComputedTorqueModel, ModelError
 
 

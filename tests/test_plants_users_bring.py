@@ -16,9 +16,9 @@ from cofc_drake.plants.drake_examples import (
     make_pendulum_swing_up_problem,
 )
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SuccessiveApproximationSolver
-from cofc_drake.starts import inputs_for
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import inputs_for
 
 
 def gate(problem, starts=None):

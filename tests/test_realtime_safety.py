@@ -19,8 +19,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
-from cofc_drake import box_qp
-from cofc_drake.box_qp import QPStatus
 from cofc_drake.controllers import (
     CONTROLLERS,
     ConstrainedFeedbackController,
@@ -34,6 +32,8 @@ from cofc_drake.controllers import (
     make_plan,
 )
 from cofc_drake.controllers.rti import CONDITION_LIMIT, QP_ITERATIONS, REALTIME_OUTER_ITERATIONS, RtiMemory
+from cofc_drake.qp import box_qp
+from cofc_drake.qp.box_qp import QPStatus
 
 NAMES = [*CONTROLLERS, "scheduled_cii", "scheduled_rti", "analytic_law"]
 BAD = [np.nan, np.inf, -np.inf, 1e300, -1e300, 1e30]

@@ -8,11 +8,11 @@ from pydrake.systems.controllers import (
 )
 from pydrake.systems.primitives import LinearSystem
 
-from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers import lqr_gains, riccati_coefficients
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.qp.box_qp import BoxQP
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 Q = np.diag([1.0, 0.1])
 R = np.array([[0.5]])
@@ -106,7 +106,7 @@ def run_rti_loop(problem, solution, x_start, *, horizon_knots=None):
     from pydrake.systems.primitives import LogVectorOutput
 
     from cofc_drake.controllers import RealTimeIterationController
-    from cofc_drake.dynamics import simulator_config_for
+    from cofc_drake.dynamics.discrete import simulator_config_for
 
     builder = DiagramBuilder()
     plant = builder.AddSystem(LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),

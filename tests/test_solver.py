@@ -12,10 +12,10 @@ from cofc_drake.diagrams.vsa_case_study import VsaCase
 from cofc_drake.experiment import Experiment
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.reference import solve_by_direct_collocation, solve_by_transcription
 from cofc_drake.solution import Solution
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
-from cofc_drake.starts import Start, inputs_for
+from cofc_drake.solvers.reference import solve_by_direct_collocation, solve_by_transcription
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import Start, inputs_for
 
 H = 0.05
 A_C = np.array([[0.0, 1.0], [-1.0, -0.2]])
@@ -211,7 +211,7 @@ def test_multi_start_does_not_need_a_horizon_divisible_by_the_coarsening():
 
 
 # 2 s are too short to swing up: the solve says so
-@pytest.mark.filterwarnings("ignore::cofc_drake.starts.SolveWarning")
+@pytest.mark.filterwarnings("ignore::cofc_drake.solvers.starts.SolveWarning")
 def test_starts_in_a_process_pool_give_the_serial_result():
     """start_workers=2 forks two workers that inherit the problem (Drake systems do not
     pickle); every start's record and the refined plan equal a serial run's."""

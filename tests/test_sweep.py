@@ -20,7 +20,7 @@ from cofc_drake.diagrams.vsa_case_study import VsaCase
 from cofc_drake.experiment import Experiment, save_scenario, with_changes
 from cofc_drake.jobs import sweep, table1
 from cofc_drake.perturbations import PulseDistribution
-from cofc_drake.starts import forked_map
+from cofc_drake.solvers.starts import forked_map
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 

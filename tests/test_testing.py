@@ -16,14 +16,14 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder
 
 from cofc_drake import testing
-from cofc_drake.box_qp import QPStatus
 from cofc_drake.controllers import ConstrainedFeedbackController, Decision, Policy, PolicyController
 from cofc_drake.diagrams.vsa_case_study import make_vsa_diagram
-from cofc_drake.dynamics import simulator_config_for
+from cofc_drake.dynamics.discrete import simulator_config_for
 from cofc_drake.experiment import RunLog, add_loggers, run_diagram
 from cofc_drake.perturbations import Pulse, make_pulse_source
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.qp.box_qp import QPStatus
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cofc_drake.experiment import load_scenario, scenario_dict, with_changes
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.solver import SolverOptions
 
 TUTORIALS = pathlib.Path(__file__).resolve().parents[1] / "tutorials"
 

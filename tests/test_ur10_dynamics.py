@@ -6,7 +6,7 @@ from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from cofc_drake.dynamics import DiscreteDynamics
+from cofc_drake.dynamics.discrete import DiscreteDynamics
 from cofc_drake.plants.ur10 import (
     JOINT_NAMES,
     ComputedTorqueCompensation,

@@ -22,8 +22,8 @@ from cofc_drake.diagrams.ur10_experiment import (
 )
 from cofc_drake.experiment import run_diagram
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
-from cofc_drake.reference import solve_by_transcription
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.reference import solve_by_transcription
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 GOLDENS = pathlib.Path(__file__).parent / "goldens"
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cofc_drake.box_qp import QPStatus
 from cofc_drake.controllers.base import Decision, Policy, PolicyController
+from cofc_drake.qp.box_qp import QPStatus
 
 
 class AnalyticStiffnessPolicy(Policy):

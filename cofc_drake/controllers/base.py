@@ -35,7 +35,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
-from cofc_drake.box_qp import QPStatus
+from cofc_drake.qp.box_qp import QPStatus
 
 STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "preparation_time",
                  "budget_overruns")

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, Policy, PolicyController
-from cofc_drake.linearization import CQPCoefficients
+from cofc_drake.dynamics.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.box_qp import BoxQP, QPStatus
 from cofc_drake.solution import Solution
 
 

@@ -29,7 +29,7 @@ from cofc_drake.controllers.rti import RealTimeIterationController, ScheduledRea
 from cofc_drake.controllers.updated import ScheduledUpdatedController, UpdatedConstrainedFeedbackController
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution, concatenate_solutions
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.solver import SolverOptions
 
 CONTROLLERS = ("feedforward", "offline_gated_feedback", "ci", "cii", "saturated_lqr", "riccati_cqp", "rti")
 """The names `make_controller` knows: the paper's CI (17)-(18) and CII (19)-(21), and the

@@ -24,11 +24,11 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.box_qp import raise_smallest_eigenvalue
 from cofc_drake.controllers.base import PolicyController
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy
-from cofc_drake.linearization import CQPCoefficients, linearize
+from cofc_drake.dynamics.linearization import CQPCoefficients, linearize
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.box_qp import raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
 
 

@@ -40,12 +40,12 @@ import dataclasses
 import numpy as np
 
 from cofc_drake._validation import require_count
-from cofc_drake.box_qp import BoxQP, QPStatus
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy, check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
-from cofc_drake.linearization import condense, linearize
+from cofc_drake.dynamics.linearization import condense, linearize
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.box_qp import BoxQP, QPStatus
 from cofc_drake.solution import Solution
 
 CONDITION_LIMIT = 1e14

@@ -28,7 +28,7 @@ from cofc_drake.experiment.scenario import (
 from cofc_drake.plan_cache import PlanCache
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution
-from cofc_drake.solver import SuccessiveApproximationSolver
+from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 UNPERTURBED_FIELDS = ("perturbations", "controllers", "sweep")
 """Run options that an unperturbed feed-forward run and the plan's cost do not read: a

@@ -61,7 +61,7 @@ def _load_entry_points() -> None:
     if _loaded_entry_points:
         return
     _loaded_entry_points = True
-    for entry in sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+    for entry in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):  # in their files' order
         try:
             case = entry.load()
             if getattr(case, "name", None) != entry.name:
@@ -75,7 +75,8 @@ def _load_entry_points() -> None:
 
 
 def cases() -> dict[str, type[Case]]:
-    """Every registered case class by name: the entry points', then `register_case`'s."""
+    """Every registered case class by name: the entry points' (in the order their
+    distributions declare them), then `register_case`'s."""
     _load_entry_points()
     return dict(_registered)
 

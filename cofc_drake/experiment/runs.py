@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 
 from cofc_drake._validation import as_vector
 from cofc_drake.controllers import PolicyController, Status, status_columns
-from cofc_drake.dynamics import control_input_port, simulator_config_for
+from cofc_drake.dynamics.discrete import control_input_port, simulator_config_for
 from cofc_drake.perturbations import make_pulse_source
 
 # --- one closed-loop run ------------------------------------------------------------------------

@@ -21,10 +21,10 @@ from pydrake.systems.analysis import SimulatorConfig
 
 from cofc_drake._validation import check_field_types
 from cofc_drake.controllers import ControllerOptions
-from cofc_drake.dynamics import simulator_config_for
+from cofc_drake.dynamics.discrete import simulator_config_for
 from cofc_drake.files import write_text_atomically
 from cofc_drake.perturbations import Pulse, PulseDistribution
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.solver import SolverOptions
 
 
 @dataclasses.dataclass

@@ -21,13 +21,13 @@ import numpy as np
 from pydrake.systems.primitives import LinearSystem
 from tqdm.auto import tqdm
 
-from cofc_drake.box_qp import BoxQP
 from cofc_drake.controllers import riccati_coefficients
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment
 from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.qp.box_qp import BoxQP
+from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 LAWS = ("18", "37", "28")
 

@@ -24,7 +24,7 @@ from cofc_drake.experiment import Experiment, save_scenario
 from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
 from cofc_drake.limits import require_work
-from cofc_drake.solver import SolverOptions
+from cofc_drake.solvers.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
 CONTROLLERS = ("ci", "cii", "rti")

@@ -10,6 +10,6 @@
 - `qp`: the small box QP in machine code; `multibody`: a robot arm's M(q)^-1 u and its
   derivatives; `cache`: where the machine code lives and the checks on that place.
 
-`cofc_drake.dynamics.DiscreteDynamics.loops` is one of the two; the solver calls it
+`cofc_drake.dynamics.discrete.DiscreteDynamics.loops` is one of the two; the solver calls it
 without asking which.
 """

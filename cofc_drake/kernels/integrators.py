@@ -1,5 +1,5 @@
 """One step of the discrete map with u held, on the plant's ``field``: the two integrators
-of `cofc_drake.dynamics.DiscreteDynamics`, as numba kernels (see `cofc_drake.kernels.loops`
+of `cofc_drake.dynamics.discrete.DiscreteDynamics`, as numba kernels (see `cofc_drake.kernels.loops`
 for how a compiled module gets the plant's ``field``)."""
 
 import numpy as np

@@ -109,7 +109,7 @@ class PythonLoops:
     def sweep_forward(self, plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradient, lower, upper,
                       u_min, u_max, t0: float, h: float, *, qp):
         """The m > 1 forward pass of (13)-(14): du = open_loop + closed_loop dx unless it
-        leaves the box, else `qp` (a `cofc_drake.box_qp.BoxQP`) on (H + mu I, G dx + g);
+        leaves the box, else `qp` (a `cofc_drake.qp.box_qp.BoxQP`) on (H + mu I, G dx + g);
         returns (x, u, max |du|, finite)."""
         num_knots = len(plan_u)
         x_new = np.empty_like(plan_x)

@@ -10,7 +10,7 @@ far from diagonally dominant (on random 6-variable QPs of condition up to 1e8, m
 37 % of them); then the primal active-set method takes over (`primal_active_set`, one
 bound in or out per iteration from a feasible point, which finishes on a strictly convex
 QP), in machine code too, so that neither the compiled forward pass nor `BoxQP` has to
-fall back to Python (`cofc_drake.box_qp.solve_box_qp_active_set` is that method's
+fall back to Python (`cofc_drake.qp.box_qp.solve_box_qp_active_set` is that method's
 reference in Python).
 """
 

@@ -27,8 +27,8 @@ from pydrake.systems.framework import LeafSystem, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from cofc_drake._validation import as_vector
+from cofc_drake.dynamics.pinocchio_bridge import PinocchioModel
 from cofc_drake.kernels.multibody import tree_of
-from cofc_drake.pinocchio_bridge import PinocchioModel
 
 NUM_JOINTS = 6
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")

@@ -1,15 +1,15 @@
 """The iterative constrained optimal-control method of Section II, eqs. (5), (10)-(14).
 
 Two ways to compute each iteration's update du around the nominal (the strategy classes
-of `cofc_drake.strategies`, behind this one solver front), and a multi-start:
+of `cofc_drake.solvers.strategies`, behind this one solver front), and a multi-start:
 
-- ``subproblem="proximal"`` (the default, `cofc_drake.proximal`): the linear-quadratic
+- ``subproblem="proximal"`` (the default, `cofc_drake.solvers.proximal`): the linear-quadratic
   subproblem (5) solved exactly over the whole horizon as one box QP, with a
   trust-region weight mu. It reaches the optimum that SNOPT reaches on the same
   discrete problem (benchmarks/bench_solver.py).
 - ``subproblem="sweep"``: the paper's method (11)-(14), below, which CII runs online.
 - `SuccessiveApproximationSolver.solve` without an initial guess solves several starts
-  on a coarser grid and refines the cheapest (`cofc_drake.starts`): the problems are
+  on a coarser grid and refines the cheapest (`cofc_drake.solvers.starts`): the problems are
   nonconvex, and the case study's local optima differ by 200x.
 
 The sweep, in discrete-time form (the analogue of (11)-(14) for a zero-order-hold
@@ -57,13 +57,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from cofc_drake._validation import check_field_types, require_count
-from cofc_drake.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
+from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.limits import require_work
-from cofc_drake.linearization import CQPCoefficients, Linearization, linearize
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
-from cofc_drake.starts import (
+from cofc_drake.solvers.starts import (
     STARTS,
     SolveWarning,
     Start,
@@ -80,7 +80,7 @@ from cofc_drake.starts import (
     screen,
     solve_starts,
 )
-from cofc_drake.strategies import STRATEGIES
+from cofc_drake.solvers.strategies import STRATEGIES
 
 
 @dataclasses.dataclass
@@ -144,7 +144,7 @@ class SolverOptions:
         subproblem: "proximal" (the default): the subproblem (5) solved exactly at
             every iteration as one box QP over the horizon with a trust-region term
             mu/2 |du|^2, mu controlled by the ratio of actual to predicted decrease
-            (`cofc_drake.proximal`; condensed onto r = rank(phi_xx) dual variables
+            (`cofc_drake.solvers.proximal`; condensed onto r = rank(phi_xx) dual variables
             when the running cost has no state terms, a sparse QP otherwise).
             "condensed": the same method (the name it had before it covered every
             problem). "sweep": the paper's method (11)-(14): r is the nominal
@@ -375,7 +375,7 @@ class SuccessiveApproximationSolver:
             initial_guess: None (the default multi-start: the starts of
                 `default_starts`, each screened and solved on a grid
                 `options.coarsening` times coarser, the most promising refined on the
-                problem's grid, see `cofc_drake.starts`), a list of guesses
+                problem's grid, see `cofc_drake.solvers.starts`), a list of guesses
                 (the same with these starts; a Python list always means several
                 starts, give a single constant vector as an array or tuple), or one
                 guess (see `initial_inputs`), iterated on the problem's grid directly.

@@ -1,7 +1,7 @@
 """The two ways one solver iteration computes its step, as classes behind `SuccessiveApproximationSolver`.
 
 - `ProximalStrategy` (``subproblem="proximal"``, the default): the subproblem (5)
-  solved exactly over the horizon with a trust-region weight mu (`cofc_drake.proximal`).
+  solved exactly over the horizon with a trust-region weight mu (`cofc_drake.solvers.proximal`).
 - `SweepStrategy` (``subproblem="sweep"``): the paper's (11)-(14), one backward
   recursion and one forward pass of small box QPs per iteration, with an optional
   extrapolation of the accepted step (the project's, not the paper's).
@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.proximal import ProximalSubproblem, proximal_step
+from cofc_drake.solvers.proximal import ProximalSubproblem, proximal_step
 
 
 @dataclasses.dataclass

@@ -12,11 +12,11 @@ Two exact solvers of the same QP, chosen by the problem's structure:
 - no running state terms (l_x = l_xx = l_ux = 0, diagonal l_uu >= 0; the case study,
   whose l_uu = 0 leaves mu as the only input weight, and the UR10 task (26)): the QP
   condensed onto the inputs, with r = rank(phi_xx) dual variables
-  (`cofc_drake.condensed`);
+  (`cofc_drake.qp.condensed`);
 - otherwise, up to `DENSE_LIMIT` inputs in all (N m): the QP condensed onto the
   inputs as a dense box QP (dx = G du with G the stacked sensitivities), solved by
   `BoxQP` (proxsuite's dense solver, polished on its active set);
-- beyond that: the sparse QP in (du, dx) by proxsuite (`cofc_drake.subproblem`). On
+- beyond that: the sparse QP in (du, dx) by proxsuite (`cofc_drake.solvers.subproblem`). On
   the pendulum swing-up with a running state cost (350 knots) the dense form was
   measured 6x faster than the sparse one (2.4 s against 15 s for the whole solve).
 
@@ -36,16 +36,16 @@ import time
 
 import numpy as np
 
-from cofc_drake.box_qp import BoxQP, QPStatus
-from cofc_drake.condensed import (
+from cofc_drake.dynamics.linearization import Linearization, condense
+from cofc_drake.qp.box_qp import BoxQP, QPStatus
+from cofc_drake.qp.condensed import (
     condensable_input_weight,
     free_set_gains,
     psd_factor,
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
-from cofc_drake.linearization import Linearization, condense
-from cofc_drake.subproblem import solve_lq_subproblem
+from cofc_drake.solvers.subproblem import solve_lq_subproblem
 
 # mu when it must be positive (no input weight at all) and the options allow zero
 _SMALLEST_MU = 1e-12

@@ -11,7 +11,7 @@ constraints, solved by proxsuite's sparse ProxQP. Its solution satisfies the
 coupled conditions (11)-(13) *with* the du term of (12): with R from (11),
 r_k = l_x + A' r_{k+1} + (l_xu + A' R_{k+1} B) du_k reproduces the subproblem's
 co-state as lambda_k = R_k dx_k + r_k, and the cQP (13) with that r returns du_k.
-The proximal subproblem (`cofc_drake.proximal`) uses it for problems with running state
+The proximal subproblem (`cofc_drake.solvers.proximal`) uses it for problems with running state
 terms and more than `DENSE_LIMIT` inputs in all.
 """
 

@@ -22,11 +22,11 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.framework import InputPort, PortDataType, System
 
 from cofc_drake._validation import require_positive
+from cofc_drake.dynamics.pinocchio_bridge import MultibodyPlantField
+from cofc_drake.dynamics.symbolic_field import SymbolicVectorField
 from cofc_drake.kernels.compiler import load_kernels
 from cofc_drake.kernels.python import PythonLoops
 from cofc_drake.kernels.source import FieldSource
-from cofc_drake.pinocchio_bridge import MultibodyPlantField
-from cofc_drake.symbolic_field import SymbolicVectorField
 
 # Classical RK4 as (weight in the sum, time offset of the stage, scale of the next stage point).
 _RK4_STAGES = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
