@@ -1,4 +1,4 @@
-"""The ``cofc-drake`` command: a report per registered case, the sweep, Table I and the Appendix.
+"""The cofc-drake command: a report per registered case, the sweep, Table I and the Appendix.
 
 The cases come from the registry (`cofc_drake.experiment.cases`: the project's own and
 any installed package's ``cofc_drake.cases`` entry points); this module knows none by
@@ -79,7 +79,8 @@ def _add_scenario_options(parser: argparse.ArgumentParser, case: Case | None) ->
                                     help=f"{shorthand.help} (sets {shorthand.field})")
         else:
             shorthands.add_argument(f"--{shorthand.flag}", dest=f"set:{shorthand.field}", type=shorthand.type,
-                                    default=None, help=f"{shorthand.help} (sets {shorthand.field})")
+                                    default=None, metavar=shorthand.flag.upper().replace("-", "_"),
+                                    help=f"{shorthand.help} (sets {shorthand.field})")
 
 
 def scenario_from_args(case: Case, args) -> object:
@@ -254,8 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     appendix_job.add_argument("--out", default="out/appendix",
                               help="output directory (default: out/appendix)")
     appendix_job.add_argument("--case", nargs="+", choices=offered, default=offered, metavar="CASE",
-                              help=f"problems (default: all; one of {', '.join(offered)}); a case's re-solves "
-                                   "start from its offline plans (the UR10's shipped ones: seconds)")
+                              help=f"problems (default: all; one of {', '.join(offered)}); a case's "
+                                   "re-solves start from its offline plans (the UR10's shipped ones: "
+                                   "seconds)")
     appendix_job.add_argument("--quiet", action="store_true", help="no progress bars")
     appendix_job.set_defaults(func=_appendix)
 
