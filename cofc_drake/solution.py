@@ -21,7 +21,7 @@ _ARRAYS = ("t", "u", "x", "hessian", "feedback_gain", "gradient", "R", "r", "cos
 
 
 @dataclasses.dataclass
-class Solution:
+class Solution(CQPCoefficients):
     """An optimal plan u_opt, x_opt and the coefficients CI needs along it.
 
     The cQP at knot k (eq. (18), discrete form) is::
@@ -57,9 +57,6 @@ class Solution:
     t: np.ndarray
     u: np.ndarray
     x: np.ndarray
-    hessian: np.ndarray
-    feedback_gain: np.ndarray
-    gradient: np.ndarray
     R: np.ndarray
     r: np.ndarray
     u_min: np.ndarray

@@ -6,7 +6,12 @@ import importlib
 import pathlib
 import re
 
+import numpy as np
+
 import cofc_drake
+from cofc_drake.controllers import riccati_coefficients
+from cofc_drake.dynamics.linearization import CQPCoefficients
+from cofc_drake.jobs.appendix import lq_case
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -45,3 +50,22 @@ def test_the_tutorials_import_from_the_package_itself_and_its_jobs():
             assert module in ("cofc_drake", "cofc_drake.jobs"), f"{path.name} imports {name} from {module}"
             assert (hasattr(importlib.import_module(module), name)
                     or importlib.util.find_spec(f"{module}.{name}")), f"{path.name}: {module}.{name}"
+
+
+def test_every_record_with_a_cqp_is_one_cqp_type():
+    """The offline plan, the solver's iterate and the Riccati coefficients are each a
+    `CQPCoefficients`: one type for the per-knot cQP. At the optimum the plan's and the
+    iterate's cQP at dx = 0 keep the plan (du = 0, the KKT conditions of the discrete
+    problem); the Riccati cQP (37) need not where a bound is active (the Appendix)."""
+    problem, solution, options = lq_case()
+    iterate = cofc_drake.SuccessiveApproximationSolver(problem, options=options).linearize(
+        0, solution.x, solution.u)
+    riccati = riccati_coefficients(problem, solution)
+    qp = cofc_drake.BoxQP(problem.num_inputs)
+    for record in (solution, iterate, riccati):
+        assert isinstance(record, CQPCoefficients) and record.num_knots == problem.num_knots
+    for record in (solution, iterate):
+        for k in range(record.num_knots):
+            du = qp.solve(record.hessian[k], record.linear_term(k, np.zeros(problem.num_states)),
+                          problem.u_min - solution.u[k], problem.u_max - solution.u[k]).x
+            np.testing.assert_allclose(du, 0.0, atol=1e-6)

@@ -33,14 +33,12 @@ from cofc_drake.solution import Solution
 
 
 @dataclasses.dataclass
-class RiccatiCoefficients:
-    """R_hat (N+1, n, n), r_hat (N+1, n), and per knot the cQP (37) and the gain of (28)."""
+class RiccatiCoefficients(CQPCoefficients):
+    """The cQP (37) per knot (H = Q_uu (N, m, m), G = Q_ux (N, m, n), g = Q_u (N, m)), with
+    R_hat (N+1, n, n), r_hat (N+1, n) and the gain of (28)."""
 
     R_hat: np.ndarray
     r_hat: np.ndarray
-    hessian: np.ndarray  # Q_uu (N, m, m)
-    feedback_gain: np.ndarray  # Q_ux (N, m, n)
-    gradient: np.ndarray  # Q_u (N, m)
     gains: np.ndarray  # K = -Q_uu^-1 Q_ux (N, m, n)
 
     @property
@@ -82,7 +80,8 @@ def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
         r_big[k] = 0.5 * (r_big[k] + r_big[k].T)
         r_small[k] = lx[k] + a[k].T @ r_small[k + 1] - qux.T @ solve[:, n]
         hessian[k], coupling[k], gradient[k] = quu, qux, qu
-    return RiccatiCoefficients(r_big, r_small, hessian, coupling, gradient, gains)
+    return RiccatiCoefficients(hessian=hessian, feedback_gain=coupling, gradient=gradient, R_hat=r_big,
+                               r_hat=r_small, gains=gains)
 
 
 class RiccatiConstrainedFeedbackController(PolicyController):

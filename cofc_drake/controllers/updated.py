@@ -114,7 +114,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     def initial_memory(self) -> CiiMemory:
         """The plan at t_0: the offline solution."""
         s = self.solution
-        return CiiMemory(Iterate(0, s.u, s.x, s.hessian, s.feedback_gain, s.gradient, s.R, s.r, s.cost),
+        return CiiMemory(Iterate(hessian=s.hessian, feedback_gain=s.feedback_gain, gradient=s.gradient,
+                                 start_knot=0, u=s.u, x=s.x, R=s.R, r=s.r, cost=s.cost),
                          s.regularization, np.zeros(self.num_inputs, dtype=int))
 
     def _source(self, memory: CiiMemory, k: int):

@@ -44,11 +44,15 @@ class Linearization:
         return self.b.shape[0]
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class CQPCoefficients:
     """The per-knot box cQP of (13) and (18), (37) with the Riccati coefficients::
 
         du_k = argmin_{lo_k <= du <= hi_k} 1/2 du' H_k du + du' (G_k dx_k + g_k)
+
+    Every record that carries one is one: the offline plan (`cofc_drake.solution.Solution`,
+    the cQP (18)), the solver's iterate (`cofc_drake.solvers.solver.Iterate`, (13)) and
+    the Riccati coefficients (`cofc_drake.controllers.RiccatiCoefficients`, (37)).
 
     Attributes:
         hessian: H_k (K, m, m), positive definite.

@@ -226,7 +226,7 @@ class SolverOptions:
 
 
 @dataclasses.dataclass
-class Iterate:
+class Iterate(CQPCoefficients):
     """The solver's iterate: a nominal trajectory on knots [start_knot, N] with its cQP coefficients.
 
     An iterate returned by `improve` has its `gradient` moved to the new plan,
@@ -237,9 +237,6 @@ class Iterate:
     start_knot: int
     u: np.ndarray
     x: np.ndarray
-    hessian: np.ndarray
-    feedback_gain: np.ndarray
-    gradient: np.ndarray
     R: np.ndarray
     r: np.ndarray
     cost: float
@@ -581,7 +578,8 @@ class SuccessiveApproximationSolver:
         model = Linearization(a, b, lx, lu, np.broadcast_to(h * q, (num, n, n)),
                               np.broadcast_to(np.zeros((m, n)), (num, m, n)),
                               np.broadcast_to(h * w, (num, m, m)), phi_x, 0.5 * (big_r + big_r.T))
-        plan = Iterate(start_knot, u_new, x_new, hess, gain, grad, R, r, cost, terminal_cost, model)
+        plan = Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=start_knot, u=u_new,
+                       x=x_new, R=R, r=r, cost=cost, terminal_cost=terminal_cost, model=model)
         return plan, (next_mu if status == 1 else mu)
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
@@ -606,7 +604,8 @@ class SuccessiveApproximationSolver:
         hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
         self.record_time("backward", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
-        return Iterate(start_knot, u, x, hess, gain, grad, R, r, cost, terminal_cost, model)
+        return Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=start_knot, u=u, x=x, R=R,
+                       r=r, cost=cost, terminal_cost=terminal_cost, model=model)
 
     def forward(self, plan: Iterate, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).
