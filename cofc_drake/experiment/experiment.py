@@ -145,7 +145,8 @@ class Experiment:
         """Identifies the case, the scenario and the solutions (a worker's cache key)."""
         prints = "" if self._solutions is None else ",".join(
             f"{k}:{s.problem_fingerprint}:{s.cost!r}" for k, s in sorted(self._solutions.items()))
-        return f"{type(self.case).__qualname__}({self.scenario!r})[{prints}]"
+        case = type(self.case)
+        return f"{case.__module__}.{case.__qualname__}({self.scenario!r})[{prints}]"
 
     # --- offline ------------------------------------------------------------------------------------
 
