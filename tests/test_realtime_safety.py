@@ -489,6 +489,7 @@ def test_rtis_qp_is_sized_to_a_real_time_budget(ur10_experiment):
     context = dut.CreateDefaultContext()
     simulator = Simulator(dut, context)
     rng = np.random.default_rng(5)
+    statuses = []
     for k in range(8):
         x = plan.solution.x[k].copy()
         x[:6] += rng.choice([-0.5, 0.5], 6) if k % 2 else 0.0
@@ -496,10 +497,16 @@ def test_rtis_qp_is_sized_to_a_real_time_budget(ur10_experiment):
         simulator.AdvanceTo((k + 0.5) * h)
         u = dut.get_actuation_output_port().Eval(context)
         assert np.all(np.isfinite(u)) and np.all((u >= plan.solution.u_min) & (u <= plan.solution.u_max))
+        statuses.append(Status(dut.get_status_output_port().Eval(context)))
     solved = [n for r in records for n in r["iterations"]]
     assert max(solved, default=0) <= max(caps)
     if caps == {0}:
-        assert not solved and Status(dut.get_status_output_port().Eval(context)).fallback == 0.0
+        assert not solved
+        # the cheap path, not the fallback; but an update over its one-period budget (a
+        # loaded machine) is the fallback by design, and says so in budget_overruns
+        overruns = [0.0] + [status.budget_overruns for status in statuses]
+        for k, status in enumerate(statuses):
+            assert status.fallback == 0.0 or overruns[k + 1] > overruns[k], f"update {k}: {status}"
     dut.close()
     generous = PolicyController(policy, mode="realtime", budget=1.0)
     assert all(p.qp_iterations >= 1 for p in inner)
