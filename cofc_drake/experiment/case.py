@@ -331,8 +331,3 @@ class Case:
         (the default): a replay then re-runs the first replay controller with the
         diagram's own Meshcat drawing."""
         return None
-
-
-def scenario_fields(case: Case) -> tuple[str, ...]:
-    """The fields of the case's scenario."""
-    return tuple(field.name for field in dataclasses.fields(case.scenario_type))
