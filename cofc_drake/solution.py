@@ -10,7 +10,7 @@ import pathlib
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from cofc_drake.dynamics.linearization import CQPCoefficients
+from cofc_drake.dynamics.linearization import CQPCoefficients, Trajectory
 from cofc_drake.files import read_arrays, write_bytes_atomically
 
 FORMAT_VERSION = 1
@@ -21,7 +21,7 @@ _ARRAYS = ("t", "u", "x", "hessian", "feedback_gain", "gradient", "R", "r", "cos
 
 
 @dataclasses.dataclass
-class Solution(CQPCoefficients):
+class Solution(Trajectory):
     """An optimal plan u_opt, x_opt and the coefficients CI needs along it.
 
     The cQP at knot k (eq. (18), discrete form) is::
@@ -55,13 +55,8 @@ class Solution(CQPCoefficients):
     """
 
     t: np.ndarray
-    u: np.ndarray
-    x: np.ndarray
-    R: np.ndarray
-    r: np.ndarray
     u_min: np.ndarray
     u_max: np.ndarray
-    cost: float
     cost_history: np.ndarray
     iterations: int
     status: str

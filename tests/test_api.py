@@ -10,7 +10,7 @@ import numpy as np
 
 import cofc_drake
 from cofc_drake.controllers import riccati_coefficients
-from cofc_drake.dynamics.linearization import CQPCoefficients
+from cofc_drake.dynamics.linearization import CQPCoefficients, Trajectory
 from cofc_drake.jobs.appendix import lq_case
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -64,7 +64,9 @@ def test_every_record_with_a_cqp_is_one_cqp_type():
     qp = cofc_drake.BoxQP(problem.num_inputs)
     for record in (solution, iterate, riccati):
         assert isinstance(record, CQPCoefficients) and record.num_knots == problem.num_knots
-    for record in (solution, iterate):
+    for record in (solution, iterate):  # both trajectories, one type: u, x, R, r, cost
+        assert isinstance(record, Trajectory)
+        assert record.cost == problem.trajectory_cost(record.x, record.u)
         for k in range(record.num_knots):
             du = qp.solve(record.hessian[k], record.linear_term(k, np.zeros(problem.num_states)),
                           problem.u_min - solution.u[k], problem.u_max - solution.u[k]).x

@@ -50,9 +50,9 @@ class CQPCoefficients:
 
         du_k = argmin_{lo_k <= du <= hi_k} 1/2 du' H_k du + du' (G_k dx_k + g_k)
 
-    Every record that carries one is one: the offline plan (`cofc_drake.solution.Solution`,
-    the cQP (18)), the solver's iterate (`cofc_drake.solvers.solver.Iterate`, (13)) and
-    the Riccati coefficients (`cofc_drake.controllers.RiccatiCoefficients`, (37)).
+    Every record that carries one is one: a `Trajectory` (the offline plan's cQP (18), the
+    solver iterate's (13)) and the Riccati coefficients
+    (`cofc_drake.controllers.RiccatiCoefficients`, (37)).
 
     Attributes:
         hessian: H_k (K, m, m), positive definite.
@@ -77,6 +77,28 @@ class CQPCoefficients:
     def linear_term(self, k: int, dx: np.ndarray) -> np.ndarray:
         """G_k dx + g_k."""
         return self.feedback_gain[k] @ dx + self.gradient[k]
+
+
+@dataclasses.dataclass
+class Trajectory(CQPCoefficients):
+    """A nominal trajectory with what the feedback laws need along it: its cQP (the base
+    class), the Lyapunov-type R_k (11) and co-state r_k (12), and its cost. The offline
+    plan (`cofc_drake.solution.Solution`) and the solver's iterate
+    (`cofc_drake.solvers.solver.Iterate`) are trajectories.
+
+    Attributes:
+        u: Inputs (K, m), each held over its knot.
+        x: States (K + 1, n).
+        R: R_k (K + 1, n, n).
+        r: r_k (K + 1, n).
+        cost: The cost of (x, u).
+    """
+
+    u: np.ndarray
+    x: np.ndarray
+    R: np.ndarray
+    r: np.ndarray
+    cost: float
 
 
 def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, start_knot: int = 0,

@@ -58,7 +58,7 @@ from tqdm.auto import tqdm
 
 from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, linearize
+from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, Trajectory, linearize
 from cofc_drake.limits import require_work
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
@@ -226,7 +226,7 @@ class SolverOptions:
 
 
 @dataclasses.dataclass
-class Iterate(CQPCoefficients):
+class Iterate(Trajectory):
     """The solver's iterate: a nominal trajectory on knots [start_knot, N] with its cQP coefficients.
 
     An iterate returned by `improve` has its `gradient` moved to the new plan,
@@ -235,11 +235,6 @@ class Iterate(CQPCoefficients):
     """
 
     start_knot: int
-    u: np.ndarray
-    x: np.ndarray
-    R: np.ndarray
-    r: np.ndarray
-    cost: float
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
     model: Linearization | None = None  # the model (5) the coefficients were computed from
 
