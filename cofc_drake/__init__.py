@@ -105,6 +105,7 @@ from cofc_drake.solvers.reference import (
     solve_by_transcription,
 )
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver, solve
+from cofc_drake.visualization.notebook import in_notebook, script_arguments, show_figure, show_image
 from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer, start_meshcat
 
 __all__ = [
@@ -176,6 +177,7 @@ __all__ = [
     "connect_closed_loop",
     "control_input_port",
     "default_plan_cache",
+    "in_notebook",
     "load_scenario",
     "lqr_gains",
     "make_acrobot_swing_up_problem",
@@ -196,6 +198,9 @@ __all__ = [
     "run_diagram",
     "save_scenario",
     "scenario_dict",
+    "script_arguments",
+    "show_figure",
+    "show_image",
     "simulate_closed_loop",
     "simulator_config_for",
     "solve",

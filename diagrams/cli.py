@@ -112,8 +112,9 @@ def _report(args) -> int:
     case = case_named(args.command)
     experiment = Experiment(case, scenario_from_args(case, args))
     meshcat = _live_meshcat(args)
+    out_dir = report.default_out_dir(experiment) if args.out is None else pathlib.Path(args.out)
     report.run_and_report(
-        experiment, out_dir=pathlib.Path(args.out), controllers=args.controllers, check=args.reference,
+        experiment, out_dir=out_dir, controllers=args.controllers, check=args.reference,
         cache=None if args.cache is None else default_plan_cache(case, args.cache),
         replay=not args.no_replay, meshcat=meshcat, progress=not args.quiet, realtime=args.realtime,
         overwrite=args.overwrite)
@@ -125,7 +126,7 @@ def _live_meshcat(args):
     """A Meshcat on 127.0.0.1 when the job was asked for one (its URL printed), else None."""
     if not getattr(args, "meshcat", False):
         return None
-    meshcat = start_meshcat()
+    meshcat = start_meshcat(announce=False)
     print(f"Meshcat listening at {meshcat.web_url()}")
     return meshcat
 
@@ -201,7 +202,9 @@ def _add_report(sub, name: str, case: Case) -> None:
     job = sub.add_parser(name, help=f"report: {summary}",
                          description=f"Solve, run and report the {name} case: {summary} Writes results.json, "
                                      f"{case.figure_name}, scenario.yaml and replay.html to --out.")
-    job.add_argument("--out", default=f"out/{name}", help=f"output directory (default: out/{name})")
+    job.add_argument("--out", default=None,
+                     help=f"output directory (default: out/{name} for the default scenario, "
+                          f"out/{name}-<8 hex digits of the scenario> for any other)")
     _add_scenario_options(job, case)
     controllers = Experiment(case).controllers
     _add_controllers(job, controllers, " ".join(case.default_controllers))

@@ -186,11 +186,16 @@ def test_extrapolation_reaches_a_lower_cost_in_the_same_iterations(vsa_scenario)
 
 def test_multi_start_refines_the_cheapest_coarse_start_and_reports_every_start(vsa_solved):
     problem, solution = vsa_solved
-    starts = solution.diagnostics["starts"]
-    names = [s["name"] for s in starts]
-    # zero is the lower bound here and appears once; the analytic law (24) is the problem's policy
+    records = solution.diagnostics["starts"]
+    names = [s["name"] for s in records]
+    # zero is the lower bound here and is solved once; the analytic law (24) is the problem's
+    # policy; the coinciding start is recorded after the others, with the start it equals
     assert names == ["zero", "midpoint", "upper bound", "random 0", "random 1", "random 2",
-                     "problem policy"]
+                     "problem policy", "lower bound"]
+    skipped = records[-1]
+    assert skipped["same_as"] == "zero" and "not solved" in skipped["dropped"] and "cost" not in skipped
+    assert np.array_equal(problem.u_min, np.zeros(1))  # why: the lower bound of this problem is zero
+    starts = records[:-1]
     cheapest = min(starts, key=lambda s: s["cost"])
     assert solution.diagnostics["refined"] == cheapest["name"]
     assert solution.diagnostics["grid_knots"] == problem.num_knots // 5

@@ -1,28 +1,25 @@
 """Tutorial 1: the variable-stiffness joint of the paper, step by step.
 
-Run it with ``python tutorials/01_variable_stiffness_joint.py [--out DIR]``. It
-builds the closed-loop diagram by hand, solves the optimal-control problem,
-simulates CI with and without the perturbation, plots, and writes a Meshcat
-replay. ``COFC_TUTORIAL_HORIZON`` shortens the run (the test suite uses 2 s).
+Run it as a script, ``python tutorials/01_variable_stiffness_joint.py [--out DIR]
+[--horizon T]``, or open it as a notebook (Jupyter with jupytext, or VS Code) and run
+its cells: the figure is then shown inline as well. It builds the closed-loop diagram
+by hand, solves the optimal-control problem, simulates CI with and without the
+perturbation, plots, and writes a Meshcat replay.
 """
 
 # %%
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator  # noqa: E402
-from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
-
-from cofc_drake import (  # noqa: E402
+from cofc_drake import (
     ConstrainedFeedbackController,
     OptimalControlProblem,
     Pulse,
@@ -34,9 +31,18 @@ from cofc_drake import (  # noqa: E402
     VariableStiffnessJointVisualizer,
     make_pulse_source,
     mechanical_energy,
+    script_arguments,
+    show_figure,
     simulator_config_for,
     start_meshcat,
 )
+
+# %% tags=["parameters"]
+# The options: from the command line in a script, these defaults in a notebook.
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/tutorial01"), help="output folder")
+parser.add_argument("--horizon", type=float, default=10.0, help="the horizon T [s] (the paper's: 10)")
+options = script_arguments(parser)
 
 
 # %%
@@ -58,8 +64,8 @@ def build_loop(plant_params, solution, pulses, meshcat=None):
     return builder.Build(), state_log, input_log
 
 
-# %%
 def simulate(diagram, state_log, input_log, x0, horizon, time_step):
+    """Runs the diagram from x0 over the horizon; returns the logged (t, x, u)."""
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config_for(time_step), simulator)
     context = simulator.get_mutable_context()
@@ -71,67 +77,77 @@ def simulate(diagram, state_log, input_log, x0, horizon, time_step):
     return states.sample_times(), states.data().T, inputs.data().T
 
 
-# %%
-def main(out_dir: pathlib.Path, horizon: float) -> dict:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    # 1. The plant (22) and the problem (23): damp the joint's energy by time T.
-    params = VariableStiffnessJointParams(beta=0.05, kmin=1.0, eps=0.5, alpha=5.0)
-    plant = VariableStiffnessJoint(params=params)
-    x0 = np.array([0.6, 0.0, 0.0, 0.0])
-    problem = OptimalControlProblem(
-        plant, x0=x0, horizon=horizon, time_step=0.01, u_min=[0.0], u_max=[1.0],
-        terminal_cost=QuadraticTerminalCost(weight=np.diag([params.kmin, 1.0, 0.0, 0.0])),
-        input_port="actuator_position")
-
-    # 2. Solve offline: u_opt, x_opt and the cQP coefficients of (18) at every knot. The
-    #    problem is nonconvex, so the default solve tries several starts (zero, the bounds'
-    #    midpoint and ends, random inputs) on a coarser grid, drops those far above the best
-    #    after 20 iterations, and refines the two most promising on this grid.
-    #    min_eigenvalue is the floor of footnote 1 on the cQP Hessian CI uses (Luu = 0 here).
-    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(min_eigenvalue=3e-5))
-    solution = solver.solve(progress=True)
-    costs = {s["name"]: f"{s['cost']:.3g}" + (" (dropped)" if "dropped" in s else "")
-             for s in solution.diagnostics["starts"] if "cost" in s}
-    print(f"starts on the coarse grid: {costs}; refined: {solution.diagnostics['candidates']}")
-    print(f"solved: {solution.status}, {solution.iterations} iterations, cost {solution.cost:.4g}")
-
-    # 3. Close the loop with CI, without and with a square-pulse perturbation.
-    pulses = [Pulse(1.0, 1.45, (-0.12,))]
-    runs = {}
-    for label, perturbation in (("unperturbed", []), ("perturbed", pulses)):
-        diagram, state_log, input_log = build_loop(params, solution, perturbation)
-        runs[label] = simulate(diagram, state_log, input_log, x0, horizon, problem.time_step)
-    energies = {k: float(mechanical_energy(v[1][-1], params.kmin)) for k, v in runs.items()}
-    print("terminal energy:", energies)
-
-    # 4. Plot q and u of both runs beside the plan.
-    fig, (ax_q, ax_u) = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
-    ax_q.plot(solution.t, solution.x[:, 0], color="0.6", lw=3, label="x_opt")
-    for label, (t, x, u) in runs.items():
-        ax_q.plot(t, x[:, 0], label=f"CI, {label}")
-        ax_u.step(t, u[:, 0], where="pre", label=f"CI, {label}")
-    ax_q.set_ylabel("q [rad]")
-    ax_u.set_ylabel("u")
-    ax_u.set_xlabel("t [s]")
-    ax_q.legend()
-    fig.savefig(out_dir / "tutorial01.png", dpi=100)
-    plt.close(fig)
-
-    # 5. Replay the perturbed run in Meshcat (listening on 127.0.0.1 only) and save it.
-    meshcat = start_meshcat()
-    diagram, state_log, input_log = build_loop(params, solution, pulses, meshcat=meshcat)
-    meshcat.StartRecording(set_visualizations_while_recording=False)
-    simulate(diagram, state_log, input_log, x0, horizon, problem.time_step)
-    meshcat.StopRecording()
-    meshcat.PublishRecording()
-    (out_dir / "tutorial01_replay.html").write_text(meshcat.StaticHtml())
-    print(f"wrote {out_dir}/tutorial01.png and tutorial01_replay.html")
-    return {"solution": solution, "energies": energies}
-
+# %% [markdown]
+# ## 1. The plant (22) and the problem (23)
+# Damp the joint's mechanical energy by time T with the stiffness actuator u in [0, 1].
 
 # %%
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/tutorial01")
-    args = parser.parse_args()
-    main(pathlib.Path(args.out), float(os.environ.get("COFC_TUTORIAL_HORIZON", "10.0")))
+params = VariableStiffnessJointParams(beta=0.05, kmin=1.0, eps=0.5, alpha=5.0)
+plant = VariableStiffnessJoint(params=params)
+x0 = np.array([0.6, 0.0, 0.0, 0.0])
+problem = OptimalControlProblem(
+    plant, x0=x0, horizon=options.horizon, time_step=0.01, u_min=[0.0], u_max=[1.0],
+    terminal_cost=QuadraticTerminalCost(weight=np.diag([params.kmin, 1.0, 0.0, 0.0])),
+    input_port="actuator_position")
+
+# %% [markdown]
+# ## 2. Solve offline
+# u_opt, x_opt and the cQP coefficients of (18) at every knot. The problem is nonconvex,
+# so the default solve tries several starts (zero, the bounds' midpoint and ends, random
+# inputs) on a coarser grid, drops those far above the best after 20 iterations, and
+# refines the most promising on this grid. `min_eigenvalue` is the floor of footnote 1
+# on the cQP Hessian CI uses (Luu = 0 here).
+
+# %%
+solver = SuccessiveApproximationSolver(problem, options=SolverOptions(min_eigenvalue=3e-5))
+solution = solver.solve(progress=True)
+for start in solution.diagnostics["starts"]:
+    fate = start.get("dropped", "refined" if start["name"] in solution.diagnostics["candidates"] else "kept")
+    cost = f"coarse cost {start['cost']:.4g}" if "cost" in start else "not solved"
+    print(f"  start {start['name']!r}: {cost}; {fate}")
+print(f"solved: {solution.status}, {solution.iterations} iterations, cost {solution.cost:.4g}")
+
+# %% [markdown]
+# ## 3. Close the loop with CI, without and with a square-pulse perturbation
+
+# %%
+pulses = [Pulse(1.0, 1.45, (-0.12,))]
+runs = {}
+for label, perturbation in (("unperturbed", []), ("perturbed", pulses)):
+    diagram, state_log, input_log = build_loop(params, solution, perturbation)
+    runs[label] = simulate(diagram, state_log, input_log, x0, options.horizon, problem.time_step)
+energies = {label: float(mechanical_energy(x[-1], params.kmin)) for label, (_, x, _) in runs.items()}
+
+# %% [markdown]
+# ## 4. Replay the perturbed run in Meshcat (listening on 127.0.0.1 only) and save it
+
+# %%
+meshcat = start_meshcat(announce=False)  # records the replay file; no live view announced
+diagram, state_log, input_log = build_loop(params, solution, pulses, meshcat=meshcat)
+meshcat.StartRecording(set_visualizations_while_recording=False)
+simulate(diagram, state_log, input_log, x0, options.horizon, problem.time_step)
+meshcat.StopRecording()
+meshcat.PublishRecording()
+options.out.mkdir(parents=True, exist_ok=True)
+(options.out / "tutorial01_replay.html").write_text(meshcat.StaticHtml())
+print(f"wrote {options.out / 'tutorial01_replay.html'} (open it in a browser)")
+
+# %% [markdown]
+# ## 5. The result: q and u of both runs beside the plan, and the energy left at T
+
+# %%
+print(f"{'run':>12}  terminal energy   (plan: {solution.cost:.4g})")
+for label, energy in energies.items():
+    print(f"{label:>12}  {energy:.4g}")
+fig, (ax_q, ax_u) = plt.subplots(2, 1, sharex=True, figsize=(8, 5), constrained_layout=True)
+ax_q.plot(solution.t, solution.x[:, 0], color="0.6", lw=3, label="plan x_opt")
+for label, (t, x, u) in runs.items():
+    ax_q.plot(t, x[:, 0], label=f"CI, {label}")
+    ax_u.step(t, u[:, 0], where="pre", label=f"CI, {label}")
+for ax in (ax_q, ax_u):
+    ax.axvspan(pulses[0].start, pulses[0].stop, color="tab:red", alpha=0.12, lw=0, label="pulse")
+ax_q.set_ylabel("q [rad]")
+ax_u.set_ylabel("u")
+ax_u.set_xlabel("t [s]")
+ax_q.legend(loc="upper right", fontsize=8)
+print("wrote", show_figure(fig, options.out / "tutorial01.png"))

@@ -1,31 +1,28 @@
 """Tutorial 2: a UR10 reach with CI, built by hand.
 
-Run it with ``python tutorials/02_ur10_reaching.py [--out DIR] [--time-step H]``.
-It loads the robot from ``models/ur10/ur10.urdf``, solves the reach A -> B of
-the paper's Section V on the controller's model (25), wires CI, the computed-torque
-compensation and a perturbation source around a robot that differs from the model,
-simulates with and without feedback, plots, and writes a Meshcat replay. The
-default grid is 5 ms; the test suite runs it at 10 ms.
+Run it as a script, ``python tutorials/02_ur10_reaching.py [--out DIR] [--time-step H]``,
+or open it as a notebook (jupytext, VS Code) and run its cells. It loads the robot
+from ``models/ur10/ur10.urdf``, solves the reach A -> B of the paper's Section V on the
+controller's model (25), wires CI, the computed-torque compensation and a perturbation
+source around a robot that differs from the model, simulates with and without
+feedback, plots, and writes a Meshcat replay. The default grid is 5 ms; the test
+suite runs it at 10 ms.
 """
 
 # %%
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import pathlib
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from pydrake.geometry import MeshcatVisualizer
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Adder, LogVectorOutput
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from pydrake.geometry import MeshcatVisualizer  # noqa: E402
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig  # noqa: E402
-from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import Adder, LogVectorOutput  # noqa: E402
-
-from cofc_drake import (  # noqa: E402
+from cofc_drake import (
     ComputedTorqueCompensation,
     ComputedTorqueModel,
     ConstrainedFeedbackController,
@@ -40,6 +37,8 @@ from cofc_drake import (  # noqa: E402
     SuccessiveApproximationSolver,
     make_pulse_source,
     make_ur10_plant,
+    script_arguments,
+    show_figure,
     start_meshcat,
 )
 
@@ -48,6 +47,13 @@ PI = np.pi
 X_A = np.array([0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0, 0, 0, 0, 0, 0, 0])
 X_B = np.array([1 / 4 * PI, -7 / 36 * PI, 2 / 9 * PI, 1 / 3 * PI, 1 / 9 * PI, 1 / 6 * PI, 0, 0, 0, 0, 0, 0])
 U_MAX = np.array([40.0, 35.0, 15.0, 5.0, 10.0, 5.0])  # bounds on the computed-torque control [Nm]
+
+# %% tags=["parameters"]
+# The options: from the command line in a script, these defaults in a notebook.
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/tutorial02"), help="output folder")
+parser.add_argument("--time-step", type=float, default=0.005, help="the knots' spacing [s]")
+options = script_arguments(parser)
 
 
 # %%
@@ -115,59 +121,55 @@ def simulate(diagram, robot, state_log, u_log, duration: float, time_step: float
     return states.sample_times(), states.data().T, inputs.data().T
 
 
-# %%
-def main(out_dir: pathlib.Path, time_step: float = 0.005) -> dict:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    problem, solution = solve_reach(time_step)
-    model_error = ModelError.draw(seed=1)  # links +-5 %, 0.5 kg payload, friction half known
-    pulse = Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0))  # torques on the robot [Nm]
-    # Past T the controllers would hold their last knot; the plan ends moving (its terminal
-    # velocity weights are small), so we stop at T.
-    duration = problem.horizon
-    runs = {}
-    meshcat = start_meshcat()  # 127.0.0.1 only
-    for name, controller in (("feed-forward", FeedforwardController(solution)),
-                             ("CI", ConstrainedFeedbackController(solution))):
-        record = name == "CI"
-        parts = build(controller, model_error=model_error, pulse=pulse,
-                      meshcat=meshcat if record else None)
-        if record:
-            meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=False)
-        runs[name] = simulate(*parts, duration, time_step)
-        if record:
-            meshcat.StopRecording()
-            meshcat.PublishRecording()
-    (out_dir / "tutorial02_replay.html").write_text(meshcat.StaticHtml())
-
-    # Step 4: compare at T and plot.
-    k_end = problem.num_knots
-    errors = {name: float(np.linalg.norm(x[k_end, :6] - X_B[:6])) for name, (_, x, _) in runs.items()}
-    for name, error in errors.items():
-        print(f"{name:>12}: |q(T) - q_B| = {error:.4f} rad")
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
-    for j, color in zip(range(6), plt.cm.tab10.colors, strict=False):
-        axes[0].plot(solution.t, solution.x[:, j], color=color, lw=2.5, alpha=0.35)
-        for name, style in (("feed-forward", ":"), ("CI", "-")):
-            t, x, u = runs[name]
-            axes[0].plot(t, x[:, j], color=color, ls=style, lw=1)
-            axes[1].step(t, u[:, j] / U_MAX[j], where="pre", color=color, ls=style, lw=0.8)
-    for ax in axes:
-        ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
-    axes[0].set_ylabel("q [rad]")
-    axes[0].set_title("thick: plan; dotted: feed-forward; solid: CI; shaded: perturbation")
-    axes[1].set_ylabel("u / u_max")
-    axes[1].set_xlabel("t [s]")
-    fig.savefig(out_dir / "tutorial02.png", dpi=110)
-    plt.close(fig)
-    print(f"wrote {out_dir}/tutorial02.png and tutorial02_replay.html")
-    return {"problem": problem, "solution": solution, "errors": errors, "runs": runs,
-            "model_error": dataclasses.asdict(model_error)}
-
+# %% [markdown]
+# ## 1. Solve the reach on the controller's model
 
 # %%
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/tutorial02")
-    parser.add_argument("--time-step", type=float, default=0.005)
-    args = parser.parse_args()
-    main(pathlib.Path(args.out), args.time_step)
+problem, solution = solve_reach(options.time_step)
+
+# %% [markdown]
+# ## 2. Feed-forward and CI on a robot that differs from the model, through the same push
+# The CI run is recorded for a Meshcat replay. Past T the controllers would hold their
+# last knot; the plan ends moving (its terminal velocity weights are small), so the runs
+# stop at T.
+
+# %%
+model_error = ModelError.draw(seed=1)  # links +-5 %, 0.5 kg payload, friction half known
+pulse = Pulse(0.48, 0.68, (10.0, 10.0, 10.0, 2.0, 2.0, 2.0))  # torques on the robot [Nm]
+runs = {}
+meshcat = start_meshcat(announce=False)  # 127.0.0.1 only; it records the replay file
+for name, controller in (("feed-forward", FeedforwardController(solution)),
+                         ("CI", ConstrainedFeedbackController(solution))):
+    record = name == "CI"
+    parts = build(controller, model_error=model_error, pulse=pulse, meshcat=meshcat if record else None)
+    if record:
+        meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=False)
+    runs[name] = simulate(*parts, problem.horizon, options.time_step)
+    if record:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+options.out.mkdir(parents=True, exist_ok=True)
+(options.out / "tutorial02_replay.html").write_text(meshcat.StaticHtml())
+print(f"wrote {options.out / 'tutorial02_replay.html'} (open it in a browser)")
+
+# %% [markdown]
+# ## 3. The result: the error at T and the joints against the plan
+
+# %%
+errors = {name: float(np.linalg.norm(x[problem.num_knots, :6] - X_B[:6])) for name, (_, x, _) in runs.items()}
+for name, error in errors.items():
+    print(f"{name:>12}: |q(T) - q_B| = {error:.4f} rad")
+fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+for j, color in zip(range(6), plt.cm.tab10.colors, strict=False):
+    axes[0].plot(solution.t, solution.x[:, j], color=color, lw=2.5, alpha=0.35)
+    for name, style in (("feed-forward", ":"), ("CI", "-")):
+        t, x, u = runs[name]
+        axes[0].plot(t, x[:, j], color=color, ls=style, lw=1)
+        axes[1].step(t, u[:, j] / U_MAX[j], where="pre", color=color, ls=style, lw=0.8)
+for ax in axes:
+    ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+axes[0].set_ylabel("q [rad]")
+axes[0].set_title("thick: plan; dotted: feed-forward; solid: CI; shaded: perturbation; colour: joint")
+axes[1].set_ylabel("u / u_max")
+axes[1].set_xlabel("t [s]")
+print("wrote", show_figure(fig, options.out / "tutorial02.png"))

@@ -1,9 +1,10 @@
 """Tutorial 3: CI on a plant of your own, here Drake's cart-pole, with a tight force limit.
 
-Run it with ``python tutorials/03_bring_your_own_plant.py [--out DIR] [--time-step H]``.
-Nothing in cofc-drake knows the cart-pole: any Drake System with continuous state, one
-vector input (name it when there are several) and AutoDiffXd support will do, and a
-MultibodyPlant loaded from your own URDF/SDF is one. The tutorial swings the pole up
+Run it as a script, ``python tutorials/03_bring_your_own_plant.py [--out DIR] [--time-step H]``,
+or open it as a notebook (jupytext, VS Code) and run its cells. Nothing in cofc-drake
+knows the cart-pole: any Drake System with continuous state, one vector input (name it
+when there are several) and AutoDiffXd support will do, and a MultibodyPlant loaded
+from your own URDF/SDF is one. The tutorial swings the pole up
 with the cart force limited to 40 N (the plan sits on that limit most of the time),
 pushes the pole during the swing, and compares CI with the saturated LQR (28) and with
 feed-forward alone. It ends with the errors a plant that cannot be used gives.
@@ -15,19 +16,16 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from pydrake.common import FindResourceOrThrow
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from pydrake.common import FindResourceOrThrow  # noqa: E402
-from pydrake.multibody.parsing import Parser  # noqa: E402
-from pydrake.multibody.plant import MultibodyPlant  # noqa: E402
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator  # noqa: E402
-from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import LogVectorOutput  # noqa: E402
-
-from cofc_drake import (  # noqa: E402
+from cofc_drake import (
     ConstrainedFeedbackController,
     DiscreteDynamics,
     FeedforwardController,
@@ -40,12 +38,21 @@ from cofc_drake import (  # noqa: E402
     SuccessiveApproximationSolver,
     lqr_gains,
     make_pulse_source,
+    script_arguments,
+    show_figure,
     simulator_config_for,
 )
 
 CART_POLE = "drake/examples/multibody/cart_pole/cart_pole.sdf"
 FORCE_LIMIT = 40.0  # [N] on the cart
 UPRIGHT = np.array([0.0, np.pi, 0.0, 0.0])  # [cart x, pole angle (0 = hanging), their rates]
+
+# %% tags=["parameters"]
+# The options: from the command line in a script, these defaults in a notebook.
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/tutorial03"), help="output folder")
+parser.add_argument("--time-step", type=float, default=0.01, help="the knots' spacing [s]")
+options = script_arguments(parser)
 
 
 # %%
@@ -92,7 +99,7 @@ def simulate(plant, controller, problem, pulse: Pulse):
 
 # %%
 def unusable_plants() -> dict[str, str]:
-    """Step 5: what a plant that cannot be used says."""
+    """Step 6: what a plant that cannot be used says."""
     messages = {}
     try:  # a discrete-time MultibodyPlant: the solver needs continuous state
         DiscreteDynamics(cart_pole(time_step=0.01), time_step=0.01, input_port="actuation")
@@ -105,63 +112,60 @@ def unusable_plants() -> dict[str, str]:
     return messages
 
 
-# %%
-def main(out_dir: pathlib.Path, time_step: float = 0.01) -> dict:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    plant = cart_pole()
-    problem = swing_up_problem(plant, time_step=time_step)
-    # The default solve: the starts of SolverOptions.starts and three random input
-    # sequences on a 5x coarser grid, screened after 20 iterations, the cheapest on the
-    # coarse grid and the cheapest rolled out on this grid refined here by the exact
-    # (proximal) subproblem. The progress bar says which start is running.
-    solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
-        max_iterations=200, initial_regularization=1e-3, relative_tolerance=1e-10))
-    solution = solver.solve(progress=True)
-    saturated = float(np.mean(np.abs(solution.u) >= FORCE_LIMIT * (1 - 1e-9)))
-    print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.4g}; "
-          f"the plan is at the force limit {100 * saturated:.0f} % of the time")
-
-    # Step 4: the same push for every controller, each in its own diagram (a fresh plant).
-    pulse = Pulse(1.0, 1.1, (0.0, 1.5))  # 1.5 N m on the pole for 0.1 s
-    controllers = {
-        "feed-forward": lambda: FeedforwardController(solution),
-        "saturated LQR (28)": lambda: SaturatedLinearFeedbackController(
-            solution, gains=lqr_gains(problem, solution)),
-        "CI": lambda: ConstrainedFeedbackController(solution),
-    }
-    runs = {name: simulate(cart_pole(), make(), problem, pulse) for name, make in controllers.items()}
-    errors = {}
-    for name, (_, x, _) in runs.items():
-        errors[name] = float(np.linalg.norm(x[-1] - UPRIGHT))
-        print(f"{name:>20}: |x(T) - upright| = {errors[name]:.4f}")
-    messages = unusable_plants()
-    for case, message in messages.items():
-        print(f"unusable plant ({case}): {message}")
-
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
-    axes[0].plot(solution.t, solution.x[:, 1], color="0.6", lw=3, label="plan")
-    for name, (t, x, u) in runs.items():
-        axes[0].plot(t, x[:, 1], lw=1, label=name)
-        axes[1].step(t, u[:, 0], where="pre", lw=0.8, label=name)
-    for ax in axes:
-        ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
-    axes[1].axhline(FORCE_LIMIT, color="tab:red", ls="--", lw=0.8)
-    axes[1].axhline(-FORCE_LIMIT, color="tab:red", ls="--", lw=0.8)
-    axes[0].set_ylabel("pole angle [rad]")
-    axes[0].legend(fontsize=8)
-    axes[1].set_ylabel("cart force [N]")
-    axes[1].set_xlabel("t [s]")
-    fig.savefig(out_dir / "tutorial03.png", dpi=110)
-    plt.close(fig)
-    print(f"wrote {out_dir}/tutorial03.png")
-    return {"problem": problem, "solution": solution, "errors": errors, "runs": runs,
-            "saturated_fraction": saturated, "messages": messages}
-
+# %% [markdown]
+# ## 4. Solve the swing-up
+# The default solve: the starts of `SolverOptions.starts` and three random input sequences
+# on a 5x coarser grid, screened after 20 iterations, the cheapest on the coarse grid and
+# the cheapest rolled out on this grid refined here by the exact (proximal) subproblem.
 
 # %%
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/tutorial03")
-    parser.add_argument("--time-step", type=float, default=0.01)
-    args = parser.parse_args()
-    main(pathlib.Path(args.out), args.time_step)
+problem = swing_up_problem(cart_pole(), time_step=options.time_step)
+solver = SuccessiveApproximationSolver(problem, options=SolverOptions(
+    max_iterations=200, initial_regularization=1e-3, relative_tolerance=1e-10))
+solution = solver.solve(progress=True)
+saturated_fraction = float(np.mean(np.abs(solution.u) >= FORCE_LIMIT * (1 - 1e-9)))
+print(f"solved: {solution.status} after {solution.iterations} iterations, cost {solution.cost:.4g}; "
+      f"the plan is at the force limit {100 * saturated_fraction:.0f} % of the time")
+
+# %% [markdown]
+# ## 5. The same push for every controller, each in its own diagram (a fresh plant)
+
+# %%
+pulse = Pulse(1.0, 1.1, (0.0, 1.5))  # 1.5 N m on the pole for 0.1 s
+controllers = {
+    "feed-forward": lambda: FeedforwardController(solution),
+    "saturated LQR (28)": lambda: SaturatedLinearFeedbackController(
+        solution, gains=lqr_gains(problem, solution)),
+    "CI": lambda: ConstrainedFeedbackController(solution),
+}
+runs = {name: simulate(cart_pole(), make(), problem, pulse) for name, make in controllers.items()}
+errors = {name: float(np.linalg.norm(x[-1] - UPRIGHT)) for name, (_, x, _) in runs.items()}
+
+# %% [markdown]
+# ## 6. What a plant that cannot be used says
+
+# %%
+messages = unusable_plants()
+for case, message in messages.items():
+    print(f"unusable plant ({case}): {message}")
+
+# %% [markdown]
+# ## 7. The result: the distance from the upright at T, and the runs
+
+# %%
+for name, error in errors.items():
+    print(f"{name:>20}: |x(T) - upright| = {error:.4f}")
+fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+axes[0].plot(solution.t, solution.x[:, 1], color="0.6", lw=3, label="plan")
+for name, (t, x, u) in runs.items():
+    axes[0].plot(t, x[:, 1], lw=1, label=name)
+    axes[1].step(t, u[:, 0], where="pre", lw=0.8, label=name)
+for ax in axes:
+    ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0, label="push")
+axes[1].axhline(FORCE_LIMIT, color="k", ls="--", lw=0.8, label="force limit")
+axes[1].axhline(-FORCE_LIMIT, color="k", ls="--", lw=0.8)
+axes[0].set_ylabel("pole angle [rad]")
+axes[0].legend(fontsize=8, loc="lower right")
+axes[1].set_ylabel("cart force [N]")
+axes[1].set_xlabel("t [s]")
+print("wrote", show_figure(fig, options.out / "tutorial03.png"))

@@ -13,10 +13,10 @@ This file is everything a new plant needs:
    adds its own Meshcat drawing.
 
 Then the jobs run it: ``python tutorials/04_acrobot_experiment.py --out out/acrobot``
-writes the report (results.json, acrobot.png, scenario.yaml, replay.html) and a
-small sweep (runs.jsonl, summary.json, sweep.png). ``register_case(AcrobotCase)``
-would make it a ``cofc-drake`` command in this process; an entry point in the group
-``cofc_drake.cases`` of a package does so for good.
+(or its cells, opened as a notebook) writes the report (results.json, acrobot.png,
+scenario.yaml, replay.html) and a small sweep (runs.jsonl, summary.json, sweep.png).
+``register_case(AcrobotCase)`` would make it a ``cofc-drake`` command in this process;
+an entry point in the group ``cofc_drake.cases`` of a package does so for good.
 """
 
 # %%
@@ -38,11 +38,24 @@ from cofc_drake import (
     QuadraticRunningCost,
     QuadraticTerminalCost,
     RunOptions,
+    SolverOptions,
+    override_scenario,
+    script_arguments,
+    show_image,
     simulator_config_for,
 )
 from cofc_drake.jobs import report, sweep
 
 UPRIGHT = np.array([np.pi, 0.0, 0.0, 0.0])
+
+# %% tags=["parameters"]
+# The options: from the command line in a script, these defaults in a notebook.
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("out/acrobot"), help="output folder")
+parser.add_argument("--runs", type=int, default=4, help="runs of the sweep")
+parser.add_argument("--scenario-text", default="{}", metavar="YAML",
+                    help="fields set over the scenario, e.g. '{run: {solver: {max_iterations: 60}}}'")
+options = script_arguments(parser)
 
 
 # %%
@@ -56,6 +69,7 @@ class AcrobotScenario:
     torque_weight: float = 0.01
     terminal_weight: list[float] = dataclasses.field(default_factory=lambda: [100.0, 100.0, 10.0, 10.0])
     run: RunOptions = dataclasses.field(default_factory=lambda: RunOptions(
+        solver=SolverOptions(max_iterations=500),  # the refinement converges after about 320
         perturbations=[Pulse(1.5, 1.7, [2.0])], simulator=simulator_config_for(0.01, 1e-8),
         controllers=ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=30),
         sweep=PulseDistribution(count=1, start=[0.5, 3.0], duration=[0.1, 0.3], amplitude=[-2.0, 2.0])))
@@ -90,18 +104,36 @@ class AcrobotCase(Case):
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
 
 
-# %%
-def main(out_dir: pathlib.Path, scenario: AcrobotScenario | None = None, *, runs: int = 4,
-         progress: bool = True) -> dict:
-    """The report and a `runs`-run sweep of the acrobot, with the project's jobs."""
-    experiment = Experiment(AcrobotCase(), scenario)
-    results = report.run_and_report(experiment, out_dir=out_dir / "report", progress=progress)
-    summary = sweep.run(out_dir / "sweep", experiment, runs=runs, workers=1, progress=progress)
-    return {"experiment": experiment, "results": results, "sweep": summary}
-
+# %% [markdown]
+# ## The report and a small sweep, by the project's own jobs
 
 # %%
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/acrobot")
-    main(pathlib.Path(parser.parse_args().out))
+experiment = Experiment(AcrobotCase(), override_scenario(AcrobotScenario(), options.scenario_text))
+results = report.run_and_report(experiment, out_dir=options.out / "report")
+summary = sweep.run(options.out / "sweep", experiment, runs=options.runs, workers=1)
+
+# %% [markdown]
+# ## The result, and why CI loses to the saturated LQR here
+#
+# Through the push, CI ends nearer the upright than feed-forward by a factor of about 40,
+# but the saturated LQR (28) does better than CI: about 0.98 of the plan's cost against
+# about 2.3 in the report, and in the sweep too. That is a property of the law, not of
+# this case's set-up. CI's feedback (18) is the box QP on the cQP coefficients of the
+# plan, whose Hessian comes from the Lyapunov-type R of (11): the cost-to-go of the
+# *open-loop* plan, as if no later input reacted to the push. The first-order optimal
+# correction where the input is free is the Riccati one, which the LQR gains are. The
+# acrobot's plan is free most of the time (the table's last column) and the upright is
+# unstable, so every later input does react, and the open-loop R misjudges the push.
+# Where the input sits at its bound, (18) is exact and (28) is not; `cofc-drake
+# appendix` measures both against re-solves (docs/comparisons.md, "The Appendix's claim").
+
+# %%
+plan, problem = experiment.solution, experiment.problem
+at_bound = np.mean(np.isclose(plan.u, problem.u_min) | np.isclose(plan.u, problem.u_max))
+print(f"plan: {plan.status} after {plan.iterations} iterations, cost {plan.cost:.6g}, "
+      f"input at its bound on {100 * at_bound:.0f} % of the knots")
+print(f"{'response':>14} {'cost / plan':>12} {'|x(T) - upright|':>17} {'sweep median':>13}")
+for name, entry in results["responses"].items():
+    print(f"{name:>14} {entry['normalized']:12.4g} {entry['task_error']:17.4g} "
+          f"{summary[name]['normalized_median']:13.4g}")
+show_image(options.out / "report" / experiment.case.figure_name)

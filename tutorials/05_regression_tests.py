@@ -1,6 +1,7 @@
 """Tutorial 5: guard your controller with a golden run, on Drake's pendulum.
 
-Run it with ``python tutorials/05_regression_tests.py [--out DIR]``. The pendulum swings
+Run it as a script, ``python tutorials/05_regression_tests.py [--out DIR]``, or open it
+as a notebook (jupytext, VS Code) and run its cells. The pendulum swings
 up under a torque limit below its gravity torque; CI follows the plan through a push.
 The tutorial records the closed loop as a golden (`cofc_drake.testing.record_golden`),
 checks a fresh run against it (bit for bit here: deterministic mode), checks the run's
@@ -29,9 +30,18 @@ from cofc_drake import (
     SolverOptions,
     SuccessiveApproximationSolver,
     make_pendulum_swing_up_problem,
+    script_arguments,
+    show_image,
     simulate_closed_loop,
     testing,
 )
+
+# %% tags=["parameters"]
+# The options: from the command line in a script, these defaults in a notebook.
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(tempfile.mkdtemp()),
+                    help="where the golden and the plot go (default: a fresh temporary folder)")
+options = script_arguments(parser)
 
 
 # %%
@@ -48,29 +58,28 @@ def closed_loop(problem, solution, *, gain_scale: float = 1.0) -> RunLog:
                                 state_names=["theta", "theta_dot"], input_names=["tau"])
 
 
-# %%
-def main(out_dir: pathlib.Path) -> dict:
-    """Step 2: record, check, break, read the report."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    problem = make_pendulum_swing_up_problem(horizon=3.5)
-    solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=100)).solve()
-    golden = testing.record_golden(closed_loop(problem, solution), out_dir / "pendulum_ci.npz")
-    again = testing.compare_with_golden(closed_loop(problem, solution), golden)
-    print("the same controller:", again.report())
-    invariants = testing.check_invariants(closed_loop(problem, solution), u_min=problem.u_min,
-                                          u_max=problem.u_max, max_fallbacks=0, problem=problem,
-                                          plan_cost=solution.cost, max_cost_factor=10.0)
-    print("invariants:", "all hold" if not invariants else "; ".join(invariants))
-    broken_log = closed_loop(problem, solution, gain_scale=1.1)
-    broken = testing.compare_with_golden(broken_log, golden)
-    print("a gain 10 % off:", broken.report())
-    plot = testing.plot_comparison(broken_log, golden, out_dir / "pendulum_ci_comparison.png", broken)
-    print(f"wrote {golden} and {plot}")
-    return {"again": again, "invariants": invariants, "broken": broken, "plot": plot}
-
+# %% [markdown]
+# ## 2. Record the golden, compare a fresh run with it, check the invariants
 
 # %%
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path(tempfile.mkdtemp()))
-    main(parser.parse_args().out)
+options.out.mkdir(parents=True, exist_ok=True)
+problem = make_pendulum_swing_up_problem(horizon=3.5)
+solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=100)).solve()
+golden = testing.record_golden(closed_loop(problem, solution), options.out / "pendulum_ci.npz")
+again = testing.compare_with_golden(closed_loop(problem, solution), golden)
+print("the same controller:", again.report())
+invariants = testing.check_invariants(closed_loop(problem, solution), u_min=problem.u_min,
+                                      u_max=problem.u_max, max_fallbacks=0, problem=problem,
+                                      plan_cost=solution.cost, max_cost_factor=10.0)
+print("invariants:", "all hold" if not invariants else "; ".join(invariants))
+
+# %% [markdown]
+# ## 3. The result: break the controller and read the report and the plot
+
+# %%
+broken_log = closed_loop(problem, solution, gain_scale=1.1)
+broken = testing.compare_with_golden(broken_log, golden)
+print("a gain 10 % off:", broken.report())
+plot = testing.plot_comparison(broken_log, golden, options.out / "pendulum_ci_comparison.png", broken)
+print(f"wrote {golden} and {plot}")
+show_image(plot)

@@ -12,12 +12,12 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort, System
 from pydrake.systems.primitives import Adder, LogVectorOutput
-from tqdm.auto import tqdm
 
 from cofc_drake._validation import as_vector
 from cofc_drake.controllers import PolicyController, Status, status_columns
 from cofc_drake.dynamics.discrete import control_input_port, simulator_config_for
 from cofc_drake.perturbations import make_pulse_source
+from cofc_drake.progress import Progress
 
 # --- one closed-loop run ------------------------------------------------------------------------
 
@@ -148,15 +148,15 @@ def run_diagram(diagram: Diagram, *, controller: str, duration: float, simulator
     set_initial_state(context)
     simulator.Initialize()
     chunks = max(1, int(round(duration / 0.1)))
-    bar = tqdm(total=chunks, desc=f"simulate {controller}", disable=not progress, leave=False)
+    bar = Progress(chunks, title=f"simulate {controller}", enabled=progress, unit="chunk")
     start = time.perf_counter()
     try:
         for i in range(1, chunks + 1):
             simulator.AdvanceTo(duration * i / chunks)
             bar.update(1)
     finally:
-        bar.close()
-    wall = time.perf_counter() - start
+        wall = time.perf_counter() - start
+        bar.close(f"{duration:g} s simulated in {wall:.1f} s")
     logs = {name: diagram.GetSubsystemByName(f"{name}_logger").FindLog(context)
             for name in ("state", "actuation", "status", *signals)}
     return RunLog(controller=controller, t=logs["state"].sample_times(), x=logs["state"].data().T,

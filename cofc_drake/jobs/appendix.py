@@ -18,14 +18,15 @@ import json
 import pathlib
 
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.systems.primitives import LinearSystem
-from tqdm.auto import tqdm
 
 from cofc_drake.controllers import riccati_coefficients
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.experiment import Experiment
 from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.progress import Progress
 from cofc_drake.qp.box_qp import BoxQP
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
@@ -66,7 +67,9 @@ def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e
     out = []
     work = [(k, eps) for k in knots for eps in epsilons]
     rows = {}
-    for k, eps in tqdm(work, desc=f"appendix {label}", disable=not progress, leave=False):
+    bar = Progress(len(work), title=f"appendix {label}: re-solves", enabled=progress, unit="re-solve")
+    for k, eps in work:
+        bar.update(1)
         dx = eps * direction
         truth, status = true_correction(problem, solution, k, dx, options)
         laws = corrections(problem, solution, riccati, k, dx)
@@ -74,6 +77,7 @@ def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e
             "eps": eps, "truth": truth.tolist(), "status": status,
             "errors": {name: float(np.linalg.norm(du - truth)) for name, du in laws.items()},
             "truth_norm": float(np.linalg.norm(truth))})
+    bar.close()
     for k, entries in rows.items():
         u_k = solution.u[k]
         at_bound = bool(np.any(np.isclose(u_k, problem.u_min) | np.isclose(u_k, problem.u_max)))
@@ -90,14 +94,9 @@ def measure(problem, solution, options, *, knots, epsilons=(1e-1, 3e-2, 1e-2, 3e
 
 
 def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cases = list(results["cases"])
-    fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5), constrained_layout=True,
-                             squeeze=False)
+    fig = Figure(figsize=(6 * len(cases), 4.5), constrained_layout=True)  # no pyplot: no global state
+    axes = fig.subplots(1, len(cases), squeeze=False)
     styles = {"18": ("tab:blue", "o"), "37": ("tab:orange", "s"), "28": ("tab:green", "^")}
     for ax, case in zip(axes[0], cases, strict=True):
         for entry in results["cases"][case]["knots"]:
@@ -114,7 +113,6 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     save_figure(fig, path)
-    plt.close(fig)
     return path
 
 

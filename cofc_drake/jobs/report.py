@@ -13,11 +13,11 @@ configuration are kept unless ``overwrite``.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pathlib
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from cofc_drake.experiment import Experiment, RunLog, save_scenario, scenario_dict
 from cofc_drake.files import write_text_atomically
@@ -43,8 +43,8 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, 
     Meshcat on 127.0.0.1 unless `meshcat` (e.g. a live one) is given."""
     names = [n for n in experiment.case.replay_controllers if logs is None or n in logs] or (
         [next(iter(logs))] if logs else [experiment.case.replay_controllers[0]])
-    if meshcat is None:
-        meshcat = start_meshcat()
+    if meshcat is None:  # only to record the file: no live view, nothing to announce
+        meshcat = start_meshcat(announce=False)
     if logs is None:
         logs = {name: experiment.simulate(name) for name in names}
     playback = experiment.case.make_playback(experiment, meshcat, {name: logs[name] for name in names})
@@ -81,8 +81,28 @@ def realtime_cii(experiment: Experiment, deterministic: dict | None, *, progress
             "deterministic": deterministic}
 
 
+def default_out_dir(experiment: Experiment, root: str | pathlib.Path = "out") -> pathlib.Path:
+    """Where a report goes when no folder is named: ROOT/<case> for the case's default
+    scenario, ROOT/<case>-<8 hex digits of the scenario> for any other, so that runs of
+    different configurations never meet in one folder."""
+    scenario = scenario_dict(experiment.scenario)
+    if scenario == scenario_dict(experiment.case.scenario_type()):
+        return pathlib.Path(root) / experiment.name
+    digest = hashlib.sha256(json.dumps(scenario, sort_keys=True).encode()).hexdigest()[:8]
+    return pathlib.Path(root) / f"{experiment.name}-{digest}"
+
+
+def _changed_keys(old, new, prefix: str = "") -> list[str]:
+    """The dotted keys (``run.solver.max_iterations``) at which two nested mappings differ."""
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return [] if old == new else [prefix or "(all)"]
+    return [changed for key in sorted(set(old) | set(new), key=str)
+            for changed in _changed_keys(old.get(key), new.get(key), f"{prefix}{key}" if not prefix
+                                         else f"{prefix}.{key}")]
+
+
 def _differences(path: pathlib.Path, name: str, problem: dict) -> list[str]:
-    """The top-level scenario keys in which the results at `path` differ from `problem`
+    """The scenario keys (dotted) in which the results at `path` differ from `problem`
     (["results.json"] when the file is not a report of experiment `name`)."""
     try:
         old = json.loads(path.read_text())
@@ -91,7 +111,7 @@ def _differences(path: pathlib.Path, name: str, problem: dict) -> list[str]:
         old_problem = None
     if not isinstance(old_problem, dict):
         return [path.name]
-    return sorted(key for key in set(old_problem) | set(problem) if old_problem.get(key) != problem.get(key))
+    return _changed_keys(old_problem, problem)
 
 
 def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers=None,
@@ -137,8 +157,7 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     save_scenario(experiment.scenario, out_dir / "scenario.yaml")
     solver = experiment.solve(progress=progress, check=check, cache=cache)
     written = ["scenario.yaml"]
-    logs = {name: experiment.simulate(name, progress=progress)
-            for name in tqdm(controllers, desc="responses", disable=not progress, leave=False)}
+    logs = {name: experiment.simulate(name, progress=progress) for name in controllers}
     logs.update(experiment.case.extra_responses(experiment, progress=progress))
     results = {"experiment": experiment.name, "problem": problem,
                "solver": solver, "plan": experiment.case.plan_summary(experiment),

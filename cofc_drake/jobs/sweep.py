@@ -30,13 +30,14 @@ import pathlib
 import time
 
 import numpy as np
-from tqdm.auto import tqdm
+from matplotlib.figure import Figure
 
 from cofc_drake.experiment import Experiment, save_scenario, scenario_dict
 from cofc_drake.files import open_for_appending, save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
 from cofc_drake.limits import require_work
 from cofc_drake.pools import process_pool
+from cofc_drake.progress import Progress
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -286,8 +287,8 @@ def run_sweep(tasks: list[dict], out_dir: pathlib.Path, *, executor=None, worker
     with contextlib.ExitStack() as stack:
         if executor is None:
             executor = stack.enter_context(process_pool(workers, len(todo)))  # ended at once by Ctrl-C
-        bar = stack.enter_context(tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="sweep",
-                                       disable=not progress))
+        bar = stack.enter_context(Progress(len(tasks), initial=len(tasks) - len(todo), title="sweep",
+                                           enabled=progress, unit="run"))
         futures = {executor.submit(function, task): task["run"] for task in todo}
         stream = stack.enter_context(open_for_appending(path))
         for future in concurrent.futures.as_completed(futures):
@@ -324,22 +325,17 @@ def summarize(records: dict[int, dict], *, success_threshold: float = 5.0) -> di
 
 
 def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normalised cost") -> pathlib.Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = sorted({name for r in records.values() for name in r["controllers"]})
     data = [[r["controllers"][n]["normalized"] for r in records.values() if n in r["controllers"]]
             for n in names]
-    fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2, 4.5), constrained_layout=True)
+    fig = Figure(figsize=(1.6 * len(names) + 2, 4.5), constrained_layout=True)  # no pyplot: no global state
+    ax = fig.subplots()
     ax.boxplot(data, showfliers=True)
     ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
     ax.set_yscale("log")
     ax.set_ylabel(ylabel)
     ax.set_title(f"{len(records)} runs, the same draws for every controller")
     save_figure(fig, path)
-    plt.close(fig)
     return path
 
 

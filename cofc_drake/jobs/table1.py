@@ -16,14 +16,15 @@ import json
 import pathlib
 
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.systems.analysis import Simulator
-from tqdm.auto import tqdm
 
 from cofc_drake.controllers import ControllerOptions, Status, make_controller, make_plan
 from cofc_drake.experiment import Experiment, save_scenario
 from cofc_drake.files import save_figure, write_text_atomically
 from cofc_drake.jobs.report import write_replay
 from cofc_drake.limits import require_work
+from cofc_drake.progress import Progress
 from cofc_drake.solvers.solver import SolverOptions
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
@@ -92,9 +93,12 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
     x_measured = solution.x[0] + offset * np.ones(problem.num_states)
     medians = {name: [] for name in CONTROLLERS}
     work = [(name, nt) for nt in horizons for name in CONTROLLERS]
-    for name, nt in tqdm(work, desc=f"table1 {label}", disable=not progress, leave=False):
-        controller = make(name, plan, int(nt), options=options)
-        medians[name].append(float(np.median(step_times(controller, x_measured, steps))))
+    with Progress(len(work), title=f"table1 {label}: step times", enabled=progress, unit="timing") as bar:
+        for name, nt in work:
+            bar.set_description(f"table1 {label}: {name} at nT = {nt}")
+            controller = make(name, plan, int(nt), options=options)
+            medians[name].append(float(np.median(step_times(controller, x_measured, steps))))
+            bar.update(1)
     slopes = {name: fit_slope(horizons, values) for name, values in medians.items()}
     # the fixed per-step overhead (Python, the systems framework) flattens the small horizons:
     # the slope over the three largest is the closer to the asymptotic exponent
@@ -111,14 +115,9 @@ def measure(problem, solution, horizons, *, steps: int = 5, offset: float = 1e-3
 
 
 def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     cases = list(results["cases"])
-    fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5), constrained_layout=True,
-                             squeeze=False)
+    fig = Figure(figsize=(6 * len(cases), 4.5), constrained_layout=True)  # no pyplot: no global state
+    axes = fig.subplots(1, len(cases), squeeze=False)
     colors = {"ci": "0.1", "cii": "tab:red", "rti": "tab:purple"}
     for ax, case in zip(axes[0], cases, strict=True):
         entry = results["cases"][case]
@@ -134,7 +133,6 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     save_figure(fig, path)
-    plt.close(fig)
     return path
 
 
@@ -148,7 +146,7 @@ def closed_loop(experiment: Experiment, *, slow: bool = False, progress: bool = 
         names = [n for n in experiment.case.closed_loop_controllers
                  if slow or n not in experiment.case.slow_controllers]
     out = {}
-    for name in tqdm(names, desc=f"closed loop {experiment.name}", disable=not progress, leave=False):
+    for name in names:
         log = experiment.simulate(name, progress=progress)
         if logs is not None:
             logs[name] = log

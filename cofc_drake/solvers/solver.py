@@ -49,18 +49,19 @@ iterations against SNOPT's 0.45. `min_eigenvalue` is its main tuning knob when L
 """
 
 import dataclasses
+import sys
 import time
 import warnings
 from collections.abc import Callable
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, Trajectory, linearize
 from cofc_drake.limits import require_work
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.progress import Progress
 from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
 from cofc_drake.solvers.starts import (
@@ -72,6 +73,7 @@ from cofc_drake.solvers.starts import (
     choose_candidates,
     coarse_knots,
     coarse_problem,
+    coinciding_starts,
     default_starts,
     first_nonfinite_knot,
     forked_map,
@@ -396,6 +398,8 @@ class SuccessiveApproximationSolver:
             if initial_guess is None or isinstance(initial_guess, list):
                 starts = self.default_starts() if initial_guess is None else as_starts(initial_guess)
                 candidates, diagnostics = self._multi_start(starts, progress=progress)
+                if initial_guess is None:
+                    diagnostics["starts"] += coinciding_starts(self.problem, self.options.starts)
             else:
                 u = inputs_for(self.problem, initial_guess)
                 bad = first_nonfinite_knot(self.problem.dynamics.rollout(self.problem.x0, u))
@@ -420,7 +424,7 @@ class SuccessiveApproximationSolver:
             solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
             for text in solution.diagnostics["warnings"]:
                 if progress:
-                    tqdm.write(f"warning: {text}")
+                    print(f"warning: {text}", file=sys.stderr)
                 warnings.warn(text, SolveWarning, stacklevel=2)
         return solution
 
@@ -439,12 +443,13 @@ class SuccessiveApproximationSolver:
                                         callback=callback if here else None)
             return solution, dict(self.timings)
 
-        bar = tqdm(total=len(candidates), disable=here or not progress, leave=False, unit="start",
-                   desc=f"refining {len(candidates)} starts on {workers} workers")
-        try:
+        bar = Progress(len(candidates), title=f"refining {len(candidates)} starts on "
+                       f"{self.problem.num_knots} knots, {workers} workers", enabled=progress and not here,
+                       unit="start")
+        with bar:
             results = forked_map(refine, len(candidates), workers=workers, done=lambda i, r: bar.update(1))
-        finally:
-            bar.close()
+            bar.close("costs " + ", ".join(f"{solution.cost:.6g} ({solution.status.replace('_', ' ')})"
+                                           for solution, _ in results))
         timings: dict[str, float] = {}
         for solution, phases in results:
             for phase, seconds in phases.items():
@@ -470,8 +475,8 @@ class SuccessiveApproximationSolver:
         mu = opts.initial_regularization if resume is None else resume["regularization"]
         status = "max_iterations"
         iterations = 0
-        bar = tqdm(total=opts.max_iterations, desc=f"solve on {p.num_knots} knots", disable=not progress,
-                   leave=False)
+        bar = Progress(opts.max_iterations, title=f"solve on {p.num_knots} knots", enabled=progress,
+                       unit="iteration")
         strategy = STRATEGIES[opts.subproblem](self)
         if resume is not None:
             strategy.restore(resume["strategy"])
@@ -495,7 +500,8 @@ class SuccessiveApproximationSolver:
                     status = "converged"
                     break
         finally:
-            bar.close()
+            bar.close(f"{status.replace('_', ' ')} after {iterations} iterations, cost {cost:.6g} "
+                      f"({time.perf_counter() - start:.1f} s)")
         shift = mu if strategy.regularization_in_cqp else 0.0
         solution = self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                              status=status, regularization=shift,

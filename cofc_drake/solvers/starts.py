@@ -23,11 +23,11 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from cofc_drake._validation import pool_size
 from cofc_drake.pools import process_pool
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.progress import Progress
 
 STARTS = ("zero", "midpoint", "lower bound", "upper bound", "problem policy")
 """The named default starts (`default_starts`), in the order they are tried."""
@@ -60,6 +60,16 @@ def as_starts(guesses) -> list[Start]:
     return starts
 
 
+def constant_starts(problem: OptimalControlProblem) -> dict[str, np.ndarray]:
+    """The constant starts by name: zero (clipped into U), and the bounds' midpoint and ends
+    when both bounds are finite."""
+    constants = {"zero": problem.clip(np.zeros(problem.num_inputs))}
+    if np.all(np.isfinite(problem.u_min) & np.isfinite(problem.u_max)):
+        constants.update({"midpoint": 0.5 * (problem.u_min + problem.u_max),
+                          "lower bound": problem.u_min, "upper bound": problem.u_max})
+    return constants
+
+
 def default_starts(problem: OptimalControlProblem, *, num_knots: int, names=STARTS,
                    random_starts: int = 3, seed: int = 0) -> list[Start]:
     """The default set: of `names`, zero, the bounds' midpoint and ends as constants and
@@ -70,10 +80,7 @@ def default_starts(problem: OptimalControlProblem, *, num_knots: int, names=STAR
     the bounds and the midpoint only when both bounds are finite.
     """
     finite = np.isfinite(problem.u_min) & np.isfinite(problem.u_max)
-    constants = {"zero": problem.clip(np.zeros(problem.num_inputs))}
-    if np.all(finite):
-        constants.update({"midpoint": 0.5 * (problem.u_min + problem.u_max),
-                          "lower bound": problem.u_min, "upper bound": problem.u_max})
+    constants = constant_starts(problem)
     starts: list[Start] = []
     for name in names:
         value = constants.get(name)
@@ -88,6 +95,22 @@ def default_starts(problem: OptimalControlProblem, *, num_knots: int, names=STAR
     if policy is not None and "problem policy" in names:
         starts.append(Start("problem policy", policy))
     return starts
+
+
+def coinciding_starts(problem: OptimalControlProblem, names=STARTS) -> list[dict]:
+    """The records of the named constant starts that `default_starts` leaves out because an
+    earlier one is the same input (the lower bound is zero on the case study), each with
+    its reason under "dropped" and the start it equals under "same_as"."""
+    kept = {start.name: start.guess for start in default_starts(problem, num_knots=1, names=names,
+                                                                  random_starts=0)}
+    constants = constant_starts(problem)
+    records = []
+    for name in names:
+        if name in constants and name not in kept:
+            same = next(other for other, guess in kept.items() if np.array_equal(guess, constants[name]))
+            records.append({"name": name, "same_as": same,
+                            "dropped": f"not solved: the same constant input as the start {same!r}"})
+    return records
 
 
 def resample(u: np.ndarray, num_knots: int) -> np.ndarray:
@@ -200,10 +223,11 @@ def auto_workers(num_jobs: int) -> int:
 
     Forking copies only the calling thread, so a lock another thread holds stays held
     in the child: with threads running (a Meshcat server, a controller's preparation
-    worker) the starts run serially. tqdm's monitor thread only wakes every few seconds
-    to check stalled bars and the workers draw none. A daemonic process (a
-    multiprocessing pool's worker) may not have children. Only on Linux: Windows cannot
-    fork, and on macOS a forked child may crash in the system's own libraries.
+    worker) the starts run serially. tqdm's monitor thread (behind a terminal's
+    progress bar) only wakes every few seconds to check stalled bars, and the workers
+    draw none. A daemonic process (a multiprocessing pool's worker) may not have
+    children. Only on Linux: Windows cannot fork, and on macOS a forked child may crash
+    in the system's own libraries.
     """
     others = [t for t in threading.enumerate()
               if t is not threading.main_thread() and type(t).__name__ != "TMonitor"]
@@ -261,10 +285,13 @@ def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool 
     """Solves every job (name, inputs on the solver's grid[, resume state]) with `solver`;
     returns [(record, u, resume state)] in the order of `jobs` (see `_solve_one`), in
     `workers` forked processes when workers > 1 (`forked_map`)."""
-    bar = tqdm(total=len(jobs), disable=not progress, leave=False, unit="start")
-    if workers > 1 and len(jobs) > 1:
-        bar.set_description(f"{len(jobs)} {description}s on {pool_size(workers, len(jobs))} workers")
+    processes = pool_size(workers, len(jobs)) if workers > 1 and len(jobs) > 1 else 1
+    plural = "s" if len(jobs) != 1 else ""
+    title = f"{len(jobs)} {description}{plural} on {solver.problem.num_knots} knots" + (
+        f", {processes} workers" if processes > 1 else "")
+    bar = Progress(len(jobs), title=title, enabled=progress, unit=description)
     best = np.inf
+    start = time.perf_counter()
 
     def starting(index):
         bar.set_description(f"{description} {index + 1}/{len(jobs)} ({jobs[index][0]})")
@@ -280,7 +307,7 @@ def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool 
         return forked_map(lambda i: _solve_one(solver, *jobs[i]), len(jobs), workers=workers,
                           starting=starting, done=done)
     finally:
-        bar.close()
+        bar.close(f"best cost {best:.6g} ({time.perf_counter() - start:.1f} s)")
 
 
 def screen(records: list[dict], plans: list, *, abandon_ratio: float, iterations: int,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatParams, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
@@ -13,9 +15,23 @@ LINK_LENGTH = 1.0  # [m], drawing only
 SPRING_LENGTH = 0.8  # [m], drawing only: the spring's full length at z = 0
 
 
-def start_meshcat(port: int | None = None) -> Meshcat:
-    """A Meshcat server listening on 127.0.0.1 only (Drake's default listens on all interfaces)."""
-    return Meshcat(MeshcatParams(host="127.0.0.1", port=port))
+def start_meshcat(port: int | None = None, *, announce: bool = True) -> Meshcat:
+    """A Meshcat server listening on 127.0.0.1 only (Drake's default listens on all interfaces).
+
+    Args:
+        port: The port (None: Drake's first free one from 7000).
+        announce: False keeps Drake's "Meshcat listening for connections at ..." out of
+            the log: for a Meshcat that only records a replay file, or whose caller
+            prints its address itself.
+    """
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    if not announce:
+        drake_log.setLevel(max(level, logging.WARNING))
+    try:
+        return Meshcat(MeshcatParams(host="127.0.0.1", port=port))
+    finally:
+        drake_log.setLevel(level)
 
 
 class VariableStiffnessJointVisualizer(LeafSystem):
