@@ -399,14 +399,11 @@ class Ur10Case(Case):
         terminal, objective = subtask_errors(s, log)
         controlled = log.t < s.duration - 1e-9
         at_bound = np.any(np.abs(log.u[controlled]) >= U_MAX * (1 - 1e-9), axis=1)
-        trip = first_limit_trip(log.t, log.x)
         return {
             "terminal_errors": terminal,
-            "terminal_errors_units": "rad, norm of the joint-position error at the end of each sub-task",
             "objective": objective,
             "saturated_fraction": float(np.mean(at_bound)),
-            "limit_trip_time": None if trip is None else trip["time"],
-            "limit_trip": trip,
+            "limit_trip": first_limit_trip(log.t, log.x),
             "position_limit_trip": first_limit_trip(log.t, log.x, kinds=("position",)),
             "velocity_limit_exceeded_fraction": float(np.mean(np.any(
                 np.abs(log.x[:, NUM_JOINTS:]) > joint_limits()[2], axis=1))),

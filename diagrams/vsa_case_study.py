@@ -21,6 +21,7 @@ from cofc_drake._validation import check_field_types
 from cofc_drake.controllers import AnalyticStiffnessLaw, ControllerOptions
 from cofc_drake.dynamics.discrete import simulator_config_for
 from cofc_drake.experiment import Case, Experiment, RunLog, RunOptions, Shorthand, add_loggers
+from cofc_drake.experiment.case import solve_time_text
 from cofc_drake.files import save_figure
 from cofc_drake.perturbations import Pulse, PulseDistribution, make_pulse_source
 from cofc_drake.plants.variable_stiffness_joint import (
@@ -200,11 +201,13 @@ class VsaCase(Case):
     def describe_solve(self, experiment: Experiment, solver: dict) -> str:
         entry, d = solver["vsa"], experiment.solution.diagnostics
         refined = ", ".join(repr(r["name"]) for r in d.get("refinements", []))
-        text = (f"solver: {len(d.get('starts', []))} starts on {d.get('grid_knots')} knots "
-                f"({len(d.get('survivors', []))} past screening), refined {refined}, kept "
+        starts = d.get("starts", [])
+        same = [s["name"] for s in starts if "same_as" in s]
+        text = (f"solver: {len(starts) - len(same)} starts on {d.get('grid_knots')} knots "
+                + (f"(not solved, the same as another: {', '.join(map(repr, same))}; " if same else "(")
+                + f"{len(d.get('survivors', []))} past screening), refined {refined}, kept "
                 f"{d.get('refined')!r}; {entry['status']} after {entry['iterations']} iterations on "
-                f"{experiment.solution.num_knots} knots, cost {entry['cost']:.6g} in "
-                f"{entry['seconds']:.1f} s")
+                f"{experiment.solution.num_knots} knots, cost {entry['cost']:.6g}" + solve_time_text(entry))
         if entry.get("reference_cost") is not None:
             text += f"; SNOPT started from our plan: {entry['reference_cost']:.6g}"
         shape = self.plan_summary(experiment)

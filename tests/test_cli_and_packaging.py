@@ -70,6 +70,20 @@ def test_vsa_realtime_runs_cii_paced_to_the_wall_clock(tmp_path):
     assert np.isfinite(realtime["summary"]["cost"]) and realtime["deterministic"] is not None
 
 
+def test_every_help_text_is_plain(capsys):
+    """Help is read in a terminal: no reStructuredText or Markdown markup from docstrings."""
+    jobs = [*sorted(cofc_drake.cases()), "table1", "appendix", "sweep"]
+    for argv in (["--help"], *[[job, "--help"] for job in jobs]):
+        with pytest.raises(SystemExit) as exit_:
+            main(argv)
+        assert exit_.value.code == 0
+        text = capsys.readouterr().out
+        assert text.startswith("usage: cofc-drake")
+        for markup in ("``", ":class:", ":func:", "**", ".. "):
+            assert markup not in text, f"{' '.join(argv)}: {markup!r} in the help"
+        assert not re.search(r"`[A-Za-z_]", text), f"{' '.join(argv)}: a backquoted name in the help"
+
+
 def test_the_version_is_the_installed_distributions(capsys):
     assert cofc_drake.__version__ == importlib.metadata.version("cofc-drake")
     with pytest.raises(SystemExit) as exit_info:

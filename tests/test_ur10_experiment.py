@@ -179,7 +179,7 @@ def test_cli_writes_results_plot_and_replay(tmp_path):
         assert len(entry["terminal_errors"]) == 2 and len(entry["objective"]) == 2
         assert all(isinstance(v, float) for v in entry["terminal_errors"] + entry["objective"])
         assert isinstance(entry["saturated_fraction"], float)
-        assert entry["limit_trip_time"] is None or isinstance(entry["limit_trip_time"], float)
+        assert entry["limit_trip"] is None or isinstance(entry["limit_trip"]["time"], float)
         assert 0 <= entry["max_abs_u_over_bound"] <= 1
     for name in SUBTASKS:
         solver = results["solver"][name]

@@ -52,6 +52,15 @@ class Shorthand:
     help: str = ""
 
 
+def solve_time_text(entry: dict) -> str:
+    """How long a report's solve took this run, and whether it was a solve at all: " in 2.1 s",
+    or " loaded from the plan cache in 0.05 s (solved in 55.2 s when it was cached)"."""
+    if entry.get("from_cache"):
+        return (f" loaded from the plan cache in {entry['seconds']:.2g} s (solved in "
+                f"{entry['cached_solve_seconds']:.1f} s when it was cached)")
+    return f" in {entry['seconds']:.1f} s"
+
+
 class Case:
     """The plant side of an experiment: subclass it, set `name` and `scenario_type`, and
     implement `problems`, `plant` (or `add_plant` or `make_diagram`) and `task_error`.
@@ -257,8 +266,7 @@ class Case:
         """Lines on the offline solve for the report's printout."""
         return "\n".join(
             f"solver {name}: {entry['status']}, {entry['iterations']} iterations, cost {entry['cost']:.6g}"
-            + (" (from the plan cache)" if entry.get("from_cache") else f" in {entry['seconds']:.1f} s")
-            for name, entry in solver.items())
+            + solve_time_text(entry) for name, entry in solver.items())
 
     def plan_summary(self, experiment: Experiment) -> dict:
         """The report's ``plan`` entry: figures of the offline plan."""

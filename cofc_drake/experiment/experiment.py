@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -172,6 +173,7 @@ class Experiment:
         solutions, figures = {}, {}
         for name, problem in self.problems().items():
             solver = SuccessiveApproximationSolver(problem, options=self.run.solver)
+            start = time.perf_counter()
             if cache is None:
                 solution, cached = solver.solve(progress=progress), False
             else:
@@ -179,8 +181,10 @@ class Experiment:
             solutions[name] = solution
             d = solution.diagnostics
             figures[name] = {"iterations": int(solution.iterations), "cost": float(solution.cost),
-                             "seconds": float(solution.seconds), "status": solution.status,
-                             "from_cache": bool(cached), "fingerprint": solution.problem_fingerprint,
+                             "seconds": time.perf_counter() - start, "status": solution.status,
+                             "from_cache": bool(cached),
+                             "cached_solve_seconds": float(solution.seconds) if cached else None,
+                             "fingerprint": solution.problem_fingerprint,
                              "regularization": float(solution.regularization),
                              "starts": d.get("starts", []), "refinements": d.get("refinements", []),
                              "refined_start": d.get("refined"), "warnings": d.get("warnings", [])}

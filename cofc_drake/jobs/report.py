@@ -159,7 +159,8 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     written = ["scenario.yaml"]
     logs = {name: experiment.simulate(name, progress=progress) for name in controllers}
     logs.update(experiment.case.extra_responses(experiment, progress=progress))
-    results = {"experiment": experiment.name, "problem": problem,
+    results = {"experiment": experiment.name, "task_error_measures": experiment.case.task_error_name,
+               "problem": problem,
                "solver": solver, "plan": experiment.case.plan_summary(experiment),
                "responses": {name: {**experiment.summary(log), "wall_seconds": log.wall_seconds}
                              for name, log in logs.items()}}

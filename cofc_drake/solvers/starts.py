@@ -289,7 +289,7 @@ def solve_starts(solver, jobs: list[tuple], *, workers: int = 1, progress: bool 
     plural = "s" if len(jobs) != 1 else ""
     title = f"{len(jobs)} {description}{plural} on {solver.problem.num_knots} knots" + (
         f", {processes} workers" if processes > 1 else "")
-    bar = Progress(len(jobs), title=title, enabled=progress, unit=description)
+    bar = Progress(len(jobs), title=title, enabled=progress and bool(jobs), unit=description)
     best = np.inf
     start = time.perf_counter()
 
