@@ -60,13 +60,13 @@ from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,
-    MARKER_COLOR,
-    PLAN_COLOR,
     Playback,
     PulseMarkers,
-    run_tint,
+    framing_camera,
+    run_colors,
     trajectory_source,
 )
+from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, controller_color, shade_pulses
 
 PI = np.pi
 X_A = np.array([0.0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0.0, *[0.0] * 6])
@@ -338,8 +338,6 @@ class Ur10Case(Case):
     labels = {"feedforward": "feed-forward", "ci": "CI (17)-(18)", "saturated_lqr": "saturated LQR (28)",
               "cii": "CII (19)-(21), capped", "riccati_cqp": "Riccati cQP (37)",
               "rti": "RTI-MPC (29), nT = 50", "offline_gated_feedback": "gated offline FB [6]"}
-    colors = {"feedforward": "k", "ci": "tab:blue", "saturated_lqr": "tab:green", "cii": "tab:red",
-              "riccati_cqp": "tab:orange", "rti": "tab:purple", "offline_gated_feedback": "tab:brown"}
     figure_name = "fig3.png"
     cost_name = "objective (26), summed / the plan's"
     task_error_name = "largest |q(T) - q*| [rad]"
@@ -454,30 +452,35 @@ class Ur10Case(Case):
         axes = fig.subplots(6, 2, sharex=True)
         plan = experiment.plan.solution
         lower, upper, _ = joint_limits()
+        colors = {name: controller_color(name, i) for i, name in enumerate(logs)}  # as in the replay
+        pulse = None
         for j in range(NUM_JOINTS):
             ax_q, ax_u = axes[j]
-            ax_q.plot(plan.t, plan.x[:, j], color="0.6", lw=2.5, label="plan (offline optimum)")
+            ax_q.plot(plan.t, plan.x[:, j], color=PLAN_COLOR, alpha=0.6, lw=2.5, label="plan (optimum)")
             for name, log in logs.items():
-                ax_q.plot(log.t, log.x[:, j], color=self.colors.get(name), lw=1.0,
-                          label=self.label(name))
+                ax_q.plot(log.t, log.x[:, j], color=colors[name], lw=1.0, label=self.label(name))
                 # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
-                ax_u.step(log.t, log.u[:, j], where="pre", color=self.colors.get(name), lw=0.8)
-            ax_u.axhline(U_MAX[j], color="tab:red", ls="--", lw=0.8)
-            ax_u.axhline(-U_MAX[j], color="tab:red", ls="--", lw=0.8)
+                ax_u.step(log.t, log.u[:, j], where="pre", color=colors[name], lw=0.8)
+            ax_u.axhline(U_MAX[j], color="k", ls="--", lw=0.8, label="input bound")
+            ax_u.axhline(-U_MAX[j], color="k", ls="--", lw=0.8)
             span = np.ptp(plan.x[:, j])
             low, high = plan.x[:, j].min() - 0.5 * span - 0.1, plan.x[:, j].max() + 0.5 * span + 0.1
             ax_q.set_ylim(max(low, lower[j]), min(high, upper[j]))
             ax_q.set_ylabel(f"q{j + 1} [rad]")
             ax_u.set_ylabel(f"u{j + 1} [Nm]")
-            for pulse in experiment.run.perturbations:
-                for ax in (ax_q, ax_u):
-                    ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+            pulse = shade_pulses((ax_q, ax_u), experiment.run.perturbations, end=experiment.duration)
             for end in s.boundaries()[:-1]:
                 for ax in (ax_q, ax_u):
                     ax.axvline(end, color="0.8", lw=0.6)
-        axes[0, 0].legend(fontsize=7, ncol=2, loc="upper right")
-        axes[0, 0].set_title("joint angles (grey: plan; shaded: perturbation; lines: sub-task ends)")
-        axes[0, 1].set_title("computed-torque control u (dashed: bounds)")
+        axes[0, 0].set_xlim(0.0, experiment.duration)
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        bound_handles, bound_labels = axes[0, 1].get_legend_handles_labels()
+        extra = [(h, h.get_label()) for h in (pulse,) if h is not None]
+        fig.legend([*handles, *bound_handles, *(h for h, _ in extra)],
+                   [*labels, *bound_labels, *(label for _, label in extra)],
+                   loc="outside upper center", ncol=4, fontsize=8)
+        axes[0, 0].set_title("joint angles (grey lines: sub-task ends)")
+        axes[0, 1].set_title("computed-torque control u")
         axes[-1, 0].set_xlabel("t [s]")
         axes[-1, 1].set_xlabel("t [s]")
         save_figure(fig, path)
@@ -487,18 +490,18 @@ class Ur10Case(Case):
         return [2.0, -2.4, 1.4], [0.0, 0.0, 0.5]
 
     def make_playback(self, experiment: Experiment, meshcat, logs: dict[str, RunLog]) -> Playback:
-        """The robots side by side along -y (the first in the URDF's colours, the others
-        tinted), each with the plan as an orange ghost on the same base, and a red
-        sphere on every link a pulse pushes while it pushes."""
+        """The robots side by side, left to right in the order of `logs` and of the legend,
+        each tinted in its controller's colour and labelled, with the plan as an orange
+        ghost on the same base, and a red sphere on every link a pulse pushes while it
+        pushes; the camera frames them."""
         builder = DiagramBuilder()
         scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
         plant = MultibodyPlant(0.0)  # kinematics only: it is not in the diagram, nothing integrates it
         plant.RegisterAsSourceForSceneGraph(scene_graph)
-        spacing, legend, windows, columns = 1.8, [], [], []
+        spacing, legend, windows, columns, labels = 1.8, [], [], [], []
         plan = experiment.plan.solution
-        for i, (name, log) in enumerate(logs.items()):
-            base = RigidTransform([0.0, -i * spacing, 0.0])
-            tint = run_tint(i)
+        for i, ((name, log), tint) in enumerate(zip(logs.items(), run_colors(logs), strict=True)):
+            base = RigidTransform([0.0, i * spacing, 0.0])
             for model_name, color, alpha, times, states in (
                     (name, tint, 1.0, log.t, log.x),
                     (f"{name}_plan", PLAN_COLOR, GHOST_ALPHA, plan.t, plan.x)):
@@ -511,7 +514,8 @@ class Ur10Case(Case):
                     if amplitude != 0.0:
                         path = f"/drake/visualizer/{name}/{JOINT_NAMES[joint]}_link/push"
                         windows.append((path, pulse.start, pulse.stop))
-            legend.append((self.label(name), (0.1, 0.45, 0.75) if tint is None else tint, 1.0))
+            legend.append((self.label(name), tint, 1.0))
+            labels.append((self.label(name), tint, [0.0, i * spacing, 1.45]))
         plant.Finalize()
         # one position trajectory for the whole plant, on the runs' knots
         times = logs[next(iter(logs))].t
@@ -529,11 +533,11 @@ class Ur10Case(Case):
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(
             publish_period=1 / 32, delete_on_initialization_event=False))
         for path in {path for path, _, _ in windows}:
-            meshcat.SetObject(path, Sphere(0.09), Rgba(*MARKER_COLOR, 0.9))
+            meshcat.SetObject(path, Sphere(0.09), Rgba(*PULSE_COLOR, 0.9))
             meshcat.SetProperty(path, "visible", False)
         builder.AddSystem(PulseMarkers(meshcat, windows=windows))
         legend += LEGEND_TAIL
-        middle = -0.5 * (len(logs) - 1) * spacing
-        extent = max(len(logs) * spacing, 2.0)
-        camera = ([0.9 + 0.45 * extent, middle - 0.15 * extent, 0.6 + 0.3 * extent], [0.0, middle, 0.6])
-        return Playback(builder.Build(), experiment.duration, legend, camera, keep=[plant])
+        # the arms reach about 1.2 m from their bases, at A and B in front (+x) of them
+        camera = framing_camera([-0.2, -0.5, 0.0], [0.6, (len(logs) - 1) * spacing + 0.5, 1.35],
+                                direction=[1.0, -0.1, 0.3], fill=0.95)
+        return Playback(builder.Build(), experiment.duration, legend, camera, labels=labels, keep=[plant])

@@ -35,13 +35,13 @@ from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
     LEGEND_TAIL,
-    MARKER_COLOR,
-    PLAN_COLOR,
     Playback,
     PulseMarkers,
-    run_tint,
+    framing_camera,
+    run_colors,
     trajectory_source,
 )
+from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, controller_color, shade_pulses
 from cofc_drake.visualization.vsa_meshcat import LINK_LENGTH, VariableStiffnessJointVisualizer
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
@@ -231,14 +231,15 @@ class VsaCase(Case):
         return "\n".join(rows)
 
     def make_playback(self, experiment: Experiment, meshcat, logs: dict[str, RunLog]) -> Playback:
-        """The joints side by side along -y, each with the plan's joint as an orange ghost
-        and a red arrow at the link's tip while a pulse pushes it; seen from above."""
+        """The joints side by side, left to right in the order of `logs` and of the legend,
+        each tinted in its controller's colour and labelled, with the plan's joint as an
+        orange ghost and a red arrow at the link's tip while a pulse pushes it; seen from
+        above, the camera framing them."""
         builder = DiagramBuilder()
-        spacing, legend, windows = 2.6, [], []
+        spacing, legend, windows, labels = 1.8, [], [], []
         plan = experiment.solution
-        for i, (name, log) in enumerate(logs.items()):
-            origin = (0.0, -i * spacing, 0.0)
-            tint = run_tint(i)
+        for i, ((name, log), tint) in enumerate(zip(logs.items(), run_colors(logs), strict=True)):
+            origin = (0.0, i * spacing, 0.0)
             for prefix, states, times, color, alpha in (
                     (f"vsa/{name}", log.x, log.t, tint, 1.0),
                     (f"vsa/{name}_plan", plan.x, plan.t, PLAN_COLOR, GHOST_ALPHA)):
@@ -247,32 +248,31 @@ class VsaCase(Case):
                 source = builder.AddSystem(trajectory_source(times, states))
                 builder.Connect(source.get_output_port(), viz.get_state_input_port())
             arrow = f"/vsa/{name}/link/push"  # tangential at the tip: the pulse's torque
-            meshcat.SetObject(arrow, Cylinder(0.035, 0.5), Rgba(*MARKER_COLOR, 1.0))
+            meshcat.SetObject(arrow, Cylinder(0.035, 0.5), Rgba(*PULSE_COLOR, 1.0))
             meshcat.SetTransform(arrow, RigidTransform(RotationMatrix.MakeXRotation(np.pi / 2),
                                                        [LINK_LENGTH, 0.3, 0.1]))
             meshcat.SetProperty(arrow, "visible", False)
             windows += [(arrow, pulse.start, pulse.stop) for pulse in experiment.run.perturbations]
-            legend.append((self.label(name), (0.1, 0.35, 0.9) if tint is None else tint, 1.0))
+            legend.append((self.label(name), tint, 1.0))
+            labels.append((self.label(name), tint, [0.5, origin[1], 0.45]))
         legend += LEGEND_TAIL
         builder.AddSystem(PulseMarkers(meshcat, windows=windows))
-        middle = -0.5 * (len(logs) - 1) * spacing
-        extent = max(len(logs) * spacing, 3.0)
-        camera = ([0.5 + 0.25 * extent, middle, 0.7 * extent], [0.5, middle, 0.0])
-        return Playback(builder.Build(), experiment.duration, legend, camera)
+        # the links (1 m) swing by about +-0.7 rad around +x; the label sits above
+        camera = framing_camera([-0.2, -0.7, -0.3], [1.05, (len(logs) - 1) * spacing + 0.7, 0.5],
+                                direction=[0.3, 0.0, 1.0], fill=0.95)
+        return Playback(builder.Build(), experiment.duration, legend, camera, labels=labels)
 
     def plot(self, experiment: Experiment, logs: dict[str, RunLog], path: pathlib.Path) -> pathlib.Path:
         """A Fig. 2-style figure: bar chart of normalised costs, u(t) and q(t) of every response."""
         names = list(logs)
         normalized = {name: self.cost(experiment, log) / experiment.baseline_cost()
                       for name, log in logs.items()}
-        colors = {"feedforward": "k", "offline_gated_feedback": "tab:green", "analytic_law": "tab:blue",
-                  "ci": "0.1", "cii": "tab:red", "baseline_unperturbed": "0.6", "saturated_lqr": "tab:olive",
-                  "riccati_cqp": "tab:orange", "rti": "tab:purple"}
+        colors = {name: controller_color(name, i) for i, name in enumerate(names)}  # as in the replay
         styles = {"feedforward": "--", "analytic_law": "--", "cii": ":"}
         fig = Figure(figsize=(11, 7.5), constrained_layout=True)
         grid = fig.add_gridspec(2, 2, width_ratios=[1, 2.2])
         ax_bar = fig.add_subplot(grid[:, 0])
-        ax_bar.bar(range(len(names)), [normalized[n] for n in names], color=[colors.get(n) for n in names])
+        ax_bar.bar(range(len(names)), [normalized[n] for n in names], color=[colors[n] for n in names])
         ax_bar.set_xticks(range(len(names)), [self.label(n) for n in names], rotation=60, ha="right")
         ax_bar.set_yscale("log")
         ax_bar.set_ylabel(self.cost_name)
@@ -281,17 +281,20 @@ class VsaCase(Case):
         ax_q = fig.add_subplot(grid[1, 1], sharex=ax_u)
         for name, log in logs.items():
             # the logger samples u at t_k before the update at t_k: sample k holds u_{k-1}
-            ax_u.step(log.t, log.u[:, 0], where="pre", color=colors.get(name), ls=styles.get(name, "-"),
+            ax_u.step(log.t, log.u[:, 0], where="pre", color=colors[name], ls=styles.get(name, "-"),
                       lw=1.0, label=self.label(name))
-            ax_q.plot(log.t, log.x[:, 0], color=colors.get(name), ls=styles.get(name, "-"), lw=1.0)
-        for pulse in experiment.run.perturbations:
-            for ax in (ax_u, ax_q):
-                ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
+            ax_q.plot(log.t, log.x[:, 0], color=colors[name], ls=styles.get(name, "-"), lw=1.0)
+        pulse = shade_pulses((ax_u, ax_q), experiment.run.perturbations, end=experiment.duration)
         ax_u.set_ylabel("u (actuator position)")
         ax_u.set_title("(b) input")
-        ax_u.legend(fontsize=7, ncol=3, loc="upper right")
         ax_q.set_ylabel("q [rad]")
         ax_q.set_xlabel("t [s]")
         ax_q.set_title("(c) joint angle")
+        ax_u.set_xlim(0.0, experiment.duration)
+        # the legend beside the panels, where it covers no data (the plateaus at u = 1)
+        handles, labels = ax_u.get_legend_handles_labels()
+        if pulse is not None:
+            handles, labels = [*handles, pulse], [*labels, pulse.get_label()]
+        fig.legend(handles, labels, loc="outside right center", fontsize=8, title="responses")
         save_figure(fig, path, dpi=120)
         return path

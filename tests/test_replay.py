@@ -1,7 +1,10 @@
-"""The replays in a real browser: the runs and the plan's ghost are on the page.
+"""The replays in a real browser, opened paused at a pulse: the runs in their legend's
+colours and order, the plan's ghost and the pulse's marker in view.
 
 Marked ``browser`` (see conftest.py): skipped without Chromium, mandatory in CI.
 """
+
+import re
 
 import matplotlib.image
 import numpy as np
@@ -11,47 +14,123 @@ from conftest import vsa_experiment_for
 from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
 from cofc_drake.experiment import Experiment
 from cofc_drake.jobs.report import write_replay
+from cofc_drake.visualization.playback import LEGEND_TAIL, framing_camera
 from cofc_drake.visualization.screenshot import render_html_to_png
-from cofc_drake.visualization.vsa_meshcat import start_meshcat
+from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, controller_color
+from cofc_drake.visualization.vsa_meshcat import CLAMP_COLOR, start_meshcat
 
-pytestmark = pytest.mark.browser
+LEGEND_CORNER = (slice(0, 120), slice(0, 200))  # the legend box, top left, at 900 x 700
 
 
-def colour_counts(png) -> dict[str, int]:
-    """Pixels only the models can give on Meshcat's grey background: blue (the UR10's
-    joints), green (the second run's tint) and orange (the plan's ghost); the legend's
-    corner (whose swatches have these colours) is left out."""
+def masks(png) -> dict[str, np.ndarray]:
+    """Pixels only the models can give on Meshcat's grey background, by colour: blue (CI),
+    green (the saturated LQR), purple (CII), orange (the plan's ghost), red (a pulse's
+    marker); the legend's corner (whose swatches have these colours) is left out."""
     rgb = matplotlib.image.imread(png)[..., :3].copy()
-    rgb[:160, :300] = 0.5
+    rgb[LEGEND_CORNER] = 0.5
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    return {"blue": int(np.sum((b > r + 0.25) & (b > 0.45) & (g < b))),
-            "green": int(np.sum((g > r + 0.12) & (g > b + 0.08))),
-            "orange": int(np.sum((r > b + 0.12) & (r > g + 0.05) & (g > b + 0.08)))}
+    return {"blue": (b > r + 0.25) & (b > 0.45) & (g < b),
+            "green": (g > r + 0.12) & (g > b + 0.08),
+            "purple": (r > g + 0.1) & (b > g + 0.1),
+            "orange": (r > b + 0.2) & (r > g + 0.08) & (g > b + 0.1),
+            "red": (r > 0.6) & (g < 0.3) & (b < 0.3)}
 
 
-def screenshots(tmp_path, experiment, logs=None):
-    empty = start_meshcat()
-    empty.SetProperty("/Axes", "visible", False)  # the world triad is blue too
-    (tmp_path / "empty.html").write_text(empty.StaticHtml())
-    write_replay(experiment, tmp_path / "replay.html", logs=logs)
+def shoot(tmp_path, name, page, at_time):
     # 2 s of page time: Chromium draws every animation frame of it in software, which on a
     # loaded machine took 35-75 s (and often over 200 s) for the default 8 s
-    return (colour_counts(render_html_to_png(tmp_path / f"{name}.html", tmp_path / f"{name}.png",
-                                             virtual_time_ms=2000, timeout=240.0))
-            for name in ("empty", "replay"))
+    return masks(render_html_to_png(page, tmp_path / f"{name}.png", virtual_time_ms=2000, timeout=240.0,
+                                    at_time=at_time))
 
 
-def test_the_ur10_replay_shows_the_robots_and_the_plans_ghost(tmp_path):
+def empty_page(tmp_path):
+    empty = start_meshcat(announce=False)
+    empty.SetProperty("/Axes", "visible", False)  # the world triad is blue too
+    (tmp_path / "empty.html").write_text(empty.StaticHtml())
+    return tmp_path / "empty.html"
+
+
+def columns(mask) -> float:
+    """The mean column of a mask's pixels."""
+    return float(np.mean(np.nonzero(mask)[1]))
+
+
+def legend_rows(html: str) -> list[tuple[str, tuple[int, int, int]]]:
+    box = html[html.index('id="cofc-legend"'):]
+    box = box[:box.index("</div></div>") + 6]
+    swatch = r"background:rgba\((\d+),(\d+),(\d+),[0-9.]+\);border:1px solid #555\"></span>([^<]+)<"
+    return [(label, (int(r), int(g), int(b))) for r, g, b, label in re.findall(swatch, box)]
+
+
+def as_bytes(rgb) -> tuple[int, int, int]:
+    return tuple(int(255 * c) for c in rgb)
+
+
+def test_the_ur10_replay_at_a_pulse_shows_each_run_in_its_legend_colour_ghost_and_markers(tmp_path):
     experiment = Experiment(Ur10Case(), Ur10Scenario(cycles=1))
     experiment.solve()
-    empty, replay = screenshots(tmp_path, experiment)
-    assert max(empty.values()) < 20  # the check sees nothing on a page without models
-    # blue (CI's joints) depends on the pose of the frame shown: 385-800 measured at 2 s
-    assert replay["blue"] > 200 and replay["green"] > 500 and replay["orange"] > 500, replay
+    page = write_replay(experiment, tmp_path / "replay.html")
+    html = page.read_text()
+    rows = legend_rows(html)
+    names = experiment.case.replay_controllers  # ci, saturated_lqr, feedforward: left to right
+    expected = [experiment.case.label(n) for n in names] + [entry[0] for entry in LEGEND_TAIL]
+    assert [label for label, _ in rows] == expected
+    assert [rgb for _, rgb in rows[:len(names)]] == [as_bytes(controller_color(n)) for n in names]
+    for i, name in enumerate(names):  # a label over each model
+        assert f'id="cofc-label-{i}"' in html and f">{experiment.case.label(name)}</div>" in html
+    empty = shoot(tmp_path, "empty", empty_page(tmp_path), None)
+    assert max(int(m.sum()) for m in empty.values()) < 20  # the check sees nothing without models
+    pulse = experiment.run.perturbations[0]
+    seen = shoot(tmp_path, "at_pulse", page, 0.5 * (pulse.start + pulse.stop))
+    counts = {colour: int(mask.sum()) for colour, mask in seen.items()}
+    assert counts["blue"] > 300 and counts["green"] > 300, counts  # CI and the LQR, in their colours
+    assert counts["red"] > 300 and counts["orange"] > 50, counts  # the pushed links, the plan's ghost
+    assert columns(seen["blue"]) < columns(seen["green"])  # CI left of the LQR: the legend's order
+    # the models framed: what they cover spans most of the width
+    models = seen["blue"] | seen["green"] | seen["red"] | seen["orange"]
+    spread = np.nonzero(models.any(axis=0))[0]
+    assert spread.max() - spread.min() > 0.5 * models.shape[1]
+    after = shoot(tmp_path, "after_pulse", page, pulse.stop + 0.5)
+    assert int(after["red"].sum()) < 0.05 * counts["red"]  # the markers go when the pulse ends
 
 
-def test_the_joint_replay_shows_the_joints_and_the_plans_ghost(tmp_path, vsa_scenario):
+def test_the_joint_replay_at_a_pulse_shows_the_runs_ghost_and_marker(tmp_path, vsa_scenario):
     experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60)
-    empty, replay = screenshots(tmp_path, experiment)
-    assert max(empty.values()) < 20
-    assert replay["green"] > 100 and replay["orange"] > 100, replay
+    page = write_replay(experiment, tmp_path / "replay.html")
+    rows = legend_rows(page.read_text())
+    names = experiment.case.replay_controllers  # ci, cii, feedforward
+    assert [rgb for _, rgb in rows[:len(names)]] == [as_bytes(controller_color(n)) for n in names]
+    pulse = experiment.run.perturbations[0]
+    seen = shoot(tmp_path, "at_pulse", page, 0.5 * (pulse.start + pulse.stop))
+    counts = {colour: int(mask.sum()) for colour, mask in seen.items()}
+    assert counts["red"] > 300 and counts["blue"] > 100 and counts["purple"] > 100, counts
+    assert counts["orange"] > 30, counts  # the ghost, where a run leaves its plan
+    assert columns(seen["blue"]) < columns(seen["purple"])  # CI left of CII, as in the legend
+    before = shoot(tmp_path, "before_pulse", page, pulse.start - 0.3)
+    assert int(before["red"].sum()) < 0.05 * counts["red"]  # no marker while nothing pushes
+
+
+def test_the_clamp_and_the_markers_have_colours_no_run_uses():
+    runs = {controller_color(name) for name in ("ci", "cii", "feedforward", "saturated_lqr", "riccati_cqp",
+                                                "rti", "analytic_law", "offline_gated_feedback")}
+    assert len(runs) == 8  # one colour per response
+    assert CLAMP_COLOR not in runs | {PLAN_COLOR, PULSE_COLOR}
+    assert PLAN_COLOR not in runs and PULSE_COLOR not in runs
+
+
+def test_a_camera_framed_on_a_box_sees_all_of_it_and_no_more_than_it_needs():
+    low, high = np.array([-0.2, -0.5, 0.0]), np.array([0.6, 4.1, 1.35])
+    position, target = framing_camera(low, high, direction=[1.0, -0.1, 0.3], fill=0.9)
+    position, target = np.array(position), np.array(target)
+    forward = (target - position) / np.linalg.norm(target - position)
+    right = np.cross(forward, [0, 0, 1])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                        for z in (low[2], high[2])]) - position
+    depth = corners @ forward
+    tan_v = np.tan(np.radians(37.5))
+    horizontal = np.abs(corners @ right) / depth / (tan_v * 900 / 700)
+    vertical = np.abs(corners @ up) / depth / tan_v
+    assert np.all(depth > 0)
+    assert max(horizontal.max(), vertical.max()) == pytest.approx(0.9, abs=1e-6)  # inside, and tight

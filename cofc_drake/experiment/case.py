@@ -30,6 +30,7 @@ from cofc_drake.experiment.runs import RunLog, connect_closed_loop, initial_stat
 from cofc_drake.experiment.scenario import require_run_options
 from cofc_drake.files import save_figure
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.visualization.style import PLAN_COLOR, controller_color, shade_pulses
 
 if TYPE_CHECKING:  # the experiment runs a case; the case only reads it
     from cofc_drake.experiment.experiment import Experiment
@@ -79,7 +80,8 @@ class Case:
         closed_loop_controllers: Those Table I runs in the perturbed closed loop.
         table1_horizons: Windows nT [knots] at which Table I times the controllers.
         in_table1: Whether ``cofc-drake table1`` runs the case when no case is named.
-        labels, colors: Display names and matplotlib colours of the responses.
+        labels: Display names of the responses (their colours are the registry's,
+            `cofc_drake.visualization.style.CONTROLLER_COLORS`, in every figure and replay).
         figure_name: The report's figure file (default ``<name>.png``).
         cost_name: What ``normalized`` in a summary measures (axis labels, tables).
         task_error_name: What ``task_error`` measures, with its unit.
@@ -107,7 +109,6 @@ class Case:
     table1_horizons: ClassVar[tuple[int, ...]] = (5, 10, 20, 50, 100, 200)
     in_table1: ClassVar[bool] = False
     labels: ClassVar[dict[str, str]] = {}
-    colors: ClassVar[dict[str, str]] = {}
     figure_name: ClassVar[str] = ""
     cost_name: ClassVar[str] = "cost of the run / the plan's"
     task_error_name: ClassVar[str] = "task error"
@@ -294,29 +295,33 @@ class Case:
         rows = max(n, m)
         fig = Figure(figsize=(11, 1.9 * rows + 1), constrained_layout=True)  # no pyplot: no global state
         axes = fig.subplots(rows, 2, sharex=True, squeeze=False)
+        colors = {name: controller_color(name, k) for k, name in enumerate(logs)}  # as in the replay
+        pulse = None
         for i in range(rows):
             ax_x, ax_u = axes[i]
             if i < n:
-                ax_x.plot(plan.t, plan.x[:, i], color="0.6", lw=2.5, label="plan")
+                ax_x.plot(plan.t, plan.x[:, i], color=PLAN_COLOR, alpha=0.6, lw=2.5, label="plan")
                 ax_x.set_ylabel(names.get("x", [f"x{j}" for j in range(n)])[i])
             else:
                 ax_x.set_visible(False)
             if i < m:
-                ax_u.step(plan.t[:-1], plan.u[:, i], where="post", color="0.6", lw=2.5)
+                ax_u.step(plan.t[:-1], plan.u[:, i], where="post", color=PLAN_COLOR, alpha=0.6, lw=2.5)
                 ax_u.set_ylabel(names.get("u", [f"u{j}" for j in range(m)])[i])
             else:
                 ax_u.set_visible(False)
             for name, log in logs.items():
-                color = self.colors.get(name)
+                color = colors[name]
                 if i < n:
                     ax_x.plot(log.t, log.x[:, i], lw=1.0, color=color, label=self.label(name))
                 if i < m:  # sample k holds the input held over the previous period
                     ax_u.step(log.t, log.u[:, i], where="pre", lw=0.8, color=color)
-            for pulse in experiment.scenario.run.perturbations:
-                for ax in (ax_x, ax_u):
-                    ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0)
-        axes[0, 0].legend(fontsize=7, loc="best")
-        axes[0, 0].set_title("state (grey: plan; shaded: perturbation)")
+            pulse = shade_pulses((ax_x, ax_u), experiment.run.perturbations, end=experiment.duration)
+        axes[0, 0].set_xlim(0.0, experiment.duration)
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        if pulse is not None:
+            handles, labels = [*handles, pulse], [*labels, pulse.get_label()]
+        fig.legend(handles, labels, loc="outside upper center", ncol=min(len(handles), 5), fontsize=8)
+        axes[0, 0].set_title("state")
         axes[0, 1].set_title("input")
         axes[-1, 0].set_xlabel("t [s]")
         axes[-1, 1].set_xlabel("t [s]")

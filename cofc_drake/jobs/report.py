@@ -21,7 +21,12 @@ import numpy as np
 
 from cofc_drake.experiment import Experiment, RunLog, save_scenario, scenario_dict
 from cofc_drake.files import write_text_atomically
-from cofc_drake.visualization.playback import FRAMES_PER_SECOND, page_with_legend, record_playback
+from cofc_drake.visualization.playback import (
+    FRAMES_PER_SECOND,
+    legend_text,
+    page_with_legend,
+    record_playback,
+)
 from cofc_drake.visualization.vsa_meshcat import start_meshcat
 
 
@@ -39,11 +44,14 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, 
                  meshcat=None) -> pathlib.Path:
     """Writes a self-contained Meshcat replay of the experiment's `replay_controllers` (those
     in `logs`, or simulated here when `logs` is None) side by side, with the plan as a
-    ghost, the perturbations marked and a legend (`Experiment.make_playback`); a fresh
-    Meshcat on 127.0.0.1 unless `meshcat` (e.g. a live one) is given."""
+    ghost, the perturbations marked, a legend and a label over each model
+    (`Experiment.make_playback`); a fresh Meshcat on 127.0.0.1 unless `meshcat` (a live
+    one, whose legend is then printed: its page has no legend box). The page opens paused
+    at a time its address names: ``replay.html#t=1.2``."""
     names = [n for n in experiment.case.replay_controllers if logs is None or n in logs] or (
         [next(iter(logs))] if logs else [experiment.case.replay_controllers[0]])
-    if meshcat is None:  # only to record the file: no live view, nothing to announce
+    live = meshcat is not None
+    if not live:  # only to record the file: no live view, nothing to announce
         meshcat = start_meshcat(announce=False)
     if logs is None:
         logs = {name: experiment.simulate(name) for name in names}
@@ -56,10 +64,12 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, 
         experiment.simulate(names[0], meshcat=meshcat)
         meshcat.StopRecording()
         meshcat.PublishRecording()
-        page = meshcat.StaticHtml()
+        page = page_with_legend(meshcat.StaticHtml(), [])
     else:
+        if live:
+            print(f"Meshcat {meshcat.web_url()} replays {experiment.name}, {legend_text(playback.legend)}")
         record_playback(meshcat, playback)
-        page = page_with_legend(meshcat.StaticHtml(), playback.legend)
+        page = page_with_legend(meshcat.StaticHtml(), playback.legend, playback.labels)
     write_text_atomically(path, page)
     return path
 
@@ -172,8 +182,6 @@ def run_and_report(experiment: Experiment, *, out_dir: pathlib.Path, controllers
     written += ["results.json", experiment.case.figure_name,
                 *experiment.case.save_offline(experiment, out_dir)]
     if meshcat is not None or replay:
-        if meshcat is not None:
-            print(f"Meshcat: {meshcat.web_url()} (replaying the runs there)")
         write_replay(experiment, out_dir / "replay.html", logs=logs, meshcat=meshcat)
         written.append("replay.html")
     print(experiment.case.format_table(experiment, results))

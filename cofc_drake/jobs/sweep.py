@@ -38,6 +38,7 @@ from cofc_drake.jobs.report import write_replay
 from cofc_drake.limits import require_work
 from cofc_drake.pools import process_pool
 from cofc_drake.progress import Progress
+from cofc_drake.visualization.style import controller_color
 
 
 class SerialExecutor(concurrent.futures.Executor):
@@ -330,7 +331,9 @@ def plot(records: dict[int, dict], path: pathlib.Path, *, ylabel: str = "normali
             for n in names]
     fig = Figure(figsize=(1.6 * len(names) + 2, 4.5), constrained_layout=True)  # no pyplot: no global state
     ax = fig.subplots()
-    ax.boxplot(data, showfliers=True)
+    boxes = ax.boxplot(data, showfliers=True, patch_artist=True)
+    for i, (name, box) in enumerate(zip(names, boxes["boxes"], strict=True)):  # the replay's colours
+        box.set_facecolor((*controller_color(name, i), 0.5))
     ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
     ax.set_yscale("log")
     ax.set_ylabel(ylabel)

@@ -26,6 +26,7 @@ from cofc_drake.jobs.report import write_replay
 from cofc_drake.limits import require_work
 from cofc_drake.progress import Progress
 from cofc_drake.solvers.solver import SolverOptions
+from cofc_drake.visualization.style import controller_color
 
 PAPER_EXPONENTS = {"ci": 0.0, "cii": 1.0, "rti": 3.0}
 CONTROLLERS = ("ci", "cii", "rti")
@@ -118,13 +119,12 @@ def plot(results: dict, path: pathlib.Path) -> pathlib.Path:
     cases = list(results["cases"])
     fig = Figure(figsize=(6 * len(cases), 4.5), constrained_layout=True)  # no pyplot: no global state
     axes = fig.subplots(1, len(cases), squeeze=False)
-    colors = {"ci": "0.1", "cii": "tab:red", "rti": "tab:purple"}
     for ax, case in zip(axes[0], cases, strict=True):
         entry = results["cases"][case]
         horizons = np.array(entry["horizons"], float)
         for name in CONTROLLERS:
             seconds = np.array(entry["seconds_per_step"][name])
-            ax.loglog(horizons, seconds * 1e6, "o-", color=colors[name],
+            ax.loglog(horizons, seconds * 1e6, "o-", color=controller_color(name),
                       label=f"{name.upper()}: slope {_slope_text(entry['slopes'][name])} "
                             f"(paper {PAPER_EXPONENTS[name]:.0f})")
         ax.set_xlabel("horizon nT [knots]")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import json
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -22,15 +23,12 @@ from pydrake.systems.framework import Diagram, EventStatus, LeafSystem
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-PLAN_COLOR = (1.0, 0.55, 0.0)
-"""The ghost's tint (orange); drawn with `GHOST_ALPHA`."""
+from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, color_name, controller_color
+
 GHOST_ALPHA = 0.3
-MARKER_COLOR = (0.9, 0.05, 0.05)
-"""Perturbation markers (red)."""
-RUN_COLORS = ((0.1, 0.45, 0.75), (0.15, 0.6, 0.25), (0.35, 0.35, 0.35), (0.55, 0.25, 0.65),
-              (0.8, 0.7, 0.1), (0.2, 0.7, 0.7))
-"""The tints of the runs, in the order they are laid out (the first keeps the model's
-own colours where it has them)."""
+"""The plan's ghost: drawn in `PLAN_COLOR` with this opacity."""
+TINT_WEIGHT = 0.8
+"""How far a run's drawing is pulled towards its colour (1: all of it)."""
 FRAMES_PER_SECOND = 32.0
 
 
@@ -41,8 +39,10 @@ class Playback:
     Attributes:
         diagram: The diagram to simulate for `duration` seconds.
         duration: The runs' length [s].
-        legend: (label, rgb, alpha) per entry.
-        camera: (position, target) of the camera, framed on the models.
+        legend: (label, rgb, alpha) per entry: the runs in their left-to-right order, then
+            `LEGEND_TAIL`.
+        camera: (position, target) of the camera, framed on the models (`framing_camera`).
+        labels: (text, rgb, position in the world) of a label drawn over each model.
         keep: Objects the diagram uses without owning (a kinematics-only plant).
     """
 
@@ -50,6 +50,7 @@ class Playback:
     duration: float
     legend: list[tuple[str, tuple, float]]
     camera: tuple[list[float], list[float]]
+    labels: list[tuple[str, tuple, list[float]]] = dataclasses.field(default_factory=list)
     keep: list = dataclasses.field(default_factory=list)
 
 
@@ -61,18 +62,50 @@ def trajectory_source(t: np.ndarray, values: np.ndarray) -> TrajectorySource:
     return TrajectorySource(PiecewisePolynomial.FirstOrderHold(t[keep], values[keep].T))
 
 
-def tinted(rgb, tint, weight: float = 0.65) -> tuple[float, float, float]:
+def tinted(rgb, tint, weight: float = TINT_WEIGHT) -> tuple[float, float, float]:
     """`rgb` pulled towards `tint` by `weight`."""
     return tuple(float((1 - weight) * a + weight * b) for a, b in zip(rgb, tint, strict=True))
 
 
-def run_tint(index: int):
-    """The tint of the `index`-th run laid out: None (the model's own colours) for the first."""
-    return None if index == 0 else RUN_COLORS[index % len(RUN_COLORS)]
+def run_colors(names) -> list[tuple[float, float, float]]:
+    """The colour of each run laid out, by its controller's name (`style.controller_color`):
+    its model's tint and its legend swatch."""
+    return [controller_color(name, index) for index, name in enumerate(names)]
 
 
-LEGEND_TAIL = [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA), ("a pulse pushing the link", MARKER_COLOR, 1.0)]
+LEGEND_TAIL = [("the plan (ghost)", PLAN_COLOR, GHOST_ALPHA), ("a pulse pushing the link", PULSE_COLOR, 1.0)]
 """The legend entries every playback ends with."""
+
+
+def framing_camera(low, high, *, direction, fill: float = 0.9, vertical_fov: float = 75.0,
+                   aspect: float = 900 / 700) -> tuple[list[float], list[float]]:
+    """(position, target) of a camera that looks at the middle of the box [low, high] from
+    `direction` (towards the camera, z up) and is as close as it can be with every corner of
+    the box inside `fill` of the frame (Meshcat's perspective camera, 75 degrees vertically,
+    on a page of the given aspect)."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    target = 0.5 * (low + high)
+    back = np.asarray(direction, float) / np.linalg.norm(direction)
+    right = np.cross(-back, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, -back)
+    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                        for z in (low[2], high[2])]) - target
+    tan_v = np.tan(np.radians(vertical_fov) / 2) * fill
+    tan_h = tan_v * aspect
+
+    def fits(distance):
+        depth = distance - corners @ back
+        return bool(np.all(depth > 0) and np.all(np.abs(corners @ right) <= tan_h * depth)
+                    and np.all(np.abs(corners @ up) <= tan_v * depth))
+
+    near, far = 0.0, 1.0
+    while not fits(far):
+        near, far = far, 2 * far
+    for _ in range(40):
+        middle = 0.5 * (near + far)
+        near, far = (near, middle) if fits(middle) else (middle, far)
+    return (target + far * back).tolist(), target.tolist()
 
 
 class PulseMarkers(LeafSystem):
@@ -133,8 +166,76 @@ def legend_html(legend) -> str:
             f'border-radius:4px;pointer-events:none">{rows}</div>')
 
 
-def page_with_legend(page: str, legend) -> str:
-    """`page` (Meshcat's StaticHtml) with `legend_html` before its closing body tag."""
-    box = legend_html(legend)
+def labels_html(labels) -> str:
+    """A text label per model, kept over its world position as the camera moves (each frame
+    the position is projected through Meshcat's camera; its scene turns z up into y up)."""
+    if not labels:
+        return ""
+    boxes = "".join(
+        f'<div id="cofc-label-{i}" class="cofc-label" style="position:fixed;z-index:9;display:none;'
+        f'transform:translate(-50%,-100%);font:bold 14px sans-serif;padding:1px 6px;border-radius:3px;'
+        f'background:rgba(255,255,255,0.8);color:rgb({int(255 * r)},{int(255 * g)},{int(255 * b)});'
+        f'pointer-events:none">{html.escape(text)}</div>'
+        for i, (text, (r, g, b), _) in enumerate(labels))
+    points = json.dumps([[float(c) for c in position] for _, _, position in labels])
+    script = f"""<script>
+(function () {{
+  var points = {points};
+  function place() {{
+    if (typeof viewer !== "undefined" && viewer.camera) {{
+      var pane = viewer.dom_element, w = pane.offsetWidth, h = pane.offsetHeight;
+      viewer.scene.updateMatrixWorld();
+      points.forEach(function (p, i) {{
+        var v = viewer.camera.position.clone();
+        v.set(p[0], p[1], p[2]);
+        v.applyMatrix4(viewer.scene.matrixWorld);
+        v.project(viewer.camera);
+        var box = document.getElementById("cofc-label-" + i);
+        box.style.left = ((v.x + 1) / 2 * w) + "px";
+        box.style.top = ((1 - v.y) / 2 * h) + "px";
+        box.style.display = (v.z < 1 && Math.abs(v.x) < 1 && Math.abs(v.y) < 1) ? "block" : "none";
+      }});
+    }}
+    requestAnimationFrame(place);
+  }}
+  place();
+}})();
+</script>"""
+    return boxes + script
+
+
+SEEK_SCRIPT = """<script>
+(function () {
+  // replay.html#t=1.2 opens the replay paused at t = 1.2 s of the run
+  var match = /(?:^|[#&])t=([0-9.]+)/.exec(window.location.hash);
+  if (!match) return;
+  var t = parseFloat(match[1]), tries = 0;
+  var timer = setInterval(function () {
+    var animator = (typeof viewer !== "undefined") ? viewer.animator : null;
+    if (animator && animator.actions && animator.actions.length) {
+      animator.pause();
+      animator.seek(t);
+      animator.display_progress(t);
+    }
+    if (++tries > 100) clearInterval(timer);
+  }, 20);
+})();
+</script>"""
+"""Opens a replay paused at the time its address names after ``#t=`` (seconds of the run)."""
+
+
+def page_with_legend(page: str, legend, labels=()) -> str:
+    """`page` (Meshcat's StaticHtml) with `legend_html`, `labels_html` and `SEEK_SCRIPT`
+    before its closing body tag."""
+    extra = (legend_html(legend) if legend else "") + labels_html(labels) + SEEK_SCRIPT
     index = page.rfind("</body>")
-    return page + box if index < 0 else page[:index] + box + page[index:]
+    return page + extra if index < 0 else page[:index] + extra + page[index:]
+
+
+def legend_text(legend) -> str:
+    """The legend in words, for a live Meshcat whose page has no legend box: "left to right:
+    CI (blue), ...; the plan (ghost): orange; ..."."""
+    runs = [f"{label} ({color_name(rgb)})" for label, rgb, alpha in legend
+            if (label, rgb, alpha) not in LEGEND_TAIL]
+    tail = [f"{label}: {color_name(rgb)}" for label, rgb, _ in LEGEND_TAIL]
+    return "left to right: " + ", ".join(runs) + "; " + "; ".join(tail)

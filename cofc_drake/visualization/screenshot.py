@@ -25,8 +25,13 @@ def find_chromium() -> str:
 
 
 def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 700,
-                       virtual_time_ms: int = 8000, timeout: float = 90.0, retries: int = 2) -> pathlib.Path:
+                       virtual_time_ms: int = 8000, timeout: float = 90.0, retries: int = 2,
+                       at_time: float | None = None) -> pathlib.Path:
     """Screenshots `html_path` after `virtual_time_ms` of page time (scripts run, WebGL draws).
+
+    A replay of ours (`playback.page_with_legend`) opens paused at `at_time` [s of the run]
+    when that is given (the page's address ends in ``#t=<at_time>``); without it the
+    animation plays for the page time.
 
     Chromium draws every animation frame of the page time in software, so the real time an
     attempt takes grows with `virtual_time_ms` and with the machine's load (the UR10 replay:
@@ -47,7 +52,8 @@ def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 7
         with tempfile.TemporaryDirectory() as profile:
             command = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
                        f"--window-size={width},{height}", f"--virtual-time-budget={virtual_time_ms}",
-                       f"--screenshot={png_path}", html_path.as_uri()]
+                       f"--screenshot={png_path}",
+                       html_path.as_uri() + ("" if at_time is None else f"#t={at_time:g}")]
             try:
                 done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
                 errors.append(done.stderr[-2000:])

@@ -13,6 +13,7 @@ from cofc_drake.visualization.playback import tinted
 
 LINK_LENGTH = 1.0  # [m], drawing only
 SPRING_LENGTH = 0.8  # [m], drawing only: the spring's full length at z = 0
+CLAMP_COLOR = (0.05, 0.05, 0.05)
 
 
 def start_meshcat(port: int | None = None, *, announce: bool = True) -> Meshcat:
@@ -38,7 +39,7 @@ class VariableStiffnessJointVisualizer(LeafSystem):
     """Draws the joint of Fig. 1 in Meshcat at `publish_period`.
 
     The link rotates about the vertical axis by q; the leaf spring lies along
-    the link, and the clamp (red) slides towards the tip as z grows, so the
+    the link, and the clamp (black) slides towards the tip as z grows, so the
     spring's active length (blue) is (1 - 0.8 z) of its full length. Each
     publish is also written to the Meshcat recording at the simulation time,
     so `Meshcat.StartRecording` / `PublishRecording` replay the run.
@@ -79,7 +80,8 @@ class VariableStiffnessJointVisualizer(LeafSystem):
         meshcat.SetObject(f"{p}/link/tip", Sphere(0.07), color((0.2, 0.2, 0.2)))
         meshcat.SetTransform(f"{p}/link/tip", RigidTransform([LINK_LENGTH, 0, 0.1]))
         meshcat.SetObject(f"{p}/link/spring", Box(1.0, 0.02, 0.05), color((0.1, 0.35, 0.9)))
-        meshcat.SetObject(f"{p}/link/clamp", Box(0.06, 0.12, 0.12), color((0.85, 0.15, 0.1)))
+        # the clamp in black, untinted: a colour no legend entry (run, ghost, pulse) uses
+        meshcat.SetObject(f"{p}/link/clamp", Box(0.06, 0.12, 0.12), Rgba(*CLAMP_COLOR, alpha))
 
     @property
     def prefix(self) -> str:
