@@ -121,8 +121,11 @@ def test_the_terminal_output_is_plain_and_meshcat_starts_only_when_asked(typed):
     for command, process in done:
         output = process.stdout + process.stderr
         assert "\x1b[" not in output and "\r" not in output, f"{command}: escape codes or redrawn bars"
-        if "--meshcat" in command:
+        if "--meshcat" in command:  # the live view's address, and its legend in words
             assert "Meshcat listening at http://127.0.0.1:" in output, command
+            legend = (r"left to right: CI \(17\)-\(18\) \(blue\), feed-forward \(grey\); "
+                      r"the plan \(ghost\): orange")
+            assert re.search(legend, output), command
         else:
             assert "Meshcat listening" not in output and "listening for connections" not in output, command
     # each solve closes on its final figure: one refinement's line, or that of several at once
