@@ -220,7 +220,7 @@ def _add_report(sub, name: str, case: Case) -> None:
                      help="also run CII paced to wall-clock time, its preparation on a worker thread")
     job.add_argument("--overwrite", action="store_true",
                      help="replace the results of another configuration in --out")
-    job.add_argument("--quiet", action="store_true", help="no progress bars")
+    job.add_argument("--quiet", action="store_true", help="no progress (bars or per-stage lines)")
     job.set_defaults(func=_report)
 
 
@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--quick", action="store_true",
                        help="leave each case's slow closed loops out and print their estimated time "
                             "(by default every closed loop runs)")
-    table.add_argument("--quiet", action="store_true", help="no progress bars")
+    table.add_argument("--quiet", action="store_true", help="no progress (bars or per-stage lines)")
     _add_meshcat(table, "replay the closed loops")
     table.set_defaults(func=_table1)
 
@@ -261,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
                               help=f"problems (default: all; one of {', '.join(offered)}); a case's "
                                    "re-solves start from its offline plans (the UR10's shipped ones: "
                                    "seconds)")
-    appendix_job.add_argument("--quiet", action="store_true", help="no progress bars")
+    appendix_job.add_argument("--quiet", action="store_true", help="no progress (bars or per-stage lines)")
     appendix_job.set_defaults(func=_appendix)
 
     sweep_job = sub.add_parser(
@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 "manifest.json.replaced.N)")
     sweep_job.add_argument("--adopt-records", action="store_true",
                            help="resume from an --out whose runs.jsonl has no manifest.json")
-    sweep_job.add_argument("--quiet", action="store_true", help="no progress bars")
+    sweep_job.add_argument("--quiet", action="store_true", help="no progress (bars or per-stage lines)")
     _add_meshcat(sweep_job, "after the sweep, replay run 0")
     sweep_job.set_defaults(func=_sweep)
     return parser

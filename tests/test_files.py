@@ -60,7 +60,7 @@ def test_the_report_refuses_another_configurations_results_and_an_empty_out(tmp_
     other = [*quick[:4], "2", *quick[5:]]
     assert main(other) == 2
     error = capsys.readouterr().err
-    assert "another configuration (fingerprints, horizon differ)" in error and "--overwrite" in error
+    assert "another configuration (fingerprints.vsa, horizon differ)" in error and "--overwrite" in error
     assert json.loads((out / "results.json").read_text()) == first  # untouched
     assert main([*other, "--overwrite"]) == 0
     assert json.loads((out / "results.json").read_text())["problem"]["horizon"] == 2.0
