@@ -117,12 +117,13 @@ summary = sweep.run(options.out / "sweep", experiment, runs=options.runs, worker
 #
 # Through the push, CI ends nearer the upright than feed-forward by a factor of about 40,
 # but the saturated LQR (28) does better than CI: about 0.98 of the plan's cost against
-# about 2.3 in the report, and in the sweep too. That is a property of the law, not of
+# about 2.3 in the report (in the 4-run sweep of smaller pulses the medians are closer,
+# about 1.04 against 1.06). That is a property of the law, not of
 # this case's set-up. CI's feedback (18) is the box QP on the cQP coefficients of the
 # plan, whose Hessian comes from the Lyapunov-type R of (11): the cost-to-go of the
 # *open-loop* plan, as if no later input reacted to the push. The first-order optimal
 # correction where the input is free is the Riccati one, which the LQR gains are. The
-# acrobot's plan is free most of the time (the table's last column) and the upright is
+# acrobot's plan is free at about 95 % of its knots (the line above the table) and the upright is
 # unstable, so every later input does react, and the open-loop R misjudges the push.
 # Where the input sits at its bound, (18) is exact and (28) is not; `cofc-drake
 # appendix` measures both against re-solves (docs/comparisons.md, "The Appendix's claim").
