@@ -138,7 +138,7 @@ def run_diagram(diagram: Diagram, *, controller: str, duration: float, simulator
         simulator_config: Drake's integrator settings (applied as given).
         set_initial_state: Called with the root context before the simulator starts.
         realtime: Pace the simulation to wall-clock time (target real-time rate 1).
-        progress: Show a progress bar in 0.1 s steps of simulated time.
+        progress: Show the progress in 0.1 s steps of simulated time, and a closing line.
     """
     simulator = Simulator(diagram)
     ApplySimulatorConfig(simulator_config, simulator)
@@ -269,7 +269,7 @@ def simulate_closed_loop(plant: System, controller, *, x0, duration: float, pert
         name: The controller's name in the log (and in a golden).
         state_names, input_names: Element names of x and u for reports (default: a
             MultibodyPlant's state and actuator names, else none).
-        progress: Show a progress bar.
+        progress: Show the progress (`cofc_drake.progress`).
 
     Raises:
         ValueError: naming the port, the size or the value that does not fit.

@@ -373,7 +373,8 @@ class SuccessiveApproximationSolver:
                 (the same with these starts; a Python list always means several
                 starts, give a single constant vector as an array or tuple), or one
                 guess (see `initial_inputs`), iterated on the problem's grid directly.
-            progress: Show progress bars (which start is running, then the refinement).
+            progress: Show the progress of each stage (the starts, the screening, the refinements;
+                a bar on a terminal, one closing line per stage anywhere, `cofc_drake.progress`).
             callback: Called as ``callback(iteration, cost)`` after each iteration of
                 each refinement on the problem's grid.
 
@@ -382,7 +383,9 @@ class SuccessiveApproximationSolver:
             (``"starts"``), its cost on the grid it was solved on (``"cost"``; the coarse
             grid's), its plan's cost rolled out on the problem's grid (``"fine_cost"``),
             its rank by the first and what ranked it (``"rank"``, ``"ranked_by"``), or why
-            it was dropped (``"dropped"``); which starts survived (``"survivors"``) and
+            it was dropped (``"dropped"``; a default constant start equal to an earlier one
+            is listed last, not solved, with the start it equals as ``"same_as"``); which
+            starts survived (``"survivors"``) and
             were refined, with what each refinement reached (``"refinements"``), the one
             kept (``"refined"``), the processes the starts and the refinements ran in
             (``"workers"``, ``"refinement_workers"``), and any warning about the result (``"warnings"``, also
