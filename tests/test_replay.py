@@ -36,11 +36,13 @@ def masks(png) -> dict[str, np.ndarray]:
             "red": (r > 0.6) & (g < 0.3) & (b < 0.3)}
 
 
-def shoot(tmp_path, name, page, at_time):
+def shoot(tmp_path, name, page, at_time, *, labels=False):
+    """The colour masks of a screenshot at `at_time`, the labels over the models hidden (their
+    text is in the runs' colours) unless `labels`."""
     # 2 s of page time: Chromium draws every animation frame of it in software, which on a
     # loaded machine took 35-75 s (and often over 200 s) for the default 8 s
     return masks(render_html_to_png(page, tmp_path / f"{name}.png", virtual_time_ms=2000, timeout=240.0,
-                                    at_time=at_time))
+                                    at_time=at_time, labels=labels))
 
 
 def empty_page(tmp_path):
@@ -83,9 +85,13 @@ def test_the_ur10_replay_at_a_pulse_shows_each_run_in_its_legend_colour_ghost_an
     pulse = experiment.run.perturbations[0]
     seen = shoot(tmp_path, "at_pulse", page, 0.5 * (pulse.start + pulse.stop))
     counts = {colour: int(mask.sum()) for colour, mask in seen.items()}
-    assert counts["blue"] > 300 and counts["green"] > 300, counts  # CI and the LQR, in their colours
-    assert counts["red"] > 300 and counts["orange"] > 50, counts  # the pushed links, the plan's ghost
+    assert counts["blue"] > 1000 and counts["green"] > 1000, counts  # CI and the LQR, in their colours
+    assert counts["red"] > 1000 and counts["orange"] > 300, counts  # the pushed links, the plan's ghost
     assert columns(seen["blue"]) < columns(seen["green"])  # CI left of the LQR: the legend's order
+    labelled = shoot(tmp_path, "labelled", page, 0.5 * (pulse.start + pulse.stop), labels=True)
+    for colour in ("blue", "green"):  # each label's text, in its run's colour, above its model
+        added = labelled[colour] & ~seen[colour]
+        assert added.sum() > 50 and np.nonzero(added)[0].mean() < np.nonzero(seen[colour])[0].mean()
     # the models framed: what they cover spans most of the width
     models = seen["blue"] | seen["green"] | seen["red"] | seen["orange"]
     spread = np.nonzero(models.any(axis=0))[0]
@@ -103,8 +109,8 @@ def test_the_joint_replay_at_a_pulse_shows_the_runs_ghost_and_marker(tmp_path, v
     pulse = experiment.run.perturbations[0]
     seen = shoot(tmp_path, "at_pulse", page, 0.5 * (pulse.start + pulse.stop))
     counts = {colour: int(mask.sum()) for colour, mask in seen.items()}
-    assert counts["red"] > 300 and counts["blue"] > 100 and counts["purple"] > 100, counts
-    assert counts["orange"] > 30, counts  # the ghost, where a run leaves its plan
+    assert counts["red"] > 1000 and counts["blue"] > 200 and counts["purple"] > 200, counts
+    assert counts["orange"] > 300, counts  # the ghost, where a run leaves its plan
     assert columns(seen["blue"]) < columns(seen["purple"])  # CI left of CII, as in the legend
     before = shoot(tmp_path, "before_pulse", page, pulse.start - 0.3)
     assert int(before["red"].sum()) < 0.05 * counts["red"]  # no marker while nothing pushes

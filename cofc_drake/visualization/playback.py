@@ -168,7 +168,8 @@ def legend_html(legend) -> str:
 
 def labels_html(labels) -> str:
     """A text label per model, kept over its world position as the camera moves (each frame
-    the position is projected through Meshcat's camera; its scene turns z up into y up)."""
+    the position is projected through Meshcat's camera; its scene turns z up into y up).
+    An address ending in ``#labels=off`` hides them."""
     if not labels:
         return ""
     boxes = "".join(
@@ -181,6 +182,7 @@ def labels_html(labels) -> str:
     script = f"""<script>
 (function () {{
   var points = {points};
+  if (/(?:^|[#&])labels=off/.test(window.location.hash)) return;
   function place() {{
     if (typeof viewer !== "undefined" && viewer.camera) {{
       var pane = viewer.dom_element, w = pane.offsetWidth, h = pane.offsetHeight;

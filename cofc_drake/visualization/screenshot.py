@@ -26,12 +26,12 @@ def find_chromium() -> str:
 
 def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 700,
                        virtual_time_ms: int = 8000, timeout: float = 90.0, retries: int = 2,
-                       at_time: float | None = None) -> pathlib.Path:
+                       at_time: float | None = None, labels: bool = True) -> pathlib.Path:
     """Screenshots `html_path` after `virtual_time_ms` of page time (scripts run, WebGL draws).
 
     A replay of ours (`playback.page_with_legend`) opens paused at `at_time` [s of the run]
     when that is given (the page's address ends in ``#t=<at_time>``); without it the
-    animation plays for the page time.
+    animation plays for the page time. `labels=False` hides the labels over its models.
 
     Chromium draws every animation frame of the page time in software, so the real time an
     attempt takes grows with `virtual_time_ms` and with the machine's load (the UR10 replay:
@@ -46,6 +46,8 @@ def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 7
     png_path = pathlib.Path(png_path).resolve()
     if not html_path.is_file():
         raise FileNotFoundError(f"no such HTML file: {html_path}")
+    parts = ([] if at_time is None else [f"t={at_time:g}"]) + ([] if labels else ["labels=off"])
+    fragment = "#" + "&".join(parts) if parts else ""
     errors = []
     for _attempt in range(retries + 1):
         png_path.unlink(missing_ok=True)
@@ -53,7 +55,7 @@ def render_html_to_png(html_path, png_path, *, width: int = 900, height: int = 7
             command = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
                        f"--window-size={width},{height}", f"--virtual-time-budget={virtual_time_ms}",
                        f"--screenshot={png_path}",
-                       html_path.as_uri() + ("" if at_time is None else f"#t={at_time:g}")]
+                       html_path.as_uri() + fragment]
             try:
                 done = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
                 errors.append(done.stderr[-2000:])
