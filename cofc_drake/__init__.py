@@ -96,7 +96,7 @@ from cofc_drake.plants.variable_stiffness_joint import (
     make_variable_stiffness_problem,
     mechanical_energy,
 )
-from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.problem import OptimalControlProblem, state_bounds_of
 from cofc_drake.qp.box_qp import BoxQP, BoxQPResult, QPStatus
 from cofc_drake.solution import Solution, concatenate_solutions
 from cofc_drake.solvers.reference import (
@@ -207,6 +207,7 @@ __all__ = [
     "solve_by_direct_collocation",
     "solve_by_transcription",
     "start_meshcat",
+    "state_bounds_of",
     "status_columns",
     "unregister_case",
     "ur10_urdf_path",

@@ -14,7 +14,8 @@ from cofc_drake.limits import require_memory, solve_bytes
 
 
 class OptimalControlProblem:
-    """min phi(x_N) + sum_k h L(x_k, u_k, t_k)  s.t.  x_{k+1} = F(x_k, u_k), u_min <= u_k <= u_max.
+    """min phi(x_N) + sum_k h L(x_k, u_k, t_k)  s.t.  x_{k+1} = F(x_k, u_k), u_min <= u_k <= u_max,
+    and x_min <= x_k <= x_max for k = 1 .. N where state bounds are given.
 
     F is the zero-order-hold RK4 map of `system` (see `DiscreteDynamics`), with
     N = T / h knots; T must be a whole number of steps.
@@ -36,6 +37,10 @@ class OptimalControlProblem:
             solve adds to its starts (the analytic law (24) for the case study).
         compiled: Let the map's loops run compiled where the system has a symbolic
             form (see `DiscreteDynamics`).
+        x_min: Optional lower state bounds (n,) on the knots after x0 (a robot's joint
+            position and velocity limits, `state_bounds_of`); NaN or -inf leaves an entry free.
+        x_max: Optional upper state bounds (n,); NaN or +inf leaves an entry free. x0 itself
+            is given, so it is not bounded.
         state_validity: Optional ``valid(x) -> bool``: whether the model holds at state x
             (e.g. short of a singularity). The controllers that evaluate the model online
             (CII, RTI) give their fallback at a measured state it rejects, and RTI does not
@@ -43,13 +48,14 @@ class OptimalControlProblem:
 
     Raises:
         ValueError: naming the bad value for wrong shapes, non-finite entries,
-            u_min > u_max, T <= 0, h <= 0 or T not a multiple of h.
+            u_min > u_max, x_min > x_max, a bound of +inf below or -inf above, T <= 0,
+            h <= 0 or T not a multiple of h.
     """
 
     def __init__(self, system: System, *, x0, horizon: float, time_step: float, u_min, u_max,
                  terminal_cost=None, running_cost=None, input_port=None, context=None,
                  integrator: str = "rk4", initial_policy=None, compiled: bool = True,
-                 state_validity=None):
+                 x_min=None, x_max=None, state_validity=None):
         self.horizon = require_positive("horizon", horizon)
         self.time_step = require_positive("time_step", time_step)
         steps = self.horizon / self.time_step
@@ -74,6 +80,7 @@ class OptimalControlProblem:
                 f"u_min must not exceed u_max, got u_min={self.u_min.tolist()} > "
                 f"u_max={self.u_max.tolist()} at index {bad.tolist()}"
             )
+        self.x_min, self.x_max = state_bounds(x_min, x_max, n)
         self.terminal_cost = terminal_cost
         self.running_cost = running_cost
         if terminal_cost is None and running_cost is None:
@@ -114,7 +121,7 @@ class OptimalControlProblem:
             u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
             input_port=self.dynamics.input_port_name, context=self._context,
             integrator=self.dynamics.integrator, initial_policy=self.initial_policy,
-            state_validity=self.state_validity)
+            x_min=self.x_min, x_max=self.x_max, state_validity=self.state_validity)
 
     def tail(self, start_knot: int, x_start) -> OptimalControlProblem:
         """The problem from knot `start_knot` on, started at `x_start` (same costs and grid).
@@ -128,7 +135,13 @@ class OptimalControlProblem:
             time_step=self.time_step, u_min=self.u_min, u_max=self.u_max,
             terminal_cost=self.terminal_cost, running_cost=self.running_cost,
             input_port=self.dynamics.input_port_name, context=self._context,
-            integrator=self.dynamics.integrator, state_validity=self.state_validity)
+            integrator=self.dynamics.integrator, x_min=self.x_min, x_max=self.x_max,
+            state_validity=self.state_validity)
+
+    @property
+    def has_state_bounds(self) -> bool:
+        """Whether any state entry is bounded."""
+        return bool(np.any(np.isfinite(self.x_min)) or np.any(np.isfinite(self.x_max)))
 
     @property
     def system(self) -> System:
@@ -186,6 +199,8 @@ class OptimalControlProblem:
             "integrator": self.dynamics.integrator,
             "u_min": self.u_min.tolist(),
             "u_max": self.u_max.tolist(),
+            **({"x_min": _finite_or_none(self.x_min), "x_max": _finite_or_none(self.x_max)}
+               if self.has_state_bounds else {}),  # unbounded problems keep their fingerprints
             "terminal_cost": _describe(self.terminal_cost),
             "running_cost": _describe(self.running_cost),
         }
@@ -197,6 +212,66 @@ class OptimalControlProblem:
         """A short hash identifying this problem definition."""
         text = json.dumps(self.describe(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def state_bounds(x_min, x_max, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(x_min, x_max) as (n,) arrays, a free entry as -inf / +inf (given as NaN, an infinity
+    of its side, or no bounds at all).
+
+    Raises:
+        ValueError: naming the bound and the entries for a wrong shape, a non-numeric value,
+            an infinity on the wrong side, or x_min > x_max.
+    """
+    bounds = []
+    for name, value, free in (("x_min", x_min, -np.inf), ("x_max", x_max, np.inf)):
+        if value is None:
+            bounds.append(np.full(n, free))
+            continue
+        try:
+            array = np.array(value, dtype=float).reshape(-1) if np.ndim(value) <= 1 else None
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{name} must be numeric, got {name}={value!r}") from error
+        if array is None or array.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got shape {np.shape(value)}")
+        wrong = np.flatnonzero(np.isinf(array) & (np.sign(array) != np.sign(free)))
+        if wrong.size:
+            raise ValueError(f"{name} must not be {-free} (it would exclude every state), got "
+                             f"{name}={array.tolist()} at index {wrong.tolist()}")
+        bounds.append(np.where(np.isnan(array), free, array))
+    low, high = bounds
+    bad = np.flatnonzero(low > high)
+    if bad.size:
+        raise ValueError(f"x_min must not exceed x_max, got x_min={low.tolist()} > x_max={high.tolist()} "
+                         f"at index {bad.tolist()}")
+    return low, high
+
+
+def state_bounds_of(plant, *, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(x_min, x_max) of a `MultibodyPlant`'s state [q, v]: its joints' position limits and
+    velocity limits (``GetPositionLowerLimits``, ``GetVelocityUpperLimits``, ...; infinite
+    where the model states none).
+
+    Args:
+        plant: A finalized MultibodyPlant.
+        margin: A fraction in [0, 0.5) of each finite interval's width kept clear at each
+            end (0.05 keeps 5 % of the range from each limit).
+
+    Raises:
+        ValueError: naming a margin outside [0, 0.5), or a plant that is not finalized.
+    """
+    margin = float(margin)
+    if not 0.0 <= margin < 0.5:
+        raise ValueError(f"margin must be in [0, 0.5), got margin={margin!r}")
+    if not plant.is_finalized():
+        raise ValueError("state_bounds_of needs a finalized MultibodyPlant (call Finalize() first)")
+    low = np.concatenate([plant.GetPositionLowerLimits(), plant.GetVelocityLowerLimits()])
+    high = np.concatenate([plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits()])
+    width = np.where(np.isfinite(low) & np.isfinite(high), high - low, 0.0)
+    return low + margin * width, high - margin * width
+
+
+def _finite_or_none(values: np.ndarray) -> list:
+    return [float(v) if np.isfinite(v) else None for v in values]
 
 
 def _describe(cost) -> dict | None:

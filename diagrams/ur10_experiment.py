@@ -55,7 +55,7 @@ from cofc_drake.plants.ur10 import (
     make_ur10_plant,
     ur10_urdf_text,
 )
-from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.problem import OptimalControlProblem, state_bounds_of
 from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.visualization.playback import (
     GHOST_ALPHA,
@@ -231,9 +231,8 @@ def joint_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def state_limits() -> tuple[np.ndarray, np.ndarray]:
     """The emulated safety limits as bounds on the state (12,): joint positions inside the
     URDF's limits, velocities inside +- its velocity limits (`testing.check_invariants`'s
-    x_min, x_max)."""
-    lower, upper, velocity = joint_limits()
-    return np.concatenate([lower, -velocity]), np.concatenate([upper, velocity])
+    x_min, x_max; an `OptimalControlProblem`'s state bounds)."""
+    return state_bounds_of(make_ur10_plant())
 
 
 def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "velocity")) -> dict | None:

@@ -129,7 +129,8 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
 
     A multiple-shooting transcription: decision variables x_0..x_N and u_0..u_{N-1},
     x_0 fixed, x_{k+1} = F(x_k, u_k) as nonlinear equality constraints with the exact
-    Jacobians of our map, the costs as quadratic costs, the bounds as bounding boxes.
+    Jacobians of our map, the costs as quadratic costs, the bounds as bounding boxes
+    (the input bounds on u_0..u_{N-1}, the problem's state bounds, if any, on x_1..x_N).
     The problem is then the one our solver solves, by another algorithm (SNOPT's SQP
     or IPOPT's interior point), so the costs compare exactly. This is the correctness
     gate of our solver. Quadratic costs (`cofc_drake.costs`) only.
@@ -164,6 +165,8 @@ def solve_by_transcription(problem: OptimalControlProblem, *, solver: str = "sno
     scale = float(cost_scale) if cost_scale is not None else max(p.trajectory_cost(seed_x, seed_u), 1e-12)
     prog.AddBoundingBoxConstraint(p.x0, p.x0, x[0])
     prog.AddBoundingBoxConstraint(np.tile(p.u_min, num_knots), np.tile(p.u_max, num_knots), u.ravel())
+    if p.has_state_bounds:
+        prog.AddBoundingBoxConstraint(np.tile(p.x_min, num_knots), np.tile(p.x_max, num_knots), x[1:].ravel())
     spent = [0.0]
     for k0 in range(0, num_knots, max(1, int(block_knots))):
         k1 = min(k0 + int(block_knots), num_knots)

@@ -425,6 +425,16 @@ class SuccessiveApproximationSolver:
             solution.diagnostics.update(refinements=refinements, refinement_workers=workers,
                                         refined=candidates[kept][0])
             solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
+        if self.problem.has_state_bounds:
+            bounds = state_bound_report(self.problem, solution.x)
+            solution.diagnostics["state_bounds"] = bounds
+            if bounds["largest_violation"] > 0:
+                at = bounds["knot"] * self.problem.time_step
+                solution.diagnostics.setdefault("warnings", []).append(
+                    f"the plan leaves its state bounds: state {bounds['state']} at knot {bounds['knot']} "
+                    f"(t = {at:.6g} s) by {bounds['largest_violation']:.6g}; this solver keeps the input "
+                    "bounds only (solve_by_transcription keeps both)")
+        if solution.diagnostics.get("warnings"):
             for text in solution.diagnostics["warnings"]:
                 if progress:
                     print(f"warning: {text}", file=sys.stderr)
@@ -684,6 +694,17 @@ class SuccessiveApproximationSolver:
                 return new_plan, next_mu, step
             mu = max(mu * opts.regularization_factor, opts.min_regularization)
         return None
+
+
+def state_bound_report(problem: OptimalControlProblem, x: np.ndarray) -> dict:
+    """How far states x (N+1, n) leave the problem's state bounds: the largest excess over
+    x_1..x_N, its knot and state entry (both 0 inside), and that this solver does not
+    enforce them (``"enforced": False``)."""
+    excess = np.maximum(np.maximum(problem.x_min - x, x - problem.x_max), 0.0)
+    excess[0] = 0.0
+    knot, state = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    return {"enforced": False, "largest_violation": float(excess[knot, state]),
+            "knot": int(knot), "state": int(state)}
 
 
 def solve(problem: OptimalControlProblem, initial_guess=None, *,
