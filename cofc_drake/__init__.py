@@ -106,6 +106,7 @@ from cofc_drake.solvers.reference import (
 )
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver, solve
 from cofc_drake.visualization.notebook import in_notebook, script_arguments, show_figure, show_image
+from cofc_drake.visualization.style import CONTROLLER_COLORS, PLAN_COLOR, PULSE_COLOR, controller_color
 from cofc_drake.visualization.vsa_meshcat import VariableStiffnessJointVisualizer, start_meshcat
 
 __all__ = [
@@ -114,6 +115,7 @@ __all__ = [
     "BoxQP",
     "BoxQPResult",
     "CONTROLLERS",
+    "CONTROLLER_COLORS",
     "Case",
     "ComputedTorqueCompensation",
     "ComputedTorqueModel",
@@ -133,6 +135,8 @@ __all__ = [
     "JointFrictionForce",
     "ModelError",
     "OptimalControlProblem",
+    "PLAN_COLOR",
+    "PULSE_COLOR",
     "PlanCache",
     "PlanarQuadrotor",
     "Policy",
@@ -176,6 +180,7 @@ __all__ = [
     "concatenate_solutions",
     "connect_closed_loop",
     "control_input_port",
+    "controller_color",
     "default_plan_cache",
     "in_notebook",
     "load_scenario",

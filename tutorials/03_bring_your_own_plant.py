@@ -26,6 +26,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from cofc_drake import (
+    PLAN_COLOR,
     ConstrainedFeedbackController,
     DiscreteDynamics,
     FeedforwardController,
@@ -36,6 +37,7 @@ from cofc_drake import (
     SaturatedLinearFeedbackController,
     SolverOptions,
     SuccessiveApproximationSolver,
+    controller_color,
     lqr_gains,
     make_pulse_source,
     script_arguments,
@@ -156,10 +158,12 @@ for case, message in messages.items():
 for name, error in errors.items():
     print(f"{name:>20}: |x(T) - upright| = {error:.4f}")
 fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
-axes[0].plot(solution.t, solution.x[:, 1], color="0.6", lw=3, label="plan")
+# the project's colours: the registry's name of each response, the plan in orange
+registry = {"feed-forward": "feedforward", "saturated LQR (28)": "saturated_lqr", "CI": "ci"}
+axes[0].plot(solution.t, solution.x[:, 1], color=PLAN_COLOR, alpha=0.6, lw=3, label="plan")
 for name, (t, x, u) in runs.items():
-    axes[0].plot(t, x[:, 1], lw=1, label=name)
-    axes[1].step(t, u[:, 0], where="pre", lw=0.8, label=name)
+    axes[0].plot(t, x[:, 1], lw=1, color=controller_color(registry[name]), label=name)
+    axes[1].step(t, u[:, 0], where="pre", lw=0.8, color=controller_color(registry[name]), label=name)
 for ax in axes:
     ax.axvspan(pulse.start, pulse.stop, color="tab:red", alpha=0.12, lw=0, label="push")
 axes[1].axhline(FORCE_LIMIT, color="k", ls="--", lw=0.8, label="force limit")
