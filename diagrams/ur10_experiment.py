@@ -66,7 +66,13 @@ from cofc_drake.visualization.playback import (
     run_colors,
     trajectory_source,
 )
-from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, controller_color, shade_pulses
+from cofc_drake.visualization.style import (
+    PLAN_COLOR,
+    PULSE_COLOR,
+    controller_color,
+    figure_legend,
+    shade_pulses,
+)
 
 PI = np.pi
 X_A = np.array([0.0, -4 / 9 * PI, 1 / 6 * PI, 1 / 2 * PI, 1 / 2 * PI, 0.0, *[0.0] * 6])
@@ -472,12 +478,7 @@ class Ur10Case(Case):
                 for ax in (ax_q, ax_u):
                     ax.axvline(end, color="0.8", lw=0.6)
         axes[0, 0].set_xlim(0.0, experiment.duration)
-        handles, labels = axes[0, 0].get_legend_handles_labels()
-        bound_handles, bound_labels = axes[0, 1].get_legend_handles_labels()
-        extra = [(h, h.get_label()) for h in (pulse,) if h is not None]
-        fig.legend([*handles, *bound_handles, *(h for h, _ in extra)],
-                   [*labels, *bound_labels, *(label for _, label in extra)],
-                   loc="outside upper center", ncol=4, fontsize=8)
+        figure_legend(fig, [axes[0, 0], axes[0, 1]], pulse, loc="outside upper center", ncol=4)
         axes[0, 0].set_title("joint angles (grey lines: sub-task ends)")
         axes[0, 1].set_title("computed-torque control u")
         axes[-1, 0].set_xlabel("t [s]")

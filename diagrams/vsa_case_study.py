@@ -41,7 +41,13 @@ from cofc_drake.visualization.playback import (
     run_colors,
     trajectory_source,
 )
-from cofc_drake.visualization.style import PLAN_COLOR, PULSE_COLOR, controller_color, shade_pulses
+from cofc_drake.visualization.style import (
+    PLAN_COLOR,
+    PULSE_COLOR,
+    controller_color,
+    figure_legend,
+    shade_pulses,
+)
 from cofc_drake.visualization.vsa_meshcat import LINK_LENGTH, VariableStiffnessJointVisualizer
 
 RESPONSES = ("feedforward", "offline_gated_feedback", "analytic_law", "ci", "cii",
@@ -292,9 +298,6 @@ class VsaCase(Case):
         ax_q.set_title("(c) joint angle")
         ax_u.set_xlim(0.0, experiment.duration)
         # the legend beside the panels, where it covers no data (the plateaus at u = 1)
-        handles, labels = ax_u.get_legend_handles_labels()
-        if pulse is not None:
-            handles, labels = [*handles, pulse], [*labels, pulse.get_label()]
-        fig.legend(handles, labels, loc="outside right center", fontsize=8, title="responses")
+        figure_legend(fig, [ax_u], pulse, title="responses")
         save_figure(fig, path, dpi=120)
         return path

@@ -30,7 +30,7 @@ from cofc_drake.experiment.runs import RunLog, connect_closed_loop, initial_stat
 from cofc_drake.experiment.scenario import require_run_options
 from cofc_drake.files import save_figure
 from cofc_drake.problem import OptimalControlProblem
-from cofc_drake.visualization.style import PLAN_COLOR, controller_color, shade_pulses
+from cofc_drake.visualization.style import PLAN_COLOR, controller_color, figure_legend, shade_pulses
 
 if TYPE_CHECKING:  # the experiment runs a case; the case only reads it
     from cofc_drake.experiment.experiment import Experiment
@@ -317,10 +317,7 @@ class Case:
                     ax_u.step(log.t, log.u[:, i], where="pre", lw=0.8, color=color)
             pulse = shade_pulses((ax_x, ax_u), experiment.run.perturbations, end=experiment.duration)
         axes[0, 0].set_xlim(0.0, experiment.duration)
-        handles, labels = axes[0, 0].get_legend_handles_labels()
-        if pulse is not None:
-            handles, labels = [*handles, pulse], [*labels, pulse.get_label()]
-        fig.legend(handles, labels, loc="outside upper center", ncol=min(len(handles), 5), fontsize=8)
+        figure_legend(fig, [axes[0, 0]], pulse, loc="outside upper center", ncol=min(len(logs) + 2, 5))
         axes[0, 0].set_title("state")
         axes[0, 1].set_title("input")
         axes[-1, 0].set_xlabel("t [s]")

@@ -48,6 +48,19 @@ def color_name(rgb: Sequence[float]) -> str:
     return COLOR_NAMES.get(key, "rgb(" + ", ".join(f"{c:.2f}" for c in key) + ")")
 
 
+def figure_legend(fig, axes, pulse: Patch | None, **options):
+    """One legend for the whole figure, outside its panels (so it covers no data): the
+    labelled artists of `axes`, in order, then the pulse windows' handle when there is one;
+    `options` go to ``Figure.legend`` (``loc="outside right center"`` by default)."""
+    handles, labels = [], []
+    for ax in axes:
+        more, texts = ax.get_legend_handles_labels()
+        handles, labels = [*handles, *more], [*labels, *texts]
+    if pulse is not None:
+        handles, labels = [*handles, pulse], [*labels, pulse.get_label()]
+    return fig.legend(handles, labels, **{"loc": "outside right center", "fontsize": 8, **options})
+
+
 def shade_pulses(axes, pulses, *, end: float, start: float = 0.0) -> Patch | None:
     """Shades each pulse's window [start, stop) on every axis of `axes`, cut to the run's
     span [start, end] (a pulse outside it is not drawn); returns the legend handle, or
