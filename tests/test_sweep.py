@@ -335,19 +335,20 @@ def test_pool_workers_die_with_the_sweep(tmp_path):
 def test_ctrl_c_ends_a_sweep_at_once_on_one_line_and_leaves_nothing_behind(tmp_path):
     """Ctrl-C, as a terminal sends it (SIGINT to the job's whole process group), while pool
     workers run tasks: the job ends within seconds, says so on one line, its workers are
-    gone, no temporary file is left, and the records written so far resume. The sweep is
-    far longer than the test (20,000 runs): on a loaded machine 200 runs could end before
-    the signal arrived."""
+    gone, no temporary file is left, and the records written so far resume. The job starts
+    with SIGINT at its default action, as a terminal's job does, even when this test runs
+    where SIGINT is ignored (a background job of a script, whose children inherit that)."""
     scenario = tmp_path / "quick.yaml"
     scenario.write_text("horizon: 1.0\nrun:\n  solver:\n    max_iterations: 10\n    starts: [zero]\n"
                         "    random_starts: 0\n  sweep:\n    count: 1\n    start: [0.2, 0.6]\n")
     out = tmp_path / "s"
     command = [sys.executable, "-m", "cofc_drake.diagrams.cli", "sweep", "--case", "vsa", "--scenario",
                str(scenario),
-               "--runs", "20000", "--workers", "2", "--controllers", "feedforward", "ci", "--out", str(out),
+               "--runs", "200", "--workers", "2", "--controllers", "feedforward", "ci", "--out", str(out),
                "--quiet"]
     job = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           start_new_session=True)
+                           start_new_session=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         for _ in range(1200):  # until the first record is written, with workers busy on the next
             if (out / "runs.jsonl").exists() and (out / "runs.jsonl").read_text().count("\n") >= 1:
@@ -370,7 +371,7 @@ def test_ctrl_c_ends_a_sweep_at_once_on_one_line_and_leaves_nothing_behind(tmp_p
     assert took < 30, f"the sweep took {took:.0f} s to stop"
     assert all(_gone(pid) for pid in workers)
     assert not [path.name for path in out.iterdir() if path.name.endswith(".tmp") or ".tmp." in path.name]
-    records = sweep.read_records(out / "runs.jsonl", runs=20000, controllers=["feedforward", "ci"])
+    records = sweep.read_records(out / "runs.jsonl", runs=200, controllers=["feedforward", "ci"])
     assert records  # whole records only, and the same command would resume from them
 
 
