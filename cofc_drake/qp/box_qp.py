@@ -327,12 +327,8 @@ def solve_box_qp_active_set(hessian, gradient, lower, upper, working=None, *,
     for iteration in range(1, cap + 1):
         free = state == 0
         target = np.where(state == -1, lower, np.where(state == 1, upper, x))
-        if free.any():
-            rhs = -(gradient[free] + hessian[np.ix_(free, ~free)] @ target[~free])
-            try:
-                target[free] = np.linalg.solve(hessian[np.ix_(free, free)], rhs)
-            except np.linalg.LinAlgError:
-                return None
+        if not solve_free_entries(hessian, gradient, target, free):
+            return None
         if not np.all(np.isfinite(target)):
             return None
         if first:  # from a guessed working set, start at the clipped point (feasible)
@@ -386,12 +382,8 @@ def _polish(hessian, gradient, lower, upper, x, active_tolerance: float = 1e-5):
     at_upper = (upper - x <= scale) & (grad <= 0.0) & ~at_lower
     free = ~(at_lower | at_upper)
     polished = np.where(at_lower, lower, np.where(at_upper, upper, x))
-    if free.any():
-        rhs = -(gradient[free] + hessian[np.ix_(free, ~free)] @ polished[~free])
-        try:
-            polished[free] = np.linalg.solve(hessian[np.ix_(free, free)], rhs)
-        except np.linalg.LinAlgError:
-            return x
+    if not solve_free_entries(hessian, gradient, polished, free):
+        return x
     grad = hessian @ polished + gradient
     tol = 1e-12 * (1.0 + np.abs(polished))
     g_tol = 1e-9 * (1.0 + np.abs(grad).max())
@@ -438,3 +430,18 @@ def solve_box_qp_by_enumeration(hessian, gradient, lower, upper) -> np.ndarray:
     if best is None:
         raise RuntimeError("no KKT point found; is the Hessian positive definite?")
     return best
+
+
+def solve_free_entries(hessian: np.ndarray, gradient: np.ndarray, values: np.ndarray,
+                       free: np.ndarray) -> bool:
+    """Sets, in place, the `free` entries of `values` to the minimiser of
+    1/2 v' H v + g' v with the other entries held; False (values untouched) when the free
+    block of H is singular."""
+    if not free.any():
+        return True
+    rhs = -(gradient[free] + hessian[np.ix_(free, ~free)] @ values[~free])
+    try:
+        values[free] = np.linalg.solve(hessian[np.ix_(free, free)], rhs)
+    except np.linalg.LinAlgError:
+        return False
+    return True
