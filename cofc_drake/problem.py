@@ -123,6 +123,15 @@ class OptimalControlProblem:
             integrator=self.dynamics.integrator, initial_policy=self.initial_policy,
             x_min=self.x_min, x_max=self.x_max, state_validity=self.state_validity)
 
+    def with_state_bounds(self, x_min=None, x_max=None) -> OptimalControlProblem:
+        """The same problem with other state bounds (None: none on that side)."""
+        return OptimalControlProblem(
+            self.system, x0=self.x0, horizon=self.horizon, time_step=self.time_step, u_min=self.u_min,
+            u_max=self.u_max, terminal_cost=self.terminal_cost, running_cost=self.running_cost,
+            input_port=self.dynamics.input_port_name, context=self._context,
+            integrator=self.dynamics.integrator, initial_policy=self.initial_policy,
+            x_min=x_min, x_max=x_max, state_validity=self.state_validity)
+
     def tail(self, start_knot: int, x_start) -> OptimalControlProblem:
         """The problem from knot `start_knot` on, started at `x_start` (same costs and grid).
 

@@ -45,10 +45,14 @@ from cofc_drake.qp.condensed import (
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
-from cofc_drake.solvers.subproblem import solve_lq_subproblem
+from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem, solve_lq_subproblem
 
 # mu when it must be positive (no input weight at all) and the options allow zero
 _SMALLEST_MU = 1e-12
+
+ELASTIC_WEIGHT = 1e3
+"""The least price per unit of bound excess in an elastic subproblem (`solve_bounded_lq_subproblem`),
+raised to the merit function's weight when that is higher (1e6 left PIQP at its iteration cap)."""
 
 DENSE_LIMIT = 2000
 """Largest N m whose subproblem with running state terms is solved as a dense QP."""
@@ -75,19 +79,30 @@ class ProximalSubproblem:
         lower, upper: Bounds of du (N, m).
         multiplier: Warm start of the condensed dual (`solve_condensed_box_qp`).
         value: (R, r) of (11)-(12) along `model` (`Iterate.R`, `Iterate.r`), reused by `condense`.
+        state_lower, state_upper: Bounds of dx (N+1, n) (x_min - x*, x_max - x*) for a problem
+            with state bounds, which is then always solved as the sparse QP with them
+            (`solve_bounded_lq_subproblem`); its state multipliers and feasibility are kept as
+            `state_multipliers` and `feasible` after each `solve`.
     """
 
     def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,
-                 multiplier=None, value=None):
+                 multiplier=None, value=None, state_lower=None, state_upper=None):
         self.model = model
         self.lower, self.upper = lower, upper
+        self.state_lower, self.state_upper = state_lower, state_upper
+        self.state_multipliers = None
+        self.feasible = True
+        self.elastic_weight = ELASTIC_WEIGHT  # the price of a unit of excess where the bounds cannot be met
+        bounded = state_lower is not None
         psd_factor(model.phi_xx)  # a clear error for an indefinite terminal Hessian
-        self.input_weight = condensable_input_weight(model.lx, model.lxx, model.lux, model.luu)
+        self.input_weight = (None if bounded else
+                             condensable_input_weight(model.lx, model.lxx, model.lux, model.luu))
         self.condensed = self.input_weight is not None
         self.needs_mu = (np.any(self.input_weight <= 0) if self.condensed
                          else np.linalg.eigvalsh(model.luu).min() <= 0)
         self._sensitivities = terminal_sensitivities(model.a, model.b) if self.condensed else None
-        self.dense = not self.condensed and model.b.shape[0] * model.b.shape[2] <= DENSE_LIMIT
+        small = model.b.shape[0] * model.b.shape[2] <= DENSE_LIMIT
+        self.dense = not bounded and not self.condensed and small
         self._dense_qp = None
         self._condensed = None
         self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
@@ -111,7 +126,16 @@ class ProximalSubproblem:
             change = sub.predicted_change - 0.5 * mu * float(np.sum(du ** 2))
             gains = free_set_gains(a, b, d, phi_xx, free)
             return du, free, gains, change
-        if self.dense:
+        if self.state_lower is not None:
+            sub = solve_bounded_lq_subproblem(
+                model, self.lower, self.upper, mu, state_lower=self.state_lower, state_upper=self.state_upper,
+                elastic_weight=self.elastic_weight)
+            if not sub.solved:
+                return None
+            du = sub.du
+            self.dx, self.state_multipliers, self.feasible = sub.dx, sub.state_multipliers, sub.feasible
+            change = _model_change(model, du, sub.dx)
+        elif self.dense:
             if self._dense_qp is None:  # condensed once per linearisation, for every mu
                 # dx_0 = 0: the state gain is not needed
                 self._condensed = condense(model, value=self._value)[:2]
@@ -125,10 +149,11 @@ class ProximalSubproblem:
             flat = du.ravel()
             change = float(gradient @ flat + 0.5 * flat @ hessian @ flat)
         else:
-            du, dx, solved = solve_lq_subproblem(model, self.lower, self.upper, mu)
-            if not solved or not np.all(np.isfinite(du)):
+            sub = solve_lq_subproblem(model, self.lower, self.upper, mu)
+            if not sub.solved or not np.all(np.isfinite(sub.du)):
                 return None
-            change = _model_change(model, du, dx)
+            du = sub.du
+            change = _model_change(model, du, sub.dx)
         margin = 1e-9 * (1.0 + np.abs(self.upper - self.lower))
         free = (du > self.lower + margin) & (du < self.upper - margin)
         d = luu + mu * np.eye(m)
@@ -171,6 +196,65 @@ def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
                 mu = max(mu * opts.regularization_factor, opts.min_regularization)
             step = float(np.max(np.abs(u_new - plan.u)))
             return x_new, u_new, cost, mu, step
+        mu = _raised(mu, opts)
+    return None
+
+
+def bound_excess(x: np.ndarray, x_min: np.ndarray, x_max: np.ndarray) -> np.ndarray:
+    """How far states x (K+1, n) lie outside [x_min, x_max] entry by entry (0 inside; row 0,
+    the given initial state, is never counted)."""
+    excess = np.maximum(np.maximum(x_min - x, x - x_max), 0.0)
+    excess[0] = 0.0
+    return excess
+
+
+def bounded_step(solver, plan, mu: float, subproblem: ProximalSubproblem, weight: float):
+    """`proximal_step` for a problem with state bounds: the subproblem keeps the linearised
+    bounds, and a step is accepted when it lowers the exact penalty (merit) function
+    cost + weight * sum of the bound excesses (l1), weight above the largest multiplier.
+
+    Returns (x, u, cost, next mu, max |du|, merit decrease, weight) or None when no mu up to
+    the options' `max_regularization` lowers the merit.
+    """
+    p, opts = solver.problem, solver.options
+    a, b = plan.model.a, plan.model.b
+    h = p.time_step
+    clock = time.perf_counter()
+    mu = subproblem.smallest_mu(mu)
+    subproblem.elastic_weight = max(ELASTIC_WEIGHT, weight)
+    excess = float(np.sum(bound_excess(plan.x, p.x_min, p.x_max)))
+    while mu <= opts.max_regularization:
+        outcome = subproblem.solve(mu)
+        clock = solver.record_time("backward", clock)
+        if outcome is None:
+            mu = _raised(mu, opts)
+            continue
+        du, _, gains, model_change = outcome
+        if subproblem.feasible:  # the exact penalty needs a weight above every multiplier
+            weight = max(weight, 2.0 * float(np.max(np.abs(subproblem.state_multipliers), initial=0.0)))
+        else:  # the elastic subproblem's price: its step is a descent direction of this merit
+            weight = max(weight, subproblem.elastic_weight)
+        merit = plan.cost + weight * excess
+        predicted = model_change + weight * (
+            float(np.sum(bound_excess(plan.x + subproblem.dx, p.x_min, p.x_max))) - excess)
+        alpha = 1.0
+        while True:
+            x_new, u_new = p.dynamics.loops.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
+                                                          p.u_min, p.u_max, 0.0, h)
+            cost = p.trajectory_cost(x_new, u_new)
+            new_merit = cost + weight * float(np.sum(bound_excess(x_new, p.x_min, p.x_max)))
+            if (np.isfinite(new_merit) and new_merit < merit) or alpha <= opts.min_step:
+                break
+            alpha *= 0.5
+        clock = solver.record_time("forward", clock)
+        if np.isfinite(new_merit) and new_merit < merit:
+            ratio = (new_merit - merit) / predicted if predicted < 0 else 0.0
+            if alpha == 1.0 and ratio > 0.5:
+                mu = max(mu / opts.regularization_factor, opts.min_regularization)
+            elif ratio < 0.1:
+                mu = max(mu * opts.regularization_factor, opts.min_regularization)
+            step = float(np.max(np.abs(u_new - plan.u)))
+            return x_new, u_new, cost, mu, step, merit - new_merit, weight
         mu = _raised(mu, opts)
     return None
 

@@ -64,6 +64,7 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.progress import Progress
 from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
+from cofc_drake.solvers.proximal import bound_excess
 from cofc_drake.solvers.starts import (
     STARTS,
     SolveWarning,
@@ -82,7 +83,7 @@ from cofc_drake.solvers.starts import (
     screen,
     solve_starts,
 )
-from cofc_drake.solvers.strategies import STRATEGIES
+from cofc_drake.solvers.strategies import STRATEGIES, BoundedProximalStrategy
 
 
 @dataclasses.dataclass
@@ -155,6 +156,16 @@ class SolverOptions:
             linearly and slowly (measured in docs/comparisons.md), so it is the
             reference implementation of the paper, not the default.
         min_step: Smallest step length alpha of the proximal forward pass.
+        state_tolerance: On a problem with state bounds, the largest excess over a bound
+            accepted as within it, as a fraction of the bound's scale (its width, or its size
+            for a one-sided bound: `state_bound_scale`). The proximal method keeps the bounds
+            (a sequential QP, `BoundedProximalStrategy`) and does not stop as converged
+            outside them; the sweep only reports them.
+        tightening_stages: A solve with state bounds and no initial guess also solves the
+            problem without them and tightens the bounds from that optimum's state envelope
+            to the problem's in this many stages (`_tightened_from_unbounded`), besides the
+            default starts; the cheapest plan within the bounds is kept. 1 goes to the
+            bounds in one step.
     """
 
     max_iterations: int = 300
@@ -180,12 +191,14 @@ class SolverOptions:
     start_workers: int = 0
     subproblem: str = "proximal"
     min_step: float = 1e-3
+    state_tolerance: float = 1e-6
+    tightening_stages: int = 4
 
     def __post_init__(self):
         check_field_types(self)
         for name, least in (("max_iterations", 0), ("coarsening", 1), ("coarse_iterations", 0),
                             ("random_starts", 0), ("random_seed", 0), ("start_workers", 0),
-                            ("screen_iterations", 0), ("refined_starts", 1)):
+                            ("screen_iterations", 0), ("refined_starts", 1), ("tightening_stages", 1)):
             require_count(name, getattr(self, name), least=least)
         if not (np.isfinite(self.abandon_ratio) and self.abandon_ratio > 1):
             raise ValueError("abandon_ratio must be finite and > 1, "
@@ -211,7 +224,7 @@ class SolverOptions:
                              f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
         for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
                      "min_eigenvalue", "initial_regularization", "min_regularization",
-                     "max_regularization", "rounding_tolerance"):
+                     "max_regularization", "rounding_tolerance", "state_tolerance"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
@@ -413,33 +426,68 @@ class SuccessiveApproximationSolver:
                 candidates = [(None, u)]
             guess_seconds = time.perf_counter() - start
             refined, timings, workers = self._refine(candidates, progress=progress, callback=callback)
-        kept = min(range(len(refined)), key=lambda i: refined[i].cost)  # the first of equals
+            if initial_guess is None and self._keeps_state_bounds():
+                name, tightened = self._tightened_from_unbounded(progress=progress)
+                candidates.append((name, tightened.u))
+                refined.append(tightened)
+        # the cheapest within the state bounds (if any is), the first of equals
+        kept = min(range(len(refined)), key=lambda i: (_outside_state_bounds(refined[i]), refined[i].cost))
         refinements = [{"name": name, "initial_cost": float(r.cost_history[0]), "cost": float(r.cost),
                         "iterations": int(r.iterations), "status": r.status, "seconds": r.seconds}
                        for (name, _), r in zip(candidates, refined, strict=True)]
         solution = refined[kept]
         self.timings = {**timings, "initial_guess": guess_seconds}
         solution.seconds = time.perf_counter() - start
+        bounds = solution.diagnostics.get("state_bounds")
         solution.diagnostics = {**diagnostics, "initial_guess_seconds": guess_seconds}
         if diagnostics:
             solution.diagnostics.update(refinements=refinements, refinement_workers=workers,
                                         refined=candidates[kept][0])
             solution.diagnostics["warnings"] = result_warnings(self.problem, solution, diagnostics["starts"])
-        if self.problem.has_state_bounds:
-            bounds = state_bound_report(self.problem, solution.x)
+        if bounds is not None:
             solution.diagnostics["state_bounds"] = bounds
-            if bounds["largest_violation"] > 0:
+            if not bounds["within_tolerance"]:
                 at = bounds["knot"] * self.problem.time_step
+                why = ("the sweep keeps the input bounds only (the default subproblem, or "
+                       "solve_by_transcription, keeps both)" if not bounds["enforced"] else
+                       "no input inside the box meets them there (the problem may be infeasible)"
+                       if not bounds["feasible"] else f"the solve ended as {solution.status!r}")
                 solution.diagnostics.setdefault("warnings", []).append(
                     f"the plan leaves its state bounds: state {bounds['state']} at knot {bounds['knot']} "
-                    f"(t = {at:.6g} s) by {bounds['largest_violation']:.6g}; this solver keeps the input "
-                    "bounds only (solve_by_transcription keeps both)")
+                    f"(t = {at:.6g} s) by {bounds['largest_violation']:.6g}; {why}")
         if solution.diagnostics.get("warnings"):
             for text in solution.diagnostics["warnings"]:
                 if progress:
                     print(f"warning: {text}", file=sys.stderr)
                 warnings.warn(text, SolveWarning, stacklevel=2)
         return solution
+
+    def _keeps_state_bounds(self) -> bool:
+        return self.problem.has_state_bounds and self.options.subproblem != "sweep"
+
+    def _tightened_from_unbounded(self, *, progress: bool):
+        """(name, Solution) of the continuation start of a problem with state bounds: the
+        problem solved without them (the default multi-start), then from that optimum with
+        the bounds tightened from its own state envelope to the problem's in
+        `options.tightening_stages` equal stages, each solved from the last.
+
+        Beyond the default starts because the unbounded optimum is usually the best guess
+        and a single step to the bounds from it lands in a worse optimum: on the two-link
+        arm with both rates at 80 % of their unbounded peaks, one step from it reached 0.2499,
+        four stages reach SNOPT's best 0.2260 (benchmarks/bench_state_bounds.py).
+        """
+        p, opts = self.problem, self.options
+        stages = opts.tightening_stages
+        free = SuccessiveApproximationSolver(p.with_state_bounds(), options=opts).solve(progress=progress)
+        above = np.where(np.isfinite(p.x_max), np.maximum(free.x.max(axis=0) - p.x_max, 0.0), 0.0)
+        below = np.where(np.isfinite(p.x_min), np.maximum(p.x_min - free.x.min(axis=0), 0.0), 0.0)
+        u = free.u
+        for stage in range(1, stages):
+            keep = 1.0 - stage / stages  # the fraction of the envelope's excess left
+            looser = p.with_state_bounds(p.x_min - keep * below, p.x_max + keep * above)
+            u = SuccessiveApproximationSolver(looser, options=opts).iterate(u, progress=progress)[0].u
+        solution, _ = self.iterate(u, progress=progress)
+        return f"unbounded optimum, bounds tightened in {stages} stages", solution
 
     def _refine(self, candidates: list[tuple], *, progress: bool, callback):
         """([Solution] of each candidate (name, inputs) iterated to convergence, the phase
@@ -490,7 +538,8 @@ class SuccessiveApproximationSolver:
         iterations = 0
         bar = Progress(opts.max_iterations, title=f"solve on {p.num_knots} knots", enabled=progress,
                        unit="iteration")
-        strategy = STRATEGIES[opts.subproblem](self)
+        bounded = p.has_state_bounds and opts.subproblem != "sweep"
+        strategy = (BoundedProximalStrategy if bounded else STRATEGIES[opts.subproblem])(self)
         if resume is not None:
             strategy.restore(resume["strategy"])
         plan = None
@@ -499,8 +548,8 @@ class SuccessiveApproximationSolver:
                 plan = self.linearize(0, x, u)
                 accepted = strategy.iterate(plan, mu)
                 if accepted is None:
-                    stationary = self.stationarity(plan) <= opts.input_tolerance ** 0.5
-                    status = "converged" if stationary else "no_descent"
+                    size = strategy.stationarity if bounded else self.stationarity(plan)
+                    status = "converged" if size <= opts.input_tolerance ** 0.5 else "no_descent"
                     break
                 x, u, cost, mu = accepted.x, accepted.u, accepted.cost, accepted.regularization
                 history.append(cost)
@@ -508,18 +557,32 @@ class SuccessiveApproximationSolver:
                 bar.set_postfix(cost=f"{cost:.6g}", mu=f"{mu:.1e}")
                 if callback is not None:
                     callback(iterations, cost)
-                if (accepted.decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
-                        or accepted.step <= opts.input_tolerance):
+                if ((accepted.decrease <= opts.relative_tolerance * abs(cost) + opts.absolute_tolerance
+                     or accepted.step <= opts.input_tolerance)
+                        and not (bounded and self._outside_state_bounds(x))):
                     status = "converged"
                     break
         finally:
             bar.close(f"{status.replace('_', ' ')} after {iterations} iterations, cost {cost:.6g} "
                       f"({time.perf_counter() - start:.1f} s)")
+        if bounded and self._outside_state_bounds(x) and status != "max_iterations":
+            status = "infeasible"
         shift = mu if strategy.regularization_in_cqp else 0.0
         solution = self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                              status=status, regularization=shift,
                                              seconds=time.perf_counter() - start)
+        if p.has_state_bounds:
+            solution.diagnostics["state_bounds"] = state_bound_report(
+                p, solution.x, multipliers=strategy.state_multipliers if bounded else None,
+                feasible=strategy.feasible if bounded else None, tolerance=opts.state_tolerance)
         return solution, {"regularization": mu, "strategy": strategy.state()}
+
+    def _outside_state_bounds(self, x: np.ndarray) -> bool:
+        """Whether states x leave the state bounds by more than the options' `state_tolerance`
+        of each bound's scale (`state_bound_scale`)."""
+        p = self.problem
+        excess = bound_excess(x, p.x_min, p.x_max)
+        return bool(np.any(excess > self.options.state_tolerance * state_bound_scale(p)))
 
     def solution_from_inputs(self, u: np.ndarray, *, cost_history=(), iterations: int = 0,
                              status: str = "max_iterations", regularization: float = 0.0,
@@ -696,15 +759,47 @@ class SuccessiveApproximationSolver:
         return None
 
 
-def state_bound_report(problem: OptimalControlProblem, x: np.ndarray) -> dict:
-    """How far states x (N+1, n) leave the problem's state bounds: the largest excess over
-    x_1..x_N, its knot and state entry (both 0 inside), and that this solver does not
-    enforce them (``"enforced": False``)."""
-    excess = np.maximum(np.maximum(problem.x_min - x, x - problem.x_max), 0.0)
-    excess[0] = 0.0
-    knot, state = np.unravel_index(int(np.argmax(excess)), excess.shape)
-    return {"enforced": False, "largest_violation": float(excess[knot, state]),
-            "knot": int(knot), "state": int(state)}
+def _outside_state_bounds(solution: Solution) -> bool:
+    return not solution.diagnostics.get("state_bounds", {}).get("within_tolerance", True)
+
+
+def state_bound_scale(problem: OptimalControlProblem) -> np.ndarray:
+    """The scale (n,) against which a state bound's violation is measured: the width
+    x_max - x_min of an entry bounded on both sides, else max(|bound|, 1) (1 when free)."""
+    low, high = problem.x_min, problem.x_max
+    width = high - low
+    side = np.where(np.isfinite(low), low, np.where(np.isfinite(high), high, 1.0))
+    one_sided = np.maximum(np.abs(side), 1.0)
+    return np.where(np.isfinite(width) & (width > 0), width, one_sided)
+
+
+def state_bound_report(problem: OptimalControlProblem, x: np.ndarray, *, multipliers=None,
+                       feasible=None, tolerance: float = 1e-6) -> dict:
+    """How far states x (N+1, n) leave the problem's state bounds, JSON-friendly.
+
+    Keys: ``"enforced"`` (whether the solve kept the bounds: it did when it has their
+    multipliers), ``"largest_violation"`` (the largest excess over x_1..x_N, in the state's
+    unit), its ``"knot"`` and ``"state"`` entry (both 0 inside), ``"relative_violation"``
+    (the largest excess over its bound's scale, `state_bound_scale`), ``"tolerance"`` (the
+    relative excess accepted) and ``"within_tolerance"``; when enforced, ``"feasible"``
+    (whether the last subproblem could meet the linearised bounds inside the input box),
+    ``"largest_multiplier"`` and ``"multipliers"``: [knot, state, value] for every bound
+    that holds the plan (value > 0 an upper bound, < 0 a lower one), in the cost's unit per
+    state unit.
+    """
+    excess = bound_excess(x, problem.x_min, problem.x_max)
+    relative = excess / state_bound_scale(problem)
+    knot, state = np.unravel_index(int(np.argmax(relative)), excess.shape)
+    report = {"enforced": multipliers is not None, "largest_violation": float(excess[knot, state]),
+              "knot": int(knot), "state": int(state), "relative_violation": float(relative[knot, state]),
+              "tolerance": float(tolerance), "within_tolerance": bool(relative[knot, state] <= tolerance)}
+    if multipliers is not None:
+        multipliers = np.asarray(multipliers, dtype=float)
+        largest = float(np.max(np.abs(multipliers), initial=0.0))
+        held = np.argwhere(np.abs(multipliers) > 1e-9 * max(largest, 1e-300))
+        report.update(feasible=bool(feasible), largest_multiplier=largest,
+                      multipliers=[[int(k), int(i), float(multipliers[k, i])] for k, i in held])
+    return report
 
 
 def solve(problem: OptimalControlProblem, initial_guess=None, *,

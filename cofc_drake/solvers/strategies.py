@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.solvers.proximal import ProximalSubproblem, proximal_step
+from cofc_drake.solvers.proximal import ProximalSubproblem, bounded_step, proximal_step
 
 
 @dataclasses.dataclass
@@ -65,6 +65,42 @@ class ProximalStrategy:
             return None
         x, u, cost, mu, step = outcome
         return Step(x, u, cost, mu, step, plan.cost - cost)
+
+
+class BoundedProximalStrategy(ProximalStrategy):
+    """The proximal method on a problem with state bounds: each subproblem keeps the bounds
+    linearised about its nominal (a sequential QP), and steps are accepted on the l1 merit
+    function (`bounded_step`). Its weight, raised to twice the largest state multiplier when
+    needed, carries from one iteration to the next; so do the last subproblem's multipliers
+    and feasibility, which the solver reports."""
+
+    def __init__(self, solver):
+        super().__init__(solver)
+        self._weight = 0.0
+        self.state_multipliers = None
+        self.feasible = True
+        self.stationarity = np.inf  # max |du| of the last subproblem when no step lowered the merit
+
+    def state(self):
+        return self._weight
+
+    def restore(self, state) -> None:
+        self._weight = state
+
+    def iterate(self, plan, mu: float) -> Step | None:
+        p = self._solver.problem
+        subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
+                                        state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x,
+                                        value=(plan.R, plan.r))
+        outcome = bounded_step(self._solver, plan, mu, subproblem, self._weight)
+        if subproblem.state_multipliers is not None:
+            self.state_multipliers, self.feasible = subproblem.state_multipliers, subproblem.feasible
+        if outcome is None:
+            smallest = subproblem.solve(subproblem.smallest_mu(self._solver.options.min_regularization))
+            self.stationarity = float(np.max(np.abs(smallest[0]))) if smallest is not None else np.inf
+            return None
+        x, u, cost, mu, step, decrease, self._weight = outcome
+        return Step(x, u, cost, mu, step, decrease)
 
 
 class SweepStrategy:
