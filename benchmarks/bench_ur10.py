@@ -154,7 +154,7 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-peer", action="store_true", help="skip crocoddyl")
     args = parser.parse_args()
-    config = Ur10Scenario()
+    config = Ur10Scenario(plan_within_limits=False)  # the paper's task: crocoddyl's peer has no state bounds
     coarse = dataclasses.replace(config, time_step=0.01, solver=dataclasses.replace(
         config.solver, coarsening=1, max_iterations=300))
     results = {"machine": machine()}

@@ -148,6 +148,12 @@ class Ur10Scenario:
         time_step: Control period and the solver's knot spacing.
         t_ab, t_ba: Sub-task durations T_AB, T_BA.
         cycles: Repetitions of A -> B -> A.
+        plan_within_limits: The offline plans keep the URDF's joint position and velocity
+            limits (`state_limits`, state bounds of the problems); False gives the paper's
+            task (26) as it is, whose optimum exceeds wrist 1's velocity limit 2.3 times.
+        limit_margin: The fraction of each limit's range the plan keeps clear on either side
+            (`state_bounds_of`'s margin): the plan's velocity bounds are 98 % of the URDF's,
+            so a plan on its bound does not trip the limit, and the feedback has room.
         model_error: The simulated robot's difference from the model.
         run: The run options: torque pulses on the robot's applied generalized force
             [Nm]; the offline solves (the proximal subproblem from u = 0); the robot's
@@ -162,6 +168,8 @@ class Ur10Scenario:
     t_ab: float = 1.5
     t_ba: float = 3.0
     cycles: int = 3
+    plan_within_limits: bool = True
+    limit_margin: float = 0.01
     model_error: ModelErrorDistribution = dataclasses.field(default_factory=ModelErrorDistribution)
     run: RunOptions = dataclasses.field(default_factory=lambda: RunOptions(
         perturbations=_default_perturbations(), solver=_default_solver(),
@@ -180,6 +188,8 @@ class Ur10Scenario:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {name}={value!r}")
+        if not 0 <= self.limit_margin < 0.5:
+            raise ValueError(f"limit_margin must be in [0, 0.5), got limit_margin={self.limit_margin!r}")
         knots = round(self.duration / self.time_step)
         require_memory("cycles", self.cycles, plan_bytes(knots, 12, 6),
                        what=f"a plan of {knots:,} knots of the UR10 and its runs")
@@ -202,7 +212,8 @@ def subtask_problem(name: str, scenario: Ur10Scenario) -> OptimalControlProblem:
     """Sub-problem (26) A -> B ("AB") or B -> A ("BA") on the controller's model (25).
 
     The cost is ||x(T) - x_target||^2_Wx + int ||u||^2_Wu dt; our costs carry a
-    factor 1/2, hence the weights 2 Wx and 2 Wu. Semi-implicit Euler on 1 ms knots.
+    factor 1/2, hence the weights 2 Wx and 2 Wu. Semi-implicit Euler on 1 ms knots. With
+    `Ur10Scenario.plan_within_limits` (the default) the URDF's joint limits bound x_1 .. x_N.
     """
     if name not in SUBTASKS:
         raise ValueError(f"sub-task must be one of {SUBTASKS}, got {name!r}")
@@ -213,7 +224,9 @@ def subtask_problem(name: str, scenario: Ur10Scenario) -> OptimalControlProblem:
         terminal_cost=QuadraticTerminalCost(weight=2.0 * W_X[name], target=target),
         running_cost=QuadraticRunningCost(num_states=2 * NUM_JOINTS, num_inputs=NUM_JOINTS,
                                           input_weight=2.0 * W_U),
-        integrator="semi_implicit_euler")
+        integrator="semi_implicit_euler",
+        **(dict(zip(("x_min", "x_max"), state_limits(margin=scenario.limit_margin), strict=True))
+           if scenario.plan_within_limits else {}))
 
 
 def shipped_plans_directory() -> pathlib.Path:
@@ -234,11 +247,12 @@ def joint_limits() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             plant.GetVelocityUpperLimits())
 
 
-def state_limits() -> tuple[np.ndarray, np.ndarray]:
+def state_limits(margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The emulated safety limits as bounds on the state (12,): joint positions inside the
     URDF's limits, velocities inside +- its velocity limits (`testing.check_invariants`'s
-    x_min, x_max; an `OptimalControlProblem`'s state bounds)."""
-    return state_bounds_of(make_ur10_plant())
+    x_min, x_max; an `OptimalControlProblem`'s state bounds), each range shrunk by `margin`
+    of it on either side (`state_bounds_of`)."""
+    return state_bounds_of(make_ur10_plant(), margin=margin)
 
 
 def first_limit_trip(t: np.ndarray, x: np.ndarray, *, kinds=("position", "velocity")) -> dict | None:

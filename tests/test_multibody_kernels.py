@@ -129,7 +129,7 @@ def test_cii_preparation_as_one_compiled_call_equals_the_python_one(cap):
     """CII's preparation on the UR10 as one compiled call (`compiled_iteration`: roll-out,
     model, backward pass, Hessian floor, forward passes with mu raised until the cost drops)
     gives the plan, cQP and mu of the step-by-step Python path, over steps off the plan."""
-    problem = subtask_problem("AB", Ur10Scenario(time_step=0.01))
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.01, plan_within_limits=False))
     solution = SuccessiveApproximationSolver(problem).solve()
     policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=cap)
     solver = policy._solver

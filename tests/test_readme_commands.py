@@ -148,3 +148,8 @@ def test_every_key_of_a_report_is_documented_with_its_meaning(typed):
     ur10 = json.loads((folder / "out" / "ur10" / "results.json").read_text())
     for entry in ur10["solver"].values():  # the shipped plans: loaded, their old solve time apart
         assert entry["from_cache"] and entry["cached_solve_seconds"] > entry["seconds"]
+    # the default plan keeps the URDF's joint limits; every response's first trip is reported
+    assert ur10["plan"]["limit_trip"] is None and ur10["plan"]["velocity_limit_exceeded_fraction"] == 0
+    assert ur10["responses"] and all("limit_trip" in entry for entry in ur10["responses"].values())
+    run = next(process for command, process in typed[1] if command.startswith("cofc-drake ur10 --out"))
+    assert "the offline plan itself exceeds" not in run.stdout + run.stderr

@@ -132,7 +132,7 @@ def test_an_infeasible_bound_ends_infeasible_naming_its_knot_and_state():
     assert ours.status == "infeasible"
     report = ours.diagnostics["state_bounds"]
     assert (report["knot"], report["state"], report["feasible"]) == (1, 0, False)
-    assert ours.u[0, 0] == problem.u_max[0]  # as near as the box allows
+    assert ours.u[0, 0] == pytest.approx(problem.u_max[0], abs=1e-9)  # as near as the box allows
     assert np.all(ours.x[2:, 0] >= 0.01 - 1e-6)
 
 

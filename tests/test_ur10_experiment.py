@@ -49,15 +49,40 @@ def test_committed_plans_reach_their_targets_inside_the_bounds(experiment):
         target = X_B if name == "AB" else X_A
         assert np.max(np.abs(solution.x[-1, :6] - target[:6])) < 2e-3  # rad
         assert np.all(np.abs(solution.u) <= U_MAX)
+        lower, upper = state_limits()  # the default task plans within the URDF's joint limits
+        margin = 1e-6 * (upper - lower)
+        assert np.all(solution.x[1:] <= upper + margin) and np.all(solution.x[1:] >= lower - margin)
         assert np.all(np.isfinite(solution.hessian)) and np.all(np.isfinite(solution.feedback_gain))
 
 
 @pytest.fixture(scope="module")
 def coarse_ab():
-    """A -> B on a 50 ms grid (30 knots): small enough for SNOPT in a test."""
-    problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
+    """The paper's A -> B (no joint limits in the plan) on a 50 ms grid (30 knots): small
+    enough for SNOPT in a test."""
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.05, plan_within_limits=False))
     options = dataclasses.replace(Ur10Scenario().run.solver, coarsening=1, max_iterations=300)
     return problem, SuccessiveApproximationSolver(problem, options=options).solve()
+
+
+def test_the_plan_within_the_joint_limits_against_snopt_on_the_same_discrete_problem(coarse_ab):
+    """The default task keeps the URDF's limits, which the paper's optimum breaks (wrist 1 at
+    2.2x its velocity limit here); SNOPT with the same bounds from u = 0 ends in a worse
+    local optimum (measured 11228 against our 6102), and from our plan it stays there."""
+    _, unbounded = coarse_ab
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.05))
+    lower, upper = state_limits()
+    assert np.any(unbounded.x[1:] > upper + 0.5)
+    options = dataclasses.replace(Ur10Scenario().run.solver, coarsening=1, max_iterations=300)
+    ours = SuccessiveApproximationSolver(problem, options=options).solve()
+    assert ours.converged and ours.diagnostics["state_bounds"]["within_tolerance"]
+    margin = 1e-6 * (upper - lower)
+    assert np.all(ours.x[1:] <= upper + margin) and np.all(ours.x[1:] >= lower - margin)
+    assert np.max(np.abs(ours.x[-1, :6] - X_B[:6])) < 2e-3
+    cold = solve_by_transcription(problem, solver="snopt")
+    assert cold.success and ours.cost <= cold.cost * (1 + 5e-3)
+    warm = solve_by_transcription(problem, solver="snopt", initial_inputs=ours.u)
+    assert warm.cost >= ours.cost * (1 - 1e-7)
+    assert ours.cost > unbounded.cost  # the limits cost something
 
 
 def test_offline_solution_against_snopt_on_the_same_discrete_problem(coarse_ab):

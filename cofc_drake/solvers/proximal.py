@@ -161,45 +161,6 @@ class ProximalSubproblem:
         return du, free, gains, change
 
 
-def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem):
-    """One accepted step from `plan`, raising mu until the cost drops.
-
-    Returns (x, u, cost, next mu, max |du|) or None when no mu up to the options'
-    `max_regularization` lowers the cost.
-    """
-    p, opts = solver.problem, solver.options
-    a, b = plan.model.a, plan.model.b
-    h = p.time_step
-    clock = time.perf_counter()
-    mu = subproblem.smallest_mu(mu)
-    while mu <= opts.max_regularization:
-        outcome = subproblem.solve(mu)
-        clock = solver.record_time("backward", clock)
-        if outcome is None:
-            mu = _raised(mu, opts)
-            continue
-        du, _, gains, model_change = outcome
-        alpha = 1.0
-        while True:
-            x_new, u_new = p.dynamics.loops.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
-                                                          p.u_min, p.u_max, 0.0, h)
-            cost = p.trajectory_cost(x_new, u_new)
-            if (np.isfinite(cost) and cost < plan.cost) or alpha <= opts.min_step:
-                break
-            alpha *= 0.5
-        clock = solver.record_time("forward", clock)
-        if np.isfinite(cost) and cost < plan.cost:
-            ratio = (cost - plan.cost) / model_change if model_change < 0 else 0.0
-            if alpha == 1.0 and ratio > 0.5:
-                mu = max(mu / opts.regularization_factor, opts.min_regularization)
-            elif ratio < 0.1:
-                mu = max(mu * opts.regularization_factor, opts.min_regularization)
-            step = float(np.max(np.abs(u_new - plan.u)))
-            return x_new, u_new, cost, mu, step
-        mu = _raised(mu, opts)
-    return None
-
-
 def bound_excess(x: np.ndarray, x_min: np.ndarray, x_max: np.ndarray) -> np.ndarray:
     """How far states x (K+1, n) lie outside [x_min, x_max] entry by entry (0 inside; row 0,
     the given initial state, is never counted)."""
@@ -208,21 +169,26 @@ def bound_excess(x: np.ndarray, x_min: np.ndarray, x_max: np.ndarray) -> np.ndar
     return excess
 
 
-def bounded_step(solver, plan, mu: float, subproblem: ProximalSubproblem, weight: float):
-    """`proximal_step` for a problem with state bounds: the subproblem keeps the linearised
-    bounds, and a step is accepted when it lowers the exact penalty (merit) function
-    cost + weight * sum of the bound excesses (l1), weight above the largest multiplier.
+def proximal_step(solver, plan, mu: float, subproblem: ProximalSubproblem, weight: float = 0.0):
+    """One accepted step from `plan`, raising mu until the cost drops.
 
-    Returns (x, u, cost, next mu, max |du|, merit decrease, weight) or None when no mu up to
-    the options' `max_regularization` lowers the merit.
+    With state bounds (a `subproblem` made with them) the subproblem keeps the linearised
+    bounds, and a step is accepted when it lowers the exact penalty (merit) function
+    cost + weight * sum of the bound excesses (l1), `weight` raised above twice the largest
+    multiplier (or to the elastic price where the bounds could not be met); without, the
+    merit is the cost.
+
+    Returns (x, u, cost, next mu, max |du|, merit decrease, weight) or None when no mu up
+    to the options' `max_regularization` lowers the merit.
     """
     p, opts = solver.problem, solver.options
     a, b = plan.model.a, plan.model.b
     h = p.time_step
+    bounded = subproblem.state_lower is not None
     clock = time.perf_counter()
     mu = subproblem.smallest_mu(mu)
     subproblem.elastic_weight = max(ELASTIC_WEIGHT, weight)
-    excess = float(np.sum(bound_excess(plan.x, p.x_min, p.x_max)))
+    excess = float(np.sum(bound_excess(plan.x, p.x_min, p.x_max))) if bounded else 0.0
     while mu <= opts.max_regularization:
         outcome = subproblem.solve(mu)
         clock = solver.record_time("backward", clock)
@@ -230,19 +196,22 @@ def bounded_step(solver, plan, mu: float, subproblem: ProximalSubproblem, weight
             mu = _raised(mu, opts)
             continue
         du, _, gains, model_change = outcome
-        if subproblem.feasible:  # the exact penalty needs a weight above every multiplier
-            weight = max(weight, 2.0 * float(np.max(np.abs(subproblem.state_multipliers), initial=0.0)))
-        else:  # the elastic subproblem's price: its step is a descent direction of this merit
-            weight = max(weight, subproblem.elastic_weight)
+        predicted = model_change
+        if bounded:
+            if subproblem.feasible:  # the exact penalty needs a weight above every multiplier
+                weight = max(weight, 2.0 * float(np.max(np.abs(subproblem.state_multipliers), initial=0.0)))
+            else:  # the elastic subproblem's price: its step is a descent direction of this merit
+                weight = max(weight, subproblem.elastic_weight)
+            predicted += weight * (float(np.sum(bound_excess(plan.x + subproblem.dx, p.x_min, p.x_max)))
+                                   - excess)
         merit = plan.cost + weight * excess
-        predicted = model_change + weight * (
-            float(np.sum(bound_excess(plan.x + subproblem.dx, p.x_min, p.x_max))) - excess)
         alpha = 1.0
         while True:
             x_new, u_new = p.dynamics.loops.gains_rollout(plan.x, plan.u, du, gains, a, b, alpha,
                                                           p.u_min, p.u_max, 0.0, h)
             cost = p.trajectory_cost(x_new, u_new)
-            new_merit = cost + weight * float(np.sum(bound_excess(x_new, p.x_min, p.x_max)))
+            new_merit = cost + (weight * float(np.sum(bound_excess(x_new, p.x_min, p.x_max)))
+                                if bounded else 0.0)
             if (np.isfinite(new_merit) and new_merit < merit) or alpha <= opts.min_step:
                 break
             alpha *= 0.5

@@ -604,6 +604,10 @@ class SuccessiveApproximationSolver:
             cost_history=np.asarray(cost_history, dtype=float), iterations=iterations,
             status=status, regularization=regularization, seconds=seconds,
             problem_fingerprint=p.fingerprint(),
+            # a plan rebuilt from its inputs (a cached one) says how it lies against the bounds;
+            # whether they were enforced is the solve's to say (None here)
+            diagnostics=({"state_bounds": {**state_bound_report(p, x, tolerance=self.options.state_tolerance),
+                                           "enforced": None}} if p.has_state_bounds else {}),
         )
 
     def _compiled_costs(self):

@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.solvers.proximal import ProximalSubproblem, bounded_step, proximal_step
+from cofc_drake.solvers.proximal import ProximalSubproblem, proximal_step
 
 
 @dataclasses.dataclass
@@ -63,14 +63,14 @@ class ProximalStrategy:
         self._multiplier = subproblem.multiplier
         if outcome is None:
             return None
-        x, u, cost, mu, step = outcome
-        return Step(x, u, cost, mu, step, plan.cost - cost)
+        x, u, cost, mu, step, decrease, _ = outcome
+        return Step(x, u, cost, mu, step, decrease)
 
 
 class BoundedProximalStrategy(ProximalStrategy):
     """The proximal method on a problem with state bounds: each subproblem keeps the bounds
     linearised about its nominal (a sequential QP), and steps are accepted on the l1 merit
-    function (`bounded_step`). Its weight, raised to twice the largest state multiplier when
+    function (`proximal_step`). Its weight, raised to twice the largest state multiplier when
     needed, carries from one iteration to the next; so do the last subproblem's multipliers
     and feasibility, which the solver reports."""
 
@@ -92,7 +92,7 @@ class BoundedProximalStrategy(ProximalStrategy):
         subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
                                         state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x,
                                         value=(plan.R, plan.r))
-        outcome = bounded_step(self._solver, plan, mu, subproblem, self._weight)
+        outcome = proximal_step(self._solver, plan, mu, subproblem, self._weight)
         if subproblem.state_multipliers is not None:
             self.state_multipliers, self.feasible = subproblem.state_multipliers, subproblem.feasible
         if outcome is None:

@@ -88,27 +88,32 @@ def _integrated(a, b, du) -> np.ndarray:
     return dx
 
 
-def _sparse_qp(model, mu: float):
-    """(Hessian, gradient, equality matrix, du columns (N m,), dx columns (N, n) of dx_1..dx_N)
-    of the subproblem in z."""
+def _sparse_qp(model, mu: float, slacks: int = 0):
+    """(Hessian, gradient, equality matrix, du columns (N m,), dx columns (N, n) of dx_1..dx_N,
+    slack columns (N, slacks)) of the subproblem in z = [du_0, dx_1, s_1, du_1, dx_2, s_2, ...]:
+    each knot's variables together, `slacks` elastic variables per knot (none by default),
+    so that every constraint couples neighbouring knots only (what PIQP's multistage
+    factorisation needs)."""
     a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
     num_knots, n, m = b.shape
-    block = m + n  # [du_k, dx_{k+1}]
+    block = m + n + slacks  # [du_k, dx_{k+1}, s_{k+1}]
     size = num_knots * block
     knots = np.arange(num_knots)
     du_at = knots * block  # du_k
     dx_at = (knots - 1) * block + m  # dx_k, k >= 1 (entry 0 unused)
     later = knots[1:]
+    end = int(dx_at[-1] + block)  # dx_N
     hessian = _matrix([
         _blocks(du_at, du_at, luu + mu * np.eye(m)),
         _blocks(dx_at[later], dx_at[later], lxx[1:]),
         _blocks(du_at[later], dx_at[later], lux[1:]),
         _blocks(dx_at[later], du_at[later], np.swapaxes(lux[1:], 1, 2)),
-        _blocks([size - n], [size - n], np.asarray(model.phi_xx, dtype=float)[None]),
+        _blocks([end], [end], np.asarray(model.phi_xx, dtype=float)[None]),
     ], (size, size))
     hessian = (0.5 * (hessian + hessian.T)).tocsc()
     input_columns = (du_at[:, None] + np.arange(m)).ravel()
     state_columns = (du_at + m)[:, None] + np.arange(n)
+    slack_columns = (du_at + m + n)[:, None] + np.arange(slacks)
     gradient = np.zeros(size)
     gradient[input_columns] = lu.ravel()
     gradient[state_columns[:-1].ravel()] += lx[1:].ravel()
@@ -119,7 +124,7 @@ def _sparse_qp(model, mu: float):
         _blocks(rows, du_at, -b),
         _blocks(rows[later], dx_at[later], -a[1:]),
     ], (num_knots * n, size))
-    return hessian, gradient, equality, input_columns, state_columns
+    return hessian, gradient, equality, input_columns, state_columns, slack_columns
 
 
 def solve_lq_subproblem(model, lower, upper, mu: float, *, eps_abs: float = 1e-10,
@@ -131,7 +136,7 @@ def solve_lq_subproblem(model, lower, upper, mu: float, *, eps_abs: float = 1e-1
         lower, upper: Bounds of du (N, m).
         mu: The proximal weight added to l_uu.
     """
-    hessian, gradient, equality, input_columns, _ = _sparse_qp(model, mu)
+    hessian, gradient, equality, input_columns, _, _ = _sparse_qp(model, mu)
     size, num_rows = len(gradient), len(input_columns)
     select = sp.csc_matrix((np.ones(num_rows), (np.arange(num_rows), input_columns)), shape=(num_rows, size))
     qp = proxsuite.proxqp.sparse.QP(size, equality.shape[0], num_rows)
@@ -147,7 +152,7 @@ def solve_lq_subproblem(model, lower, upper, mu: float, *, eps_abs: float = 1e-1
 
 
 def solve_bounded_lq_subproblem(model, lower, upper, mu: float, *, state_lower, state_upper,
-                                elastic_weight: float = 1e3, eps_abs: float = 1e-10,
+                                elastic_weight: float = 1e3, eps_abs: float = 1e-8, eps_rel: float = 1e-9,
                                 max_iterations: int = 500) -> LQSolution:
     """The subproblem above with state bounds, by PIQP (sparse, box constraints on du and dx).
 
@@ -157,59 +162,63 @@ def solve_bounded_lq_subproblem(model, lower, upper, mu: float, *, state_lower, 
         mu: The proximal weight added to l_uu.
         state_lower, state_upper: Bounds of dx (N+1, n) (row 0 unused), -inf / +inf where free.
         elastic_weight: Price of a unit of slack when the bounds cannot be met (see above).
+        eps_abs, eps_rel: PIQP's absolute and relative tolerances. Relative too: the UR10's
+            terminal weights make gradients of 3e8, where 1e-10 absolute alone left PIQP
+            at its iteration cap on a problem whose du = 0 is feasible.
     """
-    hessian, gradient, equality, input_columns, state_columns = _sparse_qp(model, mu)
-    size = len(gradient)
-    z_low, z_high = np.full(size, -np.inf), np.full(size, np.inf)
-    z_low[input_columns], z_high[input_columns] = lower.ravel(), upper.ravel()
     state_low = np.asarray(state_lower, dtype=float)[1:]
     state_high = np.asarray(state_upper, dtype=float)[1:]
-    z_low[state_columns.ravel()], z_high[state_columns.ravel()] = state_low.ravel(), state_high.ravel()
 
-    def run(*problem):
+    def run(hessian, gradient, equality, rows, row_low, row_high, z_low, z_high):
         solver = piqp.SparseSolver()
         solver.settings.eps_abs = eps_abs
-        solver.settings.eps_rel = 0.0
+        solver.settings.eps_rel = eps_rel
         solver.settings.max_iter = max_iterations
-        solver.setup(*problem)
+        # its block-tridiagonal factorisation of stage-wise problems: at 1500 knots of the UR10
+        # 17 iterations, 0.4 s, where the general sparse LDL' stopped at its iteration cap (7 s)
+        solver.settings.kkt_solver = piqp.KKTSolver.sparse_multistage
+        solver.setup(sp.triu(hessian).tocsc(), gradient, equality, np.zeros(equality.shape[0]), rows,
+                     row_low, row_high, z_low, z_high)
         status = solver.solve()
         result = solver.result  # a view into the solver's memory: copied before it is freed
         return status, {name: np.array(getattr(result, name)) for name in ("x", "z_l", "z_u", "z_bl", "z_bu")}
 
-    status, result = run(sp.triu(hessian).tocsc(), gradient, equality, np.zeros(equality.shape[0]),
-                         None, None, None, z_low, z_high)
-    feasible = status == piqp.PIQP_SOLVED
+    hessian, gradient, equality, input_columns, state_columns, _ = _sparse_qp(model, mu)
+    size = len(gradient)
+    z_low, z_high = np.full(size, -np.inf), np.full(size, np.inf)
+    z_low[input_columns], z_high[input_columns] = lower.ravel(), upper.ravel()
+    z_low[state_columns.ravel()], z_high[state_columns.ravel()] = state_low.ravel(), state_high.ravel()
+    status, result = run(hessian, gradient, equality, None, None, None, z_low, z_high)
+    feasible = status != piqp.PIQP_PRIMAL_INFEASIBLE
+    multipliers = np.zeros((state_low.shape[0] + 1, state_low.shape[1]))
     if feasible:
         box = result["z_bu"] - result["z_bl"]  # PIQP's multipliers of the upper and lower box sides
-        du_flat = result["x"][input_columns]
-        multipliers = np.zeros((state_low.shape[0] + 1, state_low.shape[1]))
         multipliers[1:] = box[state_columns]
     else:  # elastic: dx - s <= high, dx + s >= low (finite sides only), s >= 0, per bounded entry
-        bounded = np.isfinite(state_low) | np.isfinite(state_high)
-        columns = state_columns[bounded]
-        count = len(columns)
-        high, low = state_high[bounded], state_low[bounded]
+        entries = np.flatnonzero(np.isfinite(state_low[0]) | np.isfinite(state_high[0]))  # same every knot
+        hessian, gradient, equality, input_columns, state_columns, slack_columns = _sparse_qp(
+            model, mu, slacks=len(entries))
+        size = len(gradient)
+        gradient[slack_columns.ravel()] = elastic_weight
+        z_low, z_high = np.full(size, -np.inf), np.full(size, np.inf)
+        z_low[input_columns], z_high[input_columns] = lower.ravel(), upper.ravel()
+        z_low[slack_columns.ravel()] = 0.0
+        bounded = state_columns[:, entries].ravel()
+        slack = slack_columns.ravel()
+        high, low = state_high[:, entries].ravel(), state_low[:, entries].ravel()
         up, down = np.flatnonzero(np.isfinite(high)), np.flatnonzero(np.isfinite(low))
-        pick = sp.csc_matrix((np.ones(count), (np.arange(count), columns)), shape=(count, size + count))
-        slack = sp.hstack([sp.csc_matrix((count, size)), sp.identity(count, format="csc")]).tocsr()
-        pick = pick.tocsr()
-        rows = sp.vstack([pick[up] - slack[up], pick[down] + slack[down]]).tocsc()
-        z_low[columns], z_high[columns] = -np.inf, np.inf
-        status, result = run(
-            sp.triu(sp.block_diag([hessian, sp.csc_matrix((count, count))])).tocsc(),
-            np.concatenate([gradient, np.full(count, elastic_weight)]),
-            sp.hstack([equality, sp.csc_matrix((equality.shape[0], count))]).tocsc(),
-            np.zeros(equality.shape[0]), rows,
-            np.concatenate([np.full(len(up), -np.inf), low[down]]),
-            np.concatenate([high[up], np.full(len(down), np.inf)]),
-            np.concatenate([z_low, np.zeros(count)]), np.concatenate([z_high, np.full(count, np.inf)]))
-        du_flat = result["x"][input_columns]
-        values = np.zeros(count)
+        count = len(up) + len(down)
+        order = np.arange(count)
+        columns = np.r_[bounded[up], bounded[down], slack[up], slack[down]]
+        rows = sp.csc_matrix((np.r_[np.ones(count), -np.ones(len(up)), np.ones(len(down))],
+                              (np.r_[order, order], columns)), shape=(count, size))
+        status, result = run(hessian, gradient, equality, rows, np.r_[np.full(len(up), -np.inf), low[down]],
+                             np.r_[high[up], np.full(len(down), np.inf)], z_low, z_high)
+        values = np.zeros(len(high))
         values[up] += result["z_u"][:len(up)]
         values[down] -= result["z_l"][len(up):]
-        multipliers = np.zeros((state_low.shape[0] + 1, state_low.shape[1]))
-        multipliers[1:][bounded] = values
-    du = np.clip(du_flat.reshape(lower.shape), lower, upper)
+        multipliers[1:, entries] = values.reshape(-1, len(entries))
+    du = np.clip(result["x"][input_columns].reshape(lower.shape), lower, upper)
     return LQSolution(du=du, dx=_integrated(model.a, model.b, du),
                       solved=status == piqp.PIQP_SOLVED and bool(np.all(np.isfinite(du))),
                       feasible=feasible, state_multipliers=multipliers)
