@@ -3,6 +3,8 @@
     python benchmarks/bench_state_bounds.py [--cases pendulum two_link_arm ...]
                                             [--out benchmarks/results/state_bounds.json]
 
+(about 20 minutes on the 2-core VM, the cart-pole's SNOPT starts most of it).
+
 Every case is a problem of `bench_solver.CASES` whose unbounded optimum violates the bounds
 set here: each case names the state entries it bounds and the fraction of the unbounded
 optimum's largest |x_i| the bound allows (symmetric, |x_i| <= fraction * peak). For each:
@@ -106,12 +108,16 @@ def bench_case(name: str) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cases", nargs="+", choices=list(BOUNDS), default=list(BOUNDS))
+    parser.add_argument("--cases", nargs="+", choices=list(BOUNDS),
+                        default=[name for name in BOUNDS if name != "acrobot"],
+                        help="the acrobot is left out by default: SNOPT takes 3 to 9 minutes per start there")
     parser.add_argument("--out", type=pathlib.Path,
                         default=pathlib.Path("benchmarks/results/state_bounds.json"))
     args = parser.parse_args()
-    results = {"machine": machine(), "cases": {name: bench_case(name) for name in args.cases}}
-    write(results, args.out)
+    results = {"machine": machine(), "cases": {}}
+    for name in args.cases:  # written after every case: a long run keeps what it measured
+        results["cases"][name] = bench_case(name)
+        write(results, args.out)
 
 
 if __name__ == "__main__":

@@ -85,7 +85,9 @@ def test_the_ur10_replay_at_a_pulse_shows_each_run_in_its_legend_colour_ghost_an
     pulse = experiment.run.perturbations[0]
     seen = shoot(tmp_path, "at_pulse", page, 0.5 * (pulse.start + pulse.stop))
     counts = {colour: int(mask.sum()) for colour, mask in seen.items()}
-    assert counts["blue"] > 1000 and counts["green"] > 1000, counts  # CI and the LQR, in their colours
+    # CI and the LQR in their colours (some 800-1000 pixels each at the pulse in the plan within the
+    # joint limits; under 20 without models)
+    assert counts["blue"] > 500 and counts["green"] > 500, counts
     assert counts["red"] > 1000 and counts["orange"] > 300, counts  # the pushed links, the plan's ghost
     assert columns(seen["blue"]) < columns(seen["green"])  # CI left of the LQR: the legend's order
     labelled = shoot(tmp_path, "labelled", page, 0.5 * (pulse.start + pulse.stop), labels=True)
