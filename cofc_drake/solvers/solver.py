@@ -431,7 +431,7 @@ class SuccessiveApproximationSolver:
                 candidates.append((name, tightened.u))
                 refined.append(tightened)
         # the cheapest within the state bounds (if any is), the first of equals
-        kept = min(range(len(refined)), key=lambda i: (_outside_state_bounds(refined[i]), refined[i].cost))
+        kept = min(range(len(refined)), key=lambda i: (_leaves_state_bounds(refined[i]), refined[i].cost))
         refinements = [{"name": name, "initial_cost": float(r.cost_history[0]), "cost": float(r.cost),
                         "iterations": int(r.iterations), "status": r.status, "seconds": r.seconds}
                        for (name, _), r in zip(candidates, refined, strict=True)]
@@ -538,7 +538,7 @@ class SuccessiveApproximationSolver:
         iterations = 0
         bar = Progress(opts.max_iterations, title=f"solve on {p.num_knots} knots", enabled=progress,
                        unit="iteration")
-        bounded = p.has_state_bounds and opts.subproblem != "sweep"
+        bounded = self._keeps_state_bounds()
         strategy = (BoundedProximalStrategy if bounded else STRATEGIES[opts.subproblem])(self)
         if resume is not None:
             strategy.restore(resume["strategy"])
@@ -763,7 +763,8 @@ class SuccessiveApproximationSolver:
         return None
 
 
-def _outside_state_bounds(solution: Solution) -> bool:
+def _leaves_state_bounds(solution: Solution) -> bool:
+    """Whether a solution's own report says it leaves its state bounds (False without any)."""
     return not solution.diagnostics.get("state_bounds", {}).get("within_tolerance", True)
 
 
