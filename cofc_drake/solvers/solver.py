@@ -565,8 +565,8 @@ class SuccessiveApproximationSolver:
         finally:
             bar.close(f"{status.replace('_', ' ')} after {iterations} iterations, cost {cost:.6g} "
                       f"({time.perf_counter() - start:.1f} s)")
-        if bounded and self._outside_state_bounds(x) and status != "max_iterations":
-            status = "infeasible"
+        if bounded and not strategy.feasible and self._outside_state_bounds(x) and status != "max_iterations":
+            status = "infeasible"  # the linearised bounds admitted no input in the box
         shift = mu if strategy.regularization_in_cqp else 0.0
         solution = self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                              status=status, regularization=shift,
