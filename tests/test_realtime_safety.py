@@ -279,7 +279,7 @@ def test_rti_solves_no_qp_on_a_degenerate_window_and_takes_the_cheap_path(near_s
     window = policy.window(139, experiment.solution.u[139:], x)
     assert window.degenerate and not window.spread <= CONDITION_LIMIT
     record = _counted(policy)
-    u, status, memory = policy.control(139, x, RtiMemory(window))
+    u, status, memory, _ = policy.control(139, x, RtiMemory(window))
     assert record["iterations"] == [] and status == QPStatus.SOLVED
     cheap = ConstrainedFeedbackPolicy(experiment.solution).control(139, x, None).u
     np.testing.assert_array_equal(u, cheap)
@@ -369,7 +369,7 @@ def test_rti_takes_the_cheap_path_when_its_prediction_leaves_the_model(near_sing
     assert not window.modelled and window.degenerate
     assert not all(experiment.problem.valid_state(state) for state in window.x)
     record = _counted(policy)
-    u, status, _ = policy.control(100, x, RtiMemory(window))
+    u, status, _, _ = policy.control(100, x, RtiMemory(window))
     assert record["iterations"] == [] and status == QPStatus.SOLVED
     np.testing.assert_array_equal(u, ConstrainedFeedbackPolicy(experiment.solution).control(100, x, None).u)
 

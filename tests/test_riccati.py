@@ -153,7 +153,7 @@ def test_rti_warm_start_is_the_previous_solution_shifted_by_one_knot():
     solution = SuccessiveApproximationSolver(problem, options=SolverOptions(max_iterations=300)).solve(0.0)
     policy = RealTimeIterationController(problem, solution=solution, horizon_knots=15).policy
     x0 = np.array([2.0, 1.0])  # far off: bounds become active
-    u, _, memory = policy.control(0, x0, policy.enter(0, x0))
+    u, _, memory, _ = policy.control(0, x0, policy.enter(0, x0))
     previous = memory.working_set
     assert np.any(previous != 0)
     following = policy.prepare(0, x0, u, memory).window

@@ -28,7 +28,7 @@ def test_feedforward_on_a_perfect_model_costs_what_the_plan_costs(short):
 
 
 def test_a_short_log_names_the_missing_samples():
-    log = RunLog("ci", t=np.zeros(3), x=np.zeros((3, 2)), u=np.zeros((3, 1)), status=np.zeros((3, 6)),
+    log = RunLog("ci", t=np.zeros(3), x=np.zeros((3, 2)), u=np.zeros((3, 1)), status=np.zeros((3, 7)),
                  wall_seconds=0.0)
     with pytest.raises(ValueError, match="the run has 3 samples; 5 knots need 6"):
         log.knot_trajectory(5)

@@ -167,7 +167,7 @@ def test_safety_limits_hold_until_a_time_or_name_the_first_trip(short):
 def synthetic(offset: float = 0.0, **names) -> RunLog:
     """Five samples 0.1 s apart: x = (t, t) + offset, u = 0, status = 0."""
     t = np.arange(5) * 0.1
-    return RunLog("ci", t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 6)),
+    return RunLog("ci", t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 7)),
                   wall_seconds=0.0, names=names)
 
 
@@ -217,7 +217,7 @@ def test_the_plot_has_an_error_panel_per_signal_with_the_tolerance_and_the_golde
 
 
 def test_invariants_give_the_first_time_the_element_the_value_and_the_bound():
-    log = RunLog("ci", t=np.arange(5) * 0.1, x=np.zeros((5, 2)), u=np.zeros((5, 2)), status=np.zeros((5, 6)),
+    log = RunLog("ci", t=np.arange(5) * 0.1, x=np.zeros((5, 2)), u=np.zeros((5, 2)), status=np.zeros((5, 7)),
                  wall_seconds=0.0, names={"x": ("q", "v"), "u": ("tau1", "tau2")})
     log.u[2:, 1] = [1.5, 1.25, 2.0]
     log.status[3:, 1] = 1.0  # fallbacks from t = 0.3 s
@@ -302,7 +302,7 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
         "from cofc_drake.experiment import RunLog\n"
         "def make(offset):\n"
         "    t = np.arange(5) * 0.1\n"
-        "    return RunLog('ci', t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 6)),"
+        "    return RunLog('ci', t=t, x=np.c_[t, t] + offset, u=np.zeros((5, 1)), status=np.zeros((5, 7)),"
         " wall_seconds=0.0)\n"
         "def test_run(golden, request):\n"
         "    golden(make(float(request.config.getoption('--offset'))), 'tests/goldens/g.npz')\n")
@@ -341,7 +341,7 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
     # a golden of another run's length fails on one line too
     (tmp_path / "tests" / "goldens" / "g.npz").rename(tmp_path / "g.npz")
     testing.record_golden(dataclasses.replace(synthetic(), t=np.arange(4) * 0.1, x=np.zeros((4, 2)),
-                                              u=np.zeros((4, 1)), status=np.zeros((4, 6))),
+                                              u=np.zeros((4, 1)), status=np.zeros((4, 7))),
                           tmp_path / "tests" / "goldens" / "g.npz")
     other = pytest()
     assert other.returncode == 1 and "cannot compare with the golden" in other.stdout

@@ -36,9 +36,10 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.qp.box_qp import QPStatus
+from cofc_drake.qp.state_bounded import StateBoundStatus
 
 STATUS_FIELDS = ("qp_status", "fallback", "solve_time", "deadline_misses", "preparation_time",
-                 "budget_overruns")
+                 "budget_overruns", "state_bounds")
 """Entries of every controller's ``status`` output, in order.
 
 qp_status is a `QPStatus` code of the last feedback (SOLVED when no QP was needed),
@@ -48,8 +49,10 @@ the QP was unusable or (real-time mode) the feedback overran its budget, solve_t
 preparations (real-time mode), preparation_time [s] is the wall time of the
 preparation finished in the last step (0 when none did), and budget_overruns counts
 feedback and preparation events that took longer than the controller's wall-clock
-budget (real-time mode; always 0 in deterministic mode). The two wall times are
-reported in both modes; in deterministic mode nothing else depends on them.
+budget (real-time mode; always 0 in deterministic mode), and state_bounds is a
+`StateBoundStatus` code of the last feedback: what the one-step-ahead state bounds of
+CI and CII did (OFF for a law without them). The two wall times are reported in both
+modes; in deterministic mode nothing else depends on them.
 """
 
 MODES = ("deterministic", "realtime")
@@ -68,17 +71,19 @@ Status = namedview("Status", STATUS_FIELDS)
 
 
 def status_columns(log) -> Status:
-    """The fields of a logged ``status`` signal (K, 6), each a (K,) column:
+    """The fields of a logged ``status`` signal (K, 7), each a (K,) column:
     ``status_columns(log).solve_time[1:]``."""
     return Status(np.asarray(log, dtype=float).T)
 
 
 class Decision(typing.NamedTuple):
-    """What a policy's feedback returns: the input, the QP status, its next memory."""
+    """What a policy's feedback returns: the input, the QP status, its next memory and what
+    its state bounds did (`StateBoundStatus`; OFF for a law without them)."""
 
     u: np.ndarray
     status: QPStatus
     memory: object = None
+    state_bounds: StateBoundStatus = StateBoundStatus.OFF
 
 
 class Policy(abc.ABC):
@@ -346,7 +351,7 @@ class PolicyController(LeafSystem):
         h = policy.time_step
         self._estimated_state = self.DeclareVectorInputPort("estimated_state", policy.num_states)
         self._actuation_index = self.DeclareDiscreteState(BasicVector(policy.initial_input.copy()))
-        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0, 0.0])
+        status0 = np.array([float(QPStatus.NOT_RUN), 0.0, 0.0, 0.0, 0.0, 0.0, float(StateBoundStatus.OFF)])
         self._status_index = self.DeclareDiscreteState(BasicVector(status0))
         # The memory in the cheapest state that holds it: none, a numeric vector (discrete
         # state, copied without Python), or any object (abstract state, deep-copied per event).
@@ -479,11 +484,11 @@ class PolicyController(LeafSystem):
             if pending is not None:
                 memory, pending, misses, prepared_seconds = self._collect(pending, memory)
                 state.get_mutable_abstract_state(self._pending_index).set_value(pending)
-        fallback, status, u, overruns = 0.0, QPStatus.SOLVED, None, 0
+        fallback, status, u, overruns, bounds = 0.0, QPStatus.SOLVED, None, 0, StateBoundStatus.OFF
         if np.isfinite(x).all() and policy.admissible(k, x):
             begin = clock()  # the wait for a preparation above has its own deadline
             try:
-                u, status, next_memory = policy.control(k, x, memory)
+                u, status, next_memory, bounds = policy.control(k, x, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 u = None
             if self._budget is not None and clock() - begin > self._budget:  # too late to be used
@@ -492,7 +497,7 @@ class PolicyController(LeafSystem):
             u = policy.fallback(k, memory)
             fallback = 1.0
             status = QPStatus.FAILED if status == QPStatus.SOLVED else status
-            next_memory = memory
+            next_memory, bounds = memory, StateBoundStatus.OFF
         u = np.clip(u, policy.u_min, policy.u_max)
         if next_memory is not stored:
             self._set_memory(state, next_memory)
@@ -504,7 +509,7 @@ class PolicyController(LeafSystem):
         discrete.get_mutable_vector(self._actuation_index).set_value(u)
         discrete.get_mutable_vector(self._status_index).set_value(np.array(
             [float(status), fallback, clock() - start, previous[3] + misses, prepared_seconds,
-             previous[5] + overruns]))
+             previous[5] + overruns, float(bounds)]))
         return EventStatus.Succeeded()
 
     def _collect(self, pending: _Pending, memory):
@@ -617,8 +622,8 @@ class SchedulePolicy(Policy):
         index, inner = memory
         if index != segment:  # a new sub-task: its own plan takes over
             inner = policy.enter(k - offset, x)
-        u, status, inner = policy.control(k - offset, x, inner)
-        return Decision(u, status, (segment, inner))
+        decision = policy.control(k - offset, x, inner)
+        return decision._replace(memory=(segment, decision.memory))
 
     def admissible(self, k, x) -> bool:
         offset, policy = self.entries[self.segment(k)]

@@ -9,9 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from cofc_drake.controllers.base import Decision, Policy, PolicyController
+from cofc_drake.controllers.state_bounds import OneStepStateBounds, bounded_decision
 from cofc_drake.dynamics.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
+from cofc_drake.qp.state_bounded import StateBoundedQP
 from cofc_drake.solution import Solution
 
 
@@ -76,13 +78,22 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
 
     The memory is the QP's active set, the next solve's warm start.
 
+    With `state_bounds` (beyond the paper; off by default) the cQP also keeps the next
+    state the model predicts inside the problem's state bounds, x_min <= x*_{k+1} +
+    A_k dx + B_k du <= x_max, where the input box allows; where it does not, the box wins
+    and the least violation is kept (``status``'s ``state_bounds`` says which,
+    `StateBoundStatus`). Where the box QP's input already meets the bounds (most steps)
+    the law is CI exactly.
+
     Args:
         solution: The offline plan.
         coefficients: The cQP per knot (default: the solution's own, (18); the Riccati
             law (37) passes `RiccatiCoefficients.cqp`).
+        state_bounds: The bounds to keep along the plan (`OneStepStateBounds.along`), or None.
     """
 
-    def __init__(self, solution: Solution, *, coefficients: CQPCoefficients | None = None):
+    def __init__(self, solution: Solution, *, coefficients: CQPCoefficients | None = None,
+                 state_bounds: OneStepStateBounds | None = None):
         super().__init__(solution)
         cqp = self.solution.cqp if coefficients is None else coefficients
         if cqp.num_knots != self.num_knots or not all(
@@ -93,6 +104,16 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
         s = self.solution
         self._lower = s.u_min - s.u
         self._upper = s.u_max - s.u
+        if state_bounds is not None:
+            if not isinstance(state_bounds, OneStepStateBounds):
+                raise ValueError("state_bounds must be OneStepStateBounds (OneStepStateBounds.along), "
+                                 f"got {type(state_bounds).__name__}")
+            if state_bounds.num_knots != self.num_knots or state_bounds.b.shape[1:] != (
+                    self.num_states, self.num_inputs):
+                raise ValueError(f"state_bounds must have {self.num_knots} knots, {self.num_states} states "
+                                 f"and {self.num_inputs} inputs, got shape {state_bounds.b.shape} for B")
+            self._bounded_qp = StateBoundedQP(self.num_inputs, max(state_bounds.num_rows, 1))
+        self.state_bounds = state_bounds
 
     @property
     def num_qp_variables(self) -> int:
@@ -105,6 +126,11 @@ class ConstrainedFeedbackPolicy(SolutionPolicy):
 
     def control(self, k, x, working):
         s = self.solution
+        if self.state_bounds is not None:
+            dx = x - s.x[k]
+            return bounded_decision(self._bounded_qp, self.cqp.hessian[k], self.cqp.linear_term(k, dx),
+                                    self._lower[k], self._upper[k], self.state_bounds.rows_at(k, dx), s.u[k],
+                                    working=working, memory_of=lambda w: w)
         result = self._qp.solve(self.cqp.hessian[k], self.cqp.linear_term(k, x - s.x[k]), self._lower[k],
                                 self._upper[k], working_set=working)
         if working is None or result.status != QPStatus.SOLVED:
@@ -186,6 +212,9 @@ class ConstrainedFeedbackController(PolicyController):
 
     Args:
         solution: The offline plan with its cQP coefficients H, G, g per knot.
+        state_bounds: One-step-ahead state bounds to keep along the plan
+            (`OneStepStateBounds.along(problem, solution.x, solution.u)`; default none, the
+            paper's CI); see `ConstrainedFeedbackPolicy`.
         mode: "deterministic" (the default: no wall clock changes the output) or "realtime"
             (with a wall-clock `budget`); see `PolicyController`.
         budget: Wall-clock budget of one update in real-time mode [s] (default: one
@@ -201,8 +230,10 @@ class ConstrainedFeedbackController(PolicyController):
         - status
     """
 
-    def __init__(self, solution: Solution, *, mode: str = "deterministic", budget: float | None = None):
-        super().__init__(ConstrainedFeedbackPolicy(solution), mode=mode, budget=budget)
+    def __init__(self, solution: Solution, *, state_bounds: OneStepStateBounds | None = None,
+                 mode: str = "deterministic", budget: float | None = None):
+        super().__init__(ConstrainedFeedbackPolicy(solution, state_bounds=state_bounds), mode=mode,
+                         budget=budget)
 
 
 class GatedLinearFeedbackController(PolicyController):

@@ -26,6 +26,7 @@ from cofc_drake.controllers.riccati import (
     riccati_coefficients,
 )
 from cofc_drake.controllers.rti import RealTimeIterationController, ScheduledRealTimeIterationController
+from cofc_drake.controllers.state_bounds import OneStepStateBounds
 from cofc_drake.controllers.updated import ScheduledUpdatedController, UpdatedConstrainedFeedbackController
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solution import Solution, concatenate_solutions
@@ -62,6 +63,10 @@ class ControllerOptions:
             periods; see `PolicyController`. The other controllers, and CII in
             deterministic mode, have no wall-clock budget: their work is bounded by
             their QP's iteration cap, so a run gives the same result on any machine.
+        feedback_state_bounds: CI and CII also keep the problems' state bounds one step
+            ahead in their cQP where the input box allows (beyond the paper; off by
+            default; `cofc_drake.controllers.state_bounds`). Needs problems with state
+            bounds.
     """
 
     cii_iterations: int = 1
@@ -73,6 +78,7 @@ class ControllerOptions:
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
     budget_periods: float = 1.0
+    feedback_state_bounds: bool = False
 
     def __post_init__(self):
         check_field_types(self)
@@ -161,7 +167,8 @@ def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions
     if name == "offline_gated_feedback":
         return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance)
     if name == "ci":
-        return ConstrainedFeedbackController(solution)
+        bounds = OneStepStateBounds.of_segments(plan.segments) if options.feedback_state_bounds else None
+        return ConstrainedFeedbackController(solution, state_bounds=bounds)
     if name == "saturated_lqr":
         return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains)
     if name == "riccati_cqp":
@@ -169,7 +176,8 @@ def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=plan.solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
-                      jacobian_reuse=options.cii_jacobian_reuse, mode=options.cii_mode,
+                      jacobian_reuse=options.cii_jacobian_reuse, state_bounds=options.feedback_state_bounds,
+                      mode=options.cii_mode,
                       worker=options.cii_worker,
                       budget=options.budget(solution.time_step) if options.cii_mode == "realtime" else None)
         if scheduled:

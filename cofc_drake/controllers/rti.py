@@ -233,8 +233,8 @@ class RealTimeIterationPolicy(Policy):
     def _cheap_path(self, k, x, memory) -> Decision:
         """CI's cQP on the offline plan; with no step in the memory, the preparation that
         follows builds a window for k + 1 from the measured state."""
-        u, status, _ = self._offline.control(k, x, self._offline.initial_memory())
-        return Decision(u, status, RtiMemory(memory.window))
+        decision = self._offline.control(k, x, self._offline.initial_memory())
+        return Decision(decision.u, decision.status, RtiMemory(memory.window))
 
     def fallback(self, k, memory):
         """The current window's nominal input at knot k, or the offline plan's outside it."""

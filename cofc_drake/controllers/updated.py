@@ -9,10 +9,12 @@ import numpy as np
 from cofc_drake._validation import require_count
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import check_problem_and_solution
+from cofc_drake.controllers.state_bounds import OneStepStateBounds, bounded_decision
 from cofc_drake.costs import QuadraticCostToGo
 from cofc_drake.dynamics.linearization import CQPCoefficients
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
+from cofc_drake.qp.state_bounded import StateBoundedQP
 from cofc_drake.solution import Solution
 from cofc_drake.solvers.solver import Iterate, SolverOptions, SuccessiveApproximationSolver
 
@@ -60,6 +62,12 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     one compiled call (`SuccessiveApproximationSolver.compiled_iteration`, the same steps,
     equal to rounding), which leaves the interpreter to the simulation while it runs.
 
+    State bounds (``state_bounds=True``; beyond the paper, off by default): the feedback's
+    cQP also keeps the next state the model predicts along the plan it follows,
+    x_P(t_{k+1}) + A dx + B du (A, B the Jacobians the preparation evaluated), inside the
+    problem's state bounds where the input box allows, as CI's option does
+    (`ConstrainedFeedbackPolicy`); the preparation itself is the paper's.
+
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
         solution: The offline solution, the plan at t_0.
@@ -68,13 +76,16 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             offline solution's final value.
         max_horizon_knots: Cap on the re-optimised horizon [knots] (default: none, to T).
         jacobian_reuse: Evaluate the map's Jacobians at every this many preparations (1: all).
+        state_bounds: Keep the problem's state bounds one step ahead in the feedback.
     """
 
     prepares = True
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 jacobian_reuse: int = 1):
+                 jacobian_reuse: int = 1, state_bounds: bool = False):
+        if not isinstance(state_bounds, (bool, np.bool_)):
+            raise ValueError(f"state_bounds must be True or False, got state_bounds={state_bounds!r}")
         if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
             raise ValueError(f"iterations must be an integer >= 1, got iterations={iterations!r}")
         if (isinstance(jacobian_reuse, bool) or not isinstance(jacobian_reuse, (int, np.integer))
@@ -94,6 +105,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
         problem.dynamics.compile()  # now, not in the first real-time step
+        self.state_bounds = None
+        if state_bounds:
+            self.state_bounds = OneStepStateBounds.along(problem, solution.x, solution.u)
+            self._bounded_qp = StateBoundedQP(problem.num_inputs, self.state_bounds.num_rows)
         self._offline_cqp = CQPCoefficients(solution.hessian, solution.feedback_gain, solution.gradient)
         if self.max_horizon_knots is not None:  # the caps' costs-to-go, checked once for all knots
             stack = 0.5 * (solution.R + np.swapaxes(solution.R, 1, 2))
@@ -119,22 +134,36 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
                          s.regularization, np.zeros(self.num_inputs, dtype=int))
 
     def _source(self, memory: CiiMemory, k: int):
-        """(u, x, cQP, index) CII follows at knot k: the prepared plan where it covers k, else
-        (a capped window outrun by missed preparations in real time) the offline solution,
-        whose cQP is CI's; past T the last knot."""
+        """(u, x, cQP, index, Jacobians) CII follows at knot k: the prepared plan where it
+        covers k, else (a capped window outrun by missed preparations in real time) the
+        offline solution, whose cQP is CI's; past T the last knot. The Jacobians are the
+        prepared plan's (A, B) at the index, or None for the offline plan's."""
         plan, s = memory.plan, self.solution
         k = min(max(k, 0), len(s.u) - 1)
         i = k - plan.start_knot
         if 0 <= i < len(plan.u):
-            return plan.u, plan.x, plan.cqp, i
-        return s.u, s.x, self._offline_cqp, k
+            model = plan.model
+            return plan.u, plan.x, plan.cqp, i, (None if model is None else (model.a[i], model.b[i]))
+        return s.u, s.x, self._offline_cqp, k, None
 
     def fallback(self, k, memory):
-        u, _, _, i = self._source(memory, k)
+        u, _, _, i, _ = self._source(memory, k)
         return u[i].copy()
 
     def control(self, k, x, memory):
-        u_plan, x_plan, cqp, i = self._source(memory, k)
+        u_plan, x_plan, cqp, i, jacobians = self._source(memory, k)
+        if self.state_bounds is not None:
+            dx = x - x_plan[i]
+            knot = min(max(k, 0), self.num_knots - 1)
+            a, b = (None, None) if jacobians is None else jacobians
+            rows = self.state_bounds.rows_at(knot, dx, a, b, None if jacobians is None else x_plan[i + 1])
+            decision = bounded_decision(
+                self._bounded_qp, cqp.hessian[i], cqp.linear_term(i, dx), self.u_min - u_plan[i],
+                self.u_max - u_plan[i], rows, u_plan[i], working=memory.working_set,
+                memory_of=lambda w: dataclasses.replace(memory, working_set=w))
+            if decision.status != QPStatus.SOLVED:
+                return decision._replace(memory=memory)
+            return decision._replace(u=np.clip(decision.u, self.u_min, self.u_max))
         result = self._qp.solve(cqp.hessian[i], cqp.linear_term(i, x - x_plan[i]), self.u_min - u_plan[i],
                                 self.u_max - u_plan[i], working_set=memory.working_set)
         if result.status != QPStatus.SOLVED:
@@ -205,6 +234,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
         max_horizon_knots: Cap on the re-optimised horizon [knots] (default: to T).
         jacobian_reuse: Evaluate the Jacobians at every this many preparations (see
             `UpdatedConstrainedFeedbackPolicy`; 1, the default, is the paper's CII).
+        state_bounds: Keep the problem's state bounds one step ahead in the feedback
+            (default False, the paper's CII; see `UpdatedConstrainedFeedbackPolicy`).
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
@@ -225,11 +256,11 @@ class UpdatedConstrainedFeedbackController(PolicyController):
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 jacobian_reuse: int = 1, mode: str = "deterministic", deadline: float | None = None,
-                 budget: float | None = None, worker: str = "thread"):
+                 jacobian_reuse: int = 1, state_bounds: bool = False, mode: str = "deterministic",
+                 deadline: float | None = None, budget: float | None = None, worker: str = "thread"):
         super().__init__(UpdatedConstrainedFeedbackPolicy(
             problem, solution=solution, iterations=iterations, options=options,
-            max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse),
+            max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse, state_bounds=state_bounds),
             mode=mode, deadline=deadline, budget=budget, worker=worker)
 
     @property
@@ -246,8 +277,8 @@ class ScheduledUpdatedController(PolicyController):
 
     Args:
         segments: (problem, solution) per sub-task, in the order they run.
-        iterations, options, max_horizon_knots, jacobian_reuse, mode, deadline, budget, worker:
-            As for `UpdatedConstrainedFeedbackController`.
+        iterations, options, max_horizon_knots, jacobian_reuse, state_bounds, mode, deadline, budget,
+            worker: As for `UpdatedConstrainedFeedbackController`.
 
     .. pydrake_system::
 
@@ -260,13 +291,13 @@ class ScheduledUpdatedController(PolicyController):
     """
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
-                 max_horizon_knots: int | None = None, jacobian_reuse: int = 1,
+                 max_horizon_knots: int | None = None, jacobian_reuse: int = 1, state_bounds: bool = False,
                  mode: str = "deterministic", deadline: float | None = None, budget: float | None = None,
                  worker: str = "thread"):
         def make_policy(problem, solution):
             return UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=iterations,
                                                     options=options, max_horizon_knots=max_horizon_knots,
-                                                    jacobian_reuse=jacobian_reuse)
+                                                    jacobian_reuse=jacobian_reuse, state_bounds=state_bounds)
 
         super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline,
                          budget=budget, worker=worker)

@@ -118,7 +118,7 @@ class StateBoundedQP:
         y, status, iterations = self._solve_rows(h_s, g_s, lo_s, hi_s, c_s, cl_s, cu_s)
         state_status = StateBoundStatus.ACTIVE
         if status != QPStatus.SOLVED or _largest_excess(c_s @ y, cl_s, cu_s, tol_s) > 0.0:
-            phase1, more = self._least_violation(h_s, lo_s, hi_s, c_s, cl_s, cu_s)
+            phase1, more = self._least_violation(h_s, lo_s, hi_s, c_s, cl_s, cu_s, norms)
             iterations += more
             if phase1 is None:  # no least-violation point: the box QP's x, the rows as they fall
                 y = box.x / scale
@@ -160,13 +160,14 @@ class StateBoundedQP:
         polished = polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box)
         return (y if polished is None else polished), status, iterations
 
-    def _least_violation(self, h, lo, hi, c, cl, cu):
-        """Phase one: min 1/2 ||s||^2 over (y in the box, s) with cl <= c y + s <= cu; returns
+    def _least_violation(self, h, lo, hi, c, cl, cu, norms):
+        """Phase one: min 1/2 ||norms * s||^2 (the violation in the rows' own units) over
+        (y in the box, s) with cl <= c y + s <= cu (the unit rows); returns
         ((y*, the rows widened to c y*), iterations), or (None, iterations) when it fails."""
         m, p = self.num_variables, len(c)
         big = np.zeros((m + p, m + p))
         big[:m, :m] = 1e-10 * h  # keeps y unique; the rows' violation is what is minimised
-        big[m:, m:] = np.eye(p)
+        big[m:, m:] = np.diag(norms**2)
         free = np.full(p, np.inf)
         solver = self._new_solver(big, np.zeros(m + p), np.hstack([c, np.eye(p)]), cl, cu,
                                   np.concatenate([lo, -free]), np.concatenate([hi, free]))
@@ -196,9 +197,10 @@ def polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box, *, dual_tolerance: fl
     name (rows and box entries with a multiplier above `dual_tolerance` of the largest,
     at the side of its sign), corrected one constraint at a time (the most violated one
     added, the one with the most wrong-signed multiplier dropped) until its KKT point is
-    feasible with multipliers of the right signs. None when no such point is found within
-    `max_changes` corrections (default: the number of constraints) or a system is
-    singular; the caller keeps `y`."""
+    feasible with multipliers of the right signs; where more are active than there are
+    variables, or their rows are dependent (a degenerate vertex), the one with the smallest
+    multiplier is dropped. None when no such point is found within `max_changes`
+    corrections (default: twice the number of constraints); the caller keeps `y`."""
     m = len(g)
     a_all = np.vstack([c, np.eye(m)])
     low, high = np.concatenate([cl, lo]), np.concatenate([cu, hi])
@@ -207,8 +209,12 @@ def polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box, *, dual_tolerance: fl
     side = np.where(z > threshold, 1, np.where(z < -threshold, -1, 0))
     side[(side > 0) & ~np.isfinite(high)] = 0
     side[(side < 0) & ~np.isfinite(low)] = 0
-    for _ in range(len(low) + 1 if max_changes is None else max_changes + 1):
+    weight = np.abs(z)
+    for _ in range(2 * len(low) + 1 if max_changes is None else max_changes + 1):
         active = np.flatnonzero(side)
+        if len(active) > m:  # more active than variables (a degenerate vertex): drop the weakest
+            side[active[int(np.argmin(weight[active]))]] = 0
+            continue
         a = a_all[active]
         k = len(active)
         kkt = np.zeros((m + k, m + k))
@@ -216,8 +222,9 @@ def polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box, *, dual_tolerance: fl
         b = np.where(side[active] > 0, high[active], low[active])
         try:
             solution = np.linalg.solve(kkt, np.concatenate([-g, b]))
-        except np.linalg.LinAlgError:
-            return None
+        except np.linalg.LinAlgError:  # dependent active rows: drop the weakest
+            side[active[int(np.argmin(weight[active]))]] = 0
+            continue
         x, multipliers = solution[:m], solution[m:] * side[active]  # >= 0 at a KKT point
         values = a_all @ x
         tol = 1e-10 * (1.0 + np.abs(values))
@@ -226,6 +233,7 @@ def polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box, *, dual_tolerance: fl
         worst = int(np.argmax(excess))
         if excess[worst] > 0.0:
             side[worst] = 1 if values[worst] > high[worst] else -1
+            weight[worst] = np.inf  # the one just found violated is kept over the IP's guesses
             continue
         if k and multipliers.min() < -dual_tolerance * (1.0 + np.abs(multipliers).max()):
             side[active[int(np.argmin(multipliers))]] = 0
