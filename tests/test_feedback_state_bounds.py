@@ -69,7 +69,8 @@ def enumerated_qp(h, g, lo, hi, c, cl, cu):
             continue
         x, multipliers = solution[:m], solution[m:]
         values = a_all @ x
-        if np.any(values < low - 1e-9) or np.any(values > high + 1e-9) or np.any(multipliers * pattern[active] < -1e-9):
+        feasible = np.all(values >= low - 1e-9) and np.all(values <= high + 1e-9)
+        if not feasible or np.any(multipliers * pattern[active] < -1e-9):
             continue
         value = 0.5 * x @ h @ x + g @ x
         if value < best_value:
@@ -166,9 +167,10 @@ def closed_loop(problem, controller, x_start, *, knots=None):
     simulator.get_mutable_integrator().set_target_accuracy(1e-9)
     states, statuses = [], []
     controller_context = diagram.GetSubsystemContext(controller, context)
+    plant_context = diagram.GetSubsystemContext(plant, context)
     for k in range(problem.num_knots if knots is None else knots):
         simulator.AdvanceTo(k * problem.time_step + 1e-9)
-        states.append(diagram.GetSubsystemContext(plant, context).get_continuous_state_vector().CopyToVector())
+        states.append(plant_context.get_continuous_state_vector().CopyToVector())
         statuses.append(controller.get_status_output_port().Eval(controller_context).copy())
     return np.array(states), status_columns(np.array(statuses))
 

@@ -290,7 +290,8 @@ class Experiment:
     def summary(self, log: RunLog) -> dict:
         """The figures of one run: ``cost``, ``normalized`` (over `baseline_cost`),
         ``task_error``, ``bound_violations`` (samples outside the main problem's input
-        box), ``fallbacks`` and ``qp_failures``, then the case's own (`Case.figures`)."""
+        box), ``fallbacks``, ``qp_failures`` and ``state_bound_steps`` (`RunLog.state_bound_steps`),
+        then the case's own (`Case.figures`)."""
         cost = float(self.case.cost(self, log))
         problem = self.problem
         tolerance = 1e-12 * np.maximum(1.0, np.maximum(np.abs(problem.u_min), np.abs(problem.u_max)))
@@ -298,7 +299,8 @@ class Experiment:
                    "task_error": float(self.case.task_error(self, log)),
                    "bound_violations": log.bound_violations(problem.u_min, problem.u_max,
                                                             tolerance=tolerance),
-                   "fallbacks": log.fallbacks, "qp_failures": log.qp_failures}
+                   "fallbacks": log.fallbacks, "qp_failures": log.qp_failures,
+                   "state_bound_steps": log.state_bound_steps}
         figures.update(self.case.figures(self, log))
         return figures
 

@@ -18,6 +18,7 @@ from cofc_drake.controllers import PolicyController, Status, status_columns
 from cofc_drake.dynamics.discrete import control_input_port, simulator_config_for
 from cofc_drake.perturbations import make_pulse_source
 from cofc_drake.progress import Progress
+from cofc_drake.qp.state_bounded import StateBoundStatus
 
 # --- one closed-loop run ------------------------------------------------------------------------
 
@@ -66,6 +67,14 @@ class RunLog:
     def qp_failures(self) -> int:
         """Updates whose QP did not report SOLVED (the initial sample excluded)."""
         return int(np.sum(self.fields.qp_status[1:] != 0))
+
+    @property
+    def state_bound_steps(self) -> dict[str, int]:
+        """Feedbacks whose one-step-ahead state bounds shaped the input (``active``) or could
+        not be met inside the input box (``relaxed``); both 0 for a law without them."""
+        codes = self.fields.state_bounds[1:]
+        return {"active": int(np.sum(codes == StateBoundStatus.ACTIVE)),
+                "relaxed": int(np.sum(codes == StateBoundStatus.RELAXED))}
 
     @property
     def update_seconds(self) -> np.ndarray:
