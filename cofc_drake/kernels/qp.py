@@ -250,3 +250,133 @@ def primal_active_set(H, g, lo, hi, state, x, max_iterations):
             return iteration
         state[worst] = 0
     return 0
+
+
+@njit(cache=True, nogil=True)
+def _gauss_solve(A, b, out):
+    """out = A^-1 b by Gaussian elimination with partial pivoting (A and b are overwritten);
+    False when a pivot is below 1e-13 of A's largest entry (singular to working precision)."""
+    n = A.shape[0]
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale = max(scale, abs(A[i, j]))
+    if not scale > 0.0:
+        return n == 0
+    for col in range(n):
+        pivot = col
+        for row in range(col + 1, n):
+            if abs(A[row, col]) > abs(A[pivot, col]):
+                pivot = row
+        if not abs(A[pivot, col]) > 1e-13 * scale:
+            return False
+        if pivot != col:
+            for j in range(n):
+                A[col, j], A[pivot, j] = A[pivot, j], A[col, j]
+            b[col], b[pivot] = b[pivot], b[col]
+        for row in range(col + 1, n):
+            factor = A[row, col] / A[col, col]
+            if factor != 0.0:
+                for j in range(col, n):
+                    A[row, j] -= factor * A[col, j]
+                b[row] -= factor * b[col]
+    for i in range(n - 1, -1, -1):
+        value = b[i]
+        for j in range(i + 1, n):
+            value -= A[i, j] * out[j]
+        out[i] = value / A[i, i]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def kkt_point_near(H, g, lo, hi, C, cl, cu, z, side, max_changes, x):
+    """The exact KKT point of min 1/2 x'Hx + g'x, lo <= x <= hi, cl <= C x <= cu near an
+    interior-point solution (`cofc_drake.qp.state_bounded.polish_rows` describes the method).
+
+    Constraint i < p is row i of C, i >= p the box entry i - p; `z` (p + m) are their
+    multipliers (+ upper, - lower) and `side` (p + m, int) the active set they name, which
+    is corrected in place. Returns True with x set, or False."""
+    m = g.shape[0]
+    p = C.shape[0]
+    total = p + m
+    weight = np.abs(z)
+    values = np.empty(total)
+    for _ in range(max_changes + 1):
+        k = 0
+        for i in range(total):
+            if side[i] != 0:
+                k += 1
+        if k > m:  # more active than variables: drop the weakest
+            weakest, smallest = -1, np.inf
+            for i in range(total):
+                if side[i] != 0 and weight[i] < smallest:
+                    weakest, smallest = i, weight[i]
+            side[weakest] = 0
+            continue
+        active = np.empty(k, dtype=np.int64)
+        j = 0
+        for i in range(total):
+            if side[i] != 0:
+                active[j] = i
+                j += 1
+        size = m + k
+        kkt = np.zeros((size, size))
+        rhs = np.empty(size)
+        for r in range(m):
+            for s in range(m):
+                kkt[r, s] = H[r, s]
+            rhs[r] = -g[r]
+        for j in range(k):
+            i = active[j]
+            if i < p:
+                for s in range(m):
+                    kkt[m + j, s] = C[i, s]
+                    kkt[s, m + j] = C[i, s]
+                rhs[m + j] = cu[i] if side[i] > 0 else cl[i]
+            else:
+                kkt[m + j, i - p] = 1.0
+                kkt[i - p, m + j] = 1.0
+                rhs[m + j] = hi[i - p] if side[i] > 0 else lo[i - p]
+        solution = np.empty(size)
+        if not _gauss_solve(kkt, rhs, solution):  # dependent active rows: drop the weakest
+            weakest, smallest = -1, np.inf
+            for j in range(k):
+                if weight[active[j]] < smallest:
+                    weakest, smallest = active[j], weight[active[j]]
+            side[weakest] = 0
+            continue
+        worst, worst_excess = -1, 0.0
+        for i in range(total):
+            if i < p:
+                value = 0.0
+                for s in range(m):
+                    value += C[i, s] * solution[s]
+                low, high = cl[i], cu[i]
+            else:
+                value = solution[i - p]
+                low, high = lo[i - p], hi[i - p]
+            values[i] = value
+            if side[i] != 0:
+                continue
+            tolerance = 1e-10 * (1.0 + abs(value))
+            excess = max(low - tolerance - value, value - high - tolerance)
+            if excess > worst_excess:
+                worst, worst_excess = i, excess
+        if worst >= 0:
+            side[worst] = 1 if values[worst] > (cu[worst] if worst < p else hi[worst - p]) else -1
+            weight[worst] = np.inf  # the one just found violated is kept over the guesses
+            continue
+        largest, wrong, most_wrong = 0.0, -1, 0.0
+        for j in range(k):
+            largest = max(largest, abs(solution[m + j]))
+        for j in range(k):
+            signed = solution[m + j] * side[active[j]]
+            if signed < -1e-9 * (1.0 + largest) and signed < most_wrong:
+                wrong, most_wrong = active[j], signed
+        if wrong >= 0:
+            side[wrong] = 0
+            continue
+        for s in range(m):
+            x[s] = min(max(solution[s], lo[s]), hi[s])
+        return True
+    return False

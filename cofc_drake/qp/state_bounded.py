@@ -21,6 +21,8 @@ import numpy as np
 import piqp
 
 from cofc_drake._validation import require_count
+from cofc_drake.kernels.cache import PACKAGE_CACHE, interrupted_writes_removed
+from cofc_drake.kernels.qp import kkt_point_near
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
 
 
@@ -81,6 +83,7 @@ class StateBoundedQP:
         self.tolerance = float(tolerance)
         self._eps_abs, self._max_iterations = float(eps_abs), int(max_iterations)
         self._box = BoxQP(self.num_variables)
+        _load_compiled_polish()  # here, not in a controller's first (timed) update
 
     @property
     def working_set(self) -> np.ndarray:
@@ -96,6 +99,13 @@ class StateBoundedQP:
         if box.status != QPStatus.SOLVED:
             return StateBoundedQPResult(box.x, box.status, StateBoundStatus.OFF, np.nan, box.iterations,
                                         time.perf_counter() - start)
+        with np.errstate(invalid="ignore", over="ignore"):  # bad rows are caught below
+            reached = rows @ box.x
+        slack = self.tolerance * (1.0 + np.abs(reached))
+        if np.all(reached >= row_lower - slack) and np.all(reached <= row_upper + slack):
+            # (the common case, checked first: a NaN anywhere fails it and is caught below)
+            return StateBoundedQPResult(box.x, QPStatus.SOLVED, StateBoundStatus.INACTIVE, 0.0,
+                                        box.iterations, time.perf_counter() - start)
         finite = np.isfinite(row_lower) | np.isfinite(row_upper)
         if not (np.all(np.isfinite(rows[finite])) and not np.any(np.isnan(row_lower))
                 and not np.any(np.isnan(row_upper))):
@@ -104,9 +114,6 @@ class StateBoundedQP:
         c, cl, cu = rows[finite], row_lower[finite], row_upper[finite]
         tol = self.tolerance * (1.0 + np.where(np.isfinite(cl), np.abs(cl), 0.0)
                                 + np.where(np.isfinite(cu), np.abs(cu), 0.0))
-        if not finite.any() or _largest_excess(c @ box.x, cl, cu, tol) <= 0.0:
-            return StateBoundedQPResult(box.x, QPStatus.SOLVED, StateBoundStatus.INACTIVE, 0.0,
-                                        box.iterations, time.perf_counter() - start)
         # Jacobi scaling of the variables, unit rows: the tolerances mean the same for any units
         scale = 1.0 / np.sqrt(np.diag(hessian))
         c_s = c * scale
@@ -183,6 +190,19 @@ class StateBoundedQP:
 _PIQP_STATUS = {piqp.PIQP_SOLVED: QPStatus.SOLVED, piqp.PIQP_MAX_ITER_REACHED: QPStatus.MAX_ITERATIONS}
 
 
+_POLISH_LOADED = False
+
+
+def _load_compiled_polish() -> None:
+    """Loads the compiled KKT polish once per process (from numba's cache)."""
+    global _POLISH_LOADED
+    if not _POLISH_LOADED:
+        with interrupted_writes_removed(PACKAGE_CACHE):
+            polish_rows(np.eye(2), np.ones(2), -np.ones(2), np.ones(2), np.ones((1, 2)), np.array([-1.0]),
+                        np.array([1.0]), np.zeros(2), np.zeros(1), np.zeros(2))
+        _POLISH_LOADED = True
+
+
 def _largest_excess(values, lower, upper, tolerance) -> float:
     """The largest amount by which `values` leave [lower - tolerance, upper + tolerance]
     (negative or zero when they do not)."""
@@ -193,50 +213,22 @@ def _largest_excess(values, lower, upper, tolerance) -> float:
 
 def polish_rows(h, g, lo, hi, c, cl, cu, y, z_rows, z_box, *, dual_tolerance: float = 1e-9,
                 max_changes: int | None = None):
-    """The exact KKT point near an interior-point solution: the active set its multipliers
-    name (rows and box entries with a multiplier above `dual_tolerance` of the largest,
-    at the side of its sign), corrected one constraint at a time (the most violated one
-    added, the one with the most wrong-signed multiplier dropped) until its KKT point is
-    feasible with multipliers of the right signs; where more are active than there are
-    variables, or their rows are dependent (a degenerate vertex), the one with the smallest
-    multiplier is dropped. None when no such point is found within `max_changes`
-    corrections (default: twice the number of constraints); the caller keeps `y`."""
-    m = len(g)
-    a_all = np.vstack([c, np.eye(m)])
-    low, high = np.concatenate([cl, lo]), np.concatenate([cu, hi])
+    """The exact KKT point near an interior-point solution `y`: the active set its
+    multipliers name (rows and box entries with a multiplier above `dual_tolerance` of the
+    largest, at the side of its sign), corrected one constraint at a time (the most
+    violated one added, the one with the most wrong-signed multiplier dropped) until its
+    KKT point is feasible with multipliers of the right signs; where more are active than
+    there are variables, or their rows are dependent (a degenerate vertex), the one with
+    the smallest multiplier is dropped. None when no such point is found within
+    `max_changes` corrections (default: twice the number of constraints); the caller
+    keeps `y`. In machine code (`cofc_drake.kernels.qp.kkt_point_near`)."""
     z = np.concatenate([z_rows, z_box])
     threshold = dual_tolerance * (1.0 + np.abs(z).max(initial=0.0))
-    side = np.where(z > threshold, 1, np.where(z < -threshold, -1, 0))
-    side[(side > 0) & ~np.isfinite(high)] = 0
-    side[(side < 0) & ~np.isfinite(low)] = 0
-    weight = np.abs(z)
-    for _ in range(2 * len(low) + 1 if max_changes is None else max_changes + 1):
-        active = np.flatnonzero(side)
-        if len(active) > m:  # more active than variables (a degenerate vertex): drop the weakest
-            side[active[int(np.argmin(weight[active]))]] = 0
-            continue
-        a = a_all[active]
-        k = len(active)
-        kkt = np.zeros((m + k, m + k))
-        kkt[:m, :m], kkt[:m, m:], kkt[m:, :m] = h, a.T, a
-        b = np.where(side[active] > 0, high[active], low[active])
-        try:
-            solution = np.linalg.solve(kkt, np.concatenate([-g, b]))
-        except np.linalg.LinAlgError:  # dependent active rows: drop the weakest
-            side[active[int(np.argmin(weight[active]))]] = 0
-            continue
-        x, multipliers = solution[:m], solution[m:] * side[active]  # >= 0 at a KKT point
-        values = a_all @ x
-        tol = 1e-10 * (1.0 + np.abs(values))
-        excess = np.maximum(low - tol - values, values - high - tol)
-        excess[active] = 0.0
-        worst = int(np.argmax(excess))
-        if excess[worst] > 0.0:
-            side[worst] = 1 if values[worst] > high[worst] else -1
-            weight[worst] = np.inf  # the one just found violated is kept over the IP's guesses
-            continue
-        if k and multipliers.min() < -dual_tolerance * (1.0 + np.abs(multipliers).max()):
-            side[active[int(np.argmin(multipliers))]] = 0
-            continue
-        return np.clip(x, lo, hi)
-    return None
+    high, low = np.concatenate([cu, hi]), np.concatenate([cl, lo])
+    side = np.where((z > threshold) & np.isfinite(high), 1,
+                    np.where((z < -threshold) & np.isfinite(low), -1, 0))
+    x = np.empty(len(g))
+    changes = 2 * len(z) if max_changes is None else int(max_changes)
+    arrays = (np.ascontiguousarray(a, dtype=float) for a in (h, g, lo, hi, c, cl, cu, z))
+    found = kkt_point_near(*arrays, side.astype(np.int64), changes, x)
+    return x if found else None
