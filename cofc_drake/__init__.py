@@ -22,6 +22,7 @@ from cofc_drake.controllers import (
     FeedforwardPolicy,
     GatedLinearFeedbackController,
     GatedLinearFeedbackPolicy,
+    OneStepStateBounds,
     Policy,
     PolicyController,
     RealTimeIterationController,
@@ -98,6 +99,7 @@ from cofc_drake.plants.variable_stiffness_joint import (
 )
 from cofc_drake.problem import OptimalControlProblem, state_bounds_of
 from cofc_drake.qp.box_qp import BoxQP, BoxQPResult, QPStatus
+from cofc_drake.qp.state_bounded import StateBoundedQP, StateBoundedQPResult, StateBoundStatus
 from cofc_drake.solution import Solution, concatenate_solutions
 from cofc_drake.solvers.reference import (
     ReferenceSolution,
@@ -134,6 +136,7 @@ __all__ = [
     "JointFriction",
     "JointFrictionForce",
     "ModelError",
+    "OneStepStateBounds",
     "OptimalControlProblem",
     "PLAN_COLOR",
     "PULSE_COLOR",
@@ -164,6 +167,9 @@ __all__ = [
     "Shorthand",
     "Solution",
     "SolverOptions",
+    "StateBoundStatus",
+    "StateBoundedQP",
+    "StateBoundedQPResult",
     "Status",
     "SuccessiveApproximationSolver",
     "TwoLinkArm",

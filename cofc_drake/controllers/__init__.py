@@ -43,6 +43,7 @@ from cofc_drake.controllers.rti import (
     RealTimeIterationPolicy,
     ScheduledRealTimeIterationController,
 )
+from cofc_drake.controllers.state_bounds import OneStepStateBounds
 from cofc_drake.controllers.updated import (
     ScheduledUpdatedController,
     UpdatedConstrainedFeedbackController,
@@ -50,30 +51,31 @@ from cofc_drake.controllers.updated import (
 )
 
 __all__ = [
-    "CONTROLLERS",
-    "STATUS_FIELDS",
     "AnalyticStiffnessLaw",
     "AnalyticStiffnessPolicy",
+    "CONTROLLERS",
     "ConstrainedFeedbackController",
     "ConstrainedFeedbackPolicy",
     "ControllerOptions",
     "Decision",
+    "FeedbackPlan",
     "FeedforwardController",
     "FeedforwardPolicy",
     "GatedLinearFeedbackController",
     "GatedLinearFeedbackPolicy",
-    "FeedbackPlan",
+    "OneStepStateBounds",
     "Policy",
     "PolicyController",
     "RealTimeIterationController",
     "RealTimeIterationPolicy",
     "RiccatiCoefficients",
     "RiccatiConstrainedFeedbackController",
+    "STATUS_FIELDS",
     "SaturatedLinearFeedbackController",
     "SaturatedLinearFeedbackPolicy",
+    "SchedulePolicy",
     "ScheduledRealTimeIterationController",
     "ScheduledUpdatedController",
-    "SchedulePolicy",
     "Status",
     "UpdatedConstrainedFeedbackController",
     "UpdatedConstrainedFeedbackPolicy",
