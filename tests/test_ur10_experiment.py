@@ -170,6 +170,28 @@ def test_both_responses_hold_their_invariants(experiment, three_cycles):
     assert summary["ci"]["saturated_fraction"] > 0  # the bounds matter to CI here
 
 
+def test_ci_with_the_feedbacks_state_bounds_rides_the_first_pulse_out_within_the_limits(experiment,
+                                                                                        three_cycles):
+    """Beyond the paper: the first pulse carries the paper's CI over wrist 2's velocity limit
+    (0.642 s, with the default model error); CI keeping the state bounds one step ahead
+    does not leave the URDF's limits through the pulse and after it (to 1 s)."""
+    lower, upper = state_limits()
+    runs, _ = three_cycles
+    paper = runs["ci"]
+    first_second = paper.t <= 1.0
+    assert np.any((paper.x[first_second] < lower) | (paper.x[first_second] > upper))
+    options = dataclasses.replace(experiment.run.controllers, feedback_state_bounds=True)
+    bounded = experiment.replace(controllers=options)
+    diagram = bounded.make_diagram(controller="ci")
+    robot = diagram.GetSubsystemByName("ur10")
+    run = run_diagram(diagram, controller="ci", duration=1.0, simulator_config=experiment.run.simulator,
+                      set_initial_state=lambda context: robot.SetPositionsAndVelocities(
+                          robot.GetMyMutableContextFromRoot(context), X_A))
+    assert testing.check_invariants(run, u_min=-U_MAX, u_max=U_MAX, x_min=lower, x_max=upper,
+                                    max_fallbacks=0) == []
+    assert run.state_bound_steps["active"] > 0 and run.state_bound_steps["relaxed"] == 0
+
+
 def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(experiment, three_cycles):
     """Fig. 3's claim: CI's joint errors at the sub-task ends stay bounded from cycle to
     cycle and an order of magnitude below feed-forward's, which drifts."""
