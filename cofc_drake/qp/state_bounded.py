@@ -42,7 +42,8 @@ class StateBoundStatus(enum.IntEnum):
 @dataclasses.dataclass
 class StateBoundedQPResult:
     """x, the QP status, what the rows did, the largest row violation left (in the rows'
-    units: the state's), the proxsuite iterations of all phases and the wall time [s]."""
+    units: the state's), the box QP's iterations or PIQP's of all phases, and the wall
+    time [s]."""
 
     x: np.ndarray
     status: QPStatus
@@ -56,18 +57,20 @@ class StateBoundedQP:
     """A reusable solver of the box QP with `num_rows` general two-sided rows.
 
     First the box QP alone (`BoxQP`, exact, warm-started): where its x meets the rows,
-    that is the solution (the rows are inactive). Otherwise a Jacobi-scaled proxsuite
-    dense QP with the box and the rows, polished on the active set its multipliers name
-    (so an active row holds to round-off). Where that QP has no solution meeting the rows
-    (to `tolerance`), a first phase finds the least-squares row violation with the box
-    held, and the QP is solved with each row widened to that point.
+    that is the solution (the rows are inactive). Otherwise the Jacobi-scaled QP with the
+    box and the unit-scaled rows by PIQP's dense interior point, polished to the exact KKT
+    point on the active set its multipliers name (`polish_rows`: an active row holds to
+    round-off). Where that QP has no solution meeting the rows (to `tolerance`), a first
+    phase finds the least-squares row violation (in the rows' units) with the box held,
+    and the QP is solved with each row widened to that point. (proxsuite's dense QP was
+    tried first and declared feasible scaled problems primal infeasible.)
 
     Args:
         num_variables: m.
         num_rows: Number of general rows (entries of C's first axis); rows with both
             sides infinite are allowed and ignored.
-        eps_abs: proxsuite's absolute tolerance (on the scaled problem).
-        max_iterations: proxsuite's cap on its outer iterations per phase.
+        eps_abs: PIQP's absolute tolerance (on the scaled problem).
+        max_iterations: PIQP's cap on its iterations per phase.
         tolerance: How far a row may be violated and still count as met [row units],
             relative to 1 + |bound|.
     """
