@@ -13,11 +13,24 @@ import warnings
 
 import numpy as np
 import pytest
+from pydrake.examples import PendulumPlant
 
+from cofc_drake import OptimalControlProblem, QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.diagrams.ur10_experiment import Ur10Case, shipped_plans_directory
 from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
 from cofc_drake.experiment import Experiment, with_changes
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
+
+PENDULUM_VELOCITY_LIMIT = 7.0  # [rad/s]; the unbounded swing-up reaches 7.7 on its way up
+
+
+def pendulum_swing_up(**bounds) -> OptimalControlProblem:
+    """Drake's pendulum swung up in 3.5 s on 50 ms knots, |tau| <= 1.5 (state bounds as given)."""
+    return OptimalControlProblem(
+        PendulumPlant(), x0=np.zeros(2), horizon=3.5, time_step=0.05, u_min=[-1.5], u_max=[1.5],
+        input_port="tau",
+        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0]), target=[np.pi, 0.0]),
+        running_cost=QuadraticRunningCost(input_weight=[0.01]), **bounds)
 
 
 def vsa_experiment_for(scenario: VsaScenario, **changes) -> Experiment:

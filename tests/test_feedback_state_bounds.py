@@ -7,6 +7,8 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import PENDULUM_VELOCITY_LIMIT as VELOCITY_LIMIT
+from conftest import pendulum_swing_up as pendulum
 from pydrake.examples import PendulumPlant
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.analysis import Simulator
@@ -15,9 +17,6 @@ from pydrake.systems.framework import DiagramBuilder
 from cofc_drake import (
     ConstrainedFeedbackController,
     ControllerOptions,
-    OptimalControlProblem,
-    QuadraticRunningCost,
-    QuadraticTerminalCost,
     SuccessiveApproximationSolver,
     UpdatedConstrainedFeedbackController,
     status_columns,
@@ -29,16 +28,6 @@ from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.qp.state_bounded import StateBoundedQP, StateBoundStatus
 from cofc_drake.solvers.solver import SolverOptions
 from cofc_drake.solvers.starts import SolveWarning
-
-VELOCITY_LIMIT = 7.0  # [rad/s]; the bounded swing-up's plan runs along it
-
-
-def pendulum(**bounds) -> OptimalControlProblem:
-    return OptimalControlProblem(
-        PendulumPlant(), x0=np.zeros(2), horizon=3.5, time_step=0.05, u_min=[-1.5], u_max=[1.5],
-        input_port="tau",
-        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0]), target=[np.pi, 0.0]),
-        running_cost=QuadraticRunningCost(input_weight=[0.01]), **bounds)
 
 
 @pytest.fixture(scope="module")

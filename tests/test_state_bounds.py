@@ -8,12 +8,10 @@ import xml.etree.ElementTree as ElementTree
 import numpy as np
 import proxsuite
 import pytest
-from pydrake.examples import PendulumPlant
+from conftest import PENDULUM_VELOCITY_LIMIT as VELOCITY_LIMIT
+from conftest import pendulum_swing_up as pendulum
 
 from cofc_drake import (
-    OptimalControlProblem,
-    QuadraticRunningCost,
-    QuadraticTerminalCost,
     SolverOptions,
     SuccessiveApproximationSolver,
     make_ur10_plant,
@@ -25,16 +23,6 @@ from cofc_drake.dynamics.linearization import Linearization
 from cofc_drake.plants.multi_input import make_two_link_arm_problem
 from cofc_drake.solvers.starts import SolveWarning
 from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem
-
-VELOCITY_LIMIT = 7.0  # [rad/s]; the unbounded swing-up reaches 7.7 on its way up
-
-
-def pendulum(**bounds) -> OptimalControlProblem:
-    return OptimalControlProblem(
-        PendulumPlant(), x0=np.zeros(2), horizon=3.5, time_step=0.05, u_min=[-1.5], u_max=[1.5],
-        input_port="tau",
-        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 10.0]), target=[np.pi, 0.0]),
-        running_cost=QuadraticRunningCost(input_weight=[0.01]), **bounds)
 
 
 def test_free_entries_are_infinite_and_an_unbounded_problem_keeps_its_fingerprint():
