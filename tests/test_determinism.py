@@ -3,8 +3,10 @@ both case studies and on Drake's pendulum, recorded on this machine as it is and
 while busy processes load every core, must agree bit for bit.
 
 A run here is the state, the input and the status columns that are not wall times
-(qp_status, fallback, deadline_misses, budget_overruns). The load is bounded twice: the
-test stops it, and each busy process ends by itself after `LOAD_SECONDS`.
+(qp_status, fallback, deadline_misses, budget_overruns, state_bounds). CI and CII with
+the feedback's state bounds run on the pendulum within a velocity bound, where they act.
+The load is bounded twice: the test stops it, and each busy process ends by itself after
+`LOAD_SECONDS`.
 """
 
 import contextlib
@@ -14,7 +16,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import vsa_experiment_for
+from conftest import PENDULUM_VELOCITY_LIMIT, pendulum_swing_up, vsa_experiment_for
 from pydrake.examples import PendulumPlant
 
 from cofc_drake.controllers import CONTROLLERS, ControllerOptions, make_controller, make_plan
@@ -23,6 +25,7 @@ from cofc_drake.experiment import run_diagram, simulate_closed_loop
 from cofc_drake.perturbations import Pulse
 from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
+from cofc_drake.solvers.starts import SolveWarning
 
 LOAD_SECONDS = 900.0
 """How long a busy process lives at most, should the test not stop it."""
@@ -30,7 +33,7 @@ LOAD_SECONDS = 900.0
 UR10_SECONDS = 0.1
 """The UR10's runs: its first 100 control periods."""
 
-_NOT_WALL_TIMES = [0, 1, 3, 5]  # status columns that are not wall times
+_NOT_WALL_TIMES = [0, 1, 3, 5, 6]  # status columns that are not wall times
 
 
 @contextlib.contextmanager
@@ -79,7 +82,21 @@ def runs(vsa_scenario, ur10_experiment):
                                                 duration=problem.horizon, name=name,
                                                 perturbation=[Pulse(1.0, 1.2, [0.4])]))
 
+    limit = PENDULUM_VELOCITY_LIMIT
+    bounded = pendulum_swing_up(x_min=[np.nan, -limit], x_max=[np.nan, limit])
+    with pytest.warns(SolveWarning, match="the terminal cost is 100% of the plan's cost"):
+        bounded_solution = SuccessiveApproximationSolver(bounded).solve()
+    bounded_plan = make_plan([(bounded, bounded_solution)], solver=SolverOptions())
+
+    def bounded_run(name):
+        controller = make_controller(name, bounded_plan,
+                                     options=ControllerOptions(feedback_state_bounds=True))
+        return fingerprint(simulate_closed_loop(PendulumPlant(), controller, x0=bounded.x0,
+                                                duration=bounded.horizon, name=name,
+                                                perturbation=[Pulse(1.0, 1.2, [0.4])]))
+
     cases = {("vsa", name): vsa_run for name in vsa.controllers}
+    cases.update({("pendulum within a bound", name): bounded_run for name in ("ci", "cii")})
     cases.update({("ur10", name): ur10_run for name in ur10_experiment.controllers})
     cases.update({("pendulum", name): pendulum_run for name in CONTROLLERS})
     return cases
@@ -100,3 +117,5 @@ def test_every_controller_gives_the_same_run_bit_for_bit_while_every_core_is_bus
     # the runs are the controllers' own: feedback where it should be, not a fallback
     for (case, name), (_, _, status) in quiet.items():
         assert np.all(status[:, 1] == 0.0), f"{case}/{name} fell back"
+    for name in ("ci", "cii"):  # the state bounds shaped the feedback on some steps
+        assert np.any(quiet["pendulum within a bound", name][2][:, 4] == 2.0), name
