@@ -16,6 +16,7 @@ from cofc_drake.qp.condensed import (
     CondensingError,
     check_condensable,
     free_set_gains,
+    free_set_gains_numpy,
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
@@ -107,9 +108,10 @@ def joseph_form_gains(a, b, d, phi_xx, free, lxx, lux):
     return gains
 
 
+@pytest.mark.parametrize("implementation", [free_set_gains, free_set_gains_numpy], ids=["compiled", "numpy"])
 @pytest.mark.parametrize("diagonal", [True, False])
 @pytest.mark.parametrize("state_terms", [False, True])
-def test_free_set_gains_match_a_joseph_form_reference(rng, diagonal, state_terms):
+def test_free_set_gains_match_a_joseph_form_reference(rng, diagonal, state_terms, implementation):
     num_knots, n, m = 40, 4, 3
     a, b = random_model(rng, num_knots=num_knots, n=n, m=m)
     d = rng.uniform(0.1, 2.0, (num_knots, m))
@@ -126,7 +128,7 @@ def test_free_set_gains_match_a_joseph_form_reference(rng, diagonal, state_terms
     if state_terms:
         lxx += 0.5 * np.eye(n)
         lux = 0.05 * rng.normal(size=(num_knots, m, n))
-    got = free_set_gains(a, b, d, phi_xx, free, **({"lxx": lxx, "lux": lux} if state_terms else {}))
+    got = implementation(a, b, d, phi_xx, free, **({"lxx": lxx, "lux": lux} if state_terms else {}))
     want = joseph_form_gains(a, b, d, phi_xx, free, lxx, lux)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-11 * np.abs(want).max())
     assert np.all(got[~free] == 0.0)

@@ -33,6 +33,8 @@ import dataclasses
 import numpy as np
 from scipy.linalg.lapack import dposv as _posv
 
+from cofc_drake.kernels.riccati import free_set_recursion
+
 
 class CondensingError(ValueError):
     """The problem does not have the structure the condensed subproblem needs."""
@@ -178,9 +180,38 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
 
     The Riccati recursion of the free inputs f: with Q_ux = l_ux + B' V A and
     Q_uu = B' V B + D, K_f = -Q_uu,ff^-1 Q_ux,f, K = 0 on the other inputs, and
-    V <- l_xx + A' V A + Q_ux,f' K_f. The loop runs from Python, so each knot is a
-    handful of small matrix products and one Cholesky solve through scipy's LAPACK
-    wrapper (numpy.linalg.solve's per-call checks cost more than the solve here).
+    V <- l_xx + A' V A + Q_ux,f' K_f, in machine code
+    (`cofc_drake.kernels.riccati.free_set_recursion`); `free_set_gains_numpy` is the same
+    recursion from Python, its reference, and takes over should a free block be singular.
+
+    Args:
+        a, b: The linearised map (N, n, n), (N, n, m).
+        d: The input Hessian l_uu + mu I: its diagonals (N, m) or matrices (N, m, m).
+        phi_xx: Terminal Hessian (n, n).
+        free: Mask (N, m) of the inputs off their bounds.
+        lxx, lux: Running state terms (N, n, n), (N, m, n), zero when omitted.
+    """
+    num_knots, n, m = b.shape
+    d = np.asarray(d, dtype=float)
+    if d.ndim == 2:
+        full = np.zeros((num_knots, m, m))
+        full[:, np.arange(m), np.arange(m)] = d
+        d = full
+    gains = np.empty((num_knots, m, n))
+    no_lxx, no_lux = np.zeros((1, n, n)), np.zeros((1, m, n))
+    done = free_set_recursion(
+        np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float), np.ascontiguousarray(d),
+        np.ascontiguousarray(phi_xx, dtype=float), np.ascontiguousarray(free, dtype=np.bool_),
+        no_lxx if lxx is None else np.ascontiguousarray(lxx, dtype=float),
+        no_lux if lux is None else np.ascontiguousarray(lux, dtype=float), lxx is not None, lux is not None,
+        gains)
+    return gains if done else free_set_gains_numpy(a, b, d, phi_xx, free, lxx=lxx, lux=lux)
+
+
+def free_set_gains_numpy(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
+    """`free_set_gains` from Python: each knot a handful of small matrix products and one
+    Cholesky solve through scipy's LAPACK wrapper (numpy.linalg.solve's per-call checks
+    cost more than the solve here).
 
     Args:
         a, b: The linearised map (N, n, n), (N, n, m).

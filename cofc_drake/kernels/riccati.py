@@ -1,0 +1,106 @@
+"""The free-set Riccati recursion of the proximal subproblem in machine code.
+
+`free_set_recursion` is `cofc_drake.qp.condensed.free_set_gains` (its reference in numpy)
+as fixed loops over the knots: per knot V A and V B, Q_ux = l_ux + B' V A, Q_uu = B' V B
++ D on the free inputs, one Cholesky factorisation of that block (Gaussian elimination
+with pivoting where it is positive definite only to round-off), K_f = -Q_uu,ff^-1 Q_ux,f
+and V <- l_xx + A' V A + Q_ux,f' K_f, symmetrised. No BLAS call, so no thread pool, on
+these small blocks; the interpreter is released while it runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from cofc_drake.kernels.qp import _gauss_solve, cholesky, cholesky_solve
+
+
+@njit(cache=True, nogil=True)
+def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains):
+    """Fills `gains` (N, m, n) with the free-set feedback gains; `d` is (N, m, m) (the input
+    Hessian l_uu + mu I), `free` (N, m) bool; `lxx` (N, n, n) and `lux` (N, m, n) are read
+    only when `has_lxx` / `has_lux`. Returns False when a free block is singular."""
+    num_knots, n, m = b.shape
+    value = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            value[i, j] = 0.5 * (phi_xx[i, j] + phi_xx[j, i])
+    va = np.empty((n, n))
+    vb = np.empty((n, m))
+    cross = np.empty((m, n))
+    new = np.empty((n, n))
+    quu = np.empty((m, m))
+    factor = np.empty((m, m))
+    column = np.empty(m)
+    solved = np.empty(m)
+    index = np.empty(m, dtype=np.int64)
+    gains[:] = 0.0
+    for k in range(num_knots - 1, -1, -1):
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for p in range(n):
+                    s += value[i, p] * a[k, p, j]
+                va[i, j] = s
+            for j in range(m):
+                s = 0.0
+                for p in range(n):
+                    s += value[i, p] * b[k, p, j]
+                vb[i, j] = s
+        for i in range(m):
+            for j in range(n):
+                s = lux[k, i, j] if has_lux else 0.0
+                for p in range(n):
+                    s += vb[p, i] * a[k, p, j]
+                cross[i, j] = s
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for p in range(n):
+                    s += a[k, p, i] * va[p, j]
+                new[i, j] = s
+        count = 0
+        for i in range(m):
+            if free[k, i]:
+                index[count] = i
+                count += 1
+        if count:
+            for r in range(count):
+                i = index[r]
+                for c in range(count):
+                    j = index[c]
+                    s = d[k, i, j]
+                    for p in range(n):
+                        s += b[k, p, i] * vb[p, j]
+                    quu[r, c] = s
+            block = quu[:count, :count]
+            chol = factor[:count, :count]
+            positive = cholesky(block, chol)
+            for c in range(n):  # K_f column by column: Q_uu,ff^-1 Q_ux,f[:, c]
+                for r in range(count):
+                    column[r] = cross[index[r], c]
+                if positive:
+                    cholesky_solve(chol, column[:count], solved[:count])
+                else:
+                    work = block.copy()
+                    if not _gauss_solve(work, column[:count].copy(), solved[:count]):
+                        return False
+                for r in range(count):
+                    gains[k, index[r], c] = -solved[r]
+            for i in range(n):  # V -= Q_ux,f' Q_uu,ff^-1 Q_ux,f
+                for j in range(n):
+                    s = 0.0
+                    for r in range(count):
+                        s += cross[index[r], i] * gains[k, index[r], j]
+                    new[i, j] += s
+        for i in range(n):
+            for j in range(n):
+                extra = lxx[k, i, j] if has_lxx else 0.0
+                value[i, j] = new[i, j] + extra
+        for i in range(n):
+            for j in range(i + 1, n):
+                mean = 0.5 * (value[i, j] + value[j, i])
+                value[i, j] = mean
+                value[j, i] = mean
+    return True
