@@ -44,11 +44,11 @@ from cofc_drake.solvers.solver import SuccessiveApproximationSolver
 
 def bench_ours(config: Ur10Scenario, name: str = "AB") -> dict:
     problem = subtask_problem(name, config)
-    solver = SuccessiveApproximationSolver(problem, options=config.solver)
+    solver = SuccessiveApproximationSolver(problem, options=config.run.solver)
     trace = []
     start = time.perf_counter()
     # From u = 0 like the peer (with coarsening, u = 0 seeds the coarse solve).
-    guess = 0.0 if config.solver.coarsening == 1 else None
+    guess = 0.0 if config.run.solver.coarsening == 1 else None
     solution = solver.solve(guess, callback=lambda i, c: trace.append((i, c, time.perf_counter() - start)))
     # the fine grid's first cost is that of the coarse solution, known when the coarse solve ends
     trace.insert(0, (0, float(solution.cost_history[0]), solver.timings["initial_guess"]))
@@ -155,8 +155,9 @@ def main() -> int:
     parser.add_argument("--no-peer", action="store_true", help="skip crocoddyl")
     args = parser.parse_args()
     config = Ur10Scenario(plan_within_limits=False)  # the paper's task: crocoddyl's peer has no state bounds
-    coarse = dataclasses.replace(config, time_step=0.01, solver=dataclasses.replace(
-        config.solver, coarsening=1, max_iterations=300))
+    coarse_solver = dataclasses.replace(config.run.solver, coarsening=1, max_iterations=300)
+    coarse = dataclasses.replace(config, time_step=0.01,
+                                 run=dataclasses.replace(config.run, solver=coarse_solver))
     results = {"machine": machine()}
     results["jacobian_per_knot"] = jac = bench_jacobians(args.repeats)
     print(f"Jacobian per knot: ours compiled (A, B) {jac['ours_compiled_discrete_map_us']:.1f} us, "
