@@ -23,7 +23,11 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
-from pydrake.systems.framework import LeafSystem, LeafSystem_
+from pydrake.symbolic import Variable
+from pydrake.symbolic import tanh as symbolic_tanh
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import Adder, ConstantVectorSource, SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from cofc_drake._validation import as_vector
@@ -345,10 +349,28 @@ def _pad(grad: np.ndarray, width: int) -> np.ndarray:
     return np.hstack([grad, np.zeros((grad.shape[0], width - grad.shape[1]))])
 
 
-class ComputedTorqueCompensation(LeafSystem):
+def _friction_system(friction: JointFriction, sign: float) -> SymbolicVectorSystem:
+    """sign * F(qdot) of a state x = [q, qdot] (12,) as a Drake system evaluated in C++.
+
+    It carries one continuous state of constant value (zero derivative): Drake 1.51's
+    SymbolicVectorSystem without state cannot sit in a continuous diagram (its time
+    derivatives demand dynamics). The error-controlled integrator sees no error in it."""
+    x = [Variable(f"x{i}") for i in range(2 * NUM_JOINTS)]
+    v = x[NUM_JOINTS:]
+    output = [sign * (friction.viscous[i] * v[i]
+                      + friction.coulomb[i] * symbolic_tanh(v[i] / friction.smoothing_velocity))
+              for i in range(NUM_JOINTS)]
+    idle = Variable("idle")
+    return SymbolicVectorSystem(state=[idle], dynamics=[0.0 * idle], input=x, output=output)
+
+
+class ComputedTorqueCompensation(Diagram):
     """tau = u + C(q, qdot) qdot - tau_g(q) + F(qdot), evaluated on the controller's model.
 
-    With the model equal to the robot, the robot then moves as qddot = M(q)^-1 u.
+    With the model equal to the robot, the robot then moves as qddot = M(q)^-1 u. Built of
+    Drake systems only (`InverseDynamics` at zero acceleration, the known friction as a
+    `SymbolicVectorSystem`, an `Adder`), so that a simulation evaluates it without the
+    Python interpreter.
 
     Args:
         model_error: The model's own parameters (None: the nominal URDF).
@@ -366,37 +388,43 @@ class ComputedTorqueCompensation(LeafSystem):
 
     def __init__(self, *, model_error: ModelError | None = None, friction: JointFriction | None = None):
         super().__init__()
+        builder = DiagramBuilder()
         self._plant = make_ur10_plant(model_error=model_error)
-        self._plant_context = self._plant.CreateDefaultContext()
-        self._friction = friction
-        self._state = self.DeclareVectorInputPort("state", 2 * NUM_JOINTS)
-        self._control = self.DeclareVectorInputPort("control", NUM_JOINTS)
-        self._torque = self.DeclareVectorOutputPort("torque", NUM_JOINTS, self._calc_torque)
+        dynamics = builder.AddNamedSystem("inverse_dynamics", InverseDynamics(
+            self._plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
+        zero = builder.AddNamedSystem("zero_acceleration", ConstantVectorSource(np.zeros(NUM_JOINTS)))
+        builder.Connect(zero.get_output_port(), dynamics.get_input_port_desired_acceleration())
+        total = builder.AddNamedSystem("sum", Adder(2 if friction is None else 3, NUM_JOINTS))
+        builder.Connect(dynamics.get_output_port_generalized_force(), total.get_input_port(1))
+        state = builder.ExportInput(dynamics.get_input_port_estimated_state(), "state")
+        builder.ExportInput(total.get_input_port(0), "control")
+        if friction is not None:
+            known = builder.AddNamedSystem("known_friction", _friction_system(friction, 1.0))
+            builder.ConnectInput(state, known.get_input_port())
+            builder.Connect(known.get_output_port(), total.get_input_port(2))
+        builder.ExportOutput(total.get_output_port(), "torque")
+        builder.BuildInto(self)
+        self._context = self.CreateDefaultContext()
 
     def get_state_input_port(self):
-        return self._state
+        return self.GetInputPort("state")
 
     def get_control_input_port(self):
-        return self._control
+        return self.GetInputPort("control")
 
     def get_torque_output_port(self):
-        return self._torque
+        return self.GetOutputPort("torque")
 
     def torque(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The compensation for one state and control (also used by the output)."""
-        self._plant.SetPositionsAndVelocities(self._plant_context, x)
-        tau = (u + self._plant.CalcBiasTerm(self._plant_context)
-               - self._plant.CalcGravityGeneralizedForces(self._plant_context))
-        if self._friction is not None:
-            tau = tau + self._friction.torque(x[NUM_JOINTS:])
-        return tau
-
-    def _calc_torque(self, context, output):
-        output.SetFromVector(self.torque(self._state.Eval(context), self._control.Eval(context)))
+        """The compensation for one state and control (the output's value there)."""
+        self.get_state_input_port().FixValue(self._context, np.asarray(x, dtype=float))
+        self.get_control_input_port().FixValue(self._context, np.asarray(u, dtype=float))
+        return self.get_torque_output_port().Eval(self._context).copy()
 
 
-class JointFrictionForce(LeafSystem):
-    """The robot's joint friction as a generalized force, -F(qdot).
+class JointFrictionForce(Diagram):
+    """The robot's joint friction as a generalized force, -F(qdot) (a `SymbolicVectorSystem`
+    inside, evaluated in C++).
 
     .. pydrake_system::
 
@@ -409,12 +437,12 @@ class JointFrictionForce(LeafSystem):
 
     def __init__(self, friction: JointFriction):
         super().__init__()
+        builder = DiagramBuilder()
+        force = builder.AddNamedSystem("friction", _friction_system(friction, -1.0))
+        builder.ExportInput(force.get_input_port(), "state")
+        builder.ExportOutput(force.get_output_port(), "generalized_force")
+        builder.BuildInto(self)
         self._friction = friction
-        self._state = self.DeclareVectorInputPort("state", 2 * NUM_JOINTS)
-        self.DeclareVectorOutputPort("generalized_force", NUM_JOINTS, self._calc)
 
     def get_state_input_port(self):
-        return self._state
-
-    def _calc(self, context, output):
-        output.SetFromVector(-self._friction.torque(self._state.Eval(context)[NUM_JOINTS:]))
+        return self.GetInputPort("state")
