@@ -209,17 +209,9 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
 
 
 def free_set_gains_numpy(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
-    """`free_set_gains` from Python: each knot a handful of small matrix products and one
-    Cholesky solve through scipy's LAPACK wrapper (numpy.linalg.solve's per-call checks
-    cost more than the solve here).
-
-    Args:
-        a, b: The linearised map (N, n, n), (N, n, m).
-        d: The input Hessian l_uu + mu I: its diagonals (N, m) or matrices (N, m, m).
-        phi_xx: Terminal Hessian (n, n).
-        free: Mask (N, m) of the inputs off their bounds.
-        lxx, lux: Running state terms (N, n, n), (N, m, n), zero when omitted.
-    """
+    """`free_set_gains` from Python, with the same arguments: each knot a handful of small
+    matrix products and one Cholesky solve through scipy's LAPACK wrapper
+    (numpy.linalg.solve's per-call checks cost more than the solve here)."""
     num_knots, n, m = b.shape
     d = np.asarray(d, dtype=float)
     diagonal = d.ndim == 2
