@@ -62,8 +62,8 @@ class StateBoundedQP:
     point on the active set its multipliers name (`polish_rows`: an active row holds to
     round-off). Where that QP has no solution meeting the rows (to `tolerance`), a first
     phase finds the least-squares row violation (in the rows' units) with the box held,
-    and the QP is solved with each row widened to that point. (proxsuite's dense QP was
-    tried first and declared feasible scaled problems primal infeasible.)
+    and the QP is solved with each row widened to that point. (proxsuite's dense QP declares
+    some feasible scaled problems of this kind primal infeasible.)
 
     Args:
         num_variables: m.
