@@ -19,6 +19,7 @@ from cofc_drake.qp.condensed import (
     free_set_gains_numpy,
     solve_condensed_box_qp,
     terminal_sensitivities,
+    terminal_sensitivities_numpy,
 )
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
@@ -29,13 +30,15 @@ def random_model(rng, num_knots=12, n=4, m=2):
     return a, b
 
 
-def test_sensitivities_are_the_linear_map_from_inputs_to_the_end(rng):
+@pytest.mark.parametrize("implementation", [terminal_sensitivities, terminal_sensitivities_numpy],
+                         ids=["compiled", "numpy"])
+def test_sensitivities_are_the_linear_map_from_inputs_to_the_end(rng, implementation):
     a, b = random_model(rng)
     du = rng.standard_normal((len(b), b.shape[2]))
     dx = np.zeros(a.shape[1])
     for k in range(len(b)):
         dx = a[k] @ dx + b[k] @ du[k]
-    s = terminal_sensitivities(a, b)
+    s = implementation(a, b)
     np.testing.assert_allclose(np.einsum("kij,kj->i", s, du), dx, rtol=1e-12, atol=1e-12)
 
 

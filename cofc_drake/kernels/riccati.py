@@ -1,4 +1,4 @@
-"""The free-set Riccati recursion of the proximal subproblem in machine code.
+"""The proximal subproblem's recursions over the knots in machine code.
 
 `free_set_recursion` is `cofc_drake.qp.condensed.free_set_gains` (its reference in numpy)
 as fixed loops over the knots: per knot V A and V B, Q_ux = l_ux + B' V A, Q_uu = B' V B
@@ -6,6 +6,9 @@ as fixed loops over the knots: per knot V A and V B, Q_ux = l_ux + B' V A, Q_uu 
 with pivoting where it is positive definite only to round-off), K_f = -Q_uu,ff^-1 Q_ux,f
 and V <- l_xx + A' V A + Q_ux,f' K_f, symmetrised. No BLAS call, so no thread pool, on
 these small blocks; the interpreter is released while it runs.
+
+`terminal_sensitivity_recursion` is `cofc_drake.qp.condensed.terminal_sensitivities`, the
+condensed QP's columns, in the same way.
 """
 
 from __future__ import annotations
@@ -104,3 +107,25 @@ def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains)
                 value[i, j] = mean
                 value[j, i] = mean
     return True
+
+
+@njit(cache=True, nogil=True)
+def terminal_sensitivity_recursion(a, b, out):
+    """Fills `out` (N, n, m) with S_k = A_{N-1} ... A_{k+1} B_k = d x_N / d u_k of the map
+    (N, n, n), (N, n, m), from the last knot back, carrying the transition product."""
+    num_knots, n, m = b.shape
+    transition = np.eye(n)
+    new = np.empty((n, n))
+    for k in range(num_knots - 1, -1, -1):
+        for i in range(n):
+            for j in range(m):
+                s = 0.0
+                for p in range(n):
+                    s += transition[i, p] * b[k, p, j]
+                out[k, i, j] = s
+            for j in range(n):
+                s = 0.0
+                for p in range(n):
+                    s += transition[i, p] * a[k, p, j]
+                new[i, j] = s
+        transition[:, :] = new

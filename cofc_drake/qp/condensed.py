@@ -33,7 +33,7 @@ import dataclasses
 import numpy as np
 from scipy.linalg.lapack import dposv as _posv
 
-from cofc_drake.kernels.riccati import free_set_recursion
+from cofc_drake.kernels.riccati import free_set_recursion, terminal_sensitivity_recursion
 
 
 class CondensingError(ValueError):
@@ -91,7 +91,16 @@ def psd_factor(phi_xx: np.ndarray, *, tolerance: float = 1e-12) -> np.ndarray:
 
 
 def terminal_sensitivities(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """S_k = d x_N / d u_k of the linearised map, shape (N, n, m)."""
+    """S_k = d x_N / d u_k of the linearised map, shape (N, n, m), in machine code
+    (`cofc_drake.kernels.riccati.terminal_sensitivity_recursion`)."""
+    s = np.empty(b.shape)
+    terminal_sensitivity_recursion(np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float),
+                                   s)
+    return s
+
+
+def terminal_sensitivities_numpy(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`terminal_sensitivities` from Python, one product per knot: its reference."""
     num_knots, n, _ = a.shape
     s = np.empty_like(b)
     transition = np.eye(n)

@@ -78,7 +78,6 @@ class ProximalSubproblem:
         model: The linearisation (`Iterate.model`).
         lower, upper: Bounds of du (N, m).
         multiplier: Warm start of the condensed dual (`solve_condensed_box_qp`).
-        value: (R, r) of (11)-(12) along `model` (`Iterate.R`, `Iterate.r`), reused by `condense`.
         state_lower, state_upper: Bounds of dx (N+1, n) (x_min - x*, x_max - x*) for a problem
             with state bounds, which is then always solved as the sparse QP with them
             (`solve_bounded_lq_subproblem`); its state multipliers and feasibility are kept as
@@ -86,7 +85,7 @@ class ProximalSubproblem:
     """
 
     def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,
-                 multiplier=None, value=None, state_lower=None, state_upper=None):
+                 multiplier=None, state_lower=None, state_upper=None):
         self.model = model
         self.lower, self.upper = lower, upper
         self.state_lower, self.state_upper = state_lower, state_upper
@@ -106,7 +105,6 @@ class ProximalSubproblem:
         self._dense_qp = None
         self._condensed = None
         self.multiplier = multiplier  # the condensed dual's warm start, carried between solves
-        self._value = value  # (R, r) of (11)-(12) along the model, when known
 
     def smallest_mu(self, mu: float) -> float:
         return max(mu, _SMALLEST_MU) if self.needs_mu else mu
@@ -138,7 +136,7 @@ class ProximalSubproblem:
         elif self.dense:
             if self._dense_qp is None:  # condensed once per linearisation, for every mu
                 # dx_0 = 0: the state gain is not needed
-                self._condensed = condense(model, value=self._value)[:2]
+                self._condensed = condense(model)[:2]
                 self._dense_qp = BoxQP(len(self._condensed[1]))
             hessian, gradient = self._condensed
             result = self._dense_qp.solve(hessian + mu * np.eye(len(gradient)), gradient,

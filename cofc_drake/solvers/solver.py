@@ -246,12 +246,18 @@ class Iterate(Trajectory):
 
     An iterate returned by `improve` has its `gradient` moved to the new plan,
     g_k + G_k (x_k - x*_k) + (H_k + mu I)(u_k - u*_k), so that the cQP around
-    the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r).
+    the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r). One made by
+    `linearize(..., coefficients=False)` carries its model alone: R, r and the cQP are None
+    until `with_coefficients`.
     """
 
     start_knot: int
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
     model: Linearization | None = None  # the model (5) the coefficients were computed from
+
+    def __post_init__(self):
+        if self.hessian is not None:  # a plan of the model (5) alone has none yet (`with_coefficients`)
+            super().__post_init__()
 
     @property
     def cqp(self) -> CQPCoefficients:
@@ -545,10 +551,11 @@ class SuccessiveApproximationSolver:
         plan = None
         try:
             for iterations in range(1, opts.max_iterations + 1):
-                plan = self.linearize(0, x, u)
+                plan = self.linearize(0, x, u, coefficients=strategy.needs_coefficients)
                 accepted = strategy.iterate(plan, mu)
                 if accepted is None:
-                    size = strategy.stationarity if bounded else self.stationarity(plan)
+                    size = (strategy.stationarity if bounded
+                            else self.stationarity(self.with_coefficients(plan)))
                     status = "converged" if size <= opts.input_tolerance ** 0.5 else "no_descent"
                     break
                 x, u, cost, mu = accepted.x, accepted.u, accepted.cost, accepted.regularization
@@ -664,17 +671,30 @@ class SuccessiveApproximationSolver:
         return plan, (next_mu if status == 1 else mu)
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
-                  jacobians=None) -> Iterate:
+                  jacobians=None, coefficients: bool = True) -> Iterate:
         """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
         backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons);
-        `jacobians` are used for the first knots instead of the map's (see `linearize`)."""
-        p, opts = self.problem, self.options
+        `jacobians` are used for the first knots instead of the map's (see `linearize`).
+        Without `coefficients` the plan carries the model (5) alone (R, r and the cQP (13)
+        None, `with_coefficients` adds them): the proximal subproblem needs no more."""
+        p = self.problem
         clock = time.perf_counter()
         model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost, jacobians=jacobians)
-        a, b, lx, lu, lxx, lux, luu = model.a, model.b, model.lx, model.lu, model.lxx, model.lux, model.luu
-        phi_x, phi_xx = model.phi_x, model.phi_xx
-        clock = self.record_time("derivatives", clock)
-        R, r = p.dynamics.loops.value_recursion(a, lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
+        self.record_time("derivatives", clock)
+        cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
+        plan = Iterate(hessian=None, feedback_gain=None, gradient=None, start_knot=start_knot, u=u, x=x,
+                       R=None, r=None, cost=cost, terminal_cost=terminal_cost, model=model)
+        return self.with_coefficients(plan) if coefficients else plan
+
+    def with_coefficients(self, plan: Iterate) -> Iterate:
+        """`plan` with R, r of (11)-(12) and the cQP (13) of its model (itself if it has them)."""
+        if plan.hessian is not None:
+            return plan
+        p, model = self.problem, plan.model
+        clock = time.perf_counter()
+        a, b, lu, lux, luu, phi_xx = model.a, model.b, model.lu, model.lux, model.luu, model.phi_xx
+        R, r = p.dynamics.loops.value_recursion(a, model.lxx, model.lx, 0.5 * (phi_xx + phi_xx.T),
+                                                model.phi_x)
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once (stacked
         # matmul: ten times einsum's speed on these small matrices)
         b_t = np.swapaxes(b, 1, 2)
@@ -682,11 +702,9 @@ class SuccessiveApproximationSolver:
         hess = luu + b_t @ rb
         gain = lux + np.swapaxes(rb, 1, 2) @ a
         grad = lu + (b_t @ r[1:, :, None])[:, :, 0]
-        hess = raise_smallest_eigenvalue(hess, opts.min_eigenvalue)
+        hess = raise_smallest_eigenvalue(hess, self.options.min_eigenvalue)
         self.record_time("backward", clock)
-        cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
-        return Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=start_knot, u=u, x=x, R=R,
-                       r=r, cost=cost, terminal_cost=terminal_cost, model=model)
+        return dataclasses.replace(plan, hessian=hess, feedback_gain=gain, gradient=grad, R=R, r=r)
 
     def forward(self, plan: Iterate, mu: float):
         """The forward pass (13)-(14) with shift mu; returns (x, u, cost, max |du|).

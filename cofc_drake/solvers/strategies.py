@@ -41,6 +41,7 @@ class ProximalStrategy:
 
     name = "proximal"
     regularization_in_cqp = False  # mu is the subproblem's trust-region weight, not part of (13)
+    needs_coefficients = False  # the subproblem is built from the model (5) alone
 
     def __init__(self, solver):
         self._solver = solver
@@ -58,7 +59,7 @@ class ProximalStrategy:
         when no mu up to the options' `max_regularization` lowers the cost."""
         p = self._solver.problem
         subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
-                                        multiplier=self._multiplier, value=(plan.R, plan.r))
+                                        multiplier=self._multiplier)
         outcome = proximal_step(self._solver, plan, mu, subproblem)
         self._multiplier = subproblem.multiplier
         if outcome is None:
@@ -90,8 +91,7 @@ class BoundedProximalStrategy(ProximalStrategy):
     def iterate(self, plan, mu: float) -> Step | None:
         p = self._solver.problem
         subproblem = ProximalSubproblem(plan.model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
-                                        state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x,
-                                        value=(plan.R, plan.r))
+                                        state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x)
         outcome = proximal_step(self._solver, plan, mu, subproblem, self._weight)
         if subproblem.state_multipliers is not None:
             self.state_multipliers, self.feasible = subproblem.state_multipliers, subproblem.feasible
@@ -110,6 +110,7 @@ class SweepStrategy:
 
     name = "sweep"
     regularization_in_cqp = True  # the final mu stays in the cQP Hessian of (13)
+    needs_coefficients = True  # the forward pass (13)-(14) is the cQP's
 
     def __init__(self, solver):
         self._solver = solver
