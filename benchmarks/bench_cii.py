@@ -2,7 +2,7 @@
 JSON; not a test.
 
     python benchmarks/bench_cii.py [--out benchmarks/results/cii.json] [--quick] [--case vsa|ur10|both]
-                                   [--fifo [PRIORITY]]
+                                   [--fifo [PRIORITY]] [--runs N [--windows K ...]]
 
 Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
 is paced to the wall clock, the preparation runs on the controller's worker thread and
@@ -18,6 +18,9 @@ counts a deadline miss. Measured here:
    the preparation time it saves and its closed-loop cost against exact CII's in
    deterministic mode (the same run without a clock, so only the method differs).
 4. Both preparation workers, a thread and a forked process (``cii_worker``).
+5. With ``--runs N`` instead: the UR10's exact CII, N real-time runs per window and
+   worker, the misses of every run and the largest window that misses at most 1
+   deadline per 1000 steps in all of them (key ``ur10_runs``).
 
 Preparation times are also measured offline (the policy's `prepare` alone, median over
 40 steps of the least of 3 runs), which is what the window can afford before the thread and the simulation
@@ -126,6 +129,34 @@ def sweep(label, experiment, windows, period_ms, *, reuses=(1, 5), workers=("thr
                                               (f"reuse {r}, {w}" for r in reuses for w in workers)}}
 
 
+def repeated(label, experiment, windows, runs: int, *, workers=("thread", "process")) -> dict:
+    """Exact CII (no Jacobian reuse) in real time, `runs` runs per window and worker:
+    the misses of every run, and per worker the largest window whose every run missed at
+    most 1 deadline per 1000 steps. A worker stops after two windows in a row lose the
+    clock in some run (more than 10 % missed)."""
+    rows, largest, losing = [], {w: 0 for w in workers}, {w: 0 for w in workers}
+    for window in windows:
+        for worker in workers:
+            if losing[worker] >= 2:
+                continue
+            outcomes = [run(experiment, window, 1, realtime=True, worker=worker) for _ in range(runs)]
+            misses = [o["deadline_misses"] for o in outcomes]
+            updates = outcomes[0]["updates"]
+            row = {"window_knots": window, "worker": worker, "updates": updates, "misses": misses,
+                   "worst_per_1000": 1e3 * max(misses) / updates,
+                   "preparation_ms_p50": [o["preparation_ms_p50"] for o in outcomes],
+                   "update_ms_p99": [o["update_ms_p99"] for o in outcomes],
+                   "real_time_factors": [o["real_time_factor"] for o in outcomes]}
+            rows.append(row)
+            print(f"[{label}] window {window:4d}, {worker:7s}: misses per run {misses} of {updates} "
+                  f"(worst {row['worst_per_1000']:.2f} per 1000), preparation p50 "
+                  f"{statistics.median(row['preparation_ms_p50']):.2f} ms", flush=True)
+            if max(misses) <= updates / 1000:
+                largest[worker] = max(largest[worker], window)
+            losing[worker] = losing[worker] + 1 if max(misses) > 0.1 * updates else 0
+    return {"runs": runs, "rows": rows, "largest_window_at_most_1_per_1000_in_every_run": largest}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="benchmarks/results/cii.json")
@@ -133,6 +164,11 @@ def main() -> int:
     parser.add_argument("--case", choices=("vsa", "ur10", "both"), default="both")
     parser.add_argument("--fifo", type=int, nargs="?", const=50, default=None, metavar="PRIORITY",
                         help="run under SCHED_FIFO at this priority (default 50)")
+    parser.add_argument("--runs", type=int, default=0,
+                        help="instead of the sweep: this many real-time runs of exact CII per window "
+                             "(UR10 only), the misses of each")
+    parser.add_argument("--windows", type=int, nargs="+", default=[10, 20, 30, 50, 75, 100, 150, 200],
+                        help="the windows of --runs [knots]")
     args = parser.parse_args()
     scheduler = "SCHED_OTHER"
     if args.fifo is not None:
@@ -146,6 +182,20 @@ def main() -> int:
     def key(case: str) -> str:  # a SCHED_FIFO run is kept beside the default one
         return case if args.fifo is None else f"{case}_fifo"
 
+    if args.runs:
+        scenario = dataclasses.replace(Ur10Scenario(), cycles=1)
+        ur10 = Experiment(Ur10Case(), scenario)
+        ur10.solve()
+        ur10.problem.dynamics.compile()
+        label = key("ur10_runs")
+        results[label] = repeated("ur10", ur10, args.windows, args.runs)
+        results[label]["scheduler"] = scheduler
+        if pathlib.Path(args.out).exists():
+            results = {**json.loads(pathlib.Path(args.out).read_text()), **results}
+        print(f"[ur10] largest window with at most 1 miss per 1000 in all {args.runs} runs ({scheduler}): "
+              f"{results[label]['largest_window_at_most_1_per_1000_in_every_run']}")
+        write(results, args.out)
+        return 0
     cases = ("vsa", "ur10") if args.case == "both" else (args.case,)
     if "vsa" in cases:
         vsa = Experiment(VsaCase(), VsaScenario())

@@ -35,6 +35,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
+from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes
 from cofc_drake.qp.box_qp import QPStatus
 from cofc_drake.qp.state_bounded import StateBoundStatus
 
@@ -212,22 +213,6 @@ def _timed_prepare(policy: Policy, k, x, u, memory):
     return prepared, time.perf_counter() - start
 
 
-_CHILD_POLICY = None  # the policy a forked preparation process inherited (`_adopt`)
-
-
-def _adopt(policy: Policy) -> None:
-    global _CHILD_POLICY
-    _CHILD_POLICY = policy
-
-
-def _prepare_in_child(k, x, u, memory):
-    return _timed_prepare(_CHILD_POLICY, k, x, u, memory)
-
-
-def _ready() -> bool:
-    return _CHILD_POLICY is not None
-
-
 WORKERS = ("thread", "process")
 """Where a real-time preparation can run (`PolicyController`'s ``worker``)."""
 
@@ -378,13 +363,13 @@ class PolicyController(LeafSystem):
                 self._start_worker(worker)
 
     def _start_worker(self, worker: str) -> None:
-        if worker == "process":
-            context = multiprocessing.get_context("fork")
-            self._executor = concurrent.futures.ProcessPoolExecutor(
-                1, mp_context=context, initializer=_adopt, initargs=(self._policy,))
-            self._executor.submit(_ready).result()  # fork now, not at the first deadline
-            # kept here: the executor forgets its processes when it breaks or shuts down
-            self._processes = tuple(self._executor._processes.values())
+        if worker == "process":  # forked now, not at the first deadline
+            try:  # room for three times the first memory's arrays (a prepared plan adds its model)
+                capacity = 3 * array_bytes(self._policy.initial_memory())
+            except Exception:  # a memory that does not pickle fails at its first request instead
+                capacity = 0
+            self._executor = ProcessPreparer(self._policy.prepare, capacity=capacity)
+            self._processes = (self._executor.process,)
         else:
             self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
             self._processes = ()
@@ -551,7 +536,7 @@ class PolicyController(LeafSystem):
             return EventStatus.DidNothing()  # a late preparation is still running
         try:
             if self._worker == "process":
-                future = self._executor.submit(_prepare_in_child, *request, memory)
+                future = self._executor.submit(*request, memory)
             else:
                 future = self._executor.submit(_timed_prepare, self._policy, *request, memory)
         except concurrent.futures.BrokenExecutor as error:  # the process died
