@@ -42,11 +42,13 @@ def test_sensitivities_are_the_linear_map_from_inputs_to_the_end(rng, implementa
     np.testing.assert_allclose(np.einsum("kij,kj->i", s, du), dx, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "numpy"])
 @pytest.mark.parametrize("rank", [4, 2, 0])
 @pytest.mark.parametrize("seed", range(4))
-def test_condensed_box_qp_matches_a_dense_qp_solver(seed, rank):
+def test_condensed_box_qp_matches_a_dense_qp_solver(seed, rank, compiled):
     """Full-rank, rank-deficient (the case study's diag(kmin, 1, 0, 0)) and zero terminal
-    Hessians, against proxsuite on the uncondensed dense QP."""
+    Hessians, against proxsuite on the uncondensed dense QP; the Newton loop compiled and
+    in numpy."""
     rng = np.random.default_rng(seed)
     a, b = random_model(rng)
     num_knots, n, m = b.shape
@@ -60,7 +62,7 @@ def test_condensed_box_qp_matches_a_dense_qp_solver(seed, rank):
         phi_xx = root @ root.T + 10.0 ** rng.uniform(-1, 4) * np.eye(n)  # badly scaled on purpose
     else:
         phi_xx = 10.0 ** rng.uniform(-1, 2) * root @ root.T
-    got = solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx)
+    got = solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, compiled=compiled)
     assert got.multiplier.shape == (rank,)
 
     # the same QP, uncondensed into a dense Hessian, by proxsuite

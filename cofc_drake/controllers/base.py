@@ -273,11 +273,12 @@ class PolicyController(LeafSystem):
         worker: Where a real-time preparation runs: "thread" (the default: a thread of
             this process, sharing the interpreter with the simulation) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
-            interpreter and core; the memory travels pickled both ways, which costs a
-            few tenths of a millisecond per step: it pays off when the preparation is
-            long against that, not at the UR10's 1 ms, see benchmarks/bench_cii.py).
-            A process that cannot take the memory (it does not pickle) or dies is
-            replaced by a thread, with a warning.
+            interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
+            arrays travel through shared memory, the rest pickled, which still costs
+            about 0.4 ms per step on the UR10's 10- to 50-knot plans, both ways: it
+            pays off when the preparation is long against that, not at the UR10's 1 ms,
+            see benchmarks/bench_cii.py). A process that cannot take the memory (it
+            does not pickle) or dies is replaced by a thread, with a warning.
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default:
             one control period). On a miss the feedback keeps the previous memory, adds
             one to ``deadline_misses`` and lets the late preparation finish (none other

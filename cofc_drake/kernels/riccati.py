@@ -8,7 +8,9 @@ and V <- l_xx + A' V A + Q_ux,f' K_f, symmetrised. No BLAS call, so no thread po
 these small blocks; the interpreter is released while it runs.
 
 `terminal_sensitivity_recursion` is `cofc_drake.qp.condensed.terminal_sensitivities`, the
-condensed QP's columns, in the same way.
+condensed QP's columns, in the same way, and `condensed_dual_newton` the Newton loop on
+that QP's dual in `cofc_drake.qp.condensed.solve_condensed_box_qp` (its numpy form stays
+there as the reference and the fallback).
 """
 
 from __future__ import annotations
@@ -129,3 +131,87 @@ def terminal_sensitivity_recursion(a, b, out):
                     s += transition[i, p] * a[k, p, j]
                 new[i, j] = s
         transition[:, :] = new
+
+
+@njit(cache=True, nogil=True)
+def _condensed_primal(weighted, base, dd, lo, hi, w, linear, du):
+    """du = clip(-(base + weighted w) / dd, lo, hi) into `du`; returns the dual value."""
+    count, rank = weighted.shape
+    value = 0.0
+    for i in range(count):
+        s = base[i]
+        for j in range(rank):
+            s += weighted[i, j] * w[j]
+        linear[i] = s
+        step = min(max(-s / dd[i], lo[i]), hi[i])
+        du[i] = step
+        value += s * step + 0.5 * dd[i] * step * step
+    for j in range(rank):
+        value -= 0.5 * w[j] * w[j]
+    return value
+
+
+@njit(cache=True, nogil=True)
+def condensed_dual_newton(weighted, base, dd, lo, hi, w, max_iterations, du):
+    """The condensed box QP's dual maximised by Newton's method with backtracking, as
+    `cofc_drake.qp.condensed.solve_condensed_box_qp` describes: `w` (r,) is the start and
+    is overwritten with the maximiser, `du` (N m,) receives the primal. Returns the number
+    of Newton iterations, or -1 when a curvature matrix is not positive definite."""
+    count, rank = weighted.shape
+    linear = np.empty(count)
+    trial_linear = np.empty(count)
+    trial = np.empty(count)
+    w_trial = np.empty(rank)
+    gradient = np.empty(rank)
+    direction = np.empty(rank)
+    curvature = np.empty((rank, rank))
+    factor = np.empty((rank, rank))
+    value = _condensed_primal(weighted, base, dd, lo, hi, w, linear, du)
+    iterations = 0
+    while rank and iterations < max_iterations:
+        iterations += 1
+        for j in range(rank):
+            gradient[j] = -w[j]
+            for c in range(rank):
+                curvature[j, c] = 1.0 if j == c else 0.0
+        for i in range(count):
+            gradient_i = du[i]
+            free = du[i] > lo[i] and du[i] < hi[i]
+            for j in range(rank):
+                gradient[j] += weighted[i, j] * gradient_i
+            if free:
+                scale = 1.0 / dd[i]
+                for j in range(rank):
+                    wj = weighted[i, j] * scale
+                    for c in range(j + 1):
+                        curvature[j, c] += wj * weighted[i, c]
+        for j in range(rank):
+            for c in range(j + 1, rank):
+                curvature[j, c] = curvature[c, j]
+        if not cholesky(curvature, factor):
+            return -1
+        cholesky_solve(factor, gradient, direction)
+        slope = 0.0
+        for j in range(rank):
+            slope += gradient[j] * direction[j]
+        if slope <= 1e-15 * max(1.0, abs(value)):
+            break
+        alpha = 1.0
+        while True:
+            for j in range(rank):
+                w_trial[j] = w[j] + alpha * direction[j]
+            trial_value = _condensed_primal(weighted, base, dd, lo, hi, w_trial, trial_linear, trial)
+            if trial_value >= value + 1e-4 * alpha * slope or alpha < 1e-10:
+                break
+            alpha *= 0.5
+        same_set = True
+        for i in range(count):
+            if (du[i] > lo[i] and du[i] < hi[i]) != (trial[i] > lo[i] and trial[i] < hi[i]):
+                same_set = False
+            du[i] = trial[i]
+        for j in range(rank):
+            w[j] = w_trial[j]
+        value = trial_value
+        if alpha == 1.0 and same_set:
+            break  # the Newton step was exact on an unchanged piece: the maximiser
+    return iterations

@@ -33,7 +33,11 @@ import dataclasses
 import numpy as np
 from scipy.linalg.lapack import dposv as _posv
 
-from cofc_drake.kernels.riccati import free_set_recursion, terminal_sensitivity_recursion
+from cofc_drake.kernels.riccati import (
+    condensed_dual_newton,
+    free_set_recursion,
+    terminal_sensitivity_recursion,
+)
 
 
 class CondensingError(ValueError):
@@ -124,7 +128,8 @@ class CondensedSolution:
 
 
 def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=None,
-                           max_newton_iterations: int = 200) -> CondensedSolution:
+                           max_newton_iterations: int = 200,
+                           compiled: bool = True) -> CondensedSolution:
     """Solves the condensed box QP of the module docstring exactly (to round-off).
 
     Args:
@@ -134,6 +139,9 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
         lower, upper: Bounds of du (N, m), lower <= 0 <= upper.
         phi_x, phi_xx: Gradient and positive semi-definite Hessian of the cost in z.
         multiplier: Warm start of w (ignored when its size is not the rank of phi_xx).
+        compiled: The Newton loop in machine code
+            (`cofc_drake.kernels.riccati.condensed_dual_newton`); False runs the same loop
+            in numpy, its reference, which also takes over should the compiled one fail.
     """
     num_knots, n, m = s.shape
     if np.any(d <= 0):
@@ -149,6 +157,26 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
     w = np.zeros(rank)
     if multiplier is not None and np.shape(multiplier) == (rank,):
         w = np.array(multiplier, dtype=float)
+
+    du = np.empty(num_knots * m)
+    iterations = -1
+    if compiled:
+        w_compiled = w.copy()
+        iterations = condensed_dual_newton(np.ascontiguousarray(weighted), base, dd.astype(float),
+                                           lo.astype(float), hi.astype(float), w_compiled,
+                                           max_newton_iterations, du)
+        w = w_compiled if iterations >= 0 else w
+    if iterations < 0:
+        iterations, du, w = _dual_newton_numpy(weighted, base, dd, lo, hi, w, max_newton_iterations)
+    z = columns.T @ du
+    change = float(qq @ du + 0.5 * dd @ du ** 2 + phi_x @ z + 0.5 * z @ phi_xx @ z)
+    free = ((du > lo) & (du < hi)).reshape(num_knots, m)
+    return CondensedSolution(du.reshape(num_knots, m), w, free, z, change, iterations)
+
+
+def _dual_newton_numpy(weighted, base, dd, lo, hi, w, max_newton_iterations):
+    """The Newton loop of `solve_condensed_box_qp` on its dual, in numpy: (iterations, du, w)."""
+    rank = weighted.shape[1]
 
     def primal(w_):
         linear = base + weighted @ w_
@@ -178,10 +206,7 @@ def solve_condensed_box_qp(s, d, q, lower, upper, phi_x, phi_xx, *, multiplier=N
         du, value = du_new, value_new
         if alpha == 1.0 and same_set:
             break  # the Newton step was exact on an unchanged piece: the maximiser
-    z = columns.T @ du
-    change = float(qq @ du + 0.5 * dd @ du ** 2 + phi_x @ z + 0.5 * z @ phi_xx @ z)
-    free = ((du > lo) & (du < hi)).reshape(num_knots, m)
-    return CondensedSolution(du.reshape(num_knots, m), w, free, z, change, iterations)
+    return iterations, du, w
 
 
 def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
