@@ -343,6 +343,23 @@ class _StuckPreparation(Policy):
         return {"prepared": memory["prepared"] + 1}
 
 
+def test_closing_one_process_worker_ends_its_child_at_once_while_another_lives():
+    """Each child closes the copies a fork gave it of every parent end of a pipe, its own
+    included: otherwise an idle child would never see its pipe close while a later child
+    holds the parent's end too, and `close` would have to wait out the grace period (2 s)
+    and terminate it."""
+    policy = _StuckPreparation(num_states=2, u_min=[-1.0], u_max=[1.0], time_step=0.01, num_knots=10)
+    policy.stuck = False
+    first, second = (PolicyController(policy, mode="realtime", worker="process") for _ in range(2))
+    processes = first.worker_processes
+    start = time.perf_counter()
+    first.close()
+    assert time.perf_counter() - start < 1.5
+    assert processes and all(process_has_ended(process) for process in processes)
+    assert not any(process_has_ended(process) for process in second.worker_processes)
+    second.close()
+
+
 def test_close_ends_a_process_worker_stuck_in_a_preparation():
     """`close` does not wait for a preparation in flight: the stuck process is gone within a
     few seconds, its preparation is dropped, and the controller prepares inline afterwards."""

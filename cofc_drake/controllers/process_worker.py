@@ -27,8 +27,13 @@ import pickle
 import signal
 import sys
 import time
+import weakref
 
 _PR_SET_PDEATHSIG = 1
+_PARENT_ENDS: weakref.WeakSet = weakref.WeakSet()
+"""The parent's end of every live preparer's pipe. A fork copies them all into the new
+child, which closes its copies first thing: a pipe whose parent end lives on in some
+child would never tell its own child that the parent has closed it."""
 _LEAST_CAPACITY = 8 << 20  # bytes per direction; pages the mapping never touches cost nothing
 _ALIGNMENT = 64
 
@@ -64,6 +69,8 @@ class _Region:
 
 def _serve(connection, requests: _Region, replies: _Region, prepare) -> None:
     """The child's loop: a request in, its reply out, until the pipe closes."""
+    for end in list(_PARENT_ENDS):  # this child's copies of the parents' ends (its own's too)
+        end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     if sys.platform.startswith("linux"):  # the kernel ends the child when the parent dies
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -149,6 +156,7 @@ class ProcessPreparer:
         self.requests, self.replies = _Region(capacity), _Region(capacity)
         context = multiprocessing.get_context("fork")
         self.connection, child_end = multiprocessing.Pipe(duplex=True)
+        _PARENT_ENDS.add(self.connection)
         self.process = context.Process(target=_serve, args=(child_end, self.requests, self.replies, prepare),
                                        name="preparation", daemon=True)
         self.process.start()
