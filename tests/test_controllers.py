@@ -1,6 +1,9 @@
 """Controllers as Drake systems: structure, the unperturbed optimum, safety under bad input."""
 
 import dataclasses
+import os
+import signal
+import threading
 import time
 
 import numpy as np
@@ -232,12 +235,19 @@ def test_cii_realtime_mode_counts_missed_deadlines(short_solved):
     problem, solution = short_solved
     strict = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=1e-9,
                                                   budget=60.0)  # the feedback never over budget here
+    # the preparation held until the run is over, so that no scheduling (a loaded machine)
+    # can let it finish between two updates
+    gate, prepare = threading.Event(), strict.policy.prepare
+    strict.policy.prepare = lambda *args: (gate.wait(60.0), prepare(*args))[1]
     context = strict.CreateDefaultContext()
     strict.get_estimated_state_input_port().FixValue(context, solution.x[0])
     Simulator(strict, context).AdvanceTo(5.5 * solution.time_step)
     status = strict.get_status_output_port().Eval(context)
-    assert Status(status).deadline_misses >= 4  # updates at t_1..t_5 found their preparation unfinished
+    gate.set()
+    assert Status(status).deadline_misses == 5  # updates at t_1..t_5 found their preparation unfinished
     assert status[1] == 0.0
+    assert strict.memory(context).plan.start_knot == 0  # still the offline plan
+    strict.close()
     patient = UpdatedConstrainedFeedbackController(problem, solution=solution, mode="realtime", deadline=60.0,
                                                    budget=60.0)
     context = patient.CreateDefaultContext()
@@ -341,6 +351,28 @@ class _StuckPreparation(Policy):
         if self.stuck:
             time.sleep(1e4)
         return {"prepared": memory["prepared"] + 1}
+
+
+def test_a_killed_preparation_process_is_replaced_by_a_thread_and_the_run_goes_on():
+    """The child killed between two preparations: the next request finds its pipe broken,
+    the controller warns and prepares on a thread from then on, without a fallback."""
+    policy = _StuckPreparation(num_states=2, u_min=[-1.0], u_max=[1.0], time_step=0.01, num_knots=20)
+    policy.stuck = False
+    dut = PolicyController(policy, mode="realtime", worker="process", deadline=5.0, budget=5.0)
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, np.zeros(2))
+    simulator = Simulator(dut, context)
+    simulator.AdvanceTo(0.035)
+    assert dut.memory(context)["prepared"] >= 2
+    (process,) = dut.worker_processes
+    os.kill(process.pid, signal.SIGKILL)
+    assert process_has_ended(process, timeout=5.0)
+    with pytest.warns(RuntimeWarning, match="preparing on a thread from now on"):
+        simulator.AdvanceTo(0.075)
+    simulator.AdvanceTo(0.125)
+    assert dut.worker == "thread" and dut.memory(context)["prepared"] >= 8
+    assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
+    dut.close()
 
 
 def test_closing_one_process_worker_ends_its_child_at_once_while_another_lives():
