@@ -31,6 +31,7 @@ from cofc_drake.controllers import (
     status_columns,
 )
 from cofc_drake.controllers.base import Decision, Policy, PolicyController, process_has_ended
+from cofc_drake.controllers.process_worker import ProcessPreparer
 from cofc_drake.qp.box_qp import BoxQPResult, QPStatus
 
 
@@ -373,6 +374,32 @@ def test_a_killed_preparation_process_is_replaced_by_a_thread_and_the_run_goes_o
     assert dut.worker == "thread" and dut.memory(context)["prepared"] >= 8
     assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
     dut.close()
+
+
+def _add_one_to_every_array(k, x, u, memory):
+    return {key: value + 1.0 for key, value in memory.items()}
+
+
+def test_the_process_preparer_round_trips_any_memory_through_or_beside_its_shared_memory():
+    """Contiguous, strided and broadcast arrays come back equal (each a copy, none a view of
+    the shared mapping), and so does a memory larger than the mapping (pickled whole)."""
+    dut = ProcessPreparer(_add_one_to_every_array)
+    mapping = np.frombuffer(dut.replies.mapping, dtype=np.uint8)
+    try:
+        rng = np.random.default_rng(0)
+        small = {"plain": rng.standard_normal((7, 3)), "strided": rng.standard_normal((8, 6))[::2, 1:4],
+                 "broadcast": np.broadcast_to(rng.standard_normal(3), (5, 3))}
+        large = {"plain": rng.standard_normal(2_000_000)}  # 16 MB, twice the mapping
+        for memory in (small, large, small):
+            prepared, seconds = dut.submit(0, np.zeros(2), np.zeros(1), memory).result(timeout=30.0)
+            assert prepared.keys() == memory.keys() and seconds >= 0.0
+            for key, value in memory.items():
+                np.testing.assert_array_equal(prepared[key], value + 1.0)
+                assert not np.shares_memory(prepared[key], mapping)  # copied out, not a view of it
+                assert prepared[key].flags.writeable
+    finally:
+        dut.shutdown()
+    assert process_has_ended(dut.process, timeout=5.0)
 
 
 def test_closing_one_process_worker_ends_its_child_at_once_while_another_lives():

@@ -217,8 +217,9 @@ WORKERS = ("thread", "process")
 """Where a real-time preparation can run (`PolicyController`'s ``worker``)."""
 
 
-def _shut_down(executor: concurrent.futures.Executor, processes=(), grace: float = 2.0) -> None:
-    """Stops `executor` without waiting for a preparation in flight. A forked worker gets
+def _shut_down(executor, processes=(), grace: float = 2.0) -> None:
+    """Stops `executor` (a thread pool or a `ProcessPreparer`) without waiting for a
+    preparation in flight. A forked worker gets
     `grace` seconds to leave, then is terminated: a child forked while another thread of the
     parent held a lock (a stream's, say) can hang on its way out, and a controller that has
     been closed must not leave a process behind."""
