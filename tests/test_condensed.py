@@ -3,6 +3,7 @@
 import numpy as np
 import proxsuite
 import pytest
+from conftest import pendulum_swing_up
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 from pydrake.systems.primitives import LinearSystem
 from scipy.optimize import lsq_linear
@@ -10,7 +11,7 @@ from scipy.optimize import lsq_linear
 import cofc_drake.solvers.proximal
 from cofc_drake.controllers import lqr_gains
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
-from cofc_drake.dynamics.linearization import Linearization, condense
+from cofc_drake.dynamics.linearization import Linearization, condense, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.condensed import (
     CondensingError,
@@ -137,6 +138,60 @@ def test_free_set_gains_match_a_joseph_form_reference(rng, diagonal, state_terms
     want = joseph_form_gains(a, b, d, phi_xx, free, lxx, lux)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-11 * np.abs(want).max())
     assert np.all(got[~free] == 0.0)
+
+
+@pytest.mark.parametrize("diagonal", [True, False])
+def test_free_set_gains_of_a_semi_implicit_euler_map_match_the_joseph_form_reference(rng, diagonal):
+    """The recursion that reads only the rows of v+ (x = [q; v], the rows of q+ built from them
+    as the compiled map builds them) against the dense reference; with running state terms
+    the dense recursion runs instead, and is right too."""
+    num_knots, nq, m, h = 30, 3, 2, 0.05
+    n = 2 * nq
+    a_low = np.hstack([np.zeros((nq, nq)), np.eye(nq)]) + 0.3 * rng.standard_normal((num_knots, nq, n))
+    b_low = rng.standard_normal((num_knots, nq, m))
+    a = np.concatenate([h * a_low + np.eye(n)[:nq], a_low], axis=1)
+    b = np.concatenate([h * b_low, b_low], axis=1)
+    d = rng.uniform(0.1, 2.0, (num_knots, m))
+    if not diagonal:
+        root = rng.normal(size=(num_knots, m, m))
+        d = np.einsum("kij,klj->kil", root, root) + 0.1 * np.eye(m)
+    free = rng.uniform(size=(num_knots, m)) < 0.7
+    free[:4], free[4:6] = True, False
+    root = rng.normal(size=(n, n))
+    phi_xx = root @ root.T
+    got = free_set_gains(a, b, d, phi_xx, free, semi_implicit_step=h)
+    want = joseph_form_gains(a, b, d, phi_xx, free, np.zeros((num_knots, n, n)), np.zeros((num_knots, m, n)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-11 * np.abs(want).max())
+    assert np.all(got[~free] == 0.0)
+    lxx, lux = np.tile(0.5 * np.eye(n), (num_knots, 1, 1)), 0.05 * rng.normal(size=(num_knots, m, n))
+    got = free_set_gains(a, b, d, phi_xx, free, lxx=lxx, lux=lux, semi_implicit_step=h)
+    np.testing.assert_allclose(got, joseph_form_gains(a, b, d, phi_xx, free, lxx, lux), rtol=1e-9,
+                               atol=1e-11 * np.abs(want).max())
+
+
+def test_the_linearisation_of_a_semi_implicit_euler_map_says_so(monkeypatch):
+    """`linearize` marks the map whose rows of q+ the structured recursion rebuilds (they are
+    h times the rows of v+ plus q, exactly), an RK4 map not; the pendulum's solve is the same
+    with the structured recursion as with the dense one."""
+    rng = np.random.default_rng(1)
+    rk4 = double_integrator_problem()
+    u = rng.uniform(-1, 1, (rk4.num_knots, 1))
+    assert linearize(rk4, rk4.dynamics.rollout(rk4.x0, u), u).semi_implicit_step is None
+    pendulum = pendulum_swing_up(integrator="semi_implicit_euler")
+    u = rng.uniform(-1, 1, (pendulum.num_knots, 1))
+    model = linearize(pendulum, pendulum.dynamics.rollout(pendulum.x0, u), u)
+    h = model.semi_implicit_step
+    assert h == pendulum.time_step
+    np.testing.assert_array_equal(model.a[:, :1], h * model.a[:, 1:] + np.eye(2)[:1])
+    np.testing.assert_array_equal(model.b[:, :1], h * model.b[:, 1:])
+    structured = SuccessiveApproximationSolver(pendulum).solve(0.0)
+    dense = cofc_drake.solvers.proximal.free_set_gains
+    monkeypatch.setattr(cofc_drake.solvers.proximal, "free_set_gains",
+                        lambda *args, semi_implicit_step=None, **kwargs: dense(*args, **kwargs))
+    reference = SuccessiveApproximationSolver(pendulum).solve(0.0)
+    assert structured.iterations == reference.iterations
+    assert structured.cost == pytest.approx(reference.cost, rel=1e-12)
+    np.testing.assert_allclose(structured.u, reference.u, atol=1e-9)
 
 
 def test_structure_checks_name_what_is_wrong():

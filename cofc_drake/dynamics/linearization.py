@@ -27,6 +27,9 @@ class Linearization:
         lx, lu: Running cost gradients (K, n), (K, m).
         lxx, lux, luu: Running cost Hessians (K, n, n), (K, m, n), (K, m, m).
         phi_x, phi_xx: Terminal cost gradient (n,) and Hessian (n, n).
+        semi_implicit_step: The time step h when A and B are semi-implicit Euler's on
+            x = [q; v] (their rows of q+ are h times those of v+, plus q itself), else None;
+            `cofc_drake.qp.condensed.free_set_gains` then reads the rows of v+ alone.
     """
 
     a: np.ndarray
@@ -38,6 +41,7 @@ class Linearization:
     luu: np.ndarray
     phi_x: np.ndarray
     phi_xx: np.ndarray
+    semi_implicit_step: float | None = None
 
     @property
     def num_knots(self) -> int:
@@ -138,7 +142,9 @@ def linearize(problem: OptimalControlProblem, x: np.ndarray, u: np.ndarray, *, s
         phi_x, phi_xx = terminal.derivatives(x[-1])
     else:
         phi_x, phi_xx = np.zeros(n), np.zeros((n, n))
-    return Linearization(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx)
+    semi_implicit = getattr(p.dynamics, "integrator", None) == "semi_implicit_euler" and n % 2 == 0
+    return Linearization(a, b, lx, lu, lxx, lux, luu, phi_x, phi_xx,
+                         semi_implicit_step=h if semi_implicit else None)
 
 
 def condense(model: Linearization, *, floor: float = 0.0, value=None):

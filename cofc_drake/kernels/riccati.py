@@ -7,6 +7,10 @@ with pivoting where it is positive definite only to round-off), K_f = -Q_uu,ff^-
 and V <- l_xx + A' V A + Q_ux,f' K_f, symmetrised. No BLAS call, so no thread pool, on
 these small blocks; the interpreter is released while it runs.
 
+`free_set_recursion_semi_implicit` is the same recursion, without running state terms, for
+the map of semi-implicit Euler, whose rows of q+ follow from those of v+: it reads those
+alone and does about half the products.
+
 `terminal_sensitivity_recursion` is `cofc_drake.qp.condensed.terminal_sensitivities`, the
 condensed QP's columns, in the same way, and `condensed_dual_newton` the Newton loop on
 that QP's dual in `cofc_drake.qp.condensed.solve_condensed_box_qp` (its numpy form stays
@@ -215,3 +219,115 @@ def condensed_dual_newton(weighted, base, dd, lo, hi, w, max_iterations, du):
         if alpha == 1.0 and same_set:
             break  # the Newton step was exact on an unchanged piece: the maximiser
     return iterations
+
+
+@njit(cache=True, nogil=True)
+def free_set_recursion_semi_implicit(a, b, h, d, phi_xx, free, gains):
+    """`free_set_recursion` without running state terms for the map of semi-implicit Euler
+    (N, n, n), (N, n, m), read from its rows of v+ alone: with x = [q; v], A = E + c A_low
+    and B = c B_low, where A_low and B_low are those rows, c = [h I; I] and E keeps q (the
+    compiled map and `DiscreteDynamics` build the rows of q+ exactly so). With
+    W = V c and G = c' V c (= h W_q + W_v): B' V B = B_low' G B_low, B' V A = B_low' (W' E
+    + G A_low) and A' V A = E' V E + E' W A_low + (E' W A_low)' + A_low' G A_low, about
+    half the products of the dense recursion. Returns False when a free block is singular."""
+    num_knots, n, m = b.shape
+    nq = n // 2
+    value = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            value[i, j] = 0.5 * (phi_xx[i, j] + phi_xx[j, i])
+    w = np.empty((n, nq))
+    g = np.empty((nq, nq))
+    ga = np.empty((nq, n))
+    top = np.empty((nq, n))
+    gb = np.empty((nq, m))
+    cross = np.empty((m, n))
+    new = np.empty((n, n))
+    quu = np.empty((m, m))
+    factor = np.empty((m, m))
+    column = np.empty(m)
+    solved = np.empty(m)
+    index = np.empty(m, dtype=np.int64)
+    gains[:] = 0.0
+    for k in range(num_knots - 1, -1, -1):
+        for i in range(n):
+            for j in range(nq):
+                w[i, j] = h * value[i, j] + value[i, nq + j]
+        for i in range(nq):
+            for j in range(nq):
+                g[i, j] = h * w[i, j] + w[nq + i, j]
+        for i in range(nq):
+            for j in range(n):
+                s_ga = 0.0
+                s_top = 0.0
+                for p in range(nq):
+                    s_ga += g[i, p] * a[k, nq + p, j]
+                    s_top += w[i, p] * a[k, nq + p, j]
+                ga[i, j] = s_ga
+                top[i, j] = s_top  # (E' W A_low)'s rows of q
+            for j in range(m):
+                s = 0.0
+                for p in range(nq):
+                    s += g[i, p] * b[k, nq + p, j]
+                gb[i, j] = s
+        for p in range(nq):  # W' E + G A_low, into ga
+            for j in range(nq):
+                ga[p, j] += w[j, p]
+        for i in range(m):
+            for j in range(n):
+                s = 0.0
+                for p in range(nq):
+                    s += b[k, nq + p, i] * ga[p, j]
+                cross[i, j] = s
+        for p in range(nq):  # back to G A_low
+            for j in range(nq):
+                ga[p, j] -= w[j, p]
+        for i in range(n):  # the lower triangle of the symmetric A' V A, mirrored at the end
+            for j in range(i + 1):
+                s = 0.0
+                for p in range(nq):
+                    s += a[k, nq + p, i] * ga[p, j]
+                if i < nq:
+                    s += value[i, j] + top[i, j] + top[j, i]
+                elif j < nq:
+                    s += top[j, i]
+                new[i, j] = s
+        count = 0
+        for i in range(m):
+            if free[k, i]:
+                index[count] = i
+                count += 1
+        if count:
+            for r in range(count):
+                i = index[r]
+                for c in range(count):
+                    j = index[c]
+                    s = d[k, i, j]
+                    for p in range(nq):
+                        s += b[k, nq + p, i] * gb[p, j]
+                    quu[r, c] = s
+            block = quu[:count, :count]
+            chol = factor[:count, :count]
+            positive = cholesky(block, chol)
+            for c in range(n):
+                for r in range(count):
+                    column[r] = cross[index[r], c]
+                if positive:
+                    cholesky_solve(chol, column[:count], solved[:count])
+                else:
+                    work = block.copy()
+                    if not _gauss_solve(work, column[:count].copy(), solved[:count]):
+                        return False
+                for r in range(count):
+                    gains[k, index[r], c] = -solved[r]
+            for i in range(n):
+                for j in range(i + 1):
+                    s = 0.0
+                    for r in range(count):
+                        s += cross[index[r], i] * gains[k, index[r], j]
+                    new[i, j] += s
+        for i in range(n):
+            for j in range(i + 1):
+                value[i, j] = new[i, j]
+                value[j, i] = new[i, j]
+    return True

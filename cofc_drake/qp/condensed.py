@@ -36,6 +36,7 @@ from scipy.linalg.lapack import dposv as _posv
 from cofc_drake.kernels.riccati import (
     condensed_dual_newton,
     free_set_recursion,
+    free_set_recursion_semi_implicit,
     terminal_sensitivity_recursion,
 )
 
@@ -209,7 +210,7 @@ def _dual_newton_numpy(weighted, base, dd, lo, hi, w, max_newton_iterations):
     return iterations, du, w
 
 
-def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
+def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None, semi_implicit_step=None) -> np.ndarray:
     """Feedback gains K (N, m, n) of the subproblem with the non-free inputs held fixed.
 
     The Riccati recursion of the free inputs f: with Q_ux = l_ux + B' V A and
@@ -224,6 +225,10 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
         phi_xx: Terminal Hessian (n, n).
         free: Mask (N, m) of the inputs off their bounds.
         lxx, lux: Running state terms (N, n, n), (N, m, n), zero when omitted.
+        semi_implicit_step: h when (a, b) are semi-implicit Euler's on x = [q; v]
+            (`Linearization.semi_implicit_step`): without running state terms the recursion
+            then reads their rows of v+ alone
+            (`cofc_drake.kernels.riccati.free_set_recursion_semi_implicit`).
     """
     num_knots, n, m = b.shape
     d = np.asarray(d, dtype=float)
@@ -232,6 +237,12 @@ def free_set_gains(a, b, d, phi_xx, free, *, lxx=None, lux=None) -> np.ndarray:
         full[:, np.arange(m), np.arange(m)] = d
         d = full
     gains = np.empty((num_knots, m, n))
+    if semi_implicit_step is not None and lxx is None and lux is None and n % 2 == 0:
+        if free_set_recursion_semi_implicit(
+                np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float),
+                float(semi_implicit_step), np.ascontiguousarray(d), np.ascontiguousarray(phi_xx, dtype=float),
+                np.ascontiguousarray(free, dtype=np.bool_), gains):
+            return gains
     no_lxx, no_lux = np.zeros((1, n, n)), np.zeros((1, m, n))
     done = free_set_recursion(
         np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float), np.ascontiguousarray(d),

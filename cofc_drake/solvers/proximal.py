@@ -122,7 +122,7 @@ class ProximalSubproblem:
             self.multiplier = sub.multiplier
             du, free = sub.du, sub.free
             change = sub.predicted_change - 0.5 * mu * float(np.sum(du ** 2))
-            gains = free_set_gains(a, b, d, phi_xx, free)
+            gains = free_set_gains(a, b, d, phi_xx, free, semi_implicit_step=model.semi_implicit_step)
             return du, free, gains, change
         if self.state_lower is not None:
             sub = solve_bounded_lq_subproblem(
