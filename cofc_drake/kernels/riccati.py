@@ -26,15 +26,44 @@ from cofc_drake.kernels.qp import _gauss_solve, cholesky, cholesky_solve
 
 
 @njit(cache=True, nogil=True)
+def _symmetric_copy(matrix, out):
+    n = matrix.shape[0]
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (matrix[i, j] + matrix[j, i])
+
+
+@njit(cache=True, nogil=True)
+def _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
+    """K_f = -Q_uu,ff^-1 Q_ux,f into gains[k] (Q_uu,ff the leading count x count block of
+    `quu`, Q_ux's rows in `cross`), by Cholesky, or Gaussian elimination with pivoting
+    where the block is positive definite only to round-off; False when it is singular."""
+    n = cross.shape[1]
+    block = quu[:count, :count]
+    chol = factor[:count, :count]
+    positive = cholesky(block, chol)
+    for c in range(n):  # column by column: Q_uu,ff^-1 Q_ux,f[:, c]
+        for r in range(count):
+            column[r] = cross[index[r], c]
+        if positive:
+            cholesky_solve(chol, column[:count], solved[:count])
+        else:
+            work = block.copy()
+            if not _gauss_solve(work, column[:count].copy(), solved[:count]):
+                return False
+        for r in range(count):
+            gains[k, index[r], c] = -solved[r]
+    return True
+
+
+@njit(cache=True, nogil=True)
 def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains):
     """Fills `gains` (N, m, n) with the free-set feedback gains; `d` is (N, m, m) (the input
     Hessian l_uu + mu I), `free` (N, m) bool; `lxx` (N, n, n) and `lux` (N, m, n) are read
     only when `has_lxx` / `has_lux`. Returns False when a free block is singular."""
     num_knots, n, m = b.shape
     value = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            value[i, j] = 0.5 * (phi_xx[i, j] + phi_xx[j, i])
+    _symmetric_copy(phi_xx, value)
     va = np.empty((n, n))
     vb = np.empty((n, m))
     cross = np.empty((m, n))
@@ -83,20 +112,8 @@ def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains)
                     for p in range(n):
                         s += b[k, p, i] * vb[p, j]
                     quu[r, c] = s
-            block = quu[:count, :count]
-            chol = factor[:count, :count]
-            positive = cholesky(block, chol)
-            for c in range(n):  # K_f column by column: Q_uu,ff^-1 Q_ux,f[:, c]
-                for r in range(count):
-                    column[r] = cross[index[r], c]
-                if positive:
-                    cholesky_solve(chol, column[:count], solved[:count])
-                else:
-                    work = block.copy()
-                    if not _gauss_solve(work, column[:count].copy(), solved[:count]):
-                        return False
-                for r in range(count):
-                    gains[k, index[r], c] = -solved[r]
+            if not _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
+                return False
             for i in range(n):  # V -= Q_ux,f' Q_uu,ff^-1 Q_ux,f
                 for j in range(n):
                     s = 0.0
@@ -233,9 +250,7 @@ def free_set_recursion_semi_implicit(a, b, h, d, phi_xx, free, gains):
     num_knots, n, m = b.shape
     nq = n // 2
     value = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            value[i, j] = 0.5 * (phi_xx[i, j] + phi_xx[j, i])
+    _symmetric_copy(phi_xx, value)
     w = np.empty((n, nq))
     g = np.empty((nq, nq))
     ga = np.empty((nq, n))
@@ -306,21 +321,9 @@ def free_set_recursion_semi_implicit(a, b, h, d, phi_xx, free, gains):
                     for p in range(nq):
                         s += b[k, nq + p, i] * gb[p, j]
                     quu[r, c] = s
-            block = quu[:count, :count]
-            chol = factor[:count, :count]
-            positive = cholesky(block, chol)
-            for c in range(n):
-                for r in range(count):
-                    column[r] = cross[index[r], c]
-                if positive:
-                    cholesky_solve(chol, column[:count], solved[:count])
-                else:
-                    work = block.copy()
-                    if not _gauss_solve(work, column[:count].copy(), solved[:count]):
-                        return False
-                for r in range(count):
-                    gains[k, index[r], c] = -solved[r]
-            for i in range(n):
+            if not _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
+                return False
+            for i in range(n):  # the lower triangle of V -= Q_ux,f' Q_uu,ff^-1 Q_ux,f
                 for j in range(i + 1):
                     s = 0.0
                     for r in range(count):
