@@ -5,7 +5,7 @@ JSON; not a test.
                                    [--fifo [PRIORITY]] [--runs N [--windows K ...]]
 
 Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
-is paced to the wall clock, the preparation runs on the controller's worker thread and
+is paced to the wall clock, the preparation runs on the controller's worker threads and
 must finish within one control period, else the update uses the previous plan and
 counts a deadline miss. Measured here:
 

@@ -217,7 +217,7 @@ def _add_report(sub, name: str, case: Case) -> None:
     _add_meshcat(job, "replay the runs")
     job.add_argument("--no-replay", action="store_true", help="skip the static HTML replay")
     job.add_argument("--realtime", action="store_true",
-                     help="also run CII paced to wall-clock time, its preparation on a worker thread")
+                     help="also run CII paced to wall-clock time, its preparation on worker threads")
     job.add_argument("--overwrite", action="store_true",
                      help="replace the results of another configuration in --out")
     job.add_argument("--quiet", action="store_true", help="no progress (bars or per-stage lines)")

@@ -623,9 +623,11 @@ def test_the_realtime_worker_is_owned_shut_down_and_a_failed_preparation_dropped
         simulator.AdvanceTo((k + 0.5) * solution.time_step)
         assert Status(dut.get_status_output_port().Eval(context)).fallback == 0, k
     assert len(calls) >= 4 and dut.memory(context).plan.start_knot >= 4  # preparing again after the failure
-    worker = dut._executor
+    threads = dut._executor.threads
     dut.close()
-    assert worker._shutdown
+    for thread in threads:  # each ends after the preparation it runs
+        thread.join(timeout=10.0)
+        assert not thread.is_alive(), thread.name
     simulator.AdvanceTo(8.5 * solution.time_step)  # closed: preparations run inline
     assert dut.memory(context).plan.start_knot == 9
 

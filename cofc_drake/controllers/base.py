@@ -11,10 +11,10 @@ controller serves any number of contexts and simulators.
 ``feedback`` (reads ``estimated_state``, applies the policy's law, stores u_k on
 ``actuation``) and, for a policy that prepares, ``preparation`` (from the state
 and the input of t_k, prepares what the feedback at t_{k+1} uses). In
-deterministic mode the preparation runs inline; in real-time mode it starts on the
-controller's worker thread and the feedback at t_{k+1} collects it, waiting at most
-until its deadline. `SchedulePolicy` plays the policies of several sub-problems one
-after another (a composite task).
+deterministic mode the preparation runs inline; in real-time mode it is handed to the
+controller's worker (threads of this process, or a forked process) and the feedback at
+t_{k+1} collects it, waiting at most until its deadline. `SchedulePolicy` plays the
+policies of several sub-problems one after another (a composite task).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes
+from cofc_drake.controllers.thread_worker import ThreadPreparer
 from cofc_drake.qp.box_qp import QPStatus
 from cofc_drake.qp.state_bounded import StateBoundStatus
 
@@ -188,7 +189,7 @@ class _Request(tuple, ImmutableMemory):
 
 
 class _Pending:
-    """A preparation running on the worker thread, with its wall-clock deadline.
+    """A preparation running on the worker, with its wall-clock deadline.
 
     Contexts are copied by deepcopy; a copy shares the running preparation.
     """
@@ -271,8 +272,9 @@ class PolicyController(LeafSystem):
             only. "realtime": the preparation runs on this controller's worker, with a
             `deadline`, and every feedback has a wall-clock `budget`; pair it with a
             Simulator paced at real time.
-        worker: Where a real-time preparation runs: "thread" (the default: a thread of
-            this process, sharing the interpreter with the simulation) or "process" (a
+        worker: Where a real-time preparation runs: "thread" (the default: the first free
+            of two threads of this process kept on different cores, sharing the
+            interpreter with the simulation; `cofc_drake.controllers.thread_worker`) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs
@@ -373,7 +375,8 @@ class PolicyController(LeafSystem):
             self._executor = ProcessPreparer(self._policy.prepare, capacity=capacity)
             self._processes = (self._executor.process,)
         else:
-            self._executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="preparation")
+            policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
+            self._executor = ThreadPreparer(lambda k, x, u, memory: policy.prepare(k, x, u, memory))
             self._processes = ()
         self._worker = worker
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
@@ -537,10 +540,7 @@ class PolicyController(LeafSystem):
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
             return EventStatus.DidNothing()  # a late preparation is still running
         try:
-            if self._worker == "process":
-                future = self._executor.submit(*request, memory)
-            else:
-                future = self._executor.submit(_timed_prepare, self._policy, *request, memory)
+            future = self._executor.submit(*request, memory)
         except concurrent.futures.BrokenExecutor as error:  # the process died
             self._replace_process_worker(error)
             return self._preparation(context, state)

@@ -75,7 +75,7 @@ def write_replay(experiment: Experiment, path: pathlib.Path, *, logs: dict[str, 
 
 
 def realtime_cii(experiment: Experiment, deterministic: dict | None, *, progress: bool = False) -> dict:
-    """CII paced to wall-clock time, its preparation on a worker thread with a deadline of
+    """CII paced to wall-clock time, its preparation on worker threads with a deadline of
     one control period (a late preparation is a miss; the update then uses the previous
     plan), beside the deterministic CII run when there is one."""
     options = dataclasses.replace(experiment.run.controllers, cii_mode="realtime")

@@ -1,0 +1,151 @@
+"""Threads of this process that prepare a policy's memory, each request offered to all of them.
+
+`ThreadPreparer` is the ``worker="thread"`` of `PolicyController`. A request wakes every
+one of its threads; the first to claim it runs it and the others go back to waiting.
+The threads are kept on different cores (the process's cores dealt out in turn), so a
+core that is busy with other work when the request comes costs nothing: the thread on
+another core takes it. On the project's shared 2-core VM a kernel thread (``kdamond``,
+the kernel's memory-access monitor) holds one core or the other for 1-4 ms every half
+second, which a single preparation thread on that core waits out; two threads, one per
+core, removed those misses (benchmarks/bench_cii.py, UR10 at 10 knots: 5-13 misses per
+run with one thread, 0-2 with two). One thread per core, two at most: a third would
+only wake once more per request.
+
+The preparation holds the interpreter except inside compiled code that releases it
+(CII's compiled iteration does, for its whole run).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import os
+import queue
+import threading
+import time
+import typing
+
+
+class _Job:
+    """One request: the future its result goes to, its arguments, and the lock whose first
+    holder runs it."""
+
+    __slots__ = ("future", "args", "claim")
+
+    def __init__(self, future: concurrent.futures.Future, args: tuple):
+        self.future = future
+        self.args = args
+        self.claim = threading.Lock()
+
+
+def _allowed_cores() -> list[int] | None:
+    """The cores this process may run on (None where the platform does not say)."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return None
+
+
+def default_threads() -> int:
+    """Threads of a `ThreadPreparer` by default: one per core this process may run on, two
+    at most."""
+    cores = _allowed_cores()
+    count = len(cores) if cores is not None else (os.cpu_count() or 1)
+    return max(1, min(2, count))
+
+
+def _core_sets(threads: int) -> list[set[int] | None]:
+    """Per thread the cores it may run on: the process's cores dealt out in turn, so that no
+    two threads wait for the same core (None for every thread where there are fewer cores
+    than threads, or the platform cannot restrict a thread)."""
+    cores = _allowed_cores()
+    if threads < 2 or cores is None or len(cores) < threads:
+        return [None] * threads
+    return [set(cores[i::threads]) for i in range(threads)]
+
+
+class ThreadPreparer:
+    """Runs ``prepare(k, x, u, memory)`` on the first free of `threads` threads; `submit`
+    returns a future of (prepared memory, seconds it ran).
+
+    Args:
+        prepare: The policy's ``prepare``.
+        threads: How many threads wait for each request (default `default_threads`).
+        name: Prefix of the threads' names.
+
+    Raises:
+        ValueError: for a `threads` that is not a positive integer.
+    """
+
+    def __init__(self, prepare: typing.Callable, *, threads: int | None = None, name: str = "preparation"):
+        threads = default_threads() if threads is None else threads
+        if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+            raise ValueError(f"threads must be a positive integer, got threads={threads!r}")
+        self._prepare = prepare
+        self._lock = threading.Lock()
+        self._closed = False
+        self._pending: _Job | None = None
+        self._queues = [queue.SimpleQueue() for _ in range(threads)]
+        cores = _core_sets(threads)
+        self._threads = tuple(
+            threading.Thread(target=self._serve, args=(requests, allowed), name=f"{name}-{i}", daemon=True)
+            for i, (requests, allowed) in enumerate(zip(self._queues, cores, strict=True)))
+        for thread in self._threads:
+            thread.start()
+
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        return self._threads
+
+    def submit(self, k, x, u, memory) -> concurrent.futures.Future:
+        """Offers a preparation to every thread.
+
+        Raises:
+            RuntimeError: after `shutdown`.
+        """
+        job = _Job(concurrent.futures.Future(), (k, x, u, memory))
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("the preparation threads have been shut down")
+            self._pending = job
+        for requests in self._queues:
+            requests.put(job)
+        return job.future
+
+    def _serve(self, requests: queue.SimpleQueue, cores: set[int] | None) -> None:
+        if cores:
+            try:
+                os.sched_setaffinity(0, cores)  # this thread's own
+            except OSError:  # not allowed here: the scheduler places it
+                pass
+        while True:
+            job = requests.get()
+            if job is None:
+                return
+            if not job.claim.acquire(blocking=False):  # another thread has it
+                continue
+            if not job.future.set_running_or_notify_cancel():
+                continue
+            try:
+                start = time.perf_counter()
+                prepared = self._prepare(*job.args)
+                result = (prepared, time.perf_counter() - start)
+            except BaseException as error:  # handed to the waiting feedback
+                job.future.set_exception(error)
+            else:
+                job.future.set_result(result)
+            job = None  # the memory is not kept while waiting
+
+    def shutdown(self, wait: bool = False, cancel_futures: bool = True) -> None:
+        """Ends the threads after the preparation they run (a request not started is
+        cancelled when `cancel_futures`); waits for them when `wait`."""
+        with self._lock:
+            self._closed = True
+            pending, self._pending = self._pending, None
+        if cancel_futures and pending is not None:
+            pending.future.cancel()  # only if no thread has started it
+        for requests in self._queues:
+            requests.put(None)
+        if wait:
+            for thread in self._threads:
+                if thread is not threading.current_thread():
+                    thread.join()

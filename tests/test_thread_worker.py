@@ -1,0 +1,105 @@
+"""The preparation threads: each request runs once, on the first free thread, on cores of its own."""
+
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from cofc_drake.controllers.thread_worker import ThreadPreparer, default_threads
+
+
+def _echo(k, x, u, memory):
+    return (k, float(np.sum(x)), float(np.sum(u)), memory)
+
+
+def test_each_request_runs_once_and_returns_its_result_and_time():
+    calls = []
+    lock = threading.Lock()
+
+    def prepare(k, x, u, memory):
+        with lock:
+            calls.append(k)
+        return _echo(k, x, u, memory)
+
+    preparer = ThreadPreparer(prepare, threads=2)
+    try:
+        for k in range(200):
+            result, seconds = preparer.submit(k, np.full(3, k), np.ones(2), "m").result(timeout=10.0)
+            assert result == (k, 3.0 * k, 2.0, "m")
+            assert 0.0 <= seconds < 10.0
+    finally:
+        preparer.shutdown(wait=True)
+    assert calls == list(range(200))  # once each, none run twice by the two threads
+
+
+def test_a_request_goes_to_the_free_thread_while_another_is_held():
+    held, release = threading.Event(), threading.Event()
+
+    def prepare(k, x, u, memory):
+        if k == 0:
+            held.set()
+            release.wait(timeout=30.0)
+        return k
+
+    preparer = ThreadPreparer(prepare, threads=2)
+    try:
+        first = preparer.submit(0, None, None, None)
+        assert held.wait(timeout=10.0)
+        # one thread is held inside the first request: the other takes the second at once
+        assert preparer.submit(1, None, None, None).result(timeout=10.0)[0] == 1
+        assert not first.done()
+    finally:
+        release.set()
+        preparer.shutdown(wait=True)
+    assert first.result(timeout=1.0)[0] == 0
+
+
+def test_the_threads_wait_on_cores_of_their_own():
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        pytest.skip("one core: the two threads cannot be kept apart")  # not a missing feature
+    preparer = ThreadPreparer(_echo, threads=2)
+    try:
+        preparer.submit(0, np.zeros(1), np.zeros(1), None).result(timeout=10.0)
+        sets = [os.sched_getaffinity(thread.native_id) for thread in preparer.threads]
+    finally:
+        preparer.shutdown(wait=True)
+    assert not sets[0] & sets[1]
+    assert sets[0] | sets[1] == set(cores)
+    assert default_threads() == 2
+
+
+def test_an_error_reaches_the_future_and_shutdown_cancels_what_no_thread_started():
+    release = threading.Event()
+    started = threading.Semaphore(0)
+
+    def prepare(k, x, u, memory):
+        if k == "bad":
+            raise OverflowError("a state of 1e200")
+        started.release()
+        release.wait(timeout=30.0)
+        return k
+
+    preparer = ThreadPreparer(prepare, threads=2)
+    with pytest.raises(OverflowError, match="1e200"):
+        preparer.submit("bad", None, None, None).result(timeout=10.0)
+    running = [preparer.submit(k, None, None, None) for k in (1, 2)]
+    for _ in running:
+        assert started.acquire(timeout=10.0)  # both threads held
+    waiting = preparer.submit(3, None, None, None)
+    preparer.shutdown(wait=False)
+    assert waiting.cancelled()
+    with pytest.raises(RuntimeError, match="shut down"):
+        preparer.submit(4, None, None, None)
+    release.set()
+    for thread in preparer.threads:
+        thread.join(timeout=10.0)
+        assert not thread.is_alive()
+    assert sorted(f.result(timeout=1.0)[0] for f in running) == [1, 2]
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True, "2"])
+def test_a_bad_thread_count_is_named(threads):
+    with pytest.raises(ValueError, match=f"threads={threads!r}"):
+        ThreadPreparer(_echo, threads=threads)
