@@ -1,14 +1,14 @@
 """Compiled rigid-body kernels for a tree of 1-dof joints: M(q), M(q)^-1 u and its q-derivative.
 
 The computed-torque model (25) of a robot arm is xdot = [v; M(q)^-1 u]: only the
-joint-space inertia matters. Its derivative follows from M(q) a = u at fixed u,
-d a / dq = -M^-1 d(M(q) a)/dq, and M(q) a is the recursive Newton-Euler algorithm at
-v = 0 without gravity, whose q-derivative is one forward-mode pass per joint
-(Featherstone, *Rigid Body Dynamics Algorithms*, 2008: X_i(q) = X_J(q_i) X_T,
-dX_i/dq_i = -crm(S_i) X_i). Each pass visits only the joints it concerns: column c of M
-the joints that move with joint c (the rest from symmetry), the derivative by q_j the
-joints that move with j and, on the way back, j's ancestors, after one pass for the
-accelerations and forces themselves. Written for numba (``nopython``, ``nogil``) so that the
+joint-space inertia matters. M(q) comes from the composite-rigid-body algorithm (one
+pass for the inertia each joint carries, then per joint one walk up to the root). Its
+derivative follows from M(q) a = u at fixed u, d a / dq = -M^-1 d(M(q) a)/dq, and M(q) a
+is the recursive Newton-Euler algorithm at v = 0 without gravity, whose q-derivative is
+one forward-mode pass per joint (Featherstone, *Rigid Body Dynamics Algorithms*, 2008:
+X_i(q) = X_J(q_i) X_T, dX_i/dq_i = -crm(S_i) X_i), each over the joints that move with j
+and, on the way back, j's ancestors, after one pass for the accelerations and forces
+themselves. Written for numba (``nopython``, ``nogil``) so that the
 solver's and CII's sequential loops run as machine code outside the interpreter
 (`cofc_drake.kernels.compiler`); checked against pinocchio's CRBA and ABA derivatives to 1e-10
 (``tests/test_multibody_kernels.py``).
@@ -199,15 +199,6 @@ def _inertia_times(mass, com, inertia, alpha, acc, n_out, f_out):
 
 
 @njit(cache=True, nogil=True)
-def _set_joint_motion(axis, prismatic, scale, w, v):
-    """[w; v] = S scale, S the joint's motion subspace (its axis, angular or linear)."""
-    w[0] = w[1] = w[2] = 0.0
-    v[0] = v[1] = v[2] = 0.0
-    target = v if prismatic else w
-    target[0], target[1], target[2] = axis[0] * scale, axis[1] * scale, axis[2] * scale
-
-
-@njit(cache=True, nogil=True)
 def _projected(axis, prismatic, torque, force):
     """S' [n; f]: the joint's share of a force."""
     side = force if prismatic else torque
@@ -216,38 +207,89 @@ def _projected(axis, prismatic, torque, force):
 
 @njit(cache=True, nogil=True)
 def mass_matrix(tree, q, M):
-    """M(q) (n, n) into M, column c from the recursion (Newton-Euler at v = 0, no gravity)
-    with a unit acceleration of joint c, over the joints that move with c only, and the
-    entries above from symmetry; returns the poses (R, p) for further passes."""
-    parent, rotation, translation, axis, prismatic, mass, com, inertia, armature, below = tree
+    """M(q) (n, n) into M by the composite-rigid-body algorithm; returns the poses (R, p)
+    for further passes.
+
+    Per joint, children first, the inertia of what it carries (its body and every body
+    that moves with it) about the joint's origin in its frame: mass m, first moment
+    h = sum m c and rotational inertia I = sum (I_c + m (|c|^2 1 - c c')), each child's
+    added to its parent's through the pose (R, p): h -> R h + m p, I -> R I R' + 2 (p'g) 1
+    - p g' - g p' + m (|p|^2 1 - p p') with g = R h. Then per joint i the force [n; f]
+    that a unit acceleration of i needs on what it carries ([I a; a x h] for an axis a of
+    rotation, [h x a; m a] of translation), projected on i's axis (M[i, i], with the
+    rotor's armature) and, carried to each ancestor j's frame in turn (R f, R n + p x R f),
+    on j's (M[i, j] = M[j, i]); joints on different branches do not couple."""
+    parent, rotation, translation, axis, prismatic, mass, com, inertia, armature, _ = tree
     n = q.shape[0]
     R, p = np.empty((n, 3, 3)), np.empty((n, 3))
     _poses(q, rotation, translation, axis, prismatic, R, p)
-    work = np.empty((4, n, 3))
-    w, v, torque, force = work[0], work[1], work[2], work[3]
+    cm, ch, ci = np.empty(n), np.empty((n, 3)), np.empty((n, 3, 3))
+    rotated = np.empty((3, 3))
+    for i in range(n):
+        m = mass[i]
+        c0, c1, c2 = com[i, 0], com[i, 1], com[i, 2]
+        cm[i] = m
+        ch[i, 0], ch[i, 1], ch[i, 2] = m * c0, m * c1, m * c2
+        squared = c0 * c0 + c1 * c1 + c2 * c2
+        for r in range(3):
+            for s in range(3):
+                ci[i, r, s] = inertia[i, r, s] - m * com[i, r] * com[i, s]
+            ci[i, r, r] += m * squared
+    for i in range(n - 1, 0, -1):  # children come after their parents
+        k = parent[i]
+        if k < 0:
+            continue
+        rot, m = R[i], cm[i]
+        g0 = rot[0, 0] * ch[i, 0] + rot[0, 1] * ch[i, 1] + rot[0, 2] * ch[i, 2]
+        g1 = rot[1, 0] * ch[i, 0] + rot[1, 1] * ch[i, 1] + rot[1, 2] * ch[i, 2]
+        g2 = rot[2, 0] * ch[i, 0] + rot[2, 1] * ch[i, 1] + rot[2, 2] * ch[i, 2]
+        d0, d1, d2 = p[i, 0], p[i, 1], p[i, 2]
+        cm[k] += m
+        ch[k, 0] += g0 + m * d0
+        ch[k, 1] += g1 + m * d1
+        ch[k, 2] += g2 + m * d2
+        for r in range(3):  # I R'
+            for s in range(3):
+                rotated[r, s] = ci[i, r, 0] * rot[s, 0] + ci[i, r, 1] * rot[s, 1] + ci[i, r, 2] * rot[s, 2]
+        shift = 2.0 * (d0 * g0 + d1 * g1 + d2 * g2) + m * (d0 * d0 + d1 * d1 + d2 * d2)
+        d, g = (d0, d1, d2), (g0, g1, g2)
+        for r in range(3):
+            for s in range(3):
+                value = rot[r, 0] * rotated[0, s] + rot[r, 1] * rotated[1, s] + rot[r, 2] * rotated[2, s]
+                value -= d[r] * g[s] + g[r] * d[s] + m * d[r] * d[s]
+                if r == s:
+                    value += shift
+                ci[k, r, s] += value
     M[:, :] = 0.0
-    for c in range(n):
-        for i in range(c, n):  # parents first: what moves with c comes after it
-            if not below[c, i]:
-                continue
-            if i == c:
-                _set_joint_motion(axis[i], prismatic[i], 1.0, w[i], v[i])
-            else:
-                k = parent[i]
-                _to_child(R[i], p[i], w[k], v[k], w[i], v[i])
-            _inertia_times(mass[i], com[i], inertia[i], w[i], v[i], torque[i], force[i])
-        for i in range(n - 1, c - 1, -1):  # children first: each joint's force, then its parent's
-            if not below[c, i]:
-                continue
-            value = _projected(axis[i], prismatic[i], torque[i], force[i])
-            if i == c:
-                M[c, c] = value + armature[c]
-                continue
-            M[i, c] = value
-            M[c, i] = value
-            k = parent[i]
-            _add_to_parent(R[i], p[i], torque[i, 0], torque[i, 1], torque[i, 2], force[i, 0], force[i, 1],
-                           force[i, 2], torque[k], force[k])
+    for i in range(n):
+        a0, a1, a2 = axis[i, 0], axis[i, 1], axis[i, 2]
+        h0, h1, h2 = ch[i, 0], ch[i, 1], ch[i, 2]
+        if prismatic[i]:
+            f0, f1, f2 = cm[i] * a0, cm[i] * a1, cm[i] * a2
+            n0, n1, n2 = _cross(h0, h1, h2, a0, a1, a2)
+            M[i, i] = a0 * f0 + a1 * f1 + a2 * f2 + armature[i]
+        else:
+            n0 = ci[i, 0, 0] * a0 + ci[i, 0, 1] * a1 + ci[i, 0, 2] * a2
+            n1 = ci[i, 1, 0] * a0 + ci[i, 1, 1] * a1 + ci[i, 1, 2] * a2
+            n2 = ci[i, 2, 0] * a0 + ci[i, 2, 1] * a1 + ci[i, 2, 2] * a2
+            f0, f1, f2 = _cross(a0, a1, a2, h0, h1, h2)
+            M[i, i] = a0 * n0 + a1 * n1 + a2 * n2 + armature[i]
+        j = i
+        while parent[j] >= 0:
+            rot, d = R[j], p[j]
+            e0 = rot[0, 0] * f0 + rot[0, 1] * f1 + rot[0, 2] * f2
+            e1 = rot[1, 0] * f0 + rot[1, 1] * f1 + rot[1, 2] * f2
+            e2 = rot[2, 0] * f0 + rot[2, 1] * f1 + rot[2, 2] * f2
+            t0, t1, t2 = _cross(d[0], d[1], d[2], e0, e1, e2)
+            m0 = rot[0, 0] * n0 + rot[0, 1] * n1 + rot[0, 2] * n2 + t0
+            m1 = rot[1, 0] * n0 + rot[1, 1] * n1 + rot[1, 2] * n2 + t1
+            m2 = rot[2, 0] * n0 + rot[2, 1] * n1 + rot[2, 2] * n2 + t2
+            f0, f1, f2, n0, n1, n2 = e0, e1, e2, m0, m1, m2
+            j = parent[j]
+            b0, b1, b2 = axis[j, 0], axis[j, 1], axis[j, 2]
+            value = b0 * f0 + b1 * f1 + b2 * f2 if prismatic[j] else b0 * n0 + b1 * n1 + b2 * n2
+            M[i, j] = value
+            M[j, i] = value
     return R, p
 
 
