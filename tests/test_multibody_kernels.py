@@ -79,6 +79,44 @@ def test_the_ur10_maps_compiled_step_rollout_and_jacobians_equal_the_python_ones
         np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12 * max(np.abs(theirs).max(), 1.0))
 
 
+@pytest.mark.parametrize("floor", [1e-9, 5.0])
+def test_the_semi_implicit_backward_pass_equals_the_dense_recursion_and_cqp(ur10_maps, floor):
+    """R, r of (11)-(12) and the cQPs (13) of CII's compiled preparation, read from the rows
+    of v+ alone, against the dense products in numpy on a random semi-implicit Euler map
+    (A = [1 0; 0 0] + [h 1; 1] L, B = [h 1; 1] B_v), with a Hessian floor that is inactive
+    (1e-9) and one that lifts every H (5)."""
+    module = ur10_maps[0].kernels._module
+    rng = np.random.default_rng(7)
+    num, n, m, h = 9, 12, 6, 0.01
+    nq = n // 2
+    low, low_b = rng.normal(size=(num, nq, n)), rng.normal(size=(num, nq, m))
+    c = np.vstack([h * np.eye(nq), np.eye(nq)])
+    a = np.diag(np.r_[np.ones(nq), np.zeros(nq)]) + c @ low
+    b = c @ low_b
+    lxx = rng.normal(size=(num, n, n))
+    lx, lu = rng.normal(size=(num, n)), rng.normal(size=(num, m))
+    end = rng.normal(size=(n, n))
+    phi_xx, phi_x = end @ end.T, rng.normal(size=n)
+    hw = h * np.diag(rng.uniform(0.1, 1.0, m))
+    R, r, hess, gain, grad = module.semi_implicit_backward(a, b, lxx, lx, phi_xx, phi_x, hw, lu, h, floor)
+    R_ref, r_ref = np.empty((num + 1, n, n)), np.empty((num + 1, n))
+    R_ref[num], r_ref[num] = phi_xx, phi_x
+    for k in range(num - 1, -1, -1):
+        R_ref[k] = 0.5 * (lxx[k] + lxx[k].T) + a[k].T @ R_ref[k + 1] @ a[k]
+        r_ref[k] = lx[k] + a[k].T @ r_ref[k + 1]
+    raw = hw + np.einsum("kji,kjl,klm->kim", b, R_ref[1:], b)
+    lifted = np.array([h_k + max(0.0, floor - np.linalg.eigvalsh(h_k)[0]) * np.eye(m) for h_k in raw])
+    assert floor < 1.0 or (lifted != raw).any()  # the large floor does lift
+    scale = np.abs(R_ref).max()
+    np.testing.assert_allclose(R, R_ref, rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(r, r_ref, rtol=0, atol=1e-13 * np.abs(r_ref).max())
+    np.testing.assert_allclose(hess, lifted, rtol=0, atol=1e-12 * np.abs(lifted).max())
+    np.testing.assert_allclose(gain, np.einsum("kji,kjl,kls->kis", b, R_ref[1:], a), rtol=0,
+                               atol=1e-13 * scale)
+    np.testing.assert_allclose(grad, lu + np.einsum("kji,kj->ki", b, r_ref[1:]), rtol=0,
+                               atol=1e-13 * np.abs(r_ref).max())
+
+
 def test_the_compiled_forward_pass_with_box_qps_equals_the_python_one(ur10_maps, monkeypatch):
     """The sweep's forward pass (13)-(14) on a UR10 reach with active torque bounds: the
     compiled loop (box QPs in numba) and the numpy loop it falls back to (`BoxQP`) give

@@ -266,36 +266,110 @@ def _cost(x, u, h, q, x_ref, w, u_ref, big_r, small_r, x_bar):
 
 
 @njit(cache=True, nogil=True)
-def _cqp_coefficients(a, b, R, r, hw, lu, floor, hess, gain, grad):
-    """The cQP (13) of every knot: H = floor(h W + B' R+ B), G = B' R+ A, g = l_u + B' r+."""
+def semi_implicit_backward(a, b, lxx, lx, phi_xx, phi_x, hw, lu, h, floor):
+    """(11)-(13) of a semi-implicit Euler map, read from the rows of v+ alone: R, r of
+    `value_recursion` and the cQPs H = floor(h W + B' R+ B) (`_floored`), G = B' R+ A,
+    g = l_u + B' r+ of every knot.
+
+    With x = [q; v], A = E + c L and B = c B_v, where L, B_v are the rows of v+ in A, B,
+    E = diag(1, 0) and c = [h 1; 1] (q+ = q + h v+). With P = R+ c and S = c' R+ c:
+    A' R+ A = E' R+ E + T + T' + L' S L, T = E' P L (the rows of q only);
+    A' r+ = E' r+ + L' c' r+; H = floor(h W + B_v' S B_v); G = B_v' (S L + P' E);
+    g = l_u + B_v' c' r+. About half the products of the dense forms."""
     num, n, m = a.shape[0], a.shape[1], b.shape[2]
-    rb = np.empty((n, m))
+    nq = n // 2
+    R = np.empty((num + 1, n, n))
+    r = np.empty((num + 1, n))
+    hess = np.empty((num, m, m))
+    gain = np.empty((num, m, n))
+    grad = np.empty((num, m))
+    for i in range(n):
+        r[num, i] = phi_x[i]
+        for j in range(n):
+            R[num, i, j] = 0.5 * (phi_xx[i, j] + phi_xx[j, i])
+    low = np.empty((nq, n))  # L
+    low_b = np.empty((nq, m))  # B_v
+    rc = np.empty((n, nq))  # P = R+ c
+    s = np.empty((nq, nq))  # S = c' R+ c
+    cr = np.empty(nq)  # c' r+
+    sl = np.empty((nq, n))  # S L
+    t = np.empty((nq, n))  # P_q L, the rows of q of E' P L
+    sb = np.empty((nq, m))  # S B_v
     raw = np.empty((m, m))
     scratch = np.empty((2, m, m))
-    for k in range(num):
-        following = R[k + 1]
+    for k in range(num - 1, -1, -1):
+        following, r_next, out = R[k + 1], r[k + 1], R[k]
+        for q in range(nq):
+            for j in range(n):
+                low[q, j] = a[k, nq + q, j]
+            for j in range(m):
+                low_b[q, j] = b[k, nq + q, j]
         for i in range(n):
+            for j in range(nq):
+                rc[i, j] = h * following[i, j] + following[i, nq + j]
+        for i in range(nq):
+            cr[i] = h * r_next[i] + r_next[nq + i]
+            for j in range(nq):
+                s[i, j] = h * rc[i, j] + rc[nq + i, j]
+        for i in range(nq):
+            for j in range(n):
+                sl[i, j] = 0.0
+                t[i, j] = 0.0
+            for q in range(nq):
+                s_iq, p_iq = s[i, q], rc[i, q]
+                for j in range(n):
+                    sl[i, j] += s_iq * low[q, j]
+                    t[i, j] += p_iq * low[q, j]
+        for i in range(n):  # the upper triangle of L' S L, then the rest, mirrored
+            for j in range(i, n):
+                out[i, j] = 0.0
+        for q in range(nq):
+            for i in range(n):
+                l_qi = low[q, i]
+                for j in range(i, n):
+                    out[i, j] += l_qi * sl[q, j]
+        for i in range(n):
+            for j in range(i, n):
+                value = out[i, j] + 0.5 * (lxx[k, i, j] + lxx[k, j, i])
+                if i < nq:
+                    value += t[i, j]
+                    if j < nq:
+                        value += following[i, j]
+                if j < nq:
+                    value += t[j, i]
+                out[i, j] = value
+                out[j, i] = value
+            value = lx[k, i] + (r_next[i] if i < nq else 0.0)
+            for q in range(nq):
+                value += low[q, i] * cr[q]
+            r[k, i] = value
+        for i in range(nq):
             for j in range(m):
                 value = 0.0
-                for s in range(n):
-                    value += following[i, s] * b[k, s, j]
-                rb[i, j] = value
+                for q in range(nq):
+                    value += s[i, q] * low_b[q, j]
+                sb[i, j] = value
         for i in range(m):
             for j in range(m):
                 value = hw[i, j]
-                for s in range(n):
-                    value += b[k, s, i] * rb[s, j]
+                for q in range(nq):
+                    value += low_b[q, i] * sb[q, j]
                 raw[i, j] = value
+            gk = gain[k, i]
             for j in range(n):
-                value = 0.0
-                for s in range(n):
-                    value += rb[s, i] * a[k, s, j]
-                gain[k, i, j] = value
+                gk[j] = 0.0
+            for q in range(nq):
+                b_qi = low_b[q, i]
+                for j in range(n):
+                    gk[j] += b_qi * sl[q, j]
+                for j in range(nq):
+                    gk[j] += b_qi * rc[j, q]
             value = lu[k, i]
-            for s in range(n):
-                value += b[k, s, i] * r[k + 1, s]
+            for q in range(nq):
+                value += low_b[q, i] * cr[q]
             grad[k, i] = value
         _floored(raw, floor, hess[k], scratch)
+    return R, r, hess, gain, grad
 
 
 @njit(cache=True, nogil=True)
@@ -371,11 +445,7 @@ def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, b
         lxx[k] = hq
     phi_xx = 0.5 * (big_r + big_r.T)
     phi_x = small_r + big_r @ (x[num] - x_bar)
-    R, r = value_recursion(a, lxx, lx, phi_xx, phi_x)
-    hess = np.empty((num, m, m))
-    gain = np.empty((num, m, n))
-    grad = np.empty((num, m))
-    _cqp_coefficients(a, b, R, r, hw, lu, floor, hess, gain, grad)
+    R, r, hess, gain, grad = semi_implicit_backward(a, b, lxx, lx, phi_xx, phi_x, hw, lu, h, floor)
     cost = _cost(x, u_plan, h, q, x_ref, w, u_ref, big_r, small_r, x_bar)
     lower = np.empty((num, m))
     upper = np.empty((num, m))
