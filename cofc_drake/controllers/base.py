@@ -188,6 +188,10 @@ class _Request(tuple, ImmutableMemory):
     """(k, x, u) of an accepted feedback, for the preparation that follows it (never changed)."""
 
 
+class _SegmentMemory(tuple, ImmutableMemory):
+    """(segment, that segment's memory) of a `SchedulePolicy` (never changed: copies share it)."""
+
+
 class _Pending:
     """A preparation running on the worker, with its wall-clock deadline.
 
@@ -601,7 +605,7 @@ class SchedulePolicy(Policy):
         return 0
 
     def initial_memory(self):
-        return 0, self.entries[0][1].initial_memory()
+        return _SegmentMemory((0, self.entries[0][1].initial_memory()))
 
     def control(self, k, x, memory) -> Decision:
         segment = self.segment(k)
@@ -610,7 +614,7 @@ class SchedulePolicy(Policy):
         if index != segment:  # a new sub-task: its own plan takes over
             inner = policy.enter(k - offset, x)
         decision = policy.control(k - offset, x, inner)
-        return decision._replace(memory=(segment, decision.memory))
+        return decision._replace(memory=_SegmentMemory((segment, decision.memory)))
 
     def admissible(self, k, x) -> bool:
         offset, policy = self.entries[self.segment(k)]
@@ -627,4 +631,4 @@ class SchedulePolicy(Policy):
         offset, policy = self.entries[index]
         if not policy.prepares or k - offset + 1 >= policy.num_knots:
             return memory  # the next knot starts another segment (or none): nothing to prepare
-        return index, policy.prepare(k - offset, x, u, inner)
+        return _SegmentMemory((index, policy.prepare(k - offset, x, u, inner)))

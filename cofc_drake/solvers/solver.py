@@ -282,6 +282,7 @@ class SuccessiveApproximationSolver:
         self.options = options or SolverOptions()
         self._qp = BoxQP(problem.num_inputs)
         self._iteration_costs = None  # `_compiled_costs`, found once
+        self._hessians_by_length = {}  # `_constant_hessians`
         self.timings: dict[str, float] = {}
         """Seconds spent per phase since the last `solve` started: "derivatives" (the
         Jacobians and cost derivatives), "backward" (the recursions (11)-(12) and the
@@ -646,7 +647,7 @@ class SuccessiveApproximationSolver:
         if costs is None:
             return None
         p, opts = self.problem, self.options
-        h, n, m = p.time_step, p.num_states, p.num_inputs
+        h, n = p.time_step, p.num_states
         if terminal_cost is not None:  # a QuadraticCostToGo
             big_r, small_r, x_bar = terminal_cost.R, terminal_cost.r, terminal_cost.x_bar
         elif p.terminal_cost is not None:
@@ -662,13 +663,21 @@ class SuccessiveApproximationSolver:
             opts.max_regularization, opts.rounding_tolerance, p.u_min, p.u_max)
         if status < 0:
             return None
-        num = len(u)
-        model = Linearization(a, b, lx, lu, np.broadcast_to(h * q, (num, n, n)),
-                              np.broadcast_to(np.zeros((m, n)), (num, m, n)),
-                              np.broadcast_to(h * w, (num, m, m)), phi_x, 0.5 * (big_r + big_r.T))
+        model = Linearization(a, b, lx, lu, *self._constant_hessians(len(u)), phi_x, 0.5 * (big_r + big_r.T))
         plan = Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=start_knot, u=u_new,
                        x=x_new, R=R, r=r, cost=cost, terminal_cost=terminal_cost, model=model)
         return plan, (next_mu if status == 1 else mu)
+
+    def _constant_hessians(self, num: int) -> tuple:
+        """(l_xx, l_ux, l_uu) of the quadratic costs over `num` knots, read-only broadcasts
+        of h Q, 0, h W made once per length (CII asks for the same window at every step)."""
+        cache = self._hessians_by_length
+        if num not in cache:
+            q, _, w, _ = self._compiled_costs()
+            h, n, m = self.problem.time_step, self.problem.num_states, self.problem.num_inputs
+            cache[num] = (np.broadcast_to(h * q, (num, n, n)), np.broadcast_to(np.zeros((m, n)), (num, m, n)),
+                          np.broadcast_to(h * w, (num, m, m)))
+        return cache[num]
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
                   jacobians=None, coefficients: bool = True) -> Iterate:
