@@ -2,6 +2,7 @@
 
 import os
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -55,6 +56,34 @@ def test_a_request_goes_to_the_free_thread_while_another_is_held():
     assert first.result(timeout=1.0)[0] == 0
 
 
+def test_with_a_backup_delay_the_first_thread_prepares_and_the_second_only_when_it_is_held():
+    held, release = threading.Event(), threading.Event()
+    runs = []
+
+    def prepare(k, x, u, memory):
+        runs.append((k, threading.current_thread().name, time.perf_counter()))
+        if k == "hold":
+            held.set()
+            release.wait(timeout=30.0)
+        return k
+
+    preparer = ThreadPreparer(prepare, threads=2, backup_delay=0.2, name="dut")
+    try:
+        for k in range(20):
+            preparer.submit(k, None, None, None).result(timeout=10.0)
+        assert {name for _, name, _ in runs} == {"dut-0"}  # free, the first thread takes each one
+        first = preparer.submit("hold", None, None, None)
+        assert held.wait(timeout=10.0)
+        submitted = time.perf_counter()
+        assert preparer.submit("late", None, None, None).result(timeout=10.0)[0] == "late"
+        k, name, started = runs[-1]
+        assert (k, name) == ("late", "dut-1") and started - submitted >= 0.2  # after the delay only
+    finally:
+        release.set()
+        preparer.shutdown(wait=True)
+    assert first.result(timeout=1.0)[0] == "hold"
+
+
 def test_the_threads_wait_on_cores_of_their_own():
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
@@ -103,3 +132,9 @@ def test_an_error_reaches_the_future_and_shutdown_cancels_what_no_thread_started
 def test_a_bad_thread_count_is_named(threads):
     with pytest.raises(ValueError, match=f"threads={threads!r}"):
         ThreadPreparer(_echo, threads=threads)
+
+
+@pytest.mark.parametrize("delay", [-0.1, float("nan"), float("inf"), "0.1", False])
+def test_a_bad_backup_delay_is_named(delay):
+    with pytest.raises(ValueError, match="backup_delay="):
+        ThreadPreparer(_echo, backup_delay=delay)

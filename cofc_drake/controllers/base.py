@@ -218,6 +218,12 @@ def _timed_prepare(policy: Policy, k, x, u, memory):
     return prepared, time.perf_counter() - start
 
 
+_BACKUP_DELAY_PERIODS = 0.15
+"""How long a real-time controller's second preparation thread leaves a request to the
+first, in control periods (`ThreadPreparer`'s ``backup_delay``): with none, the second
+thread took requests on the simulation's core and the UR10's 50-knot runs missed 8-33
+deadlines per run against 1-17 (benchmarks/bench_cii.py, alternated runs)."""
+
 WORKERS = ("thread", "process")
 """Where a real-time preparation can run (`PolicyController`'s ``worker``)."""
 
@@ -276,9 +282,10 @@ class PolicyController(LeafSystem):
             only. "realtime": the preparation runs on this controller's worker, with a
             `deadline`, and every feedback has a wall-clock `budget`; pair it with a
             Simulator paced at real time.
-        worker: Where a real-time preparation runs: "thread" (the default: the first free
-            of two threads of this process kept on different cores, sharing the
-            interpreter with the simulation; `cofc_drake.controllers.thread_worker`) or "process" (a
+        worker: Where a real-time preparation runs: "thread" (the default: two threads of
+            this process kept on different cores, sharing the interpreter with the
+            simulation, the second taking a request only when the first has not within
+            0.15 periods; `cofc_drake.controllers.thread_worker`) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs
@@ -380,7 +387,8 @@ class PolicyController(LeafSystem):
             self._processes = (self._executor.process,)
         else:
             policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
-            self._executor = ThreadPreparer(lambda k, x, u, memory: policy.prepare(k, x, u, memory))
+            self._executor = ThreadPreparer(lambda k, x, u, memory: policy.prepare(k, x, u, memory),
+                                            backup_delay=_BACKUP_DELAY_PERIODS * policy.time_step)
             self._processes = ()
         self._worker = worker
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)

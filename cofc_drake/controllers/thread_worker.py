@@ -1,15 +1,16 @@
 """Threads of this process that prepare a policy's memory, each request offered to all of them.
 
 `ThreadPreparer` is the ``worker="thread"`` of `PolicyController`. A request wakes every
-one of its threads; the first to claim it runs it and the others go back to waiting.
-The threads are kept on different cores (the process's cores dealt out in turn), so a
-core that is busy with other work when the request comes costs nothing: the thread on
-another core takes it. On the project's shared 2-core VM a kernel thread (``kdamond``,
-the kernel's memory-access monitor) holds one core or the other for 1-4 ms every half
-second, which a single preparation thread on that core waits out; two threads, one per
-core, removed those misses (benchmarks/bench_cii.py, UR10 at 10 knots: 5-13 misses per
-run with one thread, 0-2 with two). One thread per core, two at most: a third would
-only wake once more per request.
+one of its threads; the first to claim it runs it and the others go back to waiting
+(with a ``backup_delay``, the threads after the first leave it to the first for that
+long). The threads are kept on different cores (the process's cores dealt out in turn),
+so a core that is busy with other work when the request comes costs at most the delay:
+the thread on another core takes it. On the project's shared 2-core VM a kernel thread
+(``kdamond``, the kernel's memory-access monitor) holds one core or the other for 1-4 ms
+every half second, which a single preparation thread on that core waits out; two
+threads, one per core, removed those misses (benchmarks/bench_cii.py, UR10 at 10 knots:
+5-13 misses per run with one thread, 0-2 with two). One thread per core, two at most: a
+third would only wake once more per request.
 
 The preparation holds the interpreter except inside compiled code that releases it
 (CII's compiled iteration does, for its whole run).
@@ -18,6 +19,7 @@ The preparation holds the interpreter except inside compiled code that releases 
 from __future__ import annotations
 
 import concurrent.futures
+import math
 import os
 import queue
 import threading
@@ -29,12 +31,13 @@ class _Job:
     """One request: the future its result goes to, its arguments, and the lock whose first
     holder runs it."""
 
-    __slots__ = ("future", "args", "claim")
+    __slots__ = ("future", "args", "claim", "claimed")
 
     def __init__(self, future: concurrent.futures.Future, args: tuple):
         self.future = future
         self.args = args
         self.claim = threading.Lock()
+        self.claimed = threading.Event()
 
 
 def _allowed_cores() -> list[int] | None:
@@ -70,16 +73,26 @@ class ThreadPreparer:
     Args:
         prepare: The policy's ``prepare``.
         threads: How many threads wait for each request (default `default_threads`).
+        backup_delay: The threads after the first leave a request to the first this long
+            [s] before they may claim it (default 0: any thread at once). The first thread
+            is then the one that prepares unless its core is held up, and the others do
+            not compete with the simulation for their cores meanwhile.
         name: Prefix of the threads' names.
 
     Raises:
-        ValueError: for a `threads` that is not a positive integer.
+        ValueError: for a `threads` that is not a positive integer, or a `backup_delay`
+            that is not a finite number of seconds >= 0.
     """
 
-    def __init__(self, prepare: typing.Callable, *, threads: int | None = None, name: str = "preparation"):
+    def __init__(self, prepare: typing.Callable, *, threads: int | None = None, backup_delay: float = 0.0,
+                 name: str = "preparation"):
         threads = default_threads() if threads is None else threads
         if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
             raise ValueError(f"threads must be a positive integer, got threads={threads!r}")
+        if not (isinstance(backup_delay, (int, float)) and not isinstance(backup_delay, bool)
+                and math.isfinite(backup_delay) and backup_delay >= 0):
+            raise ValueError("backup_delay must be a number of seconds >= 0, "
+                             f"got backup_delay={backup_delay!r}")
         self._prepare = prepare
         self._lock = threading.Lock()
         self._closed = False
@@ -87,7 +100,8 @@ class ThreadPreparer:
         self._queues = [queue.SimpleQueue() for _ in range(threads)]
         cores = _core_sets(threads)
         self._threads = tuple(
-            threading.Thread(target=self._serve, args=(requests, allowed), name=f"{name}-{i}", daemon=True)
+            threading.Thread(target=self._serve, args=(requests, allowed, backup_delay if i else 0.0),
+                             name=f"{name}-{i}", daemon=True)
             for i, (requests, allowed) in enumerate(zip(self._queues, cores, strict=True)))
         for thread in self._threads:
             thread.start()
@@ -111,7 +125,7 @@ class ThreadPreparer:
             requests.put(job)
         return job.future
 
-    def _serve(self, requests: queue.SimpleQueue, cores: set[int] | None) -> None:
+    def _serve(self, requests: queue.SimpleQueue, cores: set[int] | None, delay: float) -> None:
         if cores:
             try:
                 os.sched_setaffinity(0, cores)  # this thread's own
@@ -121,8 +135,11 @@ class ThreadPreparer:
             job = requests.get()
             if job is None:
                 return
+            if delay and job.claimed.wait(delay):  # the first thread has it
+                continue
             if not job.claim.acquire(blocking=False):  # another thread has it
                 continue
+            job.claimed.set()
             if not job.future.set_running_or_notify_cancel():
                 continue
             try:
