@@ -28,10 +28,12 @@ share the interpreter.
 
 ``--fifo`` runs the whole process under the real-time scheduling policy SCHED_FIFO (what
 a controller on a real robot's computer runs under; it needs the permission to), so
-that the operating system's other work does not delay the preparation's thread; the
-JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``). On a
-shared machine without it, a few preparations in 4500 start late by 1-4 ms whatever the
-window (measured: 2-12 misses at 2 to 10 knots), which no window can fix.
+that the operating system's other work does not delay the preparation's threads; the
+JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``). On the
+project's shared VM the kernel's memory-access monitor (``kdamond``) holds one core or
+the other for 1-4 ms every half second; the controller's two preparation threads, one
+per core, keep that from delaying a preparation, and what misses remain follow the
+machine's speed at the time of the run (see docs/comparisons.md).
 """
 
 from __future__ import annotations
