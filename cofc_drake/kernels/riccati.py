@@ -34,6 +34,39 @@ def _symmetric_copy(matrix, out):
 
 
 @njit(cache=True, nogil=True)
+def _free_set_workspace(n, m):
+    """The scratch of a free-set recursion: Q_ux (m, n), the next V (n, n), Q_uu's free
+    block (m, m), its factor (m, m), a column and its solution (m), the free indices (m)."""
+    return (np.empty((m, n)), np.empty((n, n)), np.empty((m, m)), np.empty((m, m)), np.empty(m),
+            np.empty(m), np.empty(m, dtype=np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _free_inputs(free, index):
+    """The indices of the free inputs (`free` (m,) bool) into `index`; returns how many."""
+    count = 0
+    for i in range(free.shape[0]):
+        if free[i]:
+            index[count] = i
+            count += 1
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _free_block(d, rows, product, index, count, quu):
+    """Q_uu's free block into quu[:count, :count]: d + rows' product on the free inputs
+    (`rows` (r, m), `product` (r, m): B and V B, or B's rows of v+ and G of them)."""
+    for r in range(count):
+        i = index[r]
+        for c in range(count):
+            j = index[c]
+            s = d[i, j]
+            for p in range(rows.shape[0]):
+                s += rows[p, i] * product[p, j]
+            quu[r, c] = s
+
+
+@njit(cache=True, nogil=True)
 def _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
     """K_f = -Q_uu,ff^-1 Q_ux,f into gains[k] (Q_uu,ff the leading count x count block of
     `quu`, Q_ux's rows in `cross`), by Cholesky, or Gaussian elimination with pivoting
@@ -66,13 +99,7 @@ def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains)
     _symmetric_copy(phi_xx, value)
     va = np.empty((n, n))
     vb = np.empty((n, m))
-    cross = np.empty((m, n))
-    new = np.empty((n, n))
-    quu = np.empty((m, m))
-    factor = np.empty((m, m))
-    column = np.empty(m)
-    solved = np.empty(m)
-    index = np.empty(m, dtype=np.int64)
+    cross, new, quu, factor, column, solved, index = _free_set_workspace(n, m)
     gains[:] = 0.0
     for k in range(num_knots - 1, -1, -1):
         for i in range(n):
@@ -98,20 +125,9 @@ def free_set_recursion(a, b, d, phi_xx, free, lxx, lux, has_lxx, has_lux, gains)
                 for p in range(n):
                     s += a[k, p, i] * va[p, j]
                 new[i, j] = s
-        count = 0
-        for i in range(m):
-            if free[k, i]:
-                index[count] = i
-                count += 1
+        count = _free_inputs(free[k], index)
         if count:
-            for r in range(count):
-                i = index[r]
-                for c in range(count):
-                    j = index[c]
-                    s = d[k, i, j]
-                    for p in range(n):
-                        s += b[k, p, i] * vb[p, j]
-                    quu[r, c] = s
+            _free_block(d[k], b[k], vb, index, count, quu)
             if not _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
                 return False
             for i in range(n):  # V -= Q_ux,f' Q_uu,ff^-1 Q_ux,f
@@ -256,13 +272,7 @@ def free_set_recursion_semi_implicit(a, b, h, d, phi_xx, free, gains):
     ga = np.empty((nq, n))
     top = np.empty((nq, n))
     gb = np.empty((nq, m))
-    cross = np.empty((m, n))
-    new = np.empty((n, n))
-    quu = np.empty((m, m))
-    factor = np.empty((m, m))
-    column = np.empty(m)
-    solved = np.empty(m)
-    index = np.empty(m, dtype=np.int64)
+    cross, new, quu, factor, column, solved, index = _free_set_workspace(n, m)
     gains[:] = 0.0
     for k in range(num_knots - 1, -1, -1):
         for i in range(n):
@@ -307,20 +317,9 @@ def free_set_recursion_semi_implicit(a, b, h, d, phi_xx, free, gains):
                 elif j < nq:
                     s += top[j, i]
                 new[i, j] = s
-        count = 0
-        for i in range(m):
-            if free[k, i]:
-                index[count] = i
-                count += 1
+        count = _free_inputs(free[k], index)
         if count:
-            for r in range(count):
-                i = index[r]
-                for c in range(count):
-                    j = index[c]
-                    s = d[k, i, j]
-                    for p in range(nq):
-                        s += b[k, nq + p, i] * gb[p, j]
-                    quu[r, c] = s
+            _free_block(d[k], b[k, nq:], gb, index, count, quu)  # B_low' (G B_low)
             if not _free_gains(k, count, index, quu, cross, gains, factor, column, solved):
                 return False
             for i in range(n):  # the lower triangle of V -= Q_ux,f' Q_uu,ff^-1 Q_ux,f
