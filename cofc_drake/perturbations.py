@@ -2,6 +2,7 @@
 perturbation input for plants that have none."""
 
 import dataclasses
+import sys
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem_, System
@@ -109,7 +110,7 @@ def make_pulse_source(pulses, size: int) -> TrajectorySource:
     return TrajectorySource(pulse_trajectory(pulses, size))
 
 
-@TemplateSystem.define("PerturbedActuation_")
+@TemplateSystem.define("PerturbedActuation_", scope=sys.modules[__name__])
 def PerturbedActuation_(T):
     class Impl(LeafSystem_[T]):
         """Adds a perturbation to an actuation signal: u_applied = actuation + perturbation.

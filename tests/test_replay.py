@@ -68,6 +68,7 @@ def as_bytes(rgb) -> tuple[int, int, int]:
     return tuple(int(255 * c) for c in rgb)
 
 
+@pytest.mark.browser
 def test_the_ur10_replay_at_a_pulse_shows_each_run_in_its_legend_colour_ghost_and_markers(tmp_path):
     experiment = Experiment(Ur10Case(), Ur10Scenario(cycles=1))
     experiment.solve()
@@ -102,6 +103,7 @@ def test_the_ur10_replay_at_a_pulse_shows_each_run_in_its_legend_colour_ghost_an
     assert int(after["red"].sum()) < 0.05 * counts["red"]  # the markers go when the pulse ends
 
 
+@pytest.mark.browser
 def test_the_joint_replay_at_a_pulse_shows_the_runs_ghost_and_marker(tmp_path, vsa_scenario):
     experiment = vsa_experiment_for(vsa_scenario, horizon=2.0, max_iterations=60)
     page = write_replay(experiment, tmp_path / "replay.html")

@@ -16,6 +16,8 @@ exact derivatives through the symbolic form.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pydrake.math as drake_math
 from pydrake.systems.framework import LeafSystem_
@@ -27,7 +29,7 @@ from cofc_drake.problem import OptimalControlProblem
 GRAVITY = 9.81  # [m/s^2]
 
 
-@TemplateSystem.define("PlanarQuadrotor_")
+@TemplateSystem.define("PlanarQuadrotor_", scope=sys.modules[__name__])
 def PlanarQuadrotor_(T):
     class Impl(LeafSystem_[T]):
         """A quadrotor in the vertical x-z plane driven by the thrusts of its two rotors.
@@ -96,7 +98,7 @@ PlanarQuadrotor = PlanarQuadrotor_[None]
 """The float instantiation of PlanarQuadrotor_."""
 
 
-@TemplateSystem.define("TwoLinkArm_")
+@TemplateSystem.define("TwoLinkArm_", scope=sys.modules[__name__])
 def TwoLinkArm_(T):
     class Impl(LeafSystem_[T]):
         """A double pendulum with a motor at each joint: point masses at the link ends.

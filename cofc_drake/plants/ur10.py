@@ -15,6 +15,7 @@ import dataclasses
 import hashlib
 import importlib.resources
 import pathlib
+import sys
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -163,7 +164,7 @@ def make_ur10_plant(*, model_error: ModelError | None = None, builder=None) -> M
     return plant
 
 
-@TemplateSystem.define("ComputedTorqueModel_", T_list=[float, AutoDiffXd])
+@TemplateSystem.define("ComputedTorqueModel_", T_list=[float, AutoDiffXd], scope=sys.modules[__name__])
 def ComputedTorqueModel_(T):
     class Impl(LeafSystem_[T]):
         """The controller's model (25): x = [q, qdot], xdot = [qdot; M(q)^-1 u].

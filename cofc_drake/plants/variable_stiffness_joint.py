@@ -1,6 +1,7 @@
 """The variable-stiffness joint of the paper's case study (Section IV, eq. (22))."""
 
 import dataclasses
+import sys
 
 import numpy as np
 import pydrake.math as drake_math
@@ -53,7 +54,7 @@ class VariableStiffnessJointParams:
         return bool(1.0 - self.eps * x[2] >= 0.5 * (1.0 - self.eps))
 
 
-@TemplateSystem.define("VariableStiffnessJoint_")
+@TemplateSystem.define("VariableStiffnessJoint_", scope=sys.modules[__name__])
 def VariableStiffnessJoint_(T):
     class Impl(LeafSystem_[T]):
         """A compliant joint whose leaf-spring length sets its stiffness, eq. (22).
