@@ -33,6 +33,13 @@ def test_compiled_step_and_rollout_equal_the_python_loops(integrator):
     # a strided, read-only view is accepted (copied to the compiled layout), not recompiled for
     view = np.broadcast_to(x0, (2, 4))[0]
     np.testing.assert_allclose(fast.step(view, u[0]), slow.step(view, u[0]), rtol=1e-14, atol=1e-14)
+    # the map's Jacobians A, B in machine code too (the symbolic [f_x, f_u] chained through
+    # the integrator's stages), equal to numpy's chain of the same Jacobian
+    assert fast.loops.has_jacobians
+    points, inputs, times = rng.uniform(-1, 1, (7, 4)), rng.uniform(-2, 2, (7, 1)), 0.01 * np.arange(7)
+    for got, expected in zip(fast.steps_and_jacobians(points, inputs, times),
+                             slow.steps_and_jacobians(points, inputs, times), strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
 
 
 # a 1 s horizon leaves most of the joint's energy: the solve says so

@@ -121,8 +121,9 @@ def test_planar_quadrotor_default_solve_matches_the_best_snopt_optimum():
 
 
 def test_two_link_arm_default_solve_matches_the_best_snopt_optimum():
-    """Measured on the 10 ms grid: SNOPT from zero and from the lower bound ends at 41.35,
-    an arm that never swings up; from the upper bound and random starts at 0.1418."""
+    """Measured on the 20 ms grid: SNOPT from zero and from the lower bound ends at 41.70,
+    an arm that never swings up, from random 0 at 38.74, from the upper bound at 0.14215
+    (the best of these starts; random 2 ends unconverged at 0.16-0.18)."""
     problem = make_two_link_arm_problem(time_step=0.02)
     ours, references = default_and_snopt(problem, ("zero", "upper bound", "random 0"))
     best = min(r.cost for r in references.values())

@@ -211,7 +211,7 @@ class DiscreteDynamics:
                                  steps_and_jacobians=self._python_steps_and_jacobians)
             source = None
             if self._compiled and self._field is not None:
-                source = FieldSource.of_expressions(self._field.f_texts)
+                source = FieldSource.of_expressions(self._field.f_texts, self._field.jacobian_texts)
             elif self._compiled and hasattr(self._batch, "compiled_field"):
                 source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
             compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs)

@@ -78,6 +78,7 @@ class SymbolicVectorField:
             raise ValueError("expressions too large to compile")
         self.num_states, self.num_inputs = n, m
         self.f_texts = f_text  # f's expressions in X[i], U[j], T (`cofc_drake.kernels.compiler`)
+        self.jacobian_texts = j_text  # [f_x, f_u]'s, row by row (n rows of n + m)
         self._f_scalar = self._compile(f_text, _SCALAR_NAMESPACE)
         self._f_vector = self._compile(f_text, _VECTOR_NAMESPACE)
         self._j_vector = self._compile(j_text, _VECTOR_NAMESPACE)

@@ -41,6 +41,8 @@ STUB_IMPORT = "from cofc_drake.kernels.plant import"
 """The line of a template that imports the stubs; a compiled module defines them instead."""
 STEPS = {"rk4": "rk4_step", "semi_implicit_euler": "semi_implicit_euler_step"}
 """The integrator kernel of each `DiscreteDynamics` integrator."""
+_JACOBIAN_KERNELS = {"rk4": "rk4_steps_and_jacobians", "semi_implicit_euler": "steps_and_jacobians"}
+"""The kernel of `cofc_drake.kernels.loops` giving each integrator's map with its A and B."""
 
 _HEADER = '''"""Compiled by cofc_drake.kernels.compiler for one vector field; safe to delete."""
 import math
@@ -148,17 +150,19 @@ class CompiledLoops:
     @property
     def has_jacobians(self) -> bool:
         """Whether the plant's Jacobian is compiled (``field_jacobian``): `steps_and_jacobians`
-        in machine code for semi-implicit Euler, and `sweep_iteration`."""
+        in machine code for either integrator, and for semi-implicit Euler `sweep_iteration`."""
         return hasattr(self._module, "field_jacobian")
 
     def steps_and_jacobians(self, x, u, t, h: float, *, integrator: str):
-        if self.has_jacobians and integrator == "semi_implicit_euler":
-            return self._module.steps_and_jacobians(_array(x), _array(u), _array(t), float(h))
+        if self.has_jacobians and integrator in _JACOBIAN_KERNELS:
+            kernel = getattr(self._module, _JACOBIAN_KERNELS[integrator])
+            return kernel(_array(x), _array(u), _array(t), float(h))
         return self.fallback.steps_and_jacobians(x, u, t, h, integrator=integrator)
 
     @property
     def has_iteration(self) -> bool:
-        """Whether `sweep_iteration` runs (the plant's Jacobian compiled)."""
+        """Whether `sweep_iteration` runs (the plant's Jacobian compiled; it is the
+        semi-implicit Euler map's, see `cofc_drake.kernels.loops.sweep_iteration`)."""
         return self.has_jacobians
 
     def sweep_iteration(self, x_measured, u_measured, u_plan, t0: float, h: float, q, x_ref, w, u_ref,
@@ -180,9 +184,9 @@ class CompiledLoops:
             float(alpha), _array(u_min), _array(u_max), float(t0), float(h))
 
 
-def _warm_up(module, n: int, m: int) -> None:
-    """Compiles (or loads) every kernel of a compiled module for float64 arrays by calling
-    it on zeros."""
+def _warm_up(module, n: int, m: int, integrator: str) -> None:
+    """Compiles (or loads) every kernel of a compiled module that `integrator` uses, for
+    float64 arrays, by calling it on zeros."""
     x, u = np.zeros((3, n)), np.zeros((2, m))
     module.step(x[0], u[0], 0.0, 0.01, np.empty(n))  # on its own too, as Python calls it (not only inlined)
     module.rollout(x[0], u, 0.0, 0.01)
@@ -198,7 +202,8 @@ def _warm_up(module, n: int, m: int) -> None:
                              -2.0 * np.ones((2, m)), -np.ones((2, m)), np.ones((2, m)), -np.ones(m),
                              np.ones(m), 0.0, 0.01)
     if hasattr(module, "field_jacobian"):
-        module.steps_and_jacobians(x[:2] + 0.1, u, np.zeros(2), 0.01)
+        getattr(module, _JACOBIAN_KERNELS[integrator])(x[:2] + 0.1, u, np.zeros(2), 0.01)
+    if hasattr(module, "field_jacobian") and integrator == "semi_implicit_euler":
         zero_n, zero_m = np.zeros(n), np.zeros(m)
         module.sweep_iteration(zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n),
                                zero_n, zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, 1e-12, -np.ones(m), np.ones(m))
@@ -218,12 +223,12 @@ def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: in
     digest = hashlib.sha256((_VERSION + source + dependencies).encode()).hexdigest()[:20]
     if digest not in _LOADED:
         _LOADED[digest] = _compiled_module(f"cofc_drake_compiled_{digest}", source, field.num_states,
-                                           num_inputs)
+                                           num_inputs, integrator)
     module = _LOADED[digest]
     return None if module is None else CompiledLoops(module, fallback)
 
 
-def _compiled_module(name: str, source: str, num_states: int, num_inputs: int):
+def _compiled_module(name: str, source: str, num_states: int, num_inputs: int, integrator: str):
     directory = cache_directory()
     try:
         require_private(directory)
@@ -236,7 +241,7 @@ def _compiled_module(name: str, source: str, num_states: int, num_inputs: int):
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module  # numba's cache locates functions through their module
             spec.loader.exec_module(module)
-            _warm_up(module, num_states, num_inputs)
+            _warm_up(module, num_states, num_inputs, integrator)
         return module
     except Exception as error:  # no numba, an unwritable cache, an expression numba rejects
         warnings.warn(f"the compiled loops are not available ({type(error).__name__}: {error}); "

@@ -183,6 +183,58 @@ def steps_and_jacobians(x, u, t, h):
 
 
 @njit(cache=True, nogil=True)
+def rk4_steps_and_jacobians(x, u, t, h):
+    """Classical Runge-Kutta 4 for K points: x_next (K, n), A (K, n, n), B (K, n, m), each
+    stage's derivative d(k_s)/d(x, u) chained from f's Jacobian [f_x, f_u] at its point."""
+    num, n, m = x.shape[0], x.shape[1], u.shape[1]
+    width = n + m
+    x_next = np.empty((num, n))
+    a = np.empty((num, n, n))
+    b = np.empty((num, n, m))
+    k = np.empty(n)
+    jac = np.empty((n, width))
+    point = np.empty(n)
+    d_point = np.empty((n, width))  # d(point)/d(x, u) of the stage's point
+    dk = np.empty((n, width))
+    k_sum = np.empty(n)
+    dk_sum = np.empty((n, width))
+    for p in range(num):
+        for i in range(n):
+            point[i] = x[p, i]
+            k_sum[i] = 0.0
+            for j in range(width):
+                d_point[i, j] = 1.0 if i == j else 0.0
+                dk_sum[i, j] = 0.0
+        for stage in range(4):
+            weight = 1.0 if stage == 0 or stage == 3 else 2.0
+            offset = 0.0 if stage == 0 else (1.0 if stage == 3 else 0.5)
+            field_jacobian(point, u[p], t[p] + offset * h, k, jac)
+            for i in range(n):  # dk = f_x d_point + [0, f_u]
+                for j in range(width):
+                    value = jac[i, j] if j >= n else 0.0
+                    for c in range(n):
+                        value += jac[i, c] * d_point[c, j]
+                    dk[i, j] = value
+                k_sum[i] += weight * k[i]
+                for j in range(width):
+                    dk_sum[i, j] += weight * dk[i, j]
+            if stage < 3:
+                scale = h if stage == 2 else 0.5 * h
+                for i in range(n):
+                    point[i] = x[p, i] + scale * k[i]
+                    for j in range(width):
+                        d_point[i, j] = (1.0 if i == j else 0.0) + scale * dk[i, j]
+        sixth = h / 6.0
+        for i in range(n):
+            x_next[p, i] = x[p, i] + sixth * k_sum[i]
+            for j in range(n):
+                a[p, i, j] = (1.0 if i == j else 0.0) + sixth * dk_sum[i, j]
+            for j in range(m):
+                b[p, i, j] = sixth * dk_sum[i, n + j]
+    return x_next, a, b
+
+
+@njit(cache=True, nogil=True)
 def _euler_step_and_jacobian(x, xdot, jac, h, x_next, a, b):
     """Semi-implicit Euler from x with f(x) = xdot and [f_x, f_u] = jac: x_next, A, B."""
     n, m = x.shape[0], b.shape[1]
