@@ -21,6 +21,8 @@ from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
 from cofc_drake.experiment import Experiment, with_changes
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 
+pytest_plugins = ("pytester",)  # the golden plugin's own sessions (tests/test_testing.py)
+
 PENDULUM_VELOCITY_LIMIT = 7.0  # [rad/s]; the unbounded swing-up reaches 7.7 on its way up
 
 

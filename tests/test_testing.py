@@ -5,6 +5,7 @@ import json
 import pathlib
 import subprocess
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -292,9 +293,18 @@ class _HoldPolicy(Policy):
         return Decision(np.full(self.num_inputs, 0.25), QPStatus.SOLVED)
 
 
-def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
-    help_text = subprocess.run([sys.executable, "-m", "pytest", "--help"], capture_output=True, text=True,
-                               timeout=120).stdout
+def test_the_plugin_is_registered_and_records_only_when_asked(pytester, monkeypatch):
+    """The plugin as the installed package registers it (its pytest11 entry point), in
+    sessions of pytest run in this process on a user's suite in `pytester`'s folder."""
+    tmp_path = pytester.path
+
+    def pytest(*args, cwd=tmp_path):
+        with monkeypatch.context() as scope:
+            scope.chdir(cwd)
+            result = pytester.runpytest_inprocess("-q", "-p", "no:cacheprovider", *args)
+        return types.SimpleNamespace(returncode=result.ret, stdout=str(result.stdout))
+
+    help_text = pytest("--help").stdout
     assert "--update-goldens" in help_text and "--golden-plots" in help_text and "--list-goldens" in help_text
     (tmp_path / "tests").mkdir()
     (tmp_path / "tests" / "test_user.py").write_text(
@@ -314,10 +324,6 @@ def test_the_plugin_is_registered_and_records_only_when_asked(tmp_path):
         "    return {'x': (float(request.config.getoption('--offset')) * 2, 0.0)} "
         "if request.config.getoption('--offset') == '0.25' else {}\n")
     (tmp_path / "pytest.ini").write_text("[pytest]\n")
-
-    def pytest(*args, cwd=tmp_path):
-        return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args],
-                              cwd=cwd, capture_output=True, text=True, timeout=120)
 
     missing = pytest()
     assert missing.returncode != 0
