@@ -30,11 +30,6 @@ from cofc_drake.kernels.source import FieldSource
 
 # Classical RK4 as (weight in the sum, time offset of the stage, scale of the next stage point).
 _RK4_STAGES = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
-COMPILED_JACOBIAN_CHARS = 20_000
-"""The longest symbolic Jacobian [f_x, f_u] (characters of its expressions) compiled with
-the loops; a longer one keeps numpy's. numba compiles about 1 ms per character on the
-project's VM, once per plant and machine: 5 s for the two-link arm's 4,500, 100 s for
-Drake's quadrotor's 105,000."""
 
 
 def control_input_port(system: System, input_port: str | InputPort | None = None) -> InputPort:
@@ -101,9 +96,10 @@ class DiscreteDynamics:
         compiled: With the symbolic form, or a system that gives its f as source
             (``compiled_field()``, as `ComputedTorqueModel`), run the sequential loops (a
             step, a roll-out, the solvers' forward passes, and A, B of either integrator
-            where f's Jacobian is compiled too: the system's own, or a symbolic one of at
-            most `COMPILED_JACOBIAN_CHARS`) as numba-compiled code (`cofc_drake.kernels`;
-            20-40x faster, equal to rounding); False keeps them in Python.
+            where f's Jacobian compiles too: the system's own, or a symbolic one no
+            longer than `cofc_drake.kernels.source.MAX_JACOBIAN_CHARS`) as numba-compiled
+            code (`cofc_drake.kernels`; 20-40x faster, equal to rounding); False keeps
+            them in Python.
     """
 
     def __init__(self, system: System, *, time_step: float, input_port=None, context=None,
@@ -217,10 +213,7 @@ class DiscreteDynamics:
                                  steps_and_jacobians=self._python_steps_and_jacobians)
             source = None
             if self._compiled and self._field is not None:
-                jacobian = self._field.jacobian_texts
-                if sum(map(len, jacobian)) > COMPILED_JACOBIAN_CHARS:
-                    jacobian = None
-                source = FieldSource.of_expressions(self._field.f_texts, jacobian)
+                source = FieldSource.of_expressions(self._field.f_texts, self._field.jacobian_texts)
             elif self._compiled and hasattr(self._batch, "compiled_field"):
                 source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
             compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs)
