@@ -26,7 +26,6 @@ from cofc_drake.dynamics.pinocchio_bridge import MultibodyPlantField
 from cofc_drake.dynamics.symbolic_field import SymbolicVectorField
 from cofc_drake.kernels.compiler import load_kernels
 from cofc_drake.kernels.python import PythonLoops
-from cofc_drake.kernels.source import FieldSource
 
 # Classical RK4 as (weight in the sum, time offset of the stage, scale of the next stage point).
 _RK4_STAGES = ((1.0, 0.0, 0.5), (2.0, 0.5, 0.5), (2.0, 0.5, 1.0), (1.0, 1.0, None))
@@ -211,12 +210,13 @@ class DiscreteDynamics:
         if self._loops is None:
             python = PythonLoops(step=self._python_step, rollout=self._python_rollout,
                                  steps_and_jacobians=self._python_steps_and_jacobians)
-            source = None
+            source, jacobian = None, None
             if self._compiled and self._field is not None:
-                source = FieldSource.of_expressions(self._field.f_texts, self._field.jacobian_texts)
+                source, jacobian = self._field.f_texts, self._field.jacobian_texts
             elif self._compiled and hasattr(self._batch, "compiled_field"):
                 source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
-            compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs)
+            compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs,
+                                                                 jacobian_texts=jacobian)
             if compiled is not None:  # what it cannot do goes to numpy, on its own step
                 compiled.fallback = PythonLoops(step=compiled.step, rollout=compiled.rollout,
                                                 steps_and_jacobians=self._python_steps_and_jacobians)

@@ -210,12 +210,17 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int, *,
-                 fallback=None) -> CompiledLoops | None:
+                 jacobian_texts: list[str] | None = None, fallback=None) -> CompiledLoops | None:
     """The loops of `module_source`, compiled (or loaded from the cache) and run once on
     zeros here, as `CompiledLoops` over `fallback` (a `PythonLoops`), or None, with a
-    warning, when numba cannot compile them."""
+    warning, when numba cannot compile them. A `field` given as f's expressions comes
+    with its Jacobian's, if any, as `jacobian_texts` (`FieldSource.of_expressions`)."""
     if not isinstance(field, FieldSource):
-        field = FieldSource.of_expressions(field)
+        try:
+            field = FieldSource.of_expressions(field, jacobian_texts)
+        except ValueError as error:  # an expression that does not parse
+            _unavailable(error, stacklevel=3)
+            return None
     source = module_source(field, integrator)
     # numba's cache does not see a change in the functions a module calls: the kernels'
     # own sources are part of the name, so that a new version compiles afresh
@@ -244,6 +249,12 @@ def _compiled_module(name: str, source: str, num_states: int, num_inputs: int, i
             _warm_up(module, num_states, num_inputs, integrator)
         return module
     except Exception as error:  # no numba, an unwritable cache, an expression numba rejects
-        warnings.warn(f"the compiled loops are not available ({type(error).__name__}: {error}); "
-                      "using the Python loops", RuntimeWarning, stacklevel=3)
+        _unavailable(error, stacklevel=4)
         return None
+
+
+def _unavailable(error: Exception, *, stacklevel: int) -> None:
+    """Warns, at the caller of `load_kernels` (`stacklevel` counted from here), that `error`
+    leaves the Python loops in use."""
+    warnings.warn(f"the compiled loops are not available ({type(error).__name__}: {error}); "
+                  "using the Python loops", RuntimeWarning, stacklevel=stacklevel)
