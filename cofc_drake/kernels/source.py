@@ -32,7 +32,8 @@ class FieldSource:
         once, they are longer than `MAX_JACOBIAN_CHARS`.
 
         Raises:
-            ValueError: for `jacobian_texts` that are not n (n + m) expressions (m >= 1).
+            ValueError: for a text that is not one Python expression, or `jacobian_texts`
+                that are not n (n + m) expressions (m >= 1).
         """
         n = len(f_texts)
         field = _assignments(*common_subexpressions(f_texts), [f"out[{i}]" for i in range(n)])
