@@ -173,6 +173,44 @@ class Policy(abc.ABC):
         input u applied at t_k (only called when ``prepares``)."""
         return memory
 
+    def preparation(self, k: int, x: np.ndarray, u: np.ndarray, memory) -> Preparation | None:
+        """`prepare` as a `Preparation` for a real-time worker thread, when the law has one
+        (CII's compiled iteration); None (the default): the worker calls `prepare`."""
+        return None
+
+
+class Preparation(abc.ABC):
+    """A policy's `prepare`, made ready to run on a worker thread (`Policy.preparation`),
+    whose result the feedback can take as soon as `done` says so: compiled code signals
+    it (`cofc_drake.kernels.signals`), so the feedback need not wait for the worker to
+    return to the interpreter, which the simulation thread may hold meanwhile."""
+
+    @abc.abstractmethod
+    def run(self) -> None:
+        """Prepares (on the worker)."""
+
+    @abc.abstractmethod
+    def done(self) -> bool:
+        """Whether `memory` is ready."""
+
+    @abc.abstractmethod
+    def memory(self):
+        """The prepared memory, once `done`."""
+
+    @property
+    @abc.abstractmethod
+    def seconds(self) -> float:
+        """Wall time of the preparation [s], once `done`."""
+
+
+def _run_on_worker(policy: Policy, *request):
+    """What a worker thread runs: a `Preparation` (returned when it has run), or the
+    policy's `prepare` on (k, x, u, memory)."""
+    if len(request) == 1:
+        request[0].run()
+        return request[0]
+    return policy.prepare(*request)
+
 
 class ImmutableMemory:
     """A base for memory objects, which the `Policy` contract makes immutable: a copy of a
@@ -192,15 +230,36 @@ class _SegmentMemory(tuple, ImmutableMemory):
     """(segment, that segment's memory) of a `SchedulePolicy` (never changed: copies share it)."""
 
 
+class _SegmentPreparation(Preparation):
+    """A segment policy's `Preparation`, its memory tagged with the segment (`SchedulePolicy`)."""
+
+    def __init__(self, index: int, inner: Preparation):
+        self._index, self._inner = index, inner
+
+    def run(self) -> None:
+        self._inner.run()
+
+    def done(self) -> bool:
+        return self._inner.done()
+
+    def memory(self):
+        return _SegmentMemory((self._index, self._inner.memory()))
+
+    @property
+    def seconds(self) -> float:
+        return self._inner.seconds
+
+
 class _Pending:
     """A preparation running on the worker, with its wall-clock deadline.
 
     Contexts are copied by deepcopy; a copy shares the running preparation.
     """
 
-    def __init__(self, future: concurrent.futures.Future, deadline: float):
+    def __init__(self, future: concurrent.futures.Future, deadline: float, job: Preparation | None = None):
         self.future = future
         self.deadline = deadline
+        self.job = job
 
     def __deepcopy__(self, memo):
         return self
@@ -387,7 +446,7 @@ class PolicyController(LeafSystem):
             self._processes = (self._executor.process,)
         else:
             policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
-            self._executor = ThreadPreparer(lambda k, x, u, memory: policy.prepare(k, x, u, memory),
+            self._executor = ThreadPreparer(lambda *request: _run_on_worker(policy, *request),
                                             backup_delay=_BACKUP_DELAY_PERIODS * policy.time_step)
             self._processes = ()
         self._worker = worker
@@ -517,10 +576,15 @@ class PolicyController(LeafSystem):
     def _collect(self, pending: _Pending, memory):
         """(memory, pending, misses, seconds) after waiting for a pending preparation until its
         deadline; a failed preparation is dropped (the previous memory stays)."""
+        job = pending.job
+        if job is not None and job.done():  # its worker may still wait for the interpreter
+            return job.memory(), None, 0, job.seconds
         try:
             remaining = max(pending.deadline - self._clock(), 0.0)
             prepared, seconds = pending.future.result(timeout=remaining)
         except concurrent.futures.TimeoutError:
+            if job is not None and job.done():  # finished in time, its worker not yet back
+                return job.memory(), None, 0, job.seconds
             pending.deadline = self._clock() + self._deadline
             return memory, pending, 1, 0.0
         except _WORKER_FAILURES:
@@ -532,6 +596,8 @@ class PolicyController(LeafSystem):
                 raise
             self._replace_process_worker(error)
             return memory, None, 0, 0.0
+        if job is not None:
+            return job.memory(), None, 0, job.seconds
         return prepared, None, 0, seconds
 
     def _preparation(self, context, state):
@@ -551,8 +617,14 @@ class PolicyController(LeafSystem):
             return EventStatus.Succeeded()
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
             return EventStatus.DidNothing()  # a late preparation is still running
+        job = None
+        if self._worker == "thread":
+            try:
+                job = self._policy.preparation(*request, memory)
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+                return EventStatus.DidNothing()  # the next feedback uses the previous memory
         try:
-            future = self._executor.submit(*request, memory)
+            future = self._executor.submit(*((job,) if job is not None else (*request, memory)))
         except concurrent.futures.BrokenExecutor as error:  # the process died
             self._replace_process_worker(error)
             return self._preparation(context, state)
@@ -560,7 +632,7 @@ class PolicyController(LeafSystem):
             self._executor = None
             return self._preparation(context, state)
         state.get_mutable_abstract_state(self._pending_index).set_value(
-            _Pending(future, self._clock() + self._deadline))
+            _Pending(future, self._clock() + self._deadline, job))
         return EventStatus.Succeeded()
 
 
@@ -640,3 +712,11 @@ class SchedulePolicy(Policy):
         if not policy.prepares or k - offset + 1 >= policy.num_knots:
             return memory  # the next knot starts another segment (or none): nothing to prepare
         return _SegmentMemory((index, policy.prepare(k - offset, x, u, inner)))
+
+    def preparation(self, k, x, u, memory):
+        index, inner = memory
+        offset, policy = self.entries[index]
+        if not policy.prepares or k - offset + 1 >= policy.num_knots:
+            return None
+        job = policy.preparation(k - offset, x, u, inner)
+        return None if job is None else _SegmentPreparation(index, job)

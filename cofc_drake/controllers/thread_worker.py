@@ -67,8 +67,8 @@ def _core_sets(threads: int) -> list[set[int] | None]:
 
 
 class ThreadPreparer:
-    """Runs ``prepare(k, x, u, memory)`` on the first free of `threads` threads; `submit`
-    returns a future of (prepared memory, seconds it ran).
+    """Runs ``prepare(*args)`` (a policy's: k, x, u, memory) on the first free of `threads`
+    threads; ``submit(*args)`` returns a future of (its result, seconds it ran).
 
     Args:
         prepare: The policy's ``prepare``.
@@ -110,13 +110,13 @@ class ThreadPreparer:
     def threads(self) -> tuple[threading.Thread, ...]:
         return self._threads
 
-    def submit(self, k, x, u, memory) -> concurrent.futures.Future:
-        """Offers a preparation to every thread.
+    def submit(self, *args) -> concurrent.futures.Future:
+        """Offers ``prepare(*args)`` to every thread.
 
         Raises:
             RuntimeError: after `shutdown`.
         """
-        job = _Job(concurrent.futures.Future(), (k, x, u, memory))
+        job = _Job(concurrent.futures.Future(), args)
         with self._lock:
             if self._closed:
                 raise RuntimeError("the preparation threads have been shut down")

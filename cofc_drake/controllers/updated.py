@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
 from cofc_drake._validation import require_count
-from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
+from cofc_drake.controllers.base import (
+    Decision,
+    ImmutableMemory,
+    Policy,
+    PolicyController,
+    Preparation,
+    SchedulePolicy,
+)
 from cofc_drake.controllers.offline import check_problem_and_solution
 from cofc_drake.controllers.state_bounds import OneStepStateBounds, bounded_decision
 from cofc_drake.costs import QuadraticCostToGo
@@ -171,29 +179,55 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         return Decision(np.clip(u_plan[i] + result.x, self.u_min, self.u_max), result.status,
                         dataclasses.replace(memory, working_set=self._qp.working_set))
 
-    def prepare(self, k, x, u, memory):
-        """Step (P): the plan for knots k+1..N-1 from the state x measured at t_k and the input u
-        applied there (nothing to do at the last knot). Where the plan does not reach
-        (outrun after missed preparations), the offline plan's inputs fill the window."""
-        p, solver, plan = self.problem, self._solver, memory.plan
+    def _window(self, k, memory):
+        """(start, u_plan, terminal cost, Jacobian age) of the preparation at knot k, or None
+        when there is nothing to prepare (see `prepare`)."""
+        p, plan = self.problem, memory.plan
         if k + 1 >= p.num_knots or k < plan.start_knot - 1:
-            return memory
+            return None
         start = k + 1
         cap = self.max_horizon_knots
         end = p.num_knots if cap is None else min(p.num_knots, start + cap)
         u_plan = plan.u[start - plan.start_knot:][:end - start]
         if len(u_plan) < end - start:  # the capped window moved on: extend it by the offline plan
             u_plan = np.vstack([u_plan, self.solution.u[start + len(u_plan):end]])
-        terminal = None
-        if end < p.num_knots:
-            terminal = self._cost_to_go(end)
+        terminal = self._cost_to_go(end) if end < p.num_knots else None
         age = memory.jacobian_age + 1
         if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
             age = 0
+        return start, u_plan, terminal, age
+
+    def prepare(self, k, x, u, memory):
+        """Step (P): the plan for knots k+1..N-1 from the state x measured at t_k and the input u
+        applied there (nothing to do at the last knot). Where the plan does not reach
+        (outrun after missed preparations), the offline plan's inputs fill the window."""
+        window = self._window(k, memory)
+        if window is None:
+            return memory
+        start, u_plan, terminal, age = window
         if self.iterations == 1 and age == 0:  # the whole iteration as one compiled call
-            fused = solver.compiled_iteration(start, x, u, u_plan, terminal, memory.regularization)
+            fused = self._solver.compiled_iteration(start, x, u, u_plan, terminal, memory.regularization)
             if fused is not None:
                 return CiiMemory(fused[0], fused[1], memory.working_set, 0)
+        return self._iterate(k, x, u, memory, window)
+
+    def preparation(self, k, x, u, memory):
+        """`prepare` as a `Preparation` when it is one compiled call (one iteration, no
+        Jacobian reuse, a compiled model with quadratic costs): the feedback takes its plan
+        as soon as the compiled code signals it. None otherwise, or with nothing to prepare."""
+        window = self._window(k, memory)
+        if window is None or self.iterations != 1 or window[3] != 0:
+            return None
+        start, u_plan, terminal, _ = window
+        job = self._solver.iteration_job(start, x, u, u_plan, terminal, memory.regularization)
+        if job is None:
+            return None
+        return _CiiPreparation(job, memory, lambda: self._iterate(k, x, u, memory, window))
+
+    def _iterate(self, k, x, u, memory, window):
+        """`prepare` step by step in Python: `iterations` iterations of `linearize` and `improve`."""
+        p, solver, plan = self.problem, self._solver, memory.plan
+        start, u_plan, terminal, age = window
         x_next = p.dynamics.step(x, u, k * p.time_step)
         x_plan = p.dynamics.rollout(x_next, u_plan, t0=start * p.time_step)
         mu = memory.regularization
@@ -212,6 +246,34 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             x_plan, u_plan = new_plan.x, new_plan.u
             plan = new_plan
         return CiiMemory(new_plan, mu, memory.working_set, age)
+
+
+class _CiiPreparation(Preparation):
+    """CII's preparation as one compiled call (`CompiledIteration`); the step-by-step Python
+    path (`python`, run on the worker too) where the compiled one declines."""
+
+    def __init__(self, job, memory: CiiMemory, python):
+        self._job, self._working_set, self._python = job, memory.working_set, python
+        self._declined = None  # (memory, seconds) of the Python path
+
+    def run(self) -> None:
+        if self._job.run() < 0:
+            start = time.perf_counter()
+            prepared = self._python()
+            self._declined = (prepared, time.perf_counter() - start)
+
+    def done(self) -> bool:
+        return self._declined is not None or self._job.done()
+
+    def memory(self):
+        if self._declined is not None:
+            return self._declined[0]
+        plan, mu = self._job.result()
+        return CiiMemory(plan, mu, self._working_set, 0)
+
+    @property
+    def seconds(self) -> float:
+        return self._declined[1] if self._declined is not None else self._job.seconds
 
 
 class UpdatedConstrainedFeedbackController(PolicyController):

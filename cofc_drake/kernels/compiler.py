@@ -29,12 +29,13 @@ from cofc_drake.kernels.cache import (
     interrupted_writes_removed,
     require_private,
 )
+from cofc_drake.kernels.signals import new_signal
 from cofc_drake.kernels.source import FieldSource
 
 _VERSION = "4"  # part of the module's hash: a change of the header recompiles
 _TEMPLATES = ("cofc_drake.kernels.integrators", "cofc_drake.kernels.loops")
 """The modules whose text a compiled module holds, in this order."""
-_DEPENDENCIES = ("cofc_drake.kernels.qp", "cofc_drake.kernels.multibody")
+_DEPENDENCIES = ("cofc_drake.kernels.qp", "cofc_drake.kernels.multibody", "cofc_drake.kernels.signals")
 """The modules a compiled module calls: their text is part of its hash, because numba's
 cache does not see a change in the functions a module calls."""
 STUB_IMPORT = "from cofc_drake.kernels.plant import"
@@ -174,6 +175,17 @@ class CompiledLoops:
                                             float(factor), float(mu_min), float(mu_max), float(rounding),
                                             _array(u_min), _array(u_max))
 
+    def sweep_iteration_into(self, x_measured, u_measured, u_plan, t0: float, h: float, q, x_ref, w, u_ref,
+                             big_r, small_r, x_bar, floor: float, mu: float, factor: float, mu_min: float,
+                             mu_max: float, rounding: float, u_min, u_max, outputs, signal) -> int:
+        """`sweep_iteration` into `outputs` (C-contiguous float64 arrays, as
+        `cofc_drake.kernels.loops.sweep_iteration_into` takes them), raising `signal`."""
+        arrays = [_array(v) for v in (x_measured, u_measured, u_plan)]
+        costs = [_array(v) for v in (q, x_ref, w, u_ref, big_r, small_r, x_bar)]
+        return self._module.sweep_iteration_into(
+            *arrays, float(t0), float(h), *costs, float(floor), float(mu), float(factor), float(mu_min),
+            float(mu_max), float(rounding), _array(u_min), _array(u_max), *outputs, signal)
+
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))
 
@@ -182,6 +194,13 @@ class CompiledLoops:
         return self._module.gains_rollout(
             _array(plan_x), _array(plan_u), _array(du), _array(gains), _array(a), _array(b),
             float(alpha), _array(u_min), _array(u_max), float(t0), float(h))
+
+
+def iteration_shapes(num: int, n: int, m: int) -> tuple:
+    """The shapes of `sweep_iteration_into`'s outputs for `num` knots, n states and m inputs:
+    x_lin, x, u, H, G, g, R, r, [status, cost, mu], A, B, l_x, l_u, phi_x."""
+    return ((num + 1, n), (num + 1, n), (num, m), (num, m, m), (num, m, n), (num, m), (num + 1, n, n),
+            (num + 1, n), (3,), (num, n, n), (num, n, m), (num, n), (num, m), (n,))
 
 
 def _warm_up(module, n: int, m: int, integrator: str) -> None:
@@ -205,8 +224,11 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
         getattr(module, _JACOBIAN_KERNELS[integrator])(x[:2] + 0.1, u, np.zeros(2), 0.01)
     if hasattr(module, "field_jacobian") and integrator == "semi_implicit_euler":
         zero_n, zero_m = np.zeros(n), np.zeros(m)
-        module.sweep_iteration(zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n),
-                               zero_n, zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, 1e-12, -np.ones(m), np.ones(m))
+        args = (zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n), zero_n,
+                zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, 1e-12, -np.ones(m), np.ones(m))
+        module.sweep_iteration(*args)
+        outputs = [np.empty(shape) for shape in iteration_shapes(2, n, m)]
+        module.sweep_iteration_into(*args, *outputs, new_signal())
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int, *,

@@ -21,6 +21,7 @@ from numba import njit
 
 from cofc_drake.kernels.plant import field_jacobian, step  # a compiled module defines the plant's own
 from cofc_drake.kernels.qp import box_qp, cholesky
+from cofc_drake.kernels.signals import monotonic_ns, raise_signal
 
 
 @njit(cache=True, nogil=True)
@@ -531,3 +532,38 @@ def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, b
                     lx, lu, phi_x)
         mu = max(mu * factor, mu_min)
     return 0, x, x, u_plan, hess, gain, grad, R, r, cost, mu, a, b, lx, lu, phi_x
+
+
+@njit(cache=True, nogil=True)
+def sweep_iteration_into(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
+                         floor, mu, factor, mu_min, mu_max, rounding, u_min, u_max, x_lin, x, u, hess, gain,
+                         grad, R, r, scalars, a, b, lx, lu, phi_x, signal):
+    """`sweep_iteration` with its results written into the arrays given, in the order and
+    shapes it returns them (`scalars` takes [status, cost, mu]), then `signal` raised
+    (`cofc_drake.kernels.signals`): the thread that gave the arrays sees the result
+    without waiting for this call to return to the interpreter. Returns the status; on
+    -1 nothing is written and the signal stays down."""
+    start = monotonic_ns()
+    result = sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, big_r, small_r,
+                             x_bar, floor, mu, factor, mu_min, mu_max, rounding, u_min, u_max)
+    status = result[0]
+    if status < 0:
+        return status
+    x_lin[:] = result[1]
+    x[:] = result[2]
+    u[:] = result[3]
+    hess[:] = result[4]
+    gain[:] = result[5]
+    grad[:] = result[6]
+    R[:] = result[7]
+    r[:] = result[8]
+    scalars[0] = status
+    scalars[1] = result[9]
+    scalars[2] = result[10]
+    a[:] = result[11]
+    b[:] = result[12]
+    lx[:] = result[13]
+    lu[:] = result[14]
+    phi_x[:] = result[15]
+    raise_signal(signal, start)
+    return status

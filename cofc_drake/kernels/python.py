@@ -67,6 +67,9 @@ class PythonLoops:
     def sweep_iteration(self, *args, **kwargs):
         raise NotImplementedError("sweep_iteration runs compiled only (see has_iteration)")
 
+    def sweep_iteration_into(self, *args, **kwargs):
+        raise NotImplementedError("sweep_iteration_into runs compiled only (see has_iteration)")
+
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         """(11)-(12) from R_N = `R_end`, r_N = `r_end` (`value_recursion`)."""
         return value_recursion(a, lxx, lx, r_end, R_end)

@@ -59,6 +59,8 @@ import numpy as np
 from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, Trajectory, linearize
+from cofc_drake.kernels.compiler import iteration_shapes
+from cofc_drake.kernels.signals import new_signal, signal_seconds, signalled
 from cofc_drake.limits import require_work
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.progress import Progress
@@ -263,6 +265,59 @@ class Iterate(Trajectory):
     def cqp(self) -> CQPCoefficients:
         """The cQP (13) along the plan (CII's (19)-(21))."""
         return CQPCoefficients(self.hessian, self.feedback_gain, self.gradient)
+
+
+class CompiledIteration:
+    """One iteration of (14) from a measured state as one compiled call, made ready to run on
+    another thread (`SuccessiveApproximationSolver.iteration_job`).
+
+    `run` (any thread) writes the result into arrays made here and raises a signal from
+    the compiled code (`cofc_drake.kernels.signals`); `done` reads it, so the thread that
+    made the job sees the result without waiting for `run` to return to the interpreter;
+    `result` builds the plan from the arrays.
+    """
+
+    def __init__(self, solver: "SuccessiveApproximationSolver", start_knot: int, terminal_cost, args: tuple):
+        p = solver.problem
+        self._solver = solver
+        self._start_knot = start_knot
+        self._terminal_cost = terminal_cost
+        self._args = args
+        self._mu = args[13]
+        self._outputs = tuple(np.empty(shape) for shape in iteration_shapes(len(args[2]), p.num_states,
+                                                                            p.num_inputs))
+        self._signal = new_signal()
+
+    def run(self) -> int:
+        """The compiled iteration; returns its status: 1 a descent, 0 none, -1 declined (a
+        value that is not finite, or a cQP that is not positive definite)."""
+        return int(self._solver.problem.dynamics.loops.sweep_iteration_into(*self._args, self._outputs,
+                                                                             self._signal))
+
+    def done(self) -> bool:
+        """Whether the result is written (a declined iteration never is)."""
+        return bool(signalled(self._signal))
+
+    @property
+    def seconds(self) -> float:
+        """Wall time of the compiled call [s], once `done`."""
+        return signal_seconds(self._signal)
+
+    def result(self):
+        """(plan, next mu) once `done` (see `SuccessiveApproximationSolver.compiled_iteration`),
+        None when the iteration was declined or has not finished."""
+        if not self.done():
+            return None
+        solver = self._solver
+        _, x_new, u_new, hess, gain, grad, R, r, scalars, a, b, lx, lu, phi_x = self._outputs
+        status, cost, next_mu = int(scalars[0]), float(scalars[1]), float(scalars[2])
+        big_r = self._args[9]
+        # the model is taken along the roll-out x_lin; the plan is the moved one
+        model = Linearization(a, b, lx, lu, *solver._constant_hessians(len(u_new)), phi_x,
+                              0.5 * (big_r + big_r.T))
+        plan = Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=self._start_knot, u=u_new,
+                       x=x_new, R=R, r=r, cost=cost, terminal_cost=self._terminal_cost, model=model)
+        return plan, (next_mu if status == 1 else self._mu)
 
 
 class SuccessiveApproximationSolver:
@@ -642,7 +697,18 @@ class SuccessiveApproximationSolver:
         `linearize` and `improve` (`CompiledLoops.sweep_iteration`, equal to them to
         rounding). Returns (plan, next mu), the linearised plan and mu itself when no mu
         gives a descent; None when it cannot run compiled (no compiled Jacobians, costs
-        that are not quadratic, a QP the compiled box QP could not settle)."""
+        that are not quadratic, a QP the compiled box QP could not settle). The same as
+        `iteration_job` run here."""
+        job = self.iteration_job(start_knot, x_measured, u_measured, u, terminal_cost, mu)
+        if job is None:
+            return None
+        job.run()
+        return job.result()
+
+    def iteration_job(self, start_knot: int, x_measured: np.ndarray, u_measured: np.ndarray,
+                      u: np.ndarray, terminal_cost, mu: float) -> "CompiledIteration | None":
+        """`compiled_iteration` as a job for another thread (`CompiledIteration`), its
+        arguments and result arrays made here; None when it cannot run compiled."""
         costs = self._compiled_costs()
         if costs is None:
             return None
@@ -655,18 +721,10 @@ class SuccessiveApproximationSolver:
         else:
             big_r, small_r, x_bar = np.zeros((n, n)), np.zeros(n), np.zeros(n)
         q, x_ref, w, u_ref = costs
-        # the model is taken along the roll-out (returned second), the plan is the moved one
-        (status, _, x_new, u_new, hess, gain, grad, R, r, cost, next_mu, a, b, lx, lu,
-         phi_x) = p.dynamics.loops.sweep_iteration(
-            x_measured, u_measured, u, start_knot * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
-            opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
-            opts.max_regularization, opts.rounding_tolerance, p.u_min, p.u_max)
-        if status < 0:
-            return None
-        model = Linearization(a, b, lx, lu, *self._constant_hessians(len(u)), phi_x, 0.5 * (big_r + big_r.T))
-        plan = Iterate(hessian=hess, feedback_gain=gain, gradient=grad, start_knot=start_knot, u=u_new,
-                       x=x_new, R=R, r=r, cost=cost, terminal_cost=terminal_cost, model=model)
-        return plan, (next_mu if status == 1 else mu)
+        args = (x_measured, u_measured, u, start_knot * h, h, q, x_ref, w, u_ref, big_r, small_r, x_bar,
+                opts.min_eigenvalue, mu, opts.regularization_factor, opts.min_regularization,
+                opts.max_regularization, opts.rounding_tolerance, p.u_min, p.u_max)
+        return CompiledIteration(self, start_knot, terminal_cost, args)
 
     def _constant_hessians(self, num: int) -> tuple:
         """(l_xx, l_ux, l_uu) of the quadratic costs over `num` knots, read-only broadcasts

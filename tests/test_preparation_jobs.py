@@ -1,0 +1,143 @@
+"""CII's preparation as a job for a real-time worker thread (`Policy.preparation`): the same
+plan as `prepare`, a result the feedback takes when the compiled code signals it, and the
+Python path where the compiled one declines.
+
+The reference is `UpdatedConstrainedFeedbackPolicy.prepare` itself (and, for the declined
+job, its step-by-step Python path), on the UR10's first sub-task at 10 ms.
+"""
+
+import threading
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from cofc_drake.controllers import Preparation, SchedulePolicy, Status, UpdatedConstrainedFeedbackController
+from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
+from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
+from cofc_drake.kernels.signals import new_signal, raise_signal, signal_seconds, signalled
+from cofc_drake.solvers.solver import CompiledIteration, SuccessiveApproximationSolver
+
+PLAN_FIELDS = ("u", "x", "hessian", "feedback_gain", "gradient", "R", "r")
+
+
+@pytest.fixture(scope="module")
+def ur10():
+    problem = subtask_problem("AB", Ur10Scenario(time_step=0.01, plan_within_limits=False))
+    return problem, SuccessiveApproximationSolver(problem).solve()
+
+
+def _off_plan(memory, k):
+    local = k - memory.plan.start_knot
+    return memory.plan.x[local] + 1e-2 * np.sin(k + np.arange(12)), memory.plan.u[local]
+
+
+def _assert_same_memory(ours, theirs):
+    for name in PLAN_FIELDS:
+        np.testing.assert_array_equal(getattr(ours.plan, name), getattr(theirs.plan, name), err_msg=name)
+    np.testing.assert_array_equal(ours.plan.model.a, theirs.plan.model.a)
+    assert ours.plan.cost == theirs.plan.cost and ours.plan.start_knot == theirs.plan.start_knot
+    assert ours.regularization == theirs.regularization
+
+
+def test_a_signal_is_raised_after_what_was_written_and_times_the_call():
+    signal = new_signal()
+    assert not signalled(signal)
+    raise_signal(signal, 5)
+    assert signalled(signal) and signal[1] == 5 and signal[2] > 5
+    assert signal_seconds(signal) == pytest.approx((signal[2] - 5) * 1e-9)
+
+
+@pytest.mark.parametrize("cap", [10, None])
+def test_cii_preparation_job_gives_the_plan_of_prepare_bit_for_bit(ur10, cap):
+    """Over steps off the plan: the job is not done before it runs, is done after, and its
+    memory is exactly `prepare`'s (the same compiled call); its time is the call's."""
+    problem, solution = ur10
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=cap)
+    memory = policy.initial_memory()
+    for k in range(5):
+        x, u = _off_plan(memory, k)
+        job = policy.preparation(k, x, u, memory)
+        assert isinstance(job, Preparation) and not job.done()
+        job.run()
+        assert job.done() and 0.0 < job.seconds < 60.0
+        prepared = job.memory()
+        _assert_same_memory(prepared, policy.prepare(k, x, u, memory))
+        memory = prepared
+    last = problem.num_knots - 1
+    assert policy.preparation(last, *_off_plan(memory, memory.plan.start_knot), memory) is None
+
+
+def test_cii_has_no_job_where_its_preparation_is_not_one_compiled_call(ur10):
+    problem, solution = ur10
+    x, u = solution.x[0] + 1e-3, solution.u[0]
+    two = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=2)
+    assert two.preparation(0, x, u, two.initial_memory()) is None
+    reuse = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, jacobian_reuse=2)
+    memory = reuse.initial_memory()
+    assert reuse.preparation(0, x, u, memory) is not None  # the offline plan has no model: evaluated
+    memory = reuse.prepare(0, x, u, memory)
+    assert reuse.preparation(1, *_off_plan(memory, 1), memory) is None  # its Jacobians are reused
+
+
+def test_a_declined_compiled_iteration_runs_the_python_path_on_the_worker(ur10, monkeypatch):
+    problem, solution = ur10
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=10)
+    memory = policy.initial_memory()
+    x, u = _off_plan(memory, 0)
+    monkeypatch.setattr(CompiledIteration, "run", lambda self: -1)  # as for a cQP not positive definite
+    job = policy.preparation(0, x, u, memory)
+    job.run()
+    assert job.done() and job.seconds > 0.0
+    policy._solver._iteration_costs = False  # the step-by-step Python path
+    _assert_same_memory(job.memory(), policy.prepare(0, x, u, memory))
+
+
+def test_a_schedule_tags_its_segments_job(ur10):
+    problem, solution = ur10
+    schedule = SchedulePolicy([(problem, solution), (problem, solution)], make_policy=lambda p, s: (
+        UpdatedConstrainedFeedbackPolicy(p, solution=s, max_horizon_knots=10)))
+    memory = schedule.initial_memory()
+    x, u = solution.x[0] + 1e-3, solution.u[0]
+    job = schedule.preparation(0, x, u, memory)
+    job.run()
+    index, inner = job.memory()
+    expected_index, expected = schedule.prepare(0, x, u, memory)
+    assert index == expected_index == 0
+    _assert_same_memory(inner, expected)
+    assert schedule.preparation(problem.num_knots - 1, x, u, memory) is None  # the next segment's first knot
+
+
+def test_realtime_cii_takes_a_signalled_plan_while_its_worker_is_held(ur10, monkeypatch):
+    """The worker threads are held after the compiled call (as by a simulation that keeps
+    the interpreter): the feedback still takes each plan, misses no deadline, and plays
+    what deterministic mode plays."""
+    problem, solution = ur10
+    gate, compiled_run = threading.Event(), CompiledIteration.run
+
+    def held(self):
+        status = compiled_run(self)
+        gate.wait(60.0)
+        return status
+
+    def run(controller, steps):
+        context = controller.CreateDefaultContext()
+        controller.get_estimated_state_input_port().FixValue(context, solution.x[0] + 1e-3)
+        Simulator(controller, context).AdvanceTo((steps + 0.5) * solution.time_step)
+        return context
+
+    monkeypatch.setattr(CompiledIteration, "run", held)
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=0.5, budget=60.0)
+    try:
+        context = run(dut, 2)  # two preparations, one per worker thread, both held
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert status.deadline_misses == 0 and status.fallback == 0.0
+        assert dut.memory(context).plan.start_knot == 2
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+    finally:
+        gate.set()
+        dut.close()
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
+    reference = run(deterministic, 2)
+    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
