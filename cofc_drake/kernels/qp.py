@@ -25,6 +25,18 @@ MAX_ITERATIONS = 20
 
 
 @njit(cache=True, nogil=True)
+def finite_problem(H, g):
+    """Whether every entry of H and g is finite."""
+    for i in range(g.shape[0]):
+        if not math.isfinite(g[i]):
+            return False
+        for j in range(H.shape[1]):
+            if not math.isfinite(H[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def cholesky(M, L):
     """L L' = M (L lower triangular, its upper part zeroed); False if M is not positive
     definite (a pivot that is not > 0, NaN included)."""

@@ -14,7 +14,7 @@ import proxsuite
 
 from cofc_drake._validation import require_count
 from cofc_drake.kernels.cache import PACKAGE_CACHE, interrupted_writes_removed
-from cofc_drake.kernels.qp import box_qp_from, primal_active_set
+from cofc_drake.kernels.qp import box_qp_from, finite_problem, primal_active_set
 
 
 class QPStatus(enum.IntEnum):
@@ -165,29 +165,31 @@ class BoxQP:
         depends on the arguments only.
         """
         start = time.perf_counter()
-        if not (np.isfinite(gradient).all() and np.isfinite(hessian).all()):
+        hessian, gradient, lower, upper = (_float_array(a) for a in (hessian, gradient, lower, upper))
+        if not finite_problem(hessian if hessian.ndim == 2 else hessian.reshape(len(gradient), -1), gradient):
             # checked before any work: a non-finite gradient (an extreme state) would keep
             # the solver at its iteration cap
             return BoxQPResult(np.clip(np.zeros(len(gradient)), lower, upper), QPStatus.FAILED, 0,
                                time.perf_counter() - start)
         if working_set is not None:
-            self._working = np.array(working_set, dtype=int)
-            if initial_guess is None and not self._closed_form:
-                at_bounds = np.where(self._working < 0, lower, np.where(self._working > 0, upper, 0.0))
-                initial_guess = np.clip(at_bounds, lower, upper)
+            self._working = np.array(working_set, dtype=np.int64)
         if self._closed_form:
             x = np.minimum(np.maximum(-gradient / hessian.reshape(1), lower), upper)
             ok = bool(np.isfinite(x).all())
             return BoxQPResult(x, QPStatus.SOLVED if ok else QPStatus.FAILED, 0,
                                time.perf_counter() - start)
         if self._active_set:
-            solved = solve_box_qp_pdas(hessian, gradient, lower, upper, self._working)
+            problem = (hessian, gradient, lower, upper, self._working)
+            solved = _compiled_active_set(box_qp_from, *problem)
             if solved is None:
-                solved = solve_box_qp_primal(hessian, gradient, lower, upper, self._working)
+                solved = _compiled_active_set(primal_active_set, *problem, 5 * len(gradient) + 10)
             if solved is not None:
                 x, self._working, iterations = solved
                 return BoxQPResult(x, QPStatus.SOLVED, iterations, time.perf_counter() - start,
                                    inner_iterations=iterations)
+        if working_set is not None and initial_guess is None:
+            at_bounds = np.where(self._working < 0, lower, np.where(self._working > 0, upper, 0.0))
+            initial_guess = np.clip(at_bounds, lower, upper)
         vertex = _dominated_vertex(hessian, gradient, lower, upper)
         if vertex is not None:  # exact, and in O(m^2) whatever the size of the gradient
             self._working = np.where(gradient > 0.0, -1, 1)
@@ -268,6 +270,7 @@ def _load_compiled_active_sets() -> None:
         with interrupted_writes_removed(PACKAGE_CACHE):
             solve_box_qp_pdas(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
             solve_box_qp_primal(np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+            finite_problem(np.eye(2), np.ones(2))
         _ACTIVE_SETS_LOADED = True
 
 
@@ -299,9 +302,15 @@ def _compiled_active_set(method, hessian, gradient, lower, upper, working, *extr
     m = len(gradient)
     state = np.zeros(m, dtype=np.int64) if working is None else np.array(working, dtype=np.int64)
     x = np.empty(m)
-    arrays = (np.ascontiguousarray(a, dtype=float) for a in (hessian, gradient, lower, upper))
-    iterations = method(*arrays, state, x, *extra)
-    return (x, state.astype(int), int(iterations)) if iterations else None
+    iterations = method(*(_float_array(a) for a in (hessian, gradient, lower, upper)), state, x, *extra)
+    return (x, state, int(iterations)) if iterations else None
+
+
+def _float_array(values) -> np.ndarray:
+    """`values` as a C-contiguous float64 array (itself when it is one)."""
+    if type(values) is np.ndarray and values.dtype == np.float64 and values.flags.c_contiguous:
+        return values
+    return np.ascontiguousarray(values, dtype=np.float64)
 
 
 def solve_box_qp_active_set(hessian, gradient, lower, upper, working=None, *,
