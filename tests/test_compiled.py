@@ -122,7 +122,7 @@ def test_an_interrupted_compile_leaves_no_temporary_file(tmp_path):
 def test_each_loop_is_written_once_and_compiled_from_its_file():
     """A compiled module is the plant's field, then the integrators' and the loops' own
     files (their stub import left out): no loop is kept as a string anywhere."""
-    source = compiler.module_source(["-X[0] + U[0]"], "rk4")
+    source = compiler.module_source(["-X[0] + U[0]"], "rk4", 1)
     loops_text = pathlib.Path(loops.__file__).read_text()
     body = "".join(line for line in loops_text.splitlines(keepends=True)
                    if not line.startswith(compiler.STUB_IMPORT))
@@ -134,3 +134,20 @@ def test_each_loop_is_written_once_and_compiled_from_its_file():
         assert len(re.findall(rf"^def {name}\(", source, re.M)) == 1, name
     with pytest.raises(NotImplementedError, match="stub"):
         plant.step(np.zeros(1), np.zeros(1), 0.0, 0.01, np.zeros(1))
+    assert plant.states(7) == 7 and plant.inputs(3) == 3  # the stubs pass a size through
+
+
+def test_a_compiled_module_is_compiled_for_its_plants_sizes_and_refuses_others():
+    """The sizes are constants of the module (its loops compile for them); an array of
+    another size gets an error naming what does not fit, not a read past its end."""
+    loops = compiler.load_kernels(["X[1]", "-X[0] + U[0] - 0.5 * U[1]"], "semi_implicit_euler", 2)
+    module = loops._module
+    assert module.states(2) == 2 and module.inputs(2) == 2
+    x = module.rollout(np.array([0.1, 0.0]), np.ones((3, 2)), 0.0, 0.01)
+    assert x.shape == (4, 2) and np.isfinite(x).all()
+    with pytest.raises(ValueError, match="number of states"):
+        module.rollout(np.zeros(3), np.ones((3, 2)), 0.0, 0.01)
+    with pytest.raises(ValueError, match="number of inputs"):
+        module.sweep_forward(np.zeros((2, 2)), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3, 2)),
+                             np.eye(3)[None], np.zeros((1, 3, 2)), np.zeros((1, 3)), -np.ones((1, 3)),
+                             np.ones((1, 3)), -np.ones(3), np.ones(3), 0.0, 0.01)

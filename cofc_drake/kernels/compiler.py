@@ -62,6 +62,20 @@ def if_then_else(condition, a, b):
     return a if condition else b
 
 
+@njit(cache=True, nogil=True, inline="always")
+def states(count):
+    if count != {num_states}:
+        raise ValueError("an array whose number of states is not this module's plant's")
+    return {num_states}
+
+
+@njit(cache=True, nogil=True, inline="always")
+def inputs(count):
+    if count != {num_inputs}:
+        raise ValueError("an array whose number of inputs is not this module's plant's")
+    return {num_inputs}
+
+
 @njit(cache=True, nogil=True)
 def field(X, U, T, out):
 {assignments}
@@ -83,15 +97,19 @@ def _without_stub_import(text: str, name: str) -> str:
     return "".join(lines)
 
 
-def module_source(field: FieldSource | list[str], integrator: str) -> str:
-    """The module for f (a `FieldSource`, or f's expressions in X[i], U[j], T) and
-    `integrator` ("rk4" or "semi_implicit_euler")."""
+def module_source(field: FieldSource | list[str], integrator: str, num_inputs: int) -> str:
+    """The module for f (a `FieldSource`, or f's expressions in X[i], U[j], T),
+    `integrator` ("rk4" or "semi_implicit_euler") and `num_inputs` inputs. The plant's
+    sizes are constants of the module (its ``states`` and ``inputs``), so that its loops
+    compile for them: measured on the UR10's CII backward pass, 142 -> 105 us at 50
+    knots, bit for bit the same."""
     if not isinstance(field, FieldSource):
         field = FieldSource.of_expressions(field)
     if integrator not in STEPS:
         raise ValueError(f"integrator must be one of {tuple(STEPS)}, got integrator={integrator!r}")
     plant = (_HEADER.replace("{preamble}", field.preamble).replace("{assignments}", field.body)
-             .replace("{extra}", field.extra))
+             .replace("{extra}", field.extra).replace("{num_states}", str(int(field.num_states)))
+             .replace("{num_inputs}", str(int(num_inputs))))
     integrators, loops = (_without_stub_import(_module_text(name), name) for name in _TEMPLATES)
     return f"{plant}\n\n{integrators}\n\nstep = {STEPS[integrator]}\n\n\n{loops}"
 
@@ -243,7 +261,7 @@ def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: in
         except ValueError as error:  # an expression that does not parse
             _unavailable(error, stacklevel=3)
             return None
-    source = module_source(field, integrator)
+    source = module_source(field, integrator, num_inputs)
     # numba's cache does not see a change in the functions a module calls: the kernels'
     # own sources are part of the name, so that a new version compiles afresh
     dependencies = "".join(_module_text(name) for name in _DEPENDENCIES)

@@ -5,13 +5,13 @@ for how a compiled module gets the plant's ``field``)."""
 import numpy as np
 from numba import njit
 
-from cofc_drake.kernels.plant import field  # a compiled module defines the plant's own
+from cofc_drake.kernels.plant import field, states  # a compiled module defines them
 
 
 @njit(cache=True, nogil=True)
 def rk4_step(x, u, t, h, out):
     """Classical Runge-Kutta 4 from x over [t, t + h] into out."""
-    n = x.shape[0]
+    n = states(x.shape[0])
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
@@ -36,7 +36,7 @@ def rk4_step(x, u, t, h, out):
 @njit(cache=True, nogil=True)
 def semi_implicit_euler_step(x, u, t, h, out):
     """Semi-implicit Euler for x = [q, v] with qdot = v: v+ = v + h a, q+ = q + h v+."""
-    n = x.shape[0]
+    n = states(x.shape[0])
     nq = n // 2
     xdot = np.empty(n)
     field(x, u, t, xdot)

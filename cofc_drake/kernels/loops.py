@@ -19,14 +19,14 @@ import math
 import numpy as np
 from numba import njit
 
-from cofc_drake.kernels.plant import field_jacobian, step  # a compiled module defines the plant's own
+from cofc_drake.kernels.plant import field_jacobian, inputs, states, step  # a compiled module defines them
 from cofc_drake.kernels.qp import box_qp, cholesky
 from cofc_drake.kernels.signals import monotonic_ns, raise_signal
 
 
 @njit(cache=True, nogil=True)
 def rollout(x0, u, t0, h):
-    x = np.empty((u.shape[0] + 1, x0.shape[0]))
+    x = np.empty((u.shape[0] + 1, states(x0.shape[0])))
     x[0] = x0
     for k in range(u.shape[0]):
         step(x[k], u[k], t0 + k * h, h, x[k + 1])
@@ -62,7 +62,7 @@ def sweep_forward(plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradien
     """The m > 1 forward pass of `SuccessiveApproximationSolver.forward`: du = open_loop +
     closed_loop dx unless it leaves the box, else the box QP; returns (x, u, max |du|, ok),
     ok False when a value is not finite or a QP did not pass its KKT check."""
-    num, n, m = plan_u.shape[0], plan_x.shape[1], plan_u.shape[1]
+    num, n, m = plan_u.shape[0], states(plan_x.shape[1]), inputs(plan_u.shape[1])
     x = np.empty_like(plan_x)
     u = np.empty_like(plan_u)
     x[0] = plan_x[0]
@@ -103,7 +103,7 @@ def sweep_forward(plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradien
 @njit(cache=True, nogil=True)
 def value_recursion(a, lxx, lx, R_end, r_end):
     """(11)-(12): R_k = l_xx,k + A_k' R_{k+1} A_k, r_k = l_x,k + A_k' r_{k+1}, symmetrised."""
-    num, n = a.shape[0], a.shape[1]
+    num, n = a.shape[0], states(a.shape[1])
     R = np.empty((num + 1, n, n))
     r = np.empty((num + 1, n))
     R[num] = R_end
@@ -140,8 +140,8 @@ def value_recursion(a, lxx, lx, R_end, r_end):
 def gains_rollout(plan_x, plan_u, du, gains, a, b, alpha, u_min, u_max, t0, h):
     """The proximal forward pass: u_k = clip(u*_k + alpha du_k + K_k (x_k - x*_k - dx^lin_k)),
     dx^lin_{k+1} = A_k dx^lin_k + alpha B_k du_k."""
-    num, n = plan_u.shape[0], plan_x.shape[1]
-    m = plan_u.shape[1]
+    num, n = plan_u.shape[0], states(plan_x.shape[1])
+    m = inputs(plan_u.shape[1])
     x = np.empty_like(plan_x)
     u = np.empty_like(plan_u)
     x[0] = plan_x[0]
@@ -171,7 +171,7 @@ def gains_rollout(plan_x, plan_u, du, gains, a, b, alpha, u_min, u_max, t0, h):
 def steps_and_jacobians(x, u, t, h):
     """Semi-implicit Euler for K points: x_next (K, n), A (K, n, n), B (K, n, m), from
     f's Jacobian [f_x, f_u]: v+ = v + h a, q+ = q + h v+."""
-    num, n, m = x.shape[0], x.shape[1], u.shape[1]
+    num, n, m = x.shape[0], states(x.shape[1]), inputs(u.shape[1])
     x_next = np.empty((num, n))
     a = np.empty((num, n, n))
     b = np.empty((num, n, m))
@@ -187,7 +187,7 @@ def steps_and_jacobians(x, u, t, h):
 def rk4_steps_and_jacobians(x, u, t, h):
     """Classical Runge-Kutta 4 for K points: x_next (K, n), A (K, n, n), B (K, n, m), each
     stage's derivative d(k_s)/d(x, u) chained from f's Jacobian [f_x, f_u] at its point."""
-    num, n, m = x.shape[0], x.shape[1], u.shape[1]
+    num, n, m = x.shape[0], states(x.shape[1]), inputs(u.shape[1])
     width = n + m
     x_next = np.empty((num, n))
     a = np.empty((num, n, n))
@@ -238,7 +238,7 @@ def rk4_steps_and_jacobians(x, u, t, h):
 @njit(cache=True, nogil=True)
 def _euler_step_and_jacobian(x, xdot, jac, h, x_next, a, b):
     """Semi-implicit Euler from x with f(x) = xdot and [f_x, f_u] = jac: x_next, A, B."""
-    n, m = x.shape[0], b.shape[1]
+    n, m = states(x.shape[0]), inputs(b.shape[1])
     nq = n // 2
     for i in range(nq, n):
         x_next[i] = x[i] + h * xdot[i]
@@ -258,7 +258,7 @@ def _euler_step_and_jacobian(x, xdot, jac, h, x_next, a, b):
 def rollout_and_jacobians(x0, u, t0, h):
     """The roll-out of semi-implicit Euler from x0 under u, x (K + 1, n), with A (K, n, n)
     and B (K, n, m) along it: `steps_and_jacobians` at the points it reaches, in one pass."""
-    num, n, m = u.shape[0], x0.shape[0], u.shape[1]
+    num, n, m = u.shape[0], states(x0.shape[0]), inputs(u.shape[1])
     x = np.empty((num + 1, n))
     a = np.empty((num, n, n))
     b = np.empty((num, n, m))
@@ -275,7 +275,7 @@ def rollout_and_jacobians(x0, u, t0, h):
 def _floored(hess, floor, out, scratch):
     """out = H symmetrised, + tau I with the least tau >= 0 that makes lambda_min >= floor
     (`scratch` (2, m, m))."""
-    m = hess.shape[0]
+    m = inputs(hess.shape[0])
     for i in range(m):
         for j in range(m):
             out[i, j] = 0.5 * (hess[i, j] + hess[j, i])
@@ -302,7 +302,7 @@ def _quadratic(weight, e):
 @njit(cache=True, nogil=True)
 def _cost(x, u, h, q, x_ref, w, u_ref, big_r, small_r, x_bar):
     """h sum 1/2 (|x_k - x_ref|_Q^2 + |u_k - u_ref|_W^2) + r'(x_N - x_bar) + 1/2 |x_N - x_bar|_R^2."""
-    n, m = x.shape[1], u.shape[1]
+    n, m = states(x.shape[1]), inputs(u.shape[1])
     ex, eu = np.empty(n), np.empty(m)
     total = 0.0
     for k in range(u.shape[0]):
@@ -329,7 +329,7 @@ def semi_implicit_backward(a, b, lxx, lx, phi_xx, phi_x, hw, lu, h, floor):
     A' R+ A = E' R+ E + T + T' + L' S L, T = E' P L (the rows of q only);
     A' r+ = E' r+ + L' c' r+; H = floor(h W + B_v' S B_v); G = B_v' (S L + P' E);
     g = l_u + B_v' c' r+. About half the products of the dense forms."""
-    num, n, m = a.shape[0], a.shape[1], b.shape[2]
+    num, n, m = a.shape[0], states(a.shape[1]), inputs(b.shape[2])
     nq = n // 2
     R = np.empty((num + 1, n, n))
     r = np.empty((num + 1, n))
@@ -430,7 +430,7 @@ def _feedforward_and_feedback(hess, gain, grad, mu, shifted, open_loop, closed_l
     """Per knot (H + mu I), and the unconstrained step's parts -(H + mu I)^-1 g and
     -(H + mu I)^-1 G (one Cholesky factor, all n + 1 right-hand sides in one sweep); False
     if a shifted H is not positive definite."""
-    num, m, n = gain.shape[0], gain.shape[1], gain.shape[2]
+    num, m, n = gain.shape[0], inputs(gain.shape[1]), states(gain.shape[2])
     factor = np.empty((m, m))
     rhs = np.empty((m, n + 1))
     for k in range(num):
@@ -475,8 +475,8 @@ def sweep_iteration(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_ref, b
     is taken along: status 1 a descent (the plan moved, its g shifted, H + mu I, mu
     lowered), 0 none (the linearised plan), -1 a value that is not finite or a cQP that
     is not positive definite (the Python path decides instead)."""
-    num, m = u_plan.shape[0], u_plan.shape[1]
-    n = x_measured.shape[0]
+    num, m = u_plan.shape[0], inputs(u_plan.shape[1])
+    n = states(x_measured.shape[0])
     x_next = np.empty(n)
     step(x_measured, u_measured, t0 - h, h, x_next)
     x, a, b = rollout_and_jacobians(x_next, u_plan, t0, h)
