@@ -24,7 +24,9 @@ counts a deadline miss. Measured here:
 
 Preparation times are also measured offline (the policy's `prepare` alone, median over
 40 steps of the least of 3 runs), which is what the window can afford before the thread and the simulation
-share the interpreter.
+share the interpreter. In the runs, a preparation's time is its compiled call's (from
+its signal, `cofc_drake.kernels.signals`) where it is one, else the worker's call of
+`prepare`.
 
 ``--fifo`` runs the whole process under the real-time scheduling policy SCHED_FIFO (what
 a controller on a real robot's computer runs under; it needs the permission to), so

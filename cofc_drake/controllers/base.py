@@ -344,7 +344,9 @@ class PolicyController(LeafSystem):
         worker: Where a real-time preparation runs: "thread" (the default: two threads of
             this process kept on different cores, sharing the interpreter with the
             simulation, the second taking a request only when the first has not within
-            0.15 periods; `cofc_drake.controllers.thread_worker`) or "process" (a
+            0.15 periods; `cofc_drake.controllers.thread_worker`; a policy's
+            `Policy.preparation`, where it has one, is taken as soon as its compiled
+            code signals it) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs

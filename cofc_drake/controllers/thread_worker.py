@@ -12,8 +12,10 @@ threads, one per core, removed those misses (benchmarks/bench_cii.py, UR10 at 10
 5-13 misses per run with one thread, 0-2 with two). One thread per core, two at most: a
 third would only wake once more per request.
 
-The preparation holds the interpreter except inside compiled code that releases it
-(CII's compiled iteration does, for its whole run).
+The preparation holds the interpreter except inside compiled code that releases it.
+CII's compiled iteration runs as such code from start to end and signals its result
+from there (`cofc_drake.controllers.base.Preparation`): the feedback does not wait for
+the thread to get the interpreter back, which the simulation may keep for a while.
 """
 
 from __future__ import annotations

@@ -68,7 +68,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     On a model whose Jacobians are compiled (the UR10's, `cofc_drake.kernels.multibody`)
     with quadratic costs, a preparation of one iteration without Jacobian reuse runs as
     one compiled call (`SuccessiveApproximationSolver.compiled_iteration`, the same steps,
-    equal to rounding), which leaves the interpreter to the simulation while it runs.
+    equal to rounding), which leaves the interpreter to the simulation while it runs. In
+    real time a worker thread runs it as a job (`preparation`) whose result the next
+    feedback takes as soon as the compiled code signals it, without waiting for the
+    worker to get the interpreter back from the simulation.
 
     State bounds (``state_bounds=True``; beyond the paper, off by default): the feedback's
     cQP also keeps the next state the model predicts along the plan it follows,
