@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cofc_drake.kernels.qp import box_qp, box_qp_from
+from cofc_drake.kernels.qp import box_qp, box_qp_after, box_qp_from
 from cofc_drake.qp.box_qp import (
     BoxQP,
     QPStatus,
@@ -139,6 +139,35 @@ def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_decli
         exact = solve_box_qp_by_enumeration(h, g, lower, upper)
         np.testing.assert_allclose(x, exact, atol=1e-9 * (1 + np.abs(exact).max()))
     assert declined >= 5  # the primal method was needed (measured: 30 of 60)
+
+
+def test_a_box_qp_started_from_a_neighbours_working_set_gives_the_same_solution(rng):
+    """`box_qp_after` (the compiled forward pass's QP, started from the previous knot's
+    working set): from the solution's own working set, from a wrong one and from none, the
+    minimiser of the enumeration, bit for bit `box_qp`'s; `state` leaves as the
+    solution's working set."""
+    m = 6
+    for trial in range(40):
+        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        h = basis @ np.diag(np.geomspace(1.0, 1e4, m)) @ basis.T
+        g = rng.normal(scale=30.0, size=m)
+        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+        unconstrained = -np.linalg.solve(h, g)
+        cold = unconstrained.copy()
+        assert box_qp(h, g, lower, upper, cold)
+        exact = solve_box_qp_by_enumeration(h, g, lower, upper)
+        np.testing.assert_allclose(cold, exact, atol=1e-9 * (1 + np.abs(exact).max()))
+        own = np.where(cold <= lower, -1, np.where(cold >= upper, 1, 0)).astype(np.int64)
+        wrong = rng.integers(-1, 2, size=m).astype(np.int64)
+        for start, warm in ((own, True), (wrong, True), (np.zeros(m, dtype=np.int64), False)):
+            state, x = start.copy(), unconstrained.copy()
+            assert box_qp_after(h, g, lower, upper, x, state, warm), trial
+            np.testing.assert_allclose(x, exact, atol=1e-9 * (1 + np.abs(exact).max()))
+            active = np.where(x <= lower, -1, np.where(x >= upper, 1, 0))
+            assert np.all(state[state != 0] == active[state != 0])
+        state, x = own.copy(), unconstrained.copy()
+        box_qp_after(h, g, lower, upper, x, state, True)
+        np.testing.assert_array_equal(x, cold)  # the same active set: the same last solve
 
 
 def test_a_failed_solve_does_not_warm_start_the_next(rng):

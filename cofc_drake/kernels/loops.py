@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from cofc_drake.kernels.plant import field_jacobian, inputs, states, step  # a compiled module defines them
-from cofc_drake.kernels.qp import box_qp, cholesky
+from cofc_drake.kernels.qp import box_qp_after, cholesky
 from cofc_drake.kernels.signals import monotonic_ns, raise_signal
 
 
@@ -69,6 +69,8 @@ def sweep_forward(plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradien
     dx = np.empty(n)
     du = np.empty(m)
     linear = np.empty(m)
+    working = np.zeros(m, dtype=np.int64)  # the last QP's active set, the next one's start
+    warm = False
     largest = 0.0
     for k in range(num):
         for i in range(n):
@@ -86,8 +88,9 @@ def sweep_forward(plan_x, plan_u, open_loop, closed_loop, shifted, gain, gradien
                 for i in range(n):
                     value += gain[k, j, i] * dx[i]
                 linear[j] = value
-            if not box_qp(shifted[k], linear, lower[k], upper[k], du):
+            if not box_qp_after(shifted[k], linear, lower[k], upper[k], du, working, warm):
                 return x, u, largest, False
+            warm = True
         for j in range(m):
             u[k, j] = min(max(plan_u[k, j] + du[j], u_min[j]), u_max[j])
             largest = max(largest, abs(du[j]))

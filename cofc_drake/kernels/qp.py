@@ -141,6 +141,26 @@ def box_qp(H, g, lo, hi, x):
 
 
 @njit(cache=True, nogil=True)
+def box_qp_after(H, g, lo, hi, x, state, warm):
+    """`box_qp` started from the working set `state` when `warm` (a neighbouring QP's, e.g.
+    the previous knot's of a forward pass: its active set is usually this one's too, so
+    the primal-dual method ends in one iteration); else, or should that fail, from the
+    bound violations of the unconstrained minimiser x holds on entry. `state` leaves with
+    the solution's working set; True when the KKT test passes."""
+    m = g.shape[0]
+    if warm:
+        unconstrained = x.copy()
+        if box_qp_from(H, g, lo, hi, state, x) > 0:
+            return True
+        x[:] = unconstrained
+    for i in range(m):
+        state[i] = -1 if (x[i] < lo[i] or lo[i] >= hi[i]) else (1 if x[i] > hi[i] else 0)
+    if box_qp_from(H, g, lo, hi, state, x) > 0:
+        return True
+    return primal_active_set(H, g, lo, hi, state, x, 5 * m + 10) > 0
+
+
+@njit(cache=True, nogil=True)
 def box_qp_from(H, g, lo, hi, state, x):
     """The box QP from the working set `state` (-1 lower, +1 upper, 0 free; updated to the
     solution's); x gets the solution. Returns the iterations, or 0 when the KKT test fails."""
