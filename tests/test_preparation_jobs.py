@@ -141,3 +141,27 @@ def test_realtime_cii_takes_a_signalled_plan_while_its_worker_is_held(ur10, monk
     deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
     reference = run(deterministic, 2)
     np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+
+
+def test_a_plan_that_cannot_be_built_from_a_finished_job_is_dropped(ur10, monkeypatch):
+    """Building the plan on the feedback's thread raises (as an invalid result would): the
+    feedback keeps the previous plan and goes on, as for a failed preparation."""
+    problem, solution = ur10
+
+    def broken(self):
+        raise ValueError("a plan that cannot be built")
+
+    monkeypatch.setattr(CompiledIteration, "result", broken)
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=60.0, budget=60.0)
+    try:
+        context = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 1e-3)
+        Simulator(dut, context).AdvanceTo(3.5 * solution.time_step)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert status.deadline_misses == 0 and status.fallback == 0.0
+        assert dut.memory(context).plan.start_knot == 0  # still the offline plan
+        u = dut.get_actuation_output_port().Eval(context)
+        assert np.all(np.isfinite(u)) and np.all(u >= problem.u_min) and np.all(u <= problem.u_max)
+    finally:
+        dut.close()

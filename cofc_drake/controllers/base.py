@@ -203,6 +203,15 @@ class Preparation(abc.ABC):
         """Wall time of the preparation [s], once `done`."""
 
 
+def _taken(job: Preparation, memory):
+    """(memory, pending, misses, seconds) of `_collect` for a finished job: its memory, or
+    the previous `memory` should building it fail (as a failed preparation is dropped)."""
+    try:
+        return job.memory(), None, 0, job.seconds
+    except _WORKER_FAILURES:
+        return memory, None, 0, 0.0
+
+
 def _run_on_worker(policy: Policy, *request):
     """What a worker thread runs: a `Preparation` (returned when it has run), or the
     policy's `prepare` on (k, x, u, memory)."""
@@ -580,13 +589,13 @@ class PolicyController(LeafSystem):
         deadline; a failed preparation is dropped (the previous memory stays)."""
         job = pending.job
         if job is not None and job.done():  # its worker may still wait for the interpreter
-            return job.memory(), None, 0, job.seconds
+            return _taken(job, memory)
         try:
             remaining = max(pending.deadline - self._clock(), 0.0)
             prepared, seconds = pending.future.result(timeout=remaining)
         except concurrent.futures.TimeoutError:
             if job is not None and job.done():  # finished in time, its worker not yet back
-                return job.memory(), None, 0, job.seconds
+                return _taken(job, memory)
             pending.deadline = self._clock() + self._deadline
             return memory, pending, 1, 0.0
         except _WORKER_FAILURES:
@@ -599,7 +608,7 @@ class PolicyController(LeafSystem):
             self._replace_process_worker(error)
             return memory, None, 0, 0.0
         if job is not None:
-            return job.memory(), None, 0, job.seconds
+            return _taken(job, memory)
         return prepared, None, 0, seconds
 
     def _preparation(self, context, state):
