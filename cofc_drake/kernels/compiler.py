@@ -101,8 +101,8 @@ def module_source(field: FieldSource | list[str], integrator: str, num_inputs: i
     """The module for f (a `FieldSource`, or f's expressions in X[i], U[j], T),
     `integrator` ("rk4" or "semi_implicit_euler") and `num_inputs` inputs. The plant's
     sizes are constants of the module (its ``states`` and ``inputs``), so that its loops
-    compile for them: measured on the UR10's CII backward pass, 142 -> 105 us at 50
-    knots, bit for bit the same."""
+    compile for them (the same arithmetic bit for bit; the UR10's CII backward pass at
+    50 knots takes 122 us, 147 us with the sizes read from its arrays)."""
     if not isinstance(field, FieldSource):
         field = FieldSource.of_expressions(field)
     if integrator not in STEPS:
