@@ -120,6 +120,16 @@ def test_primal_dual_active_set_is_exact_or_declines(rng, condition):
     assert answered >= (45 if condition < 1e4 else 1)
 
 
+def _random_box_qp(rng, m, *, condition, scale):
+    """(H, g, lower, upper, the unconstrained minimiser) of a random box QP: H of that
+    condition number in a random basis, g of that scale, bounds within 0.1-1 of zero."""
+    basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
+    h = basis @ np.diag(np.geomspace(1.0, condition, m)) @ basis.T
+    g = rng.normal(scale=scale, size=m)
+    lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+    return h, g, lower, upper, -np.linalg.solve(h, g)
+
+
 def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_declines(rng):
     """`cofc_drake.kernels.qp.box_qp` (the compiled forward pass's QP): where PDAS cycles, the
     compiled primal method finishes, so the forward pass never leaves for Python; its
@@ -127,11 +137,7 @@ def test_the_compiled_forward_passs_qp_answers_what_the_primal_dual_method_decli
     preparation back to Python (0.24 -> 0.85 ms, and 8.5 ms once to load a signature)."""
     m, declined = 6, 0
     for _ in range(60):
-        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
-        h = basis @ np.diag(np.geomspace(1.0, 1e8, m)) @ basis.T
-        g = rng.normal(scale=1e4, size=m)
-        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
-        unconstrained = -np.linalg.solve(h, g)
+        h, g, lower, upper, unconstrained = _random_box_qp(rng, m, condition=1e8, scale=1e4)
         start = np.where(unconstrained < lower, -1, np.where(unconstrained > upper, 1, 0)).astype(np.int64)
         declined += box_qp_from(h, g, lower, upper, start, np.empty(m)) == 0
         x = unconstrained.copy()
@@ -148,11 +154,7 @@ def test_a_box_qp_started_from_a_neighbours_working_set_gives_the_same_solution(
     solution's working set."""
     m = 6
     for trial in range(40):
-        basis, _ = np.linalg.qr(rng.normal(size=(m, m)))
-        h = basis @ np.diag(np.geomspace(1.0, 1e4, m)) @ basis.T
-        g = rng.normal(scale=30.0, size=m)
-        lower, upper = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
-        unconstrained = -np.linalg.solve(h, g)
+        h, g, lower, upper, unconstrained = _random_box_qp(rng, m, condition=1e4, scale=30.0)
         cold = unconstrained.copy()
         assert box_qp(h, g, lower, upper, cold)
         exact = solve_box_qp_by_enumeration(h, g, lower, upper)
