@@ -47,9 +47,11 @@ share the interpreter. In the runs, a preparation's time is its compiled call's 
 its signal, `cofc_drake.kernels.signals`) where it is one, else the worker's call of
 `prepare`.
 
-``--fifo`` runs the whole process under the real-time scheduling policy SCHED_FIFO (what
-a controller on a real robot's computer runs under; it needs the permission to), so
-that the operating system's other work does not delay the preparation's threads; the
+The real-time controllers' preparation threads run under SCHED_FIFO where the process may
+ask for it (`cofc_drake.controllers.thread_worker`); each run's ``scheduler`` says what they
+got. ``--fifo`` runs the whole process, the simulation too, under the real-time scheduling
+policy SCHED_FIFO (what a controller on a real robot's computer runs under; it needs the
+permission to), the preparation threads one priority above it; the
 JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``). On the
 project's shared VM the kernel's memory-access monitor (``kdamond``) holds one core or
 the other for 1-4 ms every half second; the controller's two preparation threads, one
@@ -74,6 +76,7 @@ import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.controllers.base import PolicyController
+from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
 from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
@@ -347,6 +350,11 @@ def main() -> int:
         except (OSError, AttributeError) as error:
             parser.error(f"--fifo {args.fifo}: cannot switch to SCHED_FIFO ({error})")
         scheduler = f"SCHED_FIFO {args.fifo}"
+    probe = ThreadPreparer(lambda: None, threads=1, priority=above_caller())  # what the controllers get
+    threads = "default policy" if probe.priority is None else f"SCHED_FIFO {probe.priority}"
+    probe.shutdown()
+    scheduler = f"{scheduler}; preparation threads: {threads}"
+    print(f"simulation: {scheduler}", flush=True)
     results = {"machine": machine()}
 
     def key(case: str) -> str:  # a SCHED_FIFO run is kept beside the default one

@@ -32,6 +32,7 @@ from cofc_drake.controllers import (
 )
 from cofc_drake.controllers.base import Decision, Policy, PolicyController, process_has_ended
 from cofc_drake.controllers.process_worker import ProcessPreparer
+from cofc_drake.controllers.thread_worker import above_caller
 from cofc_drake.qp.box_qp import BoxQPResult, QPStatus
 
 
@@ -374,6 +375,28 @@ def test_a_killed_preparation_process_is_replaced_by_a_thread_and_the_run_goes_o
     assert dut.worker == "thread" and dut.memory(context)["prepared"] >= 8
     assert Status(dut.get_status_output_port().Eval(context)).fallback == 0
     dut.close()
+
+
+def test_a_real_time_controller_prepares_on_threads_at_the_priority_it_reports():
+    """The preparation threads run under SCHED_FIFO just above the thread that made the
+    controller where the OS allows it (else the default policy, reported as None), as the
+    kernel sees them; the preparations go on either way; a deterministic one has none."""
+    policy = _StuckPreparation(num_states=2, u_min=[-1.0], u_max=[1.0], time_step=0.01, num_knots=20)
+    policy.stuck = False
+    dut = PolicyController(policy, mode="realtime", deadline=5.0, budget=5.0)
+    context = dut.CreateDefaultContext()
+    dut.get_estimated_state_input_port().FixValue(context, np.zeros(2))
+    Simulator(dut, context).AdvanceTo(0.055)
+    seen = {(os.sched_getscheduler(t.native_id), os.sched_getparam(t.native_id).sched_priority)
+            for t in dut._executor.threads}
+    priority = dut.preparation_priority
+    dut.close()
+    assert dut.memory(context)["prepared"] >= 4 and dut.preparation_priority is None  # closed: no threads
+    if priority is None:
+        assert seen == {(os.SCHED_OTHER, 0)}
+    else:
+        assert priority == above_caller() and seen == {(os.SCHED_FIFO, above_caller())}
+    assert PolicyController(policy).preparation_priority is None
 
 
 def _add_one_to_every_array(k, x, u, memory):

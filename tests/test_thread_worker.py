@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from cofc_drake.controllers.thread_worker import ThreadPreparer, default_threads
+from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller, default_threads
 
 
 def _echo(k, x, u, memory):
@@ -138,3 +138,52 @@ def test_a_bad_thread_count_is_named(threads):
 def test_a_bad_backup_delay_is_named(delay):
     with pytest.raises(ValueError, match="backup_delay="):
         ThreadPreparer(_echo, backup_delay=delay)
+
+
+@pytest.mark.parametrize("priority", [0, 100, 1.5, True, "1"])
+def test_a_bad_priority_is_named(priority):
+    with pytest.raises(ValueError, match=f"priority={priority!r}"):
+        ThreadPreparer(_echo, priority=priority)
+
+
+def _policy_of(thread_id: int) -> tuple[int, int]:
+    return os.sched_getscheduler(thread_id), os.sched_getparam(thread_id).sched_priority
+
+
+def test_the_threads_run_at_the_priority_they_report_and_still_prepare():
+    lowest = os.sched_get_priority_min(os.SCHED_FIFO)
+    for asked in (None, lowest + 2):
+        preparer = ThreadPreparer(_echo, threads=2, priority=asked)
+        try:
+            assert preparer.submit(7, np.ones(2), np.ones(1), None).result(timeout=10.0)[0][0] == 7
+            seen = {_policy_of(thread.native_id) for thread in preparer.threads}
+        finally:
+            preparer.shutdown(wait=True)
+        # what the kernel says of each thread: all real-time at the priority reported, or none
+        if preparer.priority is None:
+            assert seen == ({_policy_of(0)} if asked is None else {(os.SCHED_OTHER, 0)})
+        else:
+            assert asked is not None and seen == {(os.SCHED_FIFO, asked)} and preparer.priority == asked
+
+
+def test_above_caller_is_the_lowest_real_time_priority_or_one_above_a_real_time_caller():
+    lowest = os.sched_get_priority_min(os.SCHED_FIFO)
+    answers = {}
+
+    def ask(policy):
+        if policy is not None:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(policy))  # this thread only
+            except OSError:
+                answers[policy] = "refused"
+                return
+        answers[policy] = (above_caller(), _policy_of(0))
+
+    for policy in (None, lowest + 4):
+        thread = threading.Thread(target=ask, args=(policy,))
+        thread.start()
+        thread.join(timeout=10.0)
+    assert answers[None] == (lowest, (os.SCHED_OTHER, 0))
+    if answers[lowest + 4] != "refused":  # without the permission there is no real-time caller
+        assert answers[lowest + 4] == (lowest + 5, (os.SCHED_FIFO, lowest + 4))
+    assert _policy_of(0) == (os.SCHED_OTHER, 0)  # the test's own thread was left alone

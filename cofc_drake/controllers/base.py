@@ -36,7 +36,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes
-from cofc_drake.controllers.thread_worker import ThreadPreparer
+from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller
 from cofc_drake.qp.box_qp import QPStatus
 from cofc_drake.qp.state_bounded import StateBoundStatus
 
@@ -355,7 +355,9 @@ class PolicyController(LeafSystem):
             simulation, the second taking a request only when the first has not within
             0.15 periods; `cofc_drake.controllers.thread_worker`; a policy's
             `Policy.preparation`, where it has one, is taken as soon as its compiled
-            code signals it) or "process" (a
+            code signals it; the threads run under SCHED_FIFO just above the thread that
+            makes the controller, `thread_worker.above_caller`, where the operating system
+            allows it, see `preparation_priority`) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs
@@ -458,7 +460,8 @@ class PolicyController(LeafSystem):
         else:
             policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
             self._executor = ThreadPreparer(lambda *request: _run_on_worker(policy, *request),
-                                            backup_delay=_BACKUP_DELAY_PERIODS * policy.time_step)
+                                            backup_delay=_BACKUP_DELAY_PERIODS * policy.time_step,
+                                            priority=above_caller())
             self._processes = ()
         self._worker = worker
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
@@ -474,6 +477,13 @@ class PolicyController(LeafSystem):
     def worker_processes(self) -> tuple:
         """The forked processes of a ``worker="process"`` controller (empty otherwise)."""
         return self._processes if self._executor is not None else ()
+
+    @property
+    def preparation_priority(self) -> int | None:
+        """The SCHED_FIFO priority of a ``worker="thread"`` controller's preparation threads;
+        None when they run under the default policy (the operating system refused the
+        real-time one: it needs root, CAP_SYS_NICE or an ``rtprio`` limit) or there are none."""
+        return self._executor.priority if isinstance(self._executor, ThreadPreparer) else None
 
     @property
     def worker(self) -> str | None:

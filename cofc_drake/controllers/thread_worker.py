@@ -12,6 +12,16 @@ threads, one per core, removed those misses (benchmarks/bench_cii.py, UR10 at 10
 5-13 misses per run with one thread, 0-2 with two). One thread per core, two at most: a
 third would only wake once more per request.
 
+With a `priority`, the threads run under the real-time policy SCHED_FIFO where the operating
+system allows it (Linux, with the permission: root, CAP_SYS_NICE or an ``rtprio`` limit), so
+that no thread of the default policy takes their core in the middle of a preparation: on the
+project's VM ``kdamond`` did, for 1.1-1.7 ms at a time, about once a second
+(benchmarks/bench_cii.py, UR10 at 50 and 75 knots, alternated: 1-4 and 4-10 misses per run
+with the default policy, 0-1 and 0-4 under SCHED_FIFO). `above_caller` is the priority a
+real-time controller asks for: the lowest real-time one, or one above the thread that
+makes the threads where that runs under a real-time policy itself (a backup thread can
+then take its core).
+
 The preparation holds the interpreter except inside compiled code that releases it.
 CII's compiled iteration runs as such code from start to end and signals its result
 from there (`cofc_drake.controllers.base.Preparation`): the feedback does not wait for
@@ -21,6 +31,7 @@ the thread to get the interpreter back, which the simulation may keep for a whil
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import math
 import os
 import queue
@@ -58,6 +69,18 @@ def default_threads() -> int:
     return max(1, min(2, count))
 
 
+def above_caller() -> int | None:
+    """The SCHED_FIFO priority just above the calling thread's: one more than its own under
+    a real-time policy (at most the policy's highest), else the lowest real-time priority;
+    None where the platform has no SCHED_FIFO."""
+    if not hasattr(os, "SCHED_FIFO"):
+        return None
+    lowest, highest = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+        return min(os.sched_getparam(0).sched_priority + 1, highest)
+    return lowest
+
+
 def _core_sets(threads: int) -> list[set[int] | None]:
     """Per thread the cores it may run on: the process's cores dealt out in turn, so that no
     two threads wait for the same core (None for every thread where there are fewer cores
@@ -80,14 +103,18 @@ class ThreadPreparer:
             is then the one that prepares unless its core is held up, and the others do
             not compete with the simulation for their cores meanwhile.
         name: Prefix of the threads' names.
+        priority: SCHED_FIFO priority of the threads (default None: the default policy).
+            Where the operating system refuses it, they keep the default policy (see
+            `priority`).
 
     Raises:
-        ValueError: for a `threads` that is not a positive integer, or a `backup_delay`
-            that is not a finite number of seconds >= 0.
+        ValueError: for a `threads` that is not a positive integer, a `backup_delay` that
+            is not a finite number of seconds >= 0, or a `priority` outside SCHED_FIFO's
+            range.
     """
 
     def __init__(self, prepare: typing.Callable, *, threads: int | None = None, backup_delay: float = 0.0,
-                 name: str = "preparation"):
+                 name: str = "preparation", priority: int | None = None):
         threads = default_threads() if threads is None else threads
         if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
             raise ValueError(f"threads must be a positive integer, got threads={threads!r}")
@@ -95,6 +122,12 @@ class ThreadPreparer:
                 and math.isfinite(backup_delay) and backup_delay >= 0):
             raise ValueError("backup_delay must be a number of seconds >= 0, "
                              f"got backup_delay={backup_delay!r}")
+        if priority is not None:
+            low, high = ((os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO))
+                         if hasattr(os, "SCHED_FIFO") else (1, 99))
+            if not (isinstance(priority, int) and not isinstance(priority, bool) and low <= priority <= high):
+                raise ValueError(f"priority must be an integer SCHED_FIFO priority in [{low}, {high}], "
+                                 f"got priority={priority!r}")
         self._prepare = prepare
         self._lock = threading.Lock()
         self._closed = False
@@ -107,10 +140,27 @@ class ThreadPreparer:
             for i, (requests, allowed) in enumerate(zip(self._queues, cores, strict=True)))
         for thread in self._threads:
             thread.start()
+        self._priority = None
+        if priority is not None and hasattr(os, "sched_setscheduler"):
+            try:
+                for thread in self._threads:  # by thread id: started threads have one
+                    os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError:  # not permitted here: all of them stay on the default policy
+                for thread in self._threads:
+                    with contextlib.suppress(OSError):
+                        os.sched_setscheduler(thread.native_id, os.SCHED_OTHER, os.sched_param(0))
+            else:
+                self._priority = priority
 
     @property
     def threads(self) -> tuple[threading.Thread, ...]:
         return self._threads
+
+    @property
+    def priority(self) -> int | None:
+        """The SCHED_FIFO priority the threads run at, or None: the default policy (none was
+        asked for, or the operating system refused it)."""
+        return self._priority
 
     def submit(self, *args) -> concurrent.futures.Future:
         """Offers ``prepare(*args)`` to every thread.
