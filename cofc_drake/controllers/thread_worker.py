@@ -15,12 +15,12 @@ third would only wake once more per request.
 With a `priority`, the threads run under the real-time policy SCHED_FIFO where the operating
 system allows it (Linux, with the permission: root, CAP_SYS_NICE or an ``rtprio`` limit), so
 that no thread of the default policy takes their core in the middle of a preparation: on the
-project's VM ``kdamond`` did, for 1.1-1.7 ms at a time, about once a second
-(benchmarks/bench_cii.py, UR10 at 50 and 75 knots, alternated: 1-4 and 4-10 misses per run
-with the default policy, 0-1 and 0-4 under SCHED_FIFO). `above_caller` is the priority a
-real-time controller asks for: the lowest real-time one, or one above the thread that
-makes the threads where that runs under a real-time policy itself (a backup thread can
-then take its core).
+project's VM ``kdamond`` did, for 1.1-1.7 ms at a time, about once a second (the UR10's
+CII at 1 ms, eight alternated runs each: 0-10 misses per run at 50 knots with the default
+policy, 0-1 under SCHED_FIFO; 4-169 against 0-51 at 75 knots; docs/comparisons.md).
+`above_caller` is the priority a real-time controller asks for: the lowest real-time one,
+or one above the thread that makes the threads where that runs under a real-time policy
+itself (a backup thread can then take its core).
 
 The preparation holds the interpreter except inside compiled code that releases it.
 CII's compiled iteration runs as such code from start to end and signals its result
