@@ -187,3 +187,27 @@ def test_above_caller_is_the_lowest_real_time_priority_or_one_above_a_real_time_
     if answers[lowest + 4] != "refused":  # without the permission there is no real-time caller
         assert answers[lowest + 4] == (lowest + 5, (os.SCHED_FIFO, lowest + 4))
     assert _policy_of(0) == (os.SCHED_OTHER, 0)  # the test's own thread was left alone
+
+
+def test_a_refused_priority_leaves_every_thread_on_the_default_policy(monkeypatch):
+    """The OS refusing the second thread (as without the permission) after granting the
+    first: the first is put back, `priority` says None and the requests still run."""
+    real = os.sched_setscheduler
+    granted = []
+
+    def refuse_after_the_first(thread_id, policy, param):
+        if policy == os.SCHED_FIFO and granted:
+            raise PermissionError(1, "Operation not permitted")
+        if policy == os.SCHED_FIFO:
+            granted.append(thread_id)
+        return real(thread_id, policy, param)
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse_after_the_first)
+    lowest = os.sched_get_priority_min(os.SCHED_FIFO)
+    preparer = ThreadPreparer(_echo, threads=2, priority=lowest)
+    try:
+        assert preparer.submit(3, np.ones(2), np.ones(1), None).result(timeout=10.0)[0][0] == 3
+        seen = {_policy_of(thread.native_id) for thread in preparer.threads}
+    finally:
+        preparer.shutdown(wait=True)
+    assert preparer.priority is None and seen == {(os.SCHED_OTHER, 0)}
