@@ -150,15 +150,21 @@ def _policy_of(thread_id: int) -> tuple[int, int]:
     return os.sched_getscheduler(thread_id), os.sched_getparam(thread_id).sched_priority
 
 
+def _policies_after_a_request(preparer: ThreadPreparer) -> set[tuple[int, int]]:
+    """Runs one request on `preparer` (it must come back), shuts it down and returns the
+    (policy, priority) the kernel reports for its threads."""
+    try:
+        assert preparer.submit(7, np.ones(2), np.ones(1), None).result(timeout=10.0)[0][0] == 7
+        return {_policy_of(thread.native_id) for thread in preparer.threads}
+    finally:
+        preparer.shutdown(wait=True)
+
+
 def test_the_threads_run_at_the_priority_they_report_and_still_prepare():
     lowest = os.sched_get_priority_min(os.SCHED_FIFO)
     for asked in (None, lowest + 2):
         preparer = ThreadPreparer(_echo, threads=2, priority=asked)
-        try:
-            assert preparer.submit(7, np.ones(2), np.ones(1), None).result(timeout=10.0)[0][0] == 7
-            seen = {_policy_of(thread.native_id) for thread in preparer.threads}
-        finally:
-            preparer.shutdown(wait=True)
+        seen = _policies_after_a_request(preparer)
         # what the kernel says of each thread: all real-time at the priority reported, or none
         if preparer.priority is None:
             assert seen == ({_policy_of(0)} if asked is None else {(os.SCHED_OTHER, 0)})
@@ -205,9 +211,4 @@ def test_a_refused_priority_leaves_every_thread_on_the_default_policy(monkeypatc
     monkeypatch.setattr(os, "sched_setscheduler", refuse_after_the_first)
     lowest = os.sched_get_priority_min(os.SCHED_FIFO)
     preparer = ThreadPreparer(_echo, threads=2, priority=lowest)
-    try:
-        assert preparer.submit(3, np.ones(2), np.ones(1), None).result(timeout=10.0)[0][0] == 3
-        seen = {_policy_of(thread.native_id) for thread in preparer.threads}
-    finally:
-        preparer.shutdown(wait=True)
-    assert preparer.priority is None and seen == {(os.SCHED_OTHER, 0)}
+    assert _policies_after_a_request(preparer) == {(os.SCHED_OTHER, 0)} and preparer.priority is None
