@@ -167,7 +167,7 @@ def test_the_threads_run_at_the_priority_they_report_and_still_prepare():
         seen = _policies_after_a_request(preparer)
         # what the kernel says of each thread: all real-time at the priority reported, or none
         if preparer.priority is None:
-            assert seen == ({_policy_of(0)} if asked is None else {(os.SCHED_OTHER, 0)})
+            assert seen == {_policy_of(0)}  # this thread's, as inherited
         else:
             assert asked is not None and seen == {(os.SCHED_FIFO, asked)} and preparer.priority == asked
 
@@ -197,7 +197,8 @@ def test_above_caller_is_the_lowest_real_time_priority_or_one_above_a_real_time_
 
 def test_a_refused_priority_leaves_every_thread_on_the_default_policy(monkeypatch):
     """The OS refusing the second thread (as without the permission) after granting the
-    first: the first is put back, `priority` says None and the requests still run."""
+    first: the first is put back on the policy it inherited (this thread's), `priority`
+    says None and the requests still run."""
     real = os.sched_setscheduler
     granted = []
 
@@ -211,4 +212,4 @@ def test_a_refused_priority_leaves_every_thread_on_the_default_policy(monkeypatc
     monkeypatch.setattr(os, "sched_setscheduler", refuse_after_the_first)
     lowest = os.sched_get_priority_min(os.SCHED_FIFO)
     preparer = ThreadPreparer(_echo, threads=2, priority=lowest)
-    assert _policies_after_a_request(preparer) == {(os.SCHED_OTHER, 0)} and preparer.priority is None
+    assert _policies_after_a_request(preparer) == {_policy_of(0)} and preparer.priority is None

@@ -481,8 +481,9 @@ class PolicyController(LeafSystem):
     @property
     def preparation_priority(self) -> int | None:
         """The SCHED_FIFO priority of a ``worker="thread"`` controller's preparation threads;
-        None when they run under the default policy (the operating system refused the
-        real-time one: it needs root, CAP_SYS_NICE or an ``rtprio`` limit) or there are none."""
+        None when there are none or they run under the policy of the thread that made the
+        controller, usually the default one (the operating system refused the real-time
+        one: it needs root, CAP_SYS_NICE or an ``rtprio`` limit)."""
         return self._executor.priority if isinstance(self._executor, ThreadPreparer) else None
 
     @property

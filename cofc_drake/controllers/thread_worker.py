@@ -72,8 +72,8 @@ def default_threads() -> int:
 def above_caller() -> int | None:
     """The SCHED_FIFO priority just above the calling thread's: one more than its own under
     a real-time policy (at most the policy's highest), else the lowest real-time priority;
-    None where the platform has no SCHED_FIFO."""
-    if not hasattr(os, "SCHED_FIFO"):
+    None where the platform cannot set a thread's policy (not Linux)."""
+    if not hasattr(os, "sched_getscheduler"):
         return None
     lowest, highest = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
     if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
@@ -103,9 +103,9 @@ class ThreadPreparer:
             is then the one that prepares unless its core is held up, and the others do
             not compete with the simulation for their cores meanwhile.
         name: Prefix of the threads' names.
-        priority: SCHED_FIFO priority of the threads (default None: the default policy).
-            Where the operating system refuses it, they keep the default policy (see
-            `priority`).
+        priority: SCHED_FIFO priority of the threads (default None: the policy of the
+            thread that makes them). Where the operating system refuses it, they keep
+            that policy (see `priority`).
 
     Raises:
         ValueError: for a `threads` that is not a positive integer, a `backup_delay` that
@@ -142,13 +142,15 @@ class ThreadPreparer:
             thread.start()
         self._priority = None
         if priority is not None and hasattr(os, "sched_setscheduler"):
+            ids = [thread.native_id for thread in self._threads]  # started threads have one
+            inherited = [(os.sched_getscheduler(i), os.sched_getparam(i)) for i in ids]
             try:
-                for thread in self._threads:  # by thread id: started threads have one
-                    os.sched_setscheduler(thread.native_id, os.SCHED_FIFO, os.sched_param(priority))
-            except OSError:  # not permitted here: all of them stay on the default policy
-                for thread in self._threads:
+                for i in ids:
+                    os.sched_setscheduler(i, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError:  # not permitted here: every thread keeps the policy it inherited
+                for i, (policy, param) in zip(ids, inherited, strict=True):
                     with contextlib.suppress(OSError):
-                        os.sched_setscheduler(thread.native_id, os.SCHED_OTHER, os.sched_param(0))
+                        os.sched_setscheduler(i, policy, param)
             else:
                 self._priority = priority
 
@@ -158,8 +160,8 @@ class ThreadPreparer:
 
     @property
     def priority(self) -> int | None:
-        """The SCHED_FIFO priority the threads run at, or None: the default policy (none was
-        asked for, or the operating system refused it)."""
+        """The SCHED_FIFO priority the threads run at, or None: they run under the policy of
+        the thread that made them (none was asked for, or the operating system refused it)."""
         return self._priority
 
     def submit(self, *args) -> concurrent.futures.Future:
