@@ -13,6 +13,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from cofc_drake.controllers import Preparation, SchedulePolicy, Status, UpdatedConstrainedFeedbackController
+from cofc_drake.controllers import base as controller_base
+from cofc_drake.controllers.thread_worker import CompiledPreparer, DeclinedJobError, _CompiledFuture
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
 from cofc_drake.kernels.signals import new_signal, raise_signal, signal_seconds, signalled
@@ -109,10 +111,11 @@ def test_a_schedule_tags_its_segments_job(ur10):
 
 
 def test_realtime_cii_takes_a_signalled_plan_while_its_worker_is_held(ur10, monkeypatch):
-    """The worker threads are held after the compiled call (as by a simulation that keeps
-    the interpreter): the feedback still takes each plan, misses no deadline, and plays
-    what deterministic mode plays."""
+    """The worker threads of the interpreter (where no compiled worker can run) are held
+    after the compiled call (as by a simulation that keeps the interpreter): the feedback
+    still takes each plan, misses no deadline, and plays what deterministic mode plays."""
     problem, solution = ur10
+    monkeypatch.setattr(controller_base, "FUTEX_AVAILABLE", False)
     gate, compiled_run = threading.Event(), CompiledIteration.run
 
     def held(self):
@@ -165,3 +168,83 @@ def test_a_plan_that_cannot_be_built_from_a_finished_job_is_dropped(ur10, monkey
         assert np.all(np.isfinite(u)) and np.all(u >= problem.u_min) and np.all(u <= problem.u_max)
     finally:
         dut.close()
+
+
+def _six_steps(controller, solution, steps=6):
+    context = controller.CreateDefaultContext()
+    controller.get_estimated_state_input_port().FixValue(context, solution.x[0] + 1e-3)
+    Simulator(controller, context).AdvanceTo((steps + 0.5) * solution.time_step)
+    return context
+
+
+def test_the_compiled_worker_prepares_the_plan_of_prepare_bit_for_bit_and_ends(ur10):
+    """Jobs posted to a `CompiledPreparer` one after another (the thread waits inside
+    compiled code between them): each memory is exactly `prepare`'s, its signal is raised;
+    a job that declines (a state that is not finite) says so and writes nothing; shutdown
+    ends the thread."""
+    problem, solution = ur10
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=10)
+    memory = policy.initial_memory()
+    worker = CompiledPreparer(problem.dynamics.loops)
+    try:
+        for k in range(4):
+            x, u = _off_plan(memory, k)
+            job = policy.preparation(k, x, u, memory)
+            future = worker.submit(job.compiled())
+            ran, seconds = future.result(timeout=120.0)
+            assert ran is job.compiled() and future.done() and job.done() and 0.0 < seconds < 60.0
+            prepared = job.memory()
+            _assert_same_memory(prepared, policy.prepare(k, x, u, memory))
+            memory = prepared
+        x, u = _off_plan(memory, 4)
+        bad = policy.preparation(4, np.full_like(x, np.nan), u, memory)
+        with pytest.raises(DeclinedJobError):
+            worker.submit(bad.compiled()).result(timeout=60.0)
+        assert not bad.done()
+    finally:
+        worker.shutdown(wait=True)
+    assert not worker.threads[0].is_alive()
+    with pytest.raises(RuntimeError, match="shut down"):
+        worker.submit(job.compiled())
+
+
+def test_realtime_cii_prepares_on_the_compiled_worker_and_plays_what_deterministic_mode_plays(ur10):
+    problem, solution = ur10
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=60.0, budget=60.0)
+    try:
+        context = _six_steps(dut, solution)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert status.deadline_misses == 0 and status.fallback == 0.0
+        assert dut.memory(context).plan.start_knot == 6
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+        (worker, _), = dut._compiled_workers.values()
+        assert worker.threads[0].is_alive() and int(worker.finished[0]) == 6  # every preparation ran there
+    finally:
+        dut.close()
+    worker.threads[0].join(timeout=10.0)
+    assert not worker.threads[0].is_alive()  # `close` ended it
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
+    reference = _six_steps(deterministic, solution)
+    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+
+
+def test_a_job_the_compiled_worker_declines_is_prepared_on_a_thread_of_the_interpreter(ur10, monkeypatch):
+    """Every compiled job reported declined: the feedback hands each to the interpreter's
+    threads, whose Python path prepares it, and the run plays what deterministic mode plays."""
+    problem, solution = ur10
+    monkeypatch.setattr(_CompiledFuture, "result", lambda self, timeout=None: (_ for _ in ()).throw(
+        DeclinedJobError()))
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=60.0, budget=60.0)
+    try:
+        context = _six_steps(dut, solution)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert status.deadline_misses == 0 and status.fallback == 0.0
+        assert dut.memory(context).plan.start_knot == 6
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+    finally:
+        dut.close()
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
+    reference = _six_steps(deterministic, solution)
+    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))

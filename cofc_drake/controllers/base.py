@@ -36,7 +36,13 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
 from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes
-from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller
+from cofc_drake.controllers.thread_worker import (
+    CompiledPreparer,
+    DeclinedJobError,
+    ThreadPreparer,
+    above_caller,
+)
+from cofc_drake.kernels.signals import FUTEX_AVAILABLE
 from cofc_drake.qp.box_qp import QPStatus
 from cofc_drake.qp.state_bounded import StateBoundStatus
 
@@ -202,6 +208,13 @@ class Preparation(abc.ABC):
     def seconds(self) -> float:
         """Wall time of the preparation [s], once `done`."""
 
+    def compiled(self):
+        """The compiled job (`cofc_drake.solvers.solver.CompiledIteration`) this preparation
+        is, for a `CompiledPreparer`, which starts it without the interpreter; None (the
+        default) when it runs on a thread of the interpreter only. Its `run` still prepares
+        on such a thread (also after the compiled job declined)."""
+        return None
+
 
 def _taken(job: Preparation, memory):
     """(memory, pending, misses, seconds) of `_collect` for a finished job: its memory, or
@@ -250,6 +263,9 @@ class _SegmentPreparation(Preparation):
 
     def done(self) -> bool:
         return self._inner.done()
+
+    def compiled(self):
+        return self._inner.compiled()
 
     def memory(self):
         return _SegmentMemory((self._index, self._inner.memory()))
@@ -464,6 +480,7 @@ class PolicyController(LeafSystem):
                                             priority=above_caller())
             self._processes = ()
         self._worker = worker
+        self._compiled_workers = {}  # per compiled loops: its CompiledPreparer (thread worker only)
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
 
     def _replace_process_worker(self, error: BaseException) -> None:
@@ -497,7 +514,19 @@ class PolicyController(LeafSystem):
         preparation on a worker afterwards."""
         if self._executor is not None:
             self._finalizer()
+            for _, finalizer in self._compiled_workers.values():
+                finalizer()
+            self._compiled_workers = {}
             self._executor = None  # a pending preparation is dropped at the next feedback
+
+    def _compiled_worker(self, loops) -> CompiledPreparer:
+        """The `CompiledPreparer` of `loops`, started at its first job."""
+        entry = self._compiled_workers.get(id(loops))
+        if entry is None:
+            worker = CompiledPreparer(loops, priority=above_caller())
+            entry = (worker, weakref.finalize(self, _shut_down, worker))
+            self._compiled_workers[id(loops)] = entry
+        return entry[0]
 
     @property
     def policy(self) -> Policy:
@@ -609,6 +638,10 @@ class PolicyController(LeafSystem):
                 return _taken(job, memory)
             pending.deadline = self._clock() + self._deadline
             return memory, pending, 1, 0.0
+        except DeclinedJobError:  # its Python path runs on a thread of the interpreter
+            if self._executor is None:
+                return memory, None, 0, 0.0
+            return self._collect(_Pending(self._executor.submit(job), pending.deadline, job), memory)
         except _WORKER_FAILURES:
             return memory, None, 0, 0.0  # failed, or cancelled by `close`
         except Exception as error:  # the process died, or the memory did not pickle
@@ -645,8 +678,12 @@ class PolicyController(LeafSystem):
                 job = self._policy.preparation(*request, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 return EventStatus.DidNothing()  # the next feedback uses the previous memory
+        compiled = job.compiled() if job is not None and FUTEX_AVAILABLE else None
         try:
-            future = self._executor.submit(*((job,) if job is not None else (*request, memory)))
+            if compiled is not None:
+                future = self._compiled_worker(compiled.loops).submit(compiled)
+            else:
+                future = self._executor.submit(*((job,) if job is not None else (*request, memory)))
         except concurrent.futures.BrokenExecutor as error:  # the process died
             self._replace_process_worker(error)
             return self._preparation(context, state)

@@ -39,6 +39,10 @@ import threading
 import time
 import typing
 
+import numpy as np
+
+from cofc_drake.kernels.signals import post, wait_while_for
+
 
 class _Job:
     """One request: the future its result goes to, its arguments, and the lock whose first
@@ -91,6 +95,35 @@ def _core_sets(threads: int) -> list[set[int] | None]:
     return [set(cores[i::threads]) for i in range(threads)]
 
 
+def _check_priority(priority) -> None:
+    if priority is None:
+        return
+    low, high = ((os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO))
+                 if hasattr(os, "SCHED_FIFO") else (1, 99))
+    if not (isinstance(priority, int) and not isinstance(priority, bool) and low <= priority <= high):
+        raise ValueError(f"priority must be an integer SCHED_FIFO priority in [{low}, {high}], "
+                         f"got priority={priority!r}")
+
+
+def _run_at(threads, priority: int | None) -> int | None:
+    """Puts started `threads` under SCHED_FIFO at `priority`, all or none; returns the
+    priority they got (None: none asked for, or refused, each thread then keeping the
+    policy it inherited)."""
+    if priority is None or not hasattr(os, "sched_setscheduler"):
+        return None
+    ids = [thread.native_id for thread in threads]  # started threads have one
+    inherited = [(os.sched_getscheduler(i), os.sched_getparam(i)) for i in ids]
+    try:
+        for i in ids:
+            os.sched_setscheduler(i, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:  # not permitted here: every thread keeps the policy it inherited
+        for i, (policy, param) in zip(ids, inherited, strict=True):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(i, policy, param)
+        return None
+    return priority
+
+
 class ThreadPreparer:
     """Runs ``prepare(*args)`` (a policy's: k, x, u, memory) on the first free of `threads`
     threads; ``submit(*args)`` returns a future of (its result, seconds it ran).
@@ -122,12 +155,7 @@ class ThreadPreparer:
                 and math.isfinite(backup_delay) and backup_delay >= 0):
             raise ValueError("backup_delay must be a number of seconds >= 0, "
                              f"got backup_delay={backup_delay!r}")
-        if priority is not None:
-            low, high = ((os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO))
-                         if hasattr(os, "SCHED_FIFO") else (1, 99))
-            if not (isinstance(priority, int) and not isinstance(priority, bool) and low <= priority <= high):
-                raise ValueError(f"priority must be an integer SCHED_FIFO priority in [{low}, {high}], "
-                                 f"got priority={priority!r}")
+        _check_priority(priority)
         self._prepare = prepare
         self._lock = threading.Lock()
         self._closed = False
@@ -140,19 +168,7 @@ class ThreadPreparer:
             for i, (requests, allowed) in enumerate(zip(self._queues, cores, strict=True)))
         for thread in self._threads:
             thread.start()
-        self._priority = None
-        if priority is not None and hasattr(os, "sched_setscheduler"):
-            ids = [thread.native_id for thread in self._threads]  # started threads have one
-            inherited = [(os.sched_getscheduler(i), os.sched_getparam(i)) for i in ids]
-            try:
-                for i in ids:
-                    os.sched_setscheduler(i, os.SCHED_FIFO, os.sched_param(priority))
-            except OSError:  # not permitted here: every thread keeps the policy it inherited
-                for i, (policy, param) in zip(ids, inherited, strict=True):
-                    with contextlib.suppress(OSError):
-                        os.sched_setscheduler(i, policy, param)
-            else:
-                self._priority = priority
+        self._priority = _run_at(self._threads, priority)
 
     @property
     def threads(self) -> tuple[threading.Thread, ...]:
@@ -220,3 +236,116 @@ class ThreadPreparer:
             for thread in self._threads:
                 if thread is not threading.current_thread():
                     thread.join()
+
+
+class DeclinedJobError(Exception):
+    """A compiled job that declined (`CompiledIteration.run` status -1): its Python path
+    has to run on a thread of the interpreter."""
+
+
+class _CompiledFuture:
+    """The outcome of one job of a `CompiledPreparer` (a future's `done`, `result`, `cancel`)."""
+
+    def __init__(self, preparer: CompiledPreparer, sequence: int, job):
+        self._preparer, self._sequence, self._job = preparer, sequence, job
+
+    def done(self) -> bool:
+        return int(self._preparer.finished[0]) >= self._sequence
+
+    def cancel(self) -> bool:
+        return False  # a job runs once it is posted
+
+    def result(self, timeout: float | None = None):
+        """(job, seconds) once its worker is done; concurrent.futures.TimeoutError when it
+        is not within `timeout` seconds, `DeclinedJobError` when it declined."""
+        finished = self._preparer.finished
+        if int(finished[0]) < self._sequence:
+            wait_ns = 3_600_000_000_000 if timeout is None else max(int(timeout * 1e9), 0)
+            if wait_while_for(finished, np.int32(self._sequence - 1), wait_ns) < self._sequence:
+                raise concurrent.futures.TimeoutError()
+        if int(self._preparer.status[0]) < 0:
+            raise DeclinedJobError()
+        return self._job, self._job.seconds
+
+
+class CompiledPreparer:
+    """Runs compiled jobs (`cofc_drake.solvers.solver.CompiledIteration`, one at a time) on
+    one thread that waits for them inside compiled code
+    (`cofc_drake.kernels.loops.serve_iterations`): posting a job wakes it directly, and
+    neither starting the job nor signalling its result needs the interpreter, which
+    another thread may hold meanwhile (a `ThreadPreparer`'s threads need it to start).
+
+    Args:
+        loops: The plant's compiled loops (`CompiledLoops`) the jobs run on.
+        priority: SCHED_FIFO priority of the thread, as for `ThreadPreparer`.
+        name: The thread's name.
+    """
+
+    def __init__(self, loops, *, priority: int | None = None, name: str = "compiled-preparation"):
+        _check_priority(priority)
+        self._request = np.zeros(1, dtype=np.int32)
+        self.finished = np.zeros(1, dtype=np.int32)
+        """The sequence number of the last job done (int32)."""
+        self.status = np.zeros(1, dtype=np.int64)
+        """The last job's status (1 a descent, 0 none, -1 declined)."""
+        self._addresses = np.zeros(27, dtype=np.int64)
+        self._values = np.zeros(8)
+        self._sizes = np.zeros(3, dtype=np.int64)
+        self._held = [None]  # the job in flight with its arrays, alive until the next one
+        self._sequence = 0
+        self._closed = False
+        cores = _core_sets(default_threads())[0]
+        self._thread = threading.Thread(
+            target=self._serve, args=(loops, cores, self._request, self._addresses, self._values, self._sizes,
+                                      self.finished, self.status, self._held), name=name, daemon=True)
+        self._thread.start()
+        self._priority = _run_at((self._thread,), priority)
+
+    @staticmethod
+    def _serve(loops, cores, request, addresses, values, sizes, finished, status, held) -> None:
+        if cores:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, cores)
+        seen = 0
+        while True:
+            try:
+                loops.serve_iterations(request, addresses, values, sizes, finished, status, seen)
+                return
+            except Exception:  # raised in the compiled call (a LinAlgError on a non-finite value, say)
+                seen = int(request[0])  # that job: reported declined, its Python path decides
+                status[0] = -1
+                post(finished, np.int32(seen))
+
+    @property
+    def priority(self) -> int | None:
+        return self._priority
+
+    @property
+    def threads(self) -> tuple[threading.Thread, ...]:
+        return (self._thread,)
+
+    def submit(self, job) -> _CompiledFuture:
+        """Posts `job` (a `CompiledIteration`; the previous one must be done).
+
+        Raises:
+            RuntimeError: after `shutdown`.
+        """
+        if self._closed:
+            raise RuntimeError("the compiled preparation thread has been shut down")
+        arrays, values, sizes = job.served()
+        self._held[0] = (job, arrays)
+        self._addresses[:] = [array.ctypes.data for array in arrays]
+        self._values[:] = values
+        self._sizes[:] = sizes
+        self._sequence += 1
+        post(self._request, np.int32(self._sequence))
+        return _CompiledFuture(self, self._sequence, job)
+
+    def shutdown(self, wait: bool = False, cancel_futures: bool = True) -> None:
+        """Ends the thread after the job it runs; waits for it when `wait`."""
+        del cancel_futures  # a posted job runs; nothing is queued
+        if not self._closed:
+            self._closed = True
+            post(self._request, np.int32(-1))
+        if wait and self._thread is not threading.current_thread():
+            self._thread.join()

@@ -278,6 +278,9 @@ class _CiiPreparation(Preparation):
         plan, mu = self._job.result()
         return CiiMemory(plan, mu, self._working_set, 0)
 
+    def compiled(self):
+        return self._job
+
     def done(self) -> bool:
         return self._declined is not None or self._job.done()
 

@@ -117,13 +117,16 @@ def module_source(field: FieldSource | list[str], integrator: str, num_inputs: i
 _LOADED: dict[str, object] = {}
 
 
-def _array(values) -> np.ndarray:
+def as_contiguous(values) -> np.ndarray:
     """A C-contiguous, writable float64 array: the one layout the loops are compiled for
     (another would make numba compile again, mid-run)."""
     if isinstance(values, np.ndarray) and values.dtype == np.float64 and values.flags.c_contiguous \
             and values.flags.writeable:
         return values
     return np.require(values, dtype=np.float64, requirements=["C", "W"])
+
+
+_array = as_contiguous
 
 
 class CompiledLoops:
@@ -203,6 +206,10 @@ class CompiledLoops:
         return self._module.sweep_iteration_into(
             *arrays, float(t0), float(h), *costs, float(floor), float(mu), float(factor), float(mu_min),
             float(mu_max), float(rounding), _array(u_min), _array(u_max), *outputs, signal)
+
+    def serve_iterations(self, request, addresses, values, sizes, done, status, seen: int) -> None:
+        """`cofc_drake.kernels.loops.serve_iterations` (a worker thread's loop; see there)."""
+        self._module.serve_iterations(request, addresses, values, sizes, done, status, seen)
 
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))

@@ -17,11 +17,18 @@ agree to rounding (``tests/test_compiled.py``).
 import math
 
 import numpy as np
-from numba import njit
+from numba import carray, njit
 
 from cofc_drake.kernels.plant import field_jacobian, inputs, states, step  # a compiled module defines them
 from cofc_drake.kernels.qp import box_qp_after, cholesky
-from cofc_drake.kernels.signals import monotonic_ns, raise_signal
+from cofc_drake.kernels.signals import (
+    float_pointer,
+    int_pointer,
+    monotonic_ns,
+    post,
+    raise_signal,
+    wait_while,
+)
 
 
 @njit(cache=True, nogil=True)
@@ -570,3 +577,39 @@ def sweep_iteration_into(x_measured, u_measured, u_plan, t0, h, q, x_ref, w, u_r
     phi_x[:] = result[15]
     raise_signal(signal, start)
     return status
+
+
+@njit(cache=True, nogil=True)
+def _view(address, shape):
+    return carray(float_pointer(address), shape)
+
+
+@njit(cache=True, nogil=True)
+def serve_iterations(request, addresses, values, sizes, done, status, seen):
+    """A worker thread's loop that never needs the interpreter: waits (asleep) until the
+    int32 request[0] changes, runs `sweep_iteration_into` on the arrays whose addresses
+    `addresses` holds (the job's inputs and outputs, in its argument order, then its
+    signal), with the scalars of `values` [t0, h, floor, mu, factor, mu_min, mu_max,
+    rounding] and `sizes` [num, n, m], writes the status into status[0] and posts
+    request[0]'s value to done[0]; returns when request[0] goes negative. It starts by
+    waiting for a value other than `seen`. The caller keeps every addressed array alive
+    until done[0] says so."""
+    while True:
+        current = wait_while(request, seen)
+        if current < 0:
+            return
+        seen = current
+        num, n, m = sizes[0], sizes[1], sizes[2]
+        ad = addresses
+        result = sweep_iteration_into(
+            _view(ad[0], (n,)), _view(ad[1], (m,)), _view(ad[2], (num, m)), values[0], values[1],
+            _view(ad[3], (n, n)), _view(ad[4], (n,)), _view(ad[5], (m, m)), _view(ad[6], (m,)),
+            _view(ad[7], (n, n)), _view(ad[8], (n,)), _view(ad[9], (n,)), values[2], values[3], values[4],
+            values[5], values[6], values[7], _view(ad[10], (m,)), _view(ad[11], (m,)),
+            _view(ad[12], (num + 1, n)), _view(ad[13], (num + 1, n)), _view(ad[14], (num, m)),
+            _view(ad[15], (num, m, m)), _view(ad[16], (num, m, n)), _view(ad[17], (num, m)),
+            _view(ad[18], (num + 1, n, n)), _view(ad[19], (num + 1, n)), _view(ad[20], (3,)),
+            _view(ad[21], (num, n, n)), _view(ad[22], (num, n, m)), _view(ad[23], (num, n)),
+            _view(ad[24], (num, m)), _view(ad[25], (n,)), carray(int_pointer(ad[26]), (3,)))
+        status[0] = result
+        post(done, current)

@@ -16,6 +16,9 @@ start and end on the monotonic clock, ns]. On Linux that clock is the one of
 
 from __future__ import annotations
 
+import platform
+import sys
+
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
@@ -85,3 +88,89 @@ def new_signal() -> np.ndarray:
 def signal_seconds(signal: np.ndarray) -> float:
     """Wall time from the call's start to the flag [s] (of a raised signal)."""
     return float(signal[2] - signal[1]) * 1e-9
+
+
+_SYS_FUTEX = {"x86_64": 202, "aarch64": 98}.get(platform.machine(), -1)
+"""The futex system call's number on this machine (-1: none known, `FUTEX_AVAILABLE` False)."""
+FUTEX_AVAILABLE = sys.platform.startswith("linux") and _SYS_FUTEX > 0
+"""Whether compiled code can wait for and wake another thread here (`wait_while`, `post`)."""
+_FUTEX_WAIT, _FUTEX_WAKE = 128, 129  # FUTEX_WAIT_PRIVATE, FUTEX_WAKE_PRIVATE
+
+
+@intrinsic
+def _futex(typingctx, address, operation, value, timeout):
+    """``syscall(SYS_futex, address, operation, value, timeout, 0, 0)`` (integers), called
+    by name like `monotonic_ns`'s clock."""
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        function = cgutils.get_or_insert_function(builder.module, ir.FunctionType(i64, [i64], var_arg=True),
+                                                  "syscall")
+        values = [context.cast(builder, arg, kind, types.int64)
+                  for arg, kind in zip(args, signature.args, strict=True)]
+        return builder.call(function, [ir.Constant(i64, _SYS_FUTEX), *values, ir.Constant(i64, 0),
+                                       ir.Constant(i64, 0)])
+
+    return types.int64(address, operation, value, timeout), codegen
+
+
+@intrinsic
+def float_pointer(typingctx, address):
+    """The float64 pointer at an integer address (for ``numba.carray``)."""
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return types.CPointer(types.float64)(address), codegen
+
+
+@intrinsic
+def int_pointer(typingctx, address):
+    """The int64 pointer at an integer address (for ``numba.carray``)."""
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return types.CPointer(types.int64)(address), codegen
+
+
+@njit(cache=True, nogil=True)
+def wait_while(word, seen):
+    """Waits, asleep, until the int32 word[0] is no longer `seen`; returns its value."""
+    while True:
+        memory_fence()
+        current = word[0]
+        if current != seen:
+            memory_fence()
+            return current
+        _futex(word.ctypes.data, _FUTEX_WAIT, seen, 0)
+
+
+@njit(cache=True, nogil=True)
+def wait_while_for(word, seen, timeout_ns):
+    """`wait_while` for at most `timeout_ns` (a bound on each sleep, woken early by `post`);
+    returns the word's value, `seen` when the time ran out."""
+    spec = np.empty(2, dtype=np.int64)  # struct timespec, relative
+    deadline = monotonic_ns() + timeout_ns
+    while True:
+        memory_fence()
+        current = word[0]
+        if current != seen:
+            memory_fence()
+            return current
+        left = deadline - monotonic_ns()
+        if left <= 0:
+            return seen
+        spec[0] = left // 1_000_000_000
+        spec[1] = left % 1_000_000_000
+        _futex(word.ctypes.data, _FUTEX_WAIT, seen, spec.ctypes.data)
+
+
+@njit(cache=True, nogil=True)
+def post(word, value):
+    """Sets the int32 word[0] to `value` after everything written before, and wakes every
+    thread in `wait_while` on it."""
+    memory_fence()
+    word[0] = value
+    memory_fence()
+    _futex(word.ctypes.data, _FUTEX_WAKE, 1 << 30, 0)

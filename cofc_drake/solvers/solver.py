@@ -60,7 +60,7 @@ import numpy as np
 from cofc_drake._validation import check_field_types, require_count
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics.linearization import CQPCoefficients, Linearization, Trajectory, linearize
-from cofc_drake.kernels.compiler import iteration_shapes
+from cofc_drake.kernels.compiler import as_contiguous, iteration_shapes
 from cofc_drake.kernels.signals import new_signal, signal_seconds, signalled
 from cofc_drake.limits import require_work
 from cofc_drake.problem import OptimalControlProblem
@@ -294,6 +294,22 @@ class CompiledIteration:
         value that is not finite, or a cQP that is not positive definite)."""
         return int(self._solver.problem.dynamics.loops.sweep_iteration_into(*self._args, self._outputs,
                                                                              self._signal))
+
+    @property
+    def loops(self):
+        """The compiled loops the job runs on (its problem's)."""
+        return self._solver.problem.dynamics.loops
+
+    def served(self) -> tuple:
+        """(arrays, values, sizes) of this job for `cofc_drake.kernels.loops.serve_iterations`:
+        its inputs and outputs in that call's order (C-contiguous float64), then its signal;
+        [t0, h, floor, mu, factor, mu_min, mu_max, rounding]; [num, n, m]. The arrays must
+        stay alive while the worker runs the job."""
+        a = self._args
+        inputs = [as_contiguous(a[i]) for i in (0, 1, 2, 5, 6, 7, 8, 9, 10, 11, 18, 19)]
+        values = [float(a[i]) for i in (3, 4, 12, 13, 14, 15, 16, 17)]
+        p = self._solver.problem
+        return (*inputs, *self._outputs, self._signal), values, (len(a[2]), p.num_states, p.num_inputs)
 
     def done(self) -> bool:
         """Whether the result is written (a declined iteration never is)."""
