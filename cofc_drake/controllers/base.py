@@ -371,9 +371,11 @@ class PolicyController(LeafSystem):
             simulation, the second taking a request only when the first has not within
             0.15 periods; `cofc_drake.controllers.thread_worker`; a policy's
             `Policy.preparation`, where it has one, is taken as soon as its compiled
-            code signals it; the threads run under SCHED_FIFO just above the thread that
-            makes the controller, `thread_worker.above_caller`, where the operating system
-            allows it, see `preparation_priority`) or "process" (a
+            code signals it, and one that is a compiled job runs on a `CompiledPreparer`,
+            a thread that waits for it in compiled code, where the platform has futexes
+            (Linux); the threads run under SCHED_FIFO just above the thread that makes the
+            controller, `thread_worker.above_caller`, where the operating system allows
+            it, see `preparation_priority`) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs

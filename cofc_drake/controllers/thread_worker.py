@@ -22,6 +22,14 @@ policy, 0-1 under SCHED_FIFO; 4-169 against 0-51 at 75 knots; docs/comparisons.m
 or one above the thread that makes the threads where that runs under a real-time policy
 itself (a backup thread can then take its core).
 
+`CompiledPreparer` runs CII's compiled preparation (`Policy.preparation` with a compiled
+job) on one more thread, which waits for its jobs inside compiled code
+(`cofc_drake.kernels.loops.serve_iterations`, asleep on a futex): a job posted to it starts
+without the interpreter, which a `ThreadPreparer`'s threads need first and which another
+thread may hold for milliseconds (instrumented UR10 runs: both of those threads starting
+0.6-3.5 ms late together, neither on a run queue). A job it declines, or whose compiled
+call raises, goes to the `ThreadPreparer`, whose Python path decides.
+
 The preparation holds the interpreter except inside compiled code that releases it.
 CII's compiled iteration runs as such code from start to end and signals its result
 from there (`cofc_drake.controllers.base.Preparation`): the feedback does not wait for
