@@ -254,6 +254,9 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
         module.sweep_iteration(*args)
         outputs = [np.empty(shape) for shape in iteration_shapes(2, n, m)]
         module.sweep_iteration_into(*args, *outputs, new_signal())
+        stopped, words = np.full(1, -1, dtype=np.int32), np.zeros(1, dtype=np.int32)
+        module.serve_iterations(stopped, np.zeros(27, dtype=np.int64), np.zeros(8),  # returns at once
+                                np.zeros(3, dtype=np.int64), words, np.zeros(1, dtype=np.int64), 0)
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int, *,
