@@ -219,7 +219,8 @@ def test_realtime_cii_prepares_on_the_compiled_worker_and_plays_what_determinist
         assert dut.memory(context).plan.start_knot == 6
         actuation = dut.get_actuation_output_port().Eval(context).copy()
         (worker, _), = dut._compiled_workers.values()
-        assert worker.threads[0].is_alive() and int(worker.finished[0]) == 6  # every preparation ran there
+        # the six plans the feedbacks took ran there (the seventh, posted at t_6, may be done too)
+        assert worker.threads[0].is_alive() and int(worker.finished[0]) >= 6
     finally:
         dut.close()
     worker.threads[0].join(timeout=10.0)
