@@ -17,7 +17,7 @@ from cofc_drake.controllers import base as controller_base
 from cofc_drake.controllers.thread_worker import CompiledPreparer, DeclinedJobError, _CompiledFuture
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
-from cofc_drake.kernels.signals import new_signal, raise_signal, signal_seconds, signalled
+from cofc_drake.kernels.signals import FUTEX_AVAILABLE, new_signal, raise_signal, signal_seconds, signalled
 from cofc_drake.solvers.solver import CompiledIteration, SuccessiveApproximationSolver
 
 PLAN_FIELDS = ("u", "x", "hessian", "feedback_gain", "gradient", "R", "r")
@@ -208,10 +208,30 @@ def test_the_compiled_worker_prepares_the_plan_of_prepare_bit_for_bit_and_ends(u
         worker.submit(job.compiled())
 
 
+def test_without_a_real_time_priority_cii_prepares_on_the_interpreters_threads(ur10, monkeypatch):
+    """Where SCHED_FIFO is refused (as without the permission) no compiled worker starts: its
+    one thread would have no second to take over. The run plays what deterministic mode plays."""
+    problem, solution = ur10
+    monkeypatch.setattr(controller_base, "above_caller", lambda: None)
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=60.0, budget=60.0)
+    try:
+        context = _six_steps(dut, solution)
+        assert dut.preparation_priority is None and dut._compiled_workers == {}
+        assert Status(dut.get_status_output_port().Eval(context)).deadline_misses == 0
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+    finally:
+        dut.close()
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
+    reference = _six_steps(deterministic, solution)
+    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+
+
 def test_realtime_cii_prepares_on_the_compiled_worker_and_plays_what_deterministic_mode_plays(ur10):
     problem, solution = ur10
     dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
                                                mode="realtime", deadline=60.0, budget=60.0)
+    dut._compiled_allowed = FUTEX_AVAILABLE  # also where SCHED_FIFO is refused, to test it there
     try:
         context = _six_steps(dut, solution)
         status = Status(dut.get_status_output_port().Eval(context))
@@ -238,6 +258,7 @@ def test_a_job_the_compiled_worker_declines_is_prepared_on_a_thread_of_the_inter
         DeclinedJobError()))
     dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
                                                mode="realtime", deadline=60.0, budget=60.0)
+    dut._compiled_allowed = FUTEX_AVAILABLE
     try:
         context = _six_steps(dut, solution)
         status = Status(dut.get_status_output_port().Eval(context))

@@ -371,11 +371,11 @@ class PolicyController(LeafSystem):
             simulation, the second taking a request only when the first has not within
             0.15 periods; `cofc_drake.controllers.thread_worker`; a policy's
             `Policy.preparation`, where it has one, is taken as soon as its compiled
-            code signals it, and one that is a compiled job runs on a `CompiledPreparer`,
-            a thread that waits for it in compiled code, where the platform has futexes
-            (Linux); the threads run under SCHED_FIFO just above the thread that makes the
-            controller, `thread_worker.above_caller`, where the operating system allows
-            it, see `preparation_priority`) or "process" (a
+            code signals it; the threads run under SCHED_FIFO just above the thread that
+            makes the controller, `thread_worker.above_caller`, where the operating system
+            allows it, see `preparation_priority`, and then a compiled job runs on a
+            `CompiledPreparer`, a thread that waits for it in compiled code, where the
+            platform has futexes (Linux)) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
             interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
             arrays travel through shared memory, the rest pickled, which still costs
@@ -483,6 +483,10 @@ class PolicyController(LeafSystem):
             self._processes = ()
         self._worker = worker
         self._compiled_workers = {}  # per compiled loops: its CompiledPreparer (thread worker only)
+        # Only under SCHED_FIFO: on the default policy its one thread, without the pool's second
+        # one to take over, missed more than the pool (benchmarks/bench_cii.py, docs/comparisons.md).
+        self._compiled_allowed = (FUTEX_AVAILABLE and isinstance(self._executor, ThreadPreparer)
+                                  and self._executor.priority is not None)
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
 
     def _replace_process_worker(self, error: BaseException) -> None:
@@ -680,7 +684,7 @@ class PolicyController(LeafSystem):
                 job = self._policy.preparation(*request, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 return EventStatus.DidNothing()  # the next feedback uses the previous memory
-        compiled = job.compiled() if job is not None and FUTEX_AVAILABLE else None
+        compiled = job.compiled() if job is not None and self._compiled_allowed else None
         try:
             if compiled is not None:
                 future = self._compiled_worker(compiled.loops).submit(compiled)
