@@ -28,7 +28,9 @@ job) on one more thread, which waits for its jobs inside compiled code
 without the interpreter, which a `ThreadPreparer`'s threads need first and which another
 thread may hold for milliseconds (instrumented UR10 runs: both of those threads starting
 0.6-3.5 ms late together, neither on a run queue). A job it declines, or whose compiled
-call raises, goes to the `ThreadPreparer`, whose Python path decides.
+call raises, goes to the `ThreadPreparer`, whose Python path decides. A real-time controller
+uses it only where its thread gets SCHED_FIFO: on the default policy its one thread, without
+a second to take over, missed more than the `ThreadPreparer`'s two (docs/comparisons.md).
 
 The preparation holds the interpreter except inside compiled code that releases it.
 CII's compiled iteration runs as such code from start to end and signals its result
