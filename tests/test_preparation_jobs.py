@@ -170,6 +170,27 @@ def test_a_plan_that_cannot_be_built_from_a_finished_job_is_dropped(ur10, monkey
         dut.close()
 
 
+def _deterministic_actuation(problem, solution, steps=6):
+    """The actuation after `steps` steps of deterministic CII (10-knot window), the reference."""
+    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
+    return deterministic.get_actuation_output_port().Eval(_six_steps(deterministic, solution, steps)).copy()
+
+
+def _realtime_run(problem, solution, *, compiled: bool):
+    """A real-time CII (10-knot window, deadlines it always meets) run six steps, checked for no
+    miss and no fallback: (controller, its context), the controller not closed. `compiled`
+    lets it use the compiled worker also where SCHED_FIFO is refused."""
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=60.0, budget=60.0)
+    if compiled:
+        dut._compiled_allowed = FUTEX_AVAILABLE
+    context = _six_steps(dut, solution)
+    status = Status(dut.get_status_output_port().Eval(context))
+    assert status.deadline_misses == 0 and status.fallback == 0.0
+    assert dut.memory(context).plan.start_knot == 6
+    return dut, context
+
+
 def _six_steps(controller, solution, steps=6):
     context = controller.CreateDefaultContext()
     controller.get_estimated_state_input_port().FixValue(context, solution.x[0] + 1e-3)
@@ -213,30 +234,19 @@ def test_without_a_real_time_priority_cii_prepares_on_the_interpreters_threads(u
     one thread would have no second to take over. The run plays what deterministic mode plays."""
     problem, solution = ur10
     monkeypatch.setattr(controller_base, "above_caller", lambda: None)
-    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
-                                               mode="realtime", deadline=60.0, budget=60.0)
+    dut, context = _realtime_run(problem, solution, compiled=False)
     try:
-        context = _six_steps(dut, solution)
         assert dut.preparation_priority is None and dut._compiled_workers == {}
-        assert Status(dut.get_status_output_port().Eval(context)).deadline_misses == 0
         actuation = dut.get_actuation_output_port().Eval(context).copy()
     finally:
         dut.close()
-    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
-    reference = _six_steps(deterministic, solution)
-    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+    np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
 
 
 def test_realtime_cii_prepares_on_the_compiled_worker_and_plays_what_deterministic_mode_plays(ur10):
     problem, solution = ur10
-    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
-                                               mode="realtime", deadline=60.0, budget=60.0)
-    dut._compiled_allowed = FUTEX_AVAILABLE  # also where SCHED_FIFO is refused, to test it there
+    dut, context = _realtime_run(problem, solution, compiled=True)
     try:
-        context = _six_steps(dut, solution)
-        status = Status(dut.get_status_output_port().Eval(context))
-        assert status.deadline_misses == 0 and status.fallback == 0.0
-        assert dut.memory(context).plan.start_knot == 6
         actuation = dut.get_actuation_output_port().Eval(context).copy()
         (worker, _), = dut._compiled_workers.values()
         # the six plans the feedbacks took ran there (the seventh, posted at t_6, may be done too)
@@ -245,9 +255,7 @@ def test_realtime_cii_prepares_on_the_compiled_worker_and_plays_what_determinist
         dut.close()
     worker.threads[0].join(timeout=10.0)
     assert not worker.threads[0].is_alive()  # `close` ended it
-    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
-    reference = _six_steps(deterministic, solution)
-    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+    np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
 
 
 def test_a_job_the_compiled_worker_declines_is_prepared_on_a_thread_of_the_interpreter(ur10, monkeypatch):
@@ -256,17 +264,10 @@ def test_a_job_the_compiled_worker_declines_is_prepared_on_a_thread_of_the_inter
     problem, solution = ur10
     monkeypatch.setattr(_CompiledFuture, "result", lambda self, timeout=None: (_ for _ in ()).throw(
         DeclinedJobError()))
-    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
-                                               mode="realtime", deadline=60.0, budget=60.0)
-    dut._compiled_allowed = FUTEX_AVAILABLE
+    dut, context = _realtime_run(problem, solution, compiled=True)
     try:
-        context = _six_steps(dut, solution)
-        status = Status(dut.get_status_output_port().Eval(context))
-        assert status.deadline_misses == 0 and status.fallback == 0.0
-        assert dut.memory(context).plan.start_knot == 6
+        assert dut._compiled_workers  # it was offered each job first
         actuation = dut.get_actuation_output_port().Eval(context).copy()
     finally:
         dut.close()
-    deterministic = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10)
-    reference = _six_steps(deterministic, solution)
-    np.testing.assert_array_equal(actuation, deterministic.get_actuation_output_port().Eval(reference))
+    np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))

@@ -135,18 +135,6 @@ def int_pointer(typingctx, address):
 
 
 @njit(cache=True, nogil=True)
-def wait_while(word, seen):
-    """Waits, asleep, until the int32 word[0] is no longer `seen`; returns its value."""
-    while True:
-        memory_fence()
-        current = word[0]
-        if current != seen:
-            memory_fence()
-            return current
-        _futex(word.ctypes.data, _FUTEX_WAIT, seen, 0)
-
-
-@njit(cache=True, nogil=True)
 def wait_while_for(word, seen, timeout_ns):
     """`wait_while` for at most `timeout_ns` (a bound on each sleep, woken early by `post`);
     returns the word's value, `seen` when the time ran out."""
@@ -164,6 +152,13 @@ def wait_while_for(word, seen, timeout_ns):
         spec[0] = left // 1_000_000_000
         spec[1] = left % 1_000_000_000
         _futex(word.ctypes.data, _FUTEX_WAIT, seen, spec.ctypes.data)
+
+
+@njit(cache=True, nogil=True)
+def wait_while(word, seen):
+    """Waits, asleep, until the int32 word[0] is no longer `seen` (for good: a bound of
+    about 146 years); returns its value."""
+    return wait_while_for(word, seen, 1 << 62)
 
 
 @njit(cache=True, nogil=True)
