@@ -313,6 +313,7 @@ class CompiledPreparer:
 
     @staticmethod
     def _serve(loops, cores, request, addresses, values, sizes, finished, status, held) -> None:
+        del held  # only kept alive (by the thread's arguments): the job in flight and its arrays
         if cores:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, cores)
@@ -323,6 +324,8 @@ class CompiledPreparer:
                 return
             except Exception:  # raised in the compiled call (a LinAlgError on a non-finite value, say)
                 seen = int(request[0])  # that job: reported declined, its Python path decides
+                if seen < 0:  # shut down meanwhile: nothing left to report
+                    return
                 status[0] = -1
                 post(finished, np.int32(seen))
 
