@@ -6,6 +6,8 @@ The reference is `UpdatedConstrainedFeedbackPolicy.prepare` itself (and, for the
 job, its step-by-step Python path), on the UR10's first sub-task at 10 ms.
 """
 
+import os
+import signal
 import threading
 
 import numpy as np
@@ -14,7 +16,15 @@ from pydrake.systems.analysis import Simulator
 
 from cofc_drake.controllers import Preparation, SchedulePolicy, Status, UpdatedConstrainedFeedbackController
 from cofc_drake.controllers import base as controller_base
-from cofc_drake.controllers.thread_worker import CompiledPreparer, DeclinedJobError, _CompiledFuture
+from cofc_drake.controllers.base import process_has_ended
+from cofc_drake.controllers.process_worker import ProcessPreparer, _CompiledChannel
+from cofc_drake.controllers.thread_worker import (
+    CompiledPreparer,
+    DeclinedJobError,
+    Mailbox,
+    _CompiledFuture,
+    above_caller,
+)
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
 from cofc_drake.kernels.signals import FUTEX_AVAILABLE, new_signal, raise_signal, signal_seconds, signalled
@@ -176,12 +186,12 @@ def _deterministic_actuation(problem, solution, steps=6):
     return deterministic.get_actuation_output_port().Eval(_six_steps(deterministic, solution, steps)).copy()
 
 
-def _realtime_run(problem, solution, *, compiled: bool):
+def _realtime_run(problem, solution, *, compiled: bool, worker: str = "thread"):
     """A real-time CII (10-knot window, deadlines it always meets) run six steps, checked for no
     miss and no fallback: (controller, its context), the controller not closed. `compiled`
     lets it use the compiled worker also where SCHED_FIFO is refused."""
     dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
-                                               mode="realtime", deadline=60.0, budget=60.0)
+                                               mode="realtime", deadline=60.0, budget=60.0, worker=worker)
     if compiled:
         dut._compiled_allowed = FUTEX_AVAILABLE
     context = _six_steps(dut, solution)
@@ -271,3 +281,124 @@ def test_a_job_the_compiled_worker_declines_is_prepared_on_a_thread_of_the_inter
     finally:
         dut.close()
     np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
+
+
+def test_a_mailbox_lays_its_fields_out_apart_within_its_size():
+    """Each field written in turn leaves the others and the bytes past `Mailbox.NBYTES` alone."""
+    buffer = bytearray(Mailbox.NBYTES + 64)
+    mailbox = Mailbox(buffer)
+    names = [name for name, _, _ in Mailbox.FIELDS]
+    for i, name in enumerate(names):
+        getattr(mailbox, name)[:] = i + 1
+    for i, name in enumerate(names):
+        assert np.all(getattr(mailbox, name) == i + 1), name
+    assert buffer[Mailbox.NBYTES:] == bytes(64)
+
+
+@pytest.mark.skipif(not FUTEX_AVAILABLE, reason="compiled jobs reach a process through futexes (Linux)")
+def test_a_worker_process_runs_compiled_jobs_in_shared_memory_bit_for_bit(ur10):
+    """Jobs posted one after another to a worker process's compiled thread: each memory is
+    exactly `prepare`'s and owns its arrays (none a view of the shared mapping), nothing is
+    pickled; a job that declines says so and writes nothing; loops the child has no thread
+    for, and a job too large for the mapping, are not taken; shutdown ends the child."""
+    problem, solution = ur10
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=10)
+    memory = policy.initial_memory()
+    assert policy.preparation_loops() == (problem.dynamics.loops,)
+    worker = ProcessPreparer(policy.prepare, loops=policy.preparation_loops())
+    (channel,) = worker._channels
+    mapping = np.frombuffer(channel.mapping, dtype=np.uint8)
+    try:
+        for k in range(4):
+            x, u = _off_plan(memory, k)
+            job = policy.preparation(k, x, u, memory)
+            future = worker.submit_compiled(job.compiled())
+            assert not job.done()  # its arrays are the parent's: filled in by `result`
+            ran, seconds = future.result(timeout=120.0)
+            assert ran is job.compiled() and job.done() and 0.0 < seconds < 60.0
+            prepared = job.memory()
+            _assert_same_memory(prepared, policy.prepare(k, x, u, memory))
+            assert not any(np.shares_memory(getattr(prepared.plan, name), mapping) for name in PLAN_FIELDS)
+            memory = prepared
+        assert worker.compiled_jobs == 4 and worker.pickled_jobs == 0
+        bad = policy.preparation(4, np.full_like(x, np.nan), u, memory)
+        with pytest.raises(DeclinedJobError):
+            worker.submit_compiled(bad.compiled()).result(timeout=60.0)
+        assert not bad.done()
+        small = _CompiledChannel(problem.dynamics.loops, 4096)
+        fitting = policy.preparation(4, *_off_plan(memory, 4), memory).compiled()
+        assert small.submit(fitting, lambda: True) is None
+    finally:
+        worker.shutdown()
+    assert process_has_ended(worker.process, timeout=5.0)
+    with pytest.raises(RuntimeError, match="shut down"):
+        worker.submit_compiled(job.compiled())
+    other = ProcessPreparer(policy.prepare)
+    try:
+        assert other.loops == () and other.submit_compiled(job.compiled()) is None
+    finally:
+        other.shutdown()
+
+
+@pytest.mark.skipif(not FUTEX_AVAILABLE, reason="compiled jobs reach a process through futexes (Linux)")
+def test_realtime_cii_on_a_worker_process_plays_what_deterministic_mode_plays_without_pickling(ur10):
+    """Every preparation goes to the child's compiled thread, at the priority the controller
+    reports (as the kernel sees the child's threads), and the run is deterministic mode's."""
+    problem, solution = ur10
+    dut, context = _realtime_run(problem, solution, compiled=False, worker="process")
+    try:
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+        executor, (process,) = dut._executor, dut.worker_processes
+        policies = [os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{process.pid}/task")]
+        priority = dut.preparation_priority
+    finally:
+        dut.close()
+    assert executor.compiled_jobs >= 6 and executor.pickled_jobs == 0
+    if priority is None:
+        assert os.SCHED_FIFO not in policies
+    else:
+        assert priority == above_caller() and policies.count(os.SCHED_FIFO) == 1
+    np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
+
+
+@pytest.mark.skipif(not FUTEX_AVAILABLE, reason="compiled jobs reach a process through futexes (Linux)")
+def test_a_job_a_worker_process_declines_is_prepared_there_from_the_pickled_request(ur10, monkeypatch):
+    """Every compiled job reported declined: the feedback sends the request pickled to the
+    same child, whose `prepare` decides, and the run plays what deterministic mode plays."""
+    problem, solution = ur10
+    monkeypatch.setattr(_CompiledFuture, "result", lambda self, timeout=None: (_ for _ in ()).throw(
+        DeclinedJobError()))
+    dut, context = _realtime_run(problem, solution, compiled=False, worker="process")
+    try:
+        actuation = dut.get_actuation_output_port().Eval(context).copy()
+        executor = dut._executor
+    finally:
+        dut.close()
+    assert executor.compiled_jobs >= 6 and executor.pickled_jobs >= 6
+    np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
+
+
+@pytest.mark.skipif(not FUTEX_AVAILABLE, reason="compiled jobs reach a process through futexes (Linux)")
+def test_a_worker_process_killed_under_a_compiled_job_is_replaced_by_a_thread(ur10):
+    """The child killed while the feedback waits for its compiled job: once the deadline
+    passes the controller finds it gone, warns, prepares on threads from then on and goes on
+    without a fallback."""
+    problem, solution = ur10
+    dut = UpdatedConstrainedFeedbackController(problem, solution=solution, max_horizon_knots=10,
+                                               mode="realtime", deadline=0.2, budget=60.0, worker="process")
+    try:
+        context = dut.CreateDefaultContext()
+        dut.get_estimated_state_input_port().FixValue(context, solution.x[0] + 1e-3)
+        simulator = Simulator(dut, context)
+        simulator.AdvanceTo(2.5 * solution.time_step)
+        (process,) = dut.worker_processes
+        os.kill(process.pid, signal.SIGKILL)
+        assert process_has_ended(process, timeout=5.0)
+        with pytest.warns(RuntimeWarning, match="preparing on a thread from now on"):
+            simulator.AdvanceTo(4.5 * solution.time_step)
+        simulator.AdvanceTo(8.5 * solution.time_step)
+        status = Status(dut.get_status_output_port().Eval(context))
+        assert dut.worker == "thread" and status.fallback == 0.0
+        assert dut.memory(context).plan.start_knot >= 6
+    finally:
+        dut.close()

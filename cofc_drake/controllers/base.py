@@ -23,7 +23,6 @@ import abc
 import concurrent.futures
 import math
 import multiprocessing
-import multiprocessing.connection
 import time
 import typing
 import warnings
@@ -35,7 +34,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from cofc_drake._validation import as_vector, require_positive
-from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes
+from cofc_drake.controllers.process_worker import ProcessPreparer, array_bytes, process_has_ended
 from cofc_drake.controllers.thread_worker import (
     CompiledPreparer,
     DeclinedJobError,
@@ -184,6 +183,12 @@ class Policy(abc.ABC):
         (CII's compiled iteration); None (the default): the worker calls `prepare`."""
         return None
 
+    def preparation_loops(self) -> tuple:
+        """The compiled loops (`cofc_drake.kernels.compiler.CompiledLoops`) that the compiled
+        jobs of `preparation` run on, known before the first one: a worker process is forked
+        with a thread for each (default: none)."""
+        return ()
+
 
 class Preparation(abc.ABC):
     """A policy's `prepare`, made ready to run on a worker thread (`Policy.preparation`),
@@ -281,10 +286,12 @@ class _Pending:
     Contexts are copied by deepcopy; a copy shares the running preparation.
     """
 
-    def __init__(self, future: concurrent.futures.Future, deadline: float, job: Preparation | None = None):
+    def __init__(self, future: concurrent.futures.Future, deadline: float, job: Preparation | None = None,
+                 request: tuple | None = None):
         self.future = future
         self.deadline = deadline
         self.job = job
+        self.request = request  # (k, x, u, memory) of a compiled job a worker process runs
 
     def __deepcopy__(self, memo):
         return self
@@ -327,16 +334,6 @@ def _shut_down(executor, processes=(), grace: float = 2.0) -> None:
                 signal_it()
             if process_has_ended(process, timeout=grace):
                 break
-
-
-def process_has_ended(process: multiprocessing.Process, timeout: float = 0.0) -> bool:
-    """Whether a child process has exited (waiting up to `timeout` seconds), read from its
-    sentinel, which the operating system closes when the process ends."""
-    try:
-        sentinel = process.sentinel
-    except ValueError:  # closed after a join: it has ended
-        return True
-    return bool(multiprocessing.connection.wait([sentinel], timeout=timeout))
 
 
 def process_worker_available() -> bool:
@@ -473,7 +470,8 @@ class PolicyController(LeafSystem):
                 capacity = 3 * array_bytes(self._policy.initial_memory())
             except Exception:  # a memory that does not pickle fails at its first request instead
                 capacity = 0
-            self._executor = ProcessPreparer(self._policy.prepare, capacity=capacity)
+            self._executor = ProcessPreparer(self._policy.prepare, capacity=capacity,
+                                             loops=self._policy.preparation_loops(), priority=above_caller())
             self._processes = (self._executor.process,)
         else:
             policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
@@ -503,11 +501,12 @@ class PolicyController(LeafSystem):
 
     @property
     def preparation_priority(self) -> int | None:
-        """The SCHED_FIFO priority of a ``worker="thread"`` controller's preparation threads;
-        None when there are none or they run under the policy of the thread that made the
-        controller, usually the default one (the operating system refused the real-time
-        one: it needs root, CAP_SYS_NICE or an ``rtprio`` limit)."""
-        return self._executor.priority if isinstance(self._executor, ThreadPreparer) else None
+        """The SCHED_FIFO priority of a real-time controller's preparation threads (a
+        ``worker="process"`` one's: its child's compiled threads); None when there are none
+        or they run under the policy of the thread that made the controller, usually the
+        default one (the operating system refused the real-time one: it needs root,
+        CAP_SYS_NICE or an ``rtprio`` limit)."""
+        return getattr(self._executor, "priority", None)
 
     @property
     def worker(self) -> str | None:
@@ -644,10 +643,18 @@ class PolicyController(LeafSystem):
                 return _taken(job, memory)
             pending.deadline = self._clock() + self._deadline
             return memory, pending, 1, 0.0
-        except DeclinedJobError:  # its Python path runs on a thread of the interpreter
+        except DeclinedJobError:  # its Python path runs on the worker: a thread, or the process's `prepare`
             if self._executor is None:
                 return memory, None, 0, 0.0
-            return self._collect(_Pending(self._executor.submit(job), pending.deadline, job), memory)
+            if pending.request is None:
+                retry = _Pending(self._executor.submit(job), pending.deadline, job)
+            else:
+                try:
+                    retry = _Pending(self._executor.submit(*pending.request), pending.deadline)
+                except concurrent.futures.BrokenExecutor as error:  # the process died
+                    self._replace_process_worker(error)
+                    return memory, None, 0, 0.0
+            return self._collect(retry, memory)
         except _WORKER_FAILURES:
             return memory, None, 0, 0.0  # failed, or cancelled by `close`
         except Exception as error:  # the process died, or the memory did not pickle
@@ -678,17 +685,21 @@ class PolicyController(LeafSystem):
             return EventStatus.Succeeded()
         if state.get_abstract_state().get_value(self._pending_index).get_value() is not None:
             return EventStatus.DidNothing()  # a late preparation is still running
+        process = self._worker == "process"
         job = None
-        if self._worker == "thread":
+        if not process or self._executor.loops:
             try:
                 job = self._policy.preparation(*request, memory)
             except (ArithmeticError, ValueError, np.linalg.LinAlgError):
                 return EventStatus.DidNothing()  # the next feedback uses the previous memory
-        compiled = job.compiled() if job is not None and self._compiled_allowed else None
+        compiled = job.compiled() if job is not None and (process or self._compiled_allowed) else None
         try:
+            future = None
             if compiled is not None:
-                future = self._compiled_worker(compiled.loops).submit(compiled)
-            else:
+                future = (self._executor.submit_compiled(compiled) if process
+                          else self._compiled_worker(compiled.loops).submit(compiled))
+            if future is None:
+                job = None if process else job  # a process runs `prepare` on the pickled request
                 future = self._executor.submit(*((job,) if job is not None else (*request, memory)))
         except concurrent.futures.BrokenExecutor as error:  # the process died
             self._replace_process_worker(error)
@@ -697,7 +708,8 @@ class PolicyController(LeafSystem):
             self._executor = None
             return self._preparation(context, state)
         state.get_mutable_abstract_state(self._pending_index).set_value(
-            _Pending(future, self._clock() + self._deadline, job))
+            _Pending(future, self._clock() + self._deadline, job,
+                     (*request, memory) if process and job is not None else None))
         return EventStatus.Succeeded()
 
 
@@ -741,6 +753,10 @@ class SchedulePolicy(Policy):
     def size_to_budget(self, budget):
         for policy in {id(p): p for _, p in self.entries}.values():
             policy.size_to_budget(budget)
+
+    def preparation_loops(self) -> tuple:
+        loops = (each for _, policy in self.entries for each in policy.preparation_loops())
+        return tuple({id(each): each for each in loops}.values())
 
     def segment(self, k: int) -> int:
         """The segment that knot k (of the whole task) belongs to."""

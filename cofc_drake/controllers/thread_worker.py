@@ -253,37 +253,122 @@ class DeclinedJobError(Exception):
     has to run on a thread of the interpreter."""
 
 
-class _CompiledFuture:
-    """The outcome of one job of a `CompiledPreparer` (a future's `done`, `result`, `cancel`)."""
+class Mailbox:
+    """Where a compiled worker (`serve_compiled`) finds its jobs and reports them: the int32
+    words ``request`` (the job's sequence number; -1 ends the worker) and ``finished`` (the
+    last one done), the last job's ``status`` (1 a descent, 0 none, -1 declined), and the
+    job's 27 array ``addresses``, 8 scalar ``values`` and 3 ``sizes`` (as
+    `cofc_drake.kernels.loops.serve_iterations` reads them).
 
-    def __init__(self, preparer: CompiledPreparer, sequence: int, job):
-        self._preparer, self._sequence, self._job = preparer, sequence, job
+    Args:
+        buffer: A writable buffer to lay the mailbox out at the start of (a mapping shared
+            with a forked worker, whose waits and posts then reach the other process);
+            default None: arrays of its own.
+    """
+
+    FIELDS = (("request", np.int32, 1), ("finished", np.int32, 1), ("status", np.int64, 1),
+              ("addresses", np.int64, 27), ("values", np.float64, 8), ("sizes", np.int64, 3))
+    NBYTES = 8 * sum(count for _, _, count in FIELDS)
+    """Bytes it takes at the start of a buffer (each field on 8 bytes of its own per entry)."""
+
+    def __init__(self, buffer=None):
+        offset = 0
+        for name, dtype, count in self.FIELDS:
+            if buffer is None:
+                field = np.zeros(count, dtype=dtype)
+            else:
+                field = np.frombuffer(buffer, dtype=dtype, count=count, offset=offset)
+                field[:] = 0
+            setattr(self, name, field)
+            offset += -(-field.nbytes // 8) * 8
+        self.sequence = 0
+        """The sequence number of the last job posted (kept by the side that posts)."""
+
+    def post_job(self, addresses, values, sizes) -> int:
+        """Writes a job's addresses, values and sizes and wakes the worker; returns the
+        job's sequence number."""
+        self.addresses[:] = addresses
+        self.values[:] = values
+        self.sizes[:] = sizes
+        self.sequence += 1
+        post(self.request, np.int32(self.sequence))
+        return self.sequence
+
+    def close(self) -> None:
+        """Ends the worker after the job it runs."""
+        post(self.request, np.int32(-1))
+
+
+def serve_compiled(loops, mailbox: Mailbox, cores: set[int] | None = None) -> None:
+    """A compiled worker thread's body: runs the jobs posted to `mailbox` on `loops` (their
+    `serve_iterations`, asleep inside compiled code between jobs) until it is closed. A job
+    whose compiled call raises (a LinAlgError on a non-finite value, say) is reported
+    declined, and its Python path decides."""
+    if cores:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cores)  # this thread's own
+    seen = 0
+    while True:
+        try:
+            loops.serve_iterations(mailbox.request, mailbox.addresses, mailbox.values, mailbox.sizes,
+                                   mailbox.finished, mailbox.status, seen)
+            return
+        except Exception:  # raised in the compiled call: that job is reported declined
+            seen = int(mailbox.request[0])
+            if seen < 0:  # closed meanwhile: nothing left to report
+                return
+            mailbox.status[0] = -1
+            post(mailbox.finished, np.int32(seen))
+
+
+class _CompiledFuture:
+    """The outcome of one job of a compiled worker (a future's `done`, `result`, `cancel`).
+
+    Args:
+        mailbox: The worker's `Mailbox`.
+        sequence: The job's sequence number.
+        job: The job (a `CompiledIteration`).
+        collect: Called once when the job is done, before `result` returns (a forked
+            worker's: copies the results out of the shared mapping into the job's arrays).
+        alive: Whether the worker still runs, asked after a wait timed out (a forked
+            worker's; default: a thread of this process, always).
+    """
+
+    def __init__(self, mailbox: Mailbox, sequence: int, job, *, collect=None, alive=None):
+        self._mailbox, self._sequence, self._job = mailbox, sequence, job
+        self._collect, self._alive = collect, alive
 
     def done(self) -> bool:
-        return int(self._preparer.finished[0]) >= self._sequence
+        return int(self._mailbox.finished[0]) >= self._sequence
 
     def cancel(self) -> bool:
         return False  # a job runs once it is posted
 
     def result(self, timeout: float | None = None):
         """(job, seconds) once its worker is done; concurrent.futures.TimeoutError when it
-        is not within `timeout` seconds, `DeclinedJobError` when it declined."""
-        finished = self._preparer.finished
+        is not within `timeout` seconds, `DeclinedJobError` when it declined,
+        concurrent.futures.BrokenExecutor when its worker process is gone."""
+        finished = self._mailbox.finished
         if int(finished[0]) < self._sequence:
             wait_ns = 3_600_000_000_000 if timeout is None else max(int(timeout * 1e9), 0)
             if wait_while_for(finished, np.int32(self._sequence - 1), wait_ns) < self._sequence:
+                if self._alive is not None and not self._alive():
+                    raise concurrent.futures.BrokenExecutor("the preparation process is gone")
                 raise concurrent.futures.TimeoutError()
-        if int(self._preparer.status[0]) < 0:
+        if int(self._mailbox.status[0]) < 0:
             raise DeclinedJobError()
+        if self._collect is not None:
+            self._collect()
+            self._collect = None
         return self._job, self._job.seconds
 
 
 class CompiledPreparer:
     """Runs compiled jobs (`cofc_drake.solvers.solver.CompiledIteration`, one at a time) on
-    one thread that waits for them inside compiled code
-    (`cofc_drake.kernels.loops.serve_iterations`): posting a job wakes it directly, and
-    neither starting the job nor signalling its result needs the interpreter, which
-    another thread may hold meanwhile (a `ThreadPreparer`'s threads need it to start).
+    one thread that waits for them inside compiled code (`serve_compiled`): posting a job
+    wakes it directly, and neither starting the job nor signalling its result needs the
+    interpreter, which another thread may hold meanwhile (a `ThreadPreparer`'s threads
+    need it to start).
 
     Args:
         loops: The plant's compiled loops (`CompiledLoops`) the jobs run on.
@@ -293,41 +378,22 @@ class CompiledPreparer:
 
     def __init__(self, loops, *, priority: int | None = None, name: str = "compiled-preparation"):
         _check_priority(priority)
-        self._request = np.zeros(1, dtype=np.int32)
-        self.finished = np.zeros(1, dtype=np.int32)
+        self._mailbox = Mailbox()
+        self.finished = self._mailbox.finished
         """The sequence number of the last job done (int32)."""
-        self.status = np.zeros(1, dtype=np.int64)
+        self.status = self._mailbox.status
         """The last job's status (1 a descent, 0 none, -1 declined)."""
-        self._addresses = np.zeros(27, dtype=np.int64)
-        self._values = np.zeros(8)
-        self._sizes = np.zeros(3, dtype=np.int64)
         self._held = [None]  # the job in flight with its arrays, alive until the next one
-        self._sequence = 0
         self._closed = False
-        cores = _core_sets(default_threads())[0]
-        self._thread = threading.Thread(
-            target=self._serve, args=(loops, cores, self._request, self._addresses, self._values, self._sizes,
-                                      self.finished, self.status, self._held), name=name, daemon=True)
+        self._thread = threading.Thread(target=self._serve, args=(loops, self._mailbox, self._held),
+                                        name=name, daemon=True)
         self._thread.start()
         self._priority = _run_at((self._thread,), priority)
 
     @staticmethod
-    def _serve(loops, cores, request, addresses, values, sizes, finished, status, held) -> None:
+    def _serve(loops, mailbox, held) -> None:
         del held  # only kept alive (by the thread's arguments): the job in flight and its arrays
-        if cores:
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, cores)
-        seen = 0
-        while True:
-            try:
-                loops.serve_iterations(request, addresses, values, sizes, finished, status, seen)
-                return
-            except Exception:  # raised in the compiled call (a LinAlgError on a non-finite value, say)
-                seen = int(request[0])  # that job: reported declined, its Python path decides
-                if seen < 0:  # shut down meanwhile: nothing left to report
-                    return
-                status[0] = -1
-                post(finished, np.int32(seen))
+        serve_compiled(loops, mailbox, _core_sets(default_threads())[0])
 
     @property
     def priority(self) -> int | None:
@@ -347,18 +413,14 @@ class CompiledPreparer:
             raise RuntimeError("the compiled preparation thread has been shut down")
         arrays, values, sizes = job.served()
         self._held[0] = (job, arrays)
-        self._addresses[:] = [array.ctypes.data for array in arrays]
-        self._values[:] = values
-        self._sizes[:] = sizes
-        self._sequence += 1
-        post(self._request, np.int32(self._sequence))
-        return _CompiledFuture(self, self._sequence, job)
+        sequence = self._mailbox.post_job([array.ctypes.data for array in arrays], values, sizes)
+        return _CompiledFuture(self._mailbox, sequence, job)
 
     def shutdown(self, wait: bool = False, cancel_futures: bool = True) -> None:
         """Ends the thread after the job it runs; waits for it when `wait`."""
         del cancel_futures  # a posted job runs; nothing is queued
         if not self._closed:
             self._closed = True
-            post(self._request, np.int32(-1))
+            self._mailbox.close()
         if wait and self._thread is not threading.current_thread():
             self._thread.join()

@@ -233,6 +233,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             return None
         return _CiiPreparation(job, memory, lambda: self._iterate(k, x, u, memory, window))
 
+    def preparation_loops(self) -> tuple:
+        loops = self._solver.iteration_loops() if self.iterations == 1 else None
+        return () if loops is None else (loops,)
+
     def _iterate(self, k, x, u, memory, window):
         """`prepare` step by step in Python: `iterations` iterations of `linearize` and `improve`."""
         p, solver, plan = self.problem, self._solver, memory.plan

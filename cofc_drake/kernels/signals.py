@@ -94,7 +94,7 @@ _SYS_FUTEX = {"x86_64": 202, "aarch64": 98}.get(platform.machine(), -1)
 """The futex system call's number on this machine (-1: none known, `FUTEX_AVAILABLE` False)."""
 FUTEX_AVAILABLE = sys.platform.startswith("linux") and _SYS_FUTEX > 0
 """Whether compiled code can wait for and wake another thread here (`wait_while`, `post`)."""
-_FUTEX_WAIT, _FUTEX_WAKE = 128, 129  # FUTEX_WAIT_PRIVATE, FUTEX_WAKE_PRIVATE
+_FUTEX_WAIT, _FUTEX_WAKE = 0, 1  # not the _PRIVATE ones: a word in a shared mapping wakes another process
 
 
 @intrinsic
@@ -164,7 +164,8 @@ def wait_while(word, seen):
 @njit(cache=True, nogil=True)
 def post(word, value):
     """Sets the int32 word[0] to `value` after everything written before, and wakes every
-    thread in `wait_while` on it."""
+    thread in `wait_while` on it, in this process or, for a word in a mapping shared with
+    a forked process, in that one."""
     memory_fence()
     word[0] = value
     memory_fence()

@@ -278,6 +278,9 @@ class CompiledIteration:
     `result` builds the plan from the arrays.
     """
 
+    SERVED_INPUTS = 12
+    """How many of `served`'s arrays are inputs; the outputs and the signal follow them."""
+
     def __init__(self, solver: "SuccessiveApproximationSolver", start_knot: int, terminal_cost, args: tuple):
         p = solver.problem
         self._solver = solver
@@ -306,7 +309,7 @@ class CompiledIteration:
         [t0, h, floor, mu, factor, mu_min, mu_max, rounding]; [num, n, m]. The arrays must
         stay alive while the worker runs the job."""
         a = self._args
-        inputs = [as_contiguous(a[i]) for i in (0, 1, 2, 5, 6, 7, 8, 9, 10, 11, 18, 19)]
+        inputs = [as_contiguous(a[i]) for i in (0, 1, 2, 5, 6, 7, 8, 9, 10, 11, 18, 19)]  # SERVED_INPUTS
         values = [float(a[i]) for i in (3, 4, 12, 13, 14, 15, 16, 17)]
         p = self._solver.problem
         return (*inputs, *self._outputs, self._signal), values, (len(a[2]), p.num_states, p.num_inputs)
@@ -721,6 +724,10 @@ class SuccessiveApproximationSolver:
             return None
         job.run()
         return job.result()
+
+    def iteration_loops(self):
+        """The compiled loops the jobs of `iteration_job` run on; None when it makes none."""
+        return self.problem.dynamics.loops if self._compiled_costs() is not None else None
 
     def iteration_job(self, start_knot: int, x_measured: np.ndarray, u_measured: np.ndarray,
                       u: np.ndarray, terminal_cost, mu: float) -> "CompiledIteration | None":
