@@ -338,6 +338,8 @@ def main() -> int:
     parser.add_argument("--period-parts", action="store_true",
                         help="instead of the sweep: where each control period of the UR10's real-time "
                              "CII goes (item 7 above)")
+    parser.add_argument("--workers", nargs="+", choices=("thread", "process"), default=["thread", "process"],
+                        help="the preparation workers of --runs (default both)")
     parser.add_argument("--windows", type=int, nargs="+", default=None,
                         help="the windows of --runs (default 10 20 30 50 75 100 150 200), "
                              "--beside-busy-core (default 20 50) or --period-parts (default 10 30 50 75) "
@@ -380,7 +382,7 @@ def main() -> int:
         ur10.problem.dynamics.compile()
         label = key("ur10_runs")
         results[label] = repeated("ur10", ur10, args.windows or [10, 20, 30, 50, 75, 100, 150, 200],
-                                  args.runs)
+                                  args.runs, workers=tuple(args.workers))
         results[label]["scheduler"] = scheduler
         if pathlib.Path(args.out).exists():
             results = {**json.loads(pathlib.Path(args.out).read_text()), **results}

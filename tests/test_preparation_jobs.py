@@ -9,9 +9,11 @@ job, its step-by-step Python path), on the UR10's first sub-task at 10 ms.
 import os
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
+from numba import njit
 from pydrake.systems.analysis import Simulator
 
 from cofc_drake.controllers import Preparation, SchedulePolicy, Status, UpdatedConstrainedFeedbackController
@@ -24,10 +26,19 @@ from cofc_drake.controllers.thread_worker import (
     Mailbox,
     _CompiledFuture,
     above_caller,
+    default_threads,
+    serve_compiled,
 )
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Scenario, subtask_problem
-from cofc_drake.kernels.signals import FUTEX_AVAILABLE, new_signal, raise_signal, signal_seconds, signalled
+from cofc_drake.kernels.signals import (
+    FUTEX_AVAILABLE,
+    compare_and_swap,
+    new_signal,
+    raise_signal,
+    signal_seconds,
+    signalled,
+)
 from cofc_drake.solvers.solver import CompiledIteration, SuccessiveApproximationSolver
 
 PLAN_FIELDS = ("u", "x", "hessian", "feedback_gain", "gradient", "R", "r")
@@ -357,7 +368,7 @@ def test_realtime_cii_on_a_worker_process_plays_what_deterministic_mode_plays_wi
     if priority is None:
         assert os.SCHED_FIFO not in policies
     else:
-        assert priority == above_caller() and policies.count(os.SCHED_FIFO) == 1
+        assert priority == above_caller() and policies.count(os.SCHED_FIFO) == default_threads()
     np.testing.assert_array_equal(actuation, _deterministic_actuation(problem, solution))
 
 
@@ -402,3 +413,72 @@ def test_a_worker_process_killed_under_a_compiled_job_is_replaced_by_a_thread(ur
         assert dut.memory(context).plan.start_knot >= 6
     finally:
         dut.close()
+
+
+@njit(nogil=True)
+def _claim_in_turn(word, last, mine):
+    """Claims each of 1..last that it can (moving word[0] from v - 1 to v), marking its own in
+    `mine`, waiting while the other thread holds the value before."""
+    for value in range(1, last + 1):
+        while word[0] < value - 1:
+            pass
+        if compare_and_swap(word, value - 1, value):
+            mine[value] = 1
+
+
+@njit
+def _swap(word, expected, value):
+    return compare_and_swap(word, expected, value)
+
+
+def test_of_two_threads_racing_compare_and_swap_exactly_one_claims_each_value():
+    word, last = np.zeros(1, dtype=np.int32), 200_000
+    marks = [np.zeros(last + 1, dtype=np.int8) for _ in range(2)]
+    _claim_in_turn(np.zeros(1, dtype=np.int32), 1, marks[0].copy())  # compiled before the race
+    threads = [threading.Thread(target=_claim_in_turn, args=(word, last, mine)) for mine in marks]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert word[0] == last
+    np.testing.assert_array_equal(marks[0][1:] + marks[1][1:], 1)  # one claim per value, none twice
+    assert not _swap(word, last - 1, 7) and word[0] == last
+    assert _swap(word, last, -1) and word[0] == -1
+
+
+@pytest.mark.skipif(not FUTEX_AVAILABLE, reason="compiled workers wait on futexes (Linux)")
+def test_two_compiled_threads_run_each_job_once_and_a_lone_backup_takes_it_after_its_delay(ur10):
+    """Two threads on one mailbox with no delay between them race for every job: each job is
+    claimed once and prepares `prepare`'s plan. A thread with a delay and no first thread
+    to leave it to takes the job itself, no sooner than the delay."""
+    problem, solution = ur10
+    policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=10)
+    memory = policy.initial_memory()
+    worker = CompiledPreparer(problem.dynamics.loops, threads=2)
+    try:
+        for k in range(8):
+            x, u = _off_plan(memory, k)
+            job = policy.preparation(k, x, u, memory)
+            worker.submit(job.compiled()).result(timeout=120.0)
+            prepared = job.memory()
+            _assert_same_memory(prepared, policy.prepare(k, x, u, memory))
+            memory = prepared
+        assert int(worker._mailbox.claimed[0]) == int(worker.finished[0]) == 8
+    finally:
+        worker.shutdown(wait=True)
+    mailbox, delay = Mailbox(), 0.05
+    backup = threading.Thread(target=serve_compiled, args=(problem.dynamics.loops, mailbox, None, delay))
+    backup.start()
+    try:
+        first = policy.initial_memory()
+        job = policy.preparation(0, *_off_plan(first, 0), first).compiled()
+        arrays, values, sizes = job.served()
+        posted = time.perf_counter()
+        mailbox.post_job([array.ctypes.data for array in arrays], values, sizes)
+        future = _CompiledFuture(mailbox, 1, job)
+        future.result(timeout=60.0)
+        assert time.perf_counter() - posted >= delay and job.done()
+    finally:
+        mailbox.close()
+        backup.join(timeout=10.0)
+    assert not backup.is_alive()

@@ -371,15 +371,19 @@ class PolicyController(LeafSystem):
             code signals it; the threads run under SCHED_FIFO just above the thread that
             makes the controller, `thread_worker.above_caller`, where the operating system
             allows it, see `preparation_priority`, and then a compiled job runs on a
-            `CompiledPreparer`, a thread that waits for it in compiled code, where the
-            platform has futexes (Linux)) or "process" (a
+            `CompiledPreparer`, two more threads that wait for it in compiled code, where
+            the platform has futexes (Linux)) or "process" (a
             forked process, Linux and macOS, that inherits the policy and has its own
-            interpreter and core, `cofc_drake.controllers.process_worker`: the memory's
-            arrays travel through shared memory, the rest pickled, which still costs
-            about 0.4 ms per step on the UR10's 10- to 50-knot plans, both ways: it
-            pays off when the preparation is long against that, not at the UR10's 1 ms,
-            see benchmarks/bench_cii.py). A process that cannot take the memory (it
-            does not pickle) or dies is replaced by a thread, with a warning.
+            interpreter, `cofc_drake.controllers.process_worker`: a compiled job of
+            `Policy.preparation`, CII's iteration, runs on the child's threads that
+            wait for it in compiled code, as a `CompiledPreparer`'s, its arrays copied
+            through shared memory and nothing pickled, where the platform has futexes
+            (Linux; they run under SCHED_FIFO where the operating system allows it, and
+            a job they decline goes pickled to the child's `prepare`); any other
+            preparation is pickled, its arrays through shared memory, which costs about
+            0.4 ms per step on the UR10's 10- to 50-knot plans, both ways; see
+            benchmarks/bench_cii.py). A process that cannot take the memory (it does
+            not pickle) or dies is replaced by a thread, with a warning.
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default:
             one control period). On a miss the feedback keeps the previous memory, adds
             one to ``deadline_misses`` and lets the late preparation finish (none other
@@ -471,13 +475,13 @@ class PolicyController(LeafSystem):
             except Exception:  # a memory that does not pickle fails at its first request instead
                 capacity = 0
             self._executor = ProcessPreparer(self._policy.prepare, capacity=capacity,
-                                             loops=self._policy.preparation_loops(), priority=above_caller())
+                                             loops=self._policy.preparation_loops(),
+                                             backup_delay=self._backup_delay(), priority=above_caller())
             self._processes = (self._executor.process,)
         else:
             policy = self._policy  # looked up at each call (not the controller: it must stay collectable)
             self._executor = ThreadPreparer(lambda *request: _run_on_worker(policy, *request),
-                                            backup_delay=_BACKUP_DELAY_PERIODS * policy.time_step,
-                                            priority=above_caller())
+                                            backup_delay=self._backup_delay(), priority=above_caller())
             self._processes = ()
         self._worker = worker
         self._compiled_workers = {}  # per compiled loops: its CompiledPreparer (thread worker only)
@@ -486,6 +490,9 @@ class PolicyController(LeafSystem):
         self._compiled_allowed = (FUTEX_AVAILABLE and isinstance(self._executor, ThreadPreparer)
                                   and self._executor.priority is not None)
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
+
+    def _backup_delay(self) -> float:
+        return _BACKUP_DELAY_PERIODS * self._policy.time_step
 
     def _replace_process_worker(self, error: BaseException) -> None:
         warnings.warn(f"the preparation process failed ({type(error).__name__}: {error}); "
@@ -528,7 +535,7 @@ class PolicyController(LeafSystem):
         """The `CompiledPreparer` of `loops`, started at its first job."""
         entry = self._compiled_workers.get(id(loops))
         if entry is None:
-            worker = CompiledPreparer(loops, priority=above_caller())
+            worker = CompiledPreparer(loops, backup_delay=self._backup_delay(), priority=above_caller())
             entry = (worker, weakref.finalize(self, _shut_down, worker))
             self._compiled_workers[id(loops)] = entry
         return entry[0]

@@ -37,7 +37,6 @@ import multiprocessing.connection
 import pickle
 import signal
 import sys
-import threading
 import time
 import weakref
 
@@ -45,12 +44,11 @@ import numpy as np
 
 from cofc_drake.controllers.thread_worker import (
     Mailbox,
+    _check_delay,
     _check_priority,
     _CompiledFuture,
-    _core_sets,
-    _run_at,
     default_threads,
-    serve_compiled,
+    start_compiled_threads,
 )
 from cofc_drake.kernels.signals import FUTEX_AVAILABLE
 
@@ -149,21 +147,18 @@ class _CompiledChannel:
         return _CompiledFuture(self.mailbox, sequence, job, collect=collect, alive=alive)
 
 
-def _serve(connection, requests: _Region, replies: _Region, prepare, channels, priority) -> None:
-    """The child's loop: a request in, its reply out, until the pipe closes; meanwhile one
-    thread per compiled channel runs the jobs posted to it."""
+def _serve(connection, requests: _Region, replies: _Region, prepare, channels, priority, delay) -> None:
+    """The child's loop: a request in, its reply out, until the pipe closes; meanwhile the
+    threads of each compiled channel run the jobs posted to it."""
     for end in list(_PARENT_ENDS):  # this child's copies of the parents' ends (its own's too)
         end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     if sys.platform.startswith("linux"):  # the kernel ends the child when the parent dies
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    cores = _core_sets(default_threads())[0]
-    threads = [threading.Thread(target=serve_compiled, args=(channel.loops, channel.mailbox, cores),
-                                name=f"compiled-preparation-{i}", daemon=True)
+    granted = [start_compiled_threads(channel.loops, channel.mailbox, threads=default_threads(), delay=delay,
+                                      priority=priority, name=f"compiled-preparation-{i}")[1]
                for i, channel in enumerate(channels)]
-    for thread in threads:
-        thread.start()
-    connection.send(("ready", _run_at(threads, priority) if threads else None))
+    connection.send(("ready", None if not granted or None in granted else granted[0]))
     try:
         _answer(connection, requests, replies, prepare)
     finally:
@@ -260,17 +255,23 @@ class ProcessPreparer:
         prepare: The function the child calls (inherited through the fork, never pickled).
         capacity: Bytes of shared memory per direction, and per compiled channel (at
             least 8 MiB; pages never touched cost nothing).
-        loops: The compiled loops (`CompiledLoops`) whose jobs the child runs compiled, one
-            thread each (default none; where the platform has no futexes, none is used).
+        loops: The compiled loops (`CompiledLoops`) whose jobs the child runs compiled
+            (default none; where the platform has no futexes, none is used), on threads
+            as a `cofc_drake.controllers.thread_worker.CompiledPreparer`'s: one per core,
+            two at most, the ones after the first leaving each job to it for
+            `backup_delay` [s].
         priority: SCHED_FIFO priority of those threads, as for
             `cofc_drake.controllers.thread_worker.ThreadPreparer` (see `priority`).
 
     Raises:
-        ValueError: for a `priority` outside SCHED_FIFO's range.
+        ValueError: for a `backup_delay` that is not a number of seconds >= 0 or a
+            `priority` outside SCHED_FIFO's range.
         RuntimeError: when the child does not start.
     """
 
-    def __init__(self, prepare, *, capacity: int = 0, loops=(), priority: int | None = None):
+    def __init__(self, prepare, *, capacity: int = 0, loops=(), backup_delay: float = 0.0,
+                 priority: int | None = None):
+        _check_delay(backup_delay)
         _check_priority(priority)
         capacity = max(int(capacity), _LEAST_CAPACITY)
         self.requests, self.replies = _Region(capacity), _Region(capacity)
@@ -280,7 +281,8 @@ class ProcessPreparer:
         self.connection, child_end = multiprocessing.Pipe(duplex=True)
         _PARENT_ENDS.add(self.connection)
         self.process = context.Process(
-            target=_serve, args=(child_end, self.requests, self.replies, prepare, self._channels, priority),
+            target=_serve,
+            args=(child_end, self.requests, self.replies, prepare, self._channels, priority, backup_delay),
             name="preparation", daemon=True)
         self.process.start()
         child_end.close()

@@ -23,14 +23,19 @@ or one above the thread that makes the threads where that runs under a real-time
 itself (a backup thread can then take its core).
 
 `CompiledPreparer` runs CII's compiled preparation (`Policy.preparation` with a compiled
-job) on one more thread, which waits for its jobs inside compiled code
-(`cofc_drake.kernels.loops.serve_iterations`, asleep on a futex): a job posted to it starts
-without the interpreter, which a `ThreadPreparer`'s threads need first and which another
-thread may hold for milliseconds (instrumented UR10 runs: both of those threads starting
-0.6-3.5 ms late together, neither on a run queue). A job it declines, or whose compiled
-call raises, goes to the `ThreadPreparer`, whose Python path decides. A real-time controller
-uses it only where its thread gets SCHED_FIFO: on the default policy its one thread, without
-a second to take over, missed more than the `ThreadPreparer`'s two (docs/comparisons.md).
+job) on threads of their own, which wait for its jobs inside compiled code
+(`cofc_drake.kernels.loops.serve_iterations`, asleep on a futex): a job posted to them
+starts without the interpreter, which a `ThreadPreparer`'s threads need first and which
+another thread may hold for milliseconds (instrumented UR10 runs: both of those threads
+starting 0.6-3.5 ms late together, neither on a run queue). Like a `ThreadPreparer`'s, they
+are one per core, two at most, and the second leaves a job to the first for a backup delay;
+the first to claim a job (`cofc_drake.kernels.signals.compare_and_swap` on the `Mailbox`'s
+``claimed`` word) runs it. A job they decline, or whose compiled call raises, goes to the
+`ThreadPreparer`, whose Python path decides. A real-time controller uses them only where
+they get SCHED_FIFO: on the default policy they missed as many deadlines as the
+`ThreadPreparer`'s threads (docs/comparisons.md). The same threads, in a forked child and
+on a `Mailbox` in memory shared with it, are the compiled part of
+`cofc_drake.controllers.process_worker`.
 
 The preparation holds the interpreter except inside compiled code that releases it.
 CII's compiled iteration runs as such code from start to end and signals its result
@@ -105,6 +110,20 @@ def _core_sets(threads: int) -> list[set[int] | None]:
     return [set(cores[i::threads]) for i in range(threads)]
 
 
+def _checked_threads(threads) -> int:
+    """`threads`, or `default_threads` for None; a ValueError for anything but a positive integer."""
+    threads = default_threads() if threads is None else threads
+    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise ValueError(f"threads must be a positive integer, got threads={threads!r}")
+    return threads
+
+
+def _check_delay(backup_delay) -> None:
+    if not (isinstance(backup_delay, (int, float)) and not isinstance(backup_delay, bool)
+            and math.isfinite(backup_delay) and backup_delay >= 0):
+        raise ValueError(f"backup_delay must be a number of seconds >= 0, got backup_delay={backup_delay!r}")
+
+
 def _check_priority(priority) -> None:
     if priority is None:
         return
@@ -158,13 +177,8 @@ class ThreadPreparer:
 
     def __init__(self, prepare: typing.Callable, *, threads: int | None = None, backup_delay: float = 0.0,
                  name: str = "preparation", priority: int | None = None):
-        threads = default_threads() if threads is None else threads
-        if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
-            raise ValueError(f"threads must be a positive integer, got threads={threads!r}")
-        if not (isinstance(backup_delay, (int, float)) and not isinstance(backup_delay, bool)
-                and math.isfinite(backup_delay) and backup_delay >= 0):
-            raise ValueError("backup_delay must be a number of seconds >= 0, "
-                             f"got backup_delay={backup_delay!r}")
+        threads = _checked_threads(threads)
+        _check_delay(backup_delay)
         _check_priority(priority)
         self._prepare = prepare
         self._lock = threading.Lock()
@@ -254,10 +268,11 @@ class DeclinedJobError(Exception):
 
 
 class Mailbox:
-    """Where a compiled worker (`serve_compiled`) finds its jobs and reports them: the int32
-    words ``request`` (the job's sequence number; -1 ends the worker) and ``finished`` (the
-    last one done), the last job's ``status`` (1 a descent, 0 none, -1 declined), and the
-    job's 27 array ``addresses``, 8 scalar ``values`` and 3 ``sizes`` (as
+    """Where the threads of a compiled worker (`serve_compiled`) find its jobs and report
+    them: the int32 words ``request`` (the job's sequence number; -1 ends the threads),
+    ``claimed`` (the last one a thread took) and ``finished`` (the last one done), the last
+    job's ``status`` (1 a descent, 0 none, -1 declined), and the job's 27 array
+    ``addresses``, 8 scalar ``values`` and 3 ``sizes`` (as
     `cofc_drake.kernels.loops.serve_iterations` reads them).
 
     Args:
@@ -266,7 +281,8 @@ class Mailbox:
             default None: arrays of its own.
     """
 
-    FIELDS = (("request", np.int32, 1), ("finished", np.int32, 1), ("status", np.int64, 1),
+    FIELDS = (("request", np.int32, 1), ("claimed", np.int32, 1), ("finished", np.int32, 1),
+              ("status", np.int64, 1),
               ("addresses", np.int64, 27), ("values", np.float64, 8), ("sizes", np.int64, 3))
     NBYTES = 8 * sum(count for _, _, count in FIELDS)
     """Bytes it takes at the start of a buffer (each field on 8 bytes of its own per entry)."""
@@ -299,26 +315,47 @@ class Mailbox:
         post(self.request, np.int32(-1))
 
 
-def serve_compiled(loops, mailbox: Mailbox, cores: set[int] | None = None) -> None:
-    """A compiled worker thread's body: runs the jobs posted to `mailbox` on `loops` (their
-    `serve_iterations`, asleep inside compiled code between jobs) until it is closed. A job
-    whose compiled call raises (a LinAlgError on a non-finite value, say) is reported
-    declined, and its Python path decides."""
+def serve_compiled(loops, mailbox: Mailbox, cores: set[int] | None = None, delay: float = 0.0) -> None:
+    """A compiled worker thread's body: runs the jobs posted to `mailbox` that it claims on
+    `loops` (their `serve_iterations`, asleep inside compiled code between jobs) until it
+    is closed; with a `delay` [s], it leaves each job that long to the mailbox's other
+    threads first. A job whose compiled call raises (a LinAlgError on a non-finite value,
+    say) is reported declined, and its Python path decides."""
     if cores:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, cores)  # this thread's own
-    seen = 0
+    seen, delay_ns = 0, int(delay * 1e9)
     while True:
         try:
-            loops.serve_iterations(mailbox.request, mailbox.addresses, mailbox.values, mailbox.sizes,
-                                   mailbox.finished, mailbox.status, seen)
+            loops.serve_iterations(mailbox.request, mailbox.claimed, delay_ns, mailbox.addresses,
+                                   mailbox.values, mailbox.sizes, mailbox.finished, mailbox.status, seen)
             return
-        except Exception:  # raised in the compiled call: that job is reported declined
+        except Exception:  # raised in the compiled call, which this thread claimed: reported declined
             seen = int(mailbox.request[0])
             if seen < 0:  # closed meanwhile: nothing left to report
                 return
             mailbox.status[0] = -1
             post(mailbox.finished, np.int32(seen))
+
+
+def start_compiled_threads(loops, mailbox: Mailbox, *, threads: int, delay: float, priority: int | None,
+                           name: str, keep=None) -> tuple[tuple[threading.Thread, ...], int | None]:
+    """Starts `threads` daemon threads serving `mailbox` (`serve_compiled`), on different
+    cores as a `ThreadPreparer`'s, the first taking each job at once and the others after
+    `delay` [s]; returns them and the SCHED_FIFO priority they got (see `_run_at`). `keep`
+    is held by every thread while it runs."""
+    started = tuple(
+        threading.Thread(target=_serve_keeping, args=(keep, loops, mailbox, cores, delay if i else 0.0),
+                         name=f"{name}-{i}", daemon=True)
+        for i, cores in enumerate(_core_sets(threads)))
+    for thread in started:
+        thread.start()
+    return started, _run_at(started, priority)
+
+
+def _serve_keeping(keep, loops, mailbox, cores, delay) -> None:
+    del keep  # only kept alive (by the thread's arguments)
+    serve_compiled(loops, mailbox, cores, delay)
 
 
 class _CompiledFuture:
@@ -365,18 +402,25 @@ class _CompiledFuture:
 
 class CompiledPreparer:
     """Runs compiled jobs (`cofc_drake.solvers.solver.CompiledIteration`, one at a time) on
-    one thread that waits for them inside compiled code (`serve_compiled`): posting a job
-    wakes it directly, and neither starting the job nor signalling its result needs the
+    threads that wait for them inside compiled code (`serve_compiled`): posting a job
+    wakes them directly, and neither starting the job nor signalling its result needs the
     interpreter, which another thread may hold meanwhile (a `ThreadPreparer`'s threads
-    need it to start).
+    need it to start). As a `ThreadPreparer`'s, the threads are kept on different cores,
+    and the ones after the first leave a job to the first for `backup_delay`; the first
+    to claim it runs it.
 
     Args:
         loops: The plant's compiled loops (`CompiledLoops`) the jobs run on.
-        priority: SCHED_FIFO priority of the thread, as for `ThreadPreparer`.
-        name: The thread's name.
+        threads: How many threads wait for each job (default `default_threads`).
+        backup_delay: As for `ThreadPreparer` [s].
+        priority: SCHED_FIFO priority of the threads, as for `ThreadPreparer`.
+        name: Prefix of the threads' names.
     """
 
-    def __init__(self, loops, *, priority: int | None = None, name: str = "compiled-preparation"):
+    def __init__(self, loops, *, threads: int | None = None, backup_delay: float = 0.0,
+                 priority: int | None = None, name: str = "compiled-preparation"):
+        threads = _checked_threads(threads)
+        _check_delay(backup_delay)
         _check_priority(priority)
         self._mailbox = Mailbox()
         self.finished = self._mailbox.finished
@@ -385,15 +429,9 @@ class CompiledPreparer:
         """The last job's status (1 a descent, 0 none, -1 declined)."""
         self._held = [None]  # the job in flight with its arrays, alive until the next one
         self._closed = False
-        self._thread = threading.Thread(target=self._serve, args=(loops, self._mailbox, self._held),
-                                        name=name, daemon=True)
-        self._thread.start()
-        self._priority = _run_at((self._thread,), priority)
-
-    @staticmethod
-    def _serve(loops, mailbox, held) -> None:
-        del held  # only kept alive (by the thread's arguments): the job in flight and its arrays
-        serve_compiled(loops, mailbox, _core_sets(default_threads())[0])
+        self._threads, self._priority = start_compiled_threads(
+            loops, self._mailbox, threads=threads, delay=backup_delay, priority=priority, name=name,
+            keep=self._held)
 
     @property
     def priority(self) -> int | None:
@@ -401,7 +439,7 @@ class CompiledPreparer:
 
     @property
     def threads(self) -> tuple[threading.Thread, ...]:
-        return (self._thread,)
+        return self._threads
 
     def submit(self, job) -> _CompiledFuture:
         """Posts `job` (a `CompiledIteration`; the previous one must be done).
@@ -410,17 +448,19 @@ class CompiledPreparer:
             RuntimeError: after `shutdown`.
         """
         if self._closed:
-            raise RuntimeError("the compiled preparation thread has been shut down")
+            raise RuntimeError("the compiled preparation threads have been shut down")
         arrays, values, sizes = job.served()
         self._held[0] = (job, arrays)
         sequence = self._mailbox.post_job([array.ctypes.data for array in arrays], values, sizes)
         return _CompiledFuture(self._mailbox, sequence, job)
 
     def shutdown(self, wait: bool = False, cancel_futures: bool = True) -> None:
-        """Ends the thread after the job it runs; waits for it when `wait`."""
+        """Ends the threads after the job they run; waits for them when `wait`."""
         del cancel_futures  # a posted job runs; nothing is queued
         if not self._closed:
             self._closed = True
             self._mailbox.close()
-        if wait and self._thread is not threading.current_thread():
-            self._thread.join()
+        if wait:
+            for thread in self._threads:
+                if thread is not threading.current_thread():
+                    thread.join()

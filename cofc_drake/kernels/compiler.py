@@ -207,9 +207,11 @@ class CompiledLoops:
             *arrays, float(t0), float(h), *costs, float(floor), float(mu), float(factor), float(mu_min),
             float(mu_max), float(rounding), _array(u_min), _array(u_max), *outputs, signal)
 
-    def serve_iterations(self, request, addresses, values, sizes, done, status, seen: int) -> None:
+    def serve_iterations(self, request, claimed, delay_ns: int, addresses, values, sizes, done, status,
+                         seen: int) -> None:
         """`cofc_drake.kernels.loops.serve_iterations` (a worker thread's loop; see there)."""
-        self._module.serve_iterations(request, addresses, values, sizes, done, status, seen)
+        self._module.serve_iterations(request, claimed, delay_ns, addresses, values, sizes, done, status,
+                                      seen)
 
     def value_recursion(self, a, lxx, lx, R_end, r_end):
         return self._module.value_recursion(_array(a), _array(lxx), _array(lx), _array(R_end), _array(r_end))
@@ -255,8 +257,9 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
         outputs = [np.empty(shape) for shape in iteration_shapes(2, n, m)]
         module.sweep_iteration_into(*args, *outputs, new_signal())
         stopped, words = np.full(1, -1, dtype=np.int32), np.zeros(1, dtype=np.int32)
-        module.serve_iterations(stopped, np.zeros(27, dtype=np.int64), np.zeros(8),  # returns at once
-                                np.zeros(3, dtype=np.int64), words, np.zeros(1, dtype=np.int64), 0)
+        module.serve_iterations(stopped, words.copy(), 0, np.zeros(27, dtype=np.int64),  # returns at once
+                                np.zeros(8), np.zeros(3, dtype=np.int64), words, np.zeros(1, dtype=np.int64),
+                                0)
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int, *,

@@ -22,12 +22,14 @@ from numba import carray, njit
 from cofc_drake.kernels.plant import field_jacobian, inputs, states, step  # a compiled module defines them
 from cofc_drake.kernels.qp import box_qp_after, cholesky
 from cofc_drake.kernels.signals import (
+    compare_and_swap,
     float_pointer,
     int_pointer,
     monotonic_ns,
     post,
     raise_signal,
     wait_while,
+    wait_while_for,
 )
 
 
@@ -585,11 +587,14 @@ def _view(address, shape):
 
 
 @njit(cache=True, nogil=True)
-def serve_iterations(request, addresses, values, sizes, done, status, seen):
+def serve_iterations(request, claimed, delay_ns, addresses, values, sizes, done, status, seen):
     """A worker thread's loop that never needs the interpreter: waits (asleep) until the
-    int32 request[0] changes, runs `sweep_iteration_into` on the arrays whose addresses
-    `addresses` holds (the job's inputs and outputs, in its argument order, then its
-    signal), with the scalars of `values` [t0, h, floor, mu, factor, mu_min, mu_max,
+    int32 request[0] changes, claims that job by moving the int32 claimed[0] from the
+    job's sequence number less one to it (`compare_and_swap`: of the threads serving one
+    mailbox exactly one claims each job; a thread with `delay_ns` > 0 first leaves the
+    job that long to the others), runs `sweep_iteration_into` on the arrays whose
+    addresses `addresses` holds (the job's inputs and outputs, in its argument order, then
+    its signal), with the scalars of `values` [t0, h, floor, mu, factor, mu_min, mu_max,
     rounding] and `sizes` [num, n, m], writes the status into status[0] and posts
     request[0]'s value to done[0]; returns when request[0] goes negative. It starts by
     waiting for a value other than `seen`. The caller keeps every addressed array alive
@@ -599,6 +604,10 @@ def serve_iterations(request, addresses, values, sizes, done, status, seen):
         if current < 0:
             return
         seen = current
+        if delay_ns > 0:
+            wait_while_for(claimed, current - 1, delay_ns)  # at once when it is claimed already
+        if not compare_and_swap(claimed, current - 1, current):
+            continue  # another thread has it (or a later job is posted: it is claimed next)
         num, n, m = sizes[0], sizes[1], sizes[2]
         ad = addresses
         result = sweep_iteration_into(

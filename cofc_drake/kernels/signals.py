@@ -134,6 +134,24 @@ def int_pointer(typingctx, address):
     return types.CPointer(types.int64)(address), codegen
 
 
+@intrinsic
+def compare_and_swap(typingctx, word, expected, value):
+    """Atomically: if the int32 word[0] is `expected`, sets it to `value`; returns whether
+    it did (sequentially consistent, as `memory_fence`). Of threads (or processes, for a
+    word in a shared mapping) that race to claim the same value, exactly one succeeds."""
+
+    def codegen(context, builder, signature, args):
+        i32 = ir.IntType(32)
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        pointer = builder.bitcast(array.data, i32.as_pointer())
+        old, new = (context.cast(builder, arg, kind, types.int32)
+                    for arg, kind in zip(args[1:], signature.args[1:], strict=True))
+        swapped = builder.cmpxchg(pointer, old, new, "seq_cst", "seq_cst")
+        return builder.extract_value(swapped, 1)
+
+    return types.boolean(word, expected, value), codegen
+
+
 @njit(cache=True, nogil=True)
 def wait_while_for(word, seen, timeout_ns):
     """`wait_while` for at most `timeout_ns` (a bound on each sleep, woken early by `post`);
