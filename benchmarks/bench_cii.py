@@ -5,6 +5,7 @@ JSON; not a test.
                                    [--fifo [PRIORITY]] [--runs N [--windows K ...]]
                                    [--beside-busy-core [--windows K ...]]
                                    [--period-parts [--windows K ...]]
+                                   [--hand-over [--windows K ...]]
 
 Real-time mode (`UpdatedConstrainedFeedbackController(mode="realtime")`): the simulator
 is paced to the wall clock, the preparation runs on the controller's worker threads and
@@ -41,6 +42,16 @@ counts a deadline miss. Measured here:
    simulation, Drake's own work, the pacing); the chain feedback -> preparation event ->
    worker -> next feedback has to fit one period for the run to keep real time.
 
+8. With ``--hand-over`` instead: per window, what handing CII's compiled job to each
+   compiled worker and taking its results back costs the thread that posts it, outside
+   any simulation (key ``ur10_hand_over``; median of 200 jobs, [us]): `submit` (the
+   process worker's copies its inputs into the shared mapping) and, once the job is done,
+   `result` with building the plan (the process worker's copies the results out). Beside
+   them, pickling the same request and its reply, both ways, as the process worker does
+   for a job that is not compiled. The posting thread is pinned to the second core and
+   the workers' first threads wait on the first, so that a worker's start does not
+   preempt it.
+
 Preparation times are also measured offline (the policy's `prepare` alone, median over
 40 steps of the least of 3 runs), which is what the window can afford before the thread and the simulation
 share the interpreter. In the runs, a preparation's time is its compiled call's (from
@@ -52,7 +63,9 @@ ask for it (`cofc_drake.controllers.thread_worker`); each run's ``scheduler`` sa
 got. ``--fifo`` runs the whole process, the simulation too, under the real-time scheduling
 policy SCHED_FIFO (what a controller on a real robot's computer runs under; it needs the
 permission to), the preparation threads one priority above it; the
-JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``). On the
+JSON keeps such a run beside the default one (keys ``vsa_fifo``, ``ur10_fifo``), and a run
+whose threads could not get SCHED_FIFO (no permission) beside both (keys ending
+``_default_policy_threads``). On the
 project's shared VM the kernel's memory-access monitor (``kdamond``) holds one core or
 the other for 1-4 ms every half second; the controller's two preparation threads, one
 per core, keep that from delaying a preparation, and what misses remain follow the
@@ -67,6 +80,7 @@ import dataclasses
 import json
 import os
 import pathlib
+import pickle
 import statistics
 import subprocess
 import sys
@@ -76,7 +90,8 @@ import numpy as np
 from _results import machine, write  # benchmarks/_results.py
 
 from cofc_drake.controllers.base import PolicyController
-from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller
+from cofc_drake.controllers.process_worker import ProcessPreparer
+from cofc_drake.controllers.thread_worker import CompiledPreparer, ThreadPreparer, above_caller
 from cofc_drake.controllers.updated import UpdatedConstrainedFeedbackPolicy
 from cofc_drake.diagrams.ur10_experiment import Ur10Case, Ur10Scenario
 from cofc_drake.diagrams.vsa_case_study import VsaCase, VsaScenario
@@ -303,6 +318,53 @@ def period_parts(experiment, windows) -> dict:
     return {"rows": rows}
 
 
+def hand_over(experiment, windows, *, jobs: int = 200) -> dict:
+    """Per window the medians [us] of `submit` and of taking the results of CII's compiled
+    job on each compiled worker, and of pickling its request and reply (item 8 above)."""
+    problem, solution = experiment.problem, experiment.solution
+    rows, cores = [], sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        raise SystemExit("--hand-over needs two cores")
+    for window in windows:
+        policy = UpdatedConstrainedFeedbackPolicy(problem, solution=solution, max_horizon_knots=window)
+        memory = policy.prepare(0, solution.x[0] + 1e-3, solution.u[0], policy.initial_memory())
+        x, u = memory.plan.x[0] + 1e-4, memory.plan.u[0]
+        workers = {"thread": CompiledPreparer(problem.dynamics.loops, threads=1),
+                   "process": ProcessPreparer(policy.prepare, loops=policy.preparation_loops(),
+                                              backup_delay=1.0)}
+        times = {f"{name}_{part}": [] for name in workers for part in ("submit", "take")}
+        times["pickled_both_ways"] = []
+        os.sched_setaffinity(0, cores[1:])  # after the workers took their cores
+        try:
+            for _ in range(jobs):
+                for name, worker in workers.items():
+                    job = policy.preparation(1, x, u, memory)
+                    start = time.perf_counter()
+                    future = (worker.submit_compiled if name == "process" else worker.submit)(job.compiled())
+                    posted = time.perf_counter()
+                    while not future.done():
+                        pass
+                    done = time.perf_counter()
+                    future.result(timeout=10.0)
+                    job.memory()
+                    times[f"{name}_submit"].append(posted - start)
+                    times[f"{name}_take"].append(time.perf_counter() - done)
+                start = time.perf_counter()
+                pickle.loads(pickle.dumps((1, x, u, memory), protocol=5))
+                pickle.loads(pickle.dumps((job.memory(), 0.0), protocol=5))
+                times["pickled_both_ways"].append(time.perf_counter() - start)
+        finally:
+            os.sched_setaffinity(0, cores)
+            for worker in workers.values():
+                worker.shutdown()
+        row = {"window_knots": window, "jobs": jobs,
+               **{f"{key}_us_p50": 1e6 * statistics.median(values) for key, values in times.items()}}
+        rows.append(row)
+        print(f"[ur10] window {window:4d}: " + ", ".join(f"{key} {1e6 * statistics.median(values):.1f} us"
+                                                        for key, values in times.items()), flush=True)
+    return {"rows": rows}
+
+
 def prepared_ms(policy, state, applied, memory, steps: int, *, pause: float = 0.0) -> list[float]:
     """Milliseconds of `steps` compiled preparations at knot 0 (their signals' time stamps),
     `pause` seconds asleep before each."""
@@ -338,12 +400,15 @@ def main() -> int:
     parser.add_argument("--period-parts", action="store_true",
                         help="instead of the sweep: where each control period of the UR10's real-time "
                              "CII goes (item 7 above)")
+    parser.add_argument("--hand-over", action="store_true",
+                        help="instead of the sweep: what handing CII's compiled job to a worker costs "
+                             "(item 8 above)")
     parser.add_argument("--workers", nargs="+", choices=("thread", "process"), default=["thread", "process"],
                         help="the preparation workers of --runs (default both)")
     parser.add_argument("--windows", type=int, nargs="+", default=None,
                         help="the windows of --runs (default 10 20 30 50 75 100 150 200), "
-                             "--beside-busy-core (default 20 50) or --period-parts (default 10 30 50 75) "
-                             "[knots]")
+                             "--beside-busy-core (default 20 50), --period-parts (default 10 30 50 75) "
+                             "or --hand-over (default 10 50 100) [knots]")
     args = parser.parse_args()
     scheduler = "SCHED_OTHER"
     if args.fifo is not None:
@@ -359,9 +424,19 @@ def main() -> int:
     print(f"simulation: {scheduler}", flush=True)
     results = {"machine": machine()}
 
-    def key(case: str) -> str:  # a SCHED_FIFO run is kept beside the default one
-        return case if args.fifo is None else f"{case}_fifo"
+    def key(case: str) -> str:  # a SCHED_FIFO run, or one without real-time threads, beside the default one
+        return case + ("" if args.fifo is None else "_fifo") + ("" if probe.priority is not None else
+                                                               "_default_policy_threads")
 
+    if args.hand_over:
+        ur10 = Experiment(Ur10Case(), dataclasses.replace(Ur10Scenario(), cycles=1))
+        ur10.solve()
+        ur10.problem.dynamics.compile()
+        results["ur10_hand_over"] = hand_over(ur10, args.windows or [10, 50, 100])
+        if pathlib.Path(args.out).exists():
+            results = {**json.loads(pathlib.Path(args.out).read_text()), **results}
+        write(results, args.out)
+        return 0
     if args.beside_busy_core or args.period_parts:
         ur10 = Experiment(Ur10Case(), dataclasses.replace(Ur10Scenario(), cycles=1))
         ur10.solve()

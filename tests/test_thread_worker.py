@@ -7,7 +7,13 @@ import time
 import numpy as np
 import pytest
 
-from cofc_drake.controllers.thread_worker import ThreadPreparer, above_caller, default_threads
+from cofc_drake.controllers.process_worker import ProcessPreparer
+from cofc_drake.controllers.thread_worker import (
+    CompiledPreparer,
+    ThreadPreparer,
+    above_caller,
+    default_threads,
+)
 
 
 def _echo(k, x, u, memory):
@@ -128,22 +134,31 @@ def test_an_error_reaches_the_future_and_shutdown_cancels_what_no_thread_started
     assert sorted(f.result(timeout=1.0)[0] for f in running) == [1, 2]
 
 
+_PREPARERS = {"threads": lambda **kw: ThreadPreparer(_echo, **kw),
+              "compiled": lambda **kw: CompiledPreparer(None, **kw),
+              "process": lambda **kw: ProcessPreparer(_echo, **kw)}
+"""Each preparer, made with keyword arguments only; all check them before starting anything."""
+
+
+@pytest.mark.parametrize("kind", ["threads", "compiled"])
 @pytest.mark.parametrize("threads", [0, -1, 1.5, True, "2"])
-def test_a_bad_thread_count_is_named(threads):
+def test_a_bad_thread_count_is_named(kind, threads):
     with pytest.raises(ValueError, match=f"threads={threads!r}"):
-        ThreadPreparer(_echo, threads=threads)
+        _PREPARERS[kind](threads=threads)
 
 
+@pytest.mark.parametrize("kind", sorted(_PREPARERS))
 @pytest.mark.parametrize("delay", [-0.1, float("nan"), float("inf"), "0.1", False])
-def test_a_bad_backup_delay_is_named(delay):
+def test_a_bad_backup_delay_is_named(kind, delay):
     with pytest.raises(ValueError, match="backup_delay="):
-        ThreadPreparer(_echo, backup_delay=delay)
+        _PREPARERS[kind](backup_delay=delay)
 
 
+@pytest.mark.parametrize("kind", sorted(_PREPARERS))
 @pytest.mark.parametrize("priority", [0, 100, 1.5, True, "1"])
-def test_a_bad_priority_is_named(priority):
+def test_a_bad_priority_is_named(kind, priority):
     with pytest.raises(ValueError, match=f"priority={priority!r}"):
-        ThreadPreparer(_echo, priority=priority)
+        _PREPARERS[kind](priority=priority)
 
 
 def _policy_of(thread_id: int) -> tuple[int, int]:

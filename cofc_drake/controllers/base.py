@@ -485,8 +485,8 @@ class PolicyController(LeafSystem):
             self._processes = ()
         self._worker = worker
         self._compiled_workers = {}  # per compiled loops: its CompiledPreparer (thread worker only)
-        # Only under SCHED_FIFO: on the default policy its one thread, without the pool's second
-        # one to take over, missed more than the pool (benchmarks/bench_cii.py, docs/comparisons.md).
+        # Only under SCHED_FIFO: on the default policy its threads missed as many deadlines as the
+        # pool's, and one of them more (benchmarks/bench_cii.py, docs/comparisons.md).
         self._compiled_allowed = (FUTEX_AVAILABLE and isinstance(self._executor, ThreadPreparer)
                                   and self._executor.priority is not None)
         self._finalizer = weakref.finalize(self, _shut_down, self._executor, self._processes)
