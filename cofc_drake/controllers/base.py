@@ -311,9 +311,10 @@ def _timed_prepare(policy: Policy, k, x, u, memory):
 
 _BACKUP_DELAY_PERIODS = 0.15
 """How long a real-time controller's second preparation thread leaves a request to the
-first, in control periods (`ThreadPreparer`'s ``backup_delay``): with none, the second
-thread took requests on the simulation's core and the UR10's 50-knot runs missed 8-33
-deadlines per run against 1-17 (benchmarks/bench_cii.py, alternated runs)."""
+first, in control periods (the ``backup_delay`` of `ThreadPreparer`, `CompiledPreparer` and
+`ProcessPreparer`): with none, the interpreter's second thread took requests on the
+simulation's core and the UR10's 50-knot runs missed 8-33 deadlines per run against 1-17
+(benchmarks/bench_cii.py, alternated runs)."""
 
 WORKERS = ("thread", "process")
 """Where a real-time preparation can run (`PolicyController`'s ``worker``)."""

@@ -5,12 +5,15 @@ that inherits the policy. The child serves two kinds of request.
 
 A compiled job (CII's compiled iteration, `submit_compiled`) crosses without pickling. For
 each compiled loops the child is given, a shared anonymous mapping made before the fork
-holds a `cofc_drake.controllers.thread_worker.Mailbox` and room for a job's arrays, and a
-thread of the child waits on the mailbox in compiled code. The parent copies the job's
+holds a `cofc_drake.controllers.thread_worker.Mailbox` and room for a job's arrays, and
+two threads of the child wait on the mailbox in compiled code, one per core, the second
+taking a job only when the first has not within a backup delay (as a
+`cofc_drake.controllers.thread_worker.CompiledPreparer`'s). The parent copies the job's
 inputs into the mapping, writes their addresses (a fork leaves the mapping at the same
-address in both processes) and wakes that thread with a futex; the thread runs the job
-there and wakes the parent the same way, and the parent copies the results into the job's
-own arrays and builds the plan from them, as for a job run on a thread of its own.
+address in both processes) and wakes those threads with a futex; the one that claims the
+job runs it there and wakes the parent the same way, and the parent copies the results
+into the job's own arrays and builds the plan from them, as for a job run on a thread of
+its own.
 
 Any other request (k, x, u, memory) and its reply (prepared memory, seconds) are each
 pickled with protocol 5, the contiguous arrays as out-of-band buffers: their bytes are
@@ -94,9 +97,9 @@ class _CompiledChannel:
     """A compiled job's way to the child without pickling: a shared mapping that holds a
     `Mailbox` and, after it, the job's arrays. The parent copies the job's inputs into the
     mapping and posts the job; a thread of the child, waiting in compiled code
-    (`serve_compiled`), runs it on the mapping's arrays, which a fork leaves at the same
-    addresses in both processes; the parent copies the results out into the job's own
-    arrays once the child has posted it done.
+    (`serve_compiled`), claims it and runs it on the mapping's arrays, which a fork leaves
+    at the same addresses in both processes; the parent copies the results out into the
+    job's own arrays once the child has posted it done.
 
     Args:
         loops: The compiled loops the child runs the jobs on.
@@ -259,7 +262,9 @@ class ProcessPreparer:
             (default none; where the platform has no futexes, none is used), on threads
             as a `cofc_drake.controllers.thread_worker.CompiledPreparer`'s: one per core,
             two at most, the ones after the first leaving each job to it for
-            `backup_delay` [s].
+            `backup_delay`.
+        backup_delay: How long the compiled threads after the first leave a job to it
+            [s] (default 0: any of them at once).
         priority: SCHED_FIFO priority of those threads, as for
             `cofc_drake.controllers.thread_worker.ThreadPreparer` (see `priority`).
 
@@ -292,7 +297,10 @@ class ProcessPreparer:
         """Jobs posted to the child's compiled threads."""
         self.pickled_jobs = 0
         """Requests pickled to the child."""
-        ready = self.connection.recv() if self.connection.poll(60.0) else None
+        try:
+            ready = self.connection.recv() if self.connection.poll(60.0) else None
+        except (EOFError, OSError):  # the child died first
+            ready = None
         if not (isinstance(ready, tuple) and ready[:1] == ("ready",)):
             self.shutdown()
             raise RuntimeError("the preparation process did not start")
