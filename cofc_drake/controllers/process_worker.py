@@ -282,6 +282,7 @@ class ProcessPreparer:
         self.requests, self.replies = _Region(capacity), _Region(capacity)
         loops = tuple({id(each): each for each in loops}.values()) if FUTEX_AVAILABLE else ()
         self._channels = tuple(_CompiledChannel(each, capacity) for each in loops)
+        self._loops = loops
         context = multiprocessing.get_context("fork")
         self.connection, child_end = multiprocessing.Pipe(duplex=True)
         _PARENT_ENDS.add(self.connection)
@@ -309,7 +310,7 @@ class ProcessPreparer:
     @property
     def loops(self) -> tuple:
         """The compiled loops whose jobs `submit_compiled` takes."""
-        return tuple(channel.loops for channel in self._channels)
+        return self._loops
 
     @property
     def priority(self) -> int | None:
