@@ -52,6 +52,10 @@ class Solution(Trajectory):
             its name, costs on the coarse and the problem's grid, iterations, status,
             seconds or why it was dropped (``"starts"``), the refinements and the one
             kept, and warnings (see `SuccessiveApproximationSolver.solve`).
+        state_multipliers: On a problem whose state bounds the solve kept, their
+            multipliers nu_k (N+1, n) at the plan (row 0 zero; > 0 where an upper bound
+            holds, < 0 a lower one), already in r and g: r is the co-state (12') of the
+            bounded problem's Lagrangian (`cofc_drake.solvers.multipliers`). None otherwise.
     """
 
     t: np.ndarray
@@ -64,6 +68,7 @@ class Solution(Trajectory):
     seconds: float = 0.0
     problem_fingerprint: str = ""
     diagnostics: dict = dataclasses.field(default_factory=dict)
+    state_multipliers: np.ndarray | None = None
 
     @property
     def cqp(self) -> CQPCoefficients:
@@ -103,6 +108,8 @@ class Solution(Trajectory):
             "diagnostics": self.diagnostics,
         }
         arrays = {name: getattr(self, name) for name in _ARRAYS}
+        if self.state_multipliers is not None:
+            arrays["state_multipliers"] = self.state_multipliers
         buffer = io.BytesIO()
         np.savez_compressed(buffer, meta=np.array(json.dumps(meta)), u_min=self.u_min,
                             u_max=self.u_max, **arrays)
@@ -133,6 +140,8 @@ class Solution(Trajectory):
                              f"not the current problem {expected_fingerprint!r}")
         try:
             arrays = {name: np.asarray(data[name], dtype=float) for name in (*_ARRAYS, "u_min", "u_max")}
+            if "state_multipliers" in data:
+                arrays["state_multipliers"] = np.asarray(data["state_multipliers"], dtype=float)
             solution = cls(**arrays, cost=float(meta["cost"]), iterations=int(meta["iterations"]),
                            status=str(meta["status"]), regularization=float(meta["regularization"]),
                            seconds=float(meta["seconds"]),
@@ -151,9 +160,9 @@ class Solution(Trajectory):
         expected = {"t": (num_knots + 1,), "x": (num_knots + 1, n), "hessian": (num_knots, m, m),
                     "feedback_gain": (num_knots, m, n), "gradient": (num_knots, m),
                     "R": (num_knots + 1, n, n), "r": (num_knots + 1, n), "u_min": (m,),
-                    "u_max": (m,)}
+                    "u_max": (m,), "state_multipliers": (num_knots + 1, n)}
         for name, shape in expected.items():
-            if getattr(self, name).shape != shape:
+            if getattr(self, name) is not None and getattr(self, name).shape != shape:
                 raise ValueError(
                     f"{origin}: {name} has shape {getattr(self, name).shape}, expected {shape}")
 
@@ -194,6 +203,12 @@ def concatenate_solutions(solutions, *, start_time: float = 0.0) -> Solution:
         return np.concatenate(parts)
 
     num_knots = sum(s.num_knots for s in solutions)
+    bounded = any(s.state_multipliers is not None for s in solutions)
+    multipliers = (np.concatenate([s.state_multipliers[:-1] if s.state_multipliers is not None
+                                   else np.zeros_like(s.x[:-1]) for s in solutions[:-1]]
+                                  + [solutions[-1].state_multipliers if solutions[-1].state_multipliers
+                                     is not None else np.zeros_like(solutions[-1].x)])
+                   if bounded else None)
     return Solution(
         t=start_time + first.time_step * np.arange(num_knots + 1),
         u=stack("u", False), x=stack("x", True), hessian=stack("hessian", False),
@@ -205,4 +220,5 @@ def concatenate_solutions(solutions, *, start_time: float = 0.0) -> Solution:
         regularization=max(s.regularization for s in solutions),
         seconds=float(sum(s.seconds for s in solutions)),
         problem_fingerprint="+".join(s.problem_fingerprint for s in solutions),
+        state_multipliers=multipliers,
     )

@@ -153,8 +153,8 @@ def _table1(args) -> int:
 def _appendix(args) -> int:
     jobs = {}
     for name in args.case:
-        if name == "lq":
-            jobs[name] = appendix.lq_appendix_case()
+        if name in ("lq", "lq-bounded"):
+            jobs[name] = appendix.lq_appendix_case() if name == "lq" else appendix.bounded_appendix_case()
             continue
         experiment = Experiment(case_named(name))
         experiment.solve(progress=not args.quiet, check=False)
@@ -250,7 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_meshcat(table, "replay the closed loops")
     table.set_defaults(func=_table1)
 
-    offered = ["lq", *(name for name, case in known.items() if case.appendix_knots)]
+    offered = ["lq", "lq-bounded", *(name for name, case in known.items() if case.appendix_knots)]
     appendix_job = sub.add_parser(
         "appendix", help="first corrections of (18), (37), (28) against a re-solve",
         description="Compares the first corrections of CI (18), the Riccati cQP (37) and the saturated "

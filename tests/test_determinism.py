@@ -117,5 +117,7 @@ def test_every_controller_gives_the_same_run_bit_for_bit_while_every_core_is_bus
     # the runs are the controllers' own: feedback where it should be, not a fallback
     for (case, name), (_, _, status) in quiet.items():
         assert np.all(status[:, 1] == 0.0), f"{case}/{name} fell back"
-    for name in ("ci", "cii"):  # the state bounds shaped the feedback on some steps
-        assert np.any(quiet["pendulum within a bound", name][2][:, 4] == 2.0), name
+    # the state bounds shaped CI's feedback on some steps; CII's preparation keeps them itself
+    # on this plan (its forward pass has the rows), so its feedback's rows are checked, not needed
+    assert np.any(quiet["pendulum within a bound", "ci"][2][:, 4] == 2.0)
+    assert np.all(quiet["pendulum within a bound", "cii"][2][1:, 4] >= 1.0)

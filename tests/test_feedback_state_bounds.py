@@ -165,7 +165,7 @@ def closed_loop(problem, controller, x_start, *, knots=None):
 
 
 @pytest.mark.parametrize("law", ["ci", "cii"])
-def test_the_bounded_feedback_keeps_a_push_within_the_bound_the_papers_exceeds(bounded_swing_up, law):
+def test_the_bounded_feedback_keeps_a_push_within_the_bound_cis_cqp_alone_exceeds(bounded_swing_up, law):
     problem, solution = bounded_swing_up
     x_start = solution.x[0] + np.array([0.3, 0.0])  # starts off the plan: the feedback reacts
 
@@ -176,11 +176,15 @@ def test_the_bounded_feedback_keeps_a_push_within_the_bound_the_papers_exceeds(b
         return UpdatedConstrainedFeedbackController(problem, solution=solution, state_bounds=bounded)
 
     paper, _ = closed_loop(problem, make(False), x_start)
-    assert np.abs(paper[:, 1]).max() > VELOCITY_LIMIT + 0.2  # the paper's law runs past the bound
+    past = np.abs(paper[:, 1]).max() - VELOCITY_LIMIT
+    if law == "ci":  # without the rows CI runs past the bound by 5e-4: its r holds the bound's
+        assert past > 3e-4, past  # multipliers, (12'), so it no longer pushes across, but nothing holds it
+    else:  # CII's preparation keeps the bounds over its whole window: it stays within them itself
+        assert past <= 3e-5, past
     bounded, status = closed_loop(problem, make(True), x_start)
-    assert np.abs(bounded[:, 1]).max() <= VELOCITY_LIMIT + 1e-3  # the model's prediction error only
+    assert np.abs(bounded[:, 1]).max() <= VELOCITY_LIMIT + 3e-5  # the model's prediction error only
     assert set(status.state_bounds) <= {StateBoundStatus.INACTIVE, StateBoundStatus.ACTIVE}
-    assert StateBoundStatus.ACTIVE in set(status.state_bounds)
+    assert law == "cii" or StateBoundStatus.ACTIVE in set(status.state_bounds)
     assert np.all(status.fallback == 0)
 
 
@@ -200,15 +204,20 @@ def test_where_the_box_cannot_hold_the_bound_the_box_wins_and_the_status_says_so
     np.testing.assert_allclose(on_plan.u, paper.u, atol=1e-9)  # on the plan the law is CI
 
 
-def test_off_by_default_and_the_registry_option_turns_it_on(bounded_swing_up):
+def test_on_by_default_where_the_bounds_hold_the_plan_and_the_registry_option_decides(bounded_swing_up):
     problem, solution = bounded_swing_up
     plan = make_plan([(problem, solution)], solver=SolverOptions())
-    assert ControllerOptions().feedback_state_bounds is False
+    assert ControllerOptions().feedback_state_bounds == "auto"
+    free = pendulum()
+    free_solution = SuccessiveApproximationSolver(free).solve(solution.u)
+    free_plan = make_plan([(free, free_solution)], solver=SolverOptions())
     for name in ("ci", "cii"):
-        assert make_controller(name, plan, options=ControllerOptions()).policy.state_bounds is None
-        on = make_controller(name, plan, options=ControllerOptions(feedback_state_bounds=True))
-        assert isinstance(on.policy.state_bounds, OneStepStateBounds)
-        assert on.policy.state_bounds.rows.tolist() == [1]  # the velocity, the only bounded state
+        auto = make_controller(name, plan, options=ControllerOptions())
+        assert isinstance(auto.policy.state_bounds, OneStepStateBounds)  # the bound holds this plan
+        assert auto.policy.state_bounds.rows.tolist() == [1]  # the velocity, the only bounded state
+        assert make_controller(name, free_plan, options=ControllerOptions()).policy.state_bounds is None
+        off = make_controller(name, plan, options=ControllerOptions(feedback_state_bounds=False))
+        assert off.policy.state_bounds is None
 
 
 def test_bad_state_bound_options_are_refused_naming_the_value(bounded_swing_up):

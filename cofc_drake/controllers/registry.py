@@ -64,9 +64,14 @@ class ControllerOptions:
             deterministic mode, have no wall-clock budget: their work is bounded by
             their QP's iteration cap, so a run gives the same result on any machine.
         feedback_state_bounds: CI and CII also keep the problems' state bounds one step
-            ahead in their cQP where the input box allows (beyond the paper; off by
-            default; `cofc_drake.controllers.state_bounds`). Needs problems with state
-            bounds.
+            ahead in their cQP where the input box allows (beyond the paper;
+            `cofc_drake.controllers.state_bounds`). "auto", the default, turns them on for
+            a plan whose state bounds hold it (a solution with nonzero `state_multipliers`)
+            and off otherwise: there (18) alone is first-order wrong at the knots that ride
+            a bound and (18) with the rows exact (`cofc-drake appendix --case lq-bounded`),
+            and in closed loop the rows keep the bounds 5-17 times closer
+            (`python benchmarks/bench_bounded_feedback.py`, docs/comparisons.md). True needs
+            problems with state bounds; False is the paper's CI and CII.
     """
 
     cii_iterations: int = 1
@@ -78,10 +83,14 @@ class ControllerOptions:
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
     budget_periods: float = 1.0
-    feedback_state_bounds: bool = False
+    feedback_state_bounds: bool | str = "auto"
 
     def __post_init__(self):
         check_field_types(self)
+        rows = self.feedback_state_bounds
+        if not (isinstance(rows, (bool, np.bool_)) or (isinstance(rows, str) and rows == "auto")):
+            raise ValueError("feedback_state_bounds must be True, False or 'auto', "
+                             f"got feedback_state_bounds={self.feedback_state_bounds!r}")
         if self.cii_mode not in ("deterministic", "realtime"):
             raise ValueError("cii_mode must be 'deterministic' or 'realtime', "
                              f"got cii_mode={self.cii_mode!r}")
@@ -102,6 +111,15 @@ class ControllerOptions:
     def budget(self, time_step: float) -> float:
         """The real-time budget of one update [s] for a control period [s]."""
         return self.budget_periods * time_step
+
+
+def feedback_rows(plan: "FeedbackPlan", options: ControllerOptions) -> bool:
+    """Whether CI and CII keep the state bounds one step ahead on `plan`: the options' True or
+    False, or for "auto" whether some segment's state bounds hold its plan."""
+    if options.feedback_state_bounds != "auto":
+        return bool(options.feedback_state_bounds)
+    return any(problem.has_state_bounds and solution.state_multipliers is not None
+               and bool(np.any(solution.state_multipliers)) for problem, solution in plan.segments)
 
 
 @dataclasses.dataclass
@@ -166,8 +184,9 @@ def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions
         return FeedforwardController(solution)
     if name == "offline_gated_feedback":
         return GatedLinearFeedbackController(solution, tolerance=options.gate_tolerance)
+    rows = feedback_rows(plan, options)
     if name == "ci":
-        bounds = OneStepStateBounds.of_segments(plan.segments) if options.feedback_state_bounds else None
+        bounds = OneStepStateBounds.of_segments(plan.segments) if rows else None
         return ConstrainedFeedbackController(solution, state_bounds=bounds)
     if name == "saturated_lqr":
         return SaturatedLinearFeedbackController(solution, gains=plan.riccati.gains)
@@ -176,7 +195,7 @@ def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions
     if name == "cii":
         kwargs = dict(iterations=options.cii_iterations, options=plan.solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
-                      jacobian_reuse=options.cii_jacobian_reuse, state_bounds=options.feedback_state_bounds,
+                      jacobian_reuse=options.cii_jacobian_reuse, state_bounds=rows,
                       mode=options.cii_mode,
                       worker=options.cii_worker,
                       budget=options.budget(solution.time_step) if options.cii_mode == "realtime" else None)

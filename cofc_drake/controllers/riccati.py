@@ -16,6 +16,10 @@ Q_u = 0 the two co-states agree; where an input sits at a bound, Q_u != 0 and
 r_hat is not the optimal co-state (the Appendix's point, measured in docs/comparisons.md).
 Q_uu has its smallest eigenvalue raised to `min_eigenvalue`
 (footnote 1), as for the cQP Hessians, so that l_uu = 0 stays solvable.
+
+On a plan whose solve kept state bounds, (36) takes their multipliers as (12') does,
+r_hat_k = Q_x - Q_ux' Q_uu^-1 Q_u + nu_k and r_hat_N = phi_x + nu_N
+(`cofc_drake.solvers.multipliers`); R_hat is unchanged (the bounds are linear in x).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from cofc_drake.dynamics.linearization import CQPCoefficients, linearize
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
+from cofc_drake.solvers.multipliers import with_multipliers
 
 
 @dataclasses.dataclass
@@ -58,8 +63,9 @@ def riccati_coefficients(problem: OptimalControlProblem, solution: Solution, *,
             solver's `SolverOptions.min_eigenvalue` (the case study: 3e-5).
     """
     lin = linearize(problem, solution.x, solution.u)
-    a, b, lx, lu, lxx, lux, luu = lin.a, lin.b, lin.lx, lin.lu, lin.lxx, lin.lux, lin.luu
-    phi_x, phi_xx = lin.phi_x, lin.phi_xx
+    a, b, lu, lxx, lux, luu = lin.a, lin.b, lin.lu, lin.lxx, lin.lux, lin.luu
+    phi_xx = lin.phi_xx
+    lx, phi_x = with_multipliers(lin, solution.state_multipliers)  # r_hat of the Lagrangian, (36')
     num_knots, n, m = b.shape
     r_big = np.empty((num_knots + 1, n, n))
     r_small = np.empty((num_knots + 1, n))

@@ -43,9 +43,10 @@ from cofc_drake._validation import require_count
 from cofc_drake.controllers.base import Decision, ImmutableMemory, Policy, PolicyController, SchedulePolicy
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy, check_problem_and_solution
 from cofc_drake.costs import QuadraticCostToGo
-from cofc_drake.dynamics.linearization import condense, linearize
+from cofc_drake.dynamics.linearization import condense, linearize, state_sensitivities
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
+from cofc_drake.qp.state_bounded import StateBoundedQP
 from cofc_drake.solution import Solution
 
 CONDITION_LIMIT = 1e14
@@ -84,6 +85,23 @@ def pivot_spread(hessian: np.ndarray) -> float:
 
 
 @dataclasses.dataclass(frozen=True)
+class WindowRows:
+    """The state bounds over a window as rows in dU: x_min <= x*_j + Phi_j dx_0 + S_j dU <=
+    x_max on the bounded entries of knots 1 .. T (`state_sensitivities`, knot-major)."""
+
+    sensitivity: np.ndarray  # S (T p, m T)
+    transition: np.ndarray  # Phi (T p, n)
+    nominal: np.ndarray  # x*_j on the bounded entries (T p,)
+    lower: np.ndarray  # x_min on them (T p,), -inf where free
+    upper: np.ndarray  # x_max on them (T p,), +inf where free
+
+    def at(self, dx0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(C, cl, cu) of the rows for the measured deviation dx_0."""
+        predicted = self.nominal + self.transition @ dx0
+        return self.sensitivity, self.lower - predicted, self.upper - predicted
+
+
+@dataclasses.dataclass(frozen=True)
 class CondensedWindow:
     """The prepared QP of one step: nominal on knots start .. start + T, and H, g0, F."""
 
@@ -96,6 +114,7 @@ class CondensedWindow:
     working_set: np.ndarray | None = None  # the last QP's active bounds, shifted by one knot
     spread: float = 1.0  # `pivot_spread` of the Hessian
     modelled: bool = True  # whether the model holds at every predicted state
+    rows: WindowRows | None = None  # the state bounds over the window, on a problem with them
 
     @property
     def degenerate(self) -> bool:
@@ -145,6 +164,9 @@ class RealTimeIterationPolicy(Policy):
         self._qp: BoxQP | None = None
         self.qp_iterations, self.qp_inner_iterations = QP_ITERATIONS, None
         self._offline = ConstrainedFeedbackPolicy(solution)  # the cheap path
+        bounded = np.isfinite(problem.x_min) | np.isfinite(problem.x_max)
+        self._entries = np.flatnonzero(bounded) if np.any(bounded) else None
+        self._bounded_qp: StateBoundedQP | None = None
         self.trust_plan(solution.x, valid=problem.valid_state if problem.state_validity else None)
         self._first = self.window(0, solution.u, solution.x[0])
 
@@ -172,7 +194,14 @@ class RealTimeIterationPolicy(Policy):
                                    spread=np.inf, modelled=modelled)
         model = linearize(p, x, u, start_knot=start, terminal_cost=terminal)
         hessian, gradient, state_gain = condense(model, floor=self.regularization)
-        return CondensedWindow(start, u, x, hessian, gradient, state_gain, spread=pivot_spread(hessian))
+        rows = None
+        if self._entries is not None:  # the state bounds over the window, rows in dU (29')
+            sensitivity, transition = state_sensitivities(model, self._entries)
+            bounds = p.x_min[self._entries], p.x_max[self._entries]
+            rows = WindowRows(sensitivity, transition, x[1:, self._entries].ravel(),
+                              np.tile(bounds[0], length), np.tile(bounds[1], length))
+        return CondensedWindow(start, u, x, hessian, gradient, state_gain, spread=pivot_spread(hessian),
+                               rows=rows)
 
     def qp(self, size: int) -> BoxQP:
         """The QP solver of `size` variables and `qp_iterations`: the one kept while windows
@@ -254,6 +283,8 @@ class RealTimeIterationPolicy(Policy):
         linear = window.gradient + window.state_gain @ (x - window.x[0])
         size = len(linear)
         working = window.working_set if window.working_set is not None else np.zeros(size, dtype=int)
+        if window.rows is not None:
+            return self._bounded_control(k, x, memory, linear, lower, upper, working)
         qp = self.qp(size)
         result = qp.solve(window.hessian, linear, lower, upper, initial_guess=np.zeros(size),
                           working_set=working)
@@ -262,6 +293,22 @@ class RealTimeIterationPolicy(Policy):
         d_u = result.x.reshape(-1, m)
         return Decision(p.clip(window.u[0] + d_u[0]), result.status,
                         RtiMemory(window, d_u, qp.working_set))
+
+    def _bounded_control(self, k, x, memory, linear, lower, upper, working) -> Decision:
+        """The window's QP with its state rows (`WindowRows`): where the input box cannot meet
+        them, the least violation it allows (``state_bounds`` RELAXED on the status port)."""
+        window = memory.window
+        c, cl, cu = window.rows.at(x - window.x[0])
+        size = len(linear)
+        qp = self._bounded_qp
+        if qp is None or qp.num_variables != size or qp.num_rows != len(cl):
+            qp = self._bounded_qp = StateBoundedQP(size, len(cl), max_iterations=QP_ITERATIONS)
+        result = qp.solve(window.hessian, linear, lower, upper, c, cl, cu, working_set=working)
+        if result.status != QPStatus.SOLVED:
+            return self._cheap_path(k, x, memory)
+        d_u = result.x.reshape(-1, self.problem.num_inputs)
+        return Decision(self.problem.clip(window.u[0] + d_u[0]), result.status,
+                        RtiMemory(window, d_u, qp.working_set), result.state_status)
 
     def prepare(self, k, x, u, memory):
         """The window for k + 1: the shifted solution u* + dU (the offline plan appended at the

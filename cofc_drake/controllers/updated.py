@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import typing
 
 import numpy as np
 
@@ -24,6 +25,8 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
 from cofc_drake.qp.state_bounded import StateBoundedQP
 from cofc_drake.solution import Solution
+from cofc_drake.solvers.bounded_sweep import BoundedSweep, proximal_window_step
+from cofc_drake.solvers.multipliers import window_multipliers
 from cofc_drake.solvers.solver import Iterate, SolverOptions, SuccessiveApproximationSolver
 
 
@@ -77,7 +80,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     cQP also keeps the next state the model predicts along the plan it follows,
     x_P(t_{k+1}) + A dx + B du (A, B the Jacobians the preparation evaluated), inside the
     problem's state bounds where the input box allows, as CI's option does
-    (`ConstrainedFeedbackPolicy`); the preparation itself is the paper's.
+    (`ConstrainedFeedbackPolicy`). On a plan whose solve kept state bounds (one with
+    `state_multipliers`) the preparation keeps them whatever this option says: r carries the
+    plan's multipliers on the window's knots, (12'), and the forward pass keeps the next
+    state within the bounds (`cofc_drake.solvers.bounded_sweep`), on the Python path.
 
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
@@ -116,6 +122,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
         problem.dynamics.compile()  # now, not in the first real-time step
+        # on a plan whose solve kept the state bounds, the preparation keeps them too
+        self._bounded_sweep = (BoundedSweep(problem) if problem.has_state_bounds
+                               and solution.state_multipliers is not None else None)
         self.state_bounds = None
         if state_bounds:
             self.state_bounds = OneStepStateBounds.along(problem, solution.x, solution.u)
@@ -147,7 +156,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         """The plan at t_0: the offline solution."""
         s = self.solution
         return CiiMemory(Iterate(hessian=s.hessian, feedback_gain=s.feedback_gain, gradient=s.gradient,
-                                 start_knot=0, u=s.u, x=s.x, R=s.R, r=s.r, cost=s.cost),
+                                 start_knot=0, u=s.u, x=s.x, R=s.R, r=s.r, cost=s.cost,
+                                 state_multipliers=s.state_multipliers),
                          s.regularization, np.zeros(self.num_inputs, dtype=int))
 
     def _source(self, memory: CiiMemory, k: int):
@@ -162,6 +172,21 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             model = plan.model
             return plan.u, plan.x, plan.cqp, i, (None if model is None else (model.a[i], model.b[i]))
         return s.u, s.x, self._offline_cqp, k, None
+
+    def _carried_multipliers(self, plan: Iterate, start: int, end: int) -> np.ndarray | None:
+        """The state multipliers of the window start..end: the last prepared plan's where it
+        covers the window (each preparation's QP updates them), the offline plan's beyond
+        (`window_multipliers`: None where no bound is active)."""
+        offline = self.solution.state_multipliers
+        if offline is None:
+            return None
+        nu = offline.copy()
+        if plan.state_multipliers is not None:
+            covered = nu[plan.start_knot:plan.start_knot + len(plan.state_multipliers)]
+            covered[1:] = plan.state_multipliers[1:len(covered)]
+            if plan.start_knot + len(plan.state_multipliers) - 1 < len(nu) - 1 and len(covered) > 1:
+                covered[-1] = offline[plan.start_knot + len(covered) - 1]  # a capped end's is in its r
+        return window_multipliers(nu, start, end)
 
     def fallback(self, k, memory):
         u, _, _, i, _ = self._source(memory, k)
@@ -189,8 +214,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
                         dataclasses.replace(memory, working_set=self._qp.working_set))
 
     def _window(self, k, memory):
-        """(start, u_plan, terminal cost, Jacobian age) of the preparation at knot k, or None
-        when there is nothing to prepare (see `prepare`)."""
+        """The `_Window` of the preparation at knot k, or None when there is nothing to
+        prepare (see `prepare`)."""
         p, plan = self.problem, memory.plan
         if k + 1 >= p.num_knots or k < plan.start_knot - 1:
             return None
@@ -204,7 +229,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         age = memory.jacobian_age + 1
         if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
             age = 0
-        return start, u_plan, terminal, age
+        return _Window(start, u_plan, terminal, age, self._carried_multipliers(plan, start, end))
 
     def prepare(self, k, x, u, memory):
         """Step (P): the plan for knots k+1..N-1 from the state x measured at t_k and the input u
@@ -213,8 +238,8 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         window = self._window(k, memory)
         if window is None:
             return memory
-        start, u_plan, terminal, age = window
-        if self.iterations == 1 and age == 0:  # the whole iteration as one compiled call
+        start, u_plan, terminal, age, multipliers = window
+        if self.iterations == 1 and age == 0 and self._bounded_sweep is None:  # as one compiled call
             fused = self._solver.compiled_iteration(start, x, u, u_plan, terminal, memory.regularization)
             if fused is not None:
                 return CiiMemory(fused[0], fused[1], memory.working_set, 0)
@@ -225,9 +250,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         Jacobian reuse, a compiled model with quadratic costs): the feedback takes its plan
         as soon as the compiled code signals it. None otherwise, or with nothing to prepare."""
         window = self._window(k, memory)
-        if window is None or self.iterations != 1 or window[3] != 0:
+        if window is None or self.iterations != 1 or window.age != 0 or self._bounded_sweep is not None:
             return None
-        start, u_plan, terminal, _ = window
+        start, u_plan, terminal, _, _ = window
         job = self._solver.iteration_job(start, x, u, u_plan, terminal, memory.regularization)
         if job is None:
             return None
@@ -240,7 +265,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     def _iterate(self, k, x, u, memory, window):
         """`prepare` step by step in Python: `iterations` iterations of `linearize` and `improve`."""
         p, solver, plan = self.problem, self._solver, memory.plan
-        start, u_plan, terminal, age = window
+        start, u_plan, terminal, age, multipliers = window
         x_next = p.dynamics.step(x, u, k * p.time_step)
         x_plan = p.dynamics.rollout(x_next, u_plan, t0=start * p.time_step)
         mu = memory.regularization
@@ -250,8 +275,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             if age:  # the previous plan's A, B from knot `start` on
                 shift = start - plan.start_knot
                 jacobians = (plan.model.a[shift:], plan.model.b[shift:])
-            linear = solver.linearize(start, x_plan, u_plan, terminal, jacobians=jacobians)
-            outcome = solver.improve(linear, mu)
+            linear = solver.linearize(start, x_plan, u_plan, terminal, jacobians=jacobians,
+                                      state_multipliers=multipliers)
+            outcome = (solver.improve(linear, mu) if self._bounded_sweep is None
+                       else proximal_window_step(solver, linear, mu))
             if outcome is None:
                 new_plan = linear  # no descent: keep the re-linearised plan as it is
                 break
@@ -259,6 +286,18 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             x_plan, u_plan = new_plan.x, new_plan.u
             plan = new_plan
         return CiiMemory(new_plan, mu, memory.working_set, age)
+
+
+class _Window(typing.NamedTuple):
+    """What one CII preparation works on: its first knot, the inputs it starts from, the
+    cost-to-go at a capped end (None: the problem's phi), the Jacobians' age, and the
+    offline plan's state multipliers on its knots (None without active state bounds)."""
+
+    start: int
+    u_plan: np.ndarray
+    terminal: QuadraticCostToGo | None
+    age: int
+    multipliers: np.ndarray | None
 
 
 class _CiiPreparation(Preparation):

@@ -191,3 +191,24 @@ def condense(model: Linearization, *, floor: float = 0.0, value=None):
     if floor > 0:
         hessian[np.diag_indices_from(hessian)] += floor
     return hessian, gradient, state_gain.reshape(size, n)
+
+
+def state_sensitivities(model: Linearization, entries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of dx_j = Phi_j dx_0 + S_j dU, j = 1 .. K, for the state `entries` (p,): (S
+    (K p, K m), Phi (K p, n)), knot-major (the rows of knot j are j p - p .. j p - 1). What a
+    condensed QP needs to keep state bounds over its window (RTI-MPC's rows)."""
+    a, b = model.a, model.b
+    num, n, m = b.shape
+    entries = np.asarray(entries, dtype=int)
+    count = len(entries)
+    sensitivity = np.zeros((num * count, num * m))
+    transition = np.empty((num * count, n))
+    s = np.zeros((n, num * m))  # d dx_j / d dU
+    phi = np.eye(n)  # d dx_j / d dx_0
+    for j in range(num):
+        s = a[j] @ s
+        s[:, j * m:(j + 1) * m] = b[j]
+        phi = a[j] @ phi
+        sensitivity[j * count:(j + 1) * count] = s[entries]
+        transition[j * count:(j + 1) * count] = phi[entries]
+    return sensitivity, transition

@@ -67,7 +67,8 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.progress import Progress
 from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
-from cofc_drake.solvers.proximal import bound_excess
+from cofc_drake.solvers.multipliers import plan_multipliers, with_multipliers
+from cofc_drake.solvers.proximal import ProximalSubproblem, bound_excess
 from cofc_drake.solvers.starts import (
     STARTS,
     SolveWarning,
@@ -251,12 +252,14 @@ class Iterate(Trajectory):
     g_k + G_k (x_k - x*_k) + (H_k + mu I)(u_k - u*_k), so that the cQP around
     the new plan returns du = 0 at dx = 0 (CII's (20) with the updated r). One made by
     `linearize(..., coefficients=False)` carries its model alone: R, r and the cQP are None
-    until `with_coefficients`.
+    until `with_coefficients`. On a problem with state bounds, `state_multipliers` (its
+    knots' nu, (K+1, n)) enter r as in (12') (`cofc_drake.solvers.multipliers`).
     """
 
     start_knot: int
     terminal_cost: object = None  # replaces the problem's phi at the plan's end when set
     model: Linearization | None = None  # the model (5) the coefficients were computed from
+    state_multipliers: np.ndarray | None = None  # nu_k of the state bounds on the plan's knots
 
     def __post_init__(self):
         if self.hessian is not None:  # a plan of the model (5) alone has none yet (`with_coefficients`)
@@ -655,9 +658,12 @@ class SuccessiveApproximationSolver:
                                              status=status, regularization=shift,
                                              seconds=time.perf_counter() - start)
         if p.has_state_bounds:
+            stationarity = solution.diagnostics.get("state_bounds", {}).get("stationarity")
             solution.diagnostics["state_bounds"] = state_bound_report(
-                p, solution.x, multipliers=strategy.state_multipliers if bounded else None,
+                p, solution.x, multipliers=solution.state_multipliers if bounded else None,
                 feasible=strategy.feasible if bounded else None, tolerance=opts.state_tolerance)
+            if stationarity is not None:
+                solution.diagnostics["state_bounds"]["stationarity"] = stationarity
         return solution, {"regularization": mu, "strategy": strategy.state()}
 
     def _outside_state_bounds(self, x: np.ndarray) -> bool:
@@ -673,12 +679,29 @@ class SuccessiveApproximationSolver:
         """The `Solution` of the plan u: its rollout, cost and cQP coefficients (13).
 
         Everything but u is a deterministic function of the problem and u, so a
-        stored u (`cofc_drake.plan_cache`) is enough to rebuild a solution.
+        stored u (`cofc_drake.plan_cache`) is enough to rebuild a solution. On a problem
+        whose state bounds the solve keeps, that includes the bounds' multipliers at the
+        plan (`multipliers_at`), which enter r and g: the cQP of the bounded problem's
+        Lagrangian, whose du at dx = 0 is zero at a bounded optimum.
         """
         p = self.problem
         u = self.initial_inputs(u)
         x = p.dynamics.rollout(p.x0, u)
         final = self.linearize(0, x, u)
+        multipliers = None
+        if self._keeps_state_bounds():
+            found = self.multipliers_at(final)
+            multipliers = found.values
+            final = self.with_coefficients(dataclasses.replace(final, hessian=None,
+                                                               state_multipliers=multipliers))
+        diagnostics = {}
+        if p.has_state_bounds:
+            # a plan rebuilt from its inputs (a cached one) says how it lies against the bounds;
+            # whether they were enforced is the solve's to say (None here)
+            report = state_bound_report(p, x, tolerance=self.options.state_tolerance)
+            diagnostics = {"state_bounds": {**report, "enforced": None}}
+            if multipliers is not None:
+                diagnostics["state_bounds"]["stationarity"] = found.residual
         return Solution(
             t=p.knot_times, u=u, x=x,
             hessian=final.hessian + regularization * np.eye(p.num_inputs),
@@ -686,12 +709,19 @@ class SuccessiveApproximationSolver:
             u_min=p.u_min.copy(), u_max=p.u_max.copy(), cost=final.cost,
             cost_history=np.asarray(cost_history, dtype=float), iterations=iterations,
             status=status, regularization=regularization, seconds=seconds,
-            problem_fingerprint=p.fingerprint(),
-            # a plan rebuilt from its inputs (a cached one) says how it lies against the bounds;
-            # whether they were enforced is the solve's to say (None here)
-            diagnostics=({"state_bounds": {**state_bound_report(p, x, tolerance=self.options.state_tolerance),
-                                           "enforced": None}} if p.has_state_bounds else {}),
+            problem_fingerprint=p.fingerprint(), diagnostics=diagnostics, state_multipliers=multipliers,
         )
+
+    def multipliers_at(self, plan: Iterate):
+        """The state bounds' multipliers at `plan` (`cofc_drake.solvers.multipliers`): those of
+        the bounded subproblem (5) at the plan, with the proximal weight of the options'
+        `min_regularization` (raised where l_uu is singular)."""
+        p = self.problem
+        lower, upper = p.u_min - plan.u, p.u_max - plan.u
+        mu = ProximalSubproblem(plan.model, lower=lower, upper=upper, state_lower=p.x_min - plan.x,
+                                state_upper=p.x_max - plan.x).smallest_mu(self.options.min_regularization)
+        return plan_multipliers(plan.model, plan.x, plan.u, u_min=p.u_min, u_max=p.u_max, x_min=p.x_min,
+                                x_max=p.x_max, mu=mu)
 
     def _compiled_costs(self):
         """(Q, x_ref, W, u_ref) of the running cost when an iteration can run as one compiled
@@ -762,30 +792,33 @@ class SuccessiveApproximationSolver:
         return cache[num]
 
     def linearize(self, start_knot: int, x: np.ndarray, u: np.ndarray, terminal_cost=None, *,
-                  jacobians=None, coefficients: bool = True) -> Iterate:
+                  jacobians=None, coefficients: bool = True, state_multipliers=None) -> Iterate:
         """Derivatives along (x, u) on knots [start_knot, start_knot + len(u)] and the
         backward pass (11)-(12); `terminal_cost` replaces phi at the end (capped horizons);
-        `jacobians` are used for the first knots instead of the map's (see `linearize`).
-        Without `coefficients` the plan carries the model (5) alone (R, r and the cQP (13)
-        None, `with_coefficients` adds them): the proximal subproblem needs no more."""
+        `jacobians` are used for the first knots instead of the map's (see `linearize`);
+        `state_multipliers` (len(u) + 1, n) enter r as in (12'). Without `coefficients` the
+        plan carries the model (5) alone (R, r and the cQP (13) None, `with_coefficients`
+        adds them): the proximal subproblem needs no more."""
         p = self.problem
         clock = time.perf_counter()
         model = linearize(p, x, u, start_knot=start_knot, terminal_cost=terminal_cost, jacobians=jacobians)
         self.record_time("derivatives", clock)
         cost = p.trajectory_cost(x, u, start_knot, terminal_cost)
         plan = Iterate(hessian=None, feedback_gain=None, gradient=None, start_knot=start_knot, u=u, x=x,
-                       R=None, r=None, cost=cost, terminal_cost=terminal_cost, model=model)
+                       R=None, r=None, cost=cost, terminal_cost=terminal_cost, model=model,
+                       state_multipliers=state_multipliers)
         return self.with_coefficients(plan) if coefficients else plan
 
     def with_coefficients(self, plan: Iterate) -> Iterate:
-        """`plan` with R, r of (11)-(12) and the cQP (13) of its model (itself if it has them)."""
+        """`plan` with R, r of (11)-(12) and the cQP (13) of its model (itself if it has them);
+        r with the plan's state multipliers, (12'), when it has them."""
         if plan.hessian is not None:
             return plan
         p, model = self.problem, plan.model
         clock = time.perf_counter()
         a, b, lu, lux, luu, phi_xx = model.a, model.b, model.lu, model.lux, model.luu, model.phi_xx
-        R, r = p.dynamics.loops.value_recursion(a, model.lxx, model.lx, 0.5 * (phi_xx + phi_xx.T),
-                                                model.phi_x)
+        lx, phi_x = with_multipliers(model, plan.state_multipliers)
+        R, r = p.dynamics.loops.value_recursion(a, model.lxx, lx, 0.5 * (phi_xx + phi_xx.T), phi_x)
         # The cQP (13) at every knot, from R_{k+1} and r_{k+1}, all knots at once (stacked
         # matmul: ten times einsum's speed on these small matrices)
         b_t = np.swapaxes(b, 1, 2)
