@@ -176,7 +176,11 @@ class Ur10Scenario:
         simulator=SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=1e-3, accuracy=1e-6,
                                   use_error_control=True, target_realtime_rate=0.0,
                                   publish_every_time_step=False),
-        controllers=ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=50),
+        # the paper's preparation (compiled, 0.3-0.5 ms at 50 knots): on this task it costs less
+        # than CII's bounded one (one cycle: 171830 against 183933, both within the limits with
+        # the feedback's rows, `cofc_drake.solvers.bounded_window`), which takes 5.7 ms in Python
+        controllers=ControllerOptions(cii_horizon_knots=50, rti_horizon_knots=50,
+                                      cii_bounded_preparation=False),
         sweep=PulseDistribution(count=2, start=[0.2, 12.0], duration=[0.1, 0.3], amplitude=[-10.0, 10.0],
                                 scale=[1.0, 1.0, 1.0, 0.2, 0.2, 0.2])))
 

@@ -15,12 +15,13 @@ from cofc_drake.diagrams.ur10_experiment import (
     U_MAX,
     X_A,
     X_B,
+    Ur10Case,
     Ur10Scenario,
     first_limit_trip,
     state_limits,
     subtask_problem,
 )
-from cofc_drake.experiment import run_diagram
+from cofc_drake.experiment import Experiment, run_diagram
 from cofc_drake.plan_cache import PlanCache, StaleCacheWarning
 from cofc_drake.solvers.reference import solve_by_transcription
 from cofc_drake.solvers.solver import SuccessiveApproximationSolver
@@ -244,15 +245,23 @@ def _first(experiment, name, duration):
                            robot.GetMyMutableContextFromRoot(context), X_A))
 
 
-def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(experiment, monkeypatch):
+def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(monkeypatch):
     """CII's closed loop does not hang on the last bits of the arithmetic: its first
     preparation starts on the plan, where a forward pass changes the cost by 1e-16 to
     2e-15 of it. With the strict decrease test the compiled and the Python preparation
     (the same steps, other rounding) took other mu there and parted by 0.15 Nm (measured);
-    with `SolverOptions.rounding_tolerance` they agree to rounding."""
-    compiled = _first(experiment, "cii", 0.05)
+    with `SolverOptions.rounding_tolerance` they agree to rounding. On the paper's task
+    without the joint limits (a plan the bounds hold is prepared in Python only), 10 ms knots."""
+    unbounded = Experiment(Ur10Case(), Ur10Scenario(time_step=0.01, plan_within_limits=False))
+    unbounded.solve(check=False)
+    calls = []
+    compiled_iteration = SuccessiveApproximationSolver.compiled_iteration
+    monkeypatch.setattr(SuccessiveApproximationSolver, "compiled_iteration",
+                        lambda self, *args: calls.append(1) or compiled_iteration(self, *args))
+    compiled = _first(unbounded, "cii", 0.5)
+    assert len(calls) >= 40  # the compiled path ran
     monkeypatch.setattr(SuccessiveApproximationSolver, "compiled_iteration", lambda self, *args: None)
-    python = _first(experiment, "cii", 0.05)
+    python = _first(unbounded, "cii", 0.5)
     assert len(compiled.u) == len(python.u) > 40
     np.testing.assert_allclose(compiled.u, python.u, rtol=0, atol=1e-8)
     np.testing.assert_allclose(compiled.x, python.x, rtol=0, atol=1e-10)

@@ -55,6 +55,9 @@ class ControllerOptions:
             process); see `PolicyController`.
         cii_mode: "deterministic" (the preparation inline) or "realtime" (on a worker
             thread with a deadline of one control period).
+        cii_bounded_preparation: On a plan its state bounds hold, CII prepares within them
+            (a bounded proximal step over its window, in Python); False: the paper's sweep
+            (compiled where it can be), whose plan leaves the bounds.
         rti_horizon_knots: RTI-MPC's window nT [knots] (0: to the horizon).
         rti_regularization: Added to RTI's condensed Hessian's diagonal (footnote 1).
         gate_tolerance: How far inside a bound an input counts as free for the gated
@@ -79,6 +82,7 @@ class ControllerOptions:
     cii_jacobian_reuse: int = 1
     cii_mode: str = "deterministic"
     cii_worker: str = "thread"
+    cii_bounded_preparation: bool = True
     rti_horizon_knots: int = 50
     rti_regularization: float = 1e-9
     gate_tolerance: float = 1e-6
@@ -196,6 +200,7 @@ def make_controller(name: str, plan: FeedbackPlan, *, options: ControllerOptions
         kwargs = dict(iterations=options.cii_iterations, options=plan.solver,
                       max_horizon_knots=options.cii_horizon_knots or None,
                       jacobian_reuse=options.cii_jacobian_reuse, state_bounds=rows,
+                      bounded_preparation=options.cii_bounded_preparation,
                       mode=options.cii_mode,
                       worker=options.cii_worker,
                       budget=options.budget(solution.time_step) if options.cii_mode == "realtime" else None)

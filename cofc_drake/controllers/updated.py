@@ -25,7 +25,7 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.qp.box_qp import BoxQP, QPStatus
 from cofc_drake.qp.state_bounded import StateBoundedQP
 from cofc_drake.solution import Solution
-from cofc_drake.solvers.bounded_sweep import BoundedSweep, proximal_window_step
+from cofc_drake.solvers.bounded_window import proximal_window_step
 from cofc_drake.solvers.multipliers import window_multipliers
 from cofc_drake.solvers.solver import Iterate, SolverOptions, SuccessiveApproximationSolver
 
@@ -81,9 +81,13 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
     x_P(t_{k+1}) + A dx + B du (A, B the Jacobians the preparation evaluated), inside the
     problem's state bounds where the input box allows, as CI's option does
     (`ConstrainedFeedbackPolicy`). On a plan whose solve kept state bounds (one with
-    `state_multipliers`) the preparation keeps them whatever this option says: r carries the
-    plan's multipliers on the window's knots, (12'), and the forward pass keeps the next
-    state within the bounds (`cofc_drake.solvers.bounded_sweep`), on the Python path.
+    nonzero `state_multipliers`) the preparation keeps them whatever this option says: it is
+    one step of the bounded proximal method over the window
+    (`cofc_drake.solvers.bounded_window`), whose multipliers go into r, (12'), and to the next
+    preparation; in Python (the compiled iteration takes no state bounds: 5.7 ms per
+    preparation on the UR10's 50-knot window against the compiled sweep's 0.3-0.5 ms).
+    ``bounded_preparation=False`` gives the paper's preparation there too (compiled where it
+    can be), whose plan leaves the bounds its solve kept.
 
     Args:
         problem: The problem the plan is re-optimised for (its system is the model).
@@ -94,15 +98,20 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         max_horizon_knots: Cap on the re-optimised horizon [knots] (default: none, to T).
         jacobian_reuse: Evaluate the map's Jacobians at every this many preparations (1: all).
         state_bounds: Keep the problem's state bounds one step ahead in the feedback.
+        bounded_preparation: On a plan its state bounds hold, prepare within them (the
+            default); False: the paper's sweep.
     """
 
     prepares = True
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 jacobian_reuse: int = 1, state_bounds: bool = False):
+                 jacobian_reuse: int = 1, state_bounds: bool = False, bounded_preparation: bool = True):
         if not isinstance(state_bounds, (bool, np.bool_)):
             raise ValueError(f"state_bounds must be True or False, got state_bounds={state_bounds!r}")
+        if not isinstance(bounded_preparation, (bool, np.bool_)):
+            raise ValueError("bounded_preparation must be True or False, "
+                             f"got bounded_preparation={bounded_preparation!r}")
         if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
             raise ValueError(f"iterations must be an integer >= 1, got iterations={iterations!r}")
         if (isinstance(jacobian_reuse, bool) or not isinstance(jacobian_reuse, (int, np.integer))
@@ -122,9 +131,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         self._solver = SuccessiveApproximationSolver(problem, options=options)
         self._qp = BoxQP(problem.num_inputs)
         problem.dynamics.compile()  # now, not in the first real-time step
-        # on a plan whose solve kept the state bounds, the preparation keeps them too
-        self._bounded_sweep = (BoundedSweep(problem) if problem.has_state_bounds
-                               and solution.state_multipliers is not None else None)
+        # on a plan that its state bounds hold, the preparation keeps them too (unless told not to)
+        held = solution.state_multipliers is not None and bool(np.any(solution.state_multipliers))
+        self._bounded = bool(bounded_preparation and problem.has_state_bounds and held)
         self.state_bounds = None
         if state_bounds:
             self.state_bounds = OneStepStateBounds.along(problem, solution.x, solution.u)
@@ -239,7 +248,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         if window is None:
             return memory
         start, u_plan, terminal, age, multipliers = window
-        if self.iterations == 1 and age == 0 and self._bounded_sweep is None:  # as one compiled call
+        if self.iterations == 1 and age == 0 and not self._bounded:  # as one compiled call
             fused = self._solver.compiled_iteration(start, x, u, u_plan, terminal, memory.regularization)
             if fused is not None:
                 return CiiMemory(fused[0], fused[1], memory.working_set, 0)
@@ -250,7 +259,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         Jacobian reuse, a compiled model with quadratic costs): the feedback takes its plan
         as soon as the compiled code signals it. None otherwise, or with nothing to prepare."""
         window = self._window(k, memory)
-        if window is None or self.iterations != 1 or window.age != 0 or self._bounded_sweep is not None:
+        if window is None or self.iterations != 1 or window.age != 0 or self._bounded:
             return None
         start, u_plan, terminal, _, _ = window
         job = self._solver.iteration_job(start, x, u, u_plan, terminal, memory.regularization)
@@ -277,7 +286,7 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
                 jacobians = (plan.model.a[shift:], plan.model.b[shift:])
             linear = solver.linearize(start, x_plan, u_plan, terminal, jacobians=jacobians,
                                       state_multipliers=multipliers)
-            outcome = (solver.improve(linear, mu) if self._bounded_sweep is None
+            outcome = (solver.improve(linear, mu) if not self._bounded
                        else proximal_window_step(solver, linear, mu))
             if outcome is None:
                 new_plan = linear  # no descent: keep the re-linearised plan as it is
@@ -361,6 +370,8 @@ class UpdatedConstrainedFeedbackController(PolicyController):
             `UpdatedConstrainedFeedbackPolicy`; 1, the default, is the paper's CII).
         state_bounds: Keep the problem's state bounds one step ahead in the feedback
             (default False, the paper's CII; see `UpdatedConstrainedFeedbackPolicy`).
+        bounded_preparation: On a plan its state bounds hold, prepare within them (default
+            True; see `UpdatedConstrainedFeedbackPolicy`).
         mode: "deterministic" or "realtime".
         deadline: Wall-clock budget of one preparation in real-time mode [s] (default: one
             control period).
@@ -381,11 +392,13 @@ class UpdatedConstrainedFeedbackController(PolicyController):
 
     def __init__(self, problem: OptimalControlProblem, *, solution: Solution, iterations: int = 1,
                  options: SolverOptions | None = None, max_horizon_knots: int | None = None,
-                 jacobian_reuse: int = 1, state_bounds: bool = False, mode: str = "deterministic",
-                 deadline: float | None = None, budget: float | None = None, worker: str = "thread"):
+                 jacobian_reuse: int = 1, state_bounds: bool = False, bounded_preparation: bool = True,
+                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None,
+                 worker: str = "thread"):
         super().__init__(UpdatedConstrainedFeedbackPolicy(
             problem, solution=solution, iterations=iterations, options=options,
-            max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse, state_bounds=state_bounds),
+            max_horizon_knots=max_horizon_knots, jacobian_reuse=jacobian_reuse, state_bounds=state_bounds,
+            bounded_preparation=bounded_preparation),
             mode=mode, deadline=deadline, budget=budget, worker=worker)
 
     @property
@@ -402,8 +415,8 @@ class ScheduledUpdatedController(PolicyController):
 
     Args:
         segments: (problem, solution) per sub-task, in the order they run.
-        iterations, options, max_horizon_knots, jacobian_reuse, state_bounds, mode, deadline, budget,
-            worker: As for `UpdatedConstrainedFeedbackController`.
+        iterations, options, max_horizon_knots, jacobian_reuse, state_bounds, bounded_preparation, mode,
+            deadline, budget, worker: As for `UpdatedConstrainedFeedbackController`.
 
     .. pydrake_system::
 
@@ -417,12 +430,13 @@ class ScheduledUpdatedController(PolicyController):
 
     def __init__(self, segments, *, iterations: int = 1, options: SolverOptions | None = None,
                  max_horizon_knots: int | None = None, jacobian_reuse: int = 1, state_bounds: bool = False,
-                 mode: str = "deterministic", deadline: float | None = None, budget: float | None = None,
-                 worker: str = "thread"):
+                 bounded_preparation: bool = True, mode: str = "deterministic", deadline: float | None = None,
+                 budget: float | None = None, worker: str = "thread"):
         def make_policy(problem, solution):
             return UpdatedConstrainedFeedbackPolicy(problem, solution=solution, iterations=iterations,
                                                     options=options, max_horizon_knots=max_horizon_knots,
-                                                    jacobian_reuse=jacobian_reuse, state_bounds=state_bounds)
+                                                    jacobian_reuse=jacobian_reuse, state_bounds=state_bounds,
+                                                    bounded_preparation=bounded_preparation)
 
         super().__init__(SchedulePolicy(segments, make_policy=make_policy), mode=mode, deadline=deadline,
                          budget=budget, worker=worker)
