@@ -243,10 +243,9 @@ def _counted(policy):
     thread that builds it is inside `control`: in real-time mode a late preparation builds its
     window on the worker's thread while the next feedback runs, and that one is not."""
     record = {"iterations": [], "windows_in_control": 0, "in_control": None}
-    make_qp, window, control = policy.qp, policy.window, policy.control
+    make_qp, make_bounded_qp, window, control = policy.qp, policy.bounded_qp, policy.window, policy.control
 
-    def qp(size):
-        solver = make_qp(size)
+    def counted(solver):
         if not getattr(solver, "counted", False):
             solve = solver.solve
 
@@ -257,6 +256,12 @@ def _counted(policy):
 
             solver.solve, solver.counted = counted_solve, True
         return solver
+
+    def qp(size):
+        return counted(make_qp(size))
+
+    def bounded_qp(size, num_rows):  # a window with state rows (a problem with state bounds)
+        return counted(make_bounded_qp(size, num_rows))
 
     def counted_window(*args, **kwargs):
         record["windows_in_control"] += record["in_control"] == threading.get_ident()
@@ -269,7 +274,8 @@ def _counted(policy):
         finally:
             record["in_control"] = None
 
-    policy.qp, policy.window, policy.control = qp, counted_window, counted_control
+    policy.qp, policy.bounded_qp = qp, bounded_qp
+    policy.window, policy.control = counted_window, counted_control
     return record
 
 

@@ -154,9 +154,9 @@ def test_each_three_cycle_response_matches_its_golden_run(experiment, three_cycl
 
 
 def test_both_responses_hold_their_invariants(experiment, three_cycles):
-    """Inside the torque bounds, finite, no fallback; CI also keeps the joints inside their
-    position limits throughout and ends the three cycles within 0.1 rad of A. (Both exceed
-    the URDF's velocity limits of the wrist for part of the task: the plans do too.)"""
+    """Inside the torque bounds, finite, no fallback; CI also keeps every URDF limit (its
+    default keeps the plans' state bounds one step ahead, `feedback_state_bounds="auto"`)
+    and ends the three cycles within 0.1 rad of A; feed-forward leaves a velocity limit."""
     runs, summary = three_cycles
     lower, upper = state_limits()
     positions_only = np.r_[np.zeros(6), np.full(6, np.inf)]
@@ -167,30 +167,32 @@ def test_both_responses_hold_their_invariants(experiment, three_cycles):
     assert testing.check_invariants(ci, x_min=np.minimum(lower, -positions_only),
                                     x_max=np.maximum(upper, positions_only),
                                     terminal_target=joints_at_a, max_terminal_error=0.1) == []
-    assert testing.check_invariants(ci, x_min=lower, x_max=upper) != []  # the velocity limits
+    assert testing.check_invariants(ci, x_min=lower, x_max=upper) == []  # the velocity limits too
+    assert testing.check_invariants(runs["feedforward"], x_min=lower, x_max=upper) != []
     assert summary["ci"]["saturated_fraction"] > 0  # the bounds matter to CI here
 
 
 def test_ci_with_the_feedbacks_state_bounds_rides_the_first_pulse_out_within_the_limits(experiment,
                                                                                         three_cycles):
-    """Beyond the paper: the first pulse carries the paper's CI over wrist 2's velocity limit
-    (0.642 s, with the default model error); CI keeping the state bounds one step ahead
-    does not leave the URDF's limits through the pulse and after it (to 1 s)."""
+    """Beyond the paper: the first pulse carries CI without the one-step state bounds over
+    wrist 2's velocity limit (0.642 s, with the default model error); CI as it runs by
+    default, keeping the state bounds one step ahead, does not leave the URDF's limits
+    through the pulse and after it."""
     lower, upper = state_limits()
     runs, _ = three_cycles
-    paper = runs["ci"]
-    first_second = paper.t <= 1.0
-    assert np.any((paper.x[first_second] < lower) | (paper.x[first_second] > upper))
-    options = dataclasses.replace(experiment.run.controllers, feedback_state_bounds=True)
-    bounded = experiment.replace(controllers=options)
-    diagram = bounded.make_diagram(controller="ci")
+    default = runs["ci"]
+    first_second = default.t <= 1.0
+    assert not np.any((default.x[first_second] < lower) | (default.x[first_second] > upper))
+    assert default.state_bound_steps["active"] > 0 and default.state_bound_steps["relaxed"] == 0
+    options = dataclasses.replace(experiment.run.controllers, feedback_state_bounds=False)
+    without = experiment.replace(controllers=options)
+    diagram = without.make_diagram(controller="ci")
     robot = diagram.GetSubsystemByName("ur10")
     run = run_diagram(diagram, controller="ci", duration=1.0, simulator_config=experiment.run.simulator,
                       set_initial_state=lambda context: robot.SetPositionsAndVelocities(
                           robot.GetMyMutableContextFromRoot(context), X_A))
-    assert testing.check_invariants(run, u_min=-U_MAX, u_max=U_MAX, x_min=lower, x_max=upper,
-                                    max_fallbacks=0) == []
-    assert run.state_bound_steps["active"] > 0 and run.state_bound_steps["relaxed"] == 0
+    assert testing.check_invariants(run, u_min=-U_MAX, u_max=U_MAX, max_fallbacks=0) == []
+    assert np.any((run.x < lower) | (run.x > upper))  # a velocity limit, in the first pulse
 
 
 def test_ci_keeps_the_motion_close_to_the_plan_through_three_cycles(experiment, three_cycles):

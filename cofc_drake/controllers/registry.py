@@ -72,7 +72,7 @@ class ControllerOptions:
             a plan whose state bounds hold it (a solution with nonzero `state_multipliers`)
             and off otherwise: there (18) alone is first-order wrong at the knots that ride
             a bound and (18) with the rows exact (`cofc-drake appendix --case lq-bounded`),
-            and in closed loop the rows keep the bounds 5-17 times closer
+            and in closed loop the rows keep the bounds 3-45 times closer
             (`python benchmarks/bench_bounded_feedback.py`, docs/comparisons.md). True needs
             problems with state bounds; False is the paper's CI and CII.
     """

@@ -212,6 +212,16 @@ class RealTimeIterationPolicy(Policy):
             self._qp = BoxQP(size, max_iterations=caps[0], max_inner_iterations=caps[1], retry=False)
         return self._qp
 
+    def bounded_qp(self, size: int, num_rows: int) -> StateBoundedQP:
+        """The QP solver of a window with state rows (`size` variables, `num_rows` rows): the one
+        kept while windows keep those sizes, a new one otherwise. PIQP's iterations are capped
+        at `QP_ITERATIONS` per phase; real-time mode does not size it to the budget (on the
+        UR10 at 1 ms no QP is attempted there anyway, see `size_to_budget`)."""
+        qp = self._bounded_qp
+        if qp is None or qp.num_variables != size or qp.num_rows != num_rows:
+            qp = self._bounded_qp = StateBoundedQP(size, num_rows, max_iterations=QP_ITERATIONS)
+        return qp
+
     def size_to_budget(self, budget):
         """Real-time mode: sizes the QP to `BUDGET_SHARE` of `budget` on this machine.
 
@@ -299,10 +309,7 @@ class RealTimeIterationPolicy(Policy):
         them, the least violation it allows (``state_bounds`` RELAXED on the status port)."""
         window = memory.window
         c, cl, cu = window.rows.at(x - window.x[0])
-        size = len(linear)
-        qp = self._bounded_qp
-        if qp is None or qp.num_variables != size or qp.num_rows != len(cl):
-            qp = self._bounded_qp = StateBoundedQP(size, len(cl), max_iterations=QP_ITERATIONS)
+        qp = self.bounded_qp(len(linear), len(cl))
         result = qp.solve(window.hessian, linear, lower, upper, c, cl, cu, working_set=working)
         if result.status != QPStatus.SOLVED:
             return self._cheap_path(k, x, memory)
