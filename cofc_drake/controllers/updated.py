@@ -238,7 +238,9 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
         age = memory.jacobian_age + 1
         if age >= self.jacobian_reuse or plan.model is None or start < plan.start_knot:
             age = 0
-        return _Window(start, u_plan, terminal, age, self._carried_multipliers(plan, start, end))
+        # the paper's preparation takes none: the same r as its compiled form
+        multipliers = self._carried_multipliers(plan, start, end) if self._bounded else None
+        return _Window(start, u_plan, terminal, age, multipliers)
 
     def prepare(self, k, x, u, memory):
         """Step (P): the plan for knots k+1..N-1 from the state x measured at t_k and the input u
