@@ -247,7 +247,7 @@ def _first(experiment, name, duration):
                            robot.GetMyMutableContextFromRoot(context), X_A))
 
 
-def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(monkeypatch):
+def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(monkeypatch, tmp_path):
     """CII's closed loop does not hang on the last bits of the arithmetic: its first
     preparation starts on the plan, where a forward pass changes the cost by 1e-16 to
     2e-15 of it. With the strict decrease test the compiled and the Python preparation
@@ -255,7 +255,7 @@ def test_cii_runs_alike_whether_its_preparation_is_compiled_or_python(monkeypatc
     with `SolverOptions.rounding_tolerance` they agree to rounding. On the paper's task
     without the joint limits (a plan the bounds hold is prepared in Python only), 10 ms knots."""
     unbounded = Experiment(Ur10Case(), Ur10Scenario(time_step=0.01, plan_within_limits=False))
-    unbounded.solve(check=False)
+    unbounded.solve(check=False, cache=PlanCache(tmp_path))  # not the user's cache: other plans
     calls = []
     compiled_iteration = SuccessiveApproximationSolver.compiled_iteration
     monkeypatch.setattr(SuccessiveApproximationSolver, "compiled_iteration",
