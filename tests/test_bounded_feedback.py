@@ -31,6 +31,7 @@ from cofc_drake.dynamics.linearization import Linearization
 from cofc_drake.kernels.python import value_recursion
 from cofc_drake.plants.planar_arm import make_planar_arm_plant, make_planar_arm_problem
 from cofc_drake.qp.box_qp import BoxQP
+from cofc_drake.qp.state_bounded import StateBoundStatus
 from cofc_drake.solvers.multipliers import plan_multipliers, window_multipliers, with_multipliers
 from cofc_drake.solvers.starts import SolveWarning
 
@@ -241,3 +242,33 @@ def test_every_law_reproduces_a_urdf_arms_plan_held_by_a_position_limit():
     for name, (distance, excess, _) in errors.items():
         assert distance < 10 * reference, (name, distance, reference)
         assert excess < 10 * reference_excess, (name, excess, reference_excess)
+
+
+def test_rtis_window_keeps_the_bounds_as_rows_and_says_when_the_box_cannot():
+    """RTI's condensed QP holds the state bounds over its window (29'): at the plan's own
+    state it returns the plan's input; pushed towards the bound (a few knots before the plan
+    reaches it) it holds the predicted states within it (ACTIVE); pushed beyond what the torque
+    can stop it keeps the input in its box, takes the least violation and reports RELAXED."""
+    problem, solution = bounded_pendulum()
+    dut = RealTimeIterationController(problem, solution=solution, horizon_knots=20).policy
+    peak = int(np.argmax(np.abs(solution.x[:-1, 1])))  # where the plan rides its bound
+    direction = np.sign(solution.x[peak, 1])
+    seen = set()
+    for k in range(peak - 6, peak + 1):
+        window = dut.window(k, solution.u[k:], solution.x[k])
+        memory = dataclasses.replace(dut.initial_memory(), window=window)
+        np.testing.assert_allclose(dut.control(k, solution.x[k], memory).u, solution.u[k], atol=1e-6)
+        for push in (0.1, 0.3, 1.0, 3.0):
+            x = solution.x[k] + np.array([0.0, push * direction])
+            decision = dut.control(k, x, memory)
+            seen.add(decision.state_bounds)
+            assert np.all(np.isfinite(decision.u)) and problem.u_min[0] <= decision.u[0] <= problem.u_max[0]
+            c, cl, cu = window.rows.at(x - window.x[0])
+            reached = c @ decision.memory.step.ravel()
+            if decision.state_bounds == StateBoundStatus.ACTIVE:  # the predicted states inside the bound
+                assert np.all(reached <= cu + 1e-6) and np.all(reached >= cl - 1e-6)
+            elif decision.state_bounds == StateBoundStatus.RELAXED:  # pushing as hard as the box allows
+                assert np.any((reached > cu + 1e-6) | (reached < cl - 1e-6))
+                hardest = problem.u_min[0] if direction > 0 else problem.u_max[0]
+                assert abs(decision.u[0] - hardest) < 1e-6, (k, push, decision.u)  # PIQP to its tolerance
+    assert {StateBoundStatus.ACTIVE, StateBoundStatus.RELAXED} <= seen, seen
