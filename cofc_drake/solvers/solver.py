@@ -687,13 +687,13 @@ class SuccessiveApproximationSolver:
         p = self.problem
         u = self.initial_inputs(u)
         x = p.dynamics.rollout(p.x0, u)
-        final = self.linearize(0, x, u)
+        final = self.linearize(0, x, u, coefficients=False)
         multipliers = None
         if self._keeps_state_bounds():
             found = self.multipliers_at(final)
             multipliers = found.values
-            final = self.with_coefficients(dataclasses.replace(final, hessian=None,
-                                                               state_multipliers=multipliers))
+            final = dataclasses.replace(final, state_multipliers=multipliers)
+        final = self.with_coefficients(final)
         diagnostics = {}
         if p.has_state_bounds:
             # a plan rebuilt from its inputs (a cached one) says how it lies against the bounds;
@@ -713,9 +713,10 @@ class SuccessiveApproximationSolver:
         )
 
     def multipliers_at(self, plan: Iterate):
-        """The state bounds' multipliers at `plan` (`cofc_drake.solvers.multipliers`): those of
-        the bounded subproblem (5) at the plan, with the proximal weight of the options'
-        `min_regularization` (raised where l_uu is singular)."""
+        """The state bounds' multipliers at `plan` (an iterate with its model, coefficients or
+        not; `cofc_drake.solvers.multipliers`): those of the bounded subproblem (5) at the plan,
+        with the proximal weight of the options' `min_regularization` (raised where l_uu is
+        singular)."""
         p = self.problem
         lower, upper = p.u_min - plan.u, p.u_max - plan.u
         mu = ProximalSubproblem(plan.model, lower=lower, upper=upper, state_lower=p.x_min - plan.x,
