@@ -191,10 +191,10 @@ class UpdatedConstrainedFeedbackPolicy(Policy):
             return None
         nu = offline.copy()
         if plan.state_multipliers is not None:
-            covered = nu[plan.start_knot:plan.start_knot + len(plan.state_multipliers)]
-            covered[1:] = plan.state_multipliers[1:len(covered)]
-            if plan.start_knot + len(plan.state_multipliers) - 1 < len(nu) - 1 and len(covered) > 1:
-                covered[-1] = offline[plan.start_knot + len(covered) - 1]  # a capped end's is in its r
+            last = plan.start_knot + len(plan.state_multipliers) - 1  # the plan's end knot
+            # a capped end's nu is in the plan's cost-to-go there (zero in its own): the offline one
+            stop = last if last < len(nu) - 1 else last + 1
+            nu[plan.start_knot + 1:stop] = plan.state_multipliers[1:stop - plan.start_knot]
         return window_multipliers(nu, start, end)
 
     def fallback(self, k, memory):
