@@ -272,3 +272,15 @@ def test_rtis_window_keeps_the_bounds_as_rows_and_says_when_the_box_cannot():
                 hardest = problem.u_min[0] if direction > 0 else problem.u_max[0]
                 assert abs(decision.u[0] - hardest) < 1e-6, (k, push, decision.u)  # PIQP to its tolerance
     assert {StateBoundStatus.ACTIVE, StateBoundStatus.RELAXED} <= seen, seen
+
+
+def test_ciis_preparation_on_a_bounded_plan_is_the_bounded_step_unless_told_otherwise():
+    """The bounded preparation keeps the pendulum on its plan (the test above); the paper's
+    sweep, chosen with ``bounded_preparation=False``, re-optimises the cost alone and leaves
+    the plan and its bound with nothing perturbing it (issue #41's 5.9 rad at 10 ms knots)."""
+    problem, solution = bounded_pendulum()
+    made = {flag: functools.partial(UpdatedConstrainedFeedbackController, problem, solution=solution,
+                                    bounded_preparation=flag) for flag in (False, True)}
+    errors = closed_loop_errors(PendulumPlant, problem, solution, made)
+    paper, bounded = errors[False], errors[True]
+    assert bounded[0] < 1e-2 and paper[0] > 100 * bounded[0], (paper, bounded)

@@ -240,5 +240,12 @@ def test_bad_state_bound_options_are_refused_naming_the_value(bounded_swing_up):
     with pytest.raises(ValueError, match="x_next has non-finite entries"):
         OneStepStateBounds(a=bounds.a, b=bounds.b, x_next=np.full_like(bounds.x_next, np.nan),
                            lower=bounds.lower, upper=bounds.upper)
-    with pytest.raises(ValueError, match="feedback_state_bounds must be"):
+    with pytest.raises(ValueError, match="feedback_state_bounds must be True, False or 'auto', "
+                                         "got feedback_state_bounds='yes'"):
         ControllerOptions(feedback_state_bounds="yes")
+    with pytest.raises(ValueError, match="cii_bounded_preparation must be True or False, "
+                                         "got cii_bounded_preparation='no'"):
+        ControllerOptions(cii_bounded_preparation="no")
+    with pytest.raises(ValueError, match="bounded_preparation must be True or False, "
+                                         "got bounded_preparation=1"):
+        UpdatedConstrainedFeedbackPolicy(problem, solution=solution, bounded_preparation=1)
