@@ -10,18 +10,10 @@ preparation is one step of the offline solve's bounded proximal method over the 
 cost + w |excess|_1 (w twice the largest multiplier, at least `MIN_WEIGHT`). Its multipliers
 go with the new plan to the next preparation, and into the feedback's r, (12').
 
-Two sweeps were tried first, both with the one-step state rows in the forward pass and steps
-accepted on the same merit. With the offline plan's multipliers carried by knot it kept
-Drake's pendulum on its bounded plan, but on a URDF arm whose position limit holds the plan at
-its end the active set moved with the measured state away from the carried multipliers, and
-CII cost 4.6 times its plan under model error and a pulse (this step: 1.11;
-`python benchmarks/bench_bounded_feedback.py`). With the multipliers updated from each knot's
-rows (nu + y where a row holds, 0 where not) the arm kept its plan, but the pendulum left its
-plan by 5.9 rad with nothing perturbing it: one-step rows hold a bound with the last input
-before it alone. On the UR10's default task (velocity limits, model error, pulses) this step
-costs more than the paper's sweep with the feedback's rows (one cycle: 183933 against 171830),
-and being in Python it is 5.7 ms per preparation: `ControllerOptions.cii_bounded_preparation`
-chooses, and the UR10 case takes the paper's sweep (docs/comparisons.md).
+On the UR10's default task (velocity limits, model error, pulses) this step costs more than
+the paper's sweep with the feedback's rows, and in Python it takes 5.7 ms a preparation on
+a 50-knot window: `ControllerOptions.cii_bounded_preparation` chooses, and the UR10 case takes
+the paper's sweep (docs/comparisons.md, with the commands).
 """
 
 from __future__ import annotations

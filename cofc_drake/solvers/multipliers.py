@@ -21,10 +21,7 @@ earlier knot through r, and every law's cQP moves the plant off a plan it should
 of the state bounds in the bounded subproblem (5) at the plan itself (one PIQP solve,
 `cofc_drake.solvers.subproblem.solve_bounded_lq_subproblem`), whose step du is zero at a KKT
 point; its largest |du| is returned as the plan's stationarity. Being a function of the plan
-alone, a plan rebuilt from its inputs (the plan cache) gets the same multipliers. (A
-sign-constrained least-squares fit of nu to the plan's own stationarity was tried first:
-on the UR10's A -> B, whose wrists ride their bounds on 1080 entries, it took 19 s and left
-a step of 0.38 N m where PIQP's multipliers leave 2e-6.)
+alone, a plan rebuilt from its inputs (the plan cache) gets the same multipliers.
 """
 
 from __future__ import annotations
