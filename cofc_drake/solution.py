@@ -203,12 +203,11 @@ def concatenate_solutions(solutions, *, start_time: float = 0.0) -> Solution:
         return np.concatenate(parts)
 
     num_knots = sum(s.num_knots for s in solutions)
-    bounded = any(s.state_multipliers is not None for s in solutions)
-    multipliers = (np.concatenate([s.state_multipliers[:-1] if s.state_multipliers is not None
-                                   else np.zeros_like(s.x[:-1]) for s in solutions[:-1]]
-                                  + [solutions[-1].state_multipliers if solutions[-1].state_multipliers
-                                     is not None else np.zeros_like(solutions[-1].x)])
-                   if bounded else None)
+    multipliers = None  # joined as the states are: a part without any holds none
+    if any(s.state_multipliers is not None for s in solutions):
+        parts = [np.zeros_like(s.x) if s.state_multipliers is None else s.state_multipliers
+                 for s in solutions]
+        multipliers = np.concatenate([part[:-1] for part in parts[:-1]] + [parts[-1]])
     return Solution(
         t=start_time + first.time_step * np.arange(num_knots + 1),
         u=stack("u", False), x=stack("x", True), hessian=stack("hessian", False),

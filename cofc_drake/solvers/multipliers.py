@@ -44,12 +44,11 @@ INACTIVE = 1e-8
 @dataclasses.dataclass(frozen=True)
 class PlanMultipliers:
     """nu (N+1, n) of (12') at a plan (row 0 zero; > 0 where an upper bound holds, < 0 a
-    lower one), whether the bounds could be met inside the input box (else the elastic
-    subproblem's prices), and the largest |du| of the bounded subproblem at the plan (the
-    plan's stationarity: 0 at a KKT point, in the inputs' units)."""
+    lower one; the elastic subproblem's prices where the input box cannot meet the bounds), and
+    the largest |du| of the bounded subproblem at the plan (the plan's stationarity: 0 at a KKT
+    point, in the inputs' units)."""
 
     values: np.ndarray
-    feasible: bool
     residual: float
 
 
@@ -75,7 +74,7 @@ def plan_multipliers(model, x: np.ndarray, u: np.ndarray, *, u_min, u_max, x_min
     values = np.where(np.isfinite(sub.state_multipliers), sub.state_multipliers, 0.0)
     # an interior point leaves inactive bounds tiny multipliers: below INACTIVE of the largest, none
     values[np.abs(values) <= INACTIVE * np.max(np.abs(values), initial=0.0)] = 0.0
-    return PlanMultipliers(values, bool(sub.feasible), float(np.max(np.abs(sub.du), initial=0.0)))
+    return PlanMultipliers(values, float(np.max(np.abs(sub.du), initial=0.0)))
 
 
 def with_multipliers(model, multipliers: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
