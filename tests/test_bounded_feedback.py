@@ -29,9 +29,11 @@ from cofc_drake import (
 from cofc_drake.controllers.offline import ConstrainedFeedbackPolicy
 from cofc_drake.dynamics.linearization import Linearization
 from cofc_drake.kernels.python import value_recursion
+from cofc_drake.plants.drake_examples import make_pendulum_swing_up_problem
 from cofc_drake.plants.planar_arm import make_planar_arm_plant, make_planar_arm_problem
 from cofc_drake.qp.box_qp import BoxQP
 from cofc_drake.qp.state_bounded import StateBoundStatus
+from cofc_drake.solvers.bounded_window import proximal_window_step
 from cofc_drake.solvers.multipliers import plan_multipliers, window_multipliers, with_multipliers
 from cofc_drake.solvers.starts import SolveWarning
 
@@ -211,12 +213,43 @@ def test_every_law_reproduces_the_bounded_pendulum_plan_within_its_bound():
         assert excess < 1e-6 * VELOCITY_LIMIT + limit, (name, excess)
 
 
+@functools.cache
+def issues_pendulum() -> tuple:
+    """The pendulum of the issue: Drake's swing-up on 10 ms knots, |v| <= 0.9 of the unbounded
+    plan's largest speed, a bound that holds the plan at knots 290-291."""
+    limit = 0.9 * 7.668
+    problem = make_pendulum_swing_up_problem(horizon=3.5).with_state_bounds([np.nan, -limit], [np.nan, limit])
+    with warnings.catch_warnings():  # short of upright, as bounded_pendulum's
+        warnings.simplefilter("ignore", SolveWarning)
+        return problem, SuccessiveApproximationSolver(problem).solve()
+
+
+def test_the_bounded_solve_ends_at_the_kkt_point_where_the_merit_stops_it():
+    """The exact penalty turns down the last steps to the bounded optimum (their second-order
+    excess costs more than they save); the full steps after it reach the KKT point, within the
+    bound and at no higher cost than the merit's last iterate."""
+    problem, solution = issues_pendulum()
+    report = solution.diagnostics["state_bounds"]
+    assert solution.status == "converged" and report["within_tolerance"]
+    assert report["polish_steps"] >= 1
+    assert report["stationarity"] < 1e-6  # [N m] of 1.5; the merit's last iterate stepped 1e-3
+    unpolished = float(solution.cost_history[-2])
+    assert solution.cost <= unpolished + 1e-9 * abs(unpolished)
+
+
+def test_every_law_reproduces_the_issues_bounded_pendulum_plan():
+    """On 10 ms knots the plan is flat along some inputs (a step of 1e-3 N m changes its cost by
+    1e-11): the laws that re-optimise, CII and RTI, reproduce it only from its KKT point."""
+    problem, solution = issues_pendulum()
+    errors = closed_loop_errors(PendulumPlant, problem, solution, laws(problem, solution, riccati=False))
+    reference = errors.pop("feedforward")[0]
+    for name, (distance, excess, _) in errors.items():
+        assert distance < 10 * reference, (name, distance, reference)
+        assert excess < 10 * reference, (name, excess)
+
+
 def test_every_law_reproduces_a_urdf_arms_plan_that_rides_its_velocity_limits():
-    """As on the pendulum. CII re-optimises from every measured state, and the plant's RK5
-    moves it 1e-5 off the plan's RK4 map per step; on this arm the cost is flat in some
-    directions of the inputs, so its re-optimised plan drifts along them (5e-3 rad from the
-    plan, 0.26 N m in the inputs, the unbounded arm's CII likewise) at the same cost to 3e-6:
-    for CII the cost and the bounds are checked, and the distance only loosely."""
+    """As on the pendulum: every law, CII's re-optimisation from each measured state included."""
     problem, solution, plant = bounded_arm()
     assert solution.status == "converged" and np.count_nonzero(solution.state_multipliers) >= 10
     assert np.all(np.isfinite(problem.x_max[3:])) and solution.diagnostics["state_bounds"]["within_tolerance"]
@@ -224,13 +257,32 @@ def test_every_law_reproduces_a_urdf_arms_plan_that_rides_its_velocity_limits():
     # (37)'s Q_uu is 30x smaller here: the plan's KKT residual makes a larger step
     assert cqp_steps_at_the_plan(solution, riccati_coefficients(problem, solution).cqp).max() < 1e-4
     errors = closed_loop_errors(plant, problem, solution, laws(problem, solution))
-    reference, reference_excess, reference_cost = errors.pop("feedforward")
-    for name, (distance, excess, cost) in errors.items():
+    reference, reference_excess, _ = errors.pop("feedforward")
+    for name, (distance, excess, _) in errors.items():
         assert excess < 10 * max(reference_excess, 1e-9 * problem.x_max[3:].max()), (name, excess)
-        if name == "cii":  # it re-optimises from each measured state: see the docstring
-            assert distance < 1e-2 and abs(cost - reference_cost) < 1e-5 * reference_cost, (distance, cost)
-        else:
-            assert distance < 10 * reference, (name, distance, reference)
+        assert distance < 10 * reference, (name, distance, reference)
+
+
+def test_a_bounded_window_step_taken_at_a_large_mu_leaves_a_cqp_that_keeps_its_plan():
+    """Where the merit turns steps down, CII's bounded preparation takes one at a large mu; that
+    QP's multipliers then balance its proximal term mu du as well as the cost. The new plan's
+    cQP must still give du = 0 at dx = 0 (the arm's plan at its end, where a velocity bound
+    holds it, once left its plan 5e-3 rad this way with nothing perturbing it)."""
+    problem, solution, _ = bounded_arm()
+    solver = SuccessiveApproximationSolver(problem)
+    start = problem.num_knots - 6  # the last window holding the active bound at knot 73
+    assert np.any(solution.state_multipliers[start + 1:])
+    linear = solver.linearize(start, solution.x[start:], solution.u[start:],
+                              state_multipliers=window_multipliers(solution.state_multipliers, start,
+                                                                   problem.num_knots))
+    for mu in (1e-9, 1e8):
+        new_plan, _, step = proximal_window_step(solver, linear, mu)
+        assert step < 1e-4
+        dut = BoxQP(problem.num_inputs)
+        for i in range(len(new_plan.u)):
+            result = dut.solve(new_plan.hessian[i], new_plan.gradient[i], problem.u_min - new_plan.u[i],
+                               problem.u_max - new_plan.u[i])
+            assert np.abs(result.x).max() < 1e-6, (mu, i, result.x)
 
 
 def test_every_law_reproduces_a_urdf_arms_plan_held_by_a_position_limit():

@@ -51,7 +51,7 @@ def proximal_window_step(solver, plan, mu: float):
     model = plan.model
     h, t0 = p.time_step, plan.start_knot * p.time_step
     sub = ProximalSubproblem(model, lower=p.u_min - plan.u, upper=p.u_max - plan.u,
-                             state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x)
+                             state_lower=p.x_min - plan.x, state_upper=p.x_max - plan.x, precise=True)
     mu = sub.smallest_mu(mu)
     weight_floor = excess_weight(plan.state_multipliers)
     excess = float(np.sum(bound_excess(plan.x, p.x_min, p.x_max)))
@@ -71,7 +71,9 @@ def proximal_window_step(solver, plan, mu: float):
                 multipliers[0] = 0.0
                 coefficients = solver.with_coefficients(dataclasses.replace(
                     plan, hessian=None, feedback_gain=None, gradient=None, state_multipliers=multipliers))
-                moved = (coefficients.gradient
+                # the QP's multipliers balance its proximal term mu du too: kept in the gradient, the
+                # new plan's cQP is its KKT point (du = 0 at dx = 0) at any mu the step was taken with
+                moved = (coefficients.gradient + mu * du
                          + (coefficients.feedback_gain @ (x_new[:-1] - plan.x[:-1])[:, :, None])[:, :, 0]
                          + (coefficients.hessian @ (u_new - plan.u)[:, :, None])[:, :, 0])
                 new_plan = dataclasses.replace(coefficients, u=u_new, x=x_new, gradient=moved, cost=new_cost)

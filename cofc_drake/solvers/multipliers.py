@@ -30,12 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem
-
-TOLERANCES = ((1e-10, 1e-11), (1e-8, 1e-9))
-"""PIQP's (absolute, relative) tolerances tried in turn for the multipliers: tight first, the
-solver's own where PIQP does not settle at those (large terminal weights)."""
-
+from cofc_drake.solvers.subproblem import solve_precisely
 
 INACTIVE = 1e-8
 """A multiplier at most this fraction of the largest is an inactive bound's (set to zero)."""
@@ -66,11 +61,7 @@ def plan_multipliers(model, x: np.ndarray, u: np.ndarray, *, u_min, u_max, x_min
     """
     lower, upper = u_min - u, u_max - u
     state_lower, state_upper = x_min - x, x_max - x
-    for eps_abs, eps_rel in TOLERANCES:
-        sub = solve_bounded_lq_subproblem(model, lower, upper, mu, state_lower=state_lower,
-                                          state_upper=state_upper, eps_abs=eps_abs, eps_rel=eps_rel)
-        if sub.solved:
-            break
+    sub = solve_precisely(model, lower, upper, mu, state_lower=state_lower, state_upper=state_upper)
     values = np.where(np.isfinite(sub.state_multipliers), sub.state_multipliers, 0.0)
     # an interior point leaves inactive bounds tiny multipliers: below INACTIVE of the largest, none
     values[np.abs(values) <= INACTIVE * np.max(np.abs(values), initial=0.0)] = 0.0

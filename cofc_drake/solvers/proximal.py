@@ -45,7 +45,7 @@ from cofc_drake.qp.condensed import (
     solve_condensed_box_qp,
     terminal_sensitivities,
 )
-from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem, solve_lq_subproblem
+from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem, solve_lq_subproblem, solve_precisely
 
 # mu when it must be positive (no input weight at all) and the options allow zero
 _SMALLEST_MU = 1e-12
@@ -82,11 +82,13 @@ class ProximalSubproblem:
             with state bounds, which is then always solved as the sparse QP with them
             (`solve_bounded_lq_subproblem`); its state multipliers and feasibility are kept as
             `state_multipliers` and `feasible` after each `solve`.
+        precise: Solve the bounded QP at `PRECISE_TOLERANCES` (`solve_precisely`).
     """
 
     def __init__(self, model: Linearization, *, lower: np.ndarray, upper: np.ndarray,
-                 multiplier=None, state_lower=None, state_upper=None):
+                 multiplier=None, state_lower=None, state_upper=None, precise: bool = False):
         self.model = model
+        self.precise = precise
         self.lower, self.upper = lower, upper
         self.state_lower, self.state_upper = state_lower, state_upper
         self.state_multipliers = None
@@ -125,9 +127,13 @@ class ProximalSubproblem:
             gains = free_set_gains(a, b, d, phi_xx, free, semi_implicit_step=model.semi_implicit_step)
             return du, free, gains, change
         if self.state_lower is not None:
-            sub = solve_bounded_lq_subproblem(
-                model, self.lower, self.upper, mu, state_lower=self.state_lower, state_upper=self.state_upper,
-                elastic_weight=self.elastic_weight)
+            if self.precise:
+                sub = solve_precisely(model, self.lower, self.upper, mu, state_lower=self.state_lower,
+                                      state_upper=self.state_upper, elastic_weight=self.elastic_weight)
+            else:
+                sub = solve_bounded_lq_subproblem(
+                    model, self.lower, self.upper, mu, state_lower=self.state_lower,
+                    state_upper=self.state_upper, elastic_weight=self.elastic_weight)
             if not sub.solved:
                 return None
             du = sub.du

@@ -653,6 +653,11 @@ class SuccessiveApproximationSolver:
                       f"({time.perf_counter() - start:.1f} s)")
         if bounded and not strategy.feasible and self._outside_state_bounds(x) and status != "max_iterations":
             status = "infeasible"  # the linearised bounds admitted no input in the box
+        polished = 0
+        if bounded and status in ("converged", "no_descent") and not self._outside_state_bounds(x):
+            x, u, cost, polished = strategy.polish(x, u, cost)
+            if polished:
+                history.append(cost)
         shift = mu if strategy.regularization_in_cqp else 0.0
         solution = self.solution_from_inputs(u, cost_history=history, iterations=iterations,
                                              status=status, regularization=shift,
@@ -664,6 +669,8 @@ class SuccessiveApproximationSolver:
                 feasible=strategy.feasible if bounded else None, tolerance=opts.state_tolerance)
             if stationarity is not None:
                 solution.diagnostics["state_bounds"]["stationarity"] = stationarity
+            if bounded:
+                solution.diagnostics["state_bounds"]["polish_steps"] = polished
         return solution, {"regularization": mu, "strategy": strategy.state()}
 
     def _outside_state_bounds(self, x: np.ndarray) -> bool:

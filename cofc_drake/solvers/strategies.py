@@ -102,6 +102,45 @@ class BoundedProximalStrategy(ProximalStrategy):
         x, u, cost, mu, step, decrease, self._weight = outcome
         return Step(x, u, cost, mu, step, decrease)
 
+    def polish(self, x: np.ndarray, u: np.ndarray, cost: float):
+        """Full steps of the bounded subproblem at its least mu, solved precisely, from where the
+        merit stopped the solve (x, u, cost); returns the last one kept as (x, u, cost, steps).
+
+        Near a bounded optimum a full step leaves the linearised bounds' states a little
+        outside the nonlinear ones (second order in the step), and the exact penalty prices
+        that excess above the cost the step saves: the solve stops with the subproblem still
+        stepping (1e-3 N m at the bounded pendulum's, against 2e-8 after 7 full steps). A plan
+        that CII re-optimises at every knot, and whose multipliers the feedback takes, needs
+        its KKT point. A step is kept while the steps shrink, the states stay within the
+        options' `state_tolerance` and the cost rises by no more than its `relative_tolerance`.
+        """
+        solver, p, opts = self._solver, self._solver.problem, self._solver.options
+        last, steps = np.inf, 0
+        for _ in range(POLISH_STEPS):
+            plan = solver.linearize(0, x, u, coefficients=False)
+            sub = ProximalSubproblem(plan.model, lower=p.u_min - u, upper=p.u_max - u, state_lower=p.x_min - x,
+                                     state_upper=p.x_max - x, precise=True)
+            outcome = sub.solve(sub.smallest_mu(opts.min_regularization))
+            if outcome is None:
+                break
+            du, _, gains, _ = outcome
+            size = float(np.max(np.abs(du), initial=0.0))
+            if size <= opts.input_tolerance or size >= last:
+                break
+            x_new, u_new = p.dynamics.loops.gains_rollout(x, u, du, gains, plan.model.a, plan.model.b, 1.0,
+                                                          p.u_min, p.u_max, 0.0, p.time_step)
+            new_cost = p.trajectory_cost(x_new, u_new)
+            if (not np.isfinite(new_cost) or new_cost > cost + opts.relative_tolerance * abs(cost)
+                    or solver._outside_state_bounds(x_new)):
+                break
+            x, u, cost, last, steps = x_new, u_new, new_cost, size, steps + 1
+        return x, u, cost, steps
+
+
+POLISH_STEPS = 10
+"""The most full steps `BoundedProximalStrategy.polish` takes (the bounded pendulum's KKT point
+takes 7 to 2e-8 N m)."""
+
 
 class SweepStrategy:
     """The paper's sweep (11)-(14): mu raised until the forward pass lowers the cost, then

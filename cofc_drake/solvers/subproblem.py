@@ -151,6 +151,26 @@ def solve_lq_subproblem(model, lower, upper, mu: float, *, eps_abs: float = 1e-1
                       solved=qp.results.info.status == _PROXQP_SOLVED)
 
 
+PRECISE_TOLERANCES = ((1e-11, 1e-12), (1e-8, 1e-9))
+"""PIQP's (absolute, relative) tolerances `solve_precisely` tries in turn: tight first, the
+subproblem's own where PIQP does not settle at those (large terminal weights). On the bounded
+pendulum swing-up (35 % of its inputs at their box) the step at a KKT point is 2e-8 N m at the
+tight ones and 1e-4 at the defaults: a step that is re-solved at every knot (CII) or that
+decides a plan's stationarity needs the tight ones."""
+
+
+def solve_precisely(model, lower, upper, mu: float, *, state_lower, state_upper,
+                    elastic_weight: float = 1e3) -> LQSolution:
+    """`solve_bounded_lq_subproblem` at `PRECISE_TOLERANCES`, the first that PIQP meets."""
+    for eps_abs, eps_rel in PRECISE_TOLERANCES:
+        sub = solve_bounded_lq_subproblem(model, lower, upper, mu, state_lower=state_lower,
+                                          state_upper=state_upper, elastic_weight=elastic_weight,
+                                          eps_abs=eps_abs, eps_rel=eps_rel)
+        if sub.solved:
+            break
+    return sub
+
+
 def solve_bounded_lq_subproblem(model, lower, upper, mu: float, *, state_lower, state_upper,
                                 elastic_weight: float = 1e3, eps_abs: float = 1e-8, eps_rel: float = 1e-9,
                                 max_iterations: int = 500) -> LQSolution:
