@@ -118,8 +118,8 @@ class BoundedProximalStrategy(ProximalStrategy):
         last, steps = np.inf, 0
         for _ in range(POLISH_STEPS):
             plan = solver.linearize(0, x, u, coefficients=False)
-            sub = ProximalSubproblem(plan.model, lower=p.u_min - u, upper=p.u_max - u, state_lower=p.x_min - x,
-                                     state_upper=p.x_max - x, precise=True)
+            sub = ProximalSubproblem(plan.model, lower=p.u_min - u, upper=p.u_max - u,
+                                     state_lower=p.x_min - x, state_upper=p.x_max - x, precise=True)
             outcome = sub.solve(sub.smallest_mu(opts.min_regularization))
             if outcome is None:
                 break
