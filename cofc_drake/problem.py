@@ -81,6 +81,8 @@ class OptimalControlProblem:
                 f"u_max={self.u_max.tolist()} at index {bad.tolist()}"
             )
         self.x_min, self.x_max = state_bounds(x_min, x_max, n)
+        # the compiled loops are first called where the problem starts (its first input: zero in the box)
+        self.dynamics.operating_point = (self.x0, np.clip(0.0, self.u_min, self.u_max))
         self.terminal_cost = terminal_cost
         self.running_cost = running_cost
         if terminal_cost is None and running_cost is None:

@@ -112,6 +112,7 @@ class DiscreteDynamics:
         self.integrator = integrator
         self._compiled = bool(compiled)
         self._loops = None
+        self.operating_point = None  # (x, u) where f is defined, for the compiled loops' first call
         self.time_step = require_positive("time_step", time_step)
         self.system = system
         port = control_input_port(system, input_port)
@@ -216,7 +217,8 @@ class DiscreteDynamics:
             elif self._compiled and hasattr(self._batch, "compiled_field"):
                 source = self._batch.compiled_field()  # e.g. `ComputedTorqueModel`'s M(q)^-1 u
             compiled = None if source is None else load_kernels(source, self.integrator, self.num_inputs,
-                                                                 jacobian_texts=jacobian)
+                                                                 jacobian_texts=jacobian,
+                                                                 at=self.operating_point)
             if compiled is not None:  # what it cannot do goes to numpy, on its own step
                 compiled.fallback = PythonLoops(step=compiled.step, rollout=compiled.rollout,
                                                 steps_and_jacobians=self._python_steps_and_jacobians)

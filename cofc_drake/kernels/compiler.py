@@ -230,10 +230,19 @@ def iteration_shapes(num: int, n: int, m: int) -> tuple:
             (num + 1, n), (3,), (num, n, n), (num, n, m), (num, n), (num, m), (n,))
 
 
-def _warm_up(module, n: int, m: int, integrator: str) -> None:
+def _point(at, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (x, u) of a warm-up: `at`, or zeros when None."""
+    if at is None:
+        return np.zeros(n), np.zeros(m)
+    return np.asarray(at[0], dtype=float).copy(), np.asarray(at[1], dtype=float).copy()
+
+
+def _warm_up(module, n: int, m: int, integrator: str, at=None) -> None:
     """Compiles (or loads) every kernel of a compiled module that `integrator` uses, for
-    float64 arrays, by calling it on zeros."""
-    x, u = np.zeros((3, n)), np.zeros((2, m))
+    float64 arrays, by calling it at the state and input `at` (x (n,), u (m,); zeros when
+    None), where f must be defined: a plant singular at the origin is compiled at its x0."""
+    x0, u0 = _point(at, n, m)
+    x, u = np.tile(x0, (3, 1)), np.tile(u0, (2, 1))
     module.step(x[0], u[0], 0.0, 0.01, np.empty(n))  # on its own too, as Python calls it (not only inlined)
     module.rollout(x[0], u, 0.0, 0.01)
     if m == 1:
@@ -248,10 +257,10 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
                              -2.0 * np.ones((2, m)), -np.ones((2, m)), np.ones((2, m)), -np.ones(m),
                              np.ones(m), 0.0, 0.01)
     if hasattr(module, "field_jacobian"):
-        getattr(module, _JACOBIAN_KERNELS[integrator])(x[:2] + 0.1, u, np.zeros(2), 0.01)
+        getattr(module, _JACOBIAN_KERNELS[integrator])(x[:2], u, np.zeros(2), 0.01)
     if hasattr(module, "field_jacobian") and integrator == "semi_implicit_euler":
         zero_n, zero_m = np.zeros(n), np.zeros(m)
-        args = (zero_n, zero_m, u, 0.01, 0.01, np.eye(n), zero_n, np.eye(m), zero_m, np.eye(n), zero_n,
+        args = (x0, u0, u, 0.01, 0.01, np.eye(n), x0, np.eye(m), zero_m, np.eye(n), x0,
                 zero_n, 1e-6, 1e-6, 4.0, 1e-9, 1e6, 1e-12, -np.ones(m), np.ones(m))
         module.sweep_iteration(*args)
         outputs = [np.empty(shape) for shape in iteration_shapes(2, n, m)]
@@ -263,11 +272,13 @@ def _warm_up(module, n: int, m: int, integrator: str) -> None:
 
 
 def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: int, *,
-                 jacobian_texts: list[str] | None = None, fallback=None) -> CompiledLoops | None:
-    """The loops of `module_source`, compiled (or loaded from the cache) and run once on
-    zeros here, as `CompiledLoops` over `fallback` (a `PythonLoops`), or None, with a
-    warning, when numba cannot compile them. A `field` given as f's expressions comes
-    with its Jacobian's, if any, as `jacobian_texts` (`FieldSource.of_expressions`)."""
+                 jacobian_texts: list[str] | None = None, fallback=None, at=None) -> CompiledLoops | None:
+    """The loops of `module_source`, compiled (or loaded from the cache) and run once here at
+    the state and input `at` ((x, u), where f is defined; zeros when None), as
+    `CompiledLoops` over `fallback` (a `PythonLoops`), or None, with a warning that says
+    why (and at which state and input the first call failed), when numba cannot compile them.
+    A `field` given as f's expressions comes with its Jacobian's, if any, as `jacobian_texts`
+    (`FieldSource.of_expressions`)."""
     if not isinstance(field, FieldSource):
         try:
             field = FieldSource.of_expressions(field, jacobian_texts)
@@ -281,12 +292,12 @@ def load_kernels(field: FieldSource | list[str], integrator: str, num_inputs: in
     digest = hashlib.sha256((_VERSION + source + dependencies).encode()).hexdigest()[:20]
     if digest not in _LOADED:
         _LOADED[digest] = _compiled_module(f"cofc_drake_compiled_{digest}", source, field.num_states,
-                                           num_inputs, integrator)
+                                           num_inputs, integrator, at)
     module = _LOADED[digest]
     return None if module is None else CompiledLoops(module, fallback)
 
 
-def _compiled_module(name: str, source: str, num_states: int, num_inputs: int, integrator: str):
+def _compiled_module(name: str, source: str, num_states: int, num_inputs: int, integrator: str, at=None):
     directory = cache_directory()
     try:
         require_private(directory)
@@ -299,7 +310,11 @@ def _compiled_module(name: str, source: str, num_states: int, num_inputs: int, i
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module  # numba's cache locates functions through their module
             spec.loader.exec_module(module)
-            _warm_up(module, num_states, num_inputs, integrator)
+            try:
+                _warm_up(module, num_states, num_inputs, integrator, at)
+            except (ArithmeticError, ValueError) as error:  # f is not defined there: say where
+                x, u = _point(at, num_states, num_inputs)
+                raise type(error)(f"{error}, evaluating f at x = {x.tolist()}, u = {u.tolist()}") from error
         return module
     except Exception as error:  # no numba, an unwritable cache, an expression numba rejects
         _unavailable(error, stacklevel=4)
