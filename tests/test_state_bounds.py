@@ -210,7 +210,29 @@ def test_the_bounded_subproblem_equals_a_condensed_reference_with_its_multiplier
     ({"state_tolerance": -1e-6}, "state_tolerance must be finite and >= 0"),
     ({"state_tolerance": np.nan}, "state_tolerance must be a finite number, got state_tolerance=nan"),
     ({"tightening_stages": 0}, "tightening_stages"),
+    ({"continuation_gap": -1e-3}, "continuation_gap must be finite and >= 0, got continuation_gap=-0.001"),
 ])
 def test_bad_state_bound_options_are_refused(options, message):
     with pytest.raises(ValueError, match=message):
         SolverOptions(**options)
+
+
+def test_the_continuation_is_skipped_where_a_start_is_already_at_the_unbounded_cost():
+    """Velocity limits at 98 % of the unbounded plan's peaks on the 3-link URDF arm: the start
+    from zero reaches within 0.5 % of the unbounded optimum, which the continuation from that
+    optimum cannot go below, so its stages are skipped; run anyway (continuation_gap=0),
+    they reach the same cost."""
+    from cofc_drake.plants.planar_arm import make_planar_arm_problem
+    arm = dict(effort=[20.0, 10.0, 5.0], velocity=[1.8, 0.6, 0.12], position=[3.0, 3.0, 3.0])
+    free = make_planar_arm_problem(within_limits=False, horizon=1.5, time_step=0.02, **arm)
+    unbounded = SuccessiveApproximationSolver(free).solve()
+    high = np.r_[np.full(3, np.nan), 0.98 * np.abs(unbounded.x[:, 3:]).max(axis=0)]
+    problem = free.with_state_bounds(-high, high)
+    skipped = SuccessiveApproximationSolver(problem).solve()
+    assert skipped.diagnostics["continuation"] == {"unbounded_cost": pytest.approx(unbounded.cost, rel=1e-9),
+                                                   "ran": False}
+    assert np.count_nonzero(skipped.state_multipliers) > 0  # the limits hold the plan
+    ran = SuccessiveApproximationSolver(problem, options=SolverOptions(continuation_gap=0.0)).solve()
+    assert ran.diagnostics["continuation"]["ran"]
+    assert unbounded.cost <= skipped.cost <= unbounded.cost * (1 + 5e-3)
+    assert skipped.cost <= ran.cost * (1 + 1e-6)

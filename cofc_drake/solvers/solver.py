@@ -170,6 +170,13 @@ class SolverOptions:
             to the problem's in this many stages (`_tightened_from_unbounded`), besides the
             default starts; the cheapest plan within the bounds is kept. 1 goes to the
             bounds in one step.
+        continuation_gap: The stages are skipped when the default starts' best plan within
+            the bounds costs at most this fraction more than the unbounded optimum: tightening
+            from that optimum ends at or above its cost, so it could save no more than that
+            (the UR10's B -> A: 0.13 % above, 23 s instead of 190 s to the same plan,
+            benchmarks/bench_ur10_cold_solve.py;
+            on every problem of benchmarks/bench_state_bounds.py the gap is 0.6 % or more and
+            the stages run). 0 runs them unless a start already reaches the unbounded cost.
     """
 
     max_iterations: int = 300
@@ -197,6 +204,7 @@ class SolverOptions:
     min_step: float = 1e-3
     state_tolerance: float = 1e-6
     tightening_stages: int = 4
+    continuation_gap: float = 5e-3
 
     def __post_init__(self):
         check_field_types(self)
@@ -228,7 +236,7 @@ class SolverOptions:
                              f"coarsening={self.coarsening!r}, coarse_iterations={self.coarse_iterations!r}")
         for name in ("relative_tolerance", "absolute_tolerance", "input_tolerance",
                      "min_eigenvalue", "initial_regularization", "min_regularization",
-                     "max_regularization", "rounding_tolerance", "state_tolerance"):
+                     "max_regularization", "rounding_tolerance", "state_tolerance", "continuation_gap"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {name}={value!r}")
@@ -512,9 +520,13 @@ class SuccessiveApproximationSolver:
             guess_seconds = time.perf_counter() - start
             refined, timings, workers = self._refine(candidates, progress=progress, callback=callback)
             if initial_guess is None and self._keeps_state_bounds():
-                name, tightened = self._tightened_from_unbounded(progress=progress)
-                candidates.append((name, tightened.u))
-                refined.append(tightened)
+                within = [r.cost for r in refined if not _leaves_state_bounds(r)]
+                name, tightened, free_cost = self._tightened_from_unbounded(
+                    progress=progress, direct_cost=min(within, default=np.inf))
+                diagnostics["continuation"] = {"unbounded_cost": free_cost, "ran": tightened is not None}
+                if tightened is not None:
+                    candidates.append((name, tightened.u))
+                    refined.append(tightened)
         # the cheapest within the state bounds (if any is), the first of equals
         kept = min(range(len(refined)), key=lambda i: (_leaves_state_bounds(refined[i]), refined[i].cost))
         refinements = [{"name": name, "initial_cost": float(r.cost_history[0]), "cost": float(r.cost),
@@ -550,11 +562,13 @@ class SuccessiveApproximationSolver:
     def _keeps_state_bounds(self) -> bool:
         return self.problem.has_state_bounds and self.options.subproblem != "sweep"
 
-    def _tightened_from_unbounded(self, *, progress: bool):
-        """(name, Solution) of the continuation start of a problem with state bounds: the
-        problem solved without them (the default multi-start), then from that optimum with
-        the bounds tightened from its own state envelope to the problem's in
-        `options.tightening_stages` equal stages, each solved from the last.
+    def _tightened_from_unbounded(self, *, progress: bool, direct_cost: float = np.inf):
+        """(name, Solution or None, the unbounded optimum's cost) of the continuation start of
+        a problem with state bounds: the problem solved without them (the default
+        multi-start), then from that optimum with the bounds tightened from its own state
+        envelope to the problem's in `options.tightening_stages` equal stages, each solved
+        from the last; None, without the stages, when `direct_cost` (the default starts'
+        best within the bounds) is within `options.continuation_gap` of the unbounded cost.
 
         Beyond the default starts because the unbounded optimum is usually the best guess
         and a single step to the bounds from it lands in a worse optimum: on the two-link
@@ -564,15 +578,19 @@ class SuccessiveApproximationSolver:
         p, opts = self.problem, self.options
         stages = opts.tightening_stages
         free = SuccessiveApproximationSolver(p.with_state_bounds(), options=opts).solve(progress=progress)
+        name = f"unbounded optimum, bounds tightened in {stages} stages"
+        if direct_cost <= free.cost + opts.continuation_gap * abs(free.cost):
+            return name, None, float(free.cost)
         above = np.where(np.isfinite(p.x_max), np.maximum(free.x.max(axis=0) - p.x_max, 0.0), 0.0)
         below = np.where(np.isfinite(p.x_min), np.maximum(p.x_min - free.x.min(axis=0), 0.0), 0.0)
         u = free.u
         for stage in range(1, stages):
             keep = 1.0 - stage / stages  # the fraction of the envelope's excess left
             looser = p.with_state_bounds(p.x_min - keep * below, p.x_max + keep * above)
-            u = SuccessiveApproximationSolver(looser, options=opts).iterate(u, progress=progress)[0].u
+            stage_solver = SuccessiveApproximationSolver(looser, options=opts)
+            u = stage_solver.iterate(u, progress=progress, polish=False)[0].u
         solution, _ = self.iterate(u, progress=progress)
-        return f"unbounded optimum, bounds tightened in {stages} stages", solution
+        return name, solution, float(free.cost)
 
     def _refine(self, candidates: list[tuple], *, progress: bool, callback):
         """([Solution] of each candidate (name, inputs) iterated to convergence, the phase
@@ -606,11 +624,14 @@ class SuccessiveApproximationSolver:
         return [solution for solution, _ in results], timings, workers
 
     def iterate(self, u: np.ndarray, *, progress: bool = False,
-                 callback: Callable[[int, float], None] | None = None, resume=None):
+                 callback: Callable[[int, float], None] | None = None, resume=None, polish: bool = True):
         """Iterates the chosen subproblem from the inputs u (N, m) to convergence.
 
         Returns (Solution, resume state): the state (mu and the strategy's) given back as
         `resume` makes two calls of n and k iterations the same iterates as one of n + k.
+        With state bounds a converged solve ends at its KKT point
+        (`BoundedProximalStrategy.polish`) unless `polish` is False (a start or a stage that
+        only seeds another solve).
         """
         start = time.perf_counter()
         p, opts = self.problem, self.options
@@ -654,7 +675,7 @@ class SuccessiveApproximationSolver:
         if bounded and not strategy.feasible and self._outside_state_bounds(x) and status != "max_iterations":
             status = "infeasible"  # the linearised bounds admitted no input in the box
         polished = 0
-        if bounded and status in ("converged", "no_descent") and not self._outside_state_bounds(x):
+        if polish and bounded and status in ("converged", "no_descent") and not self._outside_state_bounds(x):
             x, u, cost, polished = strategy.polish(x, u, cost)
             if polished:
                 history.append(cost)

@@ -205,7 +205,8 @@ def _solve_one(solver, name: str, inputs: np.ndarray, resume=None):
             reason = f"its roll-out from x0 is not finite from knot {bad} (t = {bad * p.time_step:.6g} s) on"
             return {"name": name, "dropped": reason, "seconds": time.perf_counter() - clock}, None, None
         try:
-            solution, state = solver.iterate(inputs, progress=False, resume=resume)
+            # a start only seeds the refinement, which ends at the KKT point
+            solution, state = solver.iterate(inputs, progress=False, resume=resume, polish=False)
         except (np.linalg.LinAlgError, ArithmeticError, RuntimeError, ValueError) as error:
             # e.g. a singular system met far from where the plant is meant to be; Drake's
             # own errors are RuntimeErrors. One start must not end the others.
