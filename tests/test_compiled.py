@@ -3,10 +3,13 @@
 import pathlib
 import re
 import stat
+import warnings
 
 import numpy as np
 import pytest
 from pydrake.examples import AcrobotPlant
+from pydrake.symbolic import Variable, exp
+from pydrake.systems.primitives import SymbolicVectorSystem
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics.discrete import DiscreteDynamics
@@ -14,6 +17,7 @@ from cofc_drake.dynamics.linearization import value_recursion
 from cofc_drake.kernels import cache, compiler, loops, plant
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 from cofc_drake.problem import OptimalControlProblem
+from cofc_drake.solvers.reference import solve_by_transcription
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
 
 
@@ -91,8 +95,6 @@ def heated_body(activation: float, **problem):
     """A body heated by an exothermic surface reaction (Arrhenius rate exp(-activation / T)),
     cooled towards 290 K, with a heater of +-40 K/s: f divides by T, so it is not defined at
     the origin."""
-    from pydrake.symbolic import Variable, exp
-    from pydrake.systems.primitives import SymbolicVectorSystem
     temperature, heat = Variable("T"), Variable("q")
     system = SymbolicVectorSystem(state=[temperature], input=[heat], dynamics=[
         -0.2 * (temperature - 290.0) + 3.0e3 * exp(-activation / temperature) + heat])
@@ -103,9 +105,6 @@ def heated_body(activation: float, **problem):
 
 
 def test_a_plant_singular_at_the_origin_is_compiled_where_it_starts():
-    import warnings
-
-    from cofc_drake.solvers.reference import solve_by_transcription
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # the compiled loops, no warning
         problem = heated_body(1500.0)

@@ -21,6 +21,7 @@ from cofc_drake import (
 )
 from cofc_drake.dynamics.linearization import Linearization
 from cofc_drake.plants.multi_input import make_two_link_arm_problem
+from cofc_drake.plants.planar_arm import make_planar_arm_problem
 from cofc_drake.solvers.starts import SolveWarning
 from cofc_drake.solvers.subproblem import solve_bounded_lq_subproblem
 
@@ -222,7 +223,6 @@ def test_the_continuation_is_skipped_where_a_start_is_already_at_the_unbounded_c
     from zero reaches within 0.5 % of the unbounded optimum, which the continuation from that
     optimum cannot go below, so its stages are skipped; run anyway (continuation_gap=0),
     they reach the same cost."""
-    from cofc_drake.plants.planar_arm import make_planar_arm_problem
     arm = dict(effort=[20.0, 10.0, 5.0], velocity=[1.8, 0.6, 0.12], position=[3.0, 3.0, 3.0])
     free = make_planar_arm_problem(within_limits=False, horizon=1.5, time_step=0.02, **arm)
     unbounded = SuccessiveApproximationSolver(free).solve()

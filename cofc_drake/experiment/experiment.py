@@ -187,7 +187,8 @@ class Experiment:
                              "fingerprint": solution.problem_fingerprint,
                              "regularization": float(solution.regularization),
                              "starts": d.get("starts", []), "refinements": d.get("refinements", []),
-                             "refined_start": d.get("refined"), "continuation": d.get("continuation"),
+                             "refined_start": d.get("refined"), "coarsening": d.get("coarsening"),
+                             "continuation": d.get("continuation"),
                              "warnings": d.get("warnings", []),
                              "state_bounds": ({key: value for key, value in d["state_bounds"].items()
                                                if key != "multipliers"} if "state_bounds" in d else None)}

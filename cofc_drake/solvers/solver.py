@@ -67,6 +67,7 @@ from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.progress import Progress
 from cofc_drake.qp.box_qp import BoxQP, raise_smallest_eigenvalue
 from cofc_drake.solution import Solution
+from cofc_drake.solvers.coarsening import faithful_coarse_problem
 from cofc_drake.solvers.multipliers import plan_multipliers, with_multipliers
 from cofc_drake.solvers.proximal import ProximalSubproblem, bound_excess
 from cofc_drake.solvers.starts import (
@@ -77,7 +78,6 @@ from cofc_drake.solvers.starts import (
     auto_workers,
     choose_candidates,
     coarse_knots,
-    coarse_problem,
     coinciding_starts,
     default_starts,
     first_nonfinite_knot,
@@ -122,7 +122,10 @@ class SolverOptions:
             many times coarser (any N: inputs are resampled), when that grid keeps
             at least 10 knots; 1 solves them on the problem's grid. 5 by default:
             on the acrobot a 10x coarser grid (100 ms steps) misrepresents the
-            swing-up so badly that its best start refines to twice the optimum.
+            swing-up so badly that its best start refines to twice the optimum. Where the
+            coarse step lets a mode of the dynamics through that the flow damps (a stiff
+            plant), the factor is halved until it does not, down to the problem's grid
+            (`cofc_drake.solvers.coarsening`; diagnostics ``"coarsening"``).
         coarse_iterations: Iteration cap of each coarse-grid solve.
         screen_iterations: Every start is first iterated this many times on the coarse
             grid; then a start costing more than `abandon_ratio` times the cheapest is
@@ -412,7 +415,7 @@ class SuccessiveApproximationSolver:
             ValueError: when no start survives, naming every start's reason.
         """
         p, opts = self.problem, self.options
-        coarse = coarse_problem(p, opts.coarsening)
+        coarse, coarsening = faithful_coarse_problem(p, opts.coarsening)
         target = coarse if coarse is not None else p
         factor = p.num_knots / target.num_knots
         full = opts.coarse_iterations if coarse is not None else opts.max_iterations
@@ -460,7 +463,8 @@ class SuccessiveApproximationSolver:
         for rank, i in enumerate(sorted(alive, key=lambda i: records[i]["cost"])):
             records[i]["rank"] = rank
             records[i]["ranked_by"] = "cost on the coarse grid" if coarse is not None else "cost"
-        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "workers": workers,
+        diagnostics = {"grid_knots": target.num_knots, "fine_knots": p.num_knots, "coarsening": coarsening,
+                       "workers": workers,
                        "starts": records,
                        "survivors": [records[i]["name"] for i in alive],
                        "candidates": [records[i]["name"] for i in chosen]}
