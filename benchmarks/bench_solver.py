@@ -34,6 +34,7 @@ from cofc_drake.plants.drake_examples import (
     make_quadrotor_problem,
 )
 from cofc_drake.plants.multi_input import make_planar_quadrotor_problem, make_two_link_arm_problem
+from cofc_drake.plants.thermal import make_heated_body_problem, make_jacketed_reactor_problem
 from cofc_drake.plants.variable_stiffness_joint import make_variable_stiffness_problem
 from cofc_drake.solvers.reference import solve_by_transcription
 from cofc_drake.solvers.solver import SolverOptions, SuccessiveApproximationSolver
@@ -58,6 +59,8 @@ CASES = {
     "planar_quadrotor": make_planar_quadrotor_problem,  # 2 inputs, unstable attitude
     "two_link_arm": make_two_link_arm_problem,  # 2 inputs, both joints actuated
     "quadrotor": make_quadrotor_problem,  # Drake's, 4 inputs
+    "jacketed_reactor": make_jacketed_reactor_problem,  # stiff for the coarse grid
+    "heated_body": make_heated_body_problem,  # not defined at T = 0
 }
 
 

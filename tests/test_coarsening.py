@@ -4,37 +4,15 @@ import warnings
 
 import numpy as np
 import pytest
-from pydrake.symbolic import Variable, exp
-from pydrake.systems.primitives import SymbolicVectorSystem
 
-from cofc_drake import (
-    OptimalControlProblem,
-    QuadraticRunningCost,
-    QuadraticTerminalCost,
-    SuccessiveApproximationSolver,
-    solve_by_transcription,
-)
+from cofc_drake import SuccessiveApproximationSolver, solve_by_transcription
 from cofc_drake.plants.drake_examples import make_acrobot_swing_up_problem, make_pendulum_swing_up_problem
+from cofc_drake.plants.thermal import make_jacketed_reactor_problem
 from cofc_drake.solvers.coarsening import STABILITY_EXCESS, faithful_coarse_problem, step_growth_excess
 
 
-def jacketed_reactor() -> OptimalControlProblem:
-    """An exothermic reaction A -> B in a jacketed tank (concentration c, temperature T), the
-    jacket's temperature q as input; the jacket exchanges heat at 60 /s, a mode RK4 takes at
-    the problem's 20 ms (H lambda = -1.2) but not at the 5x coarser grid's 100 ms."""
-    c, temperature, jacket = Variable("c"), Variable("T"), Variable("q")
-    rate = 5e6 * exp(-6000.0 / temperature) * c
-    system = SymbolicVectorSystem(state=[c, temperature], input=[jacket], dynamics=[
-        0.5 * (1.0 - c) - rate, 0.5 * (330.0 - temperature) + 150.0 * rate - 60.0 * (temperature - jacket)])
-    return OptimalControlProblem(
-        system, x0=[0.9, 330.0], horizon=4.0, time_step=0.02, u_min=[280.0], u_max=[370.0],
-        terminal_cost=QuadraticTerminalCost(weight=np.diag([100.0, 0.01]), target=[0.3, 360.0]),
-        running_cost=QuadraticRunningCost(state_weight=np.diag([10.0, 0.001]), state_reference=[0.3, 360.0],
-                                          input_weight=[[1e-4]], input_reference=[330.0]))
-
-
 def test_a_stiff_plant_is_solved_on_its_own_grid_to_snopts_optimum():
-    problem = jacketed_reactor()
+    problem = make_jacketed_reactor_problem()
     coarse = problem.with_time_step(0.1)
     with np.errstate(all="ignore"):  # what the 5x coarser grid does to every start
         x = coarse.dynamics.rollout(coarse.x0, np.full((coarse.num_knots, 1), 330.0))

@@ -8,13 +8,12 @@ import warnings
 import numpy as np
 import pytest
 from pydrake.examples import AcrobotPlant
-from pydrake.symbolic import Variable, exp
-from pydrake.systems.primitives import SymbolicVectorSystem
 
 from cofc_drake.costs import QuadraticRunningCost, QuadraticTerminalCost
 from cofc_drake.dynamics.discrete import DiscreteDynamics
 from cofc_drake.dynamics.linearization import value_recursion
 from cofc_drake.kernels import cache, compiler, loops, plant
+from cofc_drake.plants.thermal import make_heated_body_problem
 from cofc_drake.plants.variable_stiffness_joint import VariableStiffnessJoint
 from cofc_drake.problem import OptimalControlProblem
 from cofc_drake.solvers.reference import solve_by_transcription
@@ -91,25 +90,12 @@ def test_what_numba_cannot_compile_leaves_the_python_loops_with_a_warning(tmp_pa
         assert compiler.load_kernels(["-X[0] + 0.5 * U[0]"], "rk4", 1) is None
 
 
-def heated_body(activation: float, **problem):
-    """A body heated by an exothermic surface reaction (Arrhenius rate exp(-activation / T)),
-    cooled towards 290 K, with a heater of +-40 K/s: f divides by T, so it is not defined at
-    the origin."""
-    temperature, heat = Variable("T"), Variable("q")
-    system = SymbolicVectorSystem(state=[temperature], input=[heat], dynamics=[
-        -0.2 * (temperature - 290.0) + 3.0e3 * exp(-activation / temperature) + heat])
-    return OptimalControlProblem(system, **{
-        "x0": [295.0], "horizon": 2.0, "time_step": 0.05, "u_min": [-40.0], "u_max": [40.0],
-        "terminal_cost": QuadraticTerminalCost(weight=[[10.0]], target=[340.0]),
-        "running_cost": QuadraticRunningCost(input_weight=[[1e-3]]), **problem})
-
-
 def test_a_plant_singular_at_the_origin_is_compiled_where_it_starts():
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # the compiled loops, no warning
-        problem = heated_body(1500.0)
+        problem = make_heated_body_problem()
         assert problem.dynamics.compile()
-    python = heated_body(1500.0, compiled=False)
+    python = make_heated_body_problem(compiled=False)
     u = np.random.default_rng(3).uniform(-40.0, 40.0, (problem.num_knots, 1))
     np.testing.assert_allclose(problem.dynamics.rollout(problem.x0, u), python.dynamics.rollout(python.x0, u),
                                rtol=1e-12)
@@ -120,7 +106,8 @@ def test_a_plant_singular_at_the_origin_is_compiled_where_it_starts():
 
 def test_a_plant_that_cannot_be_compiled_where_it_starts_says_at_which_state():
     with pytest.warns(RuntimeWarning, match=r"ZeroDivisionError.*at x = \[0\.0\], u = \[0\.0\]"):
-        problem = heated_body(1400.0, x0=[0.0])  # its own source: compiled afresh, at T = 0
+        # another activation: its own source, compiled afresh, at T = 0
+        problem = make_heated_body_problem(activation=1400.0, x0=[0.0])
         assert not problem.dynamics.compile()
 
 
