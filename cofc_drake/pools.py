@@ -21,10 +21,29 @@ from cofc_drake._validation import pool_size
 _PR_SET_PDEATHSIG = 1
 
 
+def single_threaded_openmp() -> None:
+    """Makes every OpenMP region of this process run on its own thread (GNU OpenMP, where loaded).
+
+    A forked child inherits the parent's OpenMP thread pool without its threads: the first
+    parallel region then waits for them for good, spinning (proxsuite's dense QP, the box QPs
+    of a forked start, once the parent had solved one itself). On one thread libgomp does
+    not use the pool. The project's QPs are a few variables each, where the threads bought
+    nothing anyway.
+    """
+    try:
+        with open("/proc/self/maps") as maps:
+            libraries = {line.split()[-1] for line in maps if "libgomp" in line}
+    except OSError:
+        return
+    for library in libraries:
+        ctypes.CDLL(library).omp_set_num_threads(1)
+
+
 def _prepare_worker(initializer, initargs) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the job's own process handles Ctrl-C
     if sys.platform.startswith("linux"):  # the kernel ends the worker when the job's process dies
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        single_threaded_openmp()
     if initializer is not None:
         initializer(*initargs)
 

@@ -4,6 +4,9 @@ come from both grids, and a result a user should look at is reported."""
 
 import dataclasses
 import os
+import subprocess
+import sys
+import textwrap
 import threading
 import warnings
 
@@ -176,3 +179,21 @@ def test_a_start_whose_solve_raises_is_dropped_and_the_others_go_on(monkeypatch)
     starts = {r["name"]: r for r in solution.diagnostics["starts"]}
     assert starts["upper bound"]["dropped"] == "its solve failed: LinAlgError: Singular matrix"
     assert "upper bound" not in solution.diagnostics["survivors"] and np.isfinite(solution.cost)
+
+
+def test_forked_starts_after_a_box_qp_in_this_process_do_not_hang():
+    """proxsuite's dense QP runs OpenMP regions; once this process has run one, a forked start
+    inherited its OpenMP pool without the pool's threads and spun in its first QP for good.
+    The workers now run OpenMP on one thread. In a subprocess, so that a hang fails the test."""
+    script = textwrap.dedent("""
+        from cofc_drake import SolverOptions, SuccessiveApproximationSolver
+        from cofc_drake.plants.thermal import make_jacketed_reactor_problem
+        problem = make_jacketed_reactor_problem()  # its starts run on its own grid, by box QPs
+        here = SuccessiveApproximationSolver(problem, options=SolverOptions(start_workers=1)).solve()
+        forked = SuccessiveApproximationSolver(problem, options=SolverOptions(start_workers=2)).solve()
+        print(here.cost, forked.cost)
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    here, forked = (float(value) for value in done.stdout.split())
+    assert forked == here

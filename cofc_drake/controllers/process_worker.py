@@ -54,6 +54,7 @@ from cofc_drake.controllers.thread_worker import (
     start_compiled_threads,
 )
 from cofc_drake.kernels.signals import FUTEX_AVAILABLE
+from cofc_drake.pools import single_threaded_openmp
 
 _PR_SET_PDEATHSIG = 1
 _PARENT_ENDS: weakref.WeakSet = weakref.WeakSet()
@@ -158,6 +159,7 @@ def _serve(connection, requests: _Region, replies: _Region, prepare, channels, p
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     if sys.platform.startswith("linux"):  # the kernel ends the child when the parent dies
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        single_threaded_openmp()  # the parent's OpenMP pool did not come with the fork
     granted = [start_compiled_threads(channel.loops, channel.mailbox, threads=default_threads(), delay=delay,
                                       priority=priority, name=f"compiled-preparation-{i}")[1]
                for i, channel in enumerate(channels)]
