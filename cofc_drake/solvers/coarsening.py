@@ -7,14 +7,17 @@ at every coarse step, the coarse roll-outs run away and the starts' plans say no
 the problem (a jacketed reactor with a 60 /s heat exchange: every start's coarse roll-out
 overflows while the fine one stays at its steady state).
 
-The test is on the linearised step. Along the roll-outs of the starts on the problem's grid,
-at a few sampled knots, the continuous Jacobian J = df/dx gives the coarse step's matrix
-(RK4: the Taylor polynomial of degree four in H J; semi-implicit Euler: its block form), whose
-spectral radius is the step's growth; the flow itself grows by exp(H max Re lambda(J)). A
-coarse step whose log growth exceeds the flow's (or 0 for a decaying flow) by more than
-`STABILITY_EXCESS` is numerically unstable there, and the coarsening is halved until none is
-(down to the problem's own grid). Chaotic but smooth plants pass: the acrobot's 10x coarser
-step exceeds by 0.028, its 5x by 0.002; the reactor's 5x by 3.5.
+The test is on the linearised step. Along the roll-outs of the constant starts, at a few
+knots early in the horizon, the continuous Jacobian J = df/dx gives each mode's gain over one
+coarse step of H: for RK4 R(H lambda), R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, against the
+flow's exp(H lambda), for every mode the flow damps or keeps (Re lambda <= 0); for
+semi-implicit Euler the spectral radius of its step matrix against the flow's largest growth
+(`step_growth_excess`). A coarse step that lets a mode through by more than
+`STABILITY_EXCESS` beyond the flow misrepresents the problem there, and the coarsening is
+halved until none does (down to the problem's own grid). Chaotic but smooth plants pass: the
+acrobot's 10x coarser step lets 0.0025 more through, its 5x 1e-4; the reactor's 5x lets 32
+more through and its 2x 0.49, so it runs on its own grid (`python -c` on
+`faithful_coarse_problem(make_jacketed_reactor_problem(), 5)` gives its record).
 """
 
 from __future__ import annotations
