@@ -89,6 +89,12 @@ from cofc_drake.solvers.starts import (
 )
 from cofc_drake.solvers.strategies import STRATEGIES, BoundedProximalStrategy
 
+STAGE_TOLERANCE = 1e-6
+"""The relative cost decrease at which an intermediate stage of the continuation stops
+(`_tightened_from_unbounded`): it only seeds the next stage, and the last stage is the problem
+itself at the options' `relative_tolerance`. The UR10's A -> B, whose stages run, solved in
+22 s instead of 28 s with the stages at the options' tolerance, to the same plan (to 6e-15)."""
+
 
 @dataclasses.dataclass
 class SolverOptions:
@@ -176,7 +182,7 @@ class SolverOptions:
         continuation_gap: The stages are skipped when the default starts' best plan within
             the bounds costs at most this fraction more than the unbounded optimum: tightening
             from that optimum ends at or above its cost, so it could save no more than that
-            (the UR10's B -> A: 0.13 % above, 23 s instead of 190 s to the same plan,
+            (the UR10's B -> A: 0.13 % above, 28 s instead of 96 s to the same plan,
             benchmarks/bench_ur10_cold_solve.py;
             on every problem of benchmarks/bench_state_bounds.py the gap is 0.6 % or more and
             the stages run). 0 runs them unless a start already reaches the unbounded cost.
@@ -591,7 +597,8 @@ class SuccessiveApproximationSolver:
         for stage in range(1, stages):
             keep = 1.0 - stage / stages  # the fraction of the envelope's excess left
             looser = p.with_state_bounds(p.x_min - keep * below, p.x_max + keep * above)
-            stage_solver = SuccessiveApproximationSolver(looser, options=opts)
+            stage_solver = SuccessiveApproximationSolver(looser, options=dataclasses.replace(
+                opts, relative_tolerance=max(opts.relative_tolerance, STAGE_TOLERANCE)))
             u = stage_solver.iterate(u, progress=progress, polish=False)[0].u
         solution, _ = self.iterate(u, progress=progress)
         return name, solution, float(free.cost)
